@@ -1,0 +1,208 @@
+"""Controllers: one contract, the paper's four sliding-mode variants and the RMRC baseline.
+
+A :class:`Controller` maps what the sensors gave at a cycle (:class:`Observation`) and the task
+reference of that cycle to a generalized force F_d (Eq. 9's right-hand side, ``Q``), which the
+antagonistic allocation (Eq. 12) turns into tensions. The controller holds its own adaptive
+state and integrates it once per call with the real cycle time ``dt``.
+
+Step order of :class:`SlidingModeController.step` (fixed; the tests rely on it):
+
+1. Outer loop, Eq. (10): p_r = p_d + k_p (p_d - p); q_d, dq_d, ddq_d from p_r (``reference``).
+2. e = q - q_d, s = gamma e + de, dq_r = dq_d - gamma e, ddq_r = ddq_d - gamma de.
+3. M, C, N at the measured (q, dq) (``model_terms``).
+4. f_hat = theta_f^T xi(q, dq) and W_hat = theta_W^T xi(s) with the *current* parameters.
+5. F_d = M ddq_r + C dq_r + N + f_hat - W_hat - K s (Eq. 21; Eq. 11 has W sgn(s), no f_hat).
+6. Adapt theta_f (Eq. 16) and theta_W (Eq. 19) by one explicit Euler step of length dt: the new
+   parameters act from the next cycle on.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .dynamics import model_terms
+from .fuzzy import FuzzyFriction, FuzzySwitching, GaussianSets, random_centers
+from .gains import ControllerParams
+from .inverse_kinematics import differential_ik
+from .kinematics import tip_position
+from .reference import JointReference, OuterLoop, TaskReference
+from .robot import Robot
+
+_ZERO2 = np.zeros(2)
+
+
+@dataclass(frozen=True)
+class Observation:
+    """The sensors at one cycle (CONVENTIONS.md: before that cycle's command acts)."""
+
+    q: np.ndarray  # m, encoder tendon-length changes [q1, q2]
+    dq: np.ndarray  # m/s
+    tip: np.ndarray | None = None  # m, tracker [x, y]; None (or NaN) when no sample arrived
+
+    def __post_init__(self) -> None:
+        for name in ("q", "dq"):
+            value = getattr(self, name)
+            if (np.shape(value) != (2,) or not math.isfinite(value[0])
+                    or not math.isfinite(value[1])):
+                raise ValueError(f"observation {name} must be 2 finite numbers, got {value}")
+            if not isinstance(value, np.ndarray) or value.dtype != np.float64:
+                object.__setattr__(self, name, np.asarray(value, dtype=float))
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """F_d and the internal terms exposed for telemetry (Table 7's dynamic term among them)."""
+
+    force: np.ndarray  # N, generalized force F_d
+    reference: JointReference  # q_d, dq_d, ddq_d and p_r
+    error: np.ndarray  # m, e = q - q_d
+    s: np.ndarray  # m/s, sliding surface
+    f_hat: np.ndarray = field(default_factory=lambda: _ZERO2.copy())  # N, Fuzzy_f estimate
+    switching: np.ndarray = field(default_factory=lambda: _ZERO2.copy())  # N, W sgn(s) or W_hat
+    dynamic: np.ndarray = field(default_factory=lambda: _ZERO2.copy())  # N, M ddq_r + C dq_r
+    static: np.ndarray = field(default_factory=lambda: _ZERO2.copy())  # N, N(q)
+
+
+def _check_dt(dt: float) -> float:
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"cycle time dt must be a positive finite number of seconds, got {dt}")
+    return float(dt)
+
+
+class Controller(abc.ABC):
+    """The contract every controller meets."""
+
+    name: str
+
+    @abc.abstractmethod
+    def reset(self, seed: int | None = None) -> None:
+        """Return to the initial state; a seed redraws the random initial parameters."""
+
+    @abc.abstractmethod
+    def step(self, observation: Observation, reference: TaskReference,
+             dt: float) -> ControlOutput:
+        """One control cycle: F_d for this cycle, then the internal state advanced by dt."""
+
+
+class SlidingModeController(Controller):
+    """SMC (Eq. 11), AFSMC (Eq. 21) and the two ablations, by which fuzzy systems are present."""
+
+    def __init__(self, robot: Robot, params: ControllerParams, *, friction: bool,
+                 switching: bool, name: str, seed: int | None = None) -> None:
+        self.robot, self.params, self.name = robot, params, name
+        self.gamma, self.K, self.W = params.gamma, params.K, params.W
+        self.outer_loop = OuterLoop(robot, params.outer_kp)
+        self._use_friction, self._use_switching = friction, switching
+        self.friction: FuzzyFriction | None = None
+        self.switching_fuzzy: FuzzySwitching | None = None
+        self.reset(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        p = self.params
+        self.outer_loop.reset()
+        if self._use_friction:
+            ff = p.fuzzy_f
+            rules = ff.length_sets ** 2 * ff.velocity_sets ** 2
+            rng = np.random.default_rng(ff.seed if seed is None else seed)
+            self.friction = FuzzyFriction(
+                GaussianSets.uniform(*ff.length_range, ff.length_sets, ff.overlap),
+                GaussianSets.uniform(*ff.velocity_range, ff.velocity_sets, ff.overlap),
+                gamma=p.Gamma, initial=random_centers(rng, (2, rules), *ff.initial))
+        if self._use_switching:
+            fs = p.fuzzy_s
+            # a distinct stream per subsystem, so the two never share random numbers
+            rng = np.random.default_rng(fs.seed if seed is None else (seed, 1))
+            self.switching_fuzzy = FuzzySwitching(
+                GaussianSets.uniform(*fs.surface_range, fs.sets, fs.overlap), phi=p.phi,
+                initial=random_centers(rng, (2, fs.sets), *fs.initial))
+
+    def step(self, observation: Observation, reference: TaskReference,
+             dt: float) -> ControlOutput:
+        dt = _check_dt(dt)
+        q, dq = observation.q, observation.dq
+        ref = self.outer_loop(reference, observation.tip)  # Eq. (10)
+        error = q - ref.q
+        error_rate = dq - ref.dq
+        s = self.gamma * error + error_rate
+        dq_r = ref.dq - self.gamma * error
+        ddq_r = ref.ddq - self.gamma * error_rate
+        M, C, N = model_terms(self.robot, q, dq)
+        dynamic = M @ ddq_r + C @ dq_r
+        if self.friction is not None:
+            xi_f = self.friction.basis(q, dq)
+            f_hat = self.friction.estimate(xi_f)  # Eq. (17)
+        else:
+            f_hat = _ZERO2
+        if self.switching_fuzzy is not None:
+            xi_s = self.switching_fuzzy.basis(s)
+            switching = self.switching_fuzzy.switching(xi_s)  # Eq. (20)
+        else:
+            switching = self.W * np.sign(s)  # Eq. (11)
+        force = dynamic + N + f_hat - switching - self.K * s  # Eq. (21) / Eq. (11)
+        if self.friction is not None:
+            self.friction.adapt(s, xi_f, dt)  # Eq. (16)
+        if self.switching_fuzzy is not None:
+            self.switching_fuzzy.adapt(s, xi_s, dt)  # Eq. (19)
+        return ControlOutput(force=force, reference=ref, error=error, s=s, f_hat=f_hat.copy(),
+                             switching=switching, dynamic=dynamic, static=N)
+
+
+class RMRC(Controller):
+    """Resolved motion rate control, Eq. (24), the kinematic baseline of Section 3.4.
+
+    dq_c = J(q)^-1 (v_d + K_p (p_d - p)) is integrated into a commanded tendon length q_c
+    (clipped to the stroke), and a PD tendon servo at the control rate turns it into the force
+    the amplifiers apply: F_d = k_s (q_c - q) + d_s (dq_c - dq). It uses no dynamic model; the
+    tip loop supplies the integral action that holds q against the backbone's stiffness. When
+    the tracker gives no sample, p is the encoders' forward kinematics.
+    """
+
+    name = "RMRC"
+
+    def __init__(self, robot: Robot, params: ControllerParams) -> None:
+        self.robot = robot
+        self.Kp = params.rmrc.Kp
+        self.servo_kp, self.servo_kd = params.rmrc.servo_kp, params.rmrc.servo_kd
+        self.q_command: np.ndarray | None = None
+
+    def reset(self, seed: int | None = None) -> None:
+        self.q_command = None
+
+    def step(self, observation: Observation, reference: TaskReference,
+             dt: float) -> ControlOutput:
+        dt = _check_dt(dt)
+        q, dq = observation.q, observation.dq
+        if self.q_command is None:
+            self.q_command = q.copy()
+        tip = observation.tip
+        if tip is None or not np.all(np.isfinite(tip)):
+            tip = tip_position(self.robot, q)
+        p_d = np.asarray(reference.p, dtype=float)
+        dq_command = differential_ik(self.robot, q, np.asarray(reference.v) + self.Kp * (p_d - tip))
+        stroke = self.robot.limits.stroke
+        self.q_command = np.clip(self.q_command + dt * dq_command, -stroke, stroke)
+        error = q - self.q_command
+        force = -self.servo_kp * error + self.servo_kd * (dq_command - dq)
+        ref = JointReference(q=self.q_command.copy(), dq=dq_command, ddq=_ZERO2.copy(), p_r=p_d)
+        return ControlOutput(force=force, reference=ref, error=error, s=_ZERO2.copy())
+
+
+CONTROLLER_KINDS = ("SMC", "AFSMC", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC")
+
+
+def make_controller(kind: str, robot: Robot, params: ControllerParams,
+                    seed: int | None = None) -> Controller:
+    """A controller by the paper's name: SMC, AFSMC, SMC+Fuzzy_f, SMC+Fuzzy_s or RMRC."""
+    fuzzy = {"SMC": (False, False), "AFSMC": (True, True), "SMC+Fuzzy_f": (True, False),
+             "SMC+Fuzzy_s": (False, True)}
+    if kind == "RMRC":
+        return RMRC(robot, params)
+    if kind not in fuzzy:
+        raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLER_KINDS)})")
+    friction, switching = fuzzy[kind]
+    return SlidingModeController(robot, params, friction=friction, switching=switching,
+                                 name=kind, seed=seed)

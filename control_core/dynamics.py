@@ -1,0 +1,72 @@
+"""Two-mass Lagrangian dynamics in tendon space (Eqs. 4-9):
+
+    M(q) ddq + C(q, dq) dq + N(q) + f = Q.
+
+With point masses, T = 1/2 sum_i m_i |J_i dq|^2 gives M = sum_i m_i J_i^T J_i, and the
+Christoffel symbols of M reduce exactly to C = sum_i m_i J_i^T dJ_i/dt (so Mdot - 2C =
+sum_i m_i (Jdot_i^T J_i - J_i^T Jdot_i) is skew-symmetric, Lemma 1). N = dU/dq with
+U = -sum_i m_i g^T p_i + E I theta^2 / (2 L) and theta^2 = |q|^2 / R^2, so the elastic part is
+exactly E I q / (L R^2). All Jacobians are analytic (``kinematics``), finite at theta = 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .kinematics import (bending_parameter, jacobian_rate_terms, jacobian_terms, mass_points,
+                         point_position)
+from .robot import Robot
+
+
+def model_terms(robot: Robot, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                         np.ndarray]:
+    """M (2, 2), C (2, 2), N (2,) of Eq. (9) at (q, dq), SI units (kg, kg/s, N)."""
+    q1, q2, dq1, dq2 = float(q[0]), float(q[1]), float(dq[0]), float(dq[1])
+    R = robot.R
+    gx, gy, gz = robot.gravity_xyz
+    elastic = robot.E * robot.I / (robot.L * R * R)  # d/dq of E I theta^2 / (2 L), Eq. (8)
+    m11 = m12 = m22 = c11 = c12 = c21 = c22 = 0.0
+    n1, n2 = elastic * q1, elastic * q2
+    w = (q1 * q1 + q2 * q2) / (R * R)
+    for mass, point in zip((robot.m1, robot.m2), mass_points(robot)):
+        profiles = point.profiles(w)
+        j11, j12, j21, j22, j31, j32 = jacobian_terms(profiles, R, q1, q2)
+        d11, d12, d21, d22, d31, d32 = jacobian_rate_terms(profiles, R, q1, q2, dq1, dq2)
+        m11 += mass * (j11 * j11 + j21 * j21 + j31 * j31)  # M = sum m J^T J, Eq. (5)
+        m12 += mass * (j11 * j12 + j21 * j22 + j31 * j32)
+        m22 += mass * (j12 * j12 + j22 * j22 + j32 * j32)
+        c11 += mass * (j11 * d11 + j21 * d21 + j31 * d31)  # C = sum m J^T Jdot (Christoffel)
+        c12 += mass * (j11 * d12 + j21 * d22 + j31 * d32)
+        c21 += mass * (j12 * d11 + j22 * d21 + j32 * d31)
+        c22 += mass * (j12 * d12 + j22 * d22 + j32 * d32)
+        n1 -= mass * (j11 * gx + j21 * gy + j31 * gz)  # N_g = -sum m J^T g, Eq. (7)
+        n2 -= mass * (j12 * gx + j22 * gy + j32 * gz)
+    return (np.array([[m11, m12], [m12, m22]]), np.array([[c11, c12], [c21, c22]]),
+            np.array([n1, n2]))
+
+
+def mass_matrix(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """M(q) alone."""
+    return model_terms(robot, q, np.zeros(2))[0]
+
+
+def kinetic_energy(robot: Robot, q: np.ndarray, dq: np.ndarray) -> float:
+    """T = 1/2 dq^T M dq (Eq. 5)."""
+    dq = np.asarray(dq, dtype=float)
+    return 0.5 * float(dq @ mass_matrix(robot, q) @ dq)
+
+
+def potential_energy(robot: Robot, q: np.ndarray) -> float:
+    """U = -sum m_i g^T p_i + E I theta^2 / (2 L) (Eqs. 7-8)."""
+    q = np.asarray(q, dtype=float)
+    elastic = robot.bending_stiffness * bending_parameter(robot, q) / 2.0
+    gravity = sum(mass * float(robot.gravity @ point_position(robot, point, q))
+                  for mass, point in zip((robot.m1, robot.m2), mass_points(robot)))
+    return elastic - gravity
+
+
+def forward_dynamics(robot: Robot, q: np.ndarray, dq: np.ndarray,
+                     generalized_force: np.ndarray) -> np.ndarray:
+    """ddq = M^-1 (Q - C dq - N), friction and other forces already folded into Q."""
+    M, C, N = model_terms(robot, q, dq)
+    return np.linalg.solve(M, np.asarray(generalized_force, dtype=float) - C @ dq - N)

@@ -1,0 +1,130 @@
+"""Controller parameter sets (Table 1, Table B.1 and the project's documented choices)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import (ConfigError, Field, check_sections, positive, read_section, read_toml,
+                     resolve)
+
+
+@dataclass(frozen=True)
+class FuzzyFrictionParams:
+    length_range: tuple[float, float]  # m, range of q_i covered by the sets
+    velocity_range: tuple[float, float]  # m/s, range of dq_i
+    length_sets: int  # m
+    velocity_sets: int  # n
+    overlap: float  # membership where neighbouring sets cross
+    initial: tuple[float, float]  # N, range of the random initial rule centres
+    seed: int
+
+
+@dataclass(frozen=True)
+class FuzzySwitchingParams:
+    surface_range: tuple[float, float]  # m/s, range of s_k
+    sets: int  # r
+    overlap: float
+    initial: tuple[float, float]  # N
+    seed: int
+
+
+@dataclass(frozen=True)
+class RmrcParams:
+    Kp: np.ndarray  # 1/s, Eq. (24)
+    servo_kp: float  # N/m, tendon position servo
+    servo_kd: float  # N*s/m
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    name: str
+    source: str
+    rate: float  # Hz, control cycle rate
+    gamma: np.ndarray  # 1/s, s = gamma e + de
+    K: np.ndarray  # N*s/m
+    W: np.ndarray  # N, SMC switching gains
+    Gamma: np.ndarray  # m/N, Eq. (16)
+    phi: np.ndarray  # m/N, Eq. (19)
+    outer_kp: float  # Eq. (10)
+    fuzzy_f: FuzzyFrictionParams
+    fuzzy_s: FuzzySwitchingParams
+    rmrc: RmrcParams
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate
+
+
+def _pair(dimension: str, **kw: object) -> Field:
+    return Field(dimension, kind="vector", length=2, **kw)
+
+
+CONTROLLER_SCHEMA = {
+    "name": Field(kind="str"),
+    "source": Field(kind="str", default=""),
+    "rate": Field("frequency", lo=1.0, hi=10_000.0),
+    "gamma": _pair("per_second", lo=0.0, lo_open=True, hi=1e4),
+    "K": _pair("damping", lo=0.0, lo_open=True, hi=1e5),
+    "W": _pair("force", lo=0.0, hi=1e3),
+    "Gamma": _pair("compliance", lo=0.0, lo_open=True, hi=1e6),
+    "phi": _pair("compliance", lo=0.0, lo_open=True, hi=1e6),
+    "outer_kp": Field(lo=0.0, hi=0.99, doc="Eq. (10) gain; >= 1 makes the discrete loop oscillate"),
+}
+FUZZY_F_SCHEMA = {
+    "length_range": _pair("length", lo=-0.1, hi=0.1),
+    "velocity_range": _pair("velocity", lo=-10.0, hi=10.0),
+    "length_sets": Field(kind="int", lo=2, hi=15),
+    "velocity_sets": Field(kind="int", lo=2, hi=15),
+    "overlap": Field(lo=0.0, lo_open=True, hi=1.0, hi_open=True, default=0.5),
+    "initial": _pair("force", lo=-100.0, hi=100.0),
+    "seed": Field(kind="int", lo=0),
+}
+FUZZY_S_SCHEMA = {
+    "surface_range": _pair("velocity", lo=-10.0, hi=10.0),
+    "sets": Field(kind="int", lo=2, hi=31),
+    "overlap": Field(lo=0.0, lo_open=True, hi=1.0, hi_open=True, default=0.5),
+    "initial": _pair("force", lo=-100.0, hi=100.0),
+    "seed": Field(kind="int", lo=0),
+}
+RMRC_SCHEMA = {
+    "Kp": _pair("per_second", lo=0.0, hi=1e3),
+    "servo_kp": positive("stiffness", hi=1e7),
+    "servo_kd": Field("damping", lo=0.0, hi=1e5),
+}
+
+
+def _ordered(values: dict, key: str, source: str, section: str) -> tuple[float, float]:
+    lo, hi = values[key]
+    if not hi > lo:
+        raise ConfigError(source, f"{section}.{key}", f"needs [lo, hi] with hi > lo, got {values[key]}")
+    return lo, hi
+
+
+def load_controller(name_or_path: str | os.PathLike[str] = "experiment") -> ControllerParams:
+    """Load a controller set by bundled name (``"experiment"``, ``"simulation"``) or TOML path."""
+    path = resolve(name_or_path, "controllers")
+    source = str(path)
+    data = read_toml(path)
+    sections = ("controller", "fuzzy_f", "fuzzy_s", "rmrc")
+    check_sections(data, allowed=sections, required=sections, source=source)
+    main = read_section(data["controller"], CONTROLLER_SCHEMA, source=source, section="controller")
+    ff = read_section(data["fuzzy_f"], FUZZY_F_SCHEMA, source=source, section="fuzzy_f")
+    fs = read_section(data["fuzzy_s"], FUZZY_S_SCHEMA, source=source, section="fuzzy_s")
+    rm = read_section(data["rmrc"], RMRC_SCHEMA, source=source, section="rmrc")
+    for values, section, keys in ((ff, "fuzzy_f", ("length_range", "velocity_range")),
+                                  (fs, "fuzzy_s", ("surface_range",))):
+        for key in keys:
+            values[key] = _ordered(values, key, source, section)
+    for values, section in ((ff, "fuzzy_f"), (fs, "fuzzy_s")):
+        lo, hi = values["initial"]
+        if hi < lo:
+            raise ConfigError(source, f"{section}.initial", f"needs [lo, hi] with hi >= lo")
+    vectors = {k: np.array(main[k]) for k in ("gamma", "K", "W", "Gamma", "phi")}
+    return ControllerParams(
+        name=main["name"], source=main["source"] or source, rate=main["rate"],
+        outer_kp=main["outer_kp"], **vectors,
+        fuzzy_f=FuzzyFrictionParams(**ff), fuzzy_s=FuzzySwitchingParams(**fs),
+        rmrc=RmrcParams(Kp=np.array(rm["Kp"]), servo_kp=rm["servo_kp"], servo_kd=rm["servo_kd"]))

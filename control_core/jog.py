@@ -1,0 +1,103 @@
+"""Operator jog: a bounded, rate-limited offset of the tip reference while a trajectory runs.
+
+The offset stays inside a disc of radius ``max_offset_m`` about the reference (so a workspace
+check with ``margin_m = max_offset_m`` covers it, see ``trajectories.check_workspace``) and moves
+toward the operator's target at no more than ``max_rate_m_s``, so the reference the controller
+sees never jumps in position.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .trajectories import Reference
+
+
+def _finite_positive(value: float, name: str, unit: str) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be a positive finite value in {unit}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class JogTarget:
+    """What :meth:`Jog.set_target` accepted: ``target`` is ``requested`` clipped to the disc."""
+
+    requested: np.ndarray
+    target: np.ndarray
+    clipped: bool
+
+
+class Jog:
+    """A tip offset (m) bounded by ``max_offset_m`` and moved at no more than ``max_rate_m_s``."""
+
+    def __init__(self, max_offset_m: float, max_rate_m_s: float) -> None:
+        self.max_offset_m = _finite_positive(max_offset_m, "max_offset_m", "m")
+        self.max_rate_m_s = _finite_positive(max_rate_m_s, "max_rate_m_s", "m/s")
+        self._offset = np.zeros(2)
+        self._target = np.zeros(2)
+
+    @property
+    def offset(self) -> np.ndarray:
+        """The offset applied now (m)."""
+        return self._offset.copy()
+
+    @property
+    def target(self) -> np.ndarray:
+        """The (clipped) offset being moved to (m)."""
+        return self._target.copy()
+
+    def set_target(self, offset: Sequence[float] | np.ndarray) -> JogTarget:
+        """Aim at ``offset`` [dx, dy] (m), clipped radially to the disc; the clip is reported."""
+        requested = np.array(offset, dtype=float)
+        if requested.shape != (2,):
+            raise ValueError(f"jog target must be an offset [dx, dy] in m, got shape "
+                             f"{requested.shape}")
+        if not np.all(np.isfinite(requested)):
+            raise ValueError(f"jog target must be finite, got {requested.tolist()} (NaN or inf)")
+        norm = float(np.linalg.norm(requested))
+        clipped = norm > self.max_offset_m
+        target = requested * (self.max_offset_m / norm) if clipped else requested.copy()
+        self._target = target
+        return JogTarget(requested=requested, target=target.copy(), clipped=clipped)
+
+    def step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Advance by ``dt`` (s): returns ``(offset, velocity)``, velocity = mean over the step.
+
+        The offset moves along the straight line to the target by at most ``max_rate * dt``; both
+        ends lie in the disc, so every intermediate offset does too (the disc is convex).
+        """
+        dt = float(dt)
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"jog step dt must be a positive finite time in s, got {dt!r}")
+        previous = self._offset
+        gap = self._target - previous
+        distance = float(np.linalg.norm(gap))
+        reach = self.max_rate_m_s * dt
+        if distance <= reach:
+            self._offset = self._target.copy()
+        else:
+            self._offset = previous + gap * (reach / distance)
+        velocity = (self._offset - previous) / dt
+        return self._offset.copy(), velocity
+
+
+def apply_jog(reference: Reference, offset: np.ndarray, velocity: np.ndarray) -> Reference:
+    """The jogged reference: ``p + offset``, ``v + velocity``, ``a`` unchanged.
+
+    The jog's own acceleration is ignored on purpose: it consists of impulses where the jog starts,
+    stops or turns (a velocity change of at most ``2 max_rate_m_s`` each), which would only kick
+    the controller's feed-forward term; position and velocity stay consistent.
+    """
+    offset = np.asarray(offset, dtype=float)
+    velocity = np.asarray(velocity, dtype=float)
+    if offset.shape != (2,) or velocity.shape != (2,):
+        raise ValueError("jog offset and velocity must each have shape (2,)")
+    if not (np.all(np.isfinite(offset)) and np.all(np.isfinite(velocity))):
+        raise ValueError("jog offset and velocity must be finite")
+    return Reference(reference.p + offset, reference.v + velocity, reference.a)

@@ -1,0 +1,90 @@
+"""Outer task-space loop (Eq. 10) and the task -> actuator reference conversion (Fig. 4a).
+
+p_r = p_d + k_p (p_d - p) corrects the kinematic model with the tracker. Only the *position*
+goes through the feedback: q_d = IK(p_r), while the derivatives come from the smooth
+feedforward reference alone,
+
+    dq_d  = J(q_d)^-1 v_d,
+    ddq_d = J(q_d)^-1 (a_d - Jdot(q_d, dq_d) dq_d),
+
+so tracker noise is never differentiated (it would be amplified by 1/dt and 1/dt^2), and the
+three are exactly consistent when k_p = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from .inverse_kinematics import WorkspaceError, inverse_kinematics, workspace_radius
+from .kinematics import jacobian_rate_terms, jacobian_terms, solve2, tip_point
+from .robot import Robot
+
+
+class TaskReference(Protocol):
+    """A desired tip state: p (m), v (m/s), a (m/s^2), each shape (2,)."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+
+
+@dataclass(frozen=True)
+class JointReference:
+    """q_d, dq_d, ddq_d in actuator space, and the corrected task target p_r they came from."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    p_r: np.ndarray
+    clamped: bool = False  # p_r lay outside the workspace and was pulled onto its boundary
+
+
+def joint_reference(robot: Robot, p_r: np.ndarray, v_d: np.ndarray, a_d: np.ndarray, *,
+                    theta_start: float | None = None) -> JointReference:
+    """IK of the position, Jacobian mapping of velocity and acceleration."""
+    clamped = False
+    try:
+        q_d = inverse_kinematics(robot, p_r, theta_start=theta_start)
+    except WorkspaceError:
+        phi = float(np.arctan2(p_r[1], p_r[0]))
+        edge = workspace_radius(robot, phi) * (1.0 - 1e-9)
+        p_r = np.array([np.cos(phi), np.sin(phi)]) * edge
+        q_d, clamped = inverse_kinematics(robot, p_r), True
+    R = robot.R
+    q1, q2 = float(q_d[0]), float(q_d[1])
+    profiles = tip_point(robot).profiles((q1 * q1 + q2 * q2) / (R * R))
+    j11, j12, j21, j22 = jacobian_terms(profiles, R, q1, q2)[:4]
+    dq1, dq2 = solve2(j11, j12, j21, j22, float(v_d[0]), float(v_d[1]))
+    d11, d12, d21, d22 = jacobian_rate_terms(profiles, R, q1, q2, dq1, dq2)[:4]
+    ddq1, ddq2 = solve2(j11, j12, j21, j22, float(a_d[0]) - d11 * dq1 - d12 * dq2,
+                        float(a_d[1]) - d21 * dq1 - d22 * dq2)
+    return JointReference(q=q_d, dq=np.array([dq1, dq2]), ddq=np.array([ddq1, ddq2]),
+                          p_r=np.asarray(p_r, dtype=float), clamped=clamped)
+
+
+class OuterLoop:
+    """Eq. (10) with a hold of the last correction while the tracker gives no sample."""
+
+    def __init__(self, robot: Robot, kp: float) -> None:
+        if not 0.0 <= kp < 1.0:
+            raise ValueError(f"outer-loop gain k_p must be in [0, 1), got {kp}")
+        self.robot, self.kp = robot, kp
+        self.correction = np.zeros(2)
+        self._theta: float | None = None  # last bend angle: warm start of the IK
+
+    def reset(self) -> None:
+        self.correction = np.zeros(2)
+        self._theta = None
+
+    def __call__(self, reference: TaskReference, tip: np.ndarray | None) -> JointReference:
+        p_d = np.asarray(reference.p, dtype=float)
+        if tip is not None and np.all(np.isfinite(tip)):
+            self.correction = self.kp * (p_d - np.asarray(tip, dtype=float))
+        ref = joint_reference(self.robot, p_d + self.correction, reference.v, reference.a,
+                              theta_start=self._theta)
+        self._theta = math.hypot(ref.q[0], ref.q[1]) / self.robot.R
+        return ref
