@@ -17,6 +17,8 @@ from .inverse_kinematics import (WorkspaceError, differential_ik, inverse_kinema
 from .kinematics import backbone, configuration, jacobian, jacobian_dot, tip_position, tip_position_3d
 from .reference import JointReference, OuterLoop
 from .robot import DahlCapstan, Limits, Robot, load_robot
+from .trajectories import Reference, Trajectory, check_workspace, load_trajectory
+from .jog import Jog, apply_jog
 
 __all__ = [
     "Allocation", "allocate", "generalized_force", "ConfigError", "CONTROLLER_KINDS",
@@ -25,5 +27,6 @@ __all__ = [
     "ControllerParams", "load_controller", "WorkspaceError", "differential_ik",
     "inverse_kinematics", "workspace_radius", "backbone", "configuration", "jacobian",
     "jacobian_dot", "tip_position", "tip_position_3d", "JointReference", "OuterLoop",
-    "DahlCapstan", "Limits", "Robot", "load_robot",
+    "DahlCapstan", "Limits", "Robot", "load_robot", "Reference", "Trajectory",
+    "check_workspace", "load_trajectory", "Jog", "apply_jog",
 ]

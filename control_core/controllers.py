@@ -95,6 +95,8 @@ class SlidingModeController(Controller):
                  switching: bool, name: str, seed: int | None = None) -> None:
         self.robot, self.params, self.name = robot, params, name
         self.gamma, self.K, self.W = params.gamma, params.K, params.W
+        self._gamma = (float(params.gamma[0]), float(params.gamma[1]))
+        self._K = (float(params.K[0]), float(params.K[1]))
         self.outer_loop = OuterLoop(robot, params.outer_kp)
         self._use_friction, self._use_switching = friction, switching
         self.friction: FuzzyFriction | None = None
@@ -123,32 +125,44 @@ class SlidingModeController(Controller):
     def step(self, observation: Observation, reference: TaskReference,
              dt: float) -> ControlOutput:
         dt = _check_dt(dt)
+        joint = self.outer_loop(reference, observation.tip)  # Eq. (10), step 1
+        return self.control_law(observation, joint, dt)
+
+    def control_law(self, observation: Observation, ref: JointReference,
+                    dt: float) -> ControlOutput:
+        """Steps 2-6 for a given actuator-space reference (the inner loop of Fig. 4b).
+
+        The 2-vector algebra is written per component in plain floats: at two elements numpy's
+        per-call overhead would dominate the cycle.
+        """
         q, dq = observation.q, observation.dq
-        ref = self.outer_loop(reference, observation.tip)  # Eq. (10)
-        error = q - ref.q
-        error_rate = dq - ref.dq
-        s = self.gamma * error + error_rate
-        dq_r = ref.dq - self.gamma * error
-        ddq_r = ref.ddq - self.gamma * error_rate
+        (g1, g2), (k1, k2) = self._gamma, self._K
+        e1, e2 = q[0] - ref.q[0], q[1] - ref.q[1]  # e = q - q_d
+        de1, de2 = dq[0] - ref.dq[0], dq[1] - ref.dq[1]
+        s = np.array([g1 * e1 + de1, g2 * e2 + de2])  # s = gamma e + de
+        dqr1, dqr2 = ref.dq[0] - g1 * e1, ref.dq[1] - g2 * e2  # dq_r = dq_d - gamma e
+        ddqr1, ddqr2 = ref.ddq[0] - g1 * de1, ref.ddq[1] - g2 * de2  # ddq_r = ddq_d - gamma de
         M, C, N = model_terms(self.robot, q, dq)
-        dynamic = M @ ddq_r + C @ dq_r
+        dynamic = np.array([M[0, 0] * ddqr1 + M[0, 1] * ddqr2 + C[0, 0] * dqr1 + C[0, 1] * dqr2,
+                            M[1, 0] * ddqr1 + M[1, 1] * ddqr2 + C[1, 0] * dqr1 + C[1, 1] * dqr2])
         if self.friction is not None:
             xi_f = self.friction.basis(q, dq)
             f_hat = self.friction.estimate(xi_f)  # Eq. (17)
         else:
-            f_hat = _ZERO2
+            f_hat = np.zeros(2)
         if self.switching_fuzzy is not None:
             xi_s = self.switching_fuzzy.basis(s)
             switching = self.switching_fuzzy.switching(xi_s)  # Eq. (20)
         else:
             switching = self.W * np.sign(s)  # Eq. (11)
-        force = dynamic + N + f_hat - switching - self.K * s  # Eq. (21) / Eq. (11)
+        force = np.array([dynamic[0] + N[0] + f_hat[0] - switching[0] - k1 * s[0],
+                          dynamic[1] + N[1] + f_hat[1] - switching[1] - k2 * s[1]])  # Eq. (21)
         if self.friction is not None:
             self.friction.adapt(s, xi_f, dt)  # Eq. (16)
         if self.switching_fuzzy is not None:
             self.switching_fuzzy.adapt(s, xi_s, dt)  # Eq. (19)
-        return ControlOutput(force=force, reference=ref, error=error, s=s, f_hat=f_hat.copy(),
-                             switching=switching, dynamic=dynamic, static=N)
+        return ControlOutput(force=force, reference=ref, error=np.array([e1, e2]), s=s,
+                             f_hat=f_hat, switching=switching, dynamic=dynamic, static=N)
 
 
 class RMRC(Controller):

@@ -35,8 +35,9 @@ class GaussianSets:
         if centers.ndim != 1 or centers.shape != widths.shape or np.any(widths <= 0.0):
             raise ValueError("fuzzy sets need matching 1-D centres and positive widths")
         # plain-float copies for the per-cycle evaluation
-        object.__setattr__(self, "_centers", tuple(float(c) for c in centers))
-        object.__setattr__(self, "_widths", tuple(float(w) for w in widths))
+        # (centre, 1 / (sqrt(2) sigma)) as plain floats, for the per-cycle evaluation
+        object.__setattr__(self, "_scaled", tuple((float(c), float(1.0 / (math.sqrt(2.0) * w)))
+                                                  for c, w in zip(centers, widths)))
 
     @classmethod
     def uniform(cls, lo: float, hi: float, count: int, overlap: float = 0.5) -> "GaussianSets":
@@ -67,11 +68,11 @@ class GaussianSets:
 
         Plain floats: a handful of sets per input, evaluated every control cycle.
         """
-        exponents = [-0.5 * ((x - c) / w) ** 2 for c, w in zip(self._centers, self._widths)]
-        top = max(exponents)
-        weights = [math.exp(e - top) for e in exponents]
-        total = sum(weights)
-        return [weight / total for weight in weights]
+        squares = [((x - c) * k) ** 2 for c, k in self._scaled]
+        lowest = min(squares)
+        weights = [math.exp(lowest - z) for z in squares]
+        inverse_total = 1.0 / sum(weights)
+        return [weight * inverse_total for weight in weights]
 
 
 

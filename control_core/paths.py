@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -177,7 +177,7 @@ class Path:
         object.__setattr__(self, "_breaks", np.concatenate([[0.0], np.cumsum(lengths)]))
 
     @classmethod
-    def chain(cls, start: Sequence[float], specs: Sequence[tuple[str, object, object]]) -> "Path":
+    def chain(cls, start: Sequence[float], specs: Sequence[tuple[Any, ...]]) -> "Path":
         """Build from ``("line", end)`` and ``("arc", center, sweep)`` items, chained."""
         here = _as_point(start, "path start")
         segments: list[Segment] = []

@@ -85,20 +85,26 @@ def _difference(f: np.ndarray, n: int, h: float) -> np.ndarray:
 
 
 def mean_abs_deviation(windows: Sequence[float]) -> float:
-    """``E|X - E X|`` for ``X`` the sum of independent uniforms on ``[0, T_i]`` (exact, s).
+    """``E|X - E X|`` (s) for ``X`` the sum of independent uniforms on ``[0, T_i]``.
 
-    ``E g(X) = Delta_1 Delta_2 Delta_3 G(0) / (T1 T2 T3)`` with ``G''' = g`` (forward differences);
-    for ``g(x) = |x - c|`` the third antiderivative is ``|x - c| (x - c)**3 / 24``.
+    ``X = U1 + Y`` with ``Y = U2 + U3`` (trapezoidal density): ``E|U1 - d|`` is a quadratic in
+    ``d`` on ``[0, T1]`` and linear outside, so the integral over ``Y`` is a sum of polynomial
+    pieces, each integrated exactly by 3-point Gauss-Legendre (no cancellation for any ratio).
     """
-    t1, t2, t3 = windows
+    t1, t2, t3 = sorted((float(w) for w in windows), reverse=True)
     c = 0.5 * (t1 + t2 + t3)
+    nodes, weights = np.polynomial.legendre.leggauss(3)
+    cuts = np.unique(np.clip([0.0, t3, t2, t2 + t3, c, c - t1], 0.0, t2 + t3))
     total = 0.0
-    for m1 in (0, 1):
-        for m2 in (0, 1):
-            for m3 in (0, 1):
-                x = m1 * t1 + m2 * t2 + m3 * t3 - c
-                total += (-1) ** (3 - m1 - m2 - m3) * abs(x) * x ** 3 / 24.0
-    return total / (t1 * t2 * t3)
+    for lo, hi in zip(cuts[:-1], cuts[1:]):
+        y = 0.5 * (hi - lo) * nodes + 0.5 * (hi + lo)
+        density = np.minimum.reduce([y / (t2 * t3), np.full_like(y, 1.0 / t2),
+                                     (t2 + t3 - y) / (t2 * t3)])
+        d = c - y
+        inner = np.where((d >= 0.0) & (d <= t1), (d * d + (t1 - d) ** 2) / (2.0 * t1),
+                         np.abs(0.5 * t1 - d))
+        total += 0.5 * (hi - lo) * float(np.sum(weights * inner * density))
+    return total
 
 
 def _max_window_sum(times: np.ndarray, sizes: np.ndarray, window: float) -> float:

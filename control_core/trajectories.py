@@ -144,6 +144,7 @@ class PathTrajectory(Trajectory):
         self.name = name
         # The lead-in is a straight line from the centre, run at constant velocity.
         self.lead_in_velocity = start / self.lead_in if self.lead_in > 0.0 else np.zeros(2)
+        self.lead_in_velocity.flags.writeable = False
 
     @property
     def speed(self) -> float:

@@ -1,0 +1,1 @@
+"""Processes around the control core: the control loop, the command line."""

@@ -1,0 +1,89 @@
+"""The ``tdcr`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from control_core import (CONTROLLER_KINDS, ConfigError, WorkspaceError, load_controller,
+                          load_robot, make_controller)
+from control_core.metrics import summarize
+from control_core.trajectories import load_trajectory
+
+
+def _track(args: argparse.Namespace) -> int:
+    """Closed-loop runs on the nominal plant, one table row per controller (Table 2 layout)."""
+    from app.headless import run_closed_loop
+    from drivers.nominal import NominalPlant
+
+    robot = load_robot(args.robot)
+    params = load_controller(args.controller_set or args.robot)
+    trajectory = load_trajectory(args.trajectory, robot, period=args.period, cycles=args.cycles,
+                                 smooth=args.smooth)
+    friction = None
+    if args.coulomb > 0.0:
+        level, width = args.coulomb, 2e-3
+        friction = lambda dq: level * np.tanh(dq / width)  # noqa: E731 - a plain law
+    center = np.zeros(2) if args.trajectory == "circle" else None
+    print(f"robot {robot.name}, controller set {params.name}, trajectory {args.trajectory} "
+          f"({trajectory.duration:.1f} s), {params.rate:g} Hz, unmodelled Coulomb friction "
+          f"{args.coulomb:g} N on the nominal plant")
+    print(f"{'controller':<13} {'RMSE mm':>8} {'rel %':>6} {'SD mm':>7} {'SE mm':>7} "
+          f"{'min T N':>8} {'max T N':>8}")
+    for kind in args.controllers:
+        controller = make_controller(kind, robot, params, seed=args.seed)
+        run = run_closed_loop(robot, controller, trajectory, NominalPlant(robot, friction=friction),
+                              rate=params.rate)
+        row = summarize(run.tip, run.tip_desired, robot.L)
+        if center is not None:  # Eq. (22) on the circle itself, after the lead-in
+            on_path = run.t >= _path_start(trajectory)
+            row["se_mm"] = summarize(run.tip[on_path], run.tip_desired[on_path], robot.L,
+                                     center=center)["se_mm"]
+        se = "-" if row["se_mm"] is None else f"{row['se_mm']:.3f}"
+        print(f"{kind:<13} {row['rmse_mm']:>8.3f} {row['rmse_rel_pct']:>6.2f} "
+              f"{row['sd_mm']:>7.3f} {se:>7} {run.tensions.min():>8.3f} "
+              f"{run.tensions.max():>8.2f}")
+    return 0
+
+
+def _path_start(trajectory: object) -> float:
+    """Time at which the (possibly smoothed) reference has left the lead-in."""
+    base = getattr(trajectory, "base", trajectory)
+    return float(getattr(base, "lead_in", 0.0)) + sum(getattr(trajectory, "windows", ()))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tdcr", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+    track = commands.add_parser("track", help="track a trajectory on the nominal plant (headless)")
+    track.add_argument("--robot", default="simulation", help="robot set or TOML path")
+    track.add_argument("--controller-set", default=None,
+                       help="controller set or TOML path (default: same name as the robot)")
+    track.add_argument("--controllers", nargs="+", default=["SMC", "AFSMC"],
+                       choices=CONTROLLER_KINDS, metavar="KIND",
+                       help=f"controllers to run ({', '.join(CONTROLLER_KINDS)})")
+    track.add_argument("--trajectory", default="circle", help="trajectory set or TOML path")
+    track.add_argument("--period", type=float, default=None, help="path period in s")
+    track.add_argument("--cycles", type=int, default=None, help="number of cycles")
+    track.add_argument("--smooth", action="store_true", default=None,
+                       help="use the jerk-limited variant")
+    track.add_argument("--coulomb", type=float, default=0.3,
+                       help="unmodelled Coulomb friction level in N (0 for none)")
+    track.add_argument("--seed", type=int, default=None, help="seed of the fuzzy initial values")
+    track.set_defaults(func=_track)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, WorkspaceError, FileNotFoundError, ValueError) as exc:
+        print(f"tdcr: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

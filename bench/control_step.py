@@ -1,0 +1,84 @@
+"""Time per control step of AFSMC, on states of a real closed-loop run.
+
+Prints the median and p99 of:
+- the AFSMC step (model terms, both fuzzy systems with their adaptive update, the sliding-mode law
+  of Eq. 21, the allocation of Eq. 12), i.e. the inner loop of Fig. 4b;
+- the full cycle, adding the outer loop (Eq. 10 and the IK of p_r) in front;
+- model_terms alone.
+Target: AFSMC step median under 100 us, so the core could run at 1 kHz.
+
+    python bench/control_step.py [--robot experiment] [--repeat 20000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import numpy as np
+
+from app.headless import run_closed_loop
+from control_core import allocate, load_controller, load_robot, make_controller, model_terms
+from control_core.controllers import Observation
+from control_core.trajectories import load_trajectory
+from drivers.nominal import NominalPlant
+
+
+def percentiles(samples_ns: list[int]) -> tuple[float, float]:
+    us = np.array(samples_ns) / 1e3
+    return float(np.median(us)), float(np.percentile(us, 99))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robot", default="experiment")
+    parser.add_argument("--repeat", type=int, default=20000)
+    args = parser.parse_args()
+    robot, params = load_robot(args.robot), load_controller(args.robot)
+    trajectory = load_trajectory("circle", robot, cycles=1)
+    # realistic states: one recorded closed-loop pass of the circle
+    run = run_closed_loop(robot, make_controller("AFSMC", robot, params), trajectory,
+                          NominalPlant(robot, friction=lambda dq: 0.3 * np.tanh(dq / 2e-3)))
+    dq_all = np.gradient(run.q, run.t, axis=0)
+    states = [Observation(q=q, dq=dq, tip=tip) for q, dq, tip in zip(run.q, dq_all, run.tip)]
+    references = [trajectory.sample(t) for t in run.t]
+    controller = make_controller("AFSMC", robot, params)
+    joints = [controller.outer_loop(ref, obs.tip) for ref, obs in zip(references, states)]
+    dt = params.period
+    limits = robot.limits
+    clock = time.perf_counter_ns
+
+    def timed(body) -> tuple[float, float]:
+        samples = []
+        for k in range(args.repeat):
+            i = k % len(states)
+            start = clock()
+            body(i)
+            samples.append(clock() - start)
+        return percentiles(samples)
+
+    def afsmc_step(i: int) -> None:
+        out = controller.control_law(states[i], joints[i], dt)
+        allocate(out.force, limits.pretension, limits.tension_max)
+
+    def full_cycle(i: int) -> None:
+        out = controller.step(states[i], references[i], dt)
+        allocate(out.force, limits.pretension, limits.tension_max)
+
+    def model_only(i: int) -> None:
+        model_terms(robot, states[i].q, states[i].dq)
+
+    timed(afsmc_step)  # warm-up
+    print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
+          f"robot {robot.name}, {args.repeat} steps over {len(states)} recorded states")
+    for label, body in (("AFSMC step (model, fuzzy + adapt, Eq. 21, Eq. 12)", afsmc_step),
+                        ("full cycle (+ outer loop Eq. 10 and IK)", full_cycle),
+                        ("model_terms alone", model_only)):
+        median, p99 = timed(body)
+        print(f"{label:<52} median {median:7.1f} us   p99 {p99:7.1f} us   "
+              f"(max rate at median: {1e6 / median:,.0f} Hz)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Plants and hardware behind one interface: the simulator, the rig, replay of a recorded run."""
