@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dynamics import model_terms
+from .dynamics import model_terms_function
 from .fuzzy import FuzzyFriction, FuzzySwitching, GaussianSets, random_centers
 from .gains import ControllerParams
 from .inverse_kinematics import differential_ik
@@ -97,6 +97,8 @@ class SlidingModeController(Controller):
         self.gamma, self.K, self.W = params.gamma, params.K, params.W
         self._gamma = (float(params.gamma[0]), float(params.gamma[1]))
         self._K = (float(params.K[0]), float(params.K[1]))
+        self._W = (float(params.W[0]), float(params.W[1]))
+        self._model = model_terms_function(robot)
         self.outer_loop = OuterLoop(robot, params.outer_kp)
         self._use_friction, self._use_switching = friction, switching
         self.friction: FuzzyFriction | None = None
@@ -136,33 +138,41 @@ class SlidingModeController(Controller):
         per-call overhead would dominate the cycle.
         """
         q, dq = observation.q, observation.dq
+        (q1, q2), (v1, v2) = q.tolist(), dq.tolist()
+        (qd1, qd2), (vd1, vd2), (ad1, ad2) = ref.q.tolist(), ref.dq.tolist(), ref.ddq.tolist()
         (g1, g2), (k1, k2) = self._gamma, self._K
-        e1, e2 = q[0] - ref.q[0], q[1] - ref.q[1]  # e = q - q_d
-        de1, de2 = dq[0] - ref.dq[0], dq[1] - ref.dq[1]
-        s = np.array([g1 * e1 + de1, g2 * e2 + de2])  # s = gamma e + de
-        dqr1, dqr2 = ref.dq[0] - g1 * e1, ref.dq[1] - g2 * e2  # dq_r = dq_d - gamma e
-        ddqr1, ddqr2 = ref.ddq[0] - g1 * de1, ref.ddq[1] - g2 * de2  # ddq_r = ddq_d - gamma de
-        M, C, N = model_terms(self.robot, q, dq)
-        dynamic = np.array([M[0, 0] * ddqr1 + M[0, 1] * ddqr2 + C[0, 0] * dqr1 + C[0, 1] * dqr2,
-                            M[1, 0] * ddqr1 + M[1, 1] * ddqr2 + C[1, 0] * dqr1 + C[1, 1] * dqr2])
+        e1, e2 = q1 - qd1, q2 - qd2  # e = q - q_d
+        de1, de2 = v1 - vd1, v2 - vd2
+        s1, s2 = g1 * e1 + de1, g2 * e2 + de2  # s = gamma e + de
+        dqr1, dqr2 = vd1 - g1 * e1, vd2 - g2 * e2  # dq_r = dq_d - gamma e
+        ddqr1, ddqr2 = ad1 - g1 * de1, ad2 - g2 * de2  # ddq_r = ddq_d - gamma de
+        m11, m12, m22, c11, c12, c21, c22, n1, n2 = self._model(q1, q2, v1, v2)  # Eq. (9)
+        dyn1 = m11 * ddqr1 + m12 * ddqr2 + c11 * dqr1 + c12 * dqr2  # M ddq_r + C dq_r
+        dyn2 = m12 * ddqr1 + m22 * ddqr2 + c21 * dqr1 + c22 * dqr2
+        s = np.array([s1, s2])
         if self.friction is not None:
             xi_f = self.friction.basis(q, dq)
-            f_hat = self.friction.estimate(xi_f)  # Eq. (17)
+            f1, f2 = self.friction.estimate(xi_f).tolist()  # Eq. (17)
         else:
-            f_hat = np.zeros(2)
+            f1 = f2 = 0.0
         if self.switching_fuzzy is not None:
             xi_s = self.switching_fuzzy.basis(s)
-            switching = self.switching_fuzzy.switching(xi_s)  # Eq. (20)
+            w1, w2 = self.switching_fuzzy.switching(xi_s).tolist()  # Eq. (20)
         else:
-            switching = self.W * np.sign(s)  # Eq. (11)
-        force = np.array([dynamic[0] + N[0] + f_hat[0] - switching[0] - k1 * s[0],
-                          dynamic[1] + N[1] + f_hat[1] - switching[1] - k2 * s[1]])  # Eq. (21)
+            w1, w2 = self._W[0] * _sign(s1), self._W[1] * _sign(s2)  # Eq. (11)
+        force = np.array([dyn1 + n1 + f1 - w1 - k1 * s1,
+                          dyn2 + n2 + f2 - w2 - k2 * s2])  # Eq. (21), or Eq. (11)
         if self.friction is not None:
             self.friction.adapt(s, xi_f, dt)  # Eq. (16)
         if self.switching_fuzzy is not None:
             self.switching_fuzzy.adapt(s, xi_s, dt)  # Eq. (19)
         return ControlOutput(force=force, reference=ref, error=np.array([e1, e2]), s=s,
-                             f_hat=f_hat, switching=switching, dynamic=dynamic, static=N)
+                             f_hat=np.array([f1, f2]), switching=np.array([w1, w2]),
+                             dynamic=np.array([dyn1, dyn2]), static=np.array([n1, n2]))
+
+
+def _sign(x: float) -> float:
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
 class RMRC(Controller):

@@ -13,23 +13,48 @@ from __future__ import annotations
 
 import numpy as np
 
+from typing import Callable
+
+from numba import njit
+
 from .kinematics import (bending_parameter, jacobian_rate_terms, jacobian_terms, mass_points,
-                         point_position)
+                         point_position, point_profiles)
 from .robot import Robot
 
 
 def model_terms(robot: Robot, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray,
                                                                          np.ndarray]:
     """M (2, 2), C (2, 2), N (2,) of Eq. (9) at (q, dq), SI units (kg, kg/s, N)."""
-    q1, q2, dq1, dq2 = float(q[0]), float(q[1]), float(dq[0]), float(dq[1])
-    R = robot.R
     gx, gy, gz = robot.gravity_xyz
-    elastic = robot.E * robot.I / (robot.L * R * R)  # d/dq of E I theta^2 / (2 L), Eq. (8)
+    m11, m12, m22, c11, c12, c21, c22, n1, n2 = _model_terms(
+        float(q[0]), float(q[1]), float(dq[0]), float(dq[1]), robot.L, robot.H, robot.R,
+        robot.m1, robot.m2, robot.E * robot.I, gx, gy, gz)
+    return (np.array([[m11, m12], [m12, m22]]), np.array([[c11, c12], [c21, c22]]),
+            np.array([n1, n2]))
+
+
+def model_terms_function(robot: Robot) -> Callable[[float, float, float, float],
+                                                  tuple[float, ...]]:
+    """``(q1, q2, dq1, dq2) -> (M11, M12, M22, C11, C12, C21, C22, N1, N2)`` for one robot, in
+    plain floats: ``model_terms`` without the array packing, for the control law's hot path."""
+    gx, gy, gz = robot.gravity_xyz
+    constants = (robot.L, robot.H, robot.R, robot.m1, robot.m2, robot.E * robot.I, gx, gy, gz)
+    return lambda q1, q2, dq1, dq2: _model_terms(q1, q2, dq1, dq2, *constants)
+
+
+@njit(cache=True)
+def _model_terms(q1: float, q2: float, dq1: float, dq2: float, L: float, H: float, R: float,
+                 m1: float, m2: float, EI: float, gx: float, gy: float,
+                 gz: float) -> tuple[float, ...]:
+    """The entries of M, C, N in plain floats, compiled (the per-cycle hot path)."""
+    w = (q1 * q1 + q2 * q2) / (R * R)
+    elastic = EI / (L * R * R)  # d/dq of E I theta^2 / (2 L) = E I q / (L R^2), Eq. (8)
     m11 = m12 = m22 = c11 = c12 = c21 = c22 = 0.0
     n1, n2 = elastic * q1, elastic * q2
-    w = (q1 * q1 + q2 * q2) / (R * R)
-    for mass, point in zip((robot.m1, robot.m2), mass_points(robot)):
-        profiles = point.profiles(w)
+    # m1 at the arc midpoint, m2 at H/2 along the end tangent (kinematics.mass_points)
+    for mass, lam, aC, aS, bS, bCo in ((m1, 0.25, L / 4.0, 0.0, L / 2.0, 0.0),
+                                       (m2, 1.0, L, H / 2.0, L, H / 2.0)):
+        profiles = point_profiles(lam, aC, aS, bS, bCo, w)
         j11, j12, j21, j22, j31, j32 = jacobian_terms(profiles, R, q1, q2)
         d11, d12, d21, d22, d31, d32 = jacobian_rate_terms(profiles, R, q1, q2, dq1, dq2)
         m11 += mass * (j11 * j11 + j21 * j21 + j31 * j31)  # M = sum m J^T J, Eq. (5)
@@ -41,8 +66,7 @@ def model_terms(robot: Robot, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray
         c22 += mass * (j12 * d12 + j22 * d22 + j32 * d32)
         n1 -= mass * (j11 * gx + j21 * gy + j31 * gz)  # N_g = -sum m J^T g, Eq. (7)
         n2 -= mass * (j12 * gx + j22 * gy + j32 * gz)
-    return (np.array([[m11, m12], [m12, m22]]), np.array([[c11, c12], [c21, c22]]),
-            np.array([n1, n2]))
+    return m11, m12, m22, c11, c12, c21, c22, n1, n2
 
 
 def mass_matrix(robot: Robot, q: np.ndarray) -> np.ndarray:

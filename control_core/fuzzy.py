@@ -16,10 +16,10 @@ done with the largest exponent subtracted (a softmax), which is exactly Eq. (15)
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -35,9 +35,9 @@ class GaussianSets:
         if centers.ndim != 1 or centers.shape != widths.shape or np.any(widths <= 0.0):
             raise ValueError("fuzzy sets need matching 1-D centres and positive widths")
         # plain-float copies for the per-cycle evaluation
-        # (centre, 1 / (sqrt(2) sigma)) as plain floats, for the per-cycle evaluation
-        object.__setattr__(self, "_scaled", tuple((float(c), float(1.0 / (math.sqrt(2.0) * w)))
-                                                  for c, w in zip(centers, widths)))
+        # contiguous copies for the compiled per-cycle evaluation: mu = exp(-((x - c) k)^2)
+        object.__setattr__(self, "_centers", np.ascontiguousarray(centers))
+        object.__setattr__(self, "_scales", 1.0 / (np.sqrt(2.0) * widths))
 
     @classmethod
     def uniform(cls, lo: float, hi: float, count: int, overlap: float = 0.5) -> "GaussianSets":
@@ -63,17 +63,64 @@ class GaussianSets:
         """mu(x) = exp(-(x - rho)^2 / (2 sigma^2)) of every set (Eq. 14)."""
         return np.exp(-0.5 * ((x - self.centers) / self.widths) ** 2)
 
-    def normalized(self, x: float) -> list[float]:
-        """mu(x) / sum mu(x), computed without underflow (the largest exponent is subtracted).
+    def normalized(self, x: float) -> np.ndarray:
+        """mu(x) / sum mu(x), computed without underflow (the largest exponent is subtracted)."""
+        return _normalized(float(x), self._centers, self._scales)
 
-        Plain floats: a handful of sets per input, evaluated every control cycle.
-        """
-        squares = [((x - c) * k) ** 2 for c, k in self._scaled]
-        lowest = min(squares)
-        weights = [math.exp(lowest - z) for z in squares]
-        inverse_total = 1.0 / sum(weights)
-        return [weight * inverse_total for weight in weights]
 
+
+@njit(cache=True)
+def _normalized(x: float, centers: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    squares = ((x - centers) * scales) ** 2
+    weights = np.exp(squares.min() - squares)
+    return weights / weights.sum()
+
+
+@njit(cache=True)
+def _friction_basis(q1: float, q2: float, dq1: float, dq2: float, length_centers: np.ndarray,
+                    length_scales: np.ndarray, velocity_centers: np.ndarray,
+                    velocity_scales: np.ndarray) -> np.ndarray:
+    """Eq. (15) as the outer product of the four normalised membership vectors."""
+    a1 = _normalized(q1, length_centers, length_scales)
+    a2 = _normalized(q2, length_centers, length_scales)
+    b1 = _normalized(dq1, velocity_centers, velocity_scales)
+    b2 = _normalized(dq2, velocity_centers, velocity_scales)
+    m, n = a1.size, b1.size
+    basis = np.empty(m * m * n * n)
+    index = 0
+    for i in range(m):
+        for j in range(m):
+            aij = a1[i] * a2[j]
+            for k in range(n):
+                aijk = aij * b1[k]
+                for l in range(n):
+                    basis[index] = aijk * b2[l]
+                    index += 1
+    return basis
+
+
+@njit(cache=True)
+def _switching_basis(s1: float, s2: float, centers: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    basis = np.empty((2, centers.size))
+    basis[0] = _normalized(s1, centers, scales)
+    basis[1] = _normalized(s2, centers, scales)
+    return basis
+
+
+@njit(cache=True)
+def _adapt_shared(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray) -> None:
+    """theta[k] += rate[k] * basis, one basis for every output k (Fuzzy_f, Eq. 16)."""
+    for k in range(theta.shape[0]):
+        for r in range(theta.shape[1]):
+            theta[k, r] += rate[k] * basis[r]
+
+
+@njit(cache=True)
+def _adapt_rows(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray) -> None:
+    """theta[k] += rate[k] * basis[k], a basis per output k (Fuzzy_s, Eq. 19)."""
+    for k in range(theta.shape[0]):
+        for r in range(theta.shape[1]):
+            theta[k, r] += rate[k] * basis[k, r]
 
 
 def product_basis(sets: tuple[GaussianSets, ...], inputs: np.ndarray) -> np.ndarray:
@@ -121,12 +168,9 @@ class FuzzyFriction:
     def basis(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """xi(q, dq), Eq. (15), rules ordered (a1, a2, b1, b2) with a1 slowest."""
         lengths, _, velocities, _ = self.sets
-        mu_q1, mu_q2 = lengths.normalized(float(q[0])), lengths.normalized(float(q[1]))
-        mu_v1, mu_v2 = velocities.normalized(float(dq[0])), velocities.normalized(float(dq[1]))
-        # two small outer products in floats, one large one in numpy
-        pair_q = [a * b for a in mu_q1 for b in mu_q2]
-        pair_v = [a * b for a in mu_v1 for b in mu_v2]
-        return np.multiply.outer(pair_q, pair_v).ravel()
+        return _friction_basis(float(q[0]), float(q[1]), float(dq[0]), float(dq[1]),
+                               lengths._centers, lengths._scales, velocities._centers,
+                               velocities._scales)
 
     def estimate(self, xi: np.ndarray) -> np.ndarray:
         """f_hat = theta_f^T xi (Eq. 17), N."""
@@ -134,7 +178,7 @@ class FuzzyFriction:
 
     def adapt(self, s: np.ndarray, xi: np.ndarray, dt: float) -> None:
         """One explicit Euler step of Eq. (16) over the cycle time dt."""
-        self.theta += (-dt / self.gamma * s)[:, None] * xi[None, :]
+        _adapt_shared(self.theta, -dt / self.gamma * s, xi)
 
 
 class FuzzySwitching:
@@ -158,7 +202,7 @@ class FuzzySwitching:
 
     def basis(self, s: np.ndarray) -> np.ndarray:
         """[xi(s_1), xi(s_2)], shape (2, r)."""
-        return np.array([self.sets.normalized(float(s[0])), self.sets.normalized(float(s[1]))])
+        return _switching_basis(float(s[0]), float(s[1]), self.sets._centers, self.sets._scales)
 
     def switching(self, xi: np.ndarray) -> np.ndarray:
         """W_hat = [theta_W1^T xi(s_1), theta_W2^T xi(s_2)] (Eq. 20), N."""
@@ -166,4 +210,4 @@ class FuzzySwitching:
 
     def adapt(self, s: np.ndarray, xi: np.ndarray, dt: float) -> None:
         """One explicit Euler step of Eq. (19) over the cycle time dt."""
-        self.theta += (dt / self.phi * s)[:, None] * xi
+        _adapt_rows(self.theta, dt / self.phi * s, xi)

@@ -121,7 +121,7 @@ def load_controller(name_or_path: str | os.PathLike[str] = "experiment") -> Cont
     for values, section in ((ff, "fuzzy_f"), (fs, "fuzzy_s")):
         lo, hi = values["initial"]
         if hi < lo:
-            raise ConfigError(source, f"{section}.initial", f"needs [lo, hi] with hi >= lo")
+            raise ConfigError(source, f"{section}.initial", "needs [lo, hi] with hi >= lo")
     vectors = {k: np.array(main[k]) for k in ("gamma", "K", "W", "Gamma", "phi")}
     return ControllerParams(
         name=main["name"], source=main["source"] or source, rate=main["rate"],

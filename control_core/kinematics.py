@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from .robot import Robot
 
@@ -40,9 +41,10 @@ def _series_table(terms: int = 8) -> tuple[tuple[float, ...], ...]:
     return tuple(zip(*(reversed(column) for column in columns)))
 
 
-_SERIES_ROWS = _series_table()
+_SERIES_ROWS = np.array(_series_table())  # (8, 6), a constant baked into the compiled code
 
 
+@njit(cache=True)
 def even_functions(w: float) -> tuple[float, float, float, float, float, float, float, float,
                                       float]:
     """(S, S', S'', Cq, Cq', Cq'', Co, Co', Co'') at w = theta^2 >= 0, derivatives in w.
@@ -54,9 +56,9 @@ def even_functions(w: float) -> tuple[float, float, float, float, float, float, 
     """
     if w <= SERIES_BELOW:
         S = S1 = S2 = C = C1 = C2 = 0.0
-        for s0, s1, s2, c0, c1, c2 in _SERIES_ROWS:  # six Horner schemes in one pass
-            S, S1, S2 = S * w + s0, S1 * w + s1, S2 * w + s2
-            C, C1, C2 = C * w + c0, C1 * w + c1, C2 * w + c2
+        for row in _SERIES_ROWS:  # six Horner schemes in one pass
+            S, S1, S2 = S * w + row[0], S1 * w + row[1], S2 * w + row[2]
+            C, C1, C2 = C * w + row[3], C1 * w + row[4], C2 * w + row[5]
         cos_theta = 1.0 - w * C
     else:
         theta = math.sqrt(w)
@@ -82,14 +84,17 @@ class ArmPoint:
 
     def profiles(self, w: float) -> tuple[float, float, float, float, float, float]:
         """(a, a', a'', b, b', b'') at w, derivatives with respect to w."""
-        S, S1, S2, C, C1, C2, O, O1, O2 = even_functions(self.lam * w)
-        lam, lam2 = self.lam, self.lam * self.lam
-        return (self.aC * C + self.aS * S,
-                lam * (self.aC * C1 + self.aS * S1),
-                lam2 * (self.aC * C2 + self.aS * S2),
-                self.bS * S + self.bCo * O,
-                lam * (self.bS * S1 + self.bCo * O1),
-                lam2 * (self.bS * S2 + self.bCo * O2))
+        return point_profiles(self.lam, self.aC, self.aS, self.bS, self.bCo, w)
+
+
+@njit(cache=True)
+def point_profiles(lam: float, aC: float, aS: float, bS: float, bCo: float,
+                   w: float) -> tuple[float, float, float, float, float, float]:
+    """``ArmPoint.profiles`` on plain numbers (compiled: the hot path of ``model_terms``)."""
+    S, S1, S2, C, C1, C2, O, O1, O2 = even_functions(lam * w)
+    lam2 = lam * lam
+    return (aC * C + aS * S, lam * (aC * C1 + aS * S1), lam2 * (aC * C2 + aS * S2),
+            bS * S + bCo * O, lam * (bS * S1 + bCo * O1), lam2 * (bS * S2 + bCo * O2))
 
 
 def tip_point(robot: Robot) -> ArmPoint:
@@ -119,14 +124,15 @@ def arc_point(robot: Robot, u: float) -> ArmPoint:
     return ArmPoint(lam=u * u, aC=robot.L * u * u, aS=0.0, bS=robot.L * u, bCo=0.0)
 
 
+@njit(cache=True)
 def jacobian_terms(profiles: tuple[float, ...], R: float, q1: float,
                    q2: float) -> tuple[float, float, float, float, float, float]:
     """d p / d q of a point, row-major (J11, J12, J21, J22, J31, J32), from its profiles:
 
         J_xy = -(a I + a' c q q^T) / R,   J_z = b' c q^T,   c = 2 / R^2.
 
-    Scalar arithmetic on purpose: it is the hot path of every control cycle, and 2 x 2 numpy
-    operations cost microseconds each in call overhead.
+    Scalar arithmetic, compiled with numba: it is the hot path of every control cycle, and
+    2 x 2 numpy operations cost microseconds each in call overhead.
     """
     a, a1, _, _, b1, _ = profiles
     c = 2.0 / (R * R)
@@ -135,6 +141,7 @@ def jacobian_terms(profiles: tuple[float, ...], R: float, q1: float,
     return (-(a + k * q1 * q1) / R, j12, j12, -(a + k * q2 * q2) / R, b1 * c * q1, b1 * c * q2)
 
 
+@njit(cache=True)
 def jacobian_rate_terms(profiles: tuple[float, ...], R: float, q1: float, q2: float, dq1: float,
                         dq2: float) -> tuple[float, float, float, float, float, float]:
     """d/dt (d p / d q) along (q, dq), row-major like ``jacobian_terms``:

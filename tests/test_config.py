@@ -1,7 +1,6 @@
 """Parameter files: the bundled sets carry the paper's values; bad files fail naming file and key."""
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
