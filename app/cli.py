@@ -1,4 +1,4 @@
-"""The ``tdcr`` command line."""
+"""tdcr: control core and console for tendon-driven continuum manipulators."""
 
 from __future__ import annotations
 
@@ -18,6 +18,11 @@ def _track(args: argparse.Namespace) -> int:
     from app.headless import run_closed_loop
     from drivers.nominal import NominalPlant
 
+    if args.controller_set is None and args.robot.endswith(".toml"):
+        raise ValueError("--controller-set is required with a robot file (the default is the "
+                         "bundled controller set of the same name as a bundled robot)")
+    if not (np.isfinite(args.coulomb) and args.coulomb >= 0.0):
+        raise ValueError(f"--coulomb must be a friction level >= 0 N, got {args.coulomb}")
     robot = load_robot(args.robot)
     params = load_controller(args.controller_set or args.robot)
     trajectory = load_trajectory(args.trajectory, robot, period=args.period, cycles=args.cycles,
@@ -26,7 +31,7 @@ def _track(args: argparse.Namespace) -> int:
     if args.coulomb > 0.0:
         level, width = args.coulomb, 2e-3
         friction = lambda dq: level * np.tanh(dq / width)  # noqa: E731 - a plain law
-    center = np.zeros(2) if args.trajectory == "circle" else None
+    center = _circle_center(trajectory)
     print(f"robot {robot.name}, controller set {params.name}, trajectory {args.trajectory} "
           f"({trajectory.duration:.1f} s), {params.rate:g} Hz, unmodelled Coulomb friction "
           f"{args.coulomb:g} N on the nominal plant")
@@ -48,6 +53,25 @@ def _track(args: argparse.Namespace) -> int:
     return 0
 
 
+def _circle_center(trajectory: object) -> np.ndarray | None:
+    """The centre of a path that is one full circle (Eq. 22 applies), else None."""
+    from control_core.paths import Arc
+
+    path = getattr(getattr(trajectory, "base", trajectory), "path", None)
+    segments = getattr(path, "segments", ())
+    full_turn = 2 * np.pi - 1e-9
+    if len(segments) == 1 and isinstance(segments[0], Arc) and abs(segments[0].sweep) >= full_turn:
+        return np.asarray(segments[0].center, dtype=float)
+    return None
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
+    return value
+
+
 def _path_start(trajectory: object) -> float:
     """Time at which the (possibly smoothed) reference has left the lead-in."""
     base = getattr(trajectory, "base", trajectory)
@@ -57,7 +81,11 @@ def _path_start(trajectory: object) -> float:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tdcr", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
-    track = commands.add_parser("track", help="track a trajectory on the nominal plant (headless)")
+    track = commands.add_parser(
+        "track", help="track a trajectory on the nominal plant (headless)",
+        description="Closed-loop runs of the chosen controllers on the nominal model with an "
+                    "unmodelled Coulomb friction; prints the paper's table row per controller.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     track.add_argument("--robot", default="simulation", help="robot set or TOML path")
     track.add_argument("--controller-set", default=None,
                        help="controller set or TOML path (default: same name as the robot)")
@@ -71,7 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="use the jerk-limited variant")
     track.add_argument("--coulomb", type=float, default=0.3,
                        help="unmodelled Coulomb friction level in N (0 for none)")
-    track.add_argument("--seed", type=int, default=None, help="seed of the fuzzy initial values")
+    track.add_argument("--seed", type=_non_negative_int, default=None,
+                       help="seed of the fuzzy initial values (default: the controller file's)")
     track.set_defaults(func=_track)
     return parser
 

@@ -73,6 +73,8 @@ def resolve(name_or_path: str | os.PathLike[str], folder: str) -> Path:
     text = os.fspath(name_or_path)
     path = Path(text)
     if path.suffix == ".toml" or path.exists():
+        if path.is_dir():
+            raise FileNotFoundError(f"parameter file {path} is a directory, not a TOML file")
         if not path.is_file():
             raise FileNotFoundError(f"parameter file {path} does not exist")
         return path

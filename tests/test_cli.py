@@ -21,3 +21,22 @@ def test_track_prints_a_table_row(capsys):
 def test_bad_input_exits_2_naming_the_problem(capsys, argv, message):
     assert main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+def test_circle_given_by_path_still_gets_its_shape_error(capsys):
+    from control_core.config import assets_dir
+    circle = str(assets_dir() / "trajectories" / "circle.toml")
+    assert main(["track", "--trajectory", circle, "--period", "6", "--cycles", "1",
+                 "--controllers", "SMC"]) == 0
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("SMC"))
+    assert float(row.split()[4]) > 0.0  # SE (Eq. 22) column, not "-"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["track", "--coulomb", "-1"], "--coulomb"),
+    (["track", "--coulomb", "nan"], "--coulomb"),
+    (["track", "--robot", "/tmp/own-robot.toml"], "--controller-set is required"),
+])
+def test_more_bad_options(capsys, argv, message):
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
