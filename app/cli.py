@@ -14,37 +14,33 @@ from control_core.trajectories import load_trajectory
 
 
 def _track(args: argparse.Namespace) -> int:
-    """Closed-loop runs on the nominal plant, one table row per controller (Table 2 layout)."""
+    """Closed-loop runs on the simulator, one table row per controller (Table 2 layout)."""
     from app.headless import run_closed_loop
-    from drivers.nominal import NominalPlant
+    from drivers.simulator import Simulator, load_plant
 
     if args.controller_set is None and args.robot.endswith(".toml"):
         raise ValueError("--controller-set is required with a robot file (the default is the "
                          "bundled controller set of the same name as a bundled robot)")
-    if not (np.isfinite(args.coulomb) and args.coulomb >= 0.0):
-        raise ValueError(f"--coulomb must be a friction level >= 0 N, got {args.coulomb}")
     robot = load_robot(args.robot)
     params = load_controller(args.controller_set or args.robot)
     trajectory = load_trajectory(args.trajectory, robot, period=args.period, cycles=args.cycles,
                                  smooth=args.smooth)
-    friction = None
-    if args.coulomb > 0.0:
-        level, width = args.coulomb, 2e-3
-        friction = lambda dq: level * np.tanh(dq / width)  # noqa: E731 - a plain law
+    plant = load_plant(args.plant)
     center = _circle_center(trajectory)
     print(f"robot {robot.name}, controller set {params.name}, trajectory {args.trajectory} "
-          f"({trajectory.duration:.1f} s), {params.rate:g} Hz, unmodelled Coulomb friction "
-          f"{args.coulomb:g} N on the nominal plant")
+          f"({trajectory.duration:.1f} s), {params.rate:g} Hz, simulated plant {plant.name} "
+          "(Dahl/capstan tendon friction the controllers are not told of)")
     print(f"{'controller':<13} {'RMSE mm':>8} {'rel %':>6} {'SD mm':>7} {'SE mm':>7} "
           f"{'min T N':>8} {'max T N':>8}")
     for kind in args.controllers:
         controller = make_controller(kind, robot, params, seed=args.seed)
-        run = run_closed_loop(robot, controller, trajectory, NominalPlant(robot, friction=friction),
-                              rate=params.rate)
-        row = summarize(run.tip, run.tip_desired, robot.L)
+        run = run_closed_loop(robot, controller, trajectory,
+                              Simulator(robot, plant, rate=params.rate), seed=args.seed)
+        # scored on the true tip: the tracker's own noise is not a tracking error
+        row = summarize(run.true_tip, run.tip_desired, robot.L)
         if center is not None:  # Eq. (22) on the circle itself, after the lead-in
             on_path = run.t >= _path_start(trajectory)
-            row["se_mm"] = summarize(run.tip[on_path], run.tip_desired[on_path], robot.L,
+            row["se_mm"] = summarize(run.true_tip[on_path], run.tip_desired[on_path], robot.L,
                                      center=center)["se_mm"]
         se = "-" if row["se_mm"] is None else f"{row['se_mm']:.3f}"
         print(f"{kind:<13} {row['rmse_mm']:>8.3f} {row['rmse_rel_pct']:>6.2f} "
@@ -82,9 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tdcr", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     track = commands.add_parser(
-        "track", help="track a trajectory on the nominal plant (headless)",
-        description="Closed-loop runs of the chosen controllers on the nominal model with an "
-                    "unmodelled Coulomb friction; prints the paper's table row per controller.",
+        "track", help="track a trajectory on the simulator (headless)",
+        description="Closed-loop runs of the chosen controllers on the simulated plant; prints "
+                    "the paper's table row per controller.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     track.add_argument("--robot", default="simulation", help="robot set or TOML path")
     track.add_argument("--controller-set", default=None,
@@ -97,8 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--cycles", type=int, default=None, help="number of cycles")
     track.add_argument("--smooth", action="store_true", default=None,
                        help="use the jerk-limited variant")
-    track.add_argument("--coulomb", type=float, default=0.3,
-                       help="unmodelled Coulomb friction level in N (0 for none)")
+    track.add_argument("--plant", default="ideal",
+                       help="plant set or TOML path (ideal: Appendix B; rig: with sensor noise)")
     track.add_argument("--seed", type=_non_negative_int, default=None,
                        help="seed of the fuzzy initial values (default: the controller file's)")
     track.set_defaults(func=_track)

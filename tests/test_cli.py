@@ -33,8 +33,7 @@ def test_circle_given_by_path_still_gets_its_shape_error(capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["track", "--coulomb", "-1"], "--coulomb"),
-    (["track", "--coulomb", "nan"], "--coulomb"),
+    (["track", "--plant", "nosuch"], "no plant set named 'nosuch'"),
     (["track", "--robot", "/tmp/own-robot.toml"], "--controller-set is required"),
 ])
 def test_more_bad_options(capsys, argv, message):

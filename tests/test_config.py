@@ -72,7 +72,7 @@ def write_variant(tmp_path, kind, name, old, new):
     (r'^L = "0.148 m"', 'L = "-0.148 m"', "robot.L", "outside"),
     (r'^L = "0.148 m"\n', "", "robot.L", "missing required key"),
     (r'^H = "0.044 m"', 'H = "0.044 m"\nHeight = 1', "robot.Height", "unknown key"),
-    (r'^mu = 0.3', 'mu = "lots"', "friction.mu", "cannot read"),
+    (r'^mu = 0.1', 'mu = "lots"', "friction.mu", "cannot read"),
     (r'^model = "dahl_capstan"', 'model = "lugre"', "friction.model", "not one of"),
     (r'^gravity = .*', "gravity = [0.0, -9.8]", "robot.gravity", "expected 3 values"),
     (r'^pretension = "0 N"', 'pretension = "30 N"', "limits.pretension", "below"),
@@ -92,7 +92,7 @@ def test_bad_robot_file_names_file_and_key(tmp_path, old, new, key, reason):
     (r'^length_sets = 5', "length_sets = 2.5", "fuzzy_f.length_sets", "integer"),
     (r'^length_range = .*', 'length_range = ["6 mm", "-6 mm"]', "fuzzy_f.length_range", "hi > lo"),
     (r'^outer_kp = 0.5', "outer_kp = 1.5", "controller.outer_kp", "outside"),
-    (r'^sets = 7', "", "fuzzy_s.sets", "missing required key"),
+    (r'^sets = 21 .*', "", "fuzzy_s.sets", "missing required key"),
 ])
 def test_bad_controller_file_names_file_and_key(tmp_path, old, new, key, reason):
     path = write_variant(tmp_path, "controllers", "experiment", old, new)

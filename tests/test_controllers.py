@@ -137,43 +137,41 @@ def test_joint_reference_derivatives_are_consistent(robot):
         np.testing.assert_allclose(joints[1].ddq, ddq_numeric, rtol=1e-4, atol=1e-8)
 
 
-def coulomb_friction(velocity):
-    """A smooth Coulomb law the model does not know of (0.3 N, 2 mm/s transition)."""
-    return 0.3 * np.tanh(velocity / 2e-3)
-
-
 @pytest.fixture(scope="module")
 def friction_runs(robot, params):
+    """One pass of the circle on the simulator: the model plus Dahl/capstan tendon friction
+    (Appendix B), which no controller knows of."""
     trajectory = load_trajectory("circle", robot, cycles=1)
-    return {kind: run_closed_loop(robot, make_controller(kind, robot, params), trajectory,
-                                  friction=coulomb_friction)
+    return {kind: run_closed_loop(robot, make_controller(kind, robot, params), trajectory)
             for kind in ("SMC", "AFSMC", "RMRC")}
 
 
 def test_tendons_never_push(friction_runs):
     for run in friction_runs.values():
-        assert run.tensions.min() >= 0.0
+        assert run.tensions.min() >= 0.0 and run.command.min() >= 0.0
 
 
 def test_afsmc_beats_smc_under_unknown_friction(friction_runs):
-    smc = rmse(friction_runs["SMC"].tip, friction_runs["SMC"].tip_desired)
-    afsmc = rmse(friction_runs["AFSMC"].tip, friction_runs["AFSMC"].tip_desired)
-    assert afsmc < 0.7 * smc, (afsmc, smc)
-    assert afsmc < 0.6e-3
+    smc = rmse(friction_runs["SMC"].true_tip, friction_runs["SMC"].tip_desired)
+    afsmc = rmse(friction_runs["AFSMC"].true_tip, friction_runs["AFSMC"].tip_desired)
+    assert afsmc < 0.5 * smc, (afsmc, smc)
+    assert afsmc < 1.0e-3
 
 
 def test_fuzzy_f_learns_the_friction(friction_runs):
     run = friction_runs["AFSMC"]
     learned = run.t > 8.0  # after the lead-in and the first part of the circle
-    errors = fermse(run.f_hat[learned], run.friction[learned])
-    assert np.all(errors < 0.15), errors  # N; the friction itself is +-0.3 N
+    friction = run.true_friction[learned]
+    errors = fermse(run.f_hat[learned], friction)
+    spread = friction.std(axis=0)
+    assert np.all(errors < 0.85 * spread), (errors, spread)  # beats guessing its mean (= spread)
     for k in range(2):
-        assert np.corrcoef(run.f_hat[learned, k], run.friction[learned, k])[0, 1] > 0.5
+        assert np.corrcoef(run.f_hat[learned, k], friction[:, k])[0, 1] > 0.6
 
 
 def test_rmrc_tracks_but_lags_the_dynamic_controller(friction_runs):
-    rmrc = rmse(friction_runs["RMRC"].tip, friction_runs["RMRC"].tip_desired)
-    afsmc = rmse(friction_runs["AFSMC"].tip, friction_runs["AFSMC"].tip_desired)
+    rmrc = rmse(friction_runs["RMRC"].true_tip, friction_runs["RMRC"].tip_desired)
+    afsmc = rmse(friction_runs["AFSMC"].true_tip, friction_runs["AFSMC"].tip_desired)
     assert rmrc < 5e-3 and afsmc < rmrc
 
 

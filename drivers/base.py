@@ -1,0 +1,69 @@
+"""The driver contract: what the control loop needs from a plant, simulated or real.
+
+Like a transport, a driver does I/O and nothing else: no control policy, no allocation, no
+logging. One control cycle is exactly one ``step``:
+
+1. ``reset()`` once: bring the plant to its start state and return the first sensor frame (t = 0).
+2. Then per cycle: the loop computes the tensions from the last frame and calls
+   ``step(tensions)``, which applies them (held until the next call, zero-order hold), waits for
+   or simulates one cycle, and returns the sensor frame at the start of the next cycle.
+3. ``close()`` at the end, also after an error: the driver leaves the plant safe (no tension).
+
+Tensions are T_1..T_4 in newtons. Every driver refuses a non-finite command. A negative entry
+would be a push, which a tendon cannot give: the simulator applies it as slack (zero force) and
+counts it; a hardware driver refuses it.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """What the sensors gave at time ``t`` (CONVENTIONS.md: before that cycle's command acts)."""
+
+    t: float  # s, from the run's start
+    q: np.ndarray  # m, encoder tendon-length changes [q1, q2]
+    dq: np.ndarray  # m/s
+    tensions: np.ndarray  # N, measured T_1..T_4 at the actuators
+    tip: np.ndarray | None  # m, tracker [x, y]; None when no sample arrived this cycle
+
+
+class CommandError(ValueError):
+    """A tension command a driver must not apply."""
+
+
+def check_command(tensions: np.ndarray, *, allow_push: bool = False) -> np.ndarray:
+    """The command as a (4,) float array; raises :class:`CommandError` if it is not finite, or
+    negative (a push) unless ``allow_push`` (the simulator, which makes it slack)."""
+    tensions = np.asarray(tensions, dtype=float)
+    if tensions.shape != (4,):
+        raise CommandError(f"tension command must have 4 values, got shape {tensions.shape}")
+    for i, value in enumerate(tensions.tolist()):
+        if not math.isfinite(value):
+            raise CommandError(f"tension command T{i + 1} is not finite ({value})")
+        if value < 0.0 and not allow_push:
+            raise CommandError(f"tension command T{i + 1} = {value} N would push a tendon")
+    return tensions
+
+
+class Driver(abc.ABC):
+    """A plant the control loop can run against."""
+
+    rate: float  # Hz, the control cycle rate the driver keeps
+
+    @abc.abstractmethod
+    def reset(self, seed: int | None = None) -> SensorFrame:
+        """Start state and the first frame (t = 0)."""
+
+    @abc.abstractmethod
+    def step(self, tensions: np.ndarray) -> SensorFrame:
+        """Apply ``tensions`` for one cycle; the frame at the start of the next cycle."""
+
+    def close(self) -> None:
+        """Leave the plant safe; the default has nothing to release."""

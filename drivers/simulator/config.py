@@ -1,0 +1,171 @@
+"""Plant files (``assets/plants/*.toml``): friction, sensors, loads and extra effects.
+
+The robot (geometry, masses, E I) comes from a robot file; the plant file says what the
+simulated world adds to it. Every extra effect is off unless its table sets ``enabled = true``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from control_core.config import (ConfigError, Field, check_sections, positive, read_section,
+                                 read_toml, resolve)
+
+
+@dataclass(frozen=True)
+class FrictionSpec:
+    enabled: bool = True
+    mu: float | None = None  # None: the robot file's declared value
+    sigma: float | None = None  # N/m
+    alpha: float | None = None
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    encoder_resolution: float = 0.0  # m per count (0: exact)
+    velocity_window: float = 0.0  # s, encoder difference window for dq (0: the true dq)
+    tracker_noise: float = 0.0  # m RMS per axis
+    tracker_rate: float = 0.0  # Hz (0: a sample every cycle)
+    tension_noise: float = 0.0  # N RMS
+
+
+@dataclass(frozen=True)
+class LoadSpec:
+    mass: float = 0.0  # kg
+    mode: str = "constant"  # "constant": a weight at the tip; "pulley": a string to a pulley
+    pulley: tuple[float, float, float] = (0.25, 0.0, 0.15)  # m, pulley position (pulley mode)
+    start: float = 0.0  # s, when the load is applied
+
+
+@dataclass(frozen=True)
+class EffectsSpec:
+    """Undeclared effects for the residual analysis and robustness tests (all off by default).
+
+    actuation_delay (s): a tension acts ``delay`` after it is commanded.
+    tendon_compliance (N/m): each tendon stretches T / k; the encoder, on the motor side, reads
+        q_i + Q_i / (2 k) (force-mode amplifiers: the dynamics are unchanged, the reading is not).
+    backlash (m): play in the drive of pair ``pair``; the encoder reads q_i + (b / 2) sgn(Q_i),
+        switching by b whenever the pair changes its pulling tendon.
+    tip_payload (kg): a point mass at the tip the model does not know of.
+    backbone_damping (N s/m): viscous damping D dq in tendon space.
+    tracker_latency (s): the tracker reports the tip as it was ``latency`` earlier.
+    """
+
+    actuation_delay: float = 0.0
+    tendon_compliance: float = 0.0  # 0: rigid
+    backlash: float = 0.0
+    backlash_pair: int = 1
+    tip_payload: float = 0.0
+    backbone_damping: float = 0.0
+    tracker_latency: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    name: str
+    step: float = 1e-3  # s, fixed integration step
+    seed: int = 0
+    friction: FrictionSpec = field(default_factory=FrictionSpec)
+    sensors: SensorSpec = field(default_factory=SensorSpec)
+    load: LoadSpec = field(default_factory=LoadSpec)
+    effects: EffectsSpec = field(default_factory=EffectsSpec)
+    source: str = ""
+
+    def with_load(self, mass: float, mode: str = "constant", start: float = 0.0) -> "PlantSpec":
+        from dataclasses import replace
+        return replace(self, load=replace(self.load, mass=mass, mode=mode, start=start))
+
+    def with_effects(self, **values: float) -> "PlantSpec":
+        from dataclasses import replace
+        return replace(self, effects=replace(self.effects, **values))
+
+
+PLANT_SCHEMA = {
+    "name": Field(kind="str"),
+    "source": Field(kind="str", default=""),
+    "step": Field("time", lo=1e-5, hi=1e-3, doc="fixed integration step, at most 1 ms"),
+    "seed": Field(kind="int", lo=0, default=0),
+}
+FRICTION_SCHEMA = {
+    "enabled": Field(kind="bool", default=True),
+    "mu": Field(lo=0.0, hi=10.0, default=None),
+    "sigma": Field("stiffness", lo=0.0, lo_open=True, hi=1e9, default=None),
+    "alpha": Field(lo=0.0, lo_open=True, hi=10.0, default=None),
+}
+SENSOR_SCHEMA = {
+    "encoder_resolution": Field("length", lo=0.0, hi=1e-3, default=0.0),
+    "velocity_window": Field("time", lo=0.0, hi=0.1, default=0.0),
+    "tracker_noise": Field("length", lo=0.0, hi=0.01, default=0.0),
+    "tracker_rate": Field("frequency", lo=0.0, hi=10_000.0, default=0.0),
+    "tension_noise": Field("force", lo=0.0, hi=10.0, default=0.0),
+}
+LOAD_SCHEMA = {
+    "mass": Field("mass", lo=0.0, hi=1.0, default=0.0),
+    "mode": Field(kind="str", choices=("constant", "pulley"), default="constant"),
+    "pulley": Field("length", kind="vector", length=3, lo=-10.0, hi=10.0,
+                    default=(0.25, 0.0, 0.15)),
+    "start": Field("time", lo=0.0, hi=1e4, default=0.0),
+}
+EFFECT_SCHEMAS = {
+    "actuation_delay": {"delay": Field("time", lo=0.0, hi=1.0)},
+    "tendon_compliance": {"stiffness": positive("stiffness", hi=1e9)},
+    "backlash": {"play": Field("length", lo=0.0, hi=0.01),
+                 "pair": Field(kind="int", lo=1, hi=2, default=1)},
+    "tip_payload": {"mass": Field("mass", lo=0.0, hi=1.0)},
+    "backbone_damping": {"damping": Field("damping", lo=0.0, hi=1e4)},
+    "tracker_latency": {"latency": Field("time", lo=0.0, hi=1.0)},
+}
+
+
+def load_plant(name_or_path: str | os.PathLike[str] = "rig") -> PlantSpec:
+    """A plant set by bundled name (``"ideal"``, ``"rig"``) or a TOML path."""
+    path = resolve(name_or_path, "plants")
+    source = str(path)
+    data = read_toml(path)
+    check_sections(data, allowed=("plant", "friction", "sensors", "load", "effects"),
+                   required=("plant",), source=source)
+    main = read_section(data["plant"], PLANT_SCHEMA, source=source, section="plant")
+    friction = read_section(data.get("friction", {}), FRICTION_SCHEMA, source=source,
+                            section="friction")
+    sensors = read_section(data.get("sensors", {}), SENSOR_SCHEMA, source=source,
+                           section="sensors")
+    load = read_section(data.get("load", {}), LOAD_SCHEMA, source=source, section="load")
+    effects = _read_effects(data.get("effects", {}), source)
+    return PlantSpec(name=main["name"], step=main["step"], seed=main["seed"],
+                     source=main["source"] or source, friction=FrictionSpec(**friction),
+                     sensors=SensorSpec(**sensors),
+                     load=LoadSpec(**{**load, "pulley": tuple(load["pulley"])}),
+                     effects=effects)
+
+
+def _read_effects(data: dict, source: str) -> EffectsSpec:
+    values: dict[str, float] = {}
+    check_sections(data, allowed=tuple(EFFECT_SCHEMAS), required=(), source=source)
+    for name, schema in EFFECT_SCHEMAS.items():
+        table = dict(data.get(name, {}))
+        enabled = table.pop("enabled", False)
+        if not isinstance(enabled, bool):
+            raise ConfigError(source, f"effects.{name}.enabled", "expected true or false")
+        if not enabled:
+            continue
+        read = read_section(table, schema, source=source, section=f"effects.{name}")
+        if name == "actuation_delay":
+            values["actuation_delay"] = read["delay"]
+        elif name == "tendon_compliance":
+            values["tendon_compliance"] = read["stiffness"]
+        elif name == "backlash":
+            values["backlash"], values["backlash_pair"] = read["play"], read["pair"]
+        elif name == "tip_payload":
+            values["tip_payload"] = read["mass"]
+        elif name == "backbone_damping":
+            values["backbone_damping"] = read["damping"]
+        else:
+            values["tracker_latency"] = read["latency"]
+    return EffectsSpec(**values)
+
+
+def pulley_array(load: LoadSpec) -> np.ndarray:
+    return np.asarray(load.pulley, dtype=float)

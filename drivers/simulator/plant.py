@@ -1,0 +1,214 @@
+"""The simulator driver: the plant physics (``kernel``) plus actuators, sensors and loads.
+
+Per control cycle of length dt: the commanded tensions (negative entries are slack: zero force)
+pass through the optional actuation delay, are held (zero-order hold) and the plant is
+integrated over dt in fixed steps of at most 1 ms; then the sensors are read: quantised encoders
+(with the compliance/backlash offsets of the drive, if enabled) and their velocity estimate, the
+tension sensors, and a tracker sample when its clock ticked (noise, latency).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from control_core import Robot
+from control_core.kinematics import point_kinematics, tip_point
+
+from ..base import Driver, SensorFrame, check_command
+from . import kernel
+from .config import PlantSpec
+
+
+class PlantDivergedError(RuntimeError):
+    """The simulated state became non-finite or ran away: the run cannot be trusted."""
+
+
+@dataclass(frozen=True)
+class Truth:
+    """What the simulator knows and the sensors do not show, at the frame's time."""
+
+    t: float
+    q: np.ndarray  # m, true tendon-length changes
+    dq: np.ndarray  # m/s
+    tip: np.ndarray  # m, true tip [x, y]
+    friction: np.ndarray  # N, Dahl friction of each pair (Eq. B.1), actuator space
+    tensions: np.ndarray  # N, tensions acting on the tendons (after delay and slack)
+
+
+class Simulator(Driver):
+    """A simulated rig: ``robot`` is the *true* arm, ``spec`` the world around it."""
+
+    def __init__(self, robot: Robot, spec: PlantSpec, rate: float = 60.0) -> None:
+        if not rate > 0.0:
+            raise ValueError(f"control rate must be positive, got {rate}")
+        self.robot, self.spec, self.rate = robot, spec, float(rate)
+        self.dt = 1.0 / self.rate
+        self.substeps = max(1, math.ceil(self.dt / spec.step - 1e-9))
+        self.h = self.dt / self.substeps
+        friction = robot.friction
+        f = spec.friction
+        self.friction_on = bool(f.enabled and (friction is not None or f.mu is not None))
+        self.mu = f.mu if f.mu is not None else (friction.mu if friction else 0.0)
+        self.sigma = f.sigma if f.sigma is not None else (friction.sigma if friction else 1.0)
+        self.alpha = f.alpha if f.alpha is not None else (friction.alpha if friction else 1.0)
+        if self.friction_on and (f.sigma is None and friction is None):
+            raise ValueError("plant friction needs sigma: set it in the plant or the robot file")
+        self.elastic = robot.E * robot.I / (robot.L * robot.R * robot.R)
+        self.gravity = robot.gravity_xyz
+        self.slack_count = 0
+        self.reset(spec.seed)
+
+    # -- the Driver contract ---------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> SensorFrame:
+        seed = self.spec.seed if seed is None else seed
+        self.rng = np.random.default_rng(seed)
+        self.t = 0.0
+        self.state = np.zeros(6)  # q1, q2, dq1, dq2, f1, f2: straight, at rest, no friction
+        self.applied = np.zeros(4)
+        self.pending: deque[tuple[float, np.ndarray]] = deque()  # (time it acts, tensions)
+        self.q_trace = np.zeros((self.substeps, 2))
+        window = self.spec.sensors.velocity_window
+        self.window_steps = max(1, round(window / self.h)) if window > 0.0 else 0
+        self.encoder_history: deque[np.ndarray] = deque(maxlen=self.window_steps + 1)
+        self.tip_history: deque[tuple[float, np.ndarray]] = deque()
+        self.backlash_sign = np.ones(2)
+        self.next_tracker_sample = 0.0
+        self.slack_count = 0
+        self._record_tip(0.0, self.state[:2])
+        encoder = self._encoder()
+        self.encoder_history.append(encoder)
+        return self._frame(encoder)
+
+    def step(self, tensions: np.ndarray) -> SensorFrame:
+        command = check_command(tensions, allow_push=True)
+        if np.any(command < 0.0):
+            self.slack_count += int(np.count_nonzero(command < 0.0))
+        command = np.maximum(command, 0.0)  # a tendon cannot push: a push command is slack
+        table = self._tension_table(command)
+        points, string_force = self._loads()
+        px, py, pz = self.spec.load.pulley
+        kernel.integrate(self.state, table, self.h, self.robot.R, self.robot.L, self.robot.H,
+                         self.elastic, *self.gravity, points, self.spec.effects.backbone_damping,
+                         string_force, px, py, pz, self.mu, self.sigma, self.alpha,
+                         self.friction_on, self.q_trace)
+        self.applied = table[-1].copy()
+        self.t += self.dt
+        self._check_state()
+        for j in range(self.substeps):
+            self._record_tip(self.t - self.dt + (j + 1) * self.h, self.q_trace[j])
+            if self.window_steps:
+                self.encoder_history.append(self._quantise(self.q_trace[j]))
+        encoder = self._encoder()
+        return self._frame(encoder)
+
+    # -- what the sensors do not show -------------------------------------------------------
+    @property
+    def truth(self) -> Truth:
+        q = self.state[:2].copy()
+        return Truth(t=self.t, q=q, dq=self.state[2:4].copy(), tip=self._tip(q),
+                     friction=self.state[4:6].copy(), tensions=self.applied.copy())
+
+    # -- internals -------------------------------------------------------------------------
+    def _tension_table(self, command: np.ndarray) -> np.ndarray:
+        """Tensions acting in each integration step of this cycle (actuation delay)."""
+        delay = self.spec.effects.actuation_delay
+        table = np.empty((self.substeps, 4))
+        if delay <= 0.0:
+            table[:] = command
+            return table
+        self.pending.append((self.t + delay, command))
+        for j in range(self.substeps):
+            step_time = self.t + j * self.h + 1e-12
+            while self.pending and self.pending[0][0] <= step_time:
+                self.applied = self.pending.popleft()[1]
+            table[j] = self.applied
+        return table
+
+    def _loads(self) -> tuple[np.ndarray, float]:
+        robot, load = self.robot, self.spec.load
+        loaded = load.mass > 0.0 and self.t + 1e-12 >= load.start
+        tip_mass = self.spec.effects.tip_payload
+        if loaded and load.mode == "constant":
+            tip_mass += load.mass
+        points = np.array([
+            [0.25, robot.L / 4.0, 0.0, robot.L / 2.0, 0.0, robot.m1],  # arc midpoint
+            [1.0, robot.L, robot.H / 2.0, robot.L, robot.H / 2.0, robot.m2],  # end effector
+            [1.0, robot.L, robot.H, robot.L, robot.H, tip_mass],  # at the tip
+        ])
+        g = math.sqrt(sum(x * x for x in self.gravity))
+        string_force = load.mass * g if (loaded and load.mode == "pulley") else 0.0
+        return points, string_force
+
+    def _check_state(self) -> None:
+        q1, q2, v1, v2, f1, f2 = self.state.tolist()
+        if not all(math.isfinite(x) for x in (q1, q2, v1, v2, f1, f2)):
+            raise PlantDivergedError(f"plant state is not finite at t = {self.t:.3f} s: "
+                                     f"{self.state}")
+        limit = 5.0 * self.robot.limits.stroke
+        if abs(q1) > limit or abs(q2) > limit or abs(v1) > 10.0 or abs(v2) > 10.0:
+            raise PlantDivergedError(
+                f"plant ran away at t = {self.t:.3f} s: q = {self.state[:2]} m, "
+                f"dq = {self.state[2:4]} m/s (beyond 5x the stroke or 10 m/s)")
+
+    def _tip(self, q: np.ndarray) -> np.ndarray:
+        position = point_kinematics(tip_point(self.robot), self.robot.R, float(q[0]),
+                                    float(q[1]))[0]
+        return np.array(position[:2])
+
+    def _record_tip(self, t: float, q: np.ndarray) -> None:
+        latency = self.spec.effects.tracker_latency
+        self.tip_history.append((t, self._tip(q)))
+        while len(self.tip_history) > 2 and self.tip_history[1][0] <= t - latency - self.dt:
+            self.tip_history.popleft()
+
+    def _quantise(self, q: np.ndarray) -> np.ndarray:
+        effects = self.spec.effects
+        reading = q.copy()
+        generalized = self.applied[2:] - self.applied[:2]
+        if effects.tendon_compliance > 0.0:
+            reading += generalized / (2.0 * effects.tendon_compliance)
+        if effects.backlash > 0.0:
+            pair = effects.backlash_pair - 1
+            if generalized[pair] != 0.0:  # the play is taken up on the pulling side
+                self.backlash_sign[pair] = math.copysign(1.0, generalized[pair])
+            reading[pair] += 0.5 * effects.backlash * self.backlash_sign[pair]
+        resolution = self.spec.sensors.encoder_resolution
+        if resolution > 0.0:
+            reading = np.round(reading / resolution) * resolution
+        return reading
+
+    def _encoder(self) -> np.ndarray:
+        return self._quantise(self.state[:2])
+
+    def _velocity(self, encoder: np.ndarray) -> np.ndarray:
+        if not self.window_steps or len(self.encoder_history) < 2:
+            return self.state[2:4].copy()
+        oldest = self.encoder_history[0]
+        span = (len(self.encoder_history) - 1) * self.h
+        return (encoder - oldest) / span
+
+    def _tracker(self) -> np.ndarray | None:
+        sensors, latency = self.spec.sensors, self.spec.effects.tracker_latency
+        if sensors.tracker_rate > 0.0:
+            if self.t + 1e-9 < self.next_tracker_sample:
+                return None
+            self.next_tracker_sample += 1.0 / sensors.tracker_rate
+        seen_at = self.t - latency
+        times = [t for t, _ in self.tip_history]
+        index = int(np.searchsorted(times, seen_at + 1e-12)) - 1
+        tip = self.tip_history[max(index, 0)][1].copy()
+        if sensors.tracker_noise > 0.0:
+            tip += self.rng.normal(0.0, sensors.tracker_noise, 2)
+        return tip
+
+    def _frame(self, encoder: np.ndarray) -> SensorFrame:
+        tensions = self.applied.copy()
+        noise = self.spec.sensors.tension_noise
+        if noise > 0.0:
+            tensions = np.maximum(tensions + self.rng.normal(0.0, noise, 4), 0.0)
+        return SensorFrame(t=self.t, q=encoder, dq=self._velocity(encoder), tensions=tensions,
+                           tip=self._tracker())
