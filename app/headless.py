@@ -11,7 +11,7 @@ Step order of one cycle (the order a real loop keeps):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -32,6 +32,14 @@ def single_tendon(force: np.ndarray) -> np.ndarray:
     """No antagonistic allocation: each pair is driven by tendon i alone, T_i = -F_di, so a
     positive F_di is a push (a negative tension), which the plant can only meet with slack."""
     return np.array([-force[0], -force[1], 0.0, 0.0])
+
+
+class _Sample(NamedTuple):
+    """One row of the precomputed reference (the TaskReference protocol, without copies)."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -63,9 +71,12 @@ def run_closed_loop(robot: Robot, controller: Controller, trajectory: Trajectory
     frame = driver.reset(seed)
     nan2 = np.full(2, np.nan)
     rows: dict[str, list[np.ndarray]] = {name: [] for name in RunLog.__dataclass_fields__}
+    # the whole reference at once: the cycle times are known, and one vectorised evaluation
+    # costs less than a call per cycle
+    positions, velocities, accelerations = trajectory.sample_many(np.arange(steps) * dt)
     try:
-        for _ in range(steps):
-            reference = trajectory.sample(frame.t)
+        for k in range(steps):
+            reference = _Sample(positions[k], velocities[k], accelerations[k])
             output = controller.step(Observation(q=frame.q, dq=frame.dq, tip=frame.tip),
                                      reference, dt)
             command = allocator(output.force)

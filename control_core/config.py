@@ -48,6 +48,7 @@ class Field:
     hi_open: bool = False
     length: int | None = None
     choices: tuple[str, ...] | None = None
+    allow_inf: bool = False  # TOML's inf is accepted (e.g. "no bound")
     doc: str = ""
 
     @property
@@ -133,7 +134,8 @@ def _read_value(raw: Any, field: Field, *, source: str, key: str) -> Any:
     try:
         if field.kind == "quantity":
             value = to_si(raw, field.dimension)
-            _check_range(value, field)
+            if not (field.allow_inf and value == math.inf):
+                _check_range(value, field)
             return value
         if field.kind == "vector":
             items = raw if isinstance(raw, list) else [raw] * (field.length or 1)

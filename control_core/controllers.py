@@ -115,14 +115,15 @@ class SlidingModeController(Controller):
             self.friction = FuzzyFriction(
                 GaussianSets.uniform(*ff.length_range, ff.length_sets, ff.overlap),
                 GaussianSets.uniform(*ff.velocity_range, ff.velocity_sets, ff.overlap),
-                gamma=p.Gamma, initial=random_centers(rng, (2, rules), *ff.initial))
+                gamma=p.Gamma, initial=random_centers(rng, (2, rules), *ff.initial),
+                bound=ff.bound)
         if self._use_switching:
             fs = p.fuzzy_s
             # a distinct stream per subsystem, so the two never share random numbers
             rng = np.random.default_rng(fs.seed if seed is None else (seed, 1))
             self.switching_fuzzy = FuzzySwitching(
                 GaussianSets.uniform(*fs.surface_range, fs.sets, fs.overlap), phi=p.phi,
-                initial=random_centers(rng, (2, fs.sets), *fs.initial))
+                initial=random_centers(rng, (2, fs.sets), *fs.initial), bound=fs.bound)
 
     def step(self, observation: Observation, reference: TaskReference,
              dt: float) -> ControlOutput:

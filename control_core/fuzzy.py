@@ -16,6 +16,7 @@ done with the largest exponent subtracted (a softmax), which is exactly Eq. (15)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,19 +109,20 @@ def _switching_basis(s1: float, s2: float, centers: np.ndarray, scales: np.ndarr
 
 
 @njit(cache=True)
-def _adapt_shared(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray) -> None:
-    """theta[k] += rate[k] * basis, one basis for every output k (Fuzzy_f, Eq. 16)."""
+def _adapt_shared(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray, bound: float) -> None:
+    """theta[k] += rate[k] * basis, one basis for every output k (Fuzzy_f, Eq. 16), then the
+    projection onto |theta| <= bound (no projection for an infinite bound)."""
     for k in range(theta.shape[0]):
         for r in range(theta.shape[1]):
-            theta[k, r] += rate[k] * basis[r]
+            theta[k, r] = min(max(theta[k, r] + rate[k] * basis[r], -bound), bound)
 
 
 @njit(cache=True)
-def _adapt_rows(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray) -> None:
-    """theta[k] += rate[k] * basis[k], a basis per output k (Fuzzy_s, Eq. 19)."""
+def _adapt_rows(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray, bound: float) -> None:
+    """theta[k] += rate[k] * basis[k], a basis per output k (Fuzzy_s, Eq. 19), projected."""
     for k in range(theta.shape[0]):
         for r in range(theta.shape[1]):
-            theta[k, r] += rate[k] * basis[k, r]
+            theta[k, r] = min(max(theta[k, r] + rate[k] * basis[k, r], -bound), bound)
 
 
 def product_basis(sets: tuple[GaussianSets, ...], inputs: np.ndarray) -> np.ndarray:
@@ -150,7 +152,7 @@ class FuzzyFriction:
     """
 
     def __init__(self, length_sets: GaussianSets, velocity_sets: GaussianSets,
-                 gamma: np.ndarray, initial: np.ndarray) -> None:
+                 gamma: np.ndarray, initial: np.ndarray, bound: float = math.inf) -> None:
         self.sets = (length_sets, length_sets, velocity_sets, velocity_sets)
         self.rule_count = length_sets.count ** 2 * velocity_sets.count ** 2
         self.gamma = np.asarray(gamma, dtype=float)
@@ -159,8 +161,11 @@ class FuzzyFriction:
         initial = np.asarray(initial, dtype=float)
         if initial.shape != (2, self.rule_count):
             raise ValueError(f"theta_f must have shape (2, {self.rule_count}), got {initial.shape}")
-        self.initial = initial.copy()
-        self.theta = initial.copy()
+        if not bound > 0.0:
+            raise ValueError(f"projection bound must be positive (inf for none), got {bound}")
+        self.bound = float(bound)
+        self.initial = np.clip(initial, -self.bound, self.bound)
+        self.theta = self.initial.copy()
 
     def reset(self) -> None:
         self.theta = self.initial.copy()
@@ -178,14 +183,15 @@ class FuzzyFriction:
 
     def adapt(self, s: np.ndarray, xi: np.ndarray, dt: float) -> None:
         """One explicit Euler step of Eq. (16) over the cycle time dt."""
-        _adapt_shared(self.theta, -dt / self.gamma * s, xi)
+        _adapt_shared(self.theta, -dt / self.gamma * s, xi, self.bound)
 
 
 class FuzzySwitching:
     """``Fuzzy_s``: switching terms W_hat_k = theta_Wk^T xi(s_k) (Eqs. 18, 20), adapted by
     dtheta_Wk/dt = phi_k^-1 s_k xi(s_k) (Eq. 19). r sets on each s_k, one system per pair."""
 
-    def __init__(self, surface_sets: GaussianSets, phi: np.ndarray, initial: np.ndarray) -> None:
+    def __init__(self, surface_sets: GaussianSets, phi: np.ndarray, initial: np.ndarray,
+                 bound: float = math.inf) -> None:
         self.sets = surface_sets
         self.phi = np.asarray(phi, dtype=float)
         if np.any(self.phi <= 0.0):
@@ -194,8 +200,11 @@ class FuzzySwitching:
         if initial.shape != (2, surface_sets.count):
             raise ValueError(f"theta_W must have shape (2, {surface_sets.count}), "
                              f"got {initial.shape}")
-        self.initial = initial.copy()
-        self.theta = initial.copy()
+        if not bound > 0.0:
+            raise ValueError(f"projection bound must be positive (inf for none), got {bound}")
+        self.bound = float(bound)
+        self.initial = np.clip(initial, -self.bound, self.bound)
+        self.theta = self.initial.copy()
 
     def reset(self) -> None:
         self.theta = self.initial.copy()
@@ -210,4 +219,4 @@ class FuzzySwitching:
 
     def adapt(self, s: np.ndarray, xi: np.ndarray, dt: float) -> None:
         """One explicit Euler step of Eq. (19) over the cycle time dt."""
-        _adapt_rows(self.theta, dt / self.phi * s, xi)
+        _adapt_rows(self.theta, dt / self.phi * s, xi, self.bound)

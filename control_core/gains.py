@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 
@@ -20,6 +21,7 @@ class FuzzyFrictionParams:
     overlap: float  # membership where neighbouring sets cross
     initial: tuple[float, float]  # N, range of the random initial rule centres
     seed: int
+    bound: float = math.inf  # N, projection of the rule centres onto [-bound, bound]
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,7 @@ class FuzzySwitchingParams:
     overlap: float
     initial: tuple[float, float]  # N
     seed: int
+    bound: float = math.inf  # N
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,8 @@ FUZZY_F_SCHEMA = {
     "overlap": Field(lo=0.0, lo_open=True, hi=1.0, hi_open=True, default=0.5),
     "initial": _pair("force", lo=-100.0, hi=100.0),
     "seed": Field(kind="int", lo=0),
+    "bound": Field("force", lo=0.0, lo_open=True, hi=1e3, allow_inf=True, default=math.inf,
+                   doc="projection bound of the rule centres (inf: the paper's law as printed)"),
 }
 FUZZY_S_SCHEMA = {
     "surface_range": _pair("velocity", lo=-10.0, hi=10.0),
@@ -88,6 +93,8 @@ FUZZY_S_SCHEMA = {
     "overlap": Field(lo=0.0, lo_open=True, hi=1.0, hi_open=True, default=0.5),
     "initial": _pair("force", lo=-100.0, hi=100.0),
     "seed": Field(kind="int", lo=0),
+    "bound": Field("force", lo=0.0, lo_open=True, hi=1e3, allow_inf=True, default=math.inf,
+                   doc="projection bound of the rule centres (inf: the paper's law as printed)"),
 }
 RMRC_SCHEMA = {
     "Kp": _pair("per_second", lo=0.0, hi=1e3),

@@ -13,7 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .kinematics import jacobian, radial_reach, radial_reach_of
+from .kinematics import jacobian, radial_reach, radial_reach_of, solve_bend
 from .robot import Robot
 
 
@@ -69,20 +69,8 @@ def inverse_kinematics(robot: Robot, p: np.ndarray, *, theta_start: float | None
             f"{robot.name!r}: |p| = {distance * 1e3:.2f} mm > {r_max * 1e3:.2f} mm reachable in "
             f"that direction (bend limit {math.degrees(bend_limit(robot)):.1f} deg, stroke "
             f"{robot.limits.stroke * 1e3:.2f} mm)")
-    lo, hi = 0.0, theta_max
-    theta = distance / (L / 2.0 + H) if theta_start is None else theta_start
-    theta = min(max(theta, 0.0), theta_max)
-    for _ in range(max_iter):
-        r, dr = radial_reach_of(L, H, theta)
-        residual = r - distance
-        if residual > 0.0:
-            hi = theta
-        else:
-            lo = theta
-        if abs(residual) <= tol * distance:
-            break
-        step = theta - residual / dr if dr > 0.0 else -1.0
-        theta = step if lo < step < hi else 0.5 * (lo + hi)
+    theta = solve_bend(L, H, distance, theta_max, -1.0 if theta_start is None else theta_start,
+                       tol, max_iter)
     scale = -robot.R * theta / distance
     return np.array([scale * x, scale * y])
 

@@ -256,9 +256,32 @@ def radial_reach(robot: Robot, theta: float) -> tuple[float, float]:
     return radial_reach_of(robot.L, robot.H, theta)
 
 
+@njit(cache=True)
 def radial_reach_of(L: float, H: float, theta: float) -> tuple[float, float]:
     """``radial_reach`` for a bare geometry (L, H)."""
     S, S1, _, C, C1, _, _, _, _ = even_functions(theta * theta)
     f, f1 = L * C + H * S, L * C1 + H * S1
     # r = theta f(theta^2)  ->  dr/dtheta = f + 2 theta^2 f'
-    return float(theta * f), float(f + 2.0 * theta * theta * f1)
+    return theta * f, f + 2.0 * theta * theta * f1
+
+
+@njit(cache=True)
+def solve_bend(L: float, H: float, distance: float, theta_max: float, theta_start: float,
+               tol: float, max_iter: int) -> float:
+    """The theta in [0, theta_max] with r(theta) = distance, r increasing there: Newton from
+    ``theta_start`` (a negative start means the small-angle one), bisection-safeguarded."""
+    lo, hi = 0.0, theta_max
+    theta = distance / (L / 2.0 + H) if theta_start < 0.0 else theta_start
+    theta = min(max(theta, 0.0), theta_max)
+    for _ in range(max_iter):
+        r, dr = radial_reach_of(L, H, theta)
+        residual = r - distance
+        if residual > 0.0:
+            hi = theta
+        else:
+            lo = theta
+        if abs(residual) <= tol * distance:
+            break
+        step = theta - residual / dr if dr > 0.0 else -1.0
+        theta = step if lo < step < hi else 0.5 * (lo + hi)
+    return theta

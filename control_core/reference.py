@@ -20,7 +20,9 @@ from typing import Protocol
 import numpy as np
 
 from .inverse_kinematics import WorkspaceError, inverse_kinematics, workspace_radius
-from .kinematics import jacobian_rate_terms, jacobian_terms, solve2, tip_point
+from numba import njit
+
+from .kinematics import jacobian_rate_terms, jacobian_terms, point_profiles
 from .robot import Robot
 
 
@@ -54,16 +56,23 @@ def joint_reference(robot: Robot, p_r: np.ndarray, v_d: np.ndarray, a_d: np.ndar
         edge = workspace_radius(robot, phi) * (1.0 - 1e-9)
         p_r = np.array([np.cos(phi), np.sin(phi)]) * edge
         q_d, clamped = inverse_kinematics(robot, p_r), True
-    R = robot.R
-    q1, q2 = float(q_d[0]), float(q_d[1])
-    profiles = tip_point(robot).profiles((q1 * q1 + q2 * q2) / (R * R))
-    j11, j12, j21, j22 = jacobian_terms(profiles, R, q1, q2)[:4]
-    dq1, dq2 = solve2(j11, j12, j21, j22, float(v_d[0]), float(v_d[1]))
-    d11, d12, d21, d22 = jacobian_rate_terms(profiles, R, q1, q2, dq1, dq2)[:4]
-    ddq1, ddq2 = solve2(j11, j12, j21, j22, float(a_d[0]) - d11 * dq1 - d12 * dq2,
-                        float(a_d[1]) - d21 * dq1 - d22 * dq2)
+    dq1, dq2, ddq1, ddq2 = _rates(float(q_d[0]), float(q_d[1]), float(v_d[0]), float(v_d[1]),
+                                  float(a_d[0]), float(a_d[1]), robot.R, robot.L, robot.H)
     return JointReference(q=q_d, dq=np.array([dq1, dq2]), ddq=np.array([ddq1, ddq2]),
                           p_r=np.asarray(p_r, dtype=float), clamped=clamped)
+
+
+@njit(cache=True)
+def _rates(q1: float, q2: float, v1: float, v2: float, a1: float, a2: float, R: float, L: float,
+           H: float) -> tuple[float, float, float, float]:
+    """dq_d = J^-1 v_d and ddq_d = J^-1 (a_d - Jdot dq_d) at q_d, by Cramer's rule."""
+    profiles = point_profiles(1.0, L, H, L, H, (q1 * q1 + q2 * q2) / (R * R))  # the tip
+    j11, j12, j21, j22, _, _ = jacobian_terms(profiles, R, q1, q2)
+    det = j11 * j22 - j12 * j21
+    dq1, dq2 = (j22 * v1 - j12 * v2) / det, (j11 * v2 - j21 * v1) / det
+    d11, d12, d21, d22, _, _ = jacobian_rate_terms(profiles, R, q1, q2, dq1, dq2)
+    b1, b2 = a1 - d11 * dq1 - d12 * dq2, a2 - d21 * dq1 - d22 * dq2
+    return dq1, dq2, (j22 * b1 - j12 * b2) / det, (j11 * b2 - j21 * b1) / det
 
 
 class OuterLoop:

@@ -121,3 +121,18 @@ def test_shapes_and_gains_are_checked():
         FuzzyFriction(lengths, lengths, gamma=np.array([1.0, 0.0]), initial=np.zeros((2, 16)))
     with pytest.raises(ValueError, match="phi"):
         FuzzySwitching(lengths, phi=np.array([-1.0, 1.0]), initial=np.zeros((2, 2)))
+
+
+def test_projection_keeps_every_centre_within_the_bound():
+    sets = GaussianSets.uniform(-0.1, 0.1, 5)
+    fs = FuzzySwitching(sets, phi=np.array([2e-3, 2e-3]), initial=np.zeros((2, 5)), bound=0.3)
+    ff = friction_system()
+    ff.bound = 0.2
+    for _ in range(500):  # a persistent large s drives the unbounded law far beyond 1 N
+        s = np.array([0.08, -0.08])
+        fs.adapt(s, fs.basis(s), 1 / 60)
+        ff.adapt(s, ff.basis(np.zeros(2), np.zeros(2)), 1 / 60)
+    assert np.abs(fs.theta).max() == pytest.approx(0.3)
+    assert np.abs(ff.theta).max() == pytest.approx(0.2)
+    with pytest.raises(ValueError, match="bound"):
+        FuzzySwitching(sets, phi=np.ones(2), initial=np.zeros((2, 5)), bound=0.0)

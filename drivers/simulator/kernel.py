@@ -107,11 +107,12 @@ def integrate(state: np.ndarray, tensions: np.ndarray, h: float, R: float, L: fl
               elastic: float, gx: float, gy: float, gz: float, points: np.ndarray,
               damping: float, string_force: float, px: float, py: float, pz: float,
               mu: float, sigma: float, alpha: float, friction_on: bool,
-              q_trace: np.ndarray) -> None:
+              q_trace: np.ndarray, tip_trace: np.ndarray) -> None:
     """Advance state = [q1, q2, dq1, dq2, f1, f2] over len(tensions) steps of h, in place.
 
-    ``tensions[j]`` (T_1..T_4, already >= 0) acts during step j; ``q_trace[j]`` receives q at the
-    end of step j (for the encoder's velocity estimate).
+    ``tensions[j]`` (T_1..T_4, already >= 0) acts during step j; ``q_trace[j]`` and
+    ``tip_trace[j]`` receive q and the tip [x, y] at the end of step j (for the encoder's velocity
+    estimate and the tracker's latency).
     """
     q1, q2, v1, v2, f1, f2 = state[0], state[1], state[2], state[3], state[4], state[5]
     for j in range(tensions.shape[0]):
@@ -137,4 +138,6 @@ def integrate(state: np.ndarray, tensions: np.ndarray, h: float, R: float, L: fl
             f2 = dahl_update(f2, n2 - q2, max(t2, t4) * capstan, sigma, alpha)
         q1, q2 = n1, n2
         q_trace[j, 0], q_trace[j, 1] = q1, q2
+        a_tip = point_profiles(1.0, L, H, L, H, (q1 * q1 + q2 * q2) / (R * R))[0]
+        tip_trace[j, 0], tip_trace[j, 1] = -q1 / R * a_tip, -q2 / R * a_tip
     state[0], state[1], state[2], state[3], state[4], state[5] = q1, q2, v1, v2, f1, f2

@@ -60,6 +60,8 @@ class Simulator(Driver):
         self.elastic = robot.E * robot.I / (robot.L * robot.R * robot.R)
         self.gravity = robot.gravity_xyz
         self.slack_count = 0
+        self._load_states = self._build_load_states()
+        self._table = np.empty((self.substeps, 4))
         self.reset(spec.seed)
 
     # -- the Driver contract ---------------------------------------------------------------
@@ -71,17 +73,21 @@ class Simulator(Driver):
         self.applied = np.zeros(4)
         self.pending: deque[tuple[float, np.ndarray]] = deque()  # (time it acts, tensions)
         self.q_trace = np.zeros((self.substeps, 2))
+        self.tip_trace = np.zeros((self.substeps, 2))
         window = self.spec.sensors.velocity_window
         self.window_steps = max(1, round(window / self.h)) if window > 0.0 else 0
-        self.encoder_history: deque[np.ndarray] = deque(maxlen=self.window_steps + 1)
+        if self.window_steps > self.substeps:
+            raise ValueError(f"velocity window {window} s is longer than the control cycle "
+                             f"{self.dt} s")
+        self.previous_encoder = None  # reading at the end of the last cycle
         self.tip_history: deque[tuple[float, np.ndarray]] = deque()
         self.backlash_sign = np.ones(2)
         self.next_tracker_sample = 0.0
         self.slack_count = 0
-        self._record_tip(0.0, self.state[:2])
-        encoder = self._encoder()
-        self.encoder_history.append(encoder)
-        return self._frame(encoder)
+        self._record_tip(0.0, self._tip(self.state[:2]))
+        encoder = self._quantise(self.state[:2])
+        self.previous_encoder = encoder
+        return self._frame(encoder, encoder)
 
     def step(self, tensions: np.ndarray) -> SensorFrame:
         command = check_command(tensions, allow_push=True)
@@ -94,29 +100,36 @@ class Simulator(Driver):
         kernel.integrate(self.state, table, self.h, self.robot.R, self.robot.L, self.robot.H,
                          self.elastic, *self.gravity, points, self.spec.effects.backbone_damping,
                          string_force, px, py, pz, self.mu, self.sigma, self.alpha,
-                         self.friction_on, self.q_trace)
+                         self.friction_on, self.q_trace, self.tip_trace)
         self.applied = table[-1].copy()
         self.t += self.dt
         self._check_state()
-        for j in range(self.substeps):
-            self._record_tip(self.t - self.dt + (j + 1) * self.h, self.q_trace[j])
-            if self.window_steps:
-                self.encoder_history.append(self._quantise(self.q_trace[j]))
-        encoder = self._encoder()
-        return self._frame(encoder)
+        if self.spec.effects.tracker_latency > 0.0:
+            for j in range(self.substeps):
+                self._record_tip(self.t - self.dt + (j + 1) * self.h, self.tip_trace[j].copy())
+        else:
+            self._record_tip(self.t, self.tip_trace[-1].copy())
+        encoder = self._quantise(self.state[:2])
+        if self.window_steps:  # the reading window_steps integration steps ago
+            index = self.substeps - 1 - self.window_steps
+            earlier = self.previous_encoder if index < 0 else self._quantise(self.q_trace[index])
+        else:
+            earlier = encoder
+        self.previous_encoder = encoder
+        return self._frame(encoder, earlier)
 
     # -- what the sensors do not show -------------------------------------------------------
     @property
     def truth(self) -> Truth:
-        q = self.state[:2].copy()
-        return Truth(t=self.t, q=q, dq=self.state[2:4].copy(), tip=self._tip(q),
-                     friction=self.state[4:6].copy(), tensions=self.applied.copy())
+        return Truth(t=self.t, q=self.state[:2].copy(), dq=self.state[2:4].copy(),
+                     tip=self.tip_history[-1][1].copy(), friction=self.state[4:6].copy(),
+                     tensions=self.applied.copy())
 
     # -- internals -------------------------------------------------------------------------
     def _tension_table(self, command: np.ndarray) -> np.ndarray:
         """Tensions acting in each integration step of this cycle (actuation delay)."""
         delay = self.spec.effects.actuation_delay
-        table = np.empty((self.substeps, 4))
+        table = self._table
         if delay <= 0.0:
             table[:] = command
             return table
@@ -129,19 +142,26 @@ class Simulator(Driver):
         return table
 
     def _loads(self) -> tuple[np.ndarray, float]:
-        robot, load = self.robot, self.spec.load
+        """Point masses (kernel's table) and string force, before and after the load starts."""
+        load = self.spec.load
         loaded = load.mass > 0.0 and self.t + 1e-12 >= load.start
-        tip_mass = self.spec.effects.tip_payload
-        if loaded and load.mode == "constant":
-            tip_mass += load.mass
-        points = np.array([
-            [0.25, robot.L / 4.0, 0.0, robot.L / 2.0, 0.0, robot.m1],  # arc midpoint
-            [1.0, robot.L, robot.H / 2.0, robot.L, robot.H / 2.0, robot.m2],  # end effector
-            [1.0, robot.L, robot.H, robot.L, robot.H, tip_mass],  # at the tip
-        ])
+        return self._load_states[loaded]
+
+    def _build_load_states(self) -> dict[bool, tuple[np.ndarray, float]]:
+        robot, load = self.robot, self.spec.load
         g = math.sqrt(sum(x * x for x in self.gravity))
-        string_force = load.mass * g if (loaded and load.mode == "pulley") else 0.0
-        return points, string_force
+        states = {}
+        for loaded in (False, True):
+            tip_mass = self.spec.effects.tip_payload
+            if loaded and load.mode == "constant":
+                tip_mass += load.mass
+            points = np.array([
+                [0.25, robot.L / 4.0, 0.0, robot.L / 2.0, 0.0, robot.m1],  # arc midpoint
+                [1.0, robot.L, robot.H / 2.0, robot.L, robot.H / 2.0, robot.m2],  # end effector
+                [1.0, robot.L, robot.H, robot.L, robot.H, tip_mass],  # at the tip
+            ])
+            states[loaded] = (points, load.mass * g if (loaded and load.mode == "pulley") else 0.0)
+        return states
 
     def _check_state(self) -> None:
         q1, q2, v1, v2, f1, f2 = self.state.tolist()
@@ -159,14 +179,16 @@ class Simulator(Driver):
                                     float(q[1]))[0]
         return np.array(position[:2])
 
-    def _record_tip(self, t: float, q: np.ndarray) -> None:
+    def _record_tip(self, t: float, tip: np.ndarray) -> None:
         latency = self.spec.effects.tracker_latency
-        self.tip_history.append((t, self._tip(q)))
+        self.tip_history.append((t, tip))
         while len(self.tip_history) > 2 and self.tip_history[1][0] <= t - latency - self.dt:
             self.tip_history.popleft()
 
     def _quantise(self, q: np.ndarray) -> np.ndarray:
-        effects = self.spec.effects
+        effects, resolution = self.spec.effects, self.spec.sensors.encoder_resolution
+        if not (effects.tendon_compliance or effects.backlash or resolution):
+            return q.copy()
         reading = q.copy()
         generalized = self.applied[2:] - self.applied[:2]
         if effects.tendon_compliance > 0.0:
@@ -176,20 +198,15 @@ class Simulator(Driver):
             if generalized[pair] != 0.0:  # the play is taken up on the pulling side
                 self.backlash_sign[pair] = math.copysign(1.0, generalized[pair])
             reading[pair] += 0.5 * effects.backlash * self.backlash_sign[pair]
-        resolution = self.spec.sensors.encoder_resolution
         if resolution > 0.0:
             reading = np.round(reading / resolution) * resolution
         return reading
 
-    def _encoder(self) -> np.ndarray:
-        return self._quantise(self.state[:2])
-
-    def _velocity(self, encoder: np.ndarray) -> np.ndarray:
-        if not self.window_steps or len(self.encoder_history) < 2:
+    def _velocity(self, encoder: np.ndarray, earlier: np.ndarray) -> np.ndarray:
+        """The amplifier's estimate: encoder difference over the window (true dq without one)."""
+        if not self.window_steps or self.t == 0.0:
             return self.state[2:4].copy()
-        oldest = self.encoder_history[0]
-        span = (len(self.encoder_history) - 1) * self.h
-        return (encoder - oldest) / span
+        return (encoder - earlier) / (self.window_steps * self.h)
 
     def _tracker(self) -> np.ndarray | None:
         sensors, latency = self.spec.sensors, self.spec.effects.tracker_latency
@@ -197,18 +214,21 @@ class Simulator(Driver):
             if self.t + 1e-9 < self.next_tracker_sample:
                 return None
             self.next_tracker_sample += 1.0 / sensors.tracker_rate
-        seen_at = self.t - latency
-        times = [t for t, _ in self.tip_history]
-        index = int(np.searchsorted(times, seen_at + 1e-12)) - 1
-        tip = self.tip_history[max(index, 0)][1].copy()
+        if latency > 0.0:
+            seen_at = self.t - latency
+            times = [t for t, _ in self.tip_history]
+            index = int(np.searchsorted(times, seen_at + 1e-12)) - 1
+            tip = self.tip_history[max(index, 0)][1].copy()
+        else:
+            tip = self.tip_history[-1][1].copy()
         if sensors.tracker_noise > 0.0:
             tip += self.rng.normal(0.0, sensors.tracker_noise, 2)
         return tip
 
-    def _frame(self, encoder: np.ndarray) -> SensorFrame:
+    def _frame(self, encoder: np.ndarray, earlier: np.ndarray) -> SensorFrame:
         tensions = self.applied.copy()
         noise = self.spec.sensors.tension_noise
         if noise > 0.0:
             tensions = np.maximum(tensions + self.rng.normal(0.0, noise, 4), 0.0)
-        return SensorFrame(t=self.t, q=encoder, dq=self._velocity(encoder), tensions=tensions,
-                           tip=self._tracker())
+        return SensorFrame(t=self.t, q=encoder, dq=self._velocity(encoder, earlier),
+                           tensions=tensions, tip=self._tracker())

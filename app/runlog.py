@@ -1,0 +1,719 @@
+"""Run logs in the interchange format ``tdcr-run/1`` (CONVENTIONS.md, "Run log").
+
+A run is a pair of files beside each other: ``NAME.csv`` (a header row, then one row per control
+cycle) and ``NAME.json`` (the sidecar: ``"format": "tdcr-run/1"`` and the run's *declared* model,
+``robot`` / ``gravity`` / ``friction``, plus any further keys).
+
+* :class:`RunLogWriter` records a run row by row (rig or simulator loop);
+* :func:`write_run` writes a whole run from arrays in one go (the experiment runner's fast path);
+* :func:`read_run` reads and validates a run into a :class:`RecordedRun`.
+
+Writing and reading share one set of rules, so a writer refuses exactly the rows a reader would
+reject. Rules beyond the letter of CONVENTIONS.md (decided here, and enforced both ways):
+
+* a missing value is an *empty field*; the texts ``nan`` / ``inf`` are never valid fields;
+* ``x, y`` are both empty or both present, and so are ``xd, yd``;
+* ``u1..u4`` may each be empty, but a present command is, like ``f``, a tension: ``>= 0``;
+* ``t`` is time since the run's start: ``>= 0`` and strictly increasing;
+* after ``yd`` a file either stops or continues with all of ``u1..u4``; extra columns (numeric, an
+  empty field meaning NaN) may follow only after ``u4``;
+* numbers are written with ``repr`` (the shortest text that round-trips a float64 exactly).
+
+Errors name the file, the row (1-based data row: the first row after the header is row 1, which is
+line 2 of the file) or the key, and the reason, as ``"<file>: <where>: <reason>"``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import re
+import threading
+import time
+import weakref
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from control_core.config import Field
+from control_core.robot import FRICTION_SCHEMA, ROBOT_SCHEMA, DahlCapstan, Robot
+
+__all__ = [
+    "BASE_COLUMNS", "FORMAT", "MIN_COLUMNS", "RecordedRun", "RunLogError", "RunLogWriter",
+    "read_run", "validate_sidecar", "write_run",
+]
+
+FORMAT = "tdcr-run/1"
+BASE_COLUMNS: tuple[str, ...] = ("t", "q1", "q2", "dq1", "dq2", "f1", "f2", "f3", "f4",
+                                 "x", "y", "xd", "yd", "u1", "u2", "u3", "u4")
+MIN_COLUMNS: tuple[str, ...] = BASE_COLUMNS[:BASE_COLUMNS.index("yd") + 1]
+COMMAND_COLUMNS: tuple[str, ...] = BASE_COLUMNS[len(MIN_COLUMNS):]
+
+# Columns that must hold a finite number in every row; all others may be empty (NaN).
+REQUIRED_COLUMNS: tuple[str, ...] = BASE_COLUMNS[:9]
+# Both-or-neither pairs: half a tip position is not a position.
+PAIRED_COLUMNS: tuple[tuple[str, str], ...] = (("x", "y"), ("xd", "yd"))
+# Tensions, measured or commanded, are never negative (CONVENTIONS.md, "Generalized force").
+TENSION_COLUMNS: tuple[str, ...] = ("f1", "f2", "f3", "f4", "u1", "u2", "u3", "u4")
+
+ROBOT_KEYS: tuple[str, ...] = ("L", "H", "R", "m1", "m2", "E", "I")
+FRICTION_KEYS: tuple[str, ...] = ("model", "mu", "sigma", "alpha")
+
+FLUSH_INTERVAL = 1.0  # s, the longest a written row may stay in the writer's buffer
+
+# One decimal number per line, or an empty line: what a field may hold (no nan/inf, no "1_0").
+_NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
+_COLUMN_TEXT = re.compile(rf"(?:(?:{_NUMBER})?\n)*")
+_FIELD_TEXT = re.compile(rf"(?:{_NUMBER})?")
+
+
+class RunLogError(ValueError):
+    """A run log (or a row or sidecar about to be written) that breaks ``tdcr-run/1``.
+
+    ``str()`` is ``"<file>: <where>: <reason>"``; ``where`` names the row (``"row 5 (line 6),
+    column q1"``) or the sidecar key (``"robot.L"``). ``row`` is the 1-based data row or None,
+    ``column`` / ``key`` the column name or sidecar key, or None.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], where: str, reason: str, *,
+                 row: int | None = None, column: str | None = None,
+                 key: str | None = None) -> None:
+        super().__init__(f"{os.fspath(path)}: {where}: {reason}")
+        self.path, self.where, self.reason = os.fspath(path), where, reason
+        self.row, self.column, self.key = row, column, key
+
+
+# ----------------------------------------------------------------------------------- sidecar
+
+
+def validate_sidecar(sidecar: Mapping[str, Any], source: str | os.PathLike[str], *,
+                     need_format: bool = True) -> None:
+    """Check the keys CONVENTIONS.md fixes; raise :class:`RunLogError` naming the key.
+
+    Ranges are those of ``control_core.robot``'s schemas, so any robot a parameter file can
+    declare can be recorded and read back, and a value in the wrong unit (a length in mm) is caught.
+    """
+    if not isinstance(sidecar, Mapping):
+        raise RunLogError(source, "<sidecar>",
+                          f"expected a JSON object, got {type(sidecar).__name__}")
+    if need_format or "format" in sidecar:
+        if "format" not in sidecar:
+            raise RunLogError(source, "format", f"missing key (expected {FORMAT!r})", key="format")
+        if sidecar["format"] != FORMAT:
+            raise RunLogError(source, "format",
+                              f"{sidecar['format']!r} is not {FORMAT!r}", key="format")
+    for key in ("robot", "gravity", "friction"):
+        if key not in sidecar:
+            raise RunLogError(source, key, "missing required key (the run's declared model)",
+                              key=key)
+    robot = sidecar["robot"]
+    if not isinstance(robot, Mapping):
+        raise RunLogError(source, "robot", f"expected an object, got {_kind(robot)}", key="robot")
+    _check_keys(robot, ROBOT_KEYS, source, "robot")
+    for key in ROBOT_KEYS:
+        _check_number(robot[key], ROBOT_SCHEMA[key], source, f"robot.{key}")
+    gravity = sidecar["gravity"]
+    if not isinstance(gravity, (list, tuple)) or len(gravity) != 3:
+        raise RunLogError(source, "gravity", f"expected a list of 3 numbers, got {gravity!r}",
+                          key="gravity")
+    for i, value in enumerate(gravity):
+        _check_number(value, ROBOT_SCHEMA["gravity"], source, f"gravity[{i}]")
+    friction = sidecar["friction"]
+    if friction is not None:
+        if not isinstance(friction, Mapping):
+            raise RunLogError(source, "friction",
+                              f"expected null or an object, got {_kind(friction)}", key="friction")
+        _check_keys(friction, FRICTION_KEYS, source, "friction")
+        if friction["model"] != "dahl_capstan":
+            raise RunLogError(source, "friction.model",
+                              f"{friction['model']!r} is not a known model (known: dahl_capstan)",
+                              key="friction.model")
+        for key in FRICTION_KEYS[1:]:
+            _check_number(friction[key], FRICTION_SCHEMA[key], source, f"friction.{key}")
+    if "name" in sidecar and not isinstance(sidecar["name"], str):
+        raise RunLogError(source, "name", f"expected a string, got {_kind(sidecar['name'])}",
+                          key="name")
+
+
+def _kind(value: object) -> str:
+    return "null" if value is None else type(value).__name__
+
+
+def _check_keys(data: Mapping[str, Any], keys: Sequence[str], source: str | os.PathLike[str],
+                section: str) -> None:
+    for key in keys:
+        if key not in data:
+            raise RunLogError(source, f"{section}.{key}", "missing required key",
+                              key=f"{section}.{key}")
+    for key in data:
+        if key not in keys:
+            raise RunLogError(source, f"{section}.{key}",
+                              f"unknown key (known keys: {', '.join(keys)})",
+                              key=f"{section}.{key}")
+
+
+def _check_number(value: object, spec: Field, source: str | os.PathLike[str], key: str) -> None:
+    # bool is an int in Python but never a physical quantity
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise RunLogError(source, key, f"expected a number in SI units ({spec.dimension}), "
+                          f"got {value!r}", key=key)
+    number = float(value)
+    if not math.isfinite(number):
+        raise RunLogError(source, key, f"{value!r} is not finite", key=key)
+    below = number <= spec.lo if spec.lo_open else number < spec.lo
+    above = number >= spec.hi if spec.hi_open else number > spec.hi
+    if below or above:
+        left, right = ("(" if spec.lo_open else "["), (")" if spec.hi_open else "]")
+        if below and spec.lo == 0.0:
+            reason = f"must be {'positive' if spec.lo_open else 'non-negative'}, got {number!r}"
+        else:
+            reason = f"{number!r} outside {left}{spec.lo:g}, {spec.hi:g}{right}"
+        raise RunLogError(source, key, f"{reason} (SI units: {spec.dimension})", key=key)
+
+
+def _json_default(value: object) -> object:
+    # numpy values in the caller's keys (gains, trajectories) become plain JSON
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
+def _sidecar_text(sidecar: Mapping[str, Any], json_path: Path) -> str:
+    """Validate the caller's keys and render the sidecar, ``format`` first."""
+    validate_sidecar(sidecar, json_path, need_format=False)
+    document = {"format": FORMAT, **{k: v for k, v in sidecar.items() if k != "format"}}
+    try:
+        return json.dumps(document, indent=2, allow_nan=False, default=_json_default) + "\n"
+    except (TypeError, ValueError) as exc:
+        raise RunLogError(json_path, "<sidecar>", f"not representable as JSON ({exc})") from None
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    # a crash mid-write leaves the old file or none, never half a sidecar
+    tmp = path.parent / f".{path.name}.tmp"
+    with open(tmp, "w", encoding="utf-8", newline="\n") as handle:
+        handle.write(text)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+
+
+def _paths(stem: str | os.PathLike[str]) -> tuple[Path, Path]:
+    stem = Path(stem)
+    if stem.suffix in (".csv", ".json"):
+        raise ValueError(f"{stem}: pass the stem NAME, not a file name (NAME.csv and NAME.json "
+                         "are written)")
+    # not with_suffix: a stem like "run_0.5s" keeps its dot
+    return stem.parent / f"{stem.name}.csv", stem.parent / f"{stem.name}.json"
+
+
+def _check_extra_names(extra: Sequence[str], base: Sequence[str], source: Path) -> tuple[str, ...]:
+    names = tuple(extra)
+    seen = set(base)
+    for name in names:
+        if not isinstance(name, str) or not name or name != name.strip() \
+                or any(c in name for c in ',"\r\n'):
+            raise RunLogError(source, "columns", f"bad extra column name {name!r} (non-empty, no "
+                              "commas, quotes, newlines or surrounding spaces)", column=str(name))
+        if name in seen:
+            raise RunLogError(source, "columns", f"duplicate column {name!r}", column=name)
+        seen.add(name)
+    return names
+
+
+# ------------------------------------------------------------------------------------- rows
+
+
+def _first_problem(values: np.ndarray, columns: Sequence[str],
+                   t_before: float | None = None) -> tuple[int, str, str] | None:
+    """The earliest rule a block of rows breaks: ``(row index, column, reason)`` or None.
+
+    ``values`` is ``(n, len(columns))`` with NaN for an empty field. ``t_before`` is the time of
+    the row just before the block (the writer checks one row against the last one).
+    """
+    n = values.shape[0]
+    if n == 0:
+        return None
+    index = {name: j for j, name in enumerate(columns)}
+    found: list[tuple[int, int, str, str]] = []  # (row, check order, column, reason)
+
+    def first(mask: np.ndarray) -> int | None:
+        hits = np.flatnonzero(mask)
+        return int(hits[0]) if hits.size else None
+
+    for order, name in enumerate(columns):
+        column = values[:, order]
+        if name in REQUIRED_COLUMNS:
+            i = first(np.isnan(column))
+            if i is not None:
+                found.append((i, order, name,
+                              "empty field (t, q, dq and f are needed in every row)"))
+        i = first(np.isinf(column))
+        if i is not None:
+            found.append((i, order, name, f"{float(column[i])!r} is not finite"))
+        if name in TENSION_COLUMNS:
+            i = first(column < 0.0)
+            if i is not None:
+                found.append((i, order, name,
+                              f"negative tension {float(column[i])!r} N (a tension is >= 0)"))
+    for a, b in PAIRED_COLUMNS:
+        if a in index and b in index:
+            empty_a, empty_b = np.isnan(values[:, index[a]]), np.isnan(values[:, index[b]])
+            i = first(empty_a != empty_b)
+            if i is not None:
+                gone, there = (a, b) if empty_a[i] else (b, a)
+                found.append((i, index[gone], gone,
+                              f"{gone} is empty but {there} is not "
+                              f"({a}, {b} are both given or both empty)"))
+    t = values[:, index["t"]]
+    with np.errstate(invalid="ignore"):
+        i = first(t < 0.0)
+        if i is not None:
+            found.append((i, 0, "t",
+                          f"negative time {float(t[i])!r} s (t counts from the run's start)"))
+        previous = np.concatenate(([-np.inf if t_before is None else t_before], t[:-1]))
+        # an empty or infinite t is reported above; here only finite, out-of-order pairs
+        i = first(~(t > previous) & np.isfinite(t) & ~np.isnan(previous))
+        if i is not None:
+            reason = (f"t={float(t[i])!r} is not greater than the previous row's "
+                      f"t={float(previous[i])!r} (time must strictly increase)")
+            found.append((i, 0, "t", reason))
+    if not found:
+        return None
+    row, _, name, reason = min(found)
+    return row, name, reason
+
+
+def _format_rows(values: np.ndarray) -> str:
+    """CSV text of a block of rows, NaN as an empty field, each number as its ``repr``."""
+    if values.shape[0] == 0:
+        return ""
+    line = ",".join(["%r"] * values.shape[1]) + "\n"
+    # tolist() gives Python floats, whose repr is the shortest exact round-trip text
+    text = "".join([line % tuple(row) for row in values.tolist()])
+    # column 0 (t) is never NaN, so every NaN follows a comma; the lookahead lets runs of them match
+    return re.sub(r",nan(?=[,\n])", ",", text)
+
+
+# ----------------------------------------------------------------------------------- writer
+
+
+class _Sink:
+    """Rows waiting to be written, and the file they go to; shared with the flusher thread."""
+
+    def __init__(self, handle: io.FileIO, fsync: bool) -> None:
+        self.handle, self.fsync = handle, fsync
+        self.lock = threading.Lock()
+        self.pending: list[str] = []
+        self.last_flush = time.monotonic()
+
+    def flush(self) -> None:
+        with self.lock:
+            self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        if self.pending and not self.handle.closed:
+            # one write of whole lines: the file only ever ends at a row boundary
+            data = "".join(self.pending).encode("utf-8")
+            view = memoryview(data)
+            while view:  # a raw write may be partial
+                written = self.handle.write(view)
+                view = view[written:]
+            # cleared only once written: a failed write (disk full) keeps the rows for a retry
+            self.pending.clear()
+            if self.fsync:
+                os.fsync(self.handle.fileno())
+        self.last_flush = time.monotonic()
+
+
+def _flusher(sink_ref: "weakref.ref[_Sink]", stop: threading.Event, period: float) -> None:
+    # holds the sink only weakly, so a writer dropped without close() can still be collected
+    while not stop.wait(period):
+        sink = sink_ref()
+        if sink is None:
+            return
+        sink.flush()
+        del sink
+
+
+class RunLogWriter:
+    """Record a run row by row into ``stem.csv`` + ``stem.json`` (a context manager).
+
+    The sidecar (``"format": "tdcr-run/1"`` plus the caller's keys, which must declare ``robot``,
+    ``gravity`` and ``friction``) and the CSV header are on disk when the constructor returns.
+
+    Flush guarantee: every row passed to :meth:`write_row` is handed to the operating system within
+    ``flush_interval`` seconds of wall time (default 1 s) by a background thread, even if no further
+    row is written, and at once by :meth:`flush` and :meth:`close` (also on leaving the ``with``
+    block through an exception). So if the process dies (exception, ``kill -9``) no data already
+    recorded is lost except at most the last ``flush_interval`` of rows, and the file ends at a row
+    boundary. Surviving an OS crash or power loss needs ``fsync=True`` (an ``fsync`` per flush).
+
+    An existing ``stem.csv`` / ``stem.json`` is never overwritten unless ``overwrite=True``: a rig
+    recording cannot be made again.
+    """
+
+    def __init__(self, stem: str | os.PathLike[str], sidecar: Mapping[str, Any],
+                 extra_columns: Sequence[str] = (), *, flush_interval: float = FLUSH_INTERVAL,
+                 fsync: bool = False, overwrite: bool = False) -> None:
+        self.csv_path, self.json_path = _paths(stem)
+        if not (0.0 < flush_interval <= FLUSH_INTERVAL):
+            raise ValueError(f"flush_interval must be in (0, {FLUSH_INTERVAL}] s, "
+                             f"got {flush_interval!r}")
+        self.columns: tuple[str, ...] = BASE_COLUMNS + _check_extra_names(
+            extra_columns, BASE_COLUMNS, self.csv_path)
+        self.extra_columns = self.columns[len(BASE_COLUMNS):]
+        text = _sidecar_text(sidecar, self.json_path)  # validate before anything touches the disk
+        if not overwrite:
+            for path in (self.csv_path, self.json_path):
+                if path.exists():
+                    raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
+        handle = open(self.csv_path, "wb" if overwrite else "xb", buffering=0)
+        try:
+            _write_atomic(self.json_path, text)
+        except BaseException:
+            handle.close()
+            raise
+        self.flush_interval = flush_interval
+        self.rows_written = 0
+        self._t_last: float | None = None
+        self._sink = _Sink(handle, fsync)
+        self._sink.pending.append(",".join(self.columns) + "\n")
+        self._sink.flush()
+        self._stop = threading.Event()
+        # wake twice per interval so no row waits longer than the interval
+        self._thread = threading.Thread(
+            target=_flusher, args=(weakref.ref(self._sink), self._stop, flush_interval / 2),
+            name=f"runlog-flush {self.csv_path.name}", daemon=True)
+        self._thread.start()
+
+    def write_row(self, t: float, q: ArrayLike, dq: ArrayLike, tensions: ArrayLike,
+                  tip: ArrayLike | None, tip_desired: ArrayLike | None, command: ArrayLike | None,
+                  extras: ArrayLike = ()) -> None:
+        """Append one control cycle. ``tip`` / ``tip_desired`` / ``command`` may be None or hold
+        NaN (written as empty fields); ``extras`` follow ``extra_columns``.
+
+        Raises :class:`RunLogError` (a ValueError) naming the row and column for a row the reader
+        would reject; the refused row is not written.
+        """
+        if self._sink.handle.closed:
+            raise ValueError(f"{self.csv_path}: writer is closed")
+        row_number = self.rows_written + 1
+        parts = [_vector(t, 1, "t", self.csv_path, row_number),
+                 _vector(q, 2, "q", self.csv_path, row_number),
+                 _vector(dq, 2, "dq", self.csv_path, row_number),
+                 _vector(tensions, 4, "tensions", self.csv_path, row_number),
+                 _vector(tip, 2, "tip", self.csv_path, row_number),
+                 _vector(tip_desired, 2, "tip_desired", self.csv_path, row_number),
+                 _vector(command, 4, "command", self.csv_path, row_number),
+                 _vector(extras, len(self.extra_columns), "extras", self.csv_path, row_number)]
+        values = np.concatenate(parts)[None, :]
+        problem = _first_problem(values, self.columns, self._t_last)
+        if problem is not None:
+            _, name, reason = problem
+            raise RunLogError(self.csv_path, f"row {row_number}, column {name}", reason,
+                              row=row_number, column=name)
+        line = _format_rows(values)
+        sink = self._sink
+        with sink.lock:
+            sink.pending.append(line)
+            # the thread covers idle periods; this covers a loop that starves it
+            if time.monotonic() - sink.last_flush >= self.flush_interval:
+                sink._flush_locked()
+        self._t_last = float(values[0, 0])
+        self.rows_written = row_number
+
+    def flush(self) -> None:
+        """Hand every row written so far to the operating system now."""
+        self._sink.flush()
+
+    def close(self) -> None:
+        """Flush and close; idempotent."""
+        if getattr(self, "_sink", None) is None or self._sink.handle.closed:
+            return
+        self._stop.set()
+        with self._sink.lock:
+            self._sink._flush_locked()
+            self._sink.handle.close()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+
+    @property
+    def closed(self) -> bool:
+        return self._sink.handle.closed
+
+    def __enter__(self) -> "RunLogWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        # a writer dropped without close() still keeps its rows, as a plain file object would
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _vector(value: ArrayLike | None, size: int, name: str, source: Path, row: int) -> np.ndarray:
+    if value is None:
+        if name in ("tip", "tip_desired", "command"):
+            return np.full(size, np.nan)
+        raise RunLogError(source, f"row {row}, {name}", "must be given (not None)", row=row)
+    try:
+        array = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise RunLogError(source, f"row {row}, {name}", f"not numeric ({exc})", row=row) from None
+    if array.size != size:
+        raise RunLogError(source, f"row {row}, {name}", f"expected {size} values, got {array.size}",
+                          row=row)
+    return array
+
+
+def write_run(stem: str | os.PathLike[str], sidecar: Mapping[str, Any],
+              columns: Mapping[str, ArrayLike], *, overwrite: bool = True) -> tuple[Path, Path]:
+    """Write a whole run from 1-D arrays, one per column; returns ``(csv_path, json_path)``.
+
+    ``columns`` must hold ``t .. yd``; ``u1 .. u4`` all four or none (none: written empty);
+    any other key is an extra column, written after ``u4`` in the mapping's order. NaN in
+    ``x, y, xd, yd, u*`` and extras becomes an empty field. Same rules as :class:`RunLogWriter`;
+    nothing is written if any row breaks them. The CSV appears atomically (temporary file, then
+    rename). Unlike the writer, replaces an existing run unless ``overwrite=False`` (these arrays
+    can be written again; a live recording cannot).
+    """
+    csv_path, json_path = _paths(stem)
+    missing = [name for name in MIN_COLUMNS if name not in columns]
+    if missing:
+        raise RunLogError(csv_path, f"column {missing[0]}", "missing from columns (t .. yd are "
+                          "required)", column=missing[0])
+    given = [name for name in COMMAND_COLUMNS if name in columns]
+    if given and len(given) != len(COMMAND_COLUMNS):
+        absent = next(name for name in COMMAND_COLUMNS if name not in columns)
+        raise RunLogError(csv_path, f"column {absent}", "missing: give all of u1..u4 or none",
+                          column=absent)
+    extras = _check_extra_names([k for k in columns if k not in BASE_COLUMNS], BASE_COLUMNS,
+                                csv_path)
+    arrays: list[np.ndarray] = []
+    n = None
+    for name in BASE_COLUMNS + extras:
+        if name in COMMAND_COLUMNS and not given:
+            arrays.append(np.full(0 if n is None else n, np.nan))
+            continue
+        try:
+            array = np.asarray(columns[name], dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise RunLogError(csv_path, f"column {name}", f"not numeric ({exc})",
+                              column=name) from None
+        if array.ndim != 1:
+            raise RunLogError(csv_path, f"column {name}", f"expected a 1-D array, got shape "
+                              f"{array.shape}", column=name)
+        if n is None:
+            n = array.size
+        elif array.size != n:
+            raise RunLogError(csv_path, f"column {name}", f"has {array.size} rows, t has {n}",
+                              column=name)
+        arrays.append(array)
+    values = np.column_stack(arrays) if n else np.empty((0, len(arrays)))
+    names = BASE_COLUMNS + extras
+    problem = _first_problem(values, names)
+    if problem is not None:
+        i, name, reason = problem
+        raise RunLogError(csv_path, f"row {i + 1}, column {name}", reason, row=i + 1, column=name)
+    text = _sidecar_text(sidecar, json_path)
+    if not overwrite:
+        for path in (csv_path, json_path):
+            if path.exists():
+                raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
+    _write_atomic(json_path, text)
+    _write_atomic(csv_path, ",".join(names) + "\n" + _format_rows(values))
+    return csv_path, json_path
+
+
+# ----------------------------------------------------------------------------------- reader
+
+
+@dataclass(frozen=True, eq=False)  # eq on arrays is ambiguous; runs compare by identity
+class RecordedRun:
+    """A validated ``tdcr-run/1`` run. Arrays are read-only; NaN marks an empty field."""
+
+    path: Path  # the CSV file
+    t: np.ndarray  # (n,) s
+    q: np.ndarray  # (n, 2) m
+    dq: np.ndarray  # (n, 2) m/s
+    tensions: np.ndarray  # (n, 4) N, measured
+    tip: np.ndarray  # (n, 2) m, NaN where the tracker gave no sample
+    tip_desired: np.ndarray  # (n, 2) m, NaN where none
+    command: np.ndarray  # (n, 4) N, NaN where empty or the file has no u columns
+    extras: dict[str, np.ndarray] = field(default_factory=dict)  # further columns, (n,) each
+    sidecar: dict[str, Any] = field(default_factory=dict)
+    columns: tuple[str, ...] = ()  # the header as read
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    @cached_property
+    def robot(self) -> Robot:
+        """The run's declared model as a :class:`Robot` (``Robot``'s default :class:`Limits`: a run
+        log declares no limits)."""
+        spec = self.sidecar["robot"]
+        friction = self.sidecar["friction"]
+        return Robot(
+            name=self.sidecar.get("name", self.path.stem),
+            **{key: float(spec[key]) for key in ROBOT_KEYS},
+            gravity=np.array(self.sidecar["gravity"], dtype=np.float64),
+            friction=None if friction is None else DahlCapstan(
+                mu=float(friction["mu"]), sigma=float(friction["sigma"]),
+                alpha=float(friction["alpha"]), model=friction["model"]),
+            source=str(self.path.with_suffix(".json")))
+
+    @property
+    def rate(self) -> float:
+        """Control rate in Hz: the median of 1/dt over the run."""
+        return float(np.median(1.0 / np.diff(self.t)))
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not valid JSON (a number must be finite)")
+
+
+def _read_sidecar(json_path: Path) -> dict[str, Any]:
+    if not json_path.is_file():
+        raise RunLogError(json_path, "<file>", "missing sidecar (every NAME.csv needs NAME.json "
+                          "beside it)")
+    try:
+        text = json_path.read_text(encoding="utf-8")
+        data = json.loads(text, parse_constant=_reject_constant)
+    except UnicodeDecodeError as exc:
+        raise RunLogError(json_path, "<file>", f"not UTF-8 text ({exc})") from None
+    except ValueError as exc:
+        raise RunLogError(json_path, "<file>", f"not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise RunLogError(json_path, "<file>", f"expected a JSON object, got {_kind(data)}")
+    validate_sidecar(data, json_path)
+    return data
+
+
+def _check_header(header: list[str], csv_path: Path) -> tuple[str, ...]:
+    for j, expected in enumerate(MIN_COLUMNS):
+        if j >= len(header):
+            raise RunLogError(csv_path, "header", f"stops after {header[-1]!r}: the columns "
+                              f"{', '.join(MIN_COLUMNS)} are required, {expected!r} is missing",
+                              column=expected)
+        if header[j] != expected:
+            raise RunLogError(csv_path, "header", f"column {j + 1} is {header[j]!r}, expected "
+                              f"{expected!r}", column=expected)
+    if len(header) > len(MIN_COLUMNS):
+        for j, expected in enumerate(COMMAND_COLUMNS, start=len(MIN_COLUMNS)):
+            got = header[j] if j < len(header) else None
+            if got != expected:
+                shown = "missing" if got is None else f"is {got!r}"
+                raise RunLogError(csv_path, "header", f"column {j + 1} {shown}, expected "
+                                  f"{expected!r} (after yd a file stops or continues with u1..u4)",
+                                  column=expected)
+    return tuple(header[:len(BASE_COLUMNS)]) + _check_extra_names(
+        header[len(BASE_COLUMNS):], BASE_COLUMNS, csv_path)
+
+
+def _where(row: int, column: str | None = None) -> str:
+    # data row r is line r + 1 of the file (line 1 is the header)
+    return f"row {row} (line {row + 1})" + ("" if column is None else f", column {column}")
+
+
+def _parse_column(cells: list[str], name: str, csv_path: Path, first_row: int) -> np.ndarray:
+    """Parse one column's fields: a decimal number or empty (NaN); anything else is an error."""
+    joined = "\n".join(cells) + "\n" if cells else ""
+    # one regex over the whole column; the count catches a quoted field hiding a newline
+    if joined.count("\n") != len(cells) or _COLUMN_TEXT.fullmatch(joined) is None:
+        for i, cell in enumerate(cells):  # slow path only to name the bad field
+            if _FIELD_TEXT.fullmatch(cell) is None:
+                hint = " (a missing value is an empty field)" if cell.strip().lower() in (
+                    "nan", "inf", "-inf", "+inf", "infinity", "-infinity", "na", "none", "null") \
+                    else ""
+                raise RunLogError(csv_path, _where(first_row + i, name),
+                                  f"{cell!r} is not a number{hint}", row=first_row + i, column=name)
+    return np.fromiter(map(float, [cell or "nan" for cell in cells]), np.float64, len(cells))
+
+
+def read_run(csv_path: str | os.PathLike[str], *, min_rows: int = 10) -> RecordedRun:
+    """Read and validate ``NAME.csv`` and its sidecar ``NAME.json``.
+
+    Raises :class:`RunLogError` naming the file, the row or key, and the reason for anything that
+    breaks ``tdcr-run/1``; nothing is guessed or repaired. ``min_rows`` (>= 2, so a rate exists)
+    is the shortest run accepted.
+    """
+    if min_rows < 2:
+        raise ValueError(f"min_rows must be at least 2, got {min_rows}")
+    csv_path = Path(csv_path)
+    if csv_path.suffix != ".csv":
+        raise RunLogError(csv_path, "<file>", "expected a NAME.csv file")
+    if not csv_path.is_file():
+        raise RunLogError(csv_path, "<file>", "no such file")
+    sidecar = _read_sidecar(csv_path.with_suffix(".json"))
+    try:
+        # utf-8-sig: a byte-order mark (spreadsheet export) is an encoding detail, not data
+        text = csv_path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise RunLogError(csv_path, "<file>", f"not UTF-8 text ({exc})") from None
+    try:
+        lines = list(csv.reader(io.StringIO(text, newline=""), strict=True))
+    except csv.Error as exc:
+        raise RunLogError(csv_path, "<file>", f"not valid CSV ({exc})") from None
+    while lines and not lines[-1]:  # blank lines at the very end carry nothing
+        lines.pop()
+    if not lines:
+        raise RunLogError(csv_path, "header", "header row missing (the file is empty)")
+    header, rows = lines[0], lines[1:]
+    if not header:
+        raise RunLogError(csv_path, "header", "header row missing (line 1 is blank)")
+    if header and _FIELD_TEXT.fullmatch(header[0].strip()) and header[0].strip():
+        raise RunLogError(csv_path, "header", f"header row missing (line 1 starts with the number "
+                          f"{header[0]!r})")
+    columns = _check_header(header, csv_path)
+    width = len(columns)
+    for i, row in enumerate(rows):
+        if len(row) != width:
+            got = "a blank line" if not row else f"{len(row)} fields"
+            raise RunLogError(csv_path, _where(i + 1), f"{got}, expected {width} (one per column "
+                              "of the header)", row=i + 1)
+    n = len(rows)
+    values = np.empty((n, width))
+    for j, name in enumerate(columns):
+        values[:, j] = _parse_column([row[j] for row in rows], name, csv_path, 1)
+    problem = _first_problem(values, columns)
+    if problem is not None:
+        i, name, reason = problem
+        raise RunLogError(csv_path, _where(i + 1, name), reason, row=i + 1, column=name)
+    if n < min_rows:
+        raise RunLogError(csv_path, "rows", f"only {n} data rows, fewer than min_rows={min_rows}")
+    values.setflags(write=False)
+
+    def block(names: Sequence[str]) -> np.ndarray:
+        if all(name in columns for name in names):
+            out = values[:, [columns.index(name) for name in names]]
+        else:  # a file that stops after yd: commands unknown
+            out = np.full((n, len(names)), np.nan)
+        out.setflags(write=False)
+        return out
+
+    extras = {}
+    for name in columns[len(BASE_COLUMNS):]:
+        extras[name] = values[:, columns.index(name)].copy()
+        extras[name].setflags(write=False)
+    t = values[:, 0].copy()
+    t.setflags(write=False)
+    return RecordedRun(path=csv_path, t=t, q=block(("q1", "q2")), dq=block(("dq1", "dq2")),
+                       tensions=block(("f1", "f2", "f3", "f4")), tip=block(("x", "y")),
+                       tip_desired=block(("xd", "yd")), command=block(COMMAND_COLUMNS),
+                       extras=extras, sidecar=sidecar, columns=columns)
