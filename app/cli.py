@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -15,6 +16,7 @@ from control_core.trajectories import load_trajectory
 
 def _track(args: argparse.Namespace) -> int:
     """Closed-loop runs on the simulator, one table row per controller (Table 2 layout)."""
+    from app.experiments import circle_center
     from app.headless import run_closed_loop
     from drivers.simulator import Simulator, load_plant
 
@@ -26,7 +28,7 @@ def _track(args: argparse.Namespace) -> int:
     trajectory = load_trajectory(args.trajectory, robot, period=args.period, cycles=args.cycles,
                                  smooth=args.smooth)
     plant = load_plant(args.plant)
-    center = _circle_center(trajectory)
+    center = circle_center(trajectory)
     print(f"robot {robot.name}, controller set {params.name}, trajectory {args.trajectory} "
           f"({trajectory.duration:.1f} s), {params.rate:g} Hz, simulated plant {plant.name} "
           "(Dahl/capstan tendon friction the controllers are not told of)")
@@ -49,18 +51,6 @@ def _track(args: argparse.Namespace) -> int:
     return 0
 
 
-def _circle_center(trajectory: object) -> np.ndarray | None:
-    """The centre of a path that is one full circle (Eq. 22 applies), else None."""
-    from control_core.paths import Arc
-
-    path = getattr(getattr(trajectory, "base", trajectory), "path", None)
-    segments = getattr(path, "segments", ())
-    full_turn = 2 * np.pi - 1e-9
-    if len(segments) == 1 and isinstance(segments[0], Arc) and abs(segments[0].sweep) >= full_turn:
-        return np.asarray(segments[0].center, dtype=float)
-    return None
-
-
 def _non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
@@ -72,6 +62,26 @@ def _path_start(trajectory: object) -> float:
     """Time at which the (possibly smoothed) reference has left the lead-in."""
     base = getattr(trajectory, "base", trajectory)
     return float(getattr(base, "lead_in", 0.0)) + sum(getattr(trajectory, "windows", ()))
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    """Run one or all of the paper's experiments and write their reports."""
+    import time
+
+    from app.experiments import EXPERIMENTS, run_experiment
+
+    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    if args.name != "all" and args.name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {args.name!r} "
+                         f"(known: {', '.join(EXPERIMENTS)}, all)")
+    if args.cycles is not None and args.cycles < 1:
+        raise ValueError(f"--cycles must be >= 1, got {args.cycles}")
+    start = time.perf_counter()
+    for name in names:
+        folder = run_experiment(name, args.out, progress=not args.quiet, cycles=args.cycles)
+        print(f"{name}: {folder / 'report.md'}")
+    print(f"wall time {time.perf_counter() - start:.1f} s")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,6 +108,18 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--seed", type=_non_negative_int, default=None,
                        help="seed of the fuzzy initial values (default: the controller file's)")
     track.set_defaults(func=_track)
+
+    experiment = commands.add_parser(
+        "experiment", help="reproduce the paper's experiments on the simulator",
+        description="Writes OUT/NAME/report.md, report.json, figures and tdcr-run/1 logs.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    experiment.add_argument("name", help="appendix-b, free-space, ablation, load-constant, "
+                                         "load-variable, speeds or all")
+    experiment.add_argument("--out", type=Path, default=Path("out"), help="output folder")
+    experiment.add_argument("--cycles", type=int, default=None,
+                            help="override the number of cycles (the paper: 2)")
+    experiment.add_argument("--quiet", action="store_true", help="no progress bar")
+    experiment.set_defaults(func=_experiment)
     return parser
 
 

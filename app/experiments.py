@@ -1,0 +1,218 @@
+"""The paper's experiments, headless, on the simulator (``tdcr experiment NAME --out DIR``).
+
+Each experiment is a list of runs (robot set, plant, controller, trajectory, period, load); each
+run is one closed loop at the controller's rate, scored on the simulator's *true* tip (the
+tracker's own noise is not a tracking error), recorded as a ``tdcr-run/1`` log, and summarised in
+the paper's table layout beside the paper's own numbers (``app/report.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from app.headless import RunLog, antagonistic, run_closed_loop, single_tendon
+from control_core import load_controller, load_robot, load_trajectory, make_controller
+from control_core.metrics import error_sd, fermse, rmse, shape_error, tracking_errors
+from control_core.paths import Arc
+from drivers.simulator import Simulator, load_plant
+
+PERIODS = {"D1": 20.0, "D2": 10.0, "D3": 6.0}  # Section 3.4
+LOADS_G = (50, 100)  # Tables 4 and 5
+TRAJECTORIES = ("circle", "compound")
+CYCLES = 2  # Section 3.1: "extended to include two cycles"; Appendix B keeps the same paths
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    robot: str
+    plant: str
+    controller: str
+    trajectory: str
+    period: float = 20.0
+    cycles: int = CYCLES
+    load_g: float = 0.0
+    load_mode: str = "constant"  # "constant" (Table 4) or "pulley" (Table 5)
+    allocation: str = "antagonistic"  # or "single": no Eq. 12, tendon i alone (slack shown)
+    seed: int = 0
+
+    @property
+    def name(self) -> str:
+        parts = [self.trajectory, self.controller.replace("+", "-"), f"T{self.period:g}s"]
+        if self.load_g:
+            parts.append(f"{self.load_g:g}g-{self.load_mode}")
+        if self.allocation != "antagonistic":
+            parts.append(f"{self.allocation}-tendon")
+        return "_".join(parts)
+
+
+@dataclass
+class RunResult:
+    spec: RunSpec
+    log: RunLog
+    errors: np.ndarray  # m, |p_true - p_d| per cycle
+    metrics: dict[str, float | None]
+    slack_commands: int
+    sidecar: dict = field(default_factory=dict)
+
+
+def circle_center(trajectory: object) -> np.ndarray | None:
+    """The centre of a path that is one full circle (so Eq. 22, SE, applies), else None."""
+    path = getattr(getattr(trajectory, "base", trajectory), "path", None)
+    segments = getattr(path, "segments", ())
+    full_turn = 2.0 * np.pi - 1e-9
+    if len(segments) == 1 and isinstance(segments[0], Arc) and abs(segments[0].sweep) >= full_turn:
+        return np.asarray(segments[0].center, dtype=float)
+    return None
+
+
+def execute(spec: RunSpec) -> RunResult:
+    """One closed-loop run of ``spec``, scored."""
+    robot = load_robot(spec.robot)
+    params = load_controller(spec.robot)
+    plant = load_plant(spec.plant)
+    if spec.load_g:
+        plant = plant.with_load(spec.load_g * 1e-3, spec.load_mode, start=0.0)
+    trajectory = load_trajectory(spec.trajectory, robot, period=spec.period, cycles=spec.cycles)
+    driver = Simulator(robot, plant, rate=params.rate)
+    allocator = single_tendon if spec.allocation == "single" else antagonistic(robot)
+    log = run_closed_loop(robot, make_controller(spec.controller, robot, params), trajectory,
+                          driver, allocator=allocator, seed=spec.seed)
+    errors = tracking_errors(log.true_tip, log.tip_desired)
+    center = circle_center(trajectory)
+    on_path = log.t >= getattr(trajectory, "lead_in", 0.0)
+    has_estimate = "Fuzzy_f" in spec.controller or spec.controller == "AFSMC"
+    friction_error = fermse(log.f_hat, log.true_friction) if has_estimate else None
+    metrics = {
+        "rmse_mm": rmse(log.true_tip, log.tip_desired) * 1e3,
+        "sd_mm": error_sd(log.true_tip, log.tip_desired) * 1e3,
+        "se_mm": None if center is None else shape_error(log.true_tip[on_path], center) * 1e3,
+        "rmse_rel_pct": rmse(log.true_tip, log.tip_desired) / robot.L * 100.0,
+        "sd_rel_pct": error_sd(log.true_tip, log.tip_desired) / robot.L * 100.0,
+        "fermse_N": None if friction_error is None else [float(x) for x in friction_error],
+        "dynamic_term_N": float(np.mean(np.linalg.norm(log.dynamic, axis=1))),
+        "min_tension_N": float(log.tensions.min()),
+        "max_tension_N": float(log.tensions.max()),
+        "rmse_tracker_mm": _tracker_rmse(log) * 1e3,
+    }
+    sidecar = {**robot.sidecar(), "name": robot.name, "controller": spec.controller,
+               "controller_set": params.name, "trajectory": spec.trajectory,
+               "period_s": spec.period, "cycles": spec.cycles, "plant": plant.name,
+               "load_g": spec.load_g, "load_mode": spec.load_mode,
+               "allocation": spec.allocation, "seed": spec.seed, "rate_hz": params.rate,
+               "software": "tdcr-console " + _version()}
+    return RunResult(spec=spec, log=log, errors=errors, metrics=metrics,
+                     slack_commands=driver.slack_count, sidecar=sidecar)
+
+
+def _tracker_rmse(log: RunLog) -> float:
+    seen = np.all(np.isfinite(log.tip), axis=1)
+    return rmse(log.tip[seen], log.tip_desired[seen]) if np.count_nonzero(seen) > 1 else np.nan
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("tdcr-console")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+# -- the experiments --------------------------------------------------------------------------
+
+def _pairs(robot: str, plant: str, controllers: tuple[str, ...], **kw) -> list[RunSpec]:
+    return [RunSpec(robot=robot, plant=plant, controller=c, trajectory=t, **kw)
+            for t in TRAJECTORIES for c in controllers]
+
+
+def appendix_b() -> list[RunSpec]:
+    """Fig. B.1 and Fig. 6: simulation robot (Table B.1), Dahl friction, SMC vs AFSMC."""
+    return _pairs("simulation", "ideal", ("SMC", "AFSMC"))
+
+
+def free_space() -> list[RunSpec]:
+    """Table 2: experiment robot on the simulated rig, SMC vs AFSMC; plus one AFSMC run without
+    the antagonistic allocation, to show what Eq. (12) prevents (slack)."""
+    runs = _pairs("experiment", "rig", ("SMC", "AFSMC"))
+    runs.append(RunSpec(robot="experiment", plant="rig", controller="AFSMC", trajectory="circle",
+                        allocation="single"))
+    return runs
+
+
+def ablation() -> list[RunSpec]:
+    """Table 3: AFSMC, SMC+Fuzzy_f, SMC+Fuzzy_s, SMC."""
+    return _pairs("experiment", "rig", ("AFSMC", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "SMC"))
+
+
+def load_constant() -> list[RunSpec]:
+    """Table 4: 50 g and 100 g at the tip from the start."""
+    return [spec for grams in LOADS_G
+            for spec in _pairs("experiment", "rig", ("SMC", "AFSMC"), load_g=grams)]
+
+
+def load_variable() -> list[RunSpec]:
+    """Table 5: 50 g and 100 g through a sideways fixed pulley (Fig. 10)."""
+    return [spec for grams in LOADS_G
+            for spec in _pairs("experiment", "rig", ("SMC", "AFSMC"), load_g=grams,
+                               load_mode="pulley")]
+
+
+def speeds() -> list[RunSpec]:
+    """Tables 6 and 7: periods 20, 10, 6 s (Exp. D1-D3), RMRC vs AFSMC."""
+    return [spec for period in PERIODS.values()
+            for spec in _pairs("experiment", "rig", ("RMRC", "AFSMC"), period=period)]
+
+
+EXPERIMENTS: dict[str, Callable[[], list[RunSpec]]] = {
+    "appendix-b": appendix_b, "free-space": free_space, "ablation": ablation,
+    "load-constant": load_constant, "load-variable": load_variable, "speeds": speeds,
+}
+
+
+def run_experiment(name: str, out: Path, *, progress: bool = True,
+                   cycles: int | None = None) -> Path:
+    """Run every run of experiment ``name`` and write ``out/name/``; returns that folder."""
+    from app.report import write_report  # matplotlib is only needed here
+    from app.runlog import write_run
+
+    if name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)}, all)")
+    specs = EXPERIMENTS[name]()
+    if cycles is not None:
+        specs = [replace(spec, cycles=cycles) for spec in specs]
+    folder = Path(out) / name
+    (folder / "runs").mkdir(parents=True, exist_ok=True)
+    results = []
+    iterator = specs
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(specs, desc=name, unit="run", leave=True)
+    for spec in iterator:
+        result = execute(spec)
+        write_run(folder / "runs" / spec.name, result.sidecar, _log_columns(result.log))
+        results.append(result)
+    write_report(name, results, folder)
+    return folder
+
+
+def _log_columns(log: RunLog) -> dict[str, np.ndarray]:
+    """The ``tdcr-run/1`` columns of a run, with the simulator's truth as extra columns."""
+    columns = {"t": log.t, "q1": log.q[:, 0], "q2": log.q[:, 1], "dq1": log.dq[:, 0],
+               "dq2": log.dq[:, 1]}
+    for i in range(4):
+        columns[f"f{i + 1}"] = log.tensions[:, i]
+    columns.update({"x": log.tip[:, 0], "y": log.tip[:, 1], "xd": log.tip_desired[:, 0],
+                    "yd": log.tip_desired[:, 1]})
+    for i in range(4):  # what reached the actuators: a push command is recorded as slack (0 N)
+        columns[f"u{i + 1}"] = np.maximum(log.command[:, i], 0.0)
+    for k in range(2):
+        columns[f"true_x" if k == 0 else "true_y"] = log.true_tip[:, k]
+    for k in range(2):
+        columns[f"true_friction{k + 1}"] = log.true_friction[:, k]
+        columns[f"f_hat{k + 1}"] = log.f_hat[:, k]
+        columns[f"W_hat{k + 1}"] = log.switching[:, k]
+        columns[f"s{k + 1}"] = log.s[:, k]
+    return columns

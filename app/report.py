@@ -1,0 +1,248 @@
+"""Reports of an experiment: the paper's table layout with the paper's numbers beside ours,
+the Welch tests, figures (PNG) and a machine-readable ``report.json``."""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from app import paper_numbers as paper
+from control_core.metrics import welch_one_tailed
+
+if TYPE_CHECKING:
+    from app.experiments import RunResult
+
+CONTROLLER_ORDER = ("SMC", "AFSMC", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC")
+
+
+def _condition(result: "RunResult") -> tuple:
+    spec = result.spec
+    return (spec.load_g, spec.load_mode, spec.period, spec.allocation)
+
+
+def _condition_title(condition: tuple) -> str:
+    load_g, mode, period, allocation = condition
+    parts = [f"period {period:g} s"]
+    parts.append(f"load {load_g:g} g ({'constant' if mode == 'constant' else 'pulley'})"
+                 if load_g else "free space")
+    if allocation != "antagonistic":
+        parts.append("WITHOUT the antagonistic allocation (Eq. 12): tendon i alone")
+    return ", ".join(parts)
+
+
+def _paper_row(name: str, condition: tuple, trajectory: str, controller: str) -> dict | None:
+    load_g, mode, period, allocation = condition
+    if allocation != "antagonistic":
+        return None
+    if name == "appendix-b":
+        return paper.APPENDIX_B.get((trajectory, controller))
+    if name in ("free-space", "ablation"):
+        table = paper.FREE_SPACE if name == "free-space" else paper.ABLATION
+        return table.get((trajectory, controller))
+    if name == "load-constant":
+        return paper.LOAD_CONSTANT.get((int(load_g), trajectory, controller))
+    if name == "load-variable":
+        return paper.LOAD_VARIABLE.get((int(load_g), trajectory, controller))
+    if name == "speeds" and trajectory == "mean":
+        value = paper.SPEEDS.get((period, controller))
+        return None if value is None else {"rmse_mm": value, "sd_mm": None, "se_mm": None}
+    return None
+
+
+def _fmt(value: float | None, digits: int = 3) -> str:
+    return "-" if value is None or (isinstance(value, float) and np.isnan(value)) else \
+        f"{value:.{digits}f}"
+
+
+def _mean_row(rows: list["RunResult"]) -> dict[str, float | None]:
+    """The paper's 'Mean value on two trajectories': arithmetic means of the rows' metrics."""
+    out: dict[str, float | None] = {}
+    for key in ("rmse_mm", "rmse_rel_pct", "sd_mm", "sd_rel_pct"):
+        out[key] = float(np.mean([r.metrics[key] for r in rows]))
+    se = [r.metrics["se_mm"] for r in rows if r.metrics["se_mm"] is not None]
+    out["se_mm"] = float(np.mean(se)) if se else None
+    estimates = [r.metrics["fermse_N"] for r in rows if r.metrics["fermse_N"] is not None]
+    out["fermse_N"] = [float(x) for x in np.mean(estimates, axis=0)] if estimates else None
+    return out
+
+
+def _table(name: str, condition: tuple, results: list["RunResult"]) -> list[str]:
+    lines = ["| Trajectory | Controller | RMSE (mm) | paper | Rel. RMSE | SD (mm) | paper | "
+             "Rel. SD | SE (mm) | paper | FERMSE T1, T2 (N) | min T (N) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    by_trajectory: dict[str, list] = defaultdict(list)
+    for result in results:
+        by_trajectory[result.spec.trajectory].append(result)
+    groups = [(t, sorted(rs, key=lambda r: CONTROLLER_ORDER.index(r.spec.controller)))
+              for t, rs in by_trajectory.items()]
+    controllers = sorted({r.spec.controller for r in results}, key=CONTROLLER_ORDER.index)
+    rows = []
+    for trajectory, runs in groups:
+        for r in runs:
+            rows.append((trajectory, r.spec.controller, r.metrics, r.metrics["min_tension_N"]))
+    if len(groups) > 1:
+        for controller in controllers:
+            runs = [r for r in results if r.spec.controller == controller]
+            rows.append(("mean", controller, _mean_row(runs),
+                         min(r.metrics["min_tension_N"] for r in runs)))
+    for trajectory, controller, m, min_tension in rows:
+        ref = _paper_row(name, condition, trajectory, controller) or {}
+        fer = m.get("fermse_N")
+        fer_text = "-" if fer is None else f"{fer[0]:.3f}, {fer[1]:.3f}"
+        lines.append(
+            f"| {trajectory} | {controller} | {_fmt(m['rmse_mm'])} | {_fmt(ref.get('rmse_mm'))} | "
+            f"{_fmt(m['rmse_rel_pct'], 2)}% | {_fmt(m['sd_mm'])} | {_fmt(ref.get('sd_mm'))} | "
+            f"{_fmt(m['sd_rel_pct'], 2)}% | {_fmt(m['se_mm'])} | {_fmt(ref.get('se_mm'))} | "
+            f"{fer_text} | {min_tension:.3f} |")
+    return lines
+
+
+def _welch(results: list["RunResult"], better: str, baseline: str) -> dict | None:
+    a = [r.errors for r in results if r.spec.controller == better]
+    b = [r.errors for r in results if r.spec.controller == baseline]
+    if not a or not b:
+        return None
+    test = welch_one_tailed(np.concatenate(a) * 1e3, np.concatenate(b) * 1e3)
+    return {"better": better, "baseline": baseline, "t": test.t, "df": test.df,
+            "p_value": test.p_value, "cohens_d": test.cohens_d, "text": str(test)}
+
+
+def _paper_test(name: str, condition: tuple) -> str | None:
+    load_g = int(condition[0])
+    if name == "free-space":
+        return paper.FREE_SPACE_TEST
+    if name == "load-constant":
+        return paper.LOAD_CONSTANT_TESTS.get(load_g)
+    if name == "load-variable":
+        return paper.LOAD_VARIABLE_TESTS.get(load_g)
+    return None
+
+
+def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
+    """``report.md``, ``report.json`` and the figures of one experiment into ``folder``."""
+    conditions: dict[tuple, list] = defaultdict(list)
+    for result in results:
+        conditions[_condition(result)].append(result)
+    first = results[0].spec
+    md = [f"# Experiment `{name}`", "",
+          f"Robot set `{first.robot}`, simulated plant `{first.plant}`, {first.cycles} cycles per "
+          "path, the controller's rate; errors are those of the simulator's true tip (the "
+          "tracker's noise is not counted as tracking error). Columns 'paper' are the paper's own "
+          "numbers for the same row. Rerun: `tdcr experiment " + name + " --out DIR`.", ""]
+    tests, figures = [], []
+    for index, (condition, runs) in enumerate(conditions.items()):
+        md += [f"## {_condition_title(condition)}", ""] + _table(name, condition, runs) + [""]
+        better = "AFSMC"
+        for baseline in ("SMC", "RMRC", "SMC+Fuzzy_f", "SMC+Fuzzy_s"):
+            test = _welch(runs, better, baseline)
+            if test is None:
+                continue
+            test["condition"] = _condition_title(condition)
+            tests.append(test)
+            reference = _paper_test(name, condition) if baseline == "SMC" else None
+            md.append(f"- One-tailed Welch t-test, {better} < {baseline} (error norms in mm, "
+                      f"both trajectories): {test['text']}"
+                      + (f"; paper: {reference}" if reference else ""))
+        slack = [r for r in runs if r.spec.allocation != "antagonistic"]
+        for r in slack:
+            md.append(f"- {r.spec.trajectory}/{r.spec.controller} without Eq. (12): "
+                      f"{r.slack_commands} push commands met with slack, RMSE "
+                      f"{r.metrics['rmse_mm']:.3f} mm")
+        if name == "speeds":
+            md += ["", "Table 7: mean |M ddq_r + C dq_r| of AFSMC (N), ours vs paper:", ""]
+            for r in runs:
+                if r.spec.controller == "AFSMC":
+                    ref = paper.DYNAMIC_TERMS_N.get((r.spec.period, r.spec.trajectory))
+                    md.append(f"- {r.spec.trajectory}: {r.metrics['dynamic_term_N']:.3f} N "
+                              f"(paper {_fmt(ref)} N)")
+        md.append("")
+        figures += _figures(runs, folder, f"{index}", _condition_title(condition))
+    if name == "appendix-b":
+        md += [f"Paper (Fig. 6): FERMSE of AFSMC, mean on two trajectories: tendon 1 "
+               f"{paper.APPENDIX_B_FERMSE_N['tendon 1']} N, tendon 2 "
+               f"{paper.APPENDIX_B_FERMSE_N['tendon 2']} N.", ""]
+    md += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    (folder / "report.md").write_text("\n".join(md))
+    report = {"experiment": name, "runs": [_run_entry(r) for r in results], "tests": tests,
+              "figures": figures}
+    (folder / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False))
+
+
+def _run_entry(result: "RunResult") -> dict:
+    spec, m = result.spec, result.metrics
+    return {"name": spec.name, "trajectory": spec.trajectory, "controller": spec.controller,
+            "robot": spec.robot, "plant": spec.plant, "load_g": spec.load_g,
+            "load_mode": spec.load_mode, "period_s": spec.period, "cycles": spec.cycles,
+            "allocation": spec.allocation, "seed": spec.seed,
+            "rmse_mm": m["rmse_mm"], "sd_mm": m["sd_mm"], "se_mm": m["se_mm"],
+            "rmse_rel_pct": m["rmse_rel_pct"], "sd_rel_pct": m["sd_rel_pct"],
+            "fermse_N": m["fermse_N"], "dynamic_term_N": m["dynamic_term_N"],
+            "min_tension_N": m["min_tension_N"], "max_tension_N": m["max_tension_N"],
+            "rmse_tracker_mm": None if np.isnan(m["rmse_tracker_mm"]) else m["rmse_tracker_mm"],
+            "slack_commands": result.slack_commands, "run_log": f"runs/{spec.name}.csv"}
+
+
+def _figures(runs: list["RunResult"], folder: Path, tag: str, title: str) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trajectories = sorted({r.spec.trajectory for r in runs})
+    names = []
+
+    def save(fig, stem: str) -> None:
+        fig.suptitle(f"{stem.replace('_', ' ')}: {title}", fontsize=9)
+        fig.tight_layout()
+        path = f"{stem}_{tag}.png"
+        fig.savefig(folder / path, dpi=110)
+        plt.close(fig)
+        names.append(path)
+
+    fig, axes = plt.subplots(1, len(trajectories), figsize=(5 * len(trajectories), 4.6),
+                             squeeze=False)
+    for ax, trajectory in zip(axes[0], trajectories):
+        selected = [r for r in runs if r.spec.trajectory == trajectory]
+        ax.plot(selected[0].log.tip_desired[:, 0] * 1e3, selected[0].log.tip_desired[:, 1] * 1e3,
+                "k--", lw=1, label="desired")
+        for r in selected:
+            ax.plot(r.log.true_tip[:, 0] * 1e3, r.log.true_tip[:, 1] * 1e3, lw=0.9,
+                    label=r.spec.controller)
+        ax.set(title=trajectory, xlabel="x (mm)", ylabel="y (mm)", aspect="equal")
+        ax.legend(fontsize=7)
+    save(fig, "trajectories")
+
+    fig, axes = plt.subplots(len(trajectories), 1, figsize=(9, 2.8 * len(trajectories)),
+                             squeeze=False)
+    for ax, trajectory in zip(axes[:, 0], trajectories):
+        for r in (r for r in runs if r.spec.trajectory == trajectory):
+            ax.plot(r.log.t, r.errors * 1e3, lw=0.8, label=r.spec.controller)
+        ax.set(title=trajectory, xlabel="t (s)", ylabel="|p - p_d| (mm)")
+        ax.legend(fontsize=7)
+    save(fig, "errors")
+
+    adaptive = [r for r in runs if r.spec.controller == "AFSMC"]
+    if adaptive:
+        fig, axes = plt.subplots(len(adaptive), 3, figsize=(14, 2.8 * len(adaptive)),
+                                 squeeze=False)
+        for row, r in zip(axes, adaptive):
+            for i in range(4):
+                row[0].plot(r.log.t, r.log.tensions[:, i], lw=0.8, label=f"T{i + 1}")
+            row[0].set(title=f"{r.spec.trajectory}: tensions", xlabel="t (s)", ylabel="N")
+            row[0].legend(fontsize=7)
+            for k in range(2):
+                row[1].plot(r.log.t, r.log.true_friction[:, k], lw=0.8, color=f"C{k}",
+                            label=f"true friction, pair {k + 1}")
+                row[1].plot(r.log.t, r.log.f_hat[:, k], "--", lw=0.8, color=f"C{k}",
+                            label=f"f_hat {k + 1}")
+                row[2].plot(r.log.t, r.log.switching[:, k], lw=0.8, label=f"W_hat {k + 1}")
+            row[1].set(title="friction: estimate vs true (Fig. 6)", xlabel="t (s)", ylabel="N")
+            row[2].set(title="fuzzy switching terms", xlabel="t (s)", ylabel="N")
+            row[1].legend(fontsize=6)
+            row[2].legend(fontsize=7)
+        save(fig, "afsmc_terms")
+    return names
