@@ -1,0 +1,70 @@
+"""Real-time factor of the simulator in a full closed-loop AFSMC run, and the wall time of
+``tdcr experiment all``.
+
+    python bench/simulator.py            # RTF of AFSMC on the circle (2 cycles), both plants
+    python bench/simulator.py --all      # also times `tdcr experiment all` (about a minute)
+
+Target: at least 200x real time. The figure is the simulated time over the wall time of the
+whole loop (controller, allocation, plant, sensors, logging); it is printed with the share of
+the loop's time spent in the plant, so the two halves can be compared across machines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from app.headless import run_closed_loop
+from control_core import load_controller, load_robot, load_trajectory, make_controller
+from drivers.simulator import Simulator, load_plant
+
+
+def real_time_factor(plant_name: str, repeats: int) -> tuple[float, float]:
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    trajectory = load_trajectory("circle", robot, cycles=2)
+    factors, plant_shares = [], []
+    for _ in range(repeats):
+        driver = Simulator(robot, load_plant(plant_name), rate=params.rate)
+        plant_time = 0.0
+        step = driver.step
+
+        def timed_step(tensions, step=step):
+            nonlocal plant_time
+            start = time.perf_counter()
+            frame = step(tensions)
+            plant_time += time.perf_counter() - start
+            return frame
+
+        driver.step = timed_step
+        start = time.perf_counter()
+        run_closed_loop(robot, make_controller("AFSMC", robot, params), trajectory, driver)
+        wall = time.perf_counter() - start
+        factors.append(trajectory.duration / wall)
+        plant_shares.append(plant_time / wall)
+    return statistics.median(factors), statistics.median(plant_shares)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--all", action="store_true", help="also time `tdcr experiment all`")
+    args = parser.parse_args()
+    real_time_factor("ideal", 1)  # compile / load the kernels outside the timing
+    for plant in ("ideal", "rig"):
+        factor, share = real_time_factor(plant, args.repeats)
+        print(f"AFSMC, circle x2, experiment robot, plant {plant:<5}: {factor:6.1f}x real time "
+              f"(plant {share:.0%} of the loop's wall time)")
+    if args.all:
+        from app.experiments import EXPERIMENTS, run_experiment
+        with tempfile.TemporaryDirectory() as out:
+            start = time.perf_counter()
+            for name in EXPERIMENTS:
+                run_experiment(name, Path(out), progress=False)
+            print(f"tdcr experiment all: {time.perf_counter() - start:.1f} s wall time")
+
+
+if __name__ == "__main__":
+    main()

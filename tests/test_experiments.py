@@ -1,0 +1,83 @@
+"""tdcr experiment: reports in the paper's layout, machine-readable results, readable run logs."""
+
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.experiments import EXPERIMENTS, RunSpec, execute, run_experiment
+from app.runlog import read_run
+
+REQUIRED_KEYS = {"trajectory", "controller", "robot", "load_g", "period_s", "rmse_mm", "sd_mm",
+                 "se_mm", "fermse_N"}
+
+
+@pytest.fixture(scope="module")
+def free_space(tmp_path_factory):
+    out = tmp_path_factory.mktemp("experiments")
+    folder = run_experiment("free-space", out, progress=False, cycles=1)
+    return folder, json.loads((folder / "report.json").read_text())
+
+
+def test_report_json_has_one_entry_per_run(free_space):
+    folder, report = free_space
+    assert report["experiment"] == "free-space"
+    assert len(report["runs"]) == len(EXPERIMENTS["free-space"]())
+    for run in report["runs"]:
+        assert REQUIRED_KEYS <= set(run)
+        assert run["rmse_mm"] > 0 and run["sd_mm"] > 0
+        assert (run["se_mm"] is None) == (run["trajectory"] != "circle")
+        assert (run["fermse_N"] is None) == (run["controller"] == "SMC")
+        assert run["min_tension_N"] >= 0.0
+
+
+def test_afsmc_beats_smc_and_the_allocation_prevents_slack(free_space):
+    _, report = free_space
+    runs = {(r["trajectory"], r["controller"], r["allocation"]): r for r in report["runs"]}
+    for trajectory in ("circle", "compound"):
+        assert (runs[(trajectory, "AFSMC", "antagonistic")]["rmse_mm"]
+                < runs[(trajectory, "SMC", "antagonistic")]["rmse_mm"])
+        assert runs[(trajectory, "AFSMC", "antagonistic")]["slack_commands"] == 0
+    single = runs[("circle", "AFSMC", "single")]
+    assert single["slack_commands"] > 0
+    assert single["rmse_mm"] > 10 * runs[("circle", "AFSMC", "antagonistic")]["rmse_mm"]
+    test = report["tests"][0]
+    assert test["baseline"] == "SMC" and test["p_value"] < 0.001 and test["t"] < 0
+
+
+def test_report_md_puts_the_paper_beside_ours(free_space):
+    folder, report = free_space
+    text = (folder / "report.md").read_text()
+    assert "| circle | SMC |" in text and "1.275" in text and "0.618" in text  # Table 2
+    assert "t(8221.5) = -63.03" in text  # the paper's test, beside ours
+    for figure in report["figures"]:
+        assert (folder / figure).stat().st_size > 10_000  # a real PNG, not an empty file
+
+
+def test_run_logs_are_tdcr_run_1_with_the_declared_model(free_space):
+    folder, report = free_space
+    for entry in report["runs"]:
+        run = read_run(folder / entry["run_log"])
+        assert run.sidecar["format"] == "tdcr-run/1"
+        assert run.robot.L == pytest.approx(0.148) and run.sidecar["friction"]["model"] == \
+            "dahl_capstan"
+        assert np.all(run.tensions >= 0.0) and np.all(run.command >= 0.0)
+        assert run.rate == pytest.approx(60.0)
+        error = np.linalg.norm(np.column_stack([run.extras["true_x"], run.extras["true_y"]])
+                               - run.tip_desired, axis=1)
+        assert np.sqrt(np.mean(error ** 2)) * 1e3 == pytest.approx(entry["rmse_mm"], rel=1e-9)
+
+
+def test_runs_are_deterministic():
+    spec = RunSpec(robot="experiment", plant="rig", controller="AFSMC", trajectory="circle",
+                   period=6.0, cycles=1)
+    first, second = execute(spec), execute(spec)
+    np.testing.assert_array_equal(first.errors, second.errors)
+    other = execute(RunSpec(**{**spec.__dict__, "seed": 1}))
+    assert not np.array_equal(first.errors, other.errors)
+
+
+def test_unknown_experiment_is_a_clear_error(capsys, tmp_path):
+    assert main(["experiment", "table-9", "--out", str(tmp_path)]) == 2
+    assert "unknown experiment 'table-9'" in capsys.readouterr().err
