@@ -6,7 +6,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
 
 from control_core import (CONTROLLER_KINDS, ConfigError, WorkspaceError, load_controller,
                           load_robot, make_controller)

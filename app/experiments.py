@@ -38,6 +38,7 @@ class RunSpec:
     load_mode: str = "constant"  # "constant" (Table 4) or "pulley" (Table 5)
     allocation: str = "antagonistic"  # or "single": no Eq. 12, tendon i alone (slack shown)
     seed: int = 0
+    mu: float | None = None  # capstan coefficient of the plant (None: the robot file's)
 
     @property
     def name(self) -> str:
@@ -46,6 +47,8 @@ class RunSpec:
             parts.append(f"{self.load_g:g}g-{self.load_mode}")
         if self.allocation != "antagonistic":
             parts.append(f"{self.allocation}-tendon")
+        if self.mu is not None:
+            parts.append(f"mu{self.mu:g}")
         return "_".join(parts)
 
 
@@ -74,6 +77,8 @@ def execute(spec: RunSpec) -> RunResult:
     robot = load_robot(spec.robot)
     params = load_controller(spec.robot)
     plant = load_plant(spec.plant)
+    if spec.mu is not None:
+        plant = replace(plant, friction=replace(plant.friction, mu=spec.mu))
     if spec.load_g:
         plant = plant.with_load(spec.load_g * 1e-3, spec.load_mode, start=0.0)
     trajectory = load_trajectory(spec.trajectory, robot, period=spec.period, cycles=spec.cycles)
@@ -209,7 +214,7 @@ def _log_columns(log: RunLog) -> dict[str, np.ndarray]:
     for i in range(4):  # what reached the actuators: a push command is recorded as slack (0 N)
         columns[f"u{i + 1}"] = np.maximum(log.command[:, i], 0.0)
     for k in range(2):
-        columns[f"true_x" if k == 0 else "true_y"] = log.true_tip[:, k]
+        columns["true_x" if k == 0 else "true_y"] = log.true_tip[:, k]
     for k in range(2):
         columns[f"true_friction{k + 1}"] = log.true_friction[:, k]
         columns[f"f_hat{k + 1}"] = log.f_hat[:, k]

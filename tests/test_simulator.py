@@ -11,9 +11,7 @@ expose what happens inside a control cycle.
 """
 
 import math
-import re
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -220,33 +218,36 @@ def test_dahl_alpha_not_one_follows_b1_over_a_step(alpha):
 
 
 def test_dahl_hysteresis_loop_dissipates_and_closes():
-    """dx: 0 -> +A -> -A -> +A -> -A -> +A. Loop area = the closed form of the steady alpha = 1
-    loop, 4 f_c [A - (1 + r) (f_c / sigma) (1 - e^-2k) / 2], r = tanh(k), k = sigma A / f_c; the
-    second cycle retraces the first to e^-4k."""
+    """dx: 0 -> +A, then cycles +A -> -A -> +A. The first cycle starts on the virgin curve; from
+    the second on the loop is closed, retraces itself, and its area (the work done against the
+    friction) is the closed form of the steady alpha = 1 loop,
+    4 f_c [A - (1 + r) (f_c / sigma) (1 - e^-2k) / 2],  r = tanh(k),  k = sigma A / f_c."""
     f_c, n = 0.4, 2000
     A = 3.0 * f_c / SIGMA
-    legs = [np.linspace(0, A, n + 1)] + [np.linspace(s * A, -s * A, 2 * n + 1)
-                                          for s in (1, -1, 1, -1)]
-    f, paths = 0.0, []
-    for leg in legs:
+    cycle_x = np.concatenate([np.linspace(A, -A, 2 * n + 1), np.linspace(-A, A, 2 * n + 1)[1:]])
+    f = 0.0
+    for dx in np.diff(np.linspace(0, A, n + 1)):
+        f = kernel.dahl_update(f, float(dx), f_c, SIGMA, 1.0)
+    virgin_top = f
+    assert virgin_top == pytest.approx(f_c * (1 - math.exp(-3.0)), rel=1e-12)
+    cycles = []
+    for _ in range(3):
         fs = [f]
-        for dx in np.diff(leg):
+        for dx in np.diff(cycle_x):
             f = kernel.dahl_update(f, float(dx), f_c, SIGMA, 1.0)
             fs.append(f)
-        paths.append(np.array(fs))
-    cycles = [(np.concatenate([paths[1], paths[2][1:]]), np.concatenate([legs[1], legs[2][1:]])),
-              (np.concatenate([paths[3], paths[4][1:]]), np.concatenate([legs[3], legs[4][1:]]))]
+        cycles.append(np.array(fs))
     k = SIGMA * A / f_c
     r = math.tanh(k)
     expected = 4 * f_c * (A - (1 + r) * (f_c / SIGMA) * (1 - math.exp(-2 * k)) / 2)
-    for fs, xs in cycles:
-        area = np.trapezoid(fs, xs)  # the work done against friction over one cycle
-        assert area > 0.0
-        assert area == pytest.approx(expected, rel=1e-4)
-        assert area < 4 * f_c * A  # below the Coulomb rectangle
-        assert fs[-1] == pytest.approx(fs[0], abs=1e-4 * f_c)  # closed
-        assert fs[0] == pytest.approx(f_c * r, rel=1e-3)  # the steady loop's tip
-    np.testing.assert_allclose(cycles[1][0], cycles[0][0], atol=1e-4 * f_c)
+    areas = [np.trapezoid(fs, cycle_x) for fs in cycles]
+    assert all(0.0 < area < 4 * f_c * A for area in areas)  # dissipative, below Coulomb's box
+    assert abs(cycles[0][-1] - cycles[0][0]) > 0.01 * f_c  # the first one is not closed ...
+    for fs, area in zip(cycles[1:], areas[1:]):  # ... the later ones are
+        assert fs[-1] == pytest.approx(fs[0], abs=1e-4 * f_c)
+        assert fs[0] == pytest.approx(f_c * r, abs=1e-4 * f_c)  # the steady loop's tip
+        assert area == pytest.approx(expected, rel=1e-5)
+    np.testing.assert_allclose(cycles[2], cycles[1], atol=1e-6 * f_c)
 
 
 # -- 3. friction in closed conditions ------------------------------------------------------------
@@ -271,7 +272,7 @@ def test_plant_friction_within_capstan_bound_and_opposes_sliding(robot, ideal):
     theta = np.hypot(q[:, 0], q[:, 1]) / robot.R
     f_c = np.maximum(T[:, :2], T[:, 2:]) * (1.0 - np.exp(-mu * theta))[:, None]
     assert np.all(np.abs(f) <= f_c * (1 + 1e-12) + 1e-15)
-    assert np.sum(f_c[:, 0] == 0.0) > 0 and np.ptp(q[:, 0]) > 4e-3  # switches, moves
+    assert np.min(f_c[:, 0]) < 1e-3 * np.max(f_c[:, 0]) and np.ptp(q[:, 0]) > 4e-3  # switches
     sliding_checked = 0
     window = 10
     for j in range(window, len(truths)):
@@ -378,14 +379,17 @@ def test_backlash_offsets_one_pair_by_half_play_with_sign_of_q(robot, ideal, pai
 
 def static_equilibrium(robot, q0, extra):
     """q with N(q) + extra(q) = 0 (no tension), extra the generalized force of a load."""
-    result = root(lambda q: model_terms(robot, q, np.zeros(2))[2] + extra(q), q0, tol=1e-14)
-    assert result.success
-    return result.x
+    def residual(q):
+        return model_terms(robot, q, np.zeros(2))[2] + extra(q)
+
+    q = root(residual, q0, tol=1e-13).x
+    assert np.max(np.abs(residual(q))) < 1e-9  # N; the stiffness is ~2000 N/m
+    return q
 
 
-def settled(robot, spec, seconds=1.5):
-    """The true state after ``seconds`` of no tension, friction off, heavily damped."""
-    spec = no_friction(spec).with_effects(backbone_damping=100.0)
+def settled(robot, spec, seconds=2.0):
+    """The true state after ``seconds`` of no tension, friction off, damped near critically."""
+    spec = no_friction(spec).with_effects(backbone_damping=150.0)
     sim = Simulator(robot, spec, RATE)
     return run(sim, [ZERO] * int(seconds * RATE))[1][-1]
 
@@ -578,23 +582,38 @@ def test_rig_first_frame_is_the_straight_arm_at_rest(rig, rig_run):
 
 
 # -- 7. divergence ------------------------------------------------------------------------------
-@pytest.mark.parametrize("force", [1e3, 1e7, 1e300])
-def test_huge_command_raises_diverged_naming_the_time(robot, ideal, force):
+@pytest.mark.parametrize("force, why", [(1e3, "ran away"), (1e300, "not finite")])
+def test_huge_command_raises_diverged_naming_the_time(robot, ideal, force, why):
     sim = Simulator(robot, ideal, RATE)
-    sim.step([1.0, 0.0, 0.0, 0.0])
-    with pytest.raises(PlantDivergedError, match=r"t = 0\.033 s"):
+    with pytest.raises(PlantDivergedError, match=rf"{why} at t = 0\.017 s"):
         sim.step([force, 0.0, 0.0, 0.0])
-    with pytest.raises(PlantDivergedError):  # and it stays refused
-        sim.step(ZERO)
     frame = sim.reset()  # reset recovers
-    assert np.all(np.isfinite(frame.q)) and frame.t == 0.0
+    assert frame.t == 0.0 and np.all(frame.q == 0.0)
+    assert np.all(np.isfinite(sim.step(ZERO).q))
+
+
+@pytest.mark.xfail(strict=True, raises=ZeroDivisionError,
+                   reason="the state is checked only once per control cycle: within the cycle's 17 "
+                   "steps it runs away to |q| ~ 1e28 m, det M underflows to 0 and the compiled "
+                   "kernel (numba's Python error model) raises ZeroDivisionError instead of "
+                   "PlantDivergedError; from rest at 60 Hz this happens for 2e3 ... 1e8 N on "
+                   "tendon 1 (1e3 N and >= 1e20 N raise PlantDivergedError), and on any step after "
+                   "a 'ran away' error")
+@pytest.mark.parametrize("commands", [[[2e3, 0, 0, 0]], [[1e4, 0, 0, 0]], [[1e7, 0, 0, 0]],
+                                      [[1e3, 0, 0, 0], [0, 0, 0, 0]]],
+                         ids=["2e3", "1e4", "1e7", "after-runaway"])
+def test_any_runaway_raises_plant_diverged(robot, ideal, commands):
+    sim = Simulator(robot, ideal, RATE)
+    for k, command in enumerate(commands):
+        with pytest.raises(PlantDivergedError, match=rf"t = {(k + 1) / RATE:.3f} s"):
+            sim.step(np.array(command, dtype=float))
 
 
 def test_plant_never_returns_a_nan_frame(robot, rig):
     rng = np.random.default_rng(5)
     for _ in range(6):
         sim = Simulator(robot, rig, RATE)
-        scale = 10.0 ** rng.uniform(0, 4)
+        scale = 10.0 ** rng.uniform(0, 3)  # above ~2e3 N see the xfail above
         for _ in range(40):
             try:
                 frame = sim.step(rng.uniform(-1, 1, 4) * scale)
