@@ -120,14 +120,22 @@ def read_section(data: Mapping[str, Any], schema: Mapping[str, Field], *, source
 
 
 def check_sections(data: Mapping[str, Any], allowed: Sequence[str], required: Sequence[str], *,
-                   source: str) -> None:
-    """Reject unknown or missing top-level tables."""
-    for name in data:
+                   source: str, prefix: str = "") -> None:
+    """Reject unknown, missing or non-table sections (``prefix`` for nested ones, e.g.
+    ``"effects."``)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(source, prefix.rstrip(".") or "<file>",
+                          f"expected a table, got {type(data).__name__}")
+    for name, value in data.items():
         if name not in allowed:
-            raise ConfigError(source, name, f"unknown section (allowed: {', '.join(allowed)})")
+            raise ConfigError(source, prefix + name,
+                              f"unknown section (allowed: {', '.join(allowed)})")
+        if not isinstance(value, Mapping):
+            raise ConfigError(source, prefix + name,
+                              f"expected a table, got {type(value).__name__}")
     for name in required:
         if name not in data:
-            raise ConfigError(source, name, "missing required section")
+            raise ConfigError(source, prefix + name, "missing required section")
 
 
 def _read_value(raw: Any, field: Field, *, source: str, key: str) -> Any:

@@ -1,4 +1,5 @@
-"""The simulator driver (drivers/simulator): physics, Dahl/capstan friction, effects, sensors, files.
+"""The simulator driver (drivers/simulator): physics, Dahl/capstan friction, effects, sensors,
+plant files.
 
 Signs (CONVENTIONS.md): Q_i = T_{i+2} - T_i; a pulled tendon i makes q_i negative; gravity is
 [0, -9.8, 0], so the unloaded arm sags toward -y, i.e. q2 > 0 at rest. The friction f in
@@ -96,23 +97,28 @@ def test_energy_is_conserved_without_friction(robot, ideal, tensions):
 
 
 def test_backbone_damping_dissipates_exactly_d_dq_squared(robot, ideal):
-    """With D dq the energy never rises (beyond 1e-6 of the exchange) and falls by int D |dq|^2."""
+    """With D dq, T + U - Q.q never rises (beyond 1e-6 of the exchange) and falls by
+    int D |dq|^2 dt (trapezoid at the integration step, ~1e-4 relative)."""
     D = 0.5
+    tensions = np.array([1.0, 0.0, 0.0, 0.5])
+    Q = tensions[2:] - tensions[:2]
     spec = no_friction(ideal).with_effects(backbone_damping=D)
     sim = Simulator(robot, spec, FINE)
     first = sim.truth
-    _, truths = run(sim, [ZERO] * int(2 * FINE))
+    _, truths = run(sim, [tensions] * int(2 * FINE))
     truths = [first] + truths
-    E = np.array([energy(robot, tr) for tr in truths])
+    E = np.array([energy(robot, tr) - Q @ tr.q for tr in truths])
     exchanged = max(kinetic_energy(robot, tr.q, tr.dq) for tr in truths)
     assert np.max(np.diff(E)) <= 1e-6 * exchanged
     power = np.array([D * tr.dq @ tr.dq for tr in truths])
     dissipated = np.trapezoid(power, dx=1.0 / FINE)
     assert E[0] - E[-1] > 0.2 * exchanged  # a visible decay
+    for i in range(2):  # each pair's damping dissipates its own share
+        assert np.trapezoid([D * tr.dq[i] ** 2 for tr in truths], dx=1 / FINE) > 0.05 * dissipated
     assert E[0] - E[-1] == pytest.approx(dissipated, rel=1e-3)
     # the undamped arm, same start, keeps its energy: the loss is the damping's
-    undamped = run(Simulator(robot, no_friction(ideal), FINE), [ZERO] * int(2 * FINE))[1][-1]
-    assert abs(energy(robot, undamped) - E[0]) < 1e-6 * exchanged
+    undamped = run(Simulator(robot, no_friction(ideal), FINE), [tensions] * int(2 * FINE))[1][-1]
+    assert abs(energy(robot, undamped) - Q @ undamped.q - E[0]) < 1e-6 * exchanged
 
 
 # -- 2. Dahl friction, kernel.dahl_update --------------------------------------------------------
@@ -204,10 +210,6 @@ def test_dahl_alpha_one_is_exact_solution_of_b1():
         f = new
 
 
-@pytest.mark.xfail(strict=True, reason="for alpha != 1 dahl_update solves one backward-Euler "
-                   "step (bisection of u = u0 + kappa (1-u)^alpha), not the 'exact update' the "
-                   "kernel's docstring claims; at kappa ~ 1 (60 mm/s at 1 ms, f_c 0.3 N) the error "
-                   "is 15-35 % of f_c, though a closed form exists for every alpha")
 @pytest.mark.parametrize("alpha", [0.5, 2.0])
 def test_dahl_alpha_not_one_follows_b1_over_a_step(alpha):
     f_c = 0.3
@@ -215,6 +217,31 @@ def test_dahl_alpha_not_one_follows_b1_over_a_step(alpha):
         exact = b1_explicit(f0, dx, f_c, SIGMA, alpha)
         assert kernel.dahl_update(f0, dx, f_c, SIGMA, alpha) == pytest.approx(exact,
                                                                               abs=1e-3 * f_c)
+
+
+@pytest.mark.parametrize("alpha", [0.5, 2.0])
+def test_dahl_alpha_not_one_is_consistent_with_b1(alpha):
+    """For alpha != 1 one update is a first-order step of Eq. B.1: its error is at most
+    |u''| kappa^2 / 2 <= alpha 2^(2 alpha - 1) kappa^2 / 2 (u = f sgn(dx) / f_c, derivatives in
+    kappa = sigma |dx| / f_c), so n steps over a fixed travel converge to the B.1 solution as
+    1/n."""
+    f_c = 0.3
+    for f0, direction in [(0.0, 1.0), (-0.3, 1.0), (0.1, -1.0), (0.25, 1.0)]:
+        for kappa in (1e-2, 1e-3):
+            dx = direction * kappa * f_c / SIGMA
+            exact = b1_explicit(f0, dx, f_c, SIGMA, alpha, n=200)
+            bound = 1.25 * alpha * 2 ** (2 * alpha - 1) * kappa ** 2 / 2 * f_c
+            assert abs(kernel.dahl_update(f0, dx, f_c, SIGMA, alpha) - exact) <= bound
+    travel = 0.5 * f_c / SIGMA  # kappa 0.5 in all, from the opposite saturation
+    exact = b1_explicit(-f_c, travel, f_c, SIGMA, alpha)
+    errors = []
+    for n in (50, 500):
+        f = -f_c
+        for _ in range(n):
+            f = kernel.dahl_update(f, travel / n, f_c, SIGMA, alpha)
+        errors.append(abs(f - exact))
+    # the closed-form update is exact: many small steps and one large one agree with B.1
+    assert max(errors) < 1e-9 * f_c
 
 
 def test_dahl_hysteresis_loop_dissipates_and_closes():
@@ -252,7 +279,8 @@ def test_dahl_hysteresis_loop_dissipates_and_closes():
 
 # -- 3. friction in closed conditions ------------------------------------------------------------
 def test_plant_friction_within_capstan_bound_and_opposes_sliding(robot, ideal):
-    """Pair 1 alternates its pulling tendon (f_c passes through zero); pair 2 is held. Every
+    """Pair 1 alternates its pulling tendon (f_c passes through zero); pair 2 keeps both tendons
+    taut (T_pull is the larger, not the sum) and oscillates. Every
     integration step (1020 Hz reference run): |f_i| <= max(T_i, T_i+2) (1 - e^-mu theta), and
     once a pair has slid one way by 5 f_c / sigma, f_i sgn(dq_i) > 0.9 f_c."""
     sim = Simulator(robot, ideal, FINE)
@@ -262,7 +290,7 @@ def test_plant_friction_within_capstan_bound_and_opposes_sliding(robot, ideal):
     commands = []
     for t in times:
         s = 5.0 * math.sin(2 * math.pi * 1.5 * t)
-        commands.append([max(s, 0.0), 2.0, max(-s, 0.0), 0.0])
+        commands.append([max(s, 0.0), 2.0 + math.sin(2 * math.pi * 2.5 * t), max(-s, 0.0), 1.0])
     _, truths = run(sim, commands)
     q = np.array([tr.q for tr in truths])
     dq = np.array([tr.dq for tr in truths])
@@ -429,6 +457,7 @@ def test_tracker_latency_reports_the_tip_latency_earlier(robot, ideal):
         true_then = grid[j] + (x - j) * (grid[j + 1] - grid[j])
         one_step = np.max(np.abs(grid[j + 1] - grid[j]))
         assert np.max(np.abs(frame.tip - true_then)) <= one_step + 1e-15
+        np.testing.assert_array_equal(frame.tip, grid[j])  # the last sample at or before, no later
         true_now = grid[round(frame.t * FINE)]
         if np.max(np.abs(true_now - true_then)) > 10 * one_step:
             assert np.max(np.abs(frame.tip - true_now)) > 5 * one_step
@@ -455,10 +484,6 @@ def test_constant_load_acts_from_its_start(robot, ideal):
     assert loaded[-1].q[1] > free[-1].q[1] + 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason="the load switches on at the first control-cycle boundary "
-                   "at or after LoadSpec.start (plant._loads tests the cycle's start time), so a "
-                   "start inside a cycle acts up to one cycle (16.7 ms at 60 Hz) late; the "
-                   "actuation delay, by contrast, is resolved at the integration step")
 def test_constant_load_starting_inside_a_cycle_acts_within_that_cycle(robot, ideal):
     spec = no_friction(ideal)
     start = 0.51  # inside the cycle [0.5, 0.5167]
@@ -493,7 +518,7 @@ def rig_commands(n):
     t = np.arange(n) / RATE
     s = 4.0 * np.sin(2 * np.pi * 0.5 * t)
     return np.stack([np.maximum(s, 0) + 1.0, np.full(n, 3.0), np.maximum(-s, 0) + 1.0,
-                     np.full(n, 0.5)], axis=1)
+                     np.zeros(n)], axis=1)
 
 
 @pytest.fixture(scope="module")
@@ -534,6 +559,15 @@ def test_tracker_at_half_the_loop_rate_skips_every_other_frame(robot, rig):
     assert present == [k % 2 == 0 for k in range(len(frames))]
 
 
+def test_tracker_rate_not_dividing_the_loop_rate_keeps_its_mean_rate(robot, rig):
+    spec = replace(rig, sensors=replace(rig.sensors, tracker_rate=45.0))
+    sim = Simulator(robot, spec, RATE)
+    frames = [sim.reset()] + run(sim, [ZERO] * 599)[0]
+    present = np.array([f.tip is not None for f in frames])
+    assert present.sum() == 450  # 45 Hz over 10 s: three frames in four
+    assert present.reshape(-1, 4).sum(axis=1).tolist() == [3] * 150
+
+
 def test_tension_readings_are_nonnegative_with_spec_noise(rig, rig_run):
     _, frames, truths = rig_run
     measured = np.array([f.tensions for f in frames])
@@ -546,6 +580,9 @@ def test_tension_readings_are_nonnegative_with_spec_noise(rig, rig_run):
     assert error.size > 1000
     assert np.sqrt(np.mean(error ** 2)) == pytest.approx(sd, rel=0.2)
     assert abs(error.mean()) < 4 * sd / math.sqrt(error.size)
+    slack = measured[applied == 0.0]  # T4: the noise clipped at zero, about half the readings
+    assert slack.size == 600 and 0.4 < np.mean(slack == 0.0) < 0.6
+    assert np.sqrt(np.mean(slack[slack > 0] ** 2)) == pytest.approx(sd, rel=0.2)
 
 
 def test_velocity_is_the_encoder_difference_over_the_window(robot, rig, rig_run):
@@ -585,27 +622,23 @@ def test_rig_first_frame_is_the_straight_arm_at_rest(rig, rig_run):
 @pytest.mark.parametrize("force, why", [(1e3, "ran away"), (1e300, "not finite")])
 def test_huge_command_raises_diverged_naming_the_time(robot, ideal, force, why):
     sim = Simulator(robot, ideal, RATE)
-    with pytest.raises(PlantDivergedError, match=rf"{why} at t = 0\.017 s"):
+    with pytest.raises(PlantDivergedError, match=r"ran away or became non-finite at t = 0\.0\d+ s"):
         sim.step([force, 0.0, 0.0, 0.0])
     frame = sim.reset()  # reset recovers
     assert frame.t == 0.0 and np.all(frame.q == 0.0)
     assert np.all(np.isfinite(sim.step(ZERO).q))
 
 
-@pytest.mark.xfail(strict=True, raises=ZeroDivisionError,
-                   reason="the state is checked only once per control cycle: within the cycle's 17 "
-                   "steps it runs away to |q| ~ 1e28 m, det M underflows to 0 and the compiled "
-                   "kernel (numba's Python error model) raises ZeroDivisionError instead of "
-                   "PlantDivergedError; from rest at 60 Hz this happens for 2e3 ... 1e8 N on "
-                   "tendon 1 (1e3 N and >= 1e20 N raise PlantDivergedError), and on any step after "
-                   "a 'ran away' error")
 @pytest.mark.parametrize("commands", [[[2e3, 0, 0, 0]], [[1e4, 0, 0, 0]], [[1e7, 0, 0, 0]],
                                       [[1e3, 0, 0, 0], [0, 0, 0, 0]]],
                          ids=["2e3", "1e4", "1e7", "after-runaway"])
 def test_any_runaway_raises_plant_diverged(robot, ideal, commands):
     sim = Simulator(robot, ideal, RATE)
     for k, command in enumerate(commands):
-        with pytest.raises(PlantDivergedError, match=rf"t = {(k + 1) / RATE:.3f} s"):
+        # the time of the integration step that ran away, inside the first cycle; once diverged,
+        # every further step refuses until reset()
+        message = r"at t = 0\.0\d+ s" + (r".*reset\(\) before stepping again" if k else "")
+        with pytest.raises(PlantDivergedError, match=message):
             sim.step(np.array(command, dtype=float))
 
 
@@ -613,7 +646,7 @@ def test_plant_never_returns_a_nan_frame(robot, rig):
     rng = np.random.default_rng(5)
     for _ in range(6):
         sim = Simulator(robot, rig, RATE)
-        scale = 10.0 ** rng.uniform(0, 3)  # above ~2e3 N see the xfail above
+        scale = 10.0 ** rng.uniform(0, 3)  # a wide range of magnitudes
         for _ in range(40):
             try:
                 frame = sim.step(rng.uniform(-1, 1, 4) * scale)
@@ -696,9 +729,6 @@ def test_unknown_effect_table_is_rejected(tmp_path):
     assert str(path) in str(error) and "friction_boost" in error.key
 
 
-@pytest.mark.xfail(strict=True, reason="an unknown effect table's ConfigError names the key "
-                   "'friction_boost', not the dotted 'effects.friction_boost' that "
-                   "control_core.config promises (check_sections is called without a prefix)")
 def test_unknown_effect_table_error_names_the_dotted_key(tmp_path):
     error = config_error(write(tmp_path, RIG_TOML + '\n[effects.friction_boost]\nenabled = true\n'))
     assert error.key == "effects.friction_boost"
@@ -717,8 +747,11 @@ def test_effect_with_bad_unit_is_rejected(tmp_path):
 def test_effect_with_unknown_or_missing_key_is_rejected(tmp_path):
     typo = RIG_TOML.replace('[effects.backlash]\nenabled = false\nplay = "0.3 mm"',
                             '[effects.backlash]\nenabled = true\nplya = "0.3 mm"')
-    assert config_error(write(tmp_path, typo)).key in ("effects.backlash.plya",
-                                                       "effects.backlash.play")
+    assert typo != RIG_TOML
+    assert config_error(write(tmp_path, typo)).key == "effects.backlash.plya"
+    missing = RIG_TOML.replace('[effects.backlash]\nenabled = false\nplay = "0.3 mm"',
+                               '[effects.backlash]\nenabled = true')
+    assert config_error(write(tmp_path, missing, "missing.toml")).key == "effects.backlash.play"
     flag = RIG_TOML.replace('[effects.backlash]\nenabled = false',
                             '[effects.backlash]\nenabled = "yes"')
     assert config_error(write(tmp_path, flag, "flag.toml")).key == "effects.backlash.enabled"
@@ -731,19 +764,14 @@ def test_step_above_one_millisecond_is_rejected(tmp_path, step):
     assert error.key == "plant.step" and str(path) in str(error)
 
 
-@pytest.mark.xfail(strict=True, reason="a disabled effect table is not validated at all "
-                   "(_read_effects skips it before read_section): a wrong unit or a misspelt key "
-                   "in the bundled rig.toml's disabled tables passes silently")
 @pytest.mark.parametrize("old, new", [('delay = "20 ms"', 'delay = "20 mm"'),
                                       ('play = "0.3 mm"', 'plya = "0.3 mm"')])
 def test_disabled_effect_table_is_still_validated(tmp_path, old, new):
+    assert RIG_TOML.count(old) == 1  # the bundled file has this disabled table
     path = write(tmp_path, RIG_TOML.replace(old, new))
     config_error(path)
 
 
-@pytest.mark.xfail(strict=True, reason="an effect given as a value instead of a table "
-                   "(effects.backlash = 3, or effects = 3) raises TypeError/ValueError from "
-                   "dict(...) in _read_effects, not a ConfigError naming file and key")
 @pytest.mark.parametrize("text", ['[plant]\nname = "x"\nstep = "1 ms"\n[effects]\nbacklash = 3\n',
                                   'effects = 3\n[plant]\nname = "x"\nstep = "1 ms"\n'])
 def test_effect_that_is_not_a_table_is_a_config_error(tmp_path, text):

@@ -142,16 +142,20 @@ def load_plant(name_or_path: str | os.PathLike[str] = "rig") -> PlantSpec:
 
 
 def _read_effects(data: dict, source: str) -> EffectsSpec:
+    """Every effect table is validated, enabled or not; only enabled ones take effect."""
+    check_sections(data, allowed=tuple(EFFECT_SCHEMAS), required=(), source=source,
+                   prefix="effects.")
     values: dict[str, float] = {}
-    check_sections(data, allowed=tuple(EFFECT_SCHEMAS), required=(), source=source)
     for name, schema in EFFECT_SCHEMAS.items():
-        table = dict(data.get(name, {}))
+        if name not in data:
+            continue
+        table = dict(data[name])
         enabled = table.pop("enabled", False)
         if not isinstance(enabled, bool):
             raise ConfigError(source, f"effects.{name}.enabled", "expected true or false")
+        read = read_section(table, schema, source=source, section=f"effects.{name}")
         if not enabled:
             continue
-        read = read_section(table, schema, source=source, section=f"effects.{name}")
         if name == "actuation_delay":
             values["actuation_delay"] = read["delay"]
         elif name == "tendon_compliance":
@@ -165,7 +169,3 @@ def _read_effects(data: dict, source: str) -> EffectsSpec:
         else:
             values["tracker_latency"] = read["latency"]
     return EffectsSpec(**values)
-
-
-def pulley_array(load: LoadSpec) -> np.ndarray:
-    return np.asarray(load.pulley, dtype=float)

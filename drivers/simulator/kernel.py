@@ -12,9 +12,9 @@ Integration: fixed step h (<= 1 ms). Each step is split: (1) classic RK4 of (q, 
 friction state held, (2) an exact update of the Dahl state over the step's displacement. The
 Dahl law is rate-independent, df/dx = sigma |1 - u|^alpha sgn(1 - u), u = f sgn(dx) / f_c
 (Eq. B.1), and f_c = T_pull (1 - exp(-mu theta)) (Eq. B.2) can pass through zero where a pair
-switches tendons. An explicit step diverges there; this one solves the step implicitly in u
-(exactly, by the exponential solution, for alpha = 1; by bisection otherwise), so |f| <= f_c
-holds after every step by construction.
+switches tendons. An explicit step diverges there; this one integrates Eq. (B.1) over the step's
+displacement in closed form (f_c held over the step), so |f| <= f_c holds after every step by
+construction, for any alpha.
 """
 
 from __future__ import annotations
@@ -70,6 +70,8 @@ def accelerations(q1: float, q2: float, v1: float, v2: float, Q1: float, Q2: flo
         h2 -= j12 * fx + j22 * fy + j32 * fz
     r1, r2 = Q1 - h1, Q2 - h2
     det = m11 * m22 - m12 * m12
+    if not det > 0.0:  # only far outside any physical state: let the caller see NaN
+        return math.nan, math.nan
     return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
 
@@ -87,18 +89,17 @@ def dahl_update(f: float, displacement: float, f_c: float, sigma: float, alpha: 
     direction = 1.0 if displacement > 0.0 else -1.0
     u0 = f * direction / f_c  # in [-1, 1]; it moves toward 1 in the direction of travel
     kappa = sigma * abs(displacement) / f_c
+    # du/dkappa = (1 - u)^alpha for z = 1 - u in [0, 2], solved in closed form over the step
+    z0 = 1.0 - u0
     if alpha == 1.0:
-        u = 1.0 - (1.0 - u0) * math.exp(-kappa)  # exact solution of du/dx = (1 - u) sigma/f_c
-    else:
-        # u = u0 + kappa (1 - u)^alpha has one root in [u0, 1]: bisection (monotone residual)
-        lo, hi = u0, 1.0
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            if mid - u0 - kappa * (1.0 - mid) ** alpha < 0.0:
-                lo = mid
-            else:
-                hi = mid
-        u = 0.5 * (lo + hi)
+        z = z0 * math.exp(-kappa)
+    elif alpha < 1.0:  # z^(1 - alpha) falls linearly and reaches 0 in finite travel
+        base = z0 ** (1.0 - alpha) - (1.0 - alpha) * kappa
+        z = base ** (1.0 / (1.0 - alpha)) if base > 0.0 else 0.0
+    else:  # z^(1 - alpha) grows linearly; z = 0 (full sliding) is a fixed point
+        z = 0.0 if z0 == 0.0 else (z0 ** (1.0 - alpha) + (alpha - 1.0) * kappa) ** (
+            -1.0 / (alpha - 1.0))
+    u = 1.0 - z
     return u * direction * f_c
 
 
@@ -107,12 +108,16 @@ def integrate(state: np.ndarray, tensions: np.ndarray, h: float, R: float, L: fl
               elastic: float, gx: float, gy: float, gz: float, points: np.ndarray,
               damping: float, string_force: float, px: float, py: float, pz: float,
               mu: float, sigma: float, alpha: float, friction_on: bool,
-              q_trace: np.ndarray, tip_trace: np.ndarray) -> None:
+              q_trace: np.ndarray, tip_trace: np.ndarray, q_limit: float,
+              v_limit: float) -> int:
     """Advance state = [q1, q2, dq1, dq2, f1, f2] over len(tensions) steps of h, in place.
 
     ``tensions[j]`` (T_1..T_4, already >= 0) acts during step j; ``q_trace[j]`` and
     ``tip_trace[j]`` receive q and the tip [x, y] at the end of step j (for the encoder's velocity
     estimate and the tracker's latency).
+
+    Returns -1, or the index of the first step after which the state is not finite or beyond
+    ``q_limit`` / ``v_limit`` (the state is then left as it was before that step).
     """
     q1, q2, v1, v2, f1, f2 = state[0], state[1], state[2], state[3], state[4], state[5]
     for j in range(tensions.shape[0]):
@@ -136,8 +141,12 @@ def integrate(state: np.ndarray, tensions: np.ndarray, h: float, R: float, L: fl
             capstan = 1.0 - math.exp(-mu * theta)
             f1 = dahl_update(f1, n1 - q1, max(t1, t3) * capstan, sigma, alpha)  # Eq. (B.2)
             f2 = dahl_update(f2, n2 - q2, max(t2, t4) * capstan, sigma, alpha)
+        if not (abs(n1) <= q_limit and abs(n2) <= q_limit and abs(v1) <= v_limit
+                and abs(v2) <= v_limit):  # also catches NaN: comparisons with NaN are False
+            return j
         q1, q2 = n1, n2
         q_trace[j, 0], q_trace[j, 1] = q1, q2
         a_tip = point_profiles(1.0, L, H, L, H, (q1 * q1 + q2 * q2) / (R * R))[0]
         tip_trace[j, 0], tip_trace[j, 1] = -q1 / R * a_tip, -q2 / R * a_tip
-    state[0], state[1], state[2], state[3], state[4], state[5] = q1, q2, v1, v2, f1, f2
+        state[0], state[1], state[2], state[3], state[4], state[5] = q1, q2, v1, v2, f1, f2
+    return -1

@@ -60,6 +60,8 @@ class Simulator(Driver):
         self.elastic = robot.E * robot.I / (robot.L * robot.R * robot.R)
         self.gravity = robot.gravity_xyz
         self.slack_count = 0
+        self.q_limit = 5.0 * robot.limits.stroke  # beyond: the run cannot be trusted
+        self.v_limit = 10.0  # m/s
         self._load_states = self._build_load_states()
         self._table = np.empty((self.substeps, 4))
         self.reset(spec.seed)
@@ -84,26 +86,27 @@ class Simulator(Driver):
         self.backlash_sign = np.ones(2)
         self.next_tracker_sample = 0.0
         self.slack_count = 0
+        self.diverged: str | None = None
         self._record_tip(0.0, self._tip(self.state[:2]))
         encoder = self._quantise(self.state[:2])
         self.previous_encoder = encoder
         return self._frame(encoder, encoder)
 
     def step(self, tensions: np.ndarray) -> SensorFrame:
+        if self.diverged is not None:
+            raise PlantDivergedError(f"{self.diverged}; reset() before stepping again")
         command = check_command(tensions, allow_push=True)
         if np.any(command < 0.0):
             self.slack_count += int(np.count_nonzero(command < 0.0))
         command = np.maximum(command, 0.0)  # a tendon cannot push: a push command is slack
         table = self._tension_table(command)
-        points, string_force = self._loads()
-        px, py, pz = self.spec.load.pulley
-        kernel.integrate(self.state, table, self.h, self.robot.R, self.robot.L, self.robot.H,
-                         self.elastic, *self.gravity, points, self.spec.effects.backbone_damping,
-                         string_force, px, py, pz, self.mu, self.sigma, self.alpha,
-                         self.friction_on, self.q_trace, self.tip_trace)
+        # the load may start inside this cycle: integrate up to its start, then with it
+        start_step = self._load_start_step()
+        for first, last in ((0, start_step), (start_step, self.substeps)):
+            if last > first:
+                self._integrate(table, first, last)
         self.applied = table[-1].copy()
         self.t += self.dt
-        self._check_state()
         if self.spec.effects.tracker_latency > 0.0:
             for j in range(self.substeps):
                 self._record_tip(self.t - self.dt + (j + 1) * self.h, self.tip_trace[j].copy())
@@ -141,11 +144,32 @@ class Simulator(Driver):
             table[j] = self.applied
         return table
 
-    def _loads(self) -> tuple[np.ndarray, float]:
-        """Point masses (kernel's table) and string force, before and after the load starts."""
+    def _load_start_step(self) -> int:
+        """Index of the first integration step of this cycle with the load on (0 if it already
+        is, ``substeps`` if it is not yet)."""
         load = self.spec.load
-        loaded = load.mass > 0.0 and self.t + 1e-12 >= load.start
-        return self._load_states[loaded]
+        if load.mass == 0.0:
+            return self.substeps
+        steps = math.ceil((load.start - self.t) / self.h - 1e-9)
+        return min(max(steps, 0), self.substeps)
+
+    def _integrate(self, table: np.ndarray, first: int, last: int) -> None:
+        loaded = first >= self._load_start_step() and self.spec.load.mass > 0.0
+        points, string_force = self._load_states[loaded]
+        px, py, pz = self.spec.load.pulley
+        failed = kernel.integrate(
+            self.state, table[first:last], self.h, self.robot.R, self.robot.L, self.robot.H,
+            self.elastic, *self.gravity, points, self.spec.effects.backbone_damping,
+            string_force, px, py, pz, self.mu, self.sigma, self.alpha, self.friction_on,
+            self.q_trace[first:last], self.tip_trace[first:last], self.q_limit, self.v_limit)
+        if failed >= 0:
+            t = self.t + (first + failed + 1) * self.h
+            self.diverged = f"the plant diverged at t = {t:.4f} s"
+            raise PlantDivergedError(
+                f"plant ran away or became non-finite at t = {t:.4f} s: from q = "
+                f"{self.state[:2]} m, dq = {self.state[2:4]} m/s, the integration step left "
+                f"|q| <= {self.q_limit * 1e3:.0f} mm, |dq| <= {self.v_limit:g} m/s (command "
+                f"{table[first]} N)")
 
     def _build_load_states(self) -> dict[bool, tuple[np.ndarray, float]]:
         robot, load = self.robot, self.spec.load
@@ -162,17 +186,6 @@ class Simulator(Driver):
             ])
             states[loaded] = (points, load.mass * g if (loaded and load.mode == "pulley") else 0.0)
         return states
-
-    def _check_state(self) -> None:
-        q1, q2, v1, v2, f1, f2 = self.state.tolist()
-        if not all(math.isfinite(x) for x in (q1, q2, v1, v2, f1, f2)):
-            raise PlantDivergedError(f"plant state is not finite at t = {self.t:.3f} s: "
-                                     f"{self.state}")
-        limit = 5.0 * self.robot.limits.stroke
-        if abs(q1) > limit or abs(q2) > limit or abs(v1) > 10.0 or abs(v2) > 10.0:
-            raise PlantDivergedError(
-                f"plant ran away at t = {self.t:.3f} s: q = {self.state[:2]} m, "
-                f"dq = {self.state[2:4]} m/s (beyond 5x the stroke or 10 m/s)")
 
     def _tip(self, q: np.ndarray) -> np.ndarray:
         position = point_kinematics(tip_point(self.robot), self.robot.R, float(q[0]),
