@@ -171,15 +171,6 @@ def point_kinematics(point: ArmPoint, R: float, q1: float, q2: float, dq1: float
             jacobian_rate_terms(profiles, R, q1, q2, dq1, dq2))
 
 
-def solve2(a11: float, a12: float, a21: float, a22: float, b1: float,
-           b2: float) -> tuple[float, float]:
-    """x with [[a11, a12], [a21, a22]] x = b, by Cramer's rule; raises on a singular matrix."""
-    det = a11 * a22 - a12 * a21
-    if det == 0.0 or not math.isfinite(det):
-        raise np.linalg.LinAlgError("singular 2 x 2 system")
-    return (a22 * b1 - a12 * b2) / det, (a11 * b2 - a21 * b1) / det
-
-
 def bending_parameter(robot: Robot, q: np.ndarray) -> float:
     """w = theta^2."""
     return float(q[0] * q[0] + q[1] * q[1]) / (robot.R * robot.R)

@@ -7,9 +7,7 @@ simulated world adds to it. Every extra effect is off unless its table sets ``en
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
-
-import numpy as np
+from dataclasses import dataclass, field, replace
 
 from control_core.config import (ConfigError, Field, check_sections, positive, read_section,
                                  read_toml, resolve)
@@ -75,11 +73,9 @@ class PlantSpec:
     source: str = ""
 
     def with_load(self, mass: float, mode: str = "constant", start: float = 0.0) -> "PlantSpec":
-        from dataclasses import replace
         return replace(self, load=replace(self.load, mass=mass, mode=mode, start=start))
 
     def with_effects(self, **values: float) -> "PlantSpec":
-        from dataclasses import replace
         return replace(self, effects=replace(self.effects, **values))
 
 
