@@ -23,7 +23,8 @@ from control_core import (ConfigError, kinetic_energy, load_robot, model_terms,
 from control_core.config import assets_dir
 from control_core.kinematics import point_jacobian, tip_point, tip_position_3d
 from drivers.base import CommandError
-from drivers.simulator import PlantDivergedError, Simulator, kernel, load_plant
+from control_core import physics as kernel
+from drivers.simulator import PlantDivergedError, Simulator, load_plant
 
 RATE = 60.0
 FINE = 1020.0  # 17 x 60 Hz: one control cycle per integration step of the 60 Hz run

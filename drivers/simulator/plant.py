@@ -1,4 +1,4 @@
-"""The simulator driver: the plant physics (``kernel``) plus actuators, sensors and loads.
+"""The simulator driver: the plant physics (``control_core.physics``) plus actuators, sensors, loads.
 
 Per control cycle of length dt: the commanded tensions (negative entries are slack: zero force)
 pass through the optional actuation delay, are held (zero-order hold) and the plant is
@@ -19,7 +19,7 @@ from control_core import Robot
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
-from . import kernel
+from control_core import physics
 from .config import PlantSpec
 
 
@@ -157,7 +157,7 @@ class Simulator(Driver):
         loaded = first >= self._load_start_step() and self.spec.load.mass > 0.0
         points, string_force = self._load_states[loaded]
         px, py, pz = self.spec.load.pulley
-        failed = kernel.integrate(
+        failed = physics.integrate(
             self.state, table[first:last], self.h, self.robot.R, self.robot.L, self.robot.H,
             self.elastic, *self.gravity, points, self.spec.effects.backbone_damping,
             string_force, px, py, pz, self.mu, self.sigma, self.alpha, self.friction_on,

@@ -1,4 +1,7 @@
-"""Compiled physics of the simulator: rigid two-mass arm, Dahl/capstan tendon friction, loads.
+"""Compiled physics of the arm: rigid two-mass model, Dahl/capstan tendon friction, loads.
+
+Pure numerics shared by the simulator (drivers/simulator) and the residual analysis, which
+integrates the *declared* model along a recorded run.
 
 Equation of motion (CONVENTIONS.md, Eq. 9 with the plant's own extras):
 
@@ -24,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from control_core.kinematics import jacobian_rate_terms, jacobian_terms, point_profiles
+from .kinematics import jacobian_rate_terms, jacobian_terms, point_profiles
 
 # columns of the point-mass table
 LAM, A_C, A_S, B_S, B_CO, MASS = range(6)
