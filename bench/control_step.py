@@ -22,7 +22,7 @@ from app.headless import run_closed_loop
 from control_core import allocate, load_controller, load_robot, make_controller, model_terms
 from control_core.controllers import Observation
 from control_core.trajectories import load_trajectory
-from drivers.nominal import NominalPlant
+from drivers.simulator import Simulator, load_plant
 
 
 def percentiles(samples_ns: list[int]) -> tuple[float, float]:
@@ -37,11 +37,11 @@ def main() -> None:
     args = parser.parse_args()
     robot, params = load_robot(args.robot), load_controller(args.robot)
     trajectory = load_trajectory("circle", robot, cycles=1)
-    # realistic states: one recorded closed-loop pass of the circle
+    # realistic states: one recorded closed-loop pass of the circle on the simulated rig
     run = run_closed_loop(robot, make_controller("AFSMC", robot, params), trajectory,
-                          NominalPlant(robot, friction=lambda dq: 0.3 * np.tanh(dq / 2e-3)))
-    dq_all = np.gradient(run.q, run.t, axis=0)
-    states = [Observation(q=q, dq=dq, tip=tip) for q, dq, tip in zip(run.q, dq_all, run.tip)]
+                          Simulator(robot, load_plant("rig"), rate=params.rate))
+    states = [Observation(q=q, dq=dq, tip=None if np.isnan(tip[0]) else tip)
+              for q, dq, tip in zip(run.q, run.dq, run.tip)]
     references = [trajectory.sample(t) for t in run.t]
     controller = make_controller("AFSMC", robot, params)
     joints = [controller.outer_loop(ref, obs.tip) for ref, obs in zip(references, states)]

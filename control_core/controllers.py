@@ -24,7 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dynamics import model_terms_function
+from .laws import (DYNAMIC, ERROR, F_HAT, FORCE, STATIC, SURFACE, SWITCHING,
+                   sliding_mode_law)
 from .fuzzy import FuzzyFriction, FuzzySwitching, GaussianSets, random_centers
 from .gains import ControllerParams
 from .inverse_kinematics import differential_ik
@@ -94,11 +95,15 @@ class SlidingModeController(Controller):
     def __init__(self, robot: Robot, params: ControllerParams, *, friction: bool,
                  switching: bool, name: str, seed: int | None = None) -> None:
         self.robot, self.params, self.name = robot, params, name
-        self.gamma, self.K, self.W = params.gamma, params.K, params.W
-        self._gamma = (float(params.gamma[0]), float(params.gamma[1]))
-        self._K = (float(params.K[0]), float(params.K[1]))
-        self._W = (float(params.W[0]), float(params.W[1]))
-        self._model = model_terms_function(robot)
+        self.gamma, self.K, self.W = (np.asarray(v, dtype=float)
+                                      for v in (params.gamma, params.K, params.W))
+        gx, gy, gz = robot.gravity_xyz
+        self._model = (robot.L, robot.H, robot.R, robot.m1, robot.m2, robot.E * robot.I, gx, gy,
+                       gz)
+        # stand-ins with the right types for the variants without one fuzzy system
+        unit = GaussianSets.uniform(-1.0, 1.0, 2)
+        self._no_friction = FuzzyFriction(unit, unit, gamma=np.ones(2), initial=np.zeros((2, 16)))
+        self._no_switching = FuzzySwitching(unit, phi=np.ones(2), initial=np.zeros((2, 2)))
         self.outer_loop = OuterLoop(robot, params.outer_kp)
         self._use_friction, self._use_switching = friction, switching
         self.friction: FuzzyFriction | None = None
@@ -133,47 +138,21 @@ class SlidingModeController(Controller):
 
     def control_law(self, observation: Observation, ref: JointReference,
                     dt: float) -> ControlOutput:
-        """Steps 2-6 for a given actuator-space reference (the inner loop of Fig. 4b).
-
-        The 2-vector algebra is written per component in plain floats: at two elements numpy's
-        per-call overhead would dominate the cycle.
-        """
-        q, dq = observation.q, observation.dq
-        (q1, q2), (v1, v2) = q.tolist(), dq.tolist()
-        (qd1, qd2), (vd1, vd2), (ad1, ad2) = ref.q.tolist(), ref.dq.tolist(), ref.ddq.tolist()
-        (g1, g2), (k1, k2) = self._gamma, self._K
-        e1, e2 = q1 - qd1, q2 - qd2  # e = q - q_d
-        de1, de2 = v1 - vd1, v2 - vd2
-        s1, s2 = g1 * e1 + de1, g2 * e2 + de2  # s = gamma e + de
-        dqr1, dqr2 = vd1 - g1 * e1, vd2 - g2 * e2  # dq_r = dq_d - gamma e
-        ddqr1, ddqr2 = ad1 - g1 * de1, ad2 - g2 * de2  # ddq_r = ddq_d - gamma de
-        m11, m12, m22, c11, c12, c21, c22, n1, n2 = self._model(q1, q2, v1, v2)  # Eq. (9)
-        dyn1 = m11 * ddqr1 + m12 * ddqr2 + c11 * dqr1 + c12 * dqr2  # M ddq_r + C dq_r
-        dyn2 = m12 * ddqr1 + m22 * ddqr2 + c21 * dqr1 + c22 * dqr2
-        s = np.array([s1, s2])
-        if self.friction is not None:
-            xi_f = self.friction.basis(q, dq)
-            f1, f2 = self.friction.estimate(xi_f).tolist()  # Eq. (17)
-        else:
-            f1 = f2 = 0.0
-        if self.switching_fuzzy is not None:
-            xi_s = self.switching_fuzzy.basis(s)
-            w1, w2 = self.switching_fuzzy.switching(xi_s).tolist()  # Eq. (20)
-        else:
-            w1, w2 = self._W[0] * _sign(s1), self._W[1] * _sign(s2)  # Eq. (11)
-        force = np.array([dyn1 + n1 + f1 - w1 - k1 * s1,
-                          dyn2 + n2 + f2 - w2 - k2 * s2])  # Eq. (21), or Eq. (11)
-        if self.friction is not None:
-            self.friction.adapt(s, xi_f, dt)  # Eq. (16)
-        if self.switching_fuzzy is not None:
-            self.switching_fuzzy.adapt(s, xi_s, dt)  # Eq. (19)
-        return ControlOutput(force=force, reference=ref, error=np.array([e1, e2]), s=s,
-                             f_hat=np.array([f1, f2]), switching=np.array([w1, w2]),
-                             dynamic=np.array([dyn1, dyn2]), static=np.array([n1, n2]))
-
-
-def _sign(x: float) -> float:
-    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+        """Steps 2-6 for a given actuator-space reference (the inner loop of Fig. 4b), in one
+        compiled call (``laws.sliding_mode_law``)."""
+        friction, switching = self.friction, self.switching_fuzzy
+        ff = friction if friction is not None else self._no_friction
+        fs = switching if switching is not None else self._no_switching
+        lengths, _, velocities, _ = ff.sets
+        out = np.empty((7, 2))
+        sliding_mode_law(observation.q, observation.dq, ref.q, ref.dq, ref.ddq, self.gamma,
+                         self.K, self.W, self._model, friction is not None, ff.theta,
+                         lengths._centers, lengths._scales, velocities._centers,
+                         velocities._scales, ff.gamma, ff.bound, switching is not None, fs.theta,
+                         fs.sets._centers, fs.sets._scales, fs.phi, fs.bound, dt, out)
+        return ControlOutput(force=out[FORCE], reference=ref, error=out[ERROR], s=out[SURFACE],
+                             f_hat=out[F_HAT], switching=out[SWITCHING], dynamic=out[DYNAMIC],
+                             static=out[STATIC])
 
 
 class RMRC(Controller):

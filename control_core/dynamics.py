@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from typing import Callable
-
 from numba import njit
 
 from .kinematics import (bending_parameter, jacobian_rate_terms, jacobian_terms, mass_points,
@@ -31,15 +29,6 @@ def model_terms(robot: Robot, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray
         robot.m1, robot.m2, robot.E * robot.I, gx, gy, gz)
     return (np.array([[m11, m12], [m12, m22]]), np.array([[c11, c12], [c21, c22]]),
             np.array([n1, n2]))
-
-
-def model_terms_function(robot: Robot) -> Callable[[float, float, float, float],
-                                                  tuple[float, ...]]:
-    """``(q1, q2, dq1, dq2) -> (M11, M12, M22, C11, C12, C21, C22, N1, N2)`` for one robot, in
-    plain floats: ``model_terms`` without the array packing, for the control law's hot path."""
-    gx, gy, gz = robot.gravity_xyz
-    constants = (robot.L, robot.H, robot.R, robot.m1, robot.m2, robot.E * robot.I, gx, gy, gz)
-    return lambda q1, q2, dq1, dq2: _model_terms(q1, q2, dq1, dq2, *constants)
 
 
 @njit(cache=True)

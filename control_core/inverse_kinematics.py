@@ -53,8 +53,10 @@ def inverse_kinematics(robot: Robot, p: np.ndarray, *, theta_start: float | None
 
     ``theta_start`` (e.g. the previous cycle's bend) replaces the small-angle start.
     """
+    if np.shape(p) != (2,):
+        raise ValueError(f"IK target must be a finite [x, y] in metres, got {p!r}")
     x, y = float(p[0]), float(p[1])
-    if not (math.isfinite(x) and math.isfinite(y)) or np.shape(p) != (2,):
+    if not (math.isfinite(x) and math.isfinite(y)):
         raise ValueError(f"IK target must be a finite [x, y] in metres, got {p!r}")
     distance = math.hypot(x, y)
     if distance == 0.0:

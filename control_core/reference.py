@@ -47,7 +47,8 @@ class JointReference:
 
 def joint_reference(robot: Robot, p_r: np.ndarray, v_d: np.ndarray, a_d: np.ndarray, *,
                     theta_start: float | None = None) -> JointReference:
-    """IK of the position, Jacobian mapping of velocity and acceleration."""
+    """IK of the position, Jacobian mapping of velocity and acceleration (arrays of shape (2,))."""
+    p_r, v_d, a_d = (np.asarray(x, dtype=float) for x in (p_r, v_d, a_d))
     clamped = False
     try:
         q_d = inverse_kinematics(robot, p_r, theta_start=theta_start)
@@ -56,10 +57,10 @@ def joint_reference(robot: Robot, p_r: np.ndarray, v_d: np.ndarray, a_d: np.ndar
         edge = workspace_radius(robot, phi) * (1.0 - 1e-9)
         p_r = np.array([np.cos(phi), np.sin(phi)]) * edge
         q_d, clamped = inverse_kinematics(robot, p_r), True
-    dq1, dq2, ddq1, ddq2 = _rates(float(q_d[0]), float(q_d[1]), float(v_d[0]), float(v_d[1]),
-                                  float(a_d[0]), float(a_d[1]), robot.R, robot.L, robot.H)
+    (q1, q2), (v1, v2), (a1, a2) = q_d.tolist(), v_d.tolist(), a_d.tolist()
+    dq1, dq2, ddq1, ddq2 = _rates(q1, q2, v1, v2, a1, a2, robot.R, robot.L, robot.H)
     return JointReference(q=q_d, dq=np.array([dq1, dq2]), ddq=np.array([ddq1, ddq2]),
-                          p_r=np.asarray(p_r, dtype=float), clamped=clamped)
+                          p_r=p_r, clamped=clamped)
 
 
 @njit(cache=True)
@@ -90,10 +91,13 @@ class OuterLoop:
         self._theta = None
 
     def __call__(self, reference: TaskReference, tip: np.ndarray | None) -> JointReference:
-        p_d = np.asarray(reference.p, dtype=float)
-        if tip is not None and np.all(np.isfinite(tip)):
-            self.correction = self.kp * (p_d - np.asarray(tip, dtype=float))
-        ref = joint_reference(self.robot, p_d + self.correction, reference.v, reference.a,
-                              theta_start=self._theta)
-        self._theta = math.hypot(ref.q[0], ref.q[1]) / self.robot.R
+        px, py = reference.p.tolist()
+        if tip is not None:
+            tx, ty = tip.tolist()
+            if math.isfinite(tx) and math.isfinite(ty):  # else: hold the last correction
+                self.correction = np.array([self.kp * (px - tx), self.kp * (py - ty)])
+        p_r = np.array([px + self.correction[0], py + self.correction[1]])
+        ref = joint_reference(self.robot, p_r, reference.v, reference.a, theta_start=self._theta)
+        q1, q2 = ref.q.tolist()
+        self._theta = math.hypot(q1, q2) / self.robot.R
         return ref

@@ -1,0 +1,64 @@
+"""The sliding-mode law of one control cycle (Eqs. 11, 16-21), compiled.
+
+One function evaluates steps 2-6 of ``SlidingModeController.step`` for all four variants (SMC,
+AFSMC, SMC+Fuzzy_f, SMC+Fuzzy_s): the sliding variables, M, C, N at the measured state, the fuzzy
+outputs with the current parameters, F_d, and one projected Euler step of the adaptive laws.
+Compiled as a whole because at 60 Hz to 1 kHz a handful of 2-vectors costs more in Python call
+overhead than in arithmetic.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .dynamics import _model_terms
+from .fuzzy import _adapt_rows, _adapt_shared, _friction_basis, _normalized
+
+# rows of the output table
+FORCE, ERROR, SURFACE, F_HAT, SWITCHING, DYNAMIC, STATIC = range(7)
+
+
+@njit(cache=True)
+def sliding_mode_law(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.ndarray,
+                     ddq_d: np.ndarray, gamma: np.ndarray, K: np.ndarray, W: np.ndarray,
+                     model: tuple, use_friction: bool, theta_f: np.ndarray,
+                     length_centers: np.ndarray, length_scales: np.ndarray,
+                     velocity_centers: np.ndarray, velocity_scales: np.ndarray,
+                     Gamma: np.ndarray, bound_f: float, use_switching: bool,
+                     theta_w: np.ndarray, surface_centers: np.ndarray,
+                     surface_scales: np.ndarray, phi: np.ndarray, bound_w: float, dt: float,
+                     out: np.ndarray) -> None:
+    """Fill ``out`` (7, 2) with F_d, e, s, f_hat, the switching term, M ddq_r + C dq_r and N;
+    adapt ``theta_f`` (Eq. 16) and ``theta_w`` (Eq. 19) in place."""
+    e = q - q_d  # e = q - q_d
+    de = dq - dq_d
+    s = gamma * e + de  # s = gamma e + de
+    dq_r = dq_d - gamma * e  # dq_r = dq_d - gamma e
+    ddq_r = ddq_d - gamma * de
+    L, H, R, m1, m2, EI, gx, gy, gz = model
+    m11, m12, m22, c11, c12, c21, c22, n1, n2 = _model_terms(q[0], q[1], dq[0], dq[1], L, H, R,
+                                                             m1, m2, EI, gx, gy, gz)  # Eq. (9)
+    out[DYNAMIC, 0] = m11 * ddq_r[0] + m12 * ddq_r[1] + c11 * dq_r[0] + c12 * dq_r[1]
+    out[DYNAMIC, 1] = m12 * ddq_r[0] + m22 * ddq_r[1] + c21 * dq_r[0] + c22 * dq_r[1]
+    out[STATIC, 0], out[STATIC, 1] = n1, n2
+    out[F_HAT, 0] = out[F_HAT, 1] = 0.0
+    if use_friction:
+        xi_f = _friction_basis(q[0], q[1], dq[0], dq[1], length_centers, length_scales,
+                               velocity_centers, velocity_scales)  # Eq. (15)
+        for k in range(2):
+            out[F_HAT, k] = np.dot(theta_f[k], xi_f)  # Eq. (17)
+    xi_s = np.empty((2, surface_centers.size))
+    for k in range(2):
+        if use_switching:
+            xi_s[k] = _normalized(s[k], surface_centers, surface_scales)
+            out[SWITCHING, k] = np.dot(theta_w[k], xi_s[k])  # Eq. (20)
+        else:
+            out[SWITCHING, k] = W[k] * np.sign(s[k])  # Eq. (11)
+        out[FORCE, k] = (out[DYNAMIC, k] + out[STATIC, k] + out[F_HAT, k] - out[SWITCHING, k]
+                         - K[k] * s[k])  # Eq. (21); Eq. (11) without f_hat
+        out[ERROR, k], out[SURFACE, k] = e[k], s[k]
+    if use_friction:
+        _adapt_shared(theta_f, -dt / Gamma * s, xi_f, bound_f)  # Eq. (16), projected
+    if use_switching:
+        _adapt_rows(theta_w, dt / phi * s, xi_s, bound_w)  # Eq. (19), projected
