@@ -413,12 +413,12 @@ class WhitenessReport:
         """A few lines of plain text for a report."""
         lb = self.ljung_box
         lines = [
-            f"Residual diagnosis: n = {self.n} valid of {self.n_total} samples, "
-            f"lags 1..{self.max_lag}, alpha = {self.alpha:g}",
+            (f"Residual diagnosis: n = {self.n} valid of {self.n_total} samples, "
+             f"lags 1..{self.max_lag}, alpha = {self.alpha:g}"),
             f"  Ljung-Box Q = {lb.q:.2f}, df = {lb.df}, p = {lb.p_value:.3g} -> "
             + ("white" if self.white else "NOT white"),
-            f"  ACF: {self.fraction_outside_band:.1%} of lags outside the white band "
-            f"+/-{self.acf_band[1]:.3g}",
+            (f"  ACF: {self.fraction_outside_band:.1%} of lags outside the white band "
+             f"+/-{self.acf_band[1]:.3g}"),
         ]
         for name, c in self.cross.items():
             when = f" ({c.lag_of_max * self.dt:.4g} s)" if self.dt is not None else ""
