@@ -43,7 +43,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from control_core.config import Field
-from control_core.robot import FRICTION_SCHEMA, ROBOT_SCHEMA, DahlCapstan, Robot
+from control_core.robot import (FRICTION_SCHEMA, MODEL_EFFECTS_SCHEMA, ROBOT_SCHEMA, DahlCapstan,
+                                ModelEffects, Robot)
 
 __all__ = [
     "BASE_COLUMNS", "FORMAT", "MIN_COLUMNS", "RecordedRun", "RunLogError", "RunLogWriter",
@@ -140,6 +141,16 @@ def validate_sidecar(sidecar: Mapping[str, Any], source: str | os.PathLike[str],
     if "name" in sidecar and not isinstance(sidecar["name"], str):
         raise RunLogError(source, "name", f"expected a string, got {_kind(sidecar['name'])}",
                           key="name")
+    effects = sidecar.get("model_effects")
+    if effects is not None:  # effects a corrected model declares (robot file [model_effects])
+        if not isinstance(effects, Mapping):
+            raise RunLogError(source, "model_effects", f"expected an object, got {_kind(effects)}",
+                              key="model_effects")
+        for key, value in effects.items():
+            if key not in MODEL_EFFECTS_SCHEMA:
+                raise RunLogError(source, f"model_effects.{key}", "unknown key (known keys: "
+                                  f"{', '.join(MODEL_EFFECTS_SCHEMA)})", key=f"model_effects.{key}")
+            _check_number(value, MODEL_EFFECTS_SCHEMA[key], source, f"model_effects.{key}")
 
 
 def _kind(value: object) -> str:
@@ -576,6 +587,7 @@ class RecordedRun:
             friction=None if friction is None else DahlCapstan(
                 mu=float(friction["mu"]), sigma=float(friction["sigma"]),
                 alpha=float(friction["alpha"]), model=friction["model"]),
+            effects=ModelEffects(**self.sidecar.get("model_effects", {})),
             source=str(self.path.with_suffix(".json")))
 
     @property

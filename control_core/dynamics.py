@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from .kinematics import (bending_parameter, jacobian_rate_terms, jacobian_terms, mass_points,
-                         point_position, point_profiles)
+                         point_position, point_profiles, tip_point)
 from .robot import Robot
 
 
@@ -26,23 +26,27 @@ def model_terms(robot: Robot, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray
     gx, gy, gz = robot.gravity_xyz
     m11, m12, m22, c11, c12, c21, c22, n1, n2 = _model_terms(
         float(q[0]), float(q[1]), float(dq[0]), float(dq[1]), robot.L, robot.H, robot.R,
-        robot.m1, robot.m2, robot.E * robot.I, gx, gy, gz)
+        robot.m1, robot.m2, robot.effects.tip_payload, robot.E * robot.I, gx, gy, gz)
     return (np.array([[m11, m12], [m12, m22]]), np.array([[c11, c12], [c21, c22]]),
             np.array([n1, n2]))
 
 
 @njit(cache=True)
 def _model_terms(q1: float, q2: float, dq1: float, dq2: float, L: float, H: float, R: float,
-                 m1: float, m2: float, EI: float, gx: float, gy: float,
+                 m1: float, m2: float, m_tip: float, EI: float, gx: float, gy: float,
                  gz: float) -> tuple[float, ...]:
     """The entries of M, C, N in plain floats, compiled (the per-cycle hot path)."""
     w = (q1 * q1 + q2 * q2) / (R * R)
     elastic = EI / (L * R * R)  # d/dq of E I theta^2 / (2 L) = E I q / (L R^2), Eq. (8)
     m11 = m12 = m22 = c11 = c12 = c21 = c22 = 0.0
     n1, n2 = elastic * q1, elastic * q2
-    # m1 at the arc midpoint, m2 at H/2 along the end tangent (kinematics.mass_points)
+    # m1 at the arc midpoint, m2 at H/2 along the end tangent (kinematics.mass_points), and a
+    # declared tip payload (robot.effects) at the tip
     for mass, lam, aC, aS, bS, bCo in ((m1, 0.25, L / 4.0, 0.0, L / 2.0, 0.0),
-                                       (m2, 1.0, L, H / 2.0, L, H / 2.0)):
+                                       (m2, 1.0, L, H / 2.0, L, H / 2.0),
+                                       (m_tip, 1.0, L, H, L, H)):
+        if mass == 0.0:
+            continue
         profiles = point_profiles(lam, aC, aS, bS, bCo, w)
         j11, j12, j21, j22, j31, j32 = jacobian_terms(profiles, R, q1, q2)
         d11, d12, d21, d22, d31, d32 = jacobian_rate_terms(profiles, R, q1, q2, dq1, dq2)
@@ -73,13 +77,16 @@ def potential_energy(robot: Robot, q: np.ndarray) -> float:
     """U = -sum m_i g^T p_i + E I theta^2 / (2 L) (Eqs. 7-8)."""
     q = np.asarray(q, dtype=float)
     elastic = robot.bending_stiffness * bending_parameter(robot, q) / 2.0
+    masses = (robot.m1, robot.m2, robot.effects.tip_payload)
     gravity = sum(mass * float(robot.gravity @ point_position(robot, point, q))
-                  for mass, point in zip((robot.m1, robot.m2), mass_points(robot)))
+                  for mass, point in zip(masses, (*mass_points(robot), tip_point(robot))))
     return elastic - gravity
 
 
 def forward_dynamics(robot: Robot, q: np.ndarray, dq: np.ndarray,
                      generalized_force: np.ndarray) -> np.ndarray:
-    """ddq = M^-1 (Q - C dq - N), friction and other forces already folded into Q."""
+    """ddq = M^-1 (Q - C dq - D dq - N), friction and other forces already folded into Q; D is the
+    declared backbone damping (``robot.effects``)."""
     M, C, N = model_terms(robot, q, dq)
+    N = N + robot.effects.backbone_damping * np.asarray(dq, dtype=float)
     return np.linalg.solve(M, np.asarray(generalized_force, dtype=float) - C @ dq - N)

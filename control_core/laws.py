@@ -36,11 +36,14 @@ def sliding_mode_law(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.nd
     s = gamma * e + de  # s = gamma e + de
     dq_r = dq_d - gamma * e  # dq_r = dq_d - gamma e
     ddq_r = ddq_d - gamma * de
-    L, H, R, m1, m2, EI, gx, gy, gz = model
-    m11, m12, m22, c11, c12, c21, c22, n1, n2 = _model_terms(q[0], q[1], dq[0], dq[1], L, H, R,
-                                                             m1, m2, EI, gx, gy, gz)  # Eq. (9)
-    out[DYNAMIC, 0] = m11 * ddq_r[0] + m12 * ddq_r[1] + c11 * dq_r[0] + c12 * dq_r[1]
-    out[DYNAMIC, 1] = m12 * ddq_r[0] + m22 * ddq_r[1] + c21 * dq_r[0] + c22 * dq_r[1]
+    L, H, R, m1, m2, m_tip, EI, gx, gy, gz, damping = model
+    m11, m12, m22, c11, c12, c21, c22, n1, n2 = _model_terms(
+        q[0], q[1], dq[0], dq[1], L, H, R, m1, m2, m_tip, EI, gx, gy, gz)  # Eq. (9)
+    # M ddq_r + C dq_r (+ D dq_r for a declared backbone damping, Slotine-Li form)
+    out[DYNAMIC, 0] = (m11 * ddq_r[0] + m12 * ddq_r[1] + c11 * dq_r[0] + c12 * dq_r[1]
+                       + damping * dq_r[0])
+    out[DYNAMIC, 1] = (m12 * ddq_r[0] + m22 * ddq_r[1] + c21 * dq_r[0] + c22 * dq_r[1]
+                       + damping * dq_r[1])
     out[STATIC, 0], out[STATIC, 1] = n1, n2
     out[F_HAT, 0] = out[F_HAT, 1] = 0.0
     if use_friction:

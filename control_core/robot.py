@@ -37,6 +37,31 @@ class Limits:
 
 
 @dataclass(frozen=True)
+class ModelEffects:
+    """Effects beyond the two-mass model that a model declares (e.g. found by ``tdcr residual``).
+
+    All zero in the paper's sets. ``tip_payload`` (kg) and ``backbone_damping`` (N s/m) enter the
+    dynamics the controller compensates; the others describe the drive and sensors, as the
+    simulator's effects of the same names do (``drivers/simulator/config.py``).
+    """
+
+    tip_payload: float = 0.0  # kg, a point mass at the tip
+    backbone_damping: float = 0.0  # N s/m, D dq in tendon space
+    actuation_delay: float = 0.0  # s
+    tendon_compliance: float = 0.0  # N/m, 0: rigid tendons
+    backlash: float = 0.0  # m
+    backlash_pair: int = 1
+    tracker_latency: float = 0.0  # s
+
+    def nonzero(self) -> dict[str, float]:
+        """The declared effects, by name (backlash_pair only with a backlash)."""
+        values = {k: v for k, v in self.__dict__.items() if k != "backlash_pair" and v}
+        if self.backlash:
+            values["backlash_pair"] = self.backlash_pair
+        return values
+
+
+@dataclass(frozen=True)
 class Robot:
     """Table 1 / Table B.1 parameters in SI units (CONVENTIONS.md)."""
 
@@ -52,6 +77,7 @@ class Robot:
     limits: Limits = Limits(stroke=8e-3, bend=1.2, tension_max=20.0, pretension=0.0)
     friction: DahlCapstan | None = None
     source: str = ""
+    effects: ModelEffects = ModelEffects()
 
     @cached_property
     def gravity_xyz(self) -> tuple[float, float, float]:
@@ -73,8 +99,11 @@ class Robot:
         if self.friction is not None:
             friction = {"model": self.friction.model, "mu": self.friction.mu,
                         "sigma": self.friction.sigma, "alpha": self.friction.alpha}
-        return {"robot": {k: getattr(self, k) for k in ("L", "H", "R", "m1", "m2", "E", "I")},
+        keys = {"robot": {k: getattr(self, k) for k in ("L", "H", "R", "m1", "m2", "E", "I")},
                 "gravity": [float(g) for g in self.gravity], "friction": friction}
+        if self.effects.nonzero():  # a further key: these effects are part of the declared model
+            keys["model_effects"] = self.effects.nonzero()
+        return keys
 
 
 ROBOT_SCHEMA = {
@@ -96,6 +125,16 @@ LIMITS_SCHEMA = {
     "tension_max": positive("force", hi=1e4),
     "pretension": Field("force", lo=0.0, hi=1e3, default=0.0),
 }
+MODEL_EFFECTS_SCHEMA = {
+    "tip_payload": Field("mass", lo=0.0, hi=1.0, default=0.0),
+    "backbone_damping": Field("damping", lo=0.0, hi=1e4, default=0.0),
+    "actuation_delay": Field("time", lo=0.0, hi=1.0, default=0.0),
+    "tendon_compliance": Field("stiffness", lo=0.0, hi=1e9, default=0.0,
+                               doc="series tendon stiffness k, 0 for rigid"),
+    "backlash": Field("length", lo=0.0, hi=0.01, default=0.0),
+    "backlash_pair": Field(kind="int", lo=1, hi=2, default=1),
+    "tracker_latency": Field("time", lo=0.0, hi=1.0, default=0.0),
+}
 FRICTION_SCHEMA = {
     "model": Field(kind="str", choices=("dahl_capstan",)),
     "mu": Field(lo=0.0, hi=10.0),
@@ -109,8 +148,8 @@ def load_robot(name_or_path: str | os.PathLike[str] = "experiment") -> Robot:
     path = resolve(name_or_path, "robots")
     source = str(path)
     data = read_toml(path)
-    check_sections(data, allowed=("robot", "limits", "friction"), required=("robot", "limits"),
-                   source=source)
+    check_sections(data, allowed=("robot", "limits", "friction", "model_effects"),
+                   required=("robot", "limits"), source=source)
     values = read_section(data["robot"], ROBOT_SCHEMA, source=source, section="robot")
     limits = Limits(**read_section(data["limits"], LIMITS_SCHEMA, source=source, section="limits"))
     if limits.pretension >= limits.tension_max:
@@ -119,6 +158,8 @@ def load_robot(name_or_path: str | os.PathLike[str] = "experiment") -> Robot:
     if "friction" in data:
         f = read_section(data["friction"], FRICTION_SCHEMA, source=source, section="friction")
         friction = DahlCapstan(mu=f["mu"], sigma=f["sigma"], alpha=f["alpha"], model=f["model"])
+    effects = ModelEffects(**read_section(data.get("model_effects", {}), MODEL_EFFECTS_SCHEMA,
+                                          source=source, section="model_effects"))
     gravity = np.array(values.pop("gravity"), dtype=float)
     values["source"] = values["source"] or source
-    return Robot(gravity=gravity, limits=limits, friction=friction, **values)
+    return Robot(gravity=gravity, limits=limits, friction=friction, effects=effects, **values)

@@ -16,11 +16,30 @@ from dataclasses import dataclass
 import numpy as np
 
 from control_core import Robot
+from control_core.robot import ModelEffects
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
 from control_core import physics
-from .config import PlantSpec
+from .config import EffectsSpec, PlantSpec
+
+
+def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
+    """Effects of a simulated world whose robot file declares some itself: masses, damping,
+    delays and compliances (as series compliance) add; a declared backlash replaces none."""
+    def series(a: float, b: float) -> float:  # two springs in series; 0 means rigid
+        return a * b / (a + b) if a and b else (a or b)
+
+    if plant.backlash and declared.backlash:
+        raise ValueError("backlash is both declared by the robot and set in the plant file")
+    return EffectsSpec(
+        actuation_delay=plant.actuation_delay + declared.actuation_delay,
+        tendon_compliance=series(plant.tendon_compliance, declared.tendon_compliance),
+        backlash=plant.backlash or declared.backlash,
+        backlash_pair=plant.backlash_pair if plant.backlash else declared.backlash_pair,
+        tip_payload=plant.tip_payload + declared.tip_payload,
+        backbone_damping=plant.backbone_damping + declared.backbone_damping,
+        tracker_latency=plant.tracker_latency + declared.tracker_latency)
 
 
 class PlantDivergedError(RuntimeError):
@@ -46,6 +65,8 @@ class Simulator(Driver):
         if not rate > 0.0:
             raise ValueError(f"control rate must be positive, got {rate}")
         self.robot, self.spec, self.rate = robot, spec, float(rate)
+        # the world's effects: the plant file's plus any the robot's model declares
+        self.effects = combine_effects(spec.effects, robot.effects)
         self.dt = 1.0 / self.rate
         self.substeps = max(1, math.ceil(self.dt / spec.step - 1e-9))
         self.h = self.dt / self.substeps
@@ -107,7 +128,7 @@ class Simulator(Driver):
                 self._integrate(table, first, last)
         self.applied = table[-1].copy()
         self.t += self.dt
-        if self.spec.effects.tracker_latency > 0.0:
+        if self.effects.tracker_latency > 0.0:
             for j in range(self.substeps):
                 self._record_tip(self.t - self.dt + (j + 1) * self.h, self.tip_trace[j].copy())
         else:
@@ -131,7 +152,7 @@ class Simulator(Driver):
     # -- internals -------------------------------------------------------------------------
     def _tension_table(self, command: np.ndarray) -> np.ndarray:
         """Tensions acting in each integration step of this cycle (actuation delay)."""
-        delay = self.spec.effects.actuation_delay
+        delay = self.effects.actuation_delay
         table = self._table
         if delay <= 0.0:
             table[:] = command
@@ -159,7 +180,7 @@ class Simulator(Driver):
         px, py, pz = self.spec.load.pulley
         failed = physics.integrate(
             self.state, table[first:last], self.h, self.robot.R, self.robot.L, self.robot.H,
-            self.elastic, *self.gravity, points, self.spec.effects.backbone_damping,
+            self.elastic, *self.gravity, points, self.effects.backbone_damping,
             string_force, px, py, pz, self.mu, self.sigma, self.alpha, self.friction_on,
             self.q_trace[first:last], self.tip_trace[first:last], self.q_limit, self.v_limit)
         if failed >= 0:
@@ -176,7 +197,7 @@ class Simulator(Driver):
         g = math.sqrt(sum(x * x for x in self.gravity))
         states = {}
         for loaded in (False, True):
-            tip_mass = self.spec.effects.tip_payload
+            tip_mass = self.effects.tip_payload
             if loaded and load.mode == "constant":
                 tip_mass += load.mass
             points = np.array([
@@ -193,13 +214,13 @@ class Simulator(Driver):
         return np.array(position[:2])
 
     def _record_tip(self, t: float, tip: np.ndarray) -> None:
-        latency = self.spec.effects.tracker_latency
+        latency = self.effects.tracker_latency
         self.tip_history.append((t, tip))
         while len(self.tip_history) > 2 and self.tip_history[1][0] <= t - latency - self.dt:
             self.tip_history.popleft()
 
     def _quantise(self, q: np.ndarray) -> np.ndarray:
-        effects, resolution = self.spec.effects, self.spec.sensors.encoder_resolution
+        effects, resolution = self.effects, self.spec.sensors.encoder_resolution
         if not (effects.tendon_compliance or effects.backlash or resolution):
             return q.copy()
         reading = q.copy()
@@ -222,7 +243,7 @@ class Simulator(Driver):
         return (encoder - earlier) / (self.window_steps * self.h)
 
     def _tracker(self) -> np.ndarray | None:
-        sensors, latency = self.spec.sensors, self.spec.effects.tracker_latency
+        sensors, latency = self.spec.sensors, self.effects.tracker_latency
         if sensors.tracker_rate > 0.0:
             if self.t + 1e-9 < self.next_tracker_sample:
                 return None
