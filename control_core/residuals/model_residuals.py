@@ -3,8 +3,13 @@
 A recorded run gives, per control cycle k at time t_k, the encoder reading q_k, the measured
 tendon tensions T_k (f1..f4) and, where the tracker gave a sample, the tip p_k. The *declared*
 model is a :class:`~control_core.robot.Robot` (geometry, masses, E I, gravity) with its declared
-friction ``robot.friction`` (``dahl_capstan`` or None). Whatever the data shows beyond that model
-is an undeclared effect; this module measures it three ways:
+friction ``robot.friction`` (``dahl_capstan`` or None) and the effects a corrected model declares
+in ``robot.effects`` (robot file ``[model_effects]``, sidecar ``model_effects``): a tip payload and
+a backbone damping enter the dynamics, a tendon compliance and a backlash the encoder reading
+(:func:`declared_q`), a tracker latency the tip reading, an actuation delay the moment within a
+cycle at which a new tension starts to act (a measured tension shows only the end of its cycle).
+Whatever the data shows beyond that model is an undeclared effect; this module measures it three
+ways:
 
 * **kinematic** (Eq. 2): ``e_p,k = p_k - p(q_k)``, the measured tip minus the tip the encoders
   predict (:func:`kinematic_residual`);
@@ -23,7 +28,7 @@ Timing (CONVENTIONS.md, "Run log"): ``q, dq, f, x, y`` of row k are what the sen
 measured at t_{k+1} are therefore those that acted over (t_k, t_{k+1}] (exactly so for the
 simulator, whose tension sensors report the tension of the cycle's last integration step, and
 for a force-mode drive that settles within a cycle). The tension measured in row 0 acted
-*before* the run and is used by nothing here.
+*before* the run; it is used only under a declared actuation delay, until t_0 + delay.
 """
 
 from __future__ import annotations
@@ -39,13 +44,12 @@ from scipy.signal import savgol_coeffs, savgol_filter
 from control_core import physics
 from control_core.dynamics import model_terms
 from control_core.kinematics import point_profiles, tip_point
-from control_core.robot import Robot
+from control_core.robot import ModelEffects, Robot
 
 __all__ = [
     "DEFAULT_WINDOW_S", "ForceResidual", "FreeRun", "ResidualSet", "differentiator_bandwidth",
-    "declared_friction", "force_residual", "free_run", "kernel_average", "kinematic_residual",
-    "residual_set",
-    "smooth_derivatives",
+    "declared_friction", "declared_q", "force_residual", "free_run", "kernel_average",
+    "kinematic_residual", "residual_set", "smooth_derivatives",
 ]
 
 Array = NDArray[np.float64]
@@ -101,7 +105,8 @@ def _rows(x: ArrayLike, name: str, n: int, width: int, *, finite: bool = True,
     return a
 
 
-def _encoders(robot: Robot, q: ArrayLike) -> Array:
+def _encoders(q: ArrayLike) -> Array:
+    """``q`` as a finite (n, 2) array, n from ``q`` itself."""
     a = np.asarray(q, dtype=float)
     if a.ndim != 2 or a.shape[1] != 2:
         raise ValueError(f"q must have shape (n, 2), got {a.shape}")
@@ -166,7 +171,8 @@ def smooth_derivatives(t: ArrayLike, x: ArrayLike, window_s: float, polyorder: i
     Each row k is the value and the derivatives at t_k of the least-squares polynomial of order
     ``polyorder`` fitted to the N samples of a window around it,
 
-        x_s(t_k) = a_0,  dx(t_k) = a_1,  ddx(t_k) = 2 a_2,   min_a sum_j (x_j - sum_d a_d (t_j - t_k)^d)^2,
+        x_s(t_k) = a_0,  dx(t_k) = a_1,  ddx(t_k) = 2 a_2,
+        a = argmin sum_j (x_j - sum_d a_d (t_j - t_k)^d)^2,
 
     with N the odd number of samples whose span (N - 1) dt is nearest ``window_s``. Within
     ``window_s / 2`` of either end the window stops at the run's edge and the fit is evaluated off
@@ -189,7 +195,7 @@ def smooth_derivatives(t: ArrayLike, x: ArrayLike, window_s: float, polyorder: i
     At 60 Hz: W = 0.1 s (N = 7) gives 9.6, 11.6 and 6.2 Hz; W = 0.2 s (N = 13) 5.0, 5.9 and
     3.2 Hz. :func:`differentiator_bandwidth` computes it exactly for any N, order and rate.
     Noise: white noise of s.d. sigma gives ddx a s.d. of sigma ||c_2|| / dt^2 (c_2 the centre
-    weights; ||c_2|| = 0.218 for N = 7, 0.054 for N = 13), so the window trades bandwidth for
+    weights; ||c_2|| = 0.218 for N = 7, 0.045 for N = 13), so the window trades bandwidth for
     noise as ~W^-2.5.
 
     Parameters: ``t`` (n,) s, strictly increasing; ``x`` (n,) or (n, k), finite; ``window_s``
@@ -264,20 +270,77 @@ def _tips(robot: Robot, q: Array) -> Array:
     return out
 
 
-def kinematic_residual(robot: Robot, q: ArrayLike, tip: ArrayLike) -> Array:
+def _effects(robot: Robot) -> ModelEffects:
+    """The effects the model declares beyond the two-mass arm (robot file [model_effects])."""
+    return getattr(robot, "effects", None) or ModelEffects()
+
+
+def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) -> Array:
+    """The tendon-length changes (m, (n, 2)) behind encoder readings ``q`` under the drive the
+    model declares (``robot.effects``, the simulator's effects of the same names):
+
+        q = q_enc - Q / (2 k) - (b / 2) s_k,    Q_i = T_{i+2} - T_i of the same row,
+
+    with k the declared ``tendon_compliance`` (each tendon stretches T / k; the motor-side encoder
+    reads the pair's stretch difference) and b the declared ``backlash`` of pair
+    ``backlash_pair``, s_k = sgn(Q_pair) of the latest row with Q_pair != 0 (+1 before any).
+    ``q`` itself when neither is declared; ``tensions`` (n, 4) are needed when one is.
+    """
+    q = _encoders(q)
+    effects = _effects(robot)
+    if not (effects.tendon_compliance or effects.backlash):
+        return q
+    if tensions is None:
+        raise ValueError("the declared model has a tendon compliance or backlash: pass the "
+                         "measured tensions to correct the encoders")
+    tensions = _rows(tensions, "tensions", q.shape[0], 4, nonnegative=True)
+    generalized = tensions[:, 2:] - tensions[:, :2]
+    out = q.copy()
+    if effects.tendon_compliance:
+        out -= generalized / (2.0 * effects.tendon_compliance)
+    if effects.backlash:
+        pair = int(effects.backlash_pair) - 1
+        sign = np.sign(generalized[:, pair])
+        held = np.maximum.accumulate(np.where(sign != 0.0, np.arange(sign.size), -1))
+        side = np.where(held >= 0, sign[np.maximum(held, 0)], 1.0)
+        out[:, pair] -= 0.5 * effects.backlash * side
+    return out
+
+
+def _delayed(t: Array, values: Array, delay: float) -> Array:
+    """``values`` (sampled at t) at t - delay: linear between rows, the first row before t_0."""
+    if delay <= 0.0:
+        return values
+    return np.column_stack([np.interp(t - delay, t, values[:, j])
+                            for j in range(values.shape[1])])
+
+
+def kinematic_residual(robot: Robot, q: ArrayLike, tip: ArrayLike, *,
+                       tensions: ArrayLike | None = None, t: ArrayLike | None = None) -> Array:
     """``e_k = p_k - p(q_k)`` (m, (n, 2)): the measured tip minus Eq. (2) at the encoders.
 
     ``q`` (n, 2) must be finite; ``tip`` (n, 2) is NaN where the tracker gave no sample, and the
-    residual is NaN there. An encoder offset dq gives e ~ -J(q) dq; a tracker latency tau gives
-    e ~ -tau dp/dt.
+    residual is NaN there. An undeclared encoder offset dq gives e ~ -J(q) dq, an undeclared
+    tracker latency tau e ~ -tau dp/dt. What the model declares (``robot.effects``) is part of
+    the prediction: a tendon compliance or backlash through :func:`declared_q` (``tensions``
+    needed), a tracker latency tau as p(q) at t_k - tau, linear between the rows (``t``
+    needed; a 1 ms-resolved latency then leaves ~v x 1 ms).
     """
-    q = _encoders(robot, q)
+    q = _encoders(q)
     measured = _rows(tip, "tip", q.shape[0], 2, finite=False)
     if np.any(np.isinf(measured)):
         i, j = (int(v) for v in np.argwhere(np.isinf(measured))[0])
         raise ValueError(f"tip is infinite at row {i}, column {j + 1} (NaN marks a missing "
                          "sample, inf is not a position)")
-    return measured - _tips(robot, q)
+    predicted = _tips(robot, declared_q(robot, q, tensions))
+    latency = _effects(robot).tracker_latency
+    if latency > 0.0:
+        if t is None:
+            raise ValueError("the declared model has a tracker latency: pass the times t")
+        times = _times(t)
+        _rows(q, "q", times.size, 2)  # lengths must match
+        predicted = _delayed(times, predicted, latency)
+    return measured - predicted
 
 
 # ------------------------------------------------------------------------ declared friction
@@ -305,18 +368,21 @@ def declared_friction(robot: Robot, q: ArrayLike, tensions: ArrayLike,
     displacement of the row is seen), an error of about sigma x (travel back within the row),
     e.g. ~0.03 N at 5000 N/m for a reversal at ~0.2 m/s^2, which decays over the presliding
     travel f_c / sigma (~0.1 mm); (ii) f_c is held at its end-of-row value over the row, so its
-    change with theta within a row (a per-mille effect at these speeds) is missed. With encoder
+    change with theta within a row (a per-mille effect at these speeds) is missed. Measured
+    against the simulator's own 1 ms friction state (experiment robot, sigma 5000 N/m): 1.3 mN
+    RMS on the closed-loop circle (friction 0.36-0.56 N RMS), 4-5 mN RMS with peaks of 50-90 mN
+    at the reversals of a 0.5-1.7 Hz open-loop excitation (friction 0.085 N RMS). With encoder
     noise or quantisation each spurious step moves f by ~sigma x step (2.5 mN per 0.5 um count).
     """
-    q = _encoders(robot, q)
+    q = _encoders(q)
     n = q.shape[0]
     tensions = _rows(tensions, "tensions", n, 4, nonnegative=True)
     f = np.zeros((n, 2))
-    if f0 is not None:
-        f[0] = np.asarray(f0, dtype=float).reshape(2)
     friction = robot.friction
     if friction is None:
         return f
+    if f0 is not None:
+        f[0] = np.asarray(f0, dtype=float).reshape(2)
     mu, sigma, alpha = float(friction.mu), float(friction.sigma), float(friction.alpha)
     theta = np.hypot(q[:, 0], q[:, 1]) / robot.R
     pull = np.maximum(tensions[:, :2], tensions[:, 2:]) * (1.0 - np.exp(-mu * theta))[:, None]
@@ -340,9 +406,10 @@ class ForceResidual:
     ``measured`` is the generalized force of the measured tensions, ``predicted`` what the
     declared model needs along the recorded motion, ``residual = measured - predicted``; ``terms``
     holds the parts of ``predicted``: ``"inertial"`` M ddq, ``"coriolis"`` C dq, ``"static"`` N
-    (gravity and backbone elasticity), ``"friction"`` the declared f. Each is seen through the
+    (gravity and backbone elasticity), ``"friction"`` the declared f, ``"damping"`` a declared
+    backbone damping D dq (zero unless ``robot.effects`` declares one). Each is seen through the
     kernel K_k of the ddq differentiator (:func:`force_residual`). ``q_smooth``, ``dq``, ``ddq``
-    are the smoothed encoders (m, m/s, m/s^2).
+    are the smoothed encoders (m, m/s, m/s^2), after :func:`declared_q`.
     """
 
     t: Array
@@ -362,7 +429,8 @@ def _peano_nodes(t: Array, lo: NDArray[np.intp], c: Array) -> Array:
     With q(t_j) = q(t_k) + (t_j - t_k) dq(t_k) + int_{t_k}^{t_j} (t_j - u) ddq(u) du and weights
     that annihilate 1 and t and give 1 on t^2 / 2, sum_j c_j q(t_j) = int K(u) ddq(u) du with
 
-        K(u) = sum_{t_j > u} c_j (t_j - u)  (u >= t_k),   K(u) = sum_{t_j < u} c_j (u - t_j)  (u < t_k),
+        K(u) = sum_{t_j > u} c_j (t_j - u)  (u >= t_k),
+        K(u) = sum_{t_j < u} c_j (u - t_j)  (u < t_k),
 
     continuous, piecewise linear between the sample times, zero at the window's ends, and
     int K = 1.
@@ -398,11 +466,26 @@ def _kernel_weights(t: Array, lo: NDArray[np.intp], nodes: Array) -> tuple[Array
     return hold, linear
 
 
+def _tension_timeline(t: Array, tensions: Array, delay: float) -> tuple[Array, Array]:
+    """The tensions acting over the run, from the measured ones, as pieces (starts, values).
+
+    The command u_j acts from t_j + delay to t_{j+1} + delay (CONVENTIONS.md's hold, shifted by a
+    declared actuation delay); the tension measured at t_k is the one acting just before t_k,
+    so u_j is read from the first row with t_k > t_j + delay. Before t_0 + delay the tension
+    measured at t_0 acts. With no delay this is "row j+1's tension over (t_j, t_{j+1}]".
+    """
+    source = np.minimum(np.searchsorted(t, t + delay, side="right"), t.size - 1)
+    return (np.concatenate(([-np.inf], t + delay)),
+            np.concatenate([tensions[:1], tensions[source]]))
+
+
 @dataclass(frozen=True, eq=False)
 class _Kernel:
     """The Peano kernel K_k of the ddq differentiator of every row, as sample weights."""
 
+    t: Array  # (n,) row times
     lo: NDArray[np.intp]  # first row of each window
+    nodes: Array  # (n, N) K at the window's rows
     second: Array  # (n, N) ddq weights c
     hold: Array  # (n, N - 1) int K g for g held at the interval's end value (on rows lo+1..)
     linear: Array  # (n, N) int K g for g linear between the rows (on rows lo..)
@@ -415,10 +498,43 @@ class _Kernel:
         samples = _window_samples(float(window_s), float(np.median(gaps)), int(polyorder), n,
                                   float(t[-1] - t[0]))
         lo, weights = _local_weights(t, samples, int(polyorder), (2,))
-        hold, linear = _kernel_weights(t, lo, _peano_nodes(t, lo, weights[2]))
+        nodes = _peano_nodes(t, lo, weights[2])
+        hold, linear = _kernel_weights(t, lo, nodes)
         spacing = np.concatenate(([gaps[0] ** 2], 0.5 * (gaps[:-1] ** 2 + gaps[1:] ** 2),
                                   [gaps[-1] ** 2])) / 12.0
-        return cls(lo=lo, second=weights[2], hold=hold, linear=linear, spacing=spacing)
+        return cls(t=t, lo=lo, nodes=nodes, second=weights[2], hold=hold, linear=linear,
+                   spacing=spacing)
+
+    def _primitive(self, x: Array) -> Array:
+        """A_k(x) = int_{t_lo}^x K_k, for x (n, P) within each row's window (K is linear between
+        the rows, so A is quadratic there)."""
+        t, lo, nodes = self.t, self.lo, self.nodes
+        samples = nodes.shape[1]
+        rows = np.arange(t.size)[:, None]
+        local = np.clip(np.searchsorted(t, x, side="right") - 1 - lo[:, None], 0, samples - 2)
+        index = lo[:, None] + np.arange(samples)
+        gaps = np.diff(t[index], axis=1)
+        area = np.concatenate([np.zeros((t.size, 1)), np.cumsum(
+            0.5 * (nodes[:, :-1] + nodes[:, 1:]) * gaps, axis=1)], axis=1)
+        left, right, gap = nodes[rows, local], nodes[rows, local + 1], gaps[rows, local]
+        u = x - t[lo[:, None] + local]
+        return area[rows, local] + left * u + 0.5 * (right - left) / gap * u * u
+
+    def pieces(self, starts: Array, values: Array) -> Array:
+        """int K g for a piecewise-constant g: ``values[j]`` from ``starts[j]`` to
+        ``starts[j + 1]`` (``starts`` increasing, -inf first)."""
+        t, lo, samples = self.t, self.lo, self.nodes.shape[1]
+        first, last = t[lo], t[lo + samples - 1]
+        bounds = np.append(starts, np.inf)
+        begin = np.searchsorted(starts, first, side="right") - 1  # the piece holding t_lo
+        count = int(np.max(np.searchsorted(starts, last, side="left") - begin))  # pieces per row
+        j = begin[:, None] + np.arange(max(count, 1))
+        j = np.minimum(j, starts.size - 1)
+        a = np.clip(bounds[j], first[:, None], last[:, None])
+        b = np.clip(bounds[j + 1], first[:, None], last[:, None])
+        weight = self._primitive(b) - self._primitive(a)
+        weight[np.diff(np.concatenate([j[:, :1] - 1, j], axis=1), axis=1) == 0] = 0.0  # repeats
+        return np.einsum("kp,kp...->k...", weight, values[j])
 
     def held(self, g: Array) -> Array:
         """int K g, g(u) = g_{j+1} on (t_j, t_{j+1}] (a zero-order-held, end-sampled signal)."""
@@ -465,7 +581,9 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
 
     dq and ddq from :func:`smooth_derivatives` of the encoders (``window_s``, ``polyorder``),
     f the declared friction (:func:`declared_friction`), M, C, N from
-    :func:`control_core.dynamics.model_terms`.
+    :func:`control_core.dynamics.model_terms` (a declared tip payload included), plus D dq for a
+    declared backbone damping; q is the encoder reading corrected for a declared compliance or
+    backlash (:func:`declared_q`).
 
     One filter on both sides. The smoothed ddq of row k is not the acceleration at the instant
     t_k but an average of it over the window, ddq_k = sum_j c_j q_j = int K_k(u) q''(u) du, with
@@ -474,8 +592,8 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
     ~0.63 / W, see :func:`smooth_derivatives`). Every other term of Eq. (9) is put through the
     same average, so that both sides stay comparable:
 
-        measured_k = int K_k Q du,  inertial_k = M(q_k) ddq_k,
-        coriolis_k = int K_k C dq du,  static_k = int K_k N(q) du,  friction_k = int K_k f du.
+        measured_k = int K_k Q du,  inertial_k = M(q_k) ddq_k,  coriolis_k = int K_k C dq du,
+        static_k = int K_k N(q) du,  friction_k = int K_k f du,  damping_k = int K_k D dq du.
 
     For a declared model that holds, the residual is then zero up to the change of M(q) within a
     window, the quadrature of the smooth terms and the row-rate friction integration - however
@@ -484,8 +602,8 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
     regressor the same way with :func:`kernel_average`). N, M and f are evaluated at the encoder
     samples q_k themselves, not at the smoothed q: K is already the smoothing, and a smoothed q
     would filter the elastic force E I q / (L R^2) (~2 kN/m) twice (at W = 0.2 s that alone left
-    0.15 N of residual on a clean run; at the samples, 7 mN). ``q_smooth`` is returned for
-    plotting.
+    0.15 N of residual on a clean, frictionless open-loop run; at the samples, 7 mN).
+    ``q_smooth`` is returned for plotting.
 
     Which tension row k uses, and why. CONVENTIONS.md: the tensions of row j are measured at
     t_j, before the command u_j acts; under the zero-order hold of the command, the tension
@@ -497,9 +615,12 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
 
         measured_k = sum_j Q(T_{j+1}) (K_k(t_j) + K_k(t_{j+1})) / 2 (t_{j+1} - t_j),
 
-    exact for held tensions. The pointwise shortcuts are much worse (clean 60 Hz simulator runs,
-    W = 0.1 s, RMS of |r| over the interior rows; closed-loop AFSMC circle / open-loop 0.5-1.7 Hz
-    tension program): this kernel form 1.4 mN / 4.2 mN; Q(T_k) at row k (the tension of the cycle
+    exact for held tensions. With a declared actuation delay d the command u_j acts from
+    t_j + d to t_{j+1} + d; each measured tension then stands for the command acting just
+    before its row, and the pieces of that timeline are integrated against K exactly. The
+    pointwise shortcuts are much worse (clean 60 Hz simulator runs, W = 0.1 s, RMS of |r| over
+    the interior rows; closed-loop AFSMC circle / open-loop 0.5-1.7 Hz tension program): this
+    kernel form 1.4 mN / 4.2 mN; Q(T_k) at row k (the tension of the cycle
     *before* t_k: half a cycle late) 37 mN / 200 mN; Q(T_{k+1}) (half a cycle early) 36 / 200 mN;
     the centred (T_k + T_{k+1}) / 2, which still passes the cycle-to-cycle tension changes the
     smoothed ddq has filtered out straight into the residual, 7 mN / 131 mN.
@@ -518,6 +639,7 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
     tensions = _rows(tensions, "tensions", n, 4, nonnegative=True)
     if tension_timing not in ("hold", "linear"):
         raise ValueError(f"tension_timing must be 'hold' or 'linear', got {tension_timing!r}")
+    q = declared_q(robot, q, tensions)
     q_s, dq_s, ddq_s = smooth_derivatives(t, q, window_s, polyorder)
     kernel = _Kernel.build(t, window_s, polyorder)
     inertial, coriolis, static = (np.empty((n, 2)) for _ in range(3))
@@ -525,12 +647,19 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
         M, C, N = model_terms(robot, q[k], dq_s[k])
         inertial[k], coriolis[k], static[k] = M @ ddq_s[k], C @ dq_s[k], N
     generalized = tensions[:, 2:] - tensions[:, :2]
-    measured = (kernel.held(generalized) if tension_timing == "hold"
-                else kernel.piecewise_linear(generalized))
+    delay = _effects(robot).actuation_delay
+    if tension_timing == "linear":
+        measured = kernel.piecewise_linear(generalized)
+    elif delay > 0.0:
+        starts, values = _tension_timeline(t, generalized, delay)
+        measured = kernel.pieces(starts, values)
+    else:
+        measured = kernel.held(generalized)
     terms = {"inertial": inertial, "coriolis": kernel.smooth(coriolis),
              "static": kernel.smooth(static),
-             "friction": kernel.piecewise_linear(declared_friction(robot, q, tensions))}
-    predicted = terms["inertial"] + terms["coriolis"] + terms["static"] + terms["friction"]
+             "friction": kernel.piecewise_linear(declared_friction(robot, q, tensions)),
+             "damping": kernel.smooth(_effects(robot).backbone_damping * dq_s)}
+    predicted = sum(terms.values())
     return ForceResidual(t=t, q_smooth=q_s, dq=dq_s, ddq=ddq_s, measured=measured,
                          predicted=predicted, residual=measured - predicted, terms=terms,
                          window_s=float(window_s))
@@ -552,10 +681,12 @@ class FreeRun:
 
 def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayLike,
              dq0: ArrayLike | None = None, *, step: float = 1e-3,
-             friction0: ArrayLike | None = None, q_limit: float | None = None) -> FreeRun:
+             friction0: ArrayLike | None = None, q_limit: float | None = None,
+             delay: float = 0.0, initial: ArrayLike | None = None) -> FreeRun:
     """Simulate the declared model open loop: M ddq + C dq + N + f = Q(T(t)), from (q0, dq0).
 
-    ``robot`` with ``robot.friction`` (Dahl/capstan, or none) is the whole model: no sensors,
+    ``robot`` with ``robot.friction`` (Dahl/capstan, or none) and the dynamic effects it
+    declares (``robot.effects``: tip payload, backbone damping) is the whole model: no sensors,
     no loads, no undeclared effects. Row k of ``command_tensions`` (n, 4) acts from t_k to
     t_{k+1} (zero-order hold; rows may be of uneven length; the last row acts on nothing). Each
     row is integrated by :func:`control_core.physics.integrate` (RK4 with the Dahl state updated
@@ -564,9 +695,24 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
     measured at t_{k+1} is the one that acted over (t_k, t_{k+1}]): ``measured[1:]`` followed by
     any last row; :func:`residual_set` does this.
 
+    ``delay`` shifts the hold: row k then acts from t_k + delay to t_{k+1} + delay, and
+    ``initial`` (default zero tension) before t_0 + delay, switching at the first integration
+    step that starts at or after the switch time, as the simulator's actuation delay does.
+
     ``friction0`` is the Dahl state at t_0 (default zero). Raises ValueError naming the row and
     time if the state becomes non-finite or leaves |q_i| <= ``q_limit`` (default 5x the robot's
     stroke limit) or |dq_i| <= 10 m/s.
+
+    What the tip error of a free run measures (experiment robot, 60 Hz AFSMC circle on the
+    "ideal" plant, measured tensions replayed): 1e-13 mm RMS with the tensions shifted as above
+    and ``step`` 1 ms (the plant's own grid: the same arithmetic); 7 um with ``step`` 0.2 ms (the
+    plant's own discretisation error); 1.6 mm with the tensions *not* shifted (a cycle late);
+    2.6 mm with one step per 16.7 ms cycle (the Dahl state, a 5000 N/m presliding spring, is
+    coupled explicitly per step). Open loop, nothing corrects a deviation, and the friction dead
+    band |Q - N| < f_c lets the arm rest anywhere within ~f_c / (E I / L R^2) ~ 0.25 mm of q
+    (~3 mm of tip): on the "rig" plant, whose tension sensors add 0.05 N of noise, the same run
+    gives 1.4 mm although the model is right. Read it as "does the declared model reproduce the
+    motion", the kinematic and force residuals as "where does it not".
     """
     t = _times(t)
     n = t.size
@@ -581,10 +727,19 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
         if v.shape != (2,) or not np.all(np.isfinite(v)):
             raise ValueError(f"{name} must be 2 finite numbers, got {value!r}")
         state[slot:slot + 2] = v
+    if not (math.isfinite(delay) and delay >= 0.0):
+        raise ValueError(f"delay must be a non-negative number of seconds, got {delay!r}")
+    before = np.zeros(4) if initial is None else _rows(
+        np.reshape(np.asarray(initial, dtype=float), (1, -1)), "initial", 1, 4,
+        nonnegative=True)[0]
+    starts = np.concatenate(([-np.inf], t + delay))
+    acting = np.vstack([before, table])
     limit = 5.0 * robot.limits.stroke if q_limit is None else float(q_limit)
-    points = np.array([
+    effects = _effects(robot)
+    points = np.array([  # the simulator's table (drivers/simulator/plant.py)
         [0.25, robot.L / 4.0, 0.0, robot.L / 2.0, 0.0, robot.m1],  # arc midpoint
         [1.0, robot.L, robot.H / 2.0, robot.L, robot.H / 2.0, robot.m2],  # end effector
+        [1.0, robot.L, robot.H, robot.L, robot.H, effects.tip_payload],  # a declared payload
     ])
     elastic = robot.E * robot.I / (robot.L * robot.R * robot.R)
     gx, gy, gz = robot.gravity_xyz
@@ -599,9 +754,14 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
     for k in range(n - 1):
         m = int(substeps[k])
         h = float(gaps[k]) / m
-        held = np.repeat(table[k:k + 1], m, axis=0)
+        if delay > 0.0:
+            piece = np.searchsorted(starts, t[k] + np.arange(m) * h + 1e-12, side="right") - 1
+            held = acting[piece]
+        else:
+            held = np.repeat(table[k:k + 1], m, axis=0)
         failed = physics.integrate(state, held, h, robot.R, robot.L, robot.H, elastic, gx, gy,
-                                   gz, points, 0.0, 0.0, 0.0, 0.0, 0.0, mu, sigma, alpha,
+                                   gz, points, effects.backbone_damping, 0.0, 0.0, 0.0, 0.0, mu,
+                                   sigma, alpha,
                                    friction is not None, trace_q[:m], trace_tip[:m], limit,
                                    V_LIMIT)
         if failed >= 0:
@@ -654,9 +814,11 @@ def residual_set(run: RunLike, *, window_s: float = DEFAULT_WINDOW_S,
     """Kinematic, force and free-run residuals of a recorded run against its declared model.
 
     ``run`` has ``t`` (n,), ``q`` (n, 2), ``tensions`` (n, 4) measured, ``tip`` (n, 2) with NaN
-    where missing, ``robot`` (the declared model incl. friction) and optionally ``dq``. The free
-    run starts from the first row's q (and its measured dq if the run has one, else the
-    smoothed one) and replays the *measured* tensions: row k+1's over (t_k, t_{k+1}].
+    where missing, ``robot`` (the declared model incl. friction and ``robot.effects``) and
+    optionally ``dq``. The free run starts from the first row's q (through :func:`declared_q`),
+    and its measured dq if the run has one, else the smoothed one; it replays the *measured*
+    tensions, row k+1's over (t_k, t_{k+1}]; with a declared tracker latency its tip is compared
+    at t_k - latency.
 
     ``summary``: ``tip_rmse_mm`` (kinematic), ``force_rmse_N``, ``sim_rmse_mm`` (free run): the
     RMS of the Euclidean norm of each residual over the rows where it is defined.
@@ -667,13 +829,15 @@ def residual_set(run: RunLike, *, window_s: float = DEFAULT_WINDOW_S,
     q = _rows(run.q, "run.q", n, 2)
     tensions = _rows(run.tensions, "run.tensions", n, 4, nonnegative=True)
     tip = _rows(run.tip, "run.tip", n, 2, finite=False)
-    kinematic = kinematic_residual(robot, q, tip)
+    kinematic = kinematic_residual(robot, q, tip, tensions=tensions, t=t)
     force = force_residual(robot, t, q, tensions, window_s=window_s)
     dq = getattr(run, "dq", None)
     dq0 = force.dq[0] if dq is None else _rows(dq, "run.dq", n, 2)[0]
-    held = np.vstack([tensions[1:], tensions[-1:]])
-    free = free_run(robot, t, held, q[0], dq0, step=step)
-    sim_error = tip - free.tip
+    delay = _effects(robot).actuation_delay
+    _, acting = _tension_timeline(t, tensions, delay)  # row j+1's tension over (t_j, t_j+1]
+    free = free_run(robot, t, acting[1:], declared_q(robot, q, tensions)[0], dq0, step=step,
+                    delay=delay, initial=acting[0])
+    sim_error = tip - _delayed(t, free.tip, _effects(robot).tracker_latency)
     summary = {"tip_rmse_mm": _rms_norm(kinematic) * 1e3,
                "force_rmse_N": _rms_norm(force.residual),
                "sim_rmse_mm": _rms_norm(sim_error) * 1e3}
