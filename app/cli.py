@@ -83,6 +83,21 @@ def _experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _residual(args: argparse.Namespace) -> int:
+    """Residual analysis of recorded runs against their declared model."""
+    from app.residual import analyse
+
+    if not 0.0 < args.alpha < 1.0:
+        raise ValueError(f"--alpha must be in (0, 1), got {args.alpha}")
+    report = analyse(args.runs, args.out, alpha=args.alpha)
+    print(f"effect: {report['effect']}  parameters: {report['parameters']}")
+    for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm"):
+        print(f"  {key:<13} before {report['before'][key]:.4g}  after {report['after'][key]:.4g}"
+              "  (held out)")
+    print(f"report: {args.out / 'report.md'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tdcr", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -119,6 +134,16 @@ def build_parser() -> argparse.ArgumentParser:
                             help="override the number of cycles (the paper: 2)")
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")
     experiment.set_defaults(func=_experiment)
+
+    residual = commands.add_parser(
+        "residual", help="find and attribute the residual of recorded runs (tdcr-run/1)",
+        description="Residuals of the declared model, their diagnosis, the effect of the "
+                    "catalogue that explains them, a corrected model file, errors before/after.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    residual.add_argument("runs", nargs="+", type=Path, help="NAME.csv files (with NAME.json)")
+    residual.add_argument("--out", type=Path, default=Path("residual"), help="output folder")
+    residual.add_argument("--alpha", type=float, default=0.05, help="significance level")
+    residual.set_defaults(func=_residual)
     return parser
 
 

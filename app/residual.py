@@ -1,0 +1,228 @@
+"""``tdcr residual RUN.csv [RUN2.csv ...] --out DIR``: residuals of the declared model, their
+diagnosis, the attribution to an effect of the catalogue, the corrected model file, and the error
+before and after on held-out data (``control_core/residuals``; method and limits in
+``docs/residual-analysis.md``)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from app.runlog import RecordedRun, read_run
+from control_core.residuals.attribution import Attribution, RunData, attribute, channel_residual
+from control_core.residuals.diagnostics import whiteness_report
+from control_core.residuals.model_residuals import free_run
+from control_core.robot import Robot
+
+MIN_ROWS = 120  # 2 s at 60 Hz: shorter runs cannot be cut into held-out blocks
+
+
+def _run_data(run: RecordedRun) -> RunData:
+    return RunData(t=run.t, q=run.q, tensions=run.tensions, tip=run.tip, command=run.command,
+                   robot=run.robot)
+
+
+def _rmse(values: np.ndarray) -> float:
+    squared = np.sum(values ** 2, axis=1)
+    squared = squared[np.isfinite(squared)]
+    return float(math.sqrt(squared.mean())) if squared.size else math.nan
+
+
+def _block_bootstrap_ci(values: np.ndarray, *, block: int = 60, draws: int = 400,
+                        seed: int = 0) -> tuple[float, float]:
+    """95 % interval of the RMSE of ``values`` (n, 2) by a moving-block bootstrap (blocks of
+    ``block`` rows keep the residual's autocorrelation)."""
+    squared = np.sum(values ** 2, axis=1)
+    squared = squared[np.isfinite(squared)]
+    n = squared.size
+    if n < 2 * block:
+        return (math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    starts = rng.integers(0, n - block + 1, size=(draws, math.ceil(n / block)))
+    samples = np.array([np.sqrt(np.concatenate([squared[s:s + block] for s in row])[:n].mean())
+                        for row in starts])
+    return float(np.percentile(samples, 2.5)), float(np.percentile(samples, 97.5))
+
+
+def _free_run_error(robot: Robot, run: RunData) -> np.ndarray:
+    simulated = free_run(robot, run.t, run.tensions, run.q[0], delay=robot.effects.actuation_delay)
+    return run.tip - simulated.tip
+
+
+def _residuals(attribution: Attribution | None, runs: Sequence[RunData]) -> dict[str, np.ndarray]:
+    """The three residuals of the declared model (``attribution`` None) or, held out, of the
+    corrected one: every row from the model fitted without that row's block."""
+    kinds = {"kinematic": lambda r, d: channel_residual(r, d, "kinematic"),
+             "force": lambda r, d: channel_residual(r, d, "force"),
+             "free": _free_run_error}
+    chosen = None if attribution is None else attribution.chosen
+    if chosen is None:
+        return {k: np.vstack([f(d.robot, d) for d in runs]) for k, f in kinds.items()}
+    return {k: np.vstack(chosen.held_out(runs, f)) for k, f in kinds.items()}
+
+
+def _metrics(residuals: dict[str, np.ndarray]) -> dict[str, dict]:
+    """Tip, force and free-run RMSE with their block-bootstrap intervals."""
+    kinematic, force, free = residuals["kinematic"], residuals["force"], residuals["free"]
+    out = {}
+    for key, values, scale in (("tip_rmse_mm", kinematic, 1e3), ("force_rmse_N", force, 1.0),
+                               ("sim_rmse_mm", free, 1e3)):
+        lo, hi = _block_bootstrap_ci(values)
+        out[key] = {"value": _rmse(values) * scale, "ci95": [lo * scale, hi * scale]}
+    return out
+
+
+def write_model_file(robot: Robot, path: Path) -> None:
+    """The corrected model as a robot TOML file that ``load_robot`` (controller, simulator)
+    reads: the declared robot plus the found effect in ``[model_effects]``."""
+    lines = ["# Corrected model written by `tdcr residual`: the run's declared model plus the",
+             "# effect the residual analysis found. Limits are the library defaults; edit them.",
+             "[robot]", f'name = "{robot.name}-corrected"',
+             'source = "tdcr residual"']
+    for key in ("L", "H", "R", "m1", "m2", "E", "I"):
+        lines.append(f"{key} = {getattr(robot, key)!r}")
+    lines.append(f"gravity = [{', '.join(repr(float(g)) for g in robot.gravity)}]")
+    limits = robot.limits
+    lines += ["", "[limits]", f"stroke = {limits.stroke!r}", f"bend = {limits.bend!r}",
+              f"tension_max = {limits.tension_max!r}", f"pretension = {limits.pretension!r}"]
+    if robot.friction is not None:
+        f = robot.friction
+        lines += ["", "[friction]", f'model = "{f.model}"', f"mu = {f.mu!r}",
+                  f"sigma = {f.sigma!r}", f"alpha = {f.alpha!r}"]
+    effects = robot.effects.nonzero()
+    if effects:
+        lines += ["", "[model_effects]"]
+        lines += [f"{key} = {int(value) if key == 'backlash_pair' else float(value)!r}"
+                  for key, value in effects.items()]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _diagnostics(residuals: dict[str, np.ndarray], runs: Sequence[RunData]) -> dict[str, dict]:
+    out = {}
+    for channel in ("kinematic", "force"):
+        residual = residuals[channel]
+        q = np.vstack([d.q for d in runs])
+        inputs = {"q1": q[:, 0], "q2": q[:, 1]}
+        for k in range(2):
+            column = residual[:, k]
+            if np.count_nonzero(np.isfinite(column)) < 80:
+                continue
+            report = whiteness_report(column, inputs, max_lag=10)
+            out[f"{channel}_{k + 1}"] = {
+                "ljung_box_p": report.ljung_box.p_value, "white": report.white,
+                "explained_by_noise": report.explained_by_noise, "summary": report.summary()}
+    return out
+
+
+def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05) -> dict:
+    """Run the whole analysis and write ``out/report.json``, ``report.md``, the model file and
+    the plots; returns the report."""
+    recorded = [read_run(Path(p), min_rows=MIN_ROWS) for p in paths]
+    runs = [_run_data(r) for r in recorded]
+    out.mkdir(parents=True, exist_ok=True)
+    attribution = attribute(runs, alpha=alpha)
+    before, after = _residuals(None, runs), _residuals(attribution, runs)
+    before_metrics, after_metrics = _metrics(before), _metrics(after)
+    chosen = attribution.chosen
+    report = {
+        "effect": attribution.effect,
+        "significant": attribution.significant,
+        "parameters": {} if chosen is None else chosen.parameters,
+        "parameter_ci95": {} if chosen is None else {k: list(v) for k, v in
+                                                     chosen.interval.items()},
+        "before": {k: v["value"] for k, v in before_metrics.items()},
+        "after": {k: v["value"] for k, v in after_metrics.items()},
+        "candidates": [{"effect": c.effect, "channel": c.channel, "score": c.score,
+                        "p_value": c.p_value, "significant": c.significant,
+                        "parameters": c.parameters} for c in attribution.candidates],
+        "dependence": attribution.dependence,
+        "alpha": alpha,
+        "runs": [str(p) for p in paths],
+    }
+    report["before_ci95"] = {k: v["ci95"] for k, v in before_metrics.items()}
+    report["after_ci95"] = {k: v["ci95"] for k, v in after_metrics.items()}
+    report["diagnostics_before"] = _diagnostics(before, runs)
+    report["diagnostics_after"] = _diagnostics(after, runs)
+    if chosen is not None:
+        write_model_file(chosen.robot, out / "model.toml")
+        report["model_file"] = "model.toml"
+    (out / "report.json").write_text(json.dumps(_finite(report), indent=2, allow_nan=False))
+    (out / "report.md").write_text(_markdown(report))
+    _plot(attribution, runs, out)
+    return report
+
+
+def _finite(value):
+    """JSON has no inf/NaN: write them as null."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _markdown(report: dict) -> str:
+    lines = ["# Residual analysis", "",
+             f"Runs: {', '.join(report['runs'])}", "",
+             f"**Effect: `{report['effect']}`** (significant: {report['significant']})", ""]
+    for key, value in report["parameters"].items():
+        ci = report["parameter_ci95"].get(key)
+        lines.append(f"- {key} = {value:.6g}" + (f" (95 % interval {ci[0]:.6g} .. {ci[1]:.6g})"
+                                                 if ci and None not in ci else ""))
+    lines += ["", "| error (held out) | before | after |", "|---|---|---|"]
+    for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm"):
+        b, a = report["before"][key], report["after"][key]
+        bc, ac = report["before_ci95"][key], report["after_ci95"][key]
+        lines.append(f"| {key} | {_num(b)} [{_num(bc[0])}, {_num(bc[1])}] | "
+                     f"{_num(a)} [{_num(ac[0])}, {_num(ac[1])}] |")
+    lines += ["", "| candidate | channel | score (held-out MSE cut) | p (DM, HAC) | significant |"
+              " parameters |", "|---|---|---|---|---|---|"]
+    for c in report["candidates"]:
+        lines.append(f"| {c['effect']} | {c['channel']} | {c['score']:.3f} | {c['p_value']:.2e} | "
+                     f"{c['significant']} | {c['parameters']} |")
+    lines += ["", "Residual diagnostics before / after (Ljung-Box p, explained by noise):", ""]
+    for key, before in report["diagnostics_before"].items():
+        after = report["diagnostics_after"].get(key, {})
+        lines.append(f"- {key}: before p = {before['ljung_box_p']:.2e} "
+                     f"({before['explained_by_noise']}), after p = "
+                     f"{after.get('ljung_box_p', math.nan):.2e} "
+                     f"({after.get('explained_by_noise')})")
+    lines += ["", "![residual against its regressor](residual.png)", ""]
+    return "\n".join(lines)
+
+
+def _num(value) -> str:
+    return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) \
+        else f"{value:.4g}"
+
+
+def _plot(attribution: Attribution, runs: Sequence[RunData], out: Path) -> None:
+    """The declared residual of the chosen (or best) candidate's channel against time and the
+    held-out residual after the correction."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    best = attribution.chosen or max(attribution.candidates, key=lambda c: c.score)
+    run = runs[0]
+    before = channel_residual(run.robot, run, best.channel)
+    after = best.held_out_after[0]
+    fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    scale, unit = (1e3, "mm") if best.channel == "kinematic" else (1.0, "N")
+    for k, ax in enumerate(axes):
+        ax.plot(run.t, before[:, k] * scale, lw=0.7, label="declared model")
+        ax.plot(run.t, after[:, k] * scale, lw=0.7, label=f"with {best.effect} (held out)")
+        ax.set(ylabel=f"{best.channel} residual {k + 1} ({unit})")
+        ax.legend(fontsize=7)
+    axes[-1].set(xlabel="t (s)")
+    fig.suptitle(f"effect: {attribution.effect}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "residual.png", dpi=110)
+    plt.close(fig)

@@ -1,0 +1,344 @@
+"""Attribution: which effect the declared model lacks, fitted as a physical term, chosen on
+held-out data with a test that respects autocorrelated residuals.
+
+Each candidate of the catalogue is a one-parameter change of the declared model with physical
+bounds, acting on the residual channel where it shows (``kinematic``: measured tip minus the tip
+of the encoders; ``force``: measured generalized force minus what the model needs;
+``actuation``: measured generalized force minus the commanded one, held, as it should act at that
+time; it needs the ``u`` columns):
+
+=====================  ==================================  ===========  ==========================
+id                     parameter (SI, name in results)     channel      bounds
+=====================  ==================================  ===========  ==========================
+``actuation_delay``    ``delay_s``                         actuation    0 .. 0.1 s
+``tendon_compliance``  ``stiffness_N_per_m`` (k; fit 1/k)  kinematic    k >= 1000 N/m
+``backlash``           ``play_m``, ``pair``                kinematic    0 .. 2 mm, pair 1 or 2
+``tip_payload``        ``mass_kg``                         force        0 .. 0.3 kg
+``backbone_damping``   ``damping_N_s_per_m``               force        0 .. 50 N s/m
+``tracker_latency``    ``latency_s``                       kinematic    0 .. 0.1 s
+``stiffness_error``    ``EI_scale`` (true E I / declared)  force        0.5 .. 2
+=====================  ==================================  ===========  ==========================
+
+Held-out evaluation: the run is cut into ``folds`` contiguous blocks (whole runs when there are
+several); each block's residual comes from the parameter fitted on the others. The score is the
+held-out reduction of the channel's mean squared residual, ``1 - MSE_after / MSE_before``. Its
+significance is a one-sided Diebold-Mariano test of the per-sample loss differential
+``|e_before|^2 - |e_after|^2`` with a Newey-West (HAC) variance, so autocorrelated residuals do
+not inflate it, Bonferroni-corrected over the catalogue. An effect is chosen when it is
+significant, cuts the held-out MSE by at least ``min_score`` and its parameter is beyond the
+effect's smallest physical size (``MIN_SIZE``: below it an effect is not worth a model term, and
+small systematic residuals of any real model, e.g. a load cell's clipped noise near zero tension,
+can be fitted by some candidate); when none is, the answer is
+``none`` if no residual depends on the inputs (prewhitened cross-correlation,
+:mod:`.diagnostics`), else ``unexplained``: a structured residual the catalogue does not fit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy import optimize, stats
+
+from control_core.robot import Robot
+
+from .diagnostics import whiteness_report
+from .model_residuals import DEFAULT_WINDOW_S, force_residual, kinematic_residual
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class RunData:
+    """What the attribution needs of a recorded run (a ``RecordedRun`` has all of it)."""
+
+    t: Array
+    q: Array
+    tensions: Array
+    tip: Array
+    command: Array  # (n, 4), NaN where unknown
+    robot: Robot
+
+
+# the smallest parameter worth a model term, per effect (in the fitted variable x)
+MIN_SIZE = {"actuation_delay": 2e-3, "tendon_compliance": 1.0 / 2e5, "backlash": 2e-5,
+            "tip_payload": 2e-3, "backbone_damping": 0.5, "tracker_latency": 2e-3,
+            "stiffness_error": 0.02}
+
+
+@dataclass(frozen=True)
+class Candidate:
+    effect: str
+    parameter: str
+    channel: str  # "kinematic" or "force"
+    bounds: tuple[float, float]  # of the fitted variable x
+    build: Callable[[Robot, float], Robot]  # the declared model with the effect at x
+    to_si: Callable[[float], float] = lambda x: x  # x -> the reported parameter
+
+
+def _with_effects(robot: Robot, **values: float) -> Robot:
+    return robot.replace(effects=replace(robot.effects, **values))
+
+
+def _catalogue(pair: int = 1) -> list[Candidate]:
+    return [
+        Candidate("actuation_delay", "delay_s", "actuation", (0.0, 0.1),
+                  lambda r, x: _with_effects(r, actuation_delay=x)),
+        Candidate("tendon_compliance", "stiffness_N_per_m", "kinematic", (0.0, 1e-3),
+                  lambda r, x: _with_effects(r, tendon_compliance=1.0 / x if x > 0 else 0.0),
+                  to_si=lambda x: 1.0 / x if x > 0 else math.inf),
+        Candidate("backlash", "play_m", "kinematic", (0.0, 2e-3),
+                  lambda r, x: _with_effects(r, backlash=x, backlash_pair=pair)),
+        Candidate("tip_payload", "mass_kg", "force", (0.0, 0.3),
+                  lambda r, x: _with_effects(r, tip_payload=r.effects.tip_payload + x)),
+        Candidate("backbone_damping", "damping_N_s_per_m", "force", (0.0, 50.0),
+                  lambda r, x: _with_effects(r, backbone_damping=r.effects.backbone_damping + x)),
+        Candidate("tracker_latency", "latency_s", "kinematic", (0.0, 0.1),
+                  lambda r, x: _with_effects(r, tracker_latency=x)),
+        Candidate("stiffness_error", "EI_scale", "force", (0.5, 2.0),
+                  lambda r, x: r.replace(E=r.E * x)),
+    ]
+
+
+EFFECT_IDS = tuple(c.effect for c in _catalogue())
+
+
+def channel_residual(robot: Robot, run: RunData, channel: str,
+                     window_s: float = DEFAULT_WINDOW_S) -> Array:
+    """The (n, 2) residual of ``channel``, NaN where it is undefined (no tracker sample, no
+    command)."""
+    if channel == "kinematic":
+        return kinematic_residual(robot, run.q, run.tip, tensions=run.tensions, t=run.t)
+    if channel == "actuation":
+        return actuation_residual(run.t, run.tensions, run.command, robot.effects.actuation_delay)
+    return force_residual(robot, run.t, run.q, run.tensions, window_s=window_s).residual
+
+
+def actuation_residual(t: Array, tensions: Array, command: Array, delay: float) -> Array:
+    """Measured generalized force at t_k minus the commanded one acting then: the command is held
+    from its row's time (CONVENTIONS.md), reaches the tendon ``delay`` later, and the tension
+    measured at t_k is the one acting just before t_k."""
+    measured = tensions[:, 2:] - tensions[:, :2]
+    commanded = command[:, 2:] - command[:, :2]
+    acting = np.searchsorted(t, t - delay, side="left") - 1  # last command issued before t - delay
+    residual = np.full_like(measured, np.nan)
+    ok = acting >= 0
+    residual[ok] = measured[ok] - commanded[acting[ok]]
+    return residual
+
+
+def _squared(residual: Array) -> Array:
+    return np.sum(residual ** 2, axis=1)  # NaN rows stay NaN
+
+
+def diebold_mariano(loss_before: Array, loss_after: Array) -> tuple[float, float]:
+    """One-sided DM test of E[loss_before - loss_after] > 0 with a Newey-West variance
+    (Bartlett kernel, lag floor(4 (n/100)^(2/9))). Returns (statistic, p-value)."""
+    d = loss_before - loss_after
+    d = d[np.isfinite(d)]
+    n = d.size
+    if n < 10:
+        return 0.0, 1.0
+    centred = d - d.mean()
+    lags = int(math.floor(4.0 * (n / 100.0) ** (2.0 / 9.0)))
+    variance = float(centred @ centred) / n
+    for lag in range(1, lags + 1):
+        weight = 1.0 - lag / (lags + 1.0)
+        variance += 2.0 * weight * float(centred[lag:] @ centred[:-lag]) / n
+    if not variance > 0.0:
+        return (math.inf, 0.0) if d.mean() > 0 else (0.0, 1.0)
+    statistic = d.mean() / math.sqrt(variance / n)
+    return float(statistic), float(stats.norm.sf(statistic))
+
+
+def _blocks(runs: Sequence[RunData], folds: int) -> list[list[Array]]:
+    """Per fold, per run, the boolean mask of the held-out rows (whole runs if several)."""
+    if len(runs) > 1:
+        return [[np.full(r.t.size, i == j) for j, r in enumerate(runs)] for i in range(len(runs))]
+    n = runs[0].t.size
+    edges = np.linspace(0, n, folds + 1).astype(int)
+    return [[(np.arange(n) >= edges[i]) & (np.arange(n) < edges[i + 1])] for i in range(folds)]
+
+
+@dataclass
+class CandidateResult:
+    effect: str
+    channel: str
+    parameters: dict[str, float]
+    interval: dict[str, tuple[float, float]]
+    score: float  # held-out 1 - MSE_after / MSE_before in the channel
+    p_value: float
+    dm_statistic: float
+    large_enough: bool = True  # beyond MIN_SIZE
+    significant: bool = False
+    held_out_after: list[Array] = field(default_factory=list, repr=False)
+    robot: Robot | None = field(default=None, repr=False)  # declared model + the effect (all data)
+    # per fold: the held-out masks (one per run) and the parameter fitted without them
+    fold_fits: list[tuple[list[Array], float]] = field(default_factory=list, repr=False)
+    build: Callable[[Robot, float], Robot] | None = field(default=None, repr=False)
+
+    def held_out(self, runs: Sequence["RunData"],
+                 residual: Callable[[Robot, "RunData"], Array]) -> list[Array]:
+        """``residual(robot, run)`` of every run, each row from the model fitted without it."""
+        out = [np.full((run.t.size, 2), np.nan) for run in runs]
+        for masks, x in self.fold_fits:
+            for i, (run, mask) in enumerate(zip(runs, masks)):
+                if mask.any():
+                    out[i][mask] = residual(self.build(run.robot, x), run)[mask]
+        return out
+
+
+def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
+         window_s: float) -> float:
+    """The x minimising the channel's MSE over the masked rows: a coarse grid, then Brent."""
+    def loss(x: float) -> float:
+        total, count = 0.0, 0
+        for run, mask in zip(runs, masks):
+            squared = _squared(channel_residual(candidate.build(run.robot, x), run,
+                                                candidate.channel, window_s))[mask]
+            squared = squared[np.isfinite(squared)]
+            total, count = total + float(squared.sum()), count + squared.size
+        return total / max(count, 1)
+
+    lo, hi = candidate.bounds
+    if candidate.channel == "actuation":
+        # the loss is a staircase in the delay (steps at whole cycles of the log): take the
+        # centre of the lowest step, the delay's best estimate at the log's resolution
+        grid = np.linspace(lo, hi, 201)
+        values = np.array([loss(x) for x in grid])
+        best = np.flatnonzero(values <= values.min() * (1 + 1e-9) + 1e-300)
+        run_start = best[0]
+        run_end = run_start
+        while run_end + 1 < grid.size and run_end + 1 in best:
+            run_end += 1
+        return float(0.5 * (grid[run_start] + grid[run_end]))
+    grid = np.linspace(lo, hi, 13)
+    values = [loss(x) for x in grid]
+    best = int(np.argmin(values))
+    left, right = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
+    if right > left:
+        result = optimize.minimize_scalar(loss, bounds=(left, right), method="bounded",
+                                          options={"xatol": (hi - lo) * 1e-4})
+        if result.fun <= values[best]:
+            return float(result.x)
+    return float(grid[best])
+
+
+def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: int = 5,
+                       window_s: float = DEFAULT_WINDOW_S) -> CandidateResult:
+    """Fit on all-but-one block, score on the held-out block, for every block."""
+    blocks = _blocks(runs, folds)
+    before = [channel_residual(r.robot, r, candidate.channel, window_s) for r in runs]
+    after = [np.full_like(b, np.nan) for b in before]
+    fold_estimates, fold_fits = [], []
+    for held_out in blocks:
+        training = [~mask for mask in held_out]
+        x = _fit(candidate, runs, training, window_s)
+        fold_estimates.append(x)
+        fold_fits.append((held_out, x))
+        for i, (run, mask) in enumerate(zip(runs, held_out)):
+            if mask.any():
+                residual = channel_residual(candidate.build(run.robot, x), run, candidate.channel,
+                                            window_s)
+                after[i][mask] = residual[mask]
+    loss_before = np.concatenate([_squared(b) for b in before])
+    loss_after = np.concatenate([_squared(a) for a in after])
+    valid = np.isfinite(loss_before) & np.isfinite(loss_after)
+    mse_before, mse_after = loss_before[valid].mean(), loss_after[valid].mean()
+    statistic, p_value = diebold_mariano(loss_before[valid], loss_after[valid])
+    x_all = _fit(candidate, runs, [np.ones(r.t.size, bool) for r in runs], window_s)
+    k = len(fold_estimates)
+    spread = math.sqrt((k - 1) / k * sum((x - np.mean(fold_estimates)) ** 2
+                                         for x in fold_estimates))  # delete-a-block jackknife
+    lo, hi = max(x_all - 1.96 * spread, candidate.bounds[0]), x_all + 1.96 * spread
+    bounds_si = sorted((candidate.to_si(lo), candidate.to_si(hi)))
+    parameters = {candidate.parameter: candidate.to_si(x_all)}
+    interval = {candidate.parameter: (bounds_si[0], bounds_si[1])}
+    if candidate.effect == "backlash":
+        parameters["pair"] = float(candidate.build(runs[0].robot, x_all).effects.backlash_pair)
+    size = abs(x_all - 1.0) if candidate.effect == "stiffness_error" else x_all
+    return CandidateResult(effect=candidate.effect, channel=candidate.channel,
+                           large_enough=size >= MIN_SIZE[candidate.effect],
+                           parameters=parameters, interval=interval,
+                           score=float(1.0 - mse_after / mse_before) if mse_before > 0 else 0.0,
+                           p_value=p_value, dm_statistic=statistic, held_out_after=after,
+                           robot=candidate.build(runs[0].robot, x_all), fold_fits=fold_fits,
+                           build=candidate.build)
+
+
+@dataclass
+class Attribution:
+    effect: str  # an id of the catalogue, "none" or "unexplained"
+    significant: bool
+    chosen: CandidateResult | None
+    candidates: list[CandidateResult]
+    dependence: dict[str, bool]  # channel -> its declared residual depends on an input
+    alpha: float
+    min_score: float
+
+
+MIN_DEPENDENCE = 0.2  # |prewhitened cross-correlation| below which a dependence is immaterial
+
+
+def _depends_on_inputs(runs: Sequence[RunData], channel: str, alpha: float,
+                       window_s: float) -> bool:
+    """Does the declared residual of ``channel`` depend, materially and significantly, on the
+    motion (q, dq) or, for the kinematic channel, the tensions? The force residual is not tested
+    against the measured force: it contains the same sensor noise, a dependence by construction."""
+    for run in runs:
+        residual = channel_residual(run.robot, run, channel, window_s)
+        q = run.q
+        dq = np.gradient(q, run.t, axis=0)
+        inputs = {"q1": q[:, 0], "q2": q[:, 1], "dq1": dq[:, 0], "dq2": dq[:, 1]}
+        if channel == "kinematic":
+            force = run.tensions[:, 2:] - run.tensions[:, :2]
+            inputs.update({"Q1": force[:, 0], "Q2": force[:, 1]})
+        tests = 2 * len(inputs) * len(runs)
+        for k in range(2):
+            column = residual[:, k]
+            if np.count_nonzero(np.isfinite(column)) < 200 or np.nanstd(column) == 0.0:
+                continue
+            report = whiteness_report(column, inputs, max_lag=10, alpha=alpha / tests)
+            if any(not c.independent and c.max_abs >= MIN_DEPENDENCE
+                   for c in report.cross.values()):
+                return True
+    return False
+
+
+def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float = 0.1,
+              folds: int = 5, window_s: float = DEFAULT_WINDOW_S,
+              effects: Sequence[str] | None = None) -> Attribution:
+    """Evaluate every candidate and choose (see the module docstring)."""
+    if not runs:
+        raise ValueError("attribution needs at least one run")
+    wanted = set(EFFECT_IDS if effects is None else effects)
+    unknown = wanted - set(EFFECT_IDS)
+    if unknown:
+        raise ValueError(f"unknown effects {sorted(unknown)} (catalogue: {', '.join(EFFECT_IDS)})")
+    catalogue = [c for c in _catalogue(1) if c.effect in wanted]
+    results = []
+    has_command = all(np.isfinite(r.command).all(axis=1).mean() > 0.9 for r in runs)
+    for candidate in catalogue:
+        if candidate.channel == "actuation" and not has_command:
+            continue  # no commanded tensions recorded: the delay cannot be seen
+        result = evaluate_candidate(candidate, runs, folds=folds, window_s=window_s)
+        if candidate.effect == "backlash":  # the play may be in either pair: keep the better
+            other = evaluate_candidate(_catalogue(2)[2], runs, folds=folds, window_s=window_s)
+            result = max(result, other, key=lambda r: r.score)
+        results.append(result)
+    threshold = alpha / max(len(results), 1)  # Bonferroni over the catalogue
+    for result in results:
+        result.significant = (result.p_value < threshold and result.score >= min_score
+                              and result.large_enough)
+    chosen = max((r for r in results if r.significant), key=lambda r: r.score, default=None)
+    dependence = {channel: _depends_on_inputs(runs, channel, alpha, window_s)
+                  for channel in ("kinematic", "force")}
+    if chosen is not None:
+        effect = chosen.effect
+    else:
+        effect = "unexplained" if any(dependence.values()) else "none"
+    return Attribution(effect=effect, significant=chosen is not None, chosen=chosen,
+                       candidates=results, dependence=dependence, alpha=alpha,
+                       min_score=min_score)
