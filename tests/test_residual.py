@@ -1,0 +1,111 @@
+"""Residual analysis on data with an undeclared effect: the tool names it, recovers its
+parameter, cuts the held-out error; clean data gives `none`; bad input is refused clearly."""
+
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.residual import analyse
+from control_core import load_robot
+from control_core.residuals.attribution import EFFECT_IDS, RunData, attribute
+from residual_runs import recorded_run
+
+RATE = 60.0
+
+# (case, simulated effects, true E I scale, expected id, parameter, true value, tolerance)
+CASES = [
+    ("delay", {"actuation_delay": 0.02}, 1.0, "actuation_delay", "delay_s", 0.02, 1 / RATE),
+    ("compliance", {"tendon_compliance": 2e4}, 1.0, "tendon_compliance", "stiffness_N_per_m",
+     2e4, 0.05 * 2e4),
+    ("backlash", {"backlash": 3e-4}, 1.0, "backlash", "play_m", 3e-4, 0.1 * 3e-4),
+    ("payload-20g", {"tip_payload": 0.02}, 1.0, "tip_payload", "mass_kg", 0.02, 0.05 * 0.02),
+    ("payload-5g", {"tip_payload": 0.005}, 1.0, "tip_payload", "mass_kg", 0.005, 0.1 * 0.005),
+    ("damping", {"backbone_damping": 30.0}, 1.0, "backbone_damping", "damping_N_s_per_m", 30.0,
+     0.15 * 30.0),
+    ("latency", {"tracker_latency": 0.03}, 1.0, "tracker_latency", "latency_s", 0.03, 3e-3),
+    ("stiffness", {}, 1.15, "stiffness_error", "EI_scale", 1.15, 0.02),
+]
+
+
+def run_data(run):
+    return RunData(t=run.t, q=run.q, tensions=run.tensions, tip=run.tip, command=run.command,
+                   robot=run.robot)
+
+
+def test_the_catalogue_has_the_issue_ids():
+    assert set(EFFECT_IDS) == {"actuation_delay", "tendon_compliance", "backlash", "tip_payload",
+                               "backbone_damping", "tracker_latency", "stiffness_error"}
+
+
+@pytest.mark.parametrize("case, effects, ei_scale, effect, parameter, value, tolerance", CASES,
+                         ids=[c[0] for c in CASES])
+def test_undeclared_effect_is_named_and_recovered(tmp_path, case, effects, ei_scale, effect,
+                                                   parameter, value, tolerance):
+    run = recorded_run(tmp_path, case, effects=effects, ei_scale=ei_scale, seed=3)
+    assert run.sidecar["robot"]["E"] == load_robot("experiment").E  # nothing declared
+    result = attribute([run_data(run)])
+    assert result.effect == effect, [(c.effect, c.score, c.p_value) for c in result.candidates]
+    assert result.chosen.parameters[parameter] == pytest.approx(value, abs=tolerance)
+    lo, hi = result.chosen.interval[parameter]
+    assert lo <= result.chosen.parameters[parameter] <= hi
+    assert result.chosen.score > 0.5  # held-out MSE of its channel more than halved
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_clean_runs_give_none(tmp_path, seed):
+    run = recorded_run(tmp_path, f"clean-{seed}", seed=seed)
+    result = attribute([run_data(run)])
+    assert result.effect == "none", [(c.effect, c.score, c.p_value, c.significant)
+                                     for c in result.candidates]
+    assert result.chosen is None and not result.significant
+
+
+def test_report_model_file_and_held_out_errors(tmp_path):
+    run = recorded_run(tmp_path, "payload", effects={"tip_payload": 0.02}, seed=4)
+    out = tmp_path / "analysis"
+    assert main(["residual", str(run.path), "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["effect"] == "tip_payload" and report["significant"] is True
+    assert report["parameters"]["mass_kg"] == pytest.approx(0.02, rel=0.05)
+    for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm"):
+        assert key in report["before"] and key in report["after"]
+    assert report["after"]["force_rmse_N"] < 0.2 * report["before"]["force_rmse_N"]
+    assert report["after"]["sim_rmse_mm"] < report["before"]["sim_rmse_mm"]
+    assert {c["effect"] for c in report["candidates"]} == set(EFFECT_IDS)
+    corrected = load_robot(out / "model.toml")  # the loop closes: the controller can load it
+    assert corrected.effects.tip_payload == pytest.approx(0.02, rel=0.05)
+    assert (out / "residual.png").stat().st_size > 10_000
+
+
+def test_analysis_of_a_clean_run_writes_no_model(tmp_path):
+    run = recorded_run(tmp_path, "clean", seed=5)
+    report = analyse([run.path], tmp_path / "analysis")
+    assert report["effect"] == "none" and report["parameters"] == {}
+    assert not (tmp_path / "analysis" / "model.toml").exists()
+    assert report["after"] == report["before"]
+
+
+def _broken(tmp_path, run, edit):
+    lines = run.path.read_text().splitlines()
+    lines = edit(lines)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    bad.with_suffix(".json").write_text(run.path.with_suffix(".json").read_text())
+    return bad
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda ls: [ls[0].replace("q2,", "")] + [",".join(r.split(",")[:2] + r.split(",")[3:])
+                                              for r in ls[1:]], "q2"),
+    (lambda ls: ls[:5] + [ls[5].replace(ls[5].split(",")[1], "nan", 1)] + ls[6:], "row 5"),
+    (lambda ls: ls[:3] + [ls[4], ls[3]] + ls[5:], "strictly increase"),
+    (lambda ls: ls[:40], "rows"),
+])
+def test_bad_input_is_a_clear_error(tmp_path, capsys, edit, message):
+    run = recorded_run(tmp_path, "source", seed=6, period=6.0)
+    bad = _broken(tmp_path, run, edit)
+    assert main(["residual", str(bad), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.csv" in err and message in err, err
