@@ -89,11 +89,14 @@ def _residual(args: argparse.Namespace) -> int:
 
     if not 0.0 < args.alpha < 1.0:
         raise ValueError(f"--alpha must be in (0, 1), got {args.alpha}")
-    report = analyse(args.runs, args.out, alpha=args.alpha)
+    report = analyse(args.runs, args.out, alpha=args.alpha, retrack_runs=args.retrack)
     print(f"effect: {report['effect']}  parameters: {report['parameters']}")
     for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm"):
         print(f"  {key:<13} before {report['before'][key]:.4g}  after {report['after'][key]:.4g}"
               "  (held out)")
+    if report.get("retrack"):
+        print(f"  retrack RMSE: declared model {report['retrack']['declared_rmse_mm']:.3f} mm, "
+              f"corrected model {report['retrack']['corrected_rmse_mm']:.3f} mm")
     print(f"report: {args.out / 'report.md'}")
     return 0
 
@@ -143,6 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     residual.add_argument("runs", nargs="+", type=Path, help="NAME.csv files (with NAME.json)")
     residual.add_argument("--out", type=Path, default=Path("residual"), help="output folder")
     residual.add_argument("--alpha", type=float, default=0.05, help="significance level")
+    residual.add_argument("--retrack", action="store_true",
+                          help="rerun the run's trajectory in the simulator with the effect, "
+                               "declared vs corrected model in the controller")
     residual.set_defaults(func=_residual)
     return parser
 

@@ -17,6 +17,7 @@ from control_core.residuals.attribution import Attribution, RunData, attribute, 
 from control_core.residuals.diagnostics import whiteness_report
 from control_core.residuals.model_residuals import free_run
 from control_core.robot import Robot
+from control_core.robot import load_robot as load_robot_file
 
 MIN_ROWS = 120  # 2 s at 60 Hz: shorter runs cannot be cut into held-out blocks
 
@@ -118,7 +119,40 @@ def _diagnostics(residuals: dict[str, np.ndarray], runs: Sequence[RunData]) -> d
     return out
 
 
-def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05) -> dict:
+RETRACK_KEYS = ("controller", "trajectory", "period_s", "cycles")
+
+
+def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
+    """Rerun the run's trajectory in the simulator with the found effect present (the simulated
+    arm is the corrected model), once with the declared model in the controller and once with
+    the corrected one; the tracking RMSE (true tip, mm) of both."""
+    from app.headless import run_closed_loop
+    from control_core import load_controller, load_trajectory, make_controller
+    from control_core.metrics import rmse
+    from drivers.simulator import Simulator, load_plant
+
+    missing = [key for key in RETRACK_KEYS if key not in run.sidecar]
+    if missing:
+        raise ValueError(f"{run.path.with_suffix('.json')}: --retrack needs the sidecar keys "
+                         f"{', '.join(RETRACK_KEYS)} (missing: {', '.join(missing)})")
+    sidecar = run.sidecar
+    params = load_controller(sidecar.get("controller_set", "experiment"))
+    declared = run.robot.replace(limits=corrected.limits)
+    trajectory = load_trajectory(sidecar["trajectory"], declared, period=sidecar["period_s"],
+                                 cycles=int(sidecar["cycles"]))
+    spec = load_plant(sidecar.get("plant", plant))
+    result = {}
+    for label, model in (("declared", declared), ("corrected", corrected)):
+        controller = make_controller(sidecar["controller"], model, params)
+        log = run_closed_loop(model, controller, trajectory,
+                              Simulator(corrected, spec, rate=params.rate),
+                              seed=int(sidecar.get("seed", 0)))
+        result[f"{label}_rmse_mm"] = rmse(log.true_tip, log.tip_desired) * 1e3
+    return result
+
+
+def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
+            retrack_runs: bool = False) -> dict:
     """Run the whole analysis and write ``out/report.json``, ``report.md``, the model file and
     the plots; returns the report."""
     recorded = [read_run(Path(p), min_rows=MIN_ROWS) for p in paths]
@@ -150,6 +184,12 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05) -> dict:
     if chosen is not None:
         write_model_file(chosen.robot, out / "model.toml")
         report["model_file"] = "model.toml"
+    if retrack_runs:
+        if chosen is None:
+            report["retrack"] = None  # nothing to correct
+        else:
+            corrected = load_robot_file(out / "model.toml")
+            report["retrack"] = retrack(recorded[0], corrected)
     (out / "report.json").write_text(json.dumps(_finite(report), indent=2, allow_nan=False))
     (out / "report.md").write_text(_markdown(report))
     _plot(attribution, runs, out)
@@ -193,6 +233,11 @@ def _markdown(report: dict) -> str:
                      f"({before['explained_by_noise']}), after p = "
                      f"{after.get('ljung_box_p', math.nan):.2e} "
                      f"({after.get('explained_by_noise')})")
+    if report.get("retrack"):
+        r = report["retrack"]
+        lines += ["", "Retrack in the simulator with the effect present: tracking RMSE "
+                  f"{r['declared_rmse_mm']:.3f} mm with the declared model in the controller, "
+                  f"{r['corrected_rmse_mm']:.3f} mm with the corrected one."]
     lines += ["", "![residual against its regressor](residual.png)", ""]
     return "\n".join(lines)
 

@@ -23,5 +23,8 @@ def recorded_run(folder: Path, name: str, *, effects: dict | None = None, ei_sca
     log = run_closed_loop(declared, make_controller("AFSMC", declared, params), trajectory,
                           Simulator(true_robot, spec, rate=params.rate), seed=seed)
     stem = folder / name
-    write_run(stem, {**declared.sidecar(), "name": declared.name, "seed": seed}, _log_columns(log))
+    sidecar = {**declared.sidecar(), "name": declared.name, "seed": seed, "controller": "AFSMC",
+               "controller_set": params.name, "trajectory": "circle", "period_s": period,
+               "cycles": 1, "plant": plant}
+    write_run(stem, sidecar, _log_columns(log))
     return read_run(stem.with_suffix(".csv"))

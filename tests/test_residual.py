@@ -65,8 +65,10 @@ def test_clean_runs_give_none(tmp_path, seed):
 def test_report_model_file_and_held_out_errors(tmp_path):
     run = recorded_run(tmp_path, "payload", effects={"tip_payload": 0.02}, seed=4)
     out = tmp_path / "analysis"
-    assert main(["residual", str(run.path), "--out", str(out)]) == 0
+    assert main(["residual", str(run.path), "--out", str(out), "--retrack"]) == 0
     report = json.loads((out / "report.json").read_text())
+    # closing the loop on control: with the payload in the controller's model, tracking improves
+    assert report["retrack"]["corrected_rmse_mm"] < 0.5 * report["retrack"]["declared_rmse_mm"]
     assert report["effect"] == "tip_payload" and report["significant"] is True
     assert report["parameters"]["mass_kg"] == pytest.approx(0.02, rel=0.05)
     for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm"):
