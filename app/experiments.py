@@ -197,13 +197,13 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
         iterator = tqdm(specs, desc=name, unit="run", leave=True)
     for spec in iterator:
         result = execute(spec)
-        write_run(folder / "runs" / spec.name, result.sidecar, _log_columns(result.log))
+        write_run(folder / "runs" / spec.name, result.sidecar, run_log_columns(result.log))
         results.append(result)
     write_report(name, results, folder)
     return folder
 
 
-def _log_columns(log: RunLog) -> dict[str, np.ndarray]:
+def run_log_columns(log: RunLog) -> dict[str, np.ndarray]:
     """The ``tdcr-run/1`` columns of a run, with the simulator's truth as extra columns."""
     columns = {"t": log.t, "q1": log.q[:, 0], "q2": log.q[:, 1], "dq1": log.dq[:, 0],
                "dq2": log.dq[:, 1]}

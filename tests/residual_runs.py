@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from app.experiments import _log_columns
+from app.experiments import run_log_columns
 from app.headless import run_closed_loop
 from app.runlog import read_run, write_run
 from control_core import load_controller, load_robot, load_trajectory, make_controller
@@ -26,5 +26,5 @@ def recorded_run(folder: Path, name: str, *, effects: dict | None = None, ei_sca
     sidecar = {**declared.sidecar(), "name": declared.name, "seed": seed, "controller": "AFSMC",
                "controller_set": params.name, "trajectory": "circle", "period_s": period,
                "cycles": 1, "plant": plant}
-    write_run(stem, sidecar, _log_columns(log))
+    write_run(stem, sidecar, run_log_columns(log))
     return read_run(stem.with_suffix(".csv"))

@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 from scipy.signal import savgol_coeffs
 
-from app.experiments import _log_columns
+from app.experiments import run_log_columns
 from app.headless import run_closed_loop
 from app.runlog import read_run, write_run
 from control_core import allocate, load_controller, load_robot, load_trajectory, make_controller
@@ -350,7 +350,7 @@ def test_backbone_damping_is_the_force_residual(robot, ideal, clean_open):
 
 def test_residual_set_reads_a_recorded_run_and_ignores_missing_tips(robot, clean_closed,
                                                                     tmp_path):
-    columns = _log_columns(clean_closed.log)
+    columns = run_log_columns(clean_closed.log)
     gaps = np.arange(len(clean_closed.t)) % 3 == 1  # the tracker missed every third cycle
     columns["x"] = np.where(gaps, np.nan, columns["x"] + 1e-3)  # and reads 1 mm off in x
     columns["y"] = np.where(gaps, np.nan, columns["y"])
