@@ -247,9 +247,33 @@ def _num(value) -> str:
         else f"{value:.4g}"
 
 
+def regressor(effect: str, run: RunData) -> tuple[np.ndarray, str]:
+    """The signal each effect's residual follows (n, 2), and its label: what to plot the
+    declared model's residual against to see the effect."""
+    from control_core.kinematics import point_jacobian, tip_point
+
+    q, t = run.q, run.t
+    dq = np.gradient(q, t, axis=0)
+    force = run.tensions[:, 2:] - run.tensions[:, :2]
+    if effect == "tip_payload":
+        gravity = np.array([-point_jacobian(run.robot, tip_point(run.robot), qk).T
+                            @ run.robot.gravity for qk in q])
+        return gravity, "-J_tip^T g (N/kg)"
+    if effect == "backbone_damping":
+        return dq, "dq (m/s)"
+    if effect == "stiffness_error":
+        return q * run.robot.bending_stiffness / run.robot.R ** 2, "E I q / (L R^2) (N)"
+    if effect in ("tendon_compliance", "backlash"):
+        return force, "Q = T_(i+2) - T_i (N)"
+    if effect == "tracker_latency":
+        return np.gradient(run.tip, t, axis=0), "tip velocity (m/s)"
+    commanded = run.command[:, 2:] - run.command[:, :2]
+    return np.vstack([np.zeros((1, 2)), np.diff(commanded, axis=0)]), "change of commanded Q (N)"
+
+
 def _plot(attribution: Attribution, runs: Sequence[RunData], out: Path) -> None:
-    """The declared residual of the chosen (or best) candidate's channel against time and the
-    held-out residual after the correction."""
+    """The declared model's residual in the chosen (or best) candidate's channel against the
+    regressor that gives the effect away, and the held-out residual after the correction."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -259,15 +283,16 @@ def _plot(attribution: Attribution, runs: Sequence[RunData], out: Path) -> None:
     run = runs[0]
     before = channel_residual(run.robot, run, best.channel)
     after = best.held_out_after[0]
-    fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    x, label = regressor(best.effect, run)
     scale, unit = (1e3, "mm") if best.channel == "kinematic" else (1.0, "N")
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
     for k, ax in enumerate(axes):
-        ax.plot(run.t, before[:, k] * scale, lw=0.7, label="declared model")
-        ax.plot(run.t, after[:, k] * scale, lw=0.7, label=f"with {best.effect} (held out)")
-        ax.set(ylabel=f"{best.channel} residual {k + 1} ({unit})")
-        ax.legend(fontsize=7)
-    axes[-1].set(xlabel="t (s)")
-    fig.suptitle(f"effect: {attribution.effect}", fontsize=9)
+        ax.plot(x[:, k], before[:, k] * scale, ".", ms=2, label="declared model")
+        ax.plot(x[:, k], after[:, k] * scale, ".", ms=2, label=f"with {best.effect} (held out)")
+        ax.set(xlabel=f"{label}, pair {k + 1}", ylabel=f"{best.channel} residual {k + 1} ({unit})")
+        ax.legend(fontsize=7, markerscale=4)
+    fig.suptitle(f"answer: {attribution.effect}; residual against the regressor of "
+                 f"{best.effect}", fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "residual.png", dpi=110)
     plt.close(fig)
