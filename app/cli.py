@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     track.add_argument("--robot", default="simulation", help="robot set or TOML path")
     track.add_argument("--controller-set", default=None,
-                       help="controller set or TOML path (default: same name as the robot)")
+                       help="controller set or TOML path (None: the robot's name)")
     track.add_argument("--controllers", nargs="+", default=["SMC", "AFSMC"],
                        choices=CONTROLLER_KINDS, metavar="KIND",
                        help=f"controllers to run ({', '.join(CONTROLLER_KINDS)})")
@@ -119,11 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--period", type=float, default=None, help="path period in s")
     track.add_argument("--cycles", type=int, default=None, help="number of cycles")
     track.add_argument("--smooth", action="store_true", default=None,
-                       help="use the jerk-limited variant")
+                       help="use the jerk-limited variant (None: the trajectory file's)")
     track.add_argument("--plant", default="ideal",
                        help="plant set or TOML path (ideal: Appendix B; rig: with sensor noise)")
     track.add_argument("--seed", type=_non_negative_int, default=None,
-                       help="seed of the fuzzy initial values (default: the controller file's)")
+                       help="seed of the fuzzy initial values (None: the controller file's)")
     track.set_defaults(func=_track)
 
     experiment = commands.add_parser(
@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, WorkspaceError, FileNotFoundError, ValueError) as exc:
+    except (ConfigError, WorkspaceError, OSError, ValueError) as exc:  # OSError: paths
         print(f"tdcr: error: {exc}", file=sys.stderr)
         return 2
 

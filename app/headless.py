@@ -66,7 +66,11 @@ def run_closed_loop(robot: Robot, controller: Controller, trajectory: Trajectory
                     duration: float | None = None, seed: int | None = None) -> RunLog:
     allocator = allocator or antagonistic(robot)
     dt = 1.0 / driver.rate
-    steps = int(round((trajectory.duration if duration is None else duration) * driver.rate))
+    seconds = trajectory.duration if duration is None else duration
+    steps = int(round(seconds * driver.rate))
+    if steps < 2:
+        raise ValueError(f"a run of {seconds:g} s at {driver.rate:g} Hz has fewer than 2 control "
+                         "cycles: lengthen the trajectory (period, cycles) or the duration")
     controller.reset(seed)
     frame = driver.reset(seed)
     nan2 = np.full(2, np.nan)

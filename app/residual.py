@@ -172,7 +172,9 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
         "after": {k: v["value"] for k, v in after_metrics.items()},
         "candidates": [{"effect": c.effect, "channel": c.channel, "score": c.score,
                         "p_value": c.p_value, "significant": c.significant,
-                        "parameters": c.parameters} for c in attribution.candidates],
+                        "large_enough": c.large_enough, "pinned": c.pinned,
+                        "qualifies": c.qualifies, "parameters": c.parameters}
+                       for c in attribution.candidates],
         "dependence": attribution.dependence,
         "alpha": alpha,
         "runs": [str(p) for p in paths],
@@ -221,11 +223,16 @@ def _markdown(report: dict) -> str:
         bc, ac = report["before_ci95"][key], report["after_ci95"][key]
         lines.append(f"| {key} | {_num(b)} [{_num(bc[0])}, {_num(bc[1])}] | "
                      f"{_num(a)} [{_num(ac[0])}, {_num(ac[1])}] |")
-    lines += ["", "| candidate | channel | score (held-out MSE cut) | p (DM, HAC) | significant |"
-              " parameters |", "|---|---|---|---|---|---|"]
+    lines += ["", "Candidates: score = held-out cut of the channel's MSE; p = one-sided "
+              "Diebold-Mariano with a HAC variance; significant = p below alpha / 7; qualifies = "
+              "significant, score >= 0.3, larger than the effect's smallest size and not pinned "
+              "at a bound of its range.", "",
+              "| candidate | channel | score | p | significant | large enough | pinned | qualifies "
+              "| parameters |", "|---|---|---|---|---|---|---|---|---|"]
     for c in report["candidates"]:
         lines.append(f"| {c['effect']} | {c['channel']} | {c['score']:.3f} | {c['p_value']:.2e} | "
-                     f"{c['significant']} | {c['parameters']} |")
+                     f"{c['significant']} | {c['large_enough']} | {c['pinned']} | "
+                     f"{c['qualifies']} | {c['parameters']} |")
     lines += ["", "Residual diagnostics before / after (Ljung-Box p, explained by noise):", ""]
     for key, before in report["diagnostics_before"].items():
         after = report["diagnostics_after"].get(key, {})
@@ -292,7 +299,8 @@ def _plot(attribution: Attribution, runs: Sequence[RunData], out: Path) -> None:
         ax.set(xlabel=f"{label}, pair {k + 1}", ylabel=f"{best.channel} residual {k + 1} ({unit})")
         ax.legend(fontsize=7, markerscale=4)
     fig.suptitle(f"answer: {attribution.effect}; residual against the regressor of "
-                 f"{best.effect}", fontsize=9)
+                 f"{best.effect}" + ("" if attribution.chosen else " (the best candidate, "
+                                     "not chosen)"), fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "residual.png", dpi=110)
     plt.close(fig)

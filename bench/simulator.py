@@ -48,7 +48,8 @@ def real_time_factor(plant_name: str, repeats: int) -> tuple[float, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description="Real-time factor of a closed-loop AFSMC run "
+                                     "and the wall time of `tdcr experiment all`.")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--all", action="store_true", help="also time `tdcr experiment all`")
     args = parser.parse_args()

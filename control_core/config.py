@@ -82,8 +82,9 @@ def resolve(name_or_path: str | os.PathLike[str], folder: str) -> Path:
     bundled = assets_dir() / folder / f"{text}.toml"
     if not bundled.is_file():
         known = sorted(p.stem for p in (assets_dir() / folder).glob("*.toml"))
+        kind = {"trajectories": "trajectory"}.get(folder, folder.rstrip("s"))
         raise FileNotFoundError(
-            f"no {folder[:-1]} set named {text!r} (bundled: {', '.join(known) or 'none'}); "
+            f"no {kind} set named {text!r} (bundled: {', '.join(known) or 'none'}); "
             "pass a path to a .toml file for your own")
     return bundled
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from app.experiments import run_log_columns
@@ -12,13 +13,17 @@ from drivers.simulator import Simulator, load_plant
 
 
 def recorded_run(folder: Path, name: str, *, effects: dict | None = None, ei_scale: float = 1.0,
-                 seed: int = 0, period: float = 6.0, plant: str = "rig"):
-    """AFSMC on the circle with ``effects`` in the simulated world (and the true E I scaled by
-    ``ei_scale``), recorded with the *declared* (bundled) experiment robot in the sidecar."""
+                 seed: int = 0, period: float = 6.0, plant: str = "rig",
+                 friction_mu: float | None = None):
+    """AFSMC on the circle with ``effects`` in the simulated world (the true E I scaled by
+    ``ei_scale``, the true capstan mu replaced by ``friction_mu``), recorded with the *declared*
+    (bundled) experiment robot in the sidecar."""
     declared = load_robot("experiment")
     true_robot = declared.replace(E=declared.E * ei_scale)
     params = load_controller("experiment")
     spec = load_plant(plant).with_effects(**(effects or {}))
+    if friction_mu is not None:
+        spec = replace(spec, friction=replace(spec.friction, mu=friction_mu))
     trajectory = load_trajectory("circle", declared, period=period, cycles=1)
     log = run_closed_loop(declared, make_controller("AFSMC", declared, params), trajectory,
                           Simulator(true_robot, spec, rate=params.rate), seed=seed)

@@ -53,7 +53,18 @@ def test_undeclared_effect_is_named_and_recovered(tmp_path, case, effects, ei_sc
     assert result.chosen.score > 0.5  # held-out MSE of its channel more than halved
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("case, friction_mu", [("friction-x3", 0.3), ("no-friction", 0.0)])
+def test_a_residual_outside_the_catalogue_is_unexplained(tmp_path, case, friction_mu):
+    """The true tendon friction differs from the declared one (mu 0.1): the force residual is
+    structured, but no catalogue term fits it (the damping fit runs to its bound)."""
+    run = recorded_run(tmp_path, case, friction_mu=friction_mu, seed=7)
+    result = attribute([run_data(run)])
+    assert result.effect == "unexplained", [(c.effect, c.score, c.p_value, c.pinned)
+                                            for c in result.candidates]
+    assert any(result.dependence.values()) and result.chosen is None
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
 def test_clean_runs_give_none(tmp_path, seed):
     run = recorded_run(tmp_path, f"clean-{seed}", seed=seed)
     result = attribute([run_data(run)])

@@ -581,9 +581,8 @@ def test_tension_readings_are_nonnegative_with_spec_noise(rig, rig_run):
     assert error.size > 1000
     assert np.sqrt(np.mean(error ** 2)) == pytest.approx(sd, rel=0.2)
     assert abs(error.mean()) < 4 * sd / math.sqrt(error.size)
-    slack = measured[applied == 0.0]  # T4: the noise clipped at zero, about half the readings
-    assert slack.size == 600 and 0.4 < np.mean(slack == 0.0) < 0.6
-    assert np.sqrt(np.mean(slack[slack > 0] ** 2)) == pytest.approx(sd, rel=0.2)
+    slack = measured[applied == 0.0]  # T4: a slack tendon's tared cell reads exactly 0, so the
+    assert slack.size == 600 and np.all(slack == 0.0)  # log's T >= 0 clip cannot bias Q
 
 
 def test_velocity_is_the_encoder_difference_over_the_window(robot, rig, rig_run):

@@ -25,12 +25,14 @@ held-out reduction of the channel's mean squared residual, ``1 - MSE_after / MSE
 significance is a one-sided Diebold-Mariano test of the per-sample loss differential
 ``|e_before|^2 - |e_after|^2`` with a Newey-West (HAC) variance, so autocorrelated residuals do
 not inflate it, Bonferroni-corrected over the catalogue. An effect is chosen when it is
-significant, cuts the held-out MSE by at least ``min_score`` and its parameter is beyond the
-effect's smallest physical size (``MIN_SIZE``: below it an effect is not worth a model term, and
+significant, cuts the held-out MSE by at least ``min_score`` (30 %), its fit is not pinned at a
+bound of the physical range, and its parameter is beyond the effect's smallest physical size (``MIN_SIZE``: below it an effect is not worth a model term, and
 small systematic residuals of any real model, e.g. a load cell's clipped noise near zero tension,
-can be fitted by some candidate); when none is, the answer is
-``none`` if no residual depends on the inputs (prewhitened cross-correlation,
-:mod:`.diagnostics`), else ``unexplained``: a structured residual the catalogue does not fit.
+can be fitted by some candidate); when none is, the answer is ``none`` unless a generic linear
+model of the state (offsets, q, dq, sgn(dq), sgn(dq)|Q|) predicts a channel's residual on the
+held-out blocks by the same criteria (significant, >= ``min_score``), or a significant candidate
+is pinned at a bound of its range: then ``unexplained``, a structured residual the catalogue does
+not fit.
 """
 
 from __future__ import annotations
@@ -44,7 +46,6 @@ from scipy import optimize, stats
 
 from control_core.robot import Robot
 
-from .diagnostics import whiteness_report
 from .model_residuals import DEFAULT_WINDOW_S, force_residual, kinematic_residual
 
 Array = np.ndarray
@@ -172,7 +173,9 @@ class CandidateResult:
     p_value: float
     dm_statistic: float
     large_enough: bool = True  # beyond MIN_SIZE
-    significant: bool = False
+    pinned: bool = False  # the fit sits at a bound of the physical range
+    significant: bool = False  # p < alpha / (catalogue size)
+    qualifies: bool = False  # significant, large enough, not pinned, score >= min_score
     held_out_after: list[Array] = field(default_factory=list, repr=False)
     robot: Robot | None = field(default=None, repr=False)  # declared model + the effect (all data)
     # per fold: the held-out masks (one per run) and the parameter fitted without them
@@ -259,8 +262,13 @@ def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: 
     if candidate.effect == "backlash":
         parameters["pair"] = float(candidate.build(runs[0].robot, x_all).effects.backlash_pair)
     size = abs(x_all - 1.0) if candidate.effect == "stiffness_error" else x_all
+    lo_x, hi_x = candidate.bounds
+    margin = 1e-3 * (hi_x - lo_x)
+    # a fit pinned at a physical bound is the catalogue forced onto a residual it does not fit
+    pinned = x_all >= hi_x - margin or (candidate.effect == "stiffness_error"
+                                        and x_all <= lo_x + margin)
     return CandidateResult(effect=candidate.effect, channel=candidate.channel,
-                           large_enough=size >= MIN_SIZE[candidate.effect],
+                           large_enough=size >= MIN_SIZE[candidate.effect], pinned=pinned,
                            parameters=parameters, interval=interval,
                            score=float(1.0 - mse_after / mse_before) if mse_before > 0 else 0.0,
                            p_value=p_value, dm_statistic=statistic, held_out_after=after,
@@ -279,35 +287,46 @@ class Attribution:
     min_score: float
 
 
-MIN_DEPENDENCE = 0.2  # |prewhitened cross-correlation| below which a dependence is immaterial
+def _state_features(run: RunData, channel: str) -> Array:
+    """A generic, non-catalogue regressor set for a structured residual: offsets, q, dq, the
+    velocity signs and friction-like sgn(dq_i) |Q_i| terms (and Q for the kinematic channel)."""
+    q = run.q
+    dq = np.gradient(q, run.t, axis=0)
+    force = run.tensions[:, 2:] - run.tensions[:, :2]
+    sign = np.sign(dq)
+    columns = [np.ones(q.shape[0]), *q.T, *dq.T, *sign.T, *(sign * np.abs(force)).T]
+    if channel == "kinematic":
+        columns += [*force.T]
+    return np.column_stack(columns)
 
 
-def _depends_on_inputs(runs: Sequence[RunData], channel: str, alpha: float,
-                       window_s: float) -> bool:
-    """Does the declared residual of ``channel`` depend, materially and significantly, on the
-    motion (q, dq) or, for the kinematic channel, the tensions? The force residual is not tested
-    against the measured force: it contains the same sensor noise, a dependence by construction."""
-    for run in runs:
-        residual = channel_residual(run.robot, run, channel, window_s)
-        q = run.q
-        dq = np.gradient(q, run.t, axis=0)
-        inputs = {"q1": q[:, 0], "q2": q[:, 1], "dq1": dq[:, 0], "dq2": dq[:, 1]}
-        if channel == "kinematic":
-            force = run.tensions[:, 2:] - run.tensions[:, :2]
-            inputs.update({"Q1": force[:, 0], "Q2": force[:, 1]})
-        tests = 2 * len(inputs) * len(runs)
-        for k in range(2):
-            column = residual[:, k]
-            if np.count_nonzero(np.isfinite(column)) < 200 or np.nanstd(column) == 0.0:
-                continue
-            report = whiteness_report(column, inputs, max_lag=10, alpha=alpha / tests)
-            if any(not c.independent and c.max_abs >= MIN_DEPENDENCE
-                   for c in report.cross.values()):
-                return True
-    return False
+def structured_residual(runs: Sequence[RunData], channel: str, blocks: list[list[Array]],
+                        alpha: float, min_score: float,
+                        window_s: float = DEFAULT_WINDOW_S) -> tuple[float, float]:
+    """Can a generic linear model of the state predict the declared residual on held-out
+    blocks? Returns (score, p) with the same score and Diebold-Mariano test as the candidates."""
+    residuals = [channel_residual(r.robot, r, channel, window_s) for r in runs]
+    features = [_state_features(r, channel) for r in runs]
+    predicted = [np.full_like(res, np.nan) for res in residuals]
+    for held_out in blocks:
+        rows_x = np.vstack([f[~m] for f, m in zip(features, held_out)])
+        rows_y = np.vstack([res[~m] for res, m in zip(residuals, held_out)])
+        ok = np.all(np.isfinite(rows_y), axis=1)
+        if np.count_nonzero(ok) <= rows_x.shape[1]:
+            return 0.0, 1.0
+        coef, *_ = np.linalg.lstsq(rows_x[ok], rows_y[ok], rcond=None)
+        for i, (f, m) in enumerate(zip(features, held_out)):
+            predicted[i][m] = f[m] @ coef
+    before = np.concatenate([_squared(res) for res in residuals])
+    after = np.concatenate([_squared(res - p) for res, p in zip(residuals, predicted)])
+    valid = np.isfinite(before) & np.isfinite(after)
+    if not valid.any() or before[valid].mean() == 0.0:
+        return 0.0, 1.0
+    _, p_value = diebold_mariano(before[valid], after[valid])
+    return float(1.0 - after[valid].mean() / before[valid].mean()), p_value
 
 
-def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float = 0.1,
+def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float = 0.3,
               folds: int = 5, window_s: float = DEFAULT_WINDOW_S,
               effects: Sequence[str] | None = None) -> Attribution:
     """Evaluate every candidate and choose (see the module docstring)."""
@@ -330,11 +349,19 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
         results.append(result)
     threshold = alpha / max(len(results), 1)  # Bonferroni over the catalogue
     for result in results:
-        result.significant = (result.p_value < threshold and result.score >= min_score
-                              and result.large_enough)
-    chosen = max((r for r in results if r.significant), key=lambda r: r.score, default=None)
-    dependence = {channel: _depends_on_inputs(runs, channel, alpha, window_s)
-                  for channel in ("kinematic", "force")}
+        result.significant = result.p_value < threshold
+        result.qualifies = (result.significant and result.score >= min_score
+                            and result.large_enough and not result.pinned)
+    chosen = max((r for r in results if r.qualifies), key=lambda r: r.score, default=None)
+    blocks = _blocks(runs, folds)
+    dependence = {}
+    for channel in ("kinematic", "force"):
+        score, p_value = structured_residual(runs, channel, blocks, alpha, min_score, window_s)
+        dependence[channel] = p_value < alpha / 2 and score >= min_score
+    # a significant candidate pinned at its physical bound: a real residual the catalogue's term
+    # would need an unphysical size to fit
+    dependence["pinned_candidate"] = any(r.significant and r.pinned and r.score > 0.0
+                                         for r in results)
     if chosen is not None:
         effect = chosen.effect
     else:

@@ -263,6 +263,10 @@ class Simulator(Driver):
         tensions = self.applied.copy()
         noise = self.spec.sensors.tension_noise
         if noise > 0.0:
-            tensions = np.maximum(tensions + self.rng.normal(0.0, noise, 4), 0.0)
+            # a loaded cell reads with noise; a slack tendon's tared cell reads 0 (a noisy zero
+            # clipped to the log's T >= 0 would bias Q by 0.4 sigma toward the slack side)
+            loaded = tensions > 0.0
+            tensions = np.where(loaded, np.maximum(tensions + self.rng.normal(0.0, noise, 4), 0.0),
+                                0.0)
         return SensorFrame(t=self.t, q=encoder, dq=self._velocity(encoder, earlier),
                            tensions=tensions, tip=self._tracker())
