@@ -32,4 +32,4 @@ def recorded_run(folder: Path, name: str, *, effects: dict | None = None, ei_sca
                "controller_set": params.name, "trajectory": "circle", "period_s": period,
                "cycles": 1, "plant": plant}
     write_run(stem, sidecar, run_log_columns(log))
-    return read_run(stem.with_suffix(".csv"))
+    return read_run(stem.parent / f"{stem.name}.csv")

@@ -26,6 +26,15 @@ CASES = [
      0.15 * 30.0),
     ("latency", {"tracker_latency": 0.03}, 1.0, "tracker_latency", "latency_s", 0.03, 3e-3),
     ("stiffness", {}, 1.15, "stiffness_error", "EI_scale", 1.15, 0.02),
+    # a second magnitude of each
+    ("delay-40ms", {"actuation_delay": 0.04}, 1.0, "actuation_delay", "delay_s", 0.04, 1 / RATE),
+    ("compliance-50Nmm", {"tendon_compliance": 5e4}, 1.0, "tendon_compliance",
+     "stiffness_N_per_m", 5e4, 0.1 * 5e4),
+    ("backlash-1mm", {"backlash": 1e-3}, 1.0, "backlash", "play_m", 1e-3, 0.1 * 1e-3),
+    ("damping-15", {"backbone_damping": 15.0}, 1.0, "backbone_damping", "damping_N_s_per_m",
+     15.0, 0.2 * 15.0),
+    ("latency-10ms", {"tracker_latency": 0.01}, 1.0, "tracker_latency", "latency_s", 0.01, 3e-3),
+    ("stiffness-0p9", {}, 0.9, "stiffness_error", "EI_scale", 0.9, 0.02),
 ]
 
 
