@@ -67,7 +67,7 @@ def write_variant(tmp_path, kind, name, old, new):
     return path
 
 
-@pytest.mark.parametrize("old, new, key, reason", [
+ROBOT_CASES = [
     (r'^L = "0.148 m"', 'L = "0.148 GPa"', "robot.L", "not a length"),
     (r'^L = "0.148 m"', 'L = "-0.148 m"', "robot.L", "outside"),
     (r'^L = "0.148 m"\n', "", "robot.L", "missing required key"),
@@ -77,27 +77,24 @@ def write_variant(tmp_path, kind, name, old, new):
     (r'^gravity = .*', "gravity = [0.0, -9.8]", "robot.gravity", "expected 3 values"),
     (r'^pretension = "0 N"', 'pretension = "30 N"', "limits.pretension", "below"),
     (r'^\[limits\]', "[limit]", "limit", "unknown section"),
-])
-def test_bad_robot_file_names_file_and_key(tmp_path, old, new, key, reason):
-    path = write_variant(tmp_path, "robots", "experiment", old, new)
-    with pytest.raises(ConfigError) as info:
-        load_robot(path)
-    message = str(info.value)
-    assert str(path) in message and key in message and reason in message, message
-
-
-@pytest.mark.parametrize("old, new, key, reason", [
+]
+CONTROLLER_CASES = [
     (r'^gamma = \[20.0, 20.0\]', "gamma = [20.0, -1.0]", "controller.gamma", "outside"),
     (r'^rate = "60 Hz"', 'rate = "60 mm"', "controller.rate", "not a frequency"),
     (r'^length_sets = 5', "length_sets = 2.5", "fuzzy_f.length_sets", "integer"),
     (r'^length_range = .*', 'length_range = ["6 mm", "-6 mm"]', "fuzzy_f.length_range", "hi > lo"),
     (r'^outer_kp = 0.5', "outer_kp = 1.5", "controller.outer_kp", "outside"),
     (r'^sets = 21 .*', "", "fuzzy_s.sets", "missing required key"),
-])
-def test_bad_controller_file_names_file_and_key(tmp_path, old, new, key, reason):
-    path = write_variant(tmp_path, "controllers", "experiment", old, new)
+]
+
+
+@pytest.mark.parametrize("kind, loader, old, new, key, reason",
+                         [("robots", load_robot, *case) for case in ROBOT_CASES]
+                         + [("controllers", load_controller, *case) for case in CONTROLLER_CASES])
+def test_bad_file_names_file_and_key(tmp_path, kind, loader, old, new, key, reason):
+    path = write_variant(tmp_path, kind, "experiment", old, new)
     with pytest.raises(ConfigError) as info:
-        load_controller(path)
+        loader(path)
     message = str(info.value)
     assert str(path) in message and key in message and reason in message, message
 
