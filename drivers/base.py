@@ -44,12 +44,15 @@ def check_command(tensions: np.ndarray, *, allow_push: bool = False) -> np.ndarr
     tensions = np.asarray(tensions, dtype=float)
     if tensions.shape != (4,):
         raise CommandError(f"tension command must have 4 values, got shape {tensions.shape}")
-    for i, value in enumerate(tensions.tolist()):
+    values = tensions.tolist()
+    if all(math.isfinite(value) and (allow_push or value >= 0.0) for value in values):
+        return tensions
+    for i, value in enumerate(values):  # name the first bad one
         if not math.isfinite(value):
             raise CommandError(f"tension command T{i + 1} is not finite ({value})")
-        if value < 0.0 and not allow_push:
+        if value < 0.0:
             raise CommandError(f"tension command T{i + 1} = {value} N would push a tendon")
-    return tensions
+    raise AssertionError("unreachable")
 
 
 class Driver(abc.ABC):

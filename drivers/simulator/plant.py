@@ -20,8 +20,9 @@ from control_core.robot import ModelEffects
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
-from control_core import physics
 from .config import EffectsSpec, PlantSpec
+from .kernels import (integrate_cycle, load_start_step, read_encoders, read_tensions,
+                      tracker_due)
 
 
 def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
@@ -84,7 +85,10 @@ class Simulator(Driver):
         self.q_limit = 5.0 * robot.limits.stroke  # beyond: the run cannot be trusted
         self.v_limit = 10.0  # m/s
         self._load_states = self._build_load_states()
+        self.physics = self._physics_arguments()
         self._table = np.empty((self.substeps, 4))
+        self._encoder_rows = np.empty((2, 2))
+        self._no_draws = np.zeros(4)
         self.reset(spec.seed)
 
     # -- the Driver contract ---------------------------------------------------------------
@@ -109,7 +113,7 @@ class Simulator(Driver):
         self.slack_count = 0
         self.diverged: str | None = None
         self._record_tip(0.0, self._tip(self.state[:2]))
-        encoder = self._quantise(self.state[:2])
+        encoder = self._read_encoders(self.state[:2])
         self.previous_encoder = encoder
         return self._frame(encoder, encoder)
 
@@ -117,15 +121,16 @@ class Simulator(Driver):
         if self.diverged is not None:
             raise PlantDivergedError(f"{self.diverged}; reset() before stepping again")
         command = check_command(tensions, allow_push=True)
-        if np.any(command < 0.0):
+        if command.min() < 0.0:
             self.slack_count += int(np.count_nonzero(command < 0.0))
-        command = np.maximum(command, 0.0)  # a tendon cannot push: a push command is slack
+            command = np.maximum(command, 0.0)  # a tendon cannot push: a push is slack
         table = self._tension_table(command)
         # the load may start inside this cycle: integrate up to its start, then with it
-        start_step = self._load_start_step()
+        start_step = load_start_step(self.t, self.spec.load.start, self.h, self.substeps,
+                                     self.spec.load.mass > 0.0)
         for first, last in ((0, start_step), (start_step, self.substeps)):
             if last > first:
-                self._integrate(table, first, last)
+                self._integrate(table, first, last, loaded=first >= start_step)
         self.applied = table[-1].copy()
         self.t += self.dt
         if self.effects.tracker_latency > 0.0:
@@ -133,12 +138,16 @@ class Simulator(Driver):
                 self._record_tip(self.t - self.dt + (j + 1) * self.h, self.tip_trace[j].copy())
         else:
             self._record_tip(self.t, self.tip_trace[-1].copy())
-        encoder = self._quantise(self.state[:2])
         if self.window_steps:  # the reading window_steps integration steps ago
             index = self.substeps - 1 - self.window_steps
-            earlier = self.previous_encoder if index < 0 else self._quantise(self.q_trace[index])
+            if index < 0:
+                encoder, earlier = self._read_encoders(self.state[:2]), self.previous_encoder
+            else:
+                both = self._encoder_rows
+                both[0], both[1] = self.state[:2], self.q_trace[index]
+                encoder, earlier = self._read_encoders(both)
         else:
-            earlier = encoder
+            encoder = earlier = self._read_encoders(self.state[:2])
         self.previous_encoder = encoder
         return self._frame(encoder, earlier)
 
@@ -165,32 +174,29 @@ class Simulator(Driver):
             table[j] = self.applied
         return table
 
-    def _load_start_step(self) -> int:
-        """Index of the first integration step of this cycle with the load on (0 if it already
-        is, ``substeps`` if it is not yet)."""
-        load = self.spec.load
-        if load.mass == 0.0:
-            return self.substeps
-        steps = math.ceil((load.start - self.t) / self.h - 1e-9)
-        return min(max(steps, 0), self.substeps)
-
-    def _integrate(self, table: np.ndarray, first: int, last: int) -> None:
-        loaded = first >= self._load_start_step() and self.spec.load.mass > 0.0
-        points, string_force = self._load_states[loaded]
-        px, py, pz = self.spec.load.pulley
-        failed = physics.integrate(
-            self.state, table[first:last], self.h, self.robot.R, self.robot.L, self.robot.H,
-            self.elastic, *self.gravity, points, self.effects.backbone_damping,
-            string_force, px, py, pz, self.mu, self.sigma, self.alpha, self.friction_on,
-            self.q_trace[first:last], self.tip_trace[first:last], self.q_limit, self.v_limit)
+    def _integrate(self, table: np.ndarray, first: int, last: int, loaded: bool) -> None:
+        failed = integrate_cycle(self.state, table, first, last, loaded, self.physics,
+                                 self.q_trace, self.tip_trace)
         if failed >= 0:
-            t = self.t + (first + failed + 1) * self.h
-            self.diverged = f"the plant diverged at t = {t:.4f} s"
-            raise PlantDivergedError(
-                f"plant ran away or became non-finite at t = {t:.4f} s: from q = "
-                f"{self.state[:2]} m, dq = {self.state[2:4]} m/s, the integration step left "
-                f"|q| <= {self.q_limit * 1e3:.0f} mm, |dq| <= {self.v_limit:g} m/s (command "
-                f"{table[first]} N)")
+            self.raise_diverged(self.t + (first + failed + 1) * self.h, table[first + failed])
+
+    def raise_diverged(self, t: float, command: np.ndarray) -> None:
+        """Mark the plant diverged at time t (under ``command``) and raise the error naming it."""
+        self.diverged = f"the plant diverged at t = {t:.4f} s"
+        raise PlantDivergedError(
+            f"plant ran away or became non-finite at t = {t:.4f} s: from q = "
+            f"{self.state[:2]} m, dq = {self.state[2:4]} m/s, the integration step left "
+            f"|q| <= {self.q_limit * 1e3:.0f} mm, |dq| <= {self.v_limit:g} m/s (command "
+            f"{command} N)")
+
+    def _physics_arguments(self) -> tuple:
+        """The constant arguments of ``kernels.integrate_cycle``: the integration step, the
+        arm, the load with and without the load on, friction, and the divergence limits."""
+        (unloaded, _), (loaded, string_force) = self._load_states[False], self._load_states[True]
+        px, py, pz = self.spec.load.pulley
+        return (self.h, self.robot.R, self.robot.L, self.robot.H, self.elastic, *self.gravity,
+                unloaded, loaded, self.effects.backbone_damping, string_force, px, py, pz,
+                self.mu, self.sigma, self.alpha, self.friction_on, self.q_limit, self.v_limit)
 
     def _build_load_states(self) -> dict[bool, tuple[np.ndarray, float]]:
         robot, load = self.robot, self.spec.load
@@ -219,21 +225,14 @@ class Simulator(Driver):
         while len(self.tip_history) > 2 and self.tip_history[1][0] <= t - latency - self.dt:
             self.tip_history.popleft()
 
-    def _quantise(self, q: np.ndarray) -> np.ndarray:
-        effects, resolution = self.effects, self.spec.sensors.encoder_resolution
-        if not (effects.tendon_compliance or effects.backlash or resolution):
-            return q.copy()
-        reading = q.copy()
-        generalized = self.applied[2:] - self.applied[:2]
-        if effects.tendon_compliance > 0.0:
-            reading += generalized / (2.0 * effects.tendon_compliance)
-        if effects.backlash > 0.0:
-            pair = effects.backlash_pair - 1
-            if generalized[pair] != 0.0:  # the play is taken up on the pulling side
-                self.backlash_sign[pair] = math.copysign(1.0, generalized[pair])
-            reading[pair] += 0.5 * effects.backlash * self.backlash_sign[pair]
-        if resolution > 0.0:
-            reading = np.round(reading / resolution) * resolution
+    def _read_encoders(self, q: np.ndarray) -> np.ndarray:
+        """Encoder readings of the tendon lengths ``q`` (shape (2,), or (k, 2) for k instants of
+        this cycle), by ``sensing.read_encoders``."""
+        effects = self.effects
+        reading = np.empty(q.shape)  # a new array: the frame keeps it
+        read_encoders(q.reshape(-1, 2), self.applied, effects.tendon_compliance,
+                      effects.backlash, effects.backlash_pair - 1, self.backlash_sign,
+                      self.spec.sensors.encoder_resolution, reading.reshape(-1, 2))
         return reading
 
     def _velocity(self, encoder: np.ndarray, earlier: np.ndarray) -> np.ndarray:
@@ -244,10 +243,10 @@ class Simulator(Driver):
 
     def _tracker(self) -> np.ndarray | None:
         sensors, latency = self.spec.sensors, self.effects.tracker_latency
-        if sensors.tracker_rate > 0.0:
-            if self.t + 1e-9 < self.next_tracker_sample:
-                return None
-            self.next_tracker_sample += 1.0 / sensors.tracker_rate
+        due, self.next_tracker_sample = tracker_due(self.t, self.next_tracker_sample,
+                                                    sensors.tracker_rate)
+        if not due:
+            return None
         if latency > 0.0:
             seen_at = self.t - latency
             times = [t for t, _ in self.tip_history]
@@ -256,17 +255,13 @@ class Simulator(Driver):
         else:
             tip = self.tip_history[-1][1].copy()
         if sensors.tracker_noise > 0.0:
-            tip += self.rng.normal(0.0, sensors.tracker_noise, 2)
+            tip += sensors.tracker_noise * self.rng.standard_normal(2)
         return tip
 
     def _frame(self, encoder: np.ndarray, earlier: np.ndarray) -> SensorFrame:
-        tensions = self.applied.copy()
         noise = self.spec.sensors.tension_noise
-        if noise > 0.0:
-            # a loaded cell reads with noise; a slack tendon's tared cell reads 0 (a noisy zero
-            # clipped to the log's T >= 0 would bias Q by 0.4 sigma toward the slack side)
-            loaded = tensions > 0.0
-            tensions = np.where(loaded, np.maximum(tensions + self.rng.normal(0.0, noise, 4), 0.0),
-                                0.0)
+        tensions = np.empty(4)
+        read_tensions(self.applied, noise, self.rng.standard_normal(4) if noise > 0.0
+                      else self._no_draws, tensions)
         return SensorFrame(t=self.t, q=encoder, dq=self._velocity(encoder, earlier),
                            tensions=tensions, tip=self._tracker())

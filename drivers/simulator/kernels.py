@@ -1,0 +1,91 @@
+"""The simulator's per-cycle code, compiled: the integration over part of a cycle and the sensor
+models, defined once for ``Simulator.step`` and for the compiled closed loop
+(``app.compiled_loop``), so the two cannot drift apart.
+
+Noise enters as standard normal draws ``z`` taken from the simulator's generator in a fixed
+order per frame (the four tension cells, then the tracker's x and y when it samples), so a run
+is the same whichever of the two loops drives the plant.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from control_core.physics import integrate
+
+
+@njit(cache=True)
+def integrate_cycle(state: np.ndarray, table: np.ndarray, first: int, last: int, loaded: bool,
+                    physics: tuple, q_trace: np.ndarray, tip_trace: np.ndarray) -> int:
+    """``physics.integrate`` over the integration steps first..last-1 of a cycle, with or
+    without the load; ``physics`` as ``Simulator.physics``. Returns -1 or the failed step
+    (counted from ``first``)."""
+    (h, R, L, H, elastic, gx, gy, gz, unloaded, loaded_points, damping, string_force, px, py,
+     pz, mu, sigma, alpha, friction_on, q_limit, v_limit) = physics
+    return integrate(state, table[first:last], h, R, L, H, elastic, gx, gy, gz,
+                     loaded_points if loaded else unloaded, damping,
+                     string_force if loaded else 0.0, px, py, pz, mu, sigma, alpha, friction_on,
+                     q_trace[first:last], tip_trace[first:last], q_limit, v_limit)
+
+
+@njit(cache=True)
+def load_start_step(t: float, start: float, h: float, substeps: int, has_load: bool) -> int:
+    """Index of the first integration step of the cycle starting at t with the load on (0 if
+    it already is, ``substeps`` if it is not yet)."""
+    if not has_load:
+        return substeps
+    return min(max(int(np.ceil((start - t) / h - 1e-9)), 0), substeps)
+
+
+@njit(cache=True)
+def read_encoders(q: np.ndarray, applied: np.ndarray, compliance: float, backlash: float,
+                  pair: int, backlash_sign: np.ndarray, resolution: float,
+                  out: np.ndarray) -> None:
+    """Encoder readings of the tendon lengths in the rows of ``q`` (k, 2), into ``out`` (k, 2).
+
+    The encoder sits on the motor side of the drive: a series compliance k (N/m per tendon, so
+    2k per pair) reads Q_i / 2k more, a backlash b reads b/2 toward the side that last pulled
+    (``backlash_sign`` keeps that side, updated here; ``pair`` is 0-based), then the reading is
+    quantised to ``resolution`` (0: exact). ``applied`` are the tensions acting now.
+    """
+    g0, g1 = applied[2] - applied[0], applied[3] - applied[1]  # Q_i = T_{i+2} - T_i
+    if backlash > 0.0:
+        pulled = g0 if pair == 0 else g1
+        if pulled != 0.0:  # the play is taken up on the pulling side
+            backlash_sign[pair] = 1.0 if pulled > 0.0 else -1.0
+    for row in range(q.shape[0]):
+        for i in range(2):
+            value = q[row, i]
+            if compliance > 0.0:
+                value += (g0 if i == 0 else g1) / (2.0 * compliance)
+            if backlash > 0.0 and i == pair:
+                value += 0.5 * backlash * backlash_sign[pair]
+            if resolution > 0.0:
+                value = np.rint(value / resolution) * resolution
+            out[row, i] = value
+
+
+@njit(cache=True)
+def read_tensions(applied: np.ndarray, noise: float, z: np.ndarray, out: np.ndarray) -> None:
+    """The four load cells: a loaded cell reads T + noise z, clipped at 0; a slack tendon's
+    tared cell reads 0 (a noisy zero clipped to T >= 0 would bias Q by 0.4 sigma toward the
+    slack side). ``z`` is unused without noise."""
+    for i in range(4):
+        if applied[i] <= 0.0:
+            out[i] = 0.0
+        elif noise > 0.0:
+            out[i] = max(applied[i] + noise * z[i], 0.0)
+        else:
+            out[i] = applied[i]
+
+
+@njit(cache=True)
+def tracker_due(t: float, next_sample: float, rate: float) -> tuple[bool, float]:
+    """Whether the tracker gives a sample at time t, and the time of its next one (a tracker
+    without a rate samples every cycle)."""
+    if rate <= 0.0:
+        return True, next_sample
+    if t + 1e-9 < next_sample:
+        return False, next_sample
+    return True, next_sample + 1.0 / rate
