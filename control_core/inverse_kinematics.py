@@ -12,9 +12,13 @@ import math
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
-from .kinematics import jacobian, radial_reach, radial_reach_of, solve_bend
+from .kinematics import jacobian, radial_reach_of, solve_bend
 from .robot import Robot
+
+# status of ``_solve_ik``
+INSIDE, CLAMPED, OUTSIDE = 0, 1, -1
 
 
 class WorkspaceError(ValueError):
@@ -35,16 +39,20 @@ def bend_limit(robot: Robot) -> float:
     return _monotone_bend_limit(robot.L, robot.H, robot.limits.bend)
 
 
-def stroke_bend_limit(robot: Robot, phi: float) -> float:
-    """Largest theta allowed by the tendon stroke in bending direction phi: R theta max(|cos|,|sin|)."""
-    share = max(abs(math.cos(phi)), abs(math.sin(phi)))
-    return robot.limits.stroke / (robot.R * share)
-
-
 def workspace_radius(robot: Robot, phi: float) -> float:
     """Largest reachable |p| in the direction phi of the tip."""
-    theta = min(bend_limit(robot), stroke_bend_limit(robot, phi))
-    return radial_reach(robot, theta)[0]
+    return _direction_limits(robot.L, robot.H, robot.R, bend_limit(robot), robot.limits.stroke,
+                             phi)[1]
+
+
+@njit(cache=True)
+def _direction_limits(L: float, H: float, R: float, bend_max: float, stroke: float,
+                      phi: float) -> tuple[float, float]:
+    """Largest bend and reach (theta_max, r_max) in the bending direction phi: the bend limit,
+    or the stroke, which tendon i meets first at R theta max(|cos phi|, |sin phi|)."""
+    share = max(abs(math.cos(phi)), abs(math.sin(phi)))
+    theta_max = min(bend_max, stroke / (R * share))
+    return theta_max, radial_reach_of(L, H, theta_max)[0]
 
 
 def inverse_kinematics(robot: Robot, p: np.ndarray, *, theta_start: float | None = None,
@@ -58,23 +66,42 @@ def inverse_kinematics(robot: Robot, p: np.ndarray, *, theta_start: float | None
     x, y = float(p[0]), float(p[1])
     if not (math.isfinite(x) and math.isfinite(y)):
         raise ValueError(f"IK target must be a finite [x, y] in metres, got {p!r}")
-    distance = math.hypot(x, y)
-    if distance == 0.0:
-        return np.zeros(2)
-    phi = math.atan2(y, x)
-    L, H = robot.L, robot.H
-    theta_max = min(bend_limit(robot), stroke_bend_limit(robot, phi))
-    r_max = radial_reach_of(L, H, theta_max)[0]
-    if distance > r_max * (1.0 + 1e-12):
+    q1, q2, _, status, _, _ = _solve_ik(
+        x, y, robot.L, robot.H, robot.R, bend_limit(robot), robot.limits.stroke,
+        -1.0 if theta_start is None else theta_start, False, tol, max_iter)
+    if status == OUTSIDE:
+        r_max = workspace_radius(robot, math.atan2(y, x))
         raise WorkspaceError(
             f"target ({x * 1e3:.2f}, {y * 1e3:.2f}) mm is outside the workspace of robot "
-            f"{robot.name!r}: |p| = {distance * 1e3:.2f} mm > {r_max * 1e3:.2f} mm reachable in "
-            f"that direction (bend limit {math.degrees(bend_limit(robot)):.1f} deg, stroke "
-            f"{robot.limits.stroke * 1e3:.2f} mm)")
-    theta = solve_bend(L, H, distance, theta_max, -1.0 if theta_start is None else theta_start,
-                       tol, max_iter)
-    scale = -robot.R * theta / distance
-    return np.array([scale * x, scale * y])
+            f"{robot.name!r}: |p| = {math.hypot(x, y) * 1e3:.2f} mm > {r_max * 1e3:.2f} mm "
+            f"reachable in that direction (bend limit {math.degrees(bend_limit(robot)):.1f} deg, "
+            f"stroke {robot.limits.stroke * 1e3:.2f} mm)")
+    return np.array([q1, q2])
+
+
+@njit(cache=True)
+def _solve_ik(x: float, y: float, L: float, H: float, R: float, bend_max: float, stroke: float,
+              theta_start: float, clamp: bool, tol: float,
+              max_iter: int) -> tuple[float, float, float, int, float, float]:
+    """IK of the target (x, y): (q1, q2, theta, status, x, y) with the target solved for.
+
+    Outside the workspace the status is OUTSIDE (q = 0), or, with ``clamp``, CLAMPED: the target
+    is pulled onto the workspace boundary along its direction and q is its IK.
+    """
+    distance = math.hypot(x, y)
+    if distance == 0.0:
+        return 0.0, 0.0, 0.0, INSIDE, x, y
+    phi = math.atan2(y, x)
+    theta_max, r_max = _direction_limits(L, H, R, bend_max, stroke, phi)
+    status = INSIDE
+    if distance > r_max * (1.0 + 1e-12):
+        if not clamp:
+            return 0.0, 0.0, 0.0, OUTSIDE, x, y
+        edge = r_max * (1.0 - 1e-9)
+        x, y, distance, status = math.cos(phi) * edge, math.sin(phi) * edge, edge, CLAMPED
+    theta = solve_bend(L, H, distance, theta_max, theta_start, tol, max_iter)
+    scale = -R * theta / distance  # the tip moves along -q / |q|
+    return scale * x, scale * y, theta, status, x, y
 
 
 def differential_ik(robot: Robot, q: np.ndarray, dp: np.ndarray) -> np.ndarray:

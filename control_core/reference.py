@@ -19,9 +19,9 @@ from typing import Protocol
 
 import numpy as np
 
-from .inverse_kinematics import WorkspaceError, inverse_kinematics, workspace_radius
 from numba import njit
 
+from .inverse_kinematics import CLAMPED, _solve_ik, bend_limit
 from .kinematics import jacobian_rate_terms, jacobian_terms, point_profiles
 from .robot import Robot
 
@@ -47,20 +47,32 @@ class JointReference:
 
 def joint_reference(robot: Robot, p_r: np.ndarray, v_d: np.ndarray, a_d: np.ndarray, *,
                     theta_start: float | None = None) -> JointReference:
-    """IK of the position, Jacobian mapping of velocity and acceleration (arrays of shape (2,))."""
-    p_r, v_d, a_d = (np.asarray(x, dtype=float) for x in (p_r, v_d, a_d))
-    clamped = False
-    try:
-        q_d = inverse_kinematics(robot, p_r, theta_start=theta_start)
-    except WorkspaceError:
-        phi = float(np.arctan2(p_r[1], p_r[0]))
-        edge = workspace_radius(robot, phi) * (1.0 - 1e-9)
-        p_r = np.array([np.cos(phi), np.sin(phi)]) * edge
-        q_d, clamped = inverse_kinematics(robot, p_r), True
-    (q1, q2), (v1, v2), (a1, a2) = q_d.tolist(), v_d.tolist(), a_d.tolist()
-    dq1, dq2, ddq1, ddq2 = _rates(q1, q2, v1, v2, a1, a2, robot.R, robot.L, robot.H)
-    return JointReference(q=q_d, dq=np.array([dq1, dq2]), ddq=np.array([ddq1, ddq2]),
-                          p_r=p_r, clamped=clamped)
+    """IK of the position, Jacobian mapping of velocity and acceleration (arrays of shape (2,)).
+
+    A p_r outside the workspace is pulled onto its boundary along its direction (``clamped``).
+    """
+    (x, y), (v1, v2), (a1, a2) = (np.asarray(value, dtype=float).tolist()
+                                  for value in (p_r, v_d, a_d))
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ValueError(f"reference target must be a finite [x, y] in metres, got {p_r!r}")
+    q1, q2, dq1, dq2, ddq1, ddq2, x, y, status, _ = _joint_reference(
+        x, y, v1, v2, a1, a2, robot.L, robot.H, robot.R, bend_limit(robot),
+        robot.limits.stroke, -1.0 if theta_start is None else theta_start)
+    return JointReference(q=np.array([q1, q2]), dq=np.array([dq1, dq2]),
+                          ddq=np.array([ddq1, ddq2]), p_r=np.array([x, y]),
+                          clamped=status == CLAMPED)
+
+
+@njit(cache=True)
+def _joint_reference(x: float, y: float, v1: float, v2: float, a1: float, a2: float, L: float,
+                     H: float, R: float, bend_max: float, stroke: float, theta_start: float
+                     ) -> tuple[float, float, float, float, float, float, float, float, int,
+                                float]:
+    """(q_d, dq_d, ddq_d, p_r as clamped, IK status, bend of q_d), one compiled call per cycle."""
+    q1, q2, theta, status, x, y = _solve_ik(x, y, L, H, R, bend_max, stroke, theta_start, True,
+                                            1e-13, 60)
+    dq1, dq2, ddq1, ddq2 = _rates(q1, q2, v1, v2, a1, a2, R, L, H)
+    return q1, q2, dq1, dq2, ddq1, ddq2, x, y, status, theta
 
 
 @njit(cache=True)
@@ -96,8 +108,9 @@ class OuterLoop:
             tx, ty = tip.tolist()
             if math.isfinite(tx) and math.isfinite(ty):  # else: hold the last correction
                 self.correction = np.array([self.kp * (px - tx), self.kp * (py - ty)])
-        p_r = np.array([px + self.correction[0], py + self.correction[1]])
-        ref = joint_reference(self.robot, p_r, reference.v, reference.a, theta_start=self._theta)
+        cx, cy = self.correction.tolist()
+        ref = joint_reference(self.robot, (px + cx, py + cy), reference.v, reference.a,
+                              theta_start=self._theta)
         q1, q2 = ref.q.tolist()
         self._theta = math.hypot(q1, q2) / self.robot.R
         return ref
