@@ -129,6 +129,20 @@ class SlidingModeController(Controller):
             self.switching_fuzzy = FuzzySwitching(
                 GaussianSets.uniform(*fs.surface_range, fs.sets, fs.overlap), phi=p.phi,
                 initial=random_centers(rng, (2, fs.sets), *fs.initial), bound=fs.bound)
+        self.law_arguments = self._law_arguments()
+
+    def _law_arguments(self) -> tuple:
+        """The constant arguments of ``sliding_mode_law`` (gains, model, both fuzzy systems);
+        the rule centres inside are the live arrays, which the law adapts in place."""
+        friction, switching = self.friction, self.switching_fuzzy
+        ff = friction if friction is not None else self._no_friction
+        fs = switching if switching is not None else self._no_switching
+        lengths, _, velocities, _ = ff.sets
+        return ((self.gamma, self.K, self.W), self._model,
+                (friction is not None, ff.theta, lengths._centers, lengths._scales,
+                 velocities._centers, velocities._scales, ff.gamma, ff.bound),
+                (switching is not None, fs.theta, fs.sets._centers, fs.sets._scales, fs.phi,
+                 fs.bound))
 
     def step(self, observation: Observation, reference: TaskReference,
              dt: float) -> ControlOutput:
@@ -140,16 +154,9 @@ class SlidingModeController(Controller):
                     dt: float) -> ControlOutput:
         """Steps 2-6 for a given actuator-space reference (the inner loop of Fig. 4b), in one
         compiled call (``laws.sliding_mode_law``)."""
-        friction, switching = self.friction, self.switching_fuzzy
-        ff = friction if friction is not None else self._no_friction
-        fs = switching if switching is not None else self._no_switching
-        lengths, _, velocities, _ = ff.sets
         out = np.empty((7, 2))
-        sliding_mode_law(observation.q, observation.dq, ref.q, ref.dq, ref.ddq, self.gamma,
-                         self.K, self.W, self._model, friction is not None, ff.theta,
-                         lengths._centers, lengths._scales, velocities._centers,
-                         velocities._scales, ff.gamma, ff.bound, switching is not None, fs.theta,
-                         fs.sets._centers, fs.sets._scales, fs.phi, fs.bound, dt, out)
+        sliding_mode_law(observation.q, observation.dq, ref.q, ref.dq, ref.ddq, dt,
+                         *self.law_arguments, out)
         return ControlOutput(force=out[FORCE], reference=ref, error=out[ERROR], s=out[SURFACE],
                              f_hat=out[F_HAT], switching=out[SWITCHING], dynamic=out[DYNAMIC],
                              static=out[STATIC])

@@ -21,16 +21,19 @@ FORCE, ERROR, SURFACE, F_HAT, SWITCHING, DYNAMIC, STATIC = range(7)
 
 @njit(cache=True)
 def sliding_mode_law(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.ndarray,
-                     ddq_d: np.ndarray, gamma: np.ndarray, K: np.ndarray, W: np.ndarray,
-                     model: tuple, use_friction: bool, theta_f: np.ndarray,
-                     length_centers: np.ndarray, length_scales: np.ndarray,
-                     velocity_centers: np.ndarray, velocity_scales: np.ndarray,
-                     Gamma: np.ndarray, bound_f: float, use_switching: bool,
-                     theta_w: np.ndarray, surface_centers: np.ndarray,
-                     surface_scales: np.ndarray, phi: np.ndarray, bound_w: float, dt: float,
-                     out: np.ndarray) -> None:
+                     ddq_d: np.ndarray, dt: float, gains: tuple, model: tuple, friction: tuple,
+                     switching: tuple, out: np.ndarray) -> None:
     """Fill ``out`` (7, 2) with F_d, e, s, f_hat, the switching term, M ddq_r + C dq_r and N;
-    adapt ``theta_f`` (Eq. 16) and ``theta_w`` (Eq. 19) in place."""
+    adapt ``theta_f`` (Eq. 16) and ``theta_w`` (Eq. 19) in place.
+
+    gains = (gamma, K, W); model = (L, H, R, m1, m2, m_tip, EI, gx, gy, gz, damping);
+    friction = (use, theta_f, length centres, length scales, velocity centres, velocity scales,
+    Gamma, bound); switching = (use, theta_w, surface centres, surface scales, phi, bound).
+    """
+    gamma, K, W = gains
+    (use_friction, theta_f, length_centers, length_scales, velocity_centers, velocity_scales,
+     Gamma, bound_f) = friction
+    use_switching, theta_w, surface_centers, surface_scales, phi, bound_w = switching
     e = q - q_d  # e = q - q_d
     de = dq - dq_d
     s = gamma * e + de  # s = gamma e + de
