@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -33,11 +34,21 @@ def allocate(force: np.ndarray, pretension: float = 0.0,
     if not 0.0 <= pretension < tension_max:
         raise ValueError(f"need 0 <= pretension < tension_max, got {pretension}, {tension_max}")
     limit = tension_max - pretension
-    p1, p2 = min(max(f1, -limit), limit), min(max(f2, -limit), limit)
-    tensions = np.array([pretension + max(-p1, 0.0), pretension + max(-p2, 0.0),
-                         pretension + max(p1, 0.0), pretension + max(p2, 0.0)])
+    tensions = np.empty(4)
+    antagonistic_tensions(f1, f2, pretension, tension_max, tensions)
     return Allocation(tensions=tensions, generalized_force=tensions[2:] - tensions[:2],
                       saturated=np.array([abs(f1) > limit, abs(f2) > limit]))
+
+
+@njit(cache=True)
+def antagonistic_tensions(f1: float, f2: float, pretension: float, tension_max: float,
+                          out: np.ndarray) -> None:
+    """Eq. (12) into ``out`` (4,): the tensions of ``allocate`` without its checks, for loops
+    that have checked their inputs."""
+    limit = tension_max - pretension
+    p1, p2 = min(max(f1, -limit), limit), min(max(f2, -limit), limit)
+    out[0], out[1] = pretension + max(-p1, 0.0), pretension + max(-p2, 0.0)
+    out[2], out[3] = pretension + max(p1, 0.0), pretension + max(p2, 0.0)
 
 
 def generalized_force(tensions: np.ndarray) -> np.ndarray:
