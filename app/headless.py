@@ -10,22 +10,42 @@ Step order of one cycle (the order a real loop keeps):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
 import numpy as np
 
 from control_core import Controller, Observation, Robot, allocate
+from control_core.allocation import antagonistic_tensions
 from control_core.trajectories import Trajectory
 from drivers.base import Driver
 
 Allocator = Callable[[np.ndarray], np.ndarray]
 
 
-def antagonistic(robot: Robot) -> Allocator:
+@dataclass(frozen=True)
+class Antagonistic:
+    """Eq. (12) with a pretension and a tension cap (``allocate``, without its telemetry)."""
+
+    pretension: float
+    tension_max: float
+
+    def __post_init__(self) -> None:
+        allocate(np.zeros(2), self.pretension, self.tension_max)  # the limits' own checks
+
+    def __call__(self, force: np.ndarray) -> np.ndarray:
+        f1, f2 = np.asarray(force, dtype=float).tolist()
+        if not (math.isfinite(f1) and math.isfinite(f2)):
+            raise ValueError(f"generalized force is not finite: [{f1}, {f2}]")
+        tensions = np.empty(4)
+        antagonistic_tensions(f1, f2, self.pretension, self.tension_max, tensions)
+        return tensions
+
+
+def antagonistic(robot: Robot) -> Antagonistic:
     """Eq. (12) with the robot's pretension and tension cap."""
-    limits = robot.limits
-    return lambda force: allocate(force, limits.pretension, limits.tension_max).tensions
+    return Antagonistic(robot.limits.pretension, robot.limits.tension_max)
 
 
 def single_tendon(force: np.ndarray) -> np.ndarray:
@@ -63,7 +83,16 @@ class RunLog:
 
 def run_closed_loop(robot: Robot, controller: Controller, trajectory: Trajectory,
                     driver: Driver, *, allocator: Allocator | None = None,
-                    duration: float | None = None, seed: int | None = None) -> RunLog:
+                    duration: float | None = None, seed: int | None = None,
+                    compiled: bool | None = None) -> RunLog:
+    """Run the trajectory (or ``duration`` seconds of it) in closed loop and log every cycle.
+
+    ``compiled``: run the cycles in one compiled call (``app.compiled_loop``; the same log, a
+    several times higher real-time factor) - None uses it where it applies, True requires it,
+    False steps the objects one cycle at a time.
+    """
+    from app.compiled_loop import run_compiled, supported
+
     allocator = allocator or antagonistic(robot)
     dt = 1.0 / driver.rate
     seconds = trajectory.duration if duration is None else duration
@@ -71,31 +100,52 @@ def run_closed_loop(robot: Robot, controller: Controller, trajectory: Trajectory
     if steps < 2:
         raise ValueError(f"a run of {seconds:g} s at {driver.rate:g} Hz has fewer than 2 control "
                          "cycles: lengthen the trajectory (period, cycles) or the duration")
+    reason = supported(controller, driver, allocator)
+    if compiled and reason is not None:
+        raise ValueError(f"the compiled loop cannot run this: {reason}")
     controller.reset(seed)
     frame = driver.reset(seed)
-    nan2 = np.full(2, np.nan)
-    rows: dict[str, list[np.ndarray]] = {name: [] for name in RunLog.__dataclass_fields__}
     # the whole reference at once: the cycle times are known, and one vectorised evaluation
     # costs less than a call per cycle
     positions, velocities, accelerations = trajectory.sample_many(np.arange(steps) * dt)
     try:
-        for k in range(steps):
-            reference = _Sample(positions[k], velocities[k], accelerations[k])
-            output = controller.step(Observation(q=frame.q, dq=frame.dq, tip=frame.tip),
-                                     reference, dt)
-            command = allocator(output.force)
-            truth = getattr(driver, "truth", None)
-            for name, value in (
-                    ("t", frame.t), ("q", frame.q), ("dq", frame.dq),
-                    ("tensions", frame.tensions),
-                    ("tip", nan2 if frame.tip is None else frame.tip),
-                    ("tip_desired", reference.p), ("command", command), ("f_hat", output.f_hat),
-                    ("switching", output.switching), ("s", output.s),
-                    ("dynamic", output.dynamic),
-                    ("true_tip", nan2 if truth is None else truth.tip),
-                    ("true_friction", nan2 if truth is None else truth.friction)):
-                rows[name].append(value)
-            frame = driver.step(command)
+        if reason is None and compiled is not False:
+            log = {name: np.full((steps, width), np.nan) if width else np.full(steps, np.nan)
+                   for name, width in _LOG_WIDTHS.items()}
+            run_compiled(controller, driver, allocator, positions, velocities, accelerations,
+                         frame, log)
+            return RunLog(**log)
+        return _step_by_step(controller, driver, allocator, frame, positions, velocities,
+                             accelerations, dt)
     finally:
         driver.close()
+
+
+_LOG_WIDTHS = {"t": 0, "q": 2, "dq": 2, "tensions": 4, "tip": 2, "tip_desired": 2, "command": 4,
+               "f_hat": 2, "switching": 2, "s": 2, "dynamic": 2, "true_tip": 2,
+               "true_friction": 2}
+
+
+def _step_by_step(controller: Controller, driver: Driver, allocator: Allocator, frame: object,
+                  positions: np.ndarray, velocities: np.ndarray, accelerations: np.ndarray,
+                  dt: float) -> RunLog:
+    nan2 = np.full(2, np.nan)
+    rows: dict[str, list[np.ndarray]] = {name: [] for name in RunLog.__dataclass_fields__}
+    for k in range(len(positions)):
+        reference = _Sample(positions[k], velocities[k], accelerations[k])
+        output = controller.step(Observation(q=frame.q, dq=frame.dq, tip=frame.tip),
+                                 reference, dt)
+        command = allocator(output.force)
+        truth = getattr(driver, "truth", None)
+        for name, value in (
+                ("t", frame.t), ("q", frame.q), ("dq", frame.dq),
+                ("tensions", frame.tensions),
+                ("tip", nan2 if frame.tip is None else frame.tip),
+                ("tip_desired", reference.p), ("command", command), ("f_hat", output.f_hat),
+                ("switching", output.switching), ("s", output.s),
+                ("dynamic", output.dynamic),
+                ("true_tip", nan2 if truth is None else truth.tip),
+                ("true_friction", nan2 if truth is None else truth.friction)):
+            rows[name].append(value)
+        frame = driver.step(command)
     return RunLog(**{name: np.array(values, dtype=float) for name, values in rows.items()})

@@ -2,11 +2,13 @@
 ``tdcr experiment all``.
 
     python bench/simulator.py            # RTF of AFSMC on the circle (2 cycles), both plants
-    python bench/simulator.py --all      # also times `tdcr experiment all` (about a minute)
+    python bench/simulator.py --all      # also times `tdcr experiment all`
 
 Target: at least 200x real time. The figure is the simulated time over the wall time of the
-whole loop (controller, allocation, plant, sensors, logging); it is printed with the share of
-the loop's time spent in the plant, so the two halves can be compared across machines.
+whole loop (controller, allocation, plant, sensors, logging), for both loops of
+``run_closed_loop``: the compiled one the experiments use, and the step-by-step one (objects
+called once per cycle, as a live loop does), with the share of its time spent in the plant.
+The ratio of the two is the figure to compare across machines.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from control_core import load_controller, load_robot, load_trajectory, make_cont
 from drivers.simulator import Simulator, load_plant
 
 
-def real_time_factor(plant_name: str, repeats: int) -> tuple[float, float]:
+def real_time_factor(plant_name: str, repeats: int, compiled: bool) -> tuple[float, float]:
     robot, params = load_robot("experiment"), load_controller("experiment")
     trajectory = load_trajectory("circle", robot, cycles=2)
     factors, plant_shares = [], []
@@ -38,9 +40,11 @@ def real_time_factor(plant_name: str, repeats: int) -> tuple[float, float]:
             plant_time += time.perf_counter() - start
             return frame
 
-        driver.step = timed_step
+        if not compiled:
+            driver.step = timed_step
         start = time.perf_counter()
-        run_closed_loop(robot, make_controller("AFSMC", robot, params), trajectory, driver)
+        run_closed_loop(robot, make_controller("AFSMC", robot, params), trajectory, driver,
+                        compiled=compiled)
         wall = time.perf_counter() - start
         factors.append(trajectory.duration / wall)
         plant_shares.append(plant_time / wall)
@@ -53,11 +57,14 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--all", action="store_true", help="also time `tdcr experiment all`")
     args = parser.parse_args()
-    real_time_factor("ideal", 1)  # compile / load the kernels outside the timing
+    for compiled in (True, False):  # compile / load the kernels outside the timing
+        real_time_factor("ideal", 1, compiled)
     for plant in ("ideal", "rig"):
-        factor, share = real_time_factor(plant, args.repeats)
-        print(f"AFSMC, circle x2, experiment robot, plant {plant:<5}: {factor:6.1f}x real time "
-              f"(plant {share:.0%} of the loop's wall time)")
+        fast, _ = real_time_factor(plant, args.repeats, compiled=True)
+        slow, share = real_time_factor(plant, args.repeats, compiled=False)
+        print(f"AFSMC, circle x2, experiment robot, plant {plant:<5}: compiled loop {fast:6.1f}x "
+              f"real time; step by step {slow:6.1f}x (plant {share:.0%} of its wall time); "
+              f"ratio {fast / slow:.1f}")
     if args.all:
         from app.experiments import EXPERIMENTS, run_experiment
         with tempfile.TemporaryDirectory() as out:
