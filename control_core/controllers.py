@@ -126,9 +126,12 @@ class SlidingModeController(Controller):
             fs = p.fuzzy_s
             # a distinct stream per subsystem, so the two never share random numbers
             rng = np.random.default_rng(fs.seed if seed is None else (seed, 1))
-            self.switching_fuzzy = FuzzySwitching(
-                GaussianSets.uniform(*fs.surface_range, fs.sets, fs.overlap), phi=p.phi,
-                initial=random_centers(rng, (2, fs.sets), *fs.initial), bound=fs.bound)
+            sets = GaussianSets.uniform(*fs.surface_range, fs.sets, fs.overlap)
+            initial = random_centers(rng, (2, fs.sets), *fs.initial)
+            if fs.initial_shape == "sign":  # start as the term it replaces, W sgn(s) (Eq. 11)
+                initial += np.outer(self.W, np.sign(sets.centers))
+            self.switching_fuzzy = FuzzySwitching(sets, phi=p.phi, initial=initial,
+                                                  bound=fs.bound, leakage=fs.leakage)
         self.law_arguments = self._law_arguments()
 
     def _law_arguments(self) -> tuple:
@@ -142,7 +145,7 @@ class SlidingModeController(Controller):
                 (friction is not None, ff.theta, lengths._centers, lengths._scales,
                  velocities._centers, velocities._scales, ff.gamma, ff.bound),
                 (switching is not None, fs.theta, fs.sets._centers, fs.sets._scales, fs.phi,
-                 fs.bound))
+                 fs.bound, fs.leakage, fs.initial))
 
     def step(self, observation: Observation, reference: TaskReference,
              dt: float) -> ControlOutput:

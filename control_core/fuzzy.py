@@ -118,11 +118,14 @@ def _adapt_shared(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray, bound:
 
 
 @njit(cache=True)
-def _adapt_rows(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray, bound: float) -> None:
-    """theta[k] += rate[k] * basis[k], a basis per output k (Fuzzy_s, Eq. 19), projected."""
+def _adapt_rows(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray, bound: float,
+                leak: float, initial: np.ndarray) -> None:
+    """theta[k] += rate[k] * basis[k] - leak (theta[k] - initial[k]), a basis per output k
+    (Fuzzy_s, Eq. 19, with a leakage of leak = sigma dt toward the initial centres), projected."""
     for k in range(theta.shape[0]):
         for r in range(theta.shape[1]):
-            theta[k, r] = min(max(theta[k, r] + rate[k] * basis[k, r], -bound), bound)
+            step = rate[k] * basis[k, r] - leak * (theta[k, r] - initial[k, r])
+            theta[k, r] = min(max(theta[k, r] + step, -bound), bound)
 
 
 def product_basis(sets: tuple[GaussianSets, ...], inputs: np.ndarray) -> np.ndarray:
@@ -168,7 +171,7 @@ class FuzzyFriction:
         self.theta = self.initial.copy()
 
     def reset(self) -> None:
-        self.theta = self.initial.copy()
+        self.theta[:] = self.initial  # in place: a compiled law may hold the array
 
     def basis(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """xi(q, dq), Eq. (15), rules ordered (a1, a2, b1, b2) with a1 slowest."""
@@ -188,10 +191,15 @@ class FuzzyFriction:
 
 class FuzzySwitching:
     """``Fuzzy_s``: switching terms W_hat_k = theta_Wk^T xi(s_k) (Eqs. 18, 20), adapted by
-    dtheta_Wk/dt = phi_k^-1 s_k xi(s_k) (Eq. 19). r sets on each s_k, one system per pair."""
+    dtheta_Wk/dt = phi_k^-1 s_k xi(s_k) (Eq. 19). r sets on each s_k, one system per pair.
+
+    Not in the paper, both switchable: the projection onto |theta| <= ``bound``, and a leakage
+    (sigma-modification) - ``leakage`` (theta - theta_initial) added to Eq. (19), which keeps
+    the rules that s rarely reaches from ratcheting up in a sampled loop (0: Eq. 19 as printed).
+    """
 
     def __init__(self, surface_sets: GaussianSets, phi: np.ndarray, initial: np.ndarray,
-                 bound: float = math.inf) -> None:
+                 bound: float = math.inf, leakage: float = 0.0) -> None:
         self.sets = surface_sets
         self.phi = np.asarray(phi, dtype=float)
         if np.any(self.phi <= 0.0):
@@ -203,11 +211,14 @@ class FuzzySwitching:
         if not bound > 0.0:
             raise ValueError(f"projection bound must be positive (inf for none), got {bound}")
         self.bound = float(bound)
+        if not (math.isfinite(leakage) and leakage >= 0.0):
+            raise ValueError(f"leakage must be a finite rate >= 0 (1/s), got {leakage}")
+        self.leakage = float(leakage)
         self.initial = np.clip(initial, -self.bound, self.bound)
         self.theta = self.initial.copy()
 
     def reset(self) -> None:
-        self.theta = self.initial.copy()
+        self.theta[:] = self.initial  # in place: a compiled law may hold the array
 
     def basis(self, s: np.ndarray) -> np.ndarray:
         """[xi(s_1), xi(s_2)], shape (2, r)."""
@@ -219,4 +230,5 @@ class FuzzySwitching:
 
     def adapt(self, s: np.ndarray, xi: np.ndarray, dt: float) -> None:
         """One explicit Euler step of Eq. (19) over the cycle time dt."""
-        _adapt_rows(self.theta, dt / self.phi * s, xi, self.bound)
+        _adapt_rows(self.theta, dt / self.phi * s, xi, self.bound, self.leakage * dt,
+                    self.initial)

@@ -32,6 +32,8 @@ class FuzzySwitchingParams:
     initial: tuple[float, float]  # N
     seed: int
     bound: float = math.inf  # N
+    initial_shape: str = "random"  # or "sign": W_k sgn(centre) added to the random centres
+    leakage: float = 0.0  # 1/s, sigma-modification of Eq. (19) toward the initial centres
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,12 @@ FUZZY_S_SCHEMA = {
     "seed": Field(kind="int", lo=0),
     "bound": Field("force", lo=0.0, lo_open=True, hi=1e3, allow_inf=True, default=math.inf,
                    doc="projection bound of the rule centres (inf: the paper's law as printed)"),
+    "initial_shape": Field(kind="str", choices=("random", "sign"), default="random",
+                           doc="start W_hat from W sgn(s), the term it replaces, or from the "
+                               "random centres alone"),
+    "leakage": Field("per_second", lo=0.0, hi=1e3, default=0.0,
+                     doc="sigma-modification of Eq. (19) toward the initial centres (0: as "
+                         "printed)"),
 }
 RMRC_SCHEMA = {
     "Kp": _pair("per_second", lo=0.0, hi=1e3),

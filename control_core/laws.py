@@ -28,12 +28,14 @@ def sliding_mode_law(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.nd
 
     gains = (gamma, K, W); model = (L, H, R, m1, m2, m_tip, EI, gx, gy, gz, damping);
     friction = (use, theta_f, length centres, length scales, velocity centres, velocity scales,
-    Gamma, bound); switching = (use, theta_w, surface centres, surface scales, phi, bound).
+    Gamma, bound); switching = (use, theta_w, surface centres, surface scales, phi, bound,
+    leakage, initial theta_w).
     """
     gamma, K, W = gains
     (use_friction, theta_f, length_centers, length_scales, velocity_centers, velocity_scales,
      Gamma, bound_f) = friction
-    use_switching, theta_w, surface_centers, surface_scales, phi, bound_w = switching
+    (use_switching, theta_w, surface_centers, surface_scales, phi, bound_w, leakage,
+     initial_w) = switching
     e = q - q_d  # e = q - q_d
     de = dq - dq_d
     s = gamma * e + de  # s = gamma e + de
@@ -67,4 +69,5 @@ def sliding_mode_law(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.nd
     if use_friction:
         _adapt_shared(theta_f, -dt / Gamma * s, xi_f, bound_f)  # Eq. (16), projected
     if use_switching:
-        _adapt_rows(theta_w, dt / phi * s, xi_s, bound_w)  # Eq. (19), projected
+        # Eq. (19), with the leakage and the projection
+        _adapt_rows(theta_w, dt / phi * s, xi_s, bound_w, leakage * dt, initial_w)

@@ -85,6 +85,8 @@ CONTROLLER_CASES = [
     (r'^length_range = .*', 'length_range = ["6 mm", "-6 mm"]', "fuzzy_f.length_range", "hi > lo"),
     (r'^outer_kp = 0.5', "outer_kp = 1.5", "controller.outer_kp", "outside"),
     (r'^sets = 21 .*', "", "fuzzy_s.sets", "missing required key"),
+    (r'^leakage = .*', 'leakage = "-0.1 1/s"', "fuzzy_s.leakage", "outside"),
+    (r'^initial_shape = .*', 'initial_shape = "ramp"', "fuzzy_s.initial_shape", "not one of"),
 ]
 
 

@@ -113,6 +113,30 @@ def test_switching_term_and_eq19_step():
     assert w_hat[0] > 0.5 and w_hat[1] < -0.5
 
 
+def test_leakage_pulls_the_centres_back_toward_their_start():
+    """dtheta/dt = s xi / phi - sigma (theta - theta_0): with s = 0 only the leakage acts."""
+    sets = GaussianSets.uniform(-0.1, 0.1, 7)
+    initial = np.random.default_rng(3).uniform(-0.05, 0.05, (2, 7))
+    fs = FuzzySwitching(sets, phi=np.array([2e-3, 2e-3]), initial=initial, leakage=0.5)
+    s, dt = np.array([0.03, -0.07]), 1 / 60
+    for _ in range(60):  # one second of a persistent s: the centres move away
+        fs.adapt(s, fs.basis(s), dt)
+    moved = fs.theta - initial
+    assert np.abs(moved).max() > 0.1
+    xi = fs.basis(s)
+    expected = fs.theta + dt * (s / fs.phi)[:, None] * xi - 0.5 * dt * moved
+    fs.adapt(s, xi, dt)
+    np.testing.assert_allclose(fs.theta, expected, rtol=1e-13)
+    zero = np.zeros(2)
+    before = fs.theta - initial
+    for _ in range(120):  # then two seconds of s = 0: back by (1 - sigma dt)^120
+        fs.adapt(zero, fs.basis(zero), dt)
+    np.testing.assert_allclose(fs.theta - initial, before * (1 - 0.5 * dt) ** 120, atol=1e-12)
+    for bad in (-0.1, np.nan, np.inf):
+        with pytest.raises(ValueError, match="leakage"):
+            FuzzySwitching(sets, phi=np.ones(2), initial=initial, leakage=bad)
+
+
 def test_shapes_and_gains_are_checked():
     lengths = GaussianSets.uniform(-1, 1, 2)
     with pytest.raises(ValueError, match="shape"):
