@@ -19,6 +19,10 @@ its first two has burst: W_hat ratcheted up to its bound.
     python experiments/fuzzy_s_design.py [--rates 60 120 1000] [--widths 0.1 0.05 0.02 0.01]
     python experiments/fuzzy_s_design.py --rig
     python experiments/fuzzy_s_design.py --long [--leakages 0 0.1 0.3] [--cycles 12]
+    python experiments/fuzzy_s_design.py --loads [--leakages 0 0.3]
+
+``--loads`` prints what the leakage costs where W_hat must hold a steady term: AFSMC with the
+constant 50 g and 100 g tip loads of Table 4 (experiment robot, rig, two cycles).
 """
 
 from __future__ import annotations
@@ -73,6 +77,23 @@ def long_runs(leakages: list[float], cycles: int) -> None:
                       + "   ".join(cells), flush=True)
 
 
+def load_runs(leakages: list[float]) -> None:
+    print("AFSMC, experiment robot, rig, constant tip load from t = 0: RMSE (mm), circle / compound")
+    robot, base = load_robot("experiment"), load_controller("experiment")
+    for leakage in leakages:
+        params = replace(base, fuzzy_s=replace(base.fuzzy_s, leakage=leakage))
+        for grams in (50, 100):
+            plant = load_plant("rig").with_load(grams * 1e-3, "constant", start=0.0)
+            errors = []
+            for name in ("circle", "compound"):
+                log = run_closed_loop(robot, make_controller("AFSMC", robot, params),
+                                      load_trajectory(name, robot, period=20.0, cycles=2),
+                                      Simulator(robot, plant, rate=params.rate), seed=0)
+                errors.append(rmse(log.true_tip, log.tip_desired) * 1e3)
+            print(f"  leakage {leakage:<4g} {grams:>3} g: {errors[0]:7.3f} / {errors[1]:7.3f}",
+                  flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rates", type=float, nargs="+", default=[60.0, 120.0, 1000.0])
@@ -80,11 +101,15 @@ def main() -> None:
     parser.add_argument("--rig", action="store_true",
                         help="the experiment robot on the simulated rig at 60 Hz instead")
     parser.add_argument("--long", action="store_true", help="long runs instead (see above)")
-    parser.add_argument("--leakages", type=float, nargs="+", default=[0.0, 0.1, 0.3])
+    parser.add_argument("--loads", action="store_true", help="tip loads instead (see above)")
+    parser.add_argument("--leakages", type=float, nargs="+", default=None)
     parser.add_argument("--cycles", type=int, default=12)
     args = parser.parse_args()
     if args.long:
-        long_runs(args.leakages, args.cycles)
+        long_runs(args.leakages or [0.0, 0.1, 0.3], args.cycles)
+        return
+    if args.loads:
+        load_runs(args.leakages or [0.0, 0.3])
         return
     robot_name, plant_name = ("experiment", "rig") if args.rig else ("simulation", "ideal")
     rates = [60.0] if args.rig else args.rates
