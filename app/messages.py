@@ -1,0 +1,173 @@
+"""The bus protocol between the control core and its consoles: every message, defined once.
+
+Protocol ``tdcr-bus/1``. Messages are msgpack-encoded msgspec structs, tagged by type, and
+carry the protocol version; a peer refuses a message of another version or of an unknown type
+with :class:`ProtocolError` (naming the key, the type and the version) rather than guessing.
+Units are SI and frames those of CONVENTIONS.md.
+
+Keys, for an arm named ``ARM`` (default ``tdcr``):
+
+=========================  ===============  ==========================================
+key                        from -> to       message
+=========================  ===============  ==========================================
+``ARM/state``              core -> all      :class:`State`, every control cycle
+``ARM/status``             core -> all      :class:`Status`, on every change and at 1 Hz
+``ARM/command``            console -> core  :data:`Command`
+``ARM/alive/core``         core             liveliness token
+``ARM/alive/console/*``    each console     liveliness token
+=========================  ===============  ==========================================
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from typing import Union
+
+import msgspec
+
+PROTOCOL = "tdcr-bus"
+VERSION = 1
+
+Pair = tuple[float, float]
+Quad = tuple[float, float, float, float]
+
+
+class ProtocolError(ValueError):
+    """A payload that is not a valid message of this protocol version."""
+
+
+class Mode(str, enum.Enum):
+    """What the control core is doing (``Status.mode``, ``State.mode``)."""
+
+    IDLE = "idle"  # holding the hold point (at start: the straight arm)
+    APPROACH = "approach"  # moving to the start of a trajectory at a bounded speed
+    RUNNING = "running"  # tracking a trajectory, recording the run
+    HOLD = "hold"  # holding where the reference stopped (after stop, the end, a lost console)
+    RELAXED = "relaxed"  # emergency stop: the controller is off, tensions at their minimum
+    FAULT = "fault"  # a driver or controller error: tensions at their minimum until reset
+
+
+class _Message(msgspec.Struct, frozen=True, tag_field="type", forbid_unknown_fields=True):
+    version: int = VERSION
+
+
+# -- core -> consoles ------------------------------------------------------------------------
+
+class State(_Message, tag="state"):
+    """One control cycle, as the core saw and commanded it."""
+
+    seq: int = 0  # cycle counter since the core started
+    t: float = 0.0  # s since the core started
+    mode: Mode = Mode.IDLE
+    q: Pair = (0.0, 0.0)  # m, encoder tendon-length changes
+    dq: Pair = (0.0, 0.0)  # m/s
+    tensions: Quad = (0.0, 0.0, 0.0, 0.0)  # N, measured
+    command: Quad = (0.0, 0.0, 0.0, 0.0)  # N, commanded (never negative)
+    tip: Pair | None = None  # m, tracker (None: no sample this cycle)
+    tip_desired: Pair | None = None  # m, the reference the controller tracked
+    f_hat: Pair = (0.0, 0.0)  # N, Fuzzy_f estimate
+    switching: Pair = (0.0, 0.0)  # N, W sgn(s) or W_hat
+    s: Pair = (0.0, 0.0)  # m/s, sliding variable
+    run_time: float | None = None  # s into the running trajectory
+
+
+class Status(_Message, tag="status"):
+    """The core's configuration and health."""
+
+    mode: Mode = Mode.IDLE
+    robot: str = ""
+    driver: str = ""
+    controller: str = ""
+    trajectory: str = ""
+    rate_hz: float = 0.0
+    late_cycles: int = 0  # cycles that started more than one period late
+    recording: str = ""  # the run log being written, "" when none
+    message: str = ""  # why the last transition happened (errors in full)
+
+
+# -- consoles -> core ------------------------------------------------------------------------
+
+class Start(_Message, tag="start"):
+    """Track a trajectory (from IDLE or HOLD): approach its start, then run and record it."""
+
+    controller: str = "AFSMC"
+    trajectory: str = "circle"
+    period: float = 20.0  # s per cycle
+    cycles: int = 2
+
+
+class Stop(_Message, tag="stop"):
+    """End the run: hold where the reference is now."""
+
+
+class Jog(_Message, tag="jog"):
+    """Offset the reference by (dx, dy) m, rate-limited and bounded by the core."""
+
+    dx: float = 0.0
+    dy: float = 0.0
+
+
+class EmergencyStop(_Message, tag="estop"):
+    """Controller off, tensions to their minimum (never a push): RELAXED until reset."""
+
+
+class Reset(_Message, tag="reset"):
+    """From RELAXED or FAULT back to IDLE, holding the straight arm."""
+
+
+Command = Union[Start, Stop, Jog, EmergencyStop, Reset]
+Message = Union[State, Status, Start, Stop, Jog, EmergencyStop, Reset]
+
+_encoder = msgspec.msgpack.Encoder()
+_decoder = msgspec.msgpack.Decoder(Message)
+
+
+def encode(message: Message) -> bytes:
+    return _encoder.encode(message)
+
+
+def decode(payload: bytes, *, key: str = "?", expect: type | tuple[type, ...] = object
+           ) -> Message:
+    """The message in ``payload``; :class:`ProtocolError` names the key and what was wrong."""
+    try:
+        message = _decoder.decode(payload)
+    except msgspec.DecodeError as error:
+        version = _peek_version(payload)
+        if version is not None and version != VERSION:
+            raise ProtocolError(f"{key}: protocol version {version}, this peer speaks "
+                                f"{PROTOCOL}/{VERSION}") from None
+        raise ProtocolError(f"{key}: not a {PROTOCOL}/{VERSION} message ({error})") from None
+    if message.version != VERSION:
+        raise ProtocolError(f"{key}: protocol version {message.version}, this peer speaks "
+                            f"{PROTOCOL}/{VERSION}")
+    if not isinstance(message, expect):
+        raise ProtocolError(f"{key}: a {type(message).__name__} message is not expected here")
+    if isinstance(message, (Start, Jog)):  # a State may report a sensor's NaN; a command not
+        _check_finite(message, key)
+    return message
+
+
+def _peek_version(payload: bytes) -> int | None:
+    try:
+        raw = msgspec.msgpack.decode(payload)
+    except msgspec.DecodeError:
+        return None
+    version = raw.get("version") if isinstance(raw, dict) else None
+    return version if isinstance(version, int) else None
+
+
+def _check_finite(message: Message, key: str) -> None:
+    """A command with a NaN or an infinity is refused here, before any policy sees it."""
+    for name in message.__struct_fields__:
+        value = getattr(message, name)
+        values = value if isinstance(value, tuple) else (value,)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+            raise ProtocolError(f"{key}: {type(message).__name__}.{name} is not finite "
+                                f"({value})")
+
+
+def keys(arm: str = "tdcr") -> dict[str, str]:
+    """The key expressions of an arm's bus."""
+    return {"state": f"{arm}/state", "status": f"{arm}/status", "command": f"{arm}/command",
+            "alive_core": f"{arm}/alive/core", "alive_console": f"{arm}/alive/console"}
