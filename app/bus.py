@@ -1,0 +1,182 @@
+"""The bus: bytes under keys, and liveliness tokens. Policy (what to send, what a lost peer
+means) lives in the processes; a bus only moves payloads.
+
+* :class:`ZenohBus`: Eclipse Zenoh in peer mode, by default on loopback only (multicast and
+  gossip scouting off, explicit TCP endpoints): one process listens, the others connect.
+* :class:`MemoryBus`: the same contract inside one process, for tests and single-process runs.
+
+Callbacks may run on a bus thread: they must be quick and thread-safe (queue the payload).
+"""
+
+from __future__ import annotations
+
+import abc
+import json
+import threading
+from collections import defaultdict
+from typing import Callable
+
+Callback = Callable[[str, bytes], None]
+AliveCallback = Callable[[str, bool], None]  # (key, alive)
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class Bus(abc.ABC):
+    """What the control core and the consoles need from a bus."""
+
+    @abc.abstractmethod
+    def publish(self, key: str, payload: bytes) -> None:
+        """Send ``payload`` under ``key`` (best effort: a slow subscriber drops, never blocks)."""
+
+    @abc.abstractmethod
+    def subscribe(self, key: str, callback: Callback) -> None:
+        """Call ``callback(key, payload)`` for every payload under ``key`` (``*`` wildcards)."""
+
+    @abc.abstractmethod
+    def declare_alive(self, key: str) -> None:
+        """Hold a liveliness token under ``key`` until :meth:`close` (or the process dies)."""
+
+    @abc.abstractmethod
+    def watch_alive(self, key: str, callback: AliveCallback) -> None:
+        """Call ``callback(key, alive)`` when a token under ``key`` appears or disappears,
+        including those that exist already."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Withdraw the tokens and subscriptions; the bus is unusable afterwards."""
+
+
+class MemoryBus(Bus):
+    """Every :class:`MemoryBus` made from the same ``hub`` sees the others' payloads."""
+
+    class Hub:
+        def __init__(self) -> None:
+            self.lock = threading.Lock()
+            self.subscribers: dict[str, list[Callback]] = defaultdict(list)
+            self.watchers: dict[str, list[AliveCallback]] = defaultdict(list)
+            self.tokens: set[str] = set()
+
+    def __init__(self, hub: "MemoryBus.Hub | None" = None) -> None:
+        self.hub = hub or MemoryBus.Hub()
+        self._tokens: list[str] = []
+
+    def publish(self, key: str, payload: bytes) -> None:
+        with self.hub.lock:
+            callbacks = [c for pattern, cs in self.hub.subscribers.items()
+                         if _matches(pattern, key) for c in cs]
+        for callback in callbacks:
+            callback(key, payload)
+
+    def subscribe(self, key: str, callback: Callback) -> None:
+        with self.hub.lock:
+            self.hub.subscribers[key].append(callback)
+
+    def declare_alive(self, key: str) -> None:
+        with self.hub.lock:
+            self.hub.tokens.add(key)
+            self._tokens.append(key)
+        self._notify(key, True)
+
+    def watch_alive(self, key: str, callback: AliveCallback) -> None:
+        with self.hub.lock:
+            self.hub.watchers[key].append(callback)
+            existing = [token for token in self.hub.tokens if _matches(key, token)]
+        for token in existing:
+            callback(token, True)
+
+    def close(self) -> None:
+        for key in self._tokens:
+            with self.hub.lock:
+                self.hub.tokens.discard(key)
+            self._notify(key, False)
+        self._tokens.clear()
+
+    def _notify(self, key: str, alive: bool) -> None:
+        with self.hub.lock:
+            callbacks = [c for pattern, cs in self.hub.watchers.items()
+                         if _matches(pattern, key) for c in cs]
+        for callback in callbacks:
+            callback(key, alive)
+
+
+def _matches(pattern: str, key: str) -> bool:
+    """Zenoh's ``*`` (one chunk) and ``**`` (any number of chunks) over ``/``-separated keys."""
+    def match(p: list[str], k: list[str]) -> bool:
+        if not p:
+            return not k
+        if p[0] == "**":
+            return any(match(p[1:], k[i:]) for i in range(len(k) + 1))
+        return bool(k) and (p[0] == "*" or p[0] == k[0]) and match(p[1:], k[1:])
+    return match(pattern.split("/"), key.split("/"))
+
+
+def zenoh_config(*, listen: str | None = None, connect: str | None = None,
+                 lease_s: float = 1.0):
+    """A peer configuration on explicit endpoints only: no multicast or gossip scouting, so
+    nothing leaves the endpoints named (loopback by default). ``lease_s`` bounds how long a
+    frozen peer's liveliness token outlives it."""
+    import zenoh
+
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps("peer"))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
+    config.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
+    config.insert_json5("transport/link/tx/lease", str(int(lease_s * 1000)))
+    return config
+
+
+class ZenohBus(Bus):
+    """Zenoh peer: ``listen`` on an endpoint (the control core) or ``connect`` to one."""
+
+    def __init__(self, *, listen: str | None = None, connect: str | None = None,
+                 lease_s: float = 1.0) -> None:
+        import zenoh
+
+        if not (listen or connect):
+            raise ValueError("a Zenoh bus needs an endpoint to listen on or to connect to, "
+                             f"e.g. {DEFAULT_ENDPOINT}")
+        self._zenoh = zenoh
+        self.session = zenoh.open(zenoh_config(listen=listen, connect=connect, lease_s=lease_s))
+        self._publishers: dict[str, object] = {}
+        self._handles: list[object] = []  # subscribers and tokens: alive while referenced
+        self._lock = threading.Lock()
+
+    def publish(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            publisher = self._publishers.get(key)
+            if publisher is None:
+                publisher = self.session.declare_publisher(
+                    key, congestion_control=self._zenoh.CongestionControl.DROP, express=True)
+                self._publishers[key] = publisher
+        publisher.put(payload)
+
+    def subscribe(self, key: str, callback: Callback) -> None:
+        def on_sample(sample) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+        self._handles.append(self.session.declare_subscriber(key, on_sample))
+
+    def declare_alive(self, key: str) -> None:
+        self._handles.append(self.session.liveliness().declare_token(key))
+
+    def watch_alive(self, key: str, callback: AliveCallback) -> None:
+        put = self._zenoh.SampleKind.PUT
+
+        def on_sample(sample) -> None:
+            callback(str(sample.key_expr), sample.kind == put)
+        self._handles.append(
+            self.session.liveliness().declare_subscriber(key, on_sample, history=True))
+
+    def close(self) -> None:
+        for handle in reversed(self._handles):
+            try:
+                handle.undeclare()
+            except Exception:  # an already-closed session: nothing left to withdraw
+                pass
+        self._handles.clear()
+        try:
+            self.session.close()
+        except Exception:  # a peer frozen mid-close (LIBRARY-NOTES): the process is ending
+            pass
