@@ -1,0 +1,310 @@
+"""The control core's policy: modes, references, safety and recording, one call per cycle.
+
+:class:`ControlCore` owns no thread, clock or socket. The process around it (``app.core_process``)
+calls, per control cycle and in this order:
+
+1. :meth:`ControlCore.handle` for each command that arrived since the last cycle;
+2. :meth:`ControlCore.cycle` with the driver's latest :class:`SensorFrame`: it picks the
+   reference of the mode, runs the controller and the allocation (Eq. 12), records the cycle
+   while a run is on, and returns the tensions to apply and the :class:`State` to publish;
+3. the driver applies the tensions (``driver.step``); if that raises, :meth:`fault`.
+
+Safety: a tension is never negative (the allocation never pushes; RELAXED and FAULT command the
+pretension only); a sensor frame with a non-finite value, a controller error or a driver error
+puts the core in FAULT, which only :meth:`reset_driver` leaves; a lost console while a run is
+on stops the run and holds where the reference was (HOLD); every recorded cycle stays in the run
+log (``RunLogWriter`` flushes at least every second and is closed on every way out of a run).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from control_core import (CONTROLLER_KINDS, ConfigError, Controller, Observation, Robot,
+                          WorkspaceError, make_controller)
+from control_core.gains import ControllerParams
+from control_core.jog import Jog as JogOffset
+from control_core.trajectories import Reference, Trajectory, check_workspace, load_trajectory
+from drivers.base import SensorFrame
+
+from .headless import antagonistic
+from .messages import Command, EmergencyStop, Jog, Mode, Reset, Start, State, Status, Stop
+from .runlog import RunLogWriter
+
+RecorderFactory = Callable[[str, dict], RunLogWriter]
+
+
+@dataclass(frozen=True)
+class CoreSettings:
+    approach_speed: float = 0.01  # m/s, peak tip speed while moving to a trajectory's start
+    jog_offset: float = 0.01  # m, largest jog offset from the reference
+    jog_rate: float = 0.005  # m/s, fastest change of the jog offset
+    max_cycles: int = 20  # a Start asks for at most this many cycles
+    seed: int = 0
+
+
+class ControlCore:
+    """Modes (``messages.Mode``), references and safety around a controller and a driver."""
+
+    def __init__(self, robot: Robot, params: ControllerParams, *, driver_name: str,
+                 controller: str = "AFSMC", settings: CoreSettings = CoreSettings(),
+                 recorder: RecorderFactory | None = None) -> None:
+        self.robot, self.params, self.settings = robot, params, settings
+        self.driver_name = driver_name
+        self.dt = 1.0 / params.rate
+        self.allocator = antagonistic(robot)
+        self.recorder_factory = recorder
+        self.mode = Mode.IDLE
+        self.message = "started: holding the straight arm"
+        self.controller_name = controller
+        self.controller: Controller = make_controller(controller, robot, params,
+                                                      seed=settings.seed)
+        self.jog = JogOffset(settings.jog_offset, settings.jog_rate)
+        self.hold_point = np.zeros(2)  # the straight arm's tip
+        self.trajectory: Trajectory | None = None
+        self.trajectory_name = ""
+        self.run_time = 0.0
+        self.approach: _Approach | None = None
+        self.recorder: RunLogWriter | None = None
+        self.seq = 0
+        self.t = 0.0
+        self.late_cycles = 0
+        self.status_changed = True
+
+    # -- commands ----------------------------------------------------------------------------
+    def handle(self, command: Command) -> None:
+        """Apply a console's command; one that cannot be applied now is refused with a
+        message in the status, and the mode is kept."""
+        if isinstance(command, EmergencyStop):
+            self._end_run("emergency stop")
+            self._set(Mode.RELAXED, "emergency stop: controller off, tensions at pretension")
+        elif isinstance(command, Reset):  # the process resets the driver, then reset_driver()
+            raise ValueError("Reset is the process's to apply: driver.reset(), then "
+                             "reset_driver()")
+        elif isinstance(command, Stop):
+            if self.mode in (Mode.RUNNING, Mode.APPROACH):
+                self._hold(self._reference_point(), "stopped by the operator")
+        elif isinstance(command, Jog):
+            if self.mode in (Mode.RELAXED, Mode.FAULT):
+                self._refuse(f"jog refused in {self.mode.value}")
+            else:
+                clipped = self.jog.set_target((command.dx, command.dy)).clipped
+                if clipped:
+                    self._refuse(f"jog clipped to {self.settings.jog_offset * 1e3:.0f} mm")
+        elif isinstance(command, Start):
+            self._start(command)
+
+    def _start(self, command: Start) -> None:
+        if self.mode not in (Mode.IDLE, Mode.HOLD):
+            self._refuse(f"start refused in {self.mode.value}: stop or reset first")
+            return
+        if command.controller not in CONTROLLER_KINDS:
+            self._refuse(f"unknown controller {command.controller!r} "
+                         f"(known: {', '.join(CONTROLLER_KINDS)})")
+            return
+        if not (1 <= command.cycles <= self.settings.max_cycles and command.period > 0.0):
+            self._refuse(f"start refused: cycles must be 1-{self.settings.max_cycles} and the "
+                         f"period positive, got {command.cycles}, {command.period:g} s")
+            return
+        try:
+            trajectory = load_trajectory(command.trajectory, self.robot, period=command.period,
+                                         cycles=command.cycles)
+            check_workspace(self.robot, trajectory, margin_m=self.settings.jog_offset)
+        except (ConfigError, WorkspaceError, FileNotFoundError, ValueError) as error:
+            self._refuse(f"start refused: {error}")
+            return
+        self.controller_name = command.controller
+        self.controller = make_controller(command.controller, self.robot, self.params,
+                                          seed=self.settings.seed)
+        self.trajectory, self.trajectory_name = trajectory, command.trajectory
+        # from the hold point: the jog offset, returning to zero, stays on top of it
+        self.approach = _Approach(self.hold_point, trajectory.start_point,
+                                  self.settings.approach_speed)
+        self.jog.set_target((0.0, 0.0))
+        self._set(Mode.APPROACH, f"moving to the start of {command.trajectory} "
+                                 f"({self.approach.duration:.1f} s)")
+
+    # -- events from the process -------------------------------------------------------------
+    def accepts_reset(self) -> bool:
+        """A Reset (driver reset, back to IDLE) is refused while a run or approach is on."""
+        if self.mode in (Mode.RUNNING, Mode.APPROACH):
+            self._refuse(f"reset refused in {self.mode.value}: stop first")
+            return False
+        return True
+
+    def refuse(self, message: str) -> None:
+        """Report a command the process could not even decode."""
+        self._refuse(message)
+
+    def console_lost(self, who: str) -> None:
+        if self.mode in (Mode.RUNNING, Mode.APPROACH):
+            self._hold(self._reference_point(), f"console {who} lost: run stopped, holding")
+
+    def fault(self, reason: str) -> None:
+        """The driver or controller failed: end the run, command the pretension only."""
+        self._end_run(f"fault: {reason}")
+        self._set(Mode.FAULT, f"fault: {reason}")
+
+    def reset_driver(self) -> None:
+        """The process has reset the driver (the straight arm): back to IDLE from any mode."""
+        self._end_run("reset")
+        self.controller.reset(self.settings.seed)
+        self.hold_point = np.zeros(2)
+        self.jog = JogOffset(self.settings.jog_offset, self.settings.jog_rate)
+        self._set(Mode.IDLE, "reset: holding the straight arm")
+
+    def shutdown(self) -> None:
+        """The process is ending: close the run log (every recorded row stays)."""
+        self._end_run("control core stopped")
+
+    def late(self) -> None:
+        """A cycle started more than one period late (the process's clock says so)."""
+        self.late_cycles += 1
+        self.status_changed = True
+
+    # -- one cycle -------------------------------------------------------------------------
+    def cycle(self, frame: SensorFrame) -> tuple[np.ndarray, State]:
+        """The tensions for this cycle and the state to publish (the step order above)."""
+        self.seq += 1
+        self.t = frame.t
+        finite = all(math.isfinite(v) for v in (*frame.q, *frame.dq, *frame.tensions))
+        if not finite and self.mode not in (Mode.RELAXED, Mode.FAULT):
+            self.fault(f"non-finite sensor value at t = {frame.t:.3f} s: q {list(frame.q)}, "
+                       f"dq {list(frame.dq)}, tensions {list(frame.tensions)}")
+        tip = frame.tip
+        if tip is not None and not all(math.isfinite(v) for v in tip):
+            tip = None  # a lost tracker sample: the outer loop holds its last correction
+        reference, output = None, None
+        if self.mode in (Mode.RELAXED, Mode.FAULT):
+            tensions = self._minimum_tensions()
+        else:
+            reference = self._reference()
+            try:
+                output = self.controller.step(Observation(q=frame.q, dq=frame.dq, tip=tip),
+                                              reference, self.dt)
+                tensions = self.allocator(output.force)
+            except (ValueError, ArithmeticError) as error:
+                self.fault(f"controller: {error}")
+                tensions, reference, output = self._minimum_tensions(), None, None
+        state = State(
+            seq=self.seq, t=frame.t, mode=self.mode, q=_pair(frame.q), dq=_pair(frame.dq),
+            tensions=tuple(float(v) for v in frame.tensions),
+            command=tuple(float(v) for v in tensions),
+            tip=None if tip is None else _pair(tip),
+            tip_desired=None if reference is None else _pair(reference.p),
+            f_hat=_pair(output.f_hat) if output is not None else (0.0, 0.0),
+            switching=_pair(output.switching) if output is not None else (0.0, 0.0),
+            s=_pair(output.s) if output is not None else (0.0, 0.0),
+            run_time=self.run_time if self.mode == Mode.RUNNING else None)
+        if self.recorder is not None and self.mode == Mode.RUNNING:
+            self.recorder.write_row(self.run_time, frame.q, frame.dq, frame.tensions, tip,
+                                    reference.p, tensions)
+        self._advance()
+        return tensions, state
+
+    def status(self) -> Status:
+        self.status_changed = False
+        return Status(mode=self.mode, robot=self.robot.name, driver=self.driver_name,
+                      controller=self.controller_name, trajectory=self.trajectory_name,
+                      rate_hz=1.0 / self.dt, late_cycles=self.late_cycles,
+                      recording=str(self.recorder.csv_path) if self.recorder else "",
+                      message=self.message)
+
+    # -- internals -------------------------------------------------------------------------
+    def _reference(self) -> Reference:
+        offset, velocity = self.jog.step(self.dt)
+        if self.mode == Mode.APPROACH:
+            base = self.approach.sample(self.approach.elapsed)
+        elif self.mode == Mode.RUNNING:
+            base = self.trajectory.sample(self.run_time)
+        else:
+            base = Reference(p=self.hold_point.copy(), v=np.zeros(2), a=np.zeros(2))
+        return Reference(p=base.p + offset, v=base.v + velocity, a=base.a)
+
+    def _reference_point(self) -> np.ndarray:
+        """Where the reference is now (without advancing anything)."""
+        if self.mode == Mode.APPROACH:
+            p = self.approach.sample(self.approach.elapsed).p
+        elif self.mode == Mode.RUNNING:
+            p = self.trajectory.sample(self.run_time).p
+        else:
+            p = self.hold_point
+        return np.asarray(p, dtype=float) + self.jog.offset
+
+    def _advance(self) -> None:
+        """Move the mode's clock by one cycle, and change mode where a phase ends."""
+        if self.mode == Mode.APPROACH:
+            self.approach.elapsed += self.dt
+            if self.approach.elapsed >= self.approach.duration:
+                self._begin_run()
+        elif self.mode == Mode.RUNNING:
+            self.run_time += self.dt
+            if self.run_time >= self.trajectory.duration:
+                self._hold(self.trajectory.end_point, "run complete: holding its end point")
+
+    def _begin_run(self) -> None:
+        self.run_time = 0.0
+        self.controller.reset(self.settings.seed)  # every recorded run starts alike
+        name = ""
+        if self.recorder_factory is not None:
+            name = f"{time.strftime('%Y%m%d-%H%M%S')}_{self.trajectory_name}_{self.controller_name}"
+            sidecar = {**self.robot.sidecar(), "name": self.robot.name,
+                       "controller": self.controller_name, "controller_set": self.params.name,
+                       "trajectory": self.trajectory_name, "rate_hz": 1.0 / self.dt,
+                       "driver": self.driver_name}
+            self.recorder = self.recorder_factory(name.replace("+", "-"), sidecar)
+        self._set(Mode.RUNNING, f"running {self.trajectory_name} with {self.controller_name}"
+                                + (f", recording {name}" if name else ""))
+
+    def _hold(self, point: np.ndarray, why: str) -> None:
+        self._end_run(why)
+        self.hold_point = np.asarray(point, dtype=float) - self.jog.offset
+        self._set(Mode.HOLD, why)
+
+    def _end_run(self, why: str) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        self.approach = None
+
+    def _minimum_tensions(self) -> np.ndarray:
+        return np.full(4, self.robot.limits.pretension)
+
+    def _set(self, mode: Mode, message: str) -> None:
+        self.mode, self.message, self.status_changed = mode, message, True
+
+    def _refuse(self, message: str) -> None:
+        self.message, self.status_changed = message, True
+
+
+class _Approach:
+    """A straight move from ``start`` to ``end`` with a smoothstep profile: zero velocity at
+    both ends and a peak tip speed of ``speed`` (at least 0.5 s)."""
+
+    def __init__(self, start: np.ndarray, end: np.ndarray, speed: float) -> None:
+        self.start, self.delta = np.asarray(start, float), np.asarray(end, float) - start
+        self.duration = max(1.5 * float(np.linalg.norm(self.delta)) / speed, 0.5)
+        self.elapsed = 0.0
+
+    def sample(self, t: float) -> Reference:
+        tau, T = min(max(t / self.duration, 0.0), 1.0), self.duration
+        return Reference(p=self.start + self.delta * (3 * tau ** 2 - 2 * tau ** 3),
+                         v=self.delta * (6 * tau - 6 * tau ** 2) / T,
+                         a=self.delta * (6 - 12 * tau) / T ** 2)
+
+
+def _pair(values: object) -> tuple[float, float]:
+    a, b = np.asarray(values, dtype=float).tolist()
+    return (a, b)
+
+
+def recorder_in(folder: Path) -> RecorderFactory:
+    """Run logs written to ``folder`` as ``NAME.csv`` / ``NAME.json`` (tdcr-run/1)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    return lambda name, sidecar: RunLogWriter(folder / name, sidecar)

@@ -1,0 +1,128 @@
+"""The control-core process: a :class:`ControlCore` against a driver at a fixed rate, on a bus.
+
+Per cycle, in this order (see ``app.core`` for what the core does inside):
+
+1. drain the commands that arrived (decoded and checked by ``app.messages``; a payload that is
+   not a valid command is refused with a status message) and the console liveliness events;
+2. ``core.cycle(frame)``: the tensions and the state of this cycle;
+3. ``driver.step(tensions)``: apply them and read the next frame; a driver error is a FAULT, the
+   driver is closed (which leaves the plant without tension) and no longer stepped until a Reset;
+4. publish the state, and the status when it changed (and at 1 Hz);
+5. sleep to the next deadline. Deadlines are absolute (start + k dt), so the rate does not
+   drift; a cycle that starts more than one period late is counted and the schedule restarts
+   from now, rather than running a burst of catch-up cycles.
+
+The simulator does not wait in ``step``: this loop paces it to real time.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import replace
+
+import msgspec
+
+from drivers.base import Driver
+
+from .bus import Bus
+from .core import ControlCore
+from .messages import (EmergencyStop, Jog, ProtocolError, Reset, Start, Stop, decode, encode,
+                       keys)
+
+COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset)
+STATUS_PERIOD = 1.0  # s
+
+
+def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
+          stop: threading.Event | None = None, max_cycles: int | None = None,
+          pace: bool = True) -> None:
+    """Run until ``stop`` is set (or ``max_cycles`` have run); always leaves the driver closed
+    and the run log closed. ``pace=False`` runs the cycles back to back (simulation tests)."""
+    stop = stop or threading.Event()
+    names = keys(arm)
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    bus.subscribe(names["command"], lambda key, payload: inbox.put(("command", key, payload)))
+    bus.watch_alive(names["alive_console"] + "/*",
+                    lambda key, alive: inbox.put(("alive", key, alive)))
+    bus.declare_alive(names["alive_core"])
+    dt = core.dt
+    frame = driver.reset()
+    driver_ok = True
+    last_status = -float("inf")
+    deadline = time.monotonic()
+    cycles = 0
+    try:
+        while not stop.is_set() and (max_cycles is None or cycles < max_cycles):
+            # 1. what arrived
+            while True:
+                try:
+                    kind, key, value = inbox.get_nowait()
+                except queue.Empty:
+                    break
+                if kind == "alive":
+                    if not value:
+                        core.console_lost(key.rsplit("/", 1)[-1])
+                    continue
+                try:
+                    command = decode(value, key=key, expect=COMMANDS)
+                except ProtocolError as error:
+                    core.refuse(f"command refused: {error}")
+                    continue
+                if isinstance(command, Reset):
+                    if core.accepts_reset():
+                        try:
+                            frame, driver_ok = driver.reset(), True
+                            core.reset_driver()
+                        except Exception as error:  # any driver failure: stay safe, say why
+                            core.fault(f"driver reset failed: {type(error).__name__}: {error}")
+                            driver_ok = _close(driver)
+                else:
+                    core.handle(command)
+            # 2. the controller's cycle
+            tensions, state = core.cycle(frame)
+            # 3. the driver
+            if driver_ok:
+                try:
+                    frame = driver.step(tensions)
+                except Exception as error:  # any driver failure: stay safe, say why
+                    core.fault(f"driver: {type(error).__name__}: {error}")
+                    driver_ok = _close(driver)
+            if not driver_ok:  # keep the clock going on the last frame
+                frame = replace(frame, t=frame.t + dt)
+            # 4. publish
+            bus.publish(names["state"], encode(state))
+            now = time.monotonic()
+            if core.status_changed or now - last_status >= STATUS_PERIOD:
+                bus.publish(names["status"], encode(core.status()))
+                last_status = now
+            cycles += 1
+            # 5. pace
+            if not pace:
+                continue
+            deadline += dt
+            now = time.monotonic()
+            if now > deadline + dt:
+                core.late()
+                deadline = now
+            elif deadline > now:
+                stop.wait(deadline - now)
+    finally:
+        core.shutdown()
+        if driver_ok:
+            _close(driver)
+        try:
+            bus.publish(names["status"], encode(msgspec.structs.replace(
+                core.status(), message="control core stopped")))
+        finally:
+            bus.close()
+
+
+def _close(driver: Driver) -> bool:
+    """Close the driver (the plant is left without tension); False: do not step it again."""
+    try:
+        driver.close()
+    except Exception:  # already failed: nothing more can be done from here
+        pass
+    return False

@@ -1,0 +1,211 @@
+"""The control core's policy (app.core) in its process loop (app.core_process), on a MemoryBus.
+
+The loop runs unpaced (cycles back to back) against the simulator; a script sends commands
+when given cycles are published, as a console would.
+"""
+
+import time
+
+import numpy as np
+import pytest
+
+from app.bus import MemoryBus
+from app.core import ControlCore, CoreSettings, recorder_in
+from app.core_process import serve
+from app.messages import (EmergencyStop, Jog, Mode, Reset, Start, State, Status, decode, encode)
+from app.runlog import read_run
+from control_core import load_controller, load_robot
+from control_core.trajectories import load_trajectory
+from drivers.simulator import Simulator, load_plant
+
+START = Start(controller="AFSMC", trajectory="circle", period=4.0, cycles=1)
+
+
+class Harness:
+    """A console on the bus: records what the core publishes, sends what the script says."""
+
+    def __init__(self, tmp_path, *, plant="ideal", driver=None):
+        self.robot, self.params = load_robot("experiment"), load_controller("experiment")
+        self.hub = MemoryBus.Hub()
+        self.console = MemoryBus(self.hub)
+        self.states: list[State] = []
+        self.statuses: list[Status] = []
+        self.script: dict[int, list] = {}
+        self.console.subscribe("tdcr/state", self._on_state)
+        self.console.subscribe("tdcr/status",
+                               lambda key, payload: self.statuses.append(decode(payload)))
+        self.console.declare_alive("tdcr/alive/console/test")
+        self.folder = tmp_path / "runs"
+        self.core = ControlCore(self.robot, self.params, driver_name="simulator",
+                                recorder=recorder_in(self.folder), settings=CoreSettings())
+        self.driver = driver or Simulator(self.robot, load_plant(plant), rate=self.params.rate)
+
+    def at(self, seq, *actions):
+        self.script.setdefault(seq, []).extend(actions)
+        return self
+
+    def _on_state(self, key, payload):
+        state = decode(payload)
+        self.states.append(state)
+        for action in self.script.pop(state.seq, []):
+            action() if callable(action) else self.console.publish("tdcr/command",
+                                                                     encode(action))
+
+    def run(self, cycles, **kw):
+        serve(self.core, self.driver, MemoryBus(self.hub), max_cycles=cycles, pace=False, **kw)
+        return self
+
+    def modes(self):
+        """The modes in the order they occurred."""
+        order = []
+        for state in self.states:
+            if not order or order[-1] != state.mode:
+                order.append(state.mode)
+        return order
+
+    def messages(self):
+        return [s.message for s in self.statuses]
+
+    def first(self, mode):
+        return next(k for k, s in enumerate(self.states) if s.mode == mode)
+
+
+def max_step(h):
+    """The largest reference step of one cycle on START's path (its top speed)."""
+    path = load_trajectory(START.trajectory, h.robot, period=START.period, cycles=START.cycles)
+    return path.max_speed / h.params.rate * (1 + 1e-9)
+
+
+def commands(states):
+    return np.array([s.command for s in states])
+
+
+def test_start_approaches_runs_records_and_holds_the_end(tmp_path):
+    h = Harness(tmp_path).at(5, START).run(600)
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
+    assert np.all(commands(h.states) >= 0.0)  # no tendon ever pushes
+    running = [s for s in h.states if s.mode == Mode.RUNNING]
+    assert len(running) == pytest.approx(7.0 * 60, abs=2)  # 3 s lead-in + one 4 s cycle
+    # the reference never jumps: from the hold point to the run and to its end point
+    desired = np.array([s.tip_desired for s in h.states[4:]])
+    assert np.linalg.norm(np.diff(desired, axis=0), axis=1).max() <= max_step(h)
+    # the run log: every running cycle, readable, with the declared model
+    (log,) = sorted(h.folder.glob("*.csv"))
+    run = read_run(log)
+    assert len(run) == len(running)
+    np.testing.assert_allclose(run.command, [s.command for s in running])
+    assert run.sidecar["controller"] == "AFSMC" and run.robot.name == "experiment"
+    hold = h.states[-1]
+    assert hold.mode == Mode.HOLD and hold.tip_desired == pytest.approx(running[-1].tip_desired,
+                                                                        abs=1e-3)
+
+
+def test_emergency_stop_relaxes_and_keeps_what_was_recorded(tmp_path):
+    h = Harness(tmp_path).at(5, START)
+    h.at(200, EmergencyStop()).at(260, START).run(320)
+    assert Mode.RELAXED in h.modes()
+    relaxed = [s for s in h.states if s.mode == Mode.RELAXED]
+    np.testing.assert_array_equal(commands(relaxed), h.robot.limits.pretension)
+    assert relaxed[-1].mode == Mode.RELAXED  # the Start at 260 was refused
+    assert any("start refused in relaxed" in m for m in h.messages())
+    (log,) = sorted(h.folder.glob("*.csv"))
+    recorded = len(read_run(log))
+    assert recorded == sum(s.mode == Mode.RUNNING for s in h.states) > 100
+
+
+def test_reset_returns_from_relaxed_to_idle(tmp_path):
+    h = Harness(tmp_path).at(5, EmergencyStop()).at(20, Reset()).run(60)
+    assert h.modes() == [Mode.IDLE, Mode.RELAXED, Mode.IDLE]
+    assert h.states[-1].q == pytest.approx((0.0, 0.0), abs=1e-3)  # the driver was reset
+
+
+def test_a_lost_console_stops_the_run_and_holds_where_it_was(tmp_path):
+    h = Harness(tmp_path).at(5, START)
+    h.at(300, h.console.close).run(400)
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
+    k = h.first(Mode.HOLD)
+    assert "console test lost" in h.messages()[-1] or any("lost" in m for m in h.messages())
+    held = np.array([s.tip_desired for s in h.states[k:]])
+    np.testing.assert_allclose(held - held[0], 0.0, atol=1e-12)  # it holds, it does not go on
+    assert np.linalg.norm(held[0] - h.states[k - 1].tip_desired) <= max_step(h)
+    assert not h.core.recorder  # the run log was closed
+
+
+class FlakySimulator(Simulator):
+    """A simulator whose frame at cycle ``bad_at`` has a NaN encoder, or whose step raises."""
+
+    def __init__(self, *args, bad_at, failure, **kw):
+        super().__init__(*args, **kw)
+        self.bad_at, self.failure, self.steps, self.closed = bad_at, failure, 0, 0
+
+    def step(self, tensions):
+        self.steps += 1
+        frame = super().step(tensions)
+        if self.steps == self.bad_at:
+            if self.failure == "nan":
+                return type(frame)(t=frame.t, q=np.array([np.nan, 0.0]), dq=frame.dq,
+                                   tensions=frame.tensions, tip=frame.tip)
+            raise ConnectionError("amplifier link lost")
+        return frame
+
+    def close(self):
+        self.closed += 1
+        super().close()
+
+
+@pytest.mark.parametrize("failure, reason", [("nan", "non-finite sensor value"),
+                                             ("raise", "driver: ConnectionError: amplifier")])
+def test_sensor_and_driver_failures_fault_safely_and_reset_recovers(tmp_path, failure, reason):
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    driver = FlakySimulator(robot, load_plant("ideal"), rate=params.rate, bad_at=150,
+                            failure=failure)
+    h = Harness(tmp_path, driver=driver).at(5, START).at(260, Reset()).run(320)
+    assert h.modes()[:4] == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.FAULT]
+    faulted = [s for s in h.states if s.mode == Mode.FAULT]
+    np.testing.assert_array_equal(commands(faulted), robot.limits.pretension)
+    assert any(reason in m for m in h.messages())
+    assert [s.seq for s in h.states] == list(range(1, 321))  # the loop kept its cycles
+    if failure == "raise":
+        assert driver.closed >= 1  # the plant was left without tension
+    assert h.modes()[-1] == Mode.IDLE  # Reset: the driver was reset, back to IDLE
+    (log,) = sorted(h.folder.glob("*.csv"))
+    assert len(read_run(log)) == sum(s.mode == Mode.RUNNING for s in h.states)
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (b"not msgpack", "command refused: tdcr/command: not a tdcr-bus/1 message"),
+    (encode(State()), "a State message is not expected here"),
+    (encode(Start(controller="PID")), "unknown controller 'PID'"),
+    (encode(Start(trajectory="spiral")), "start refused"),
+    (encode(Start(cycles=0)), "cycles must be 1-20"),
+    (encode(Jog(dx=0.5)), "jog clipped to 10 mm"),
+])
+def test_bad_commands_are_refused_by_name_and_change_nothing(tmp_path, payload, reason):
+    h = Harness(tmp_path)
+    h.at(3, lambda: h.console.publish("tdcr/command", payload)).run(10)
+    assert any(reason in m for m in h.messages()), h.messages()
+    assert h.modes() == [Mode.IDLE]
+
+
+def test_jog_moves_the_reference_at_a_bounded_rate(tmp_path):
+    h = Harness(tmp_path).at(3, Jog(dx=4e-3, dy=-3e-3)).run(200)
+    desired = np.array([s.tip_desired for s in h.states])
+    step = np.linalg.norm(np.diff(desired, axis=0), axis=1)
+    assert step.max() <= CoreSettings().jog_rate / 60 * (1 + 1e-9)
+    np.testing.assert_allclose(desired[-1], [4e-3, -3e-3], atol=1e-9)  # 5 mm at 5 mm/s: 1 s
+
+
+class SlowSimulator(Simulator):
+    def step(self, tensions):
+        frame = super().step(tensions)
+        if round(frame.t * self.rate) == 10:
+            time.sleep(0.1)  # six periods in one cycle
+        return frame
+
+
+def test_a_late_cycle_is_counted_and_the_schedule_restarts(tmp_path):
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    h = Harness(tmp_path, driver=SlowSimulator(robot, load_plant("ideal"), rate=params.rate))
+    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=30, pace=True)
+    assert h.core.late_cycles == 1
+    assert h.statuses[-1].late_cycles == 1
