@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -101,6 +102,91 @@ def _residual(args: argparse.Namespace) -> int:
     return 0
 
 
+def _make_core(args: argparse.Namespace):
+    from app.core import ControlCore, CoreSettings, recorder_in
+    from drivers.simulator import Simulator, load_plant
+
+    robot = load_robot(args.robot)
+    params = load_controller(args.controller_set or args.robot)
+    plant = load_plant(args.plant)
+    core = ControlCore(robot, params, driver_name=f"simulator ({plant.name} plant)",
+                       settings=CoreSettings(), recorder=recorder_in(args.record))
+    return core, Simulator(robot, plant, rate=params.rate)
+
+
+def _core(args: argparse.Namespace) -> int:
+    """The control-core process: the loop against the simulator, on the Zenoh bus."""
+    import signal
+    import threading
+
+    from app.bus import ZenohBus
+    from app.core_process import serve
+
+    core, driver = _make_core(args)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):  # stop between cycles, never inside one
+        signal.signal(sig, lambda *_: stop.set())
+    if args.exit_with_parent:  # started by `tdcr console`: never outlive it
+        parent = os.getppid()
+        threading.Thread(target=_stop_when_orphaned, args=(parent, stop), daemon=True).start()
+    bus = ZenohBus(listen=args.listen)
+    print(f"control core: {core.robot.name} on {core.driver_name}, {1 / core.dt:g} Hz, bus "
+          f"{args.listen}, run logs in {args.record}", flush=True)
+    serve(core, driver, bus, arm=args.arm, stop=stop)
+    return 0
+
+
+def _stop_when_orphaned(parent: int, stop: "threading.Event") -> None:
+    while not stop.wait(0.5):
+        if os.getppid() != parent:
+            stop.set()
+
+
+def _console(args: argparse.Namespace) -> int:
+    """The browser console, with a control-core process of its own unless --no-core."""
+    import signal
+    import subprocess
+
+    from app.bus import ZenohBus
+    from app.console import Console, run_console
+
+    robot = load_robot(args.robot)
+    # SIGTERM as Ctrl-C, so the finally below stops the core we started
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    child = None
+    if not args.no_core:
+        command = [sys.executable, "-m", "app.cli", "core", "--listen", args.bus,
+                   "--robot", args.robot, "--plant", args.plant, "--record", str(args.record),
+                   "--arm", args.arm, "--exit-with-parent"]
+        if args.controller_set:
+            command += ["--controller-set", args.controller_set]
+        child = subprocess.Popen(command)
+    try:
+        console = Console(robot, ZenohBus(connect=args.bus), host=args.host, port=args.port,
+                          arm=args.arm)
+        print(f"console: {console.url} (Ctrl-C to stop)", flush=True)
+        run_console(console)
+    finally:
+        if child is not None:  # stop our core by its PID, and wait for it
+            child.terminate()
+            try:
+                child.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
+    return 0
+
+
+def _add_core_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--robot", default="experiment", help="robot set or TOML path")
+    parser.add_argument("--controller-set", default=None,
+                        help="controller set or TOML path (None: the robot's name)")
+    parser.add_argument("--plant", default="rig", help="simulated plant set or TOML path")
+    parser.add_argument("--record", type=Path, default=Path("runs"),
+                        help="folder of the run logs (tdcr-run/1), one per run")
+    parser.add_argument("--arm", default="tdcr", help="the arm's name on the bus (key prefix)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tdcr", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -150,6 +236,32 @@ def build_parser() -> argparse.ArgumentParser:
                           help="rerun the run's trajectory in the simulator with the effect, "
                                "declared vs corrected model in the controller")
     residual.set_defaults(func=_residual)
+
+    from app.bus import DEFAULT_ENDPOINT
+
+    core = commands.add_parser(
+        "core", help="the control-core process (simulator) on the Zenoh bus",
+        description="Runs the control loop at the controller set's rate against the simulator "
+                    "and serves it on the bus (loopback by default).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _add_core_options(core)
+    core.add_argument("--listen", default=DEFAULT_ENDPOINT, help="Zenoh endpoint to listen on")
+    core.add_argument("--exit-with-parent", action="store_true",
+                      help="stop when the process that started this one ends")
+    core.set_defaults(func=_core)
+
+    console = commands.add_parser(
+        "console", help="the browser console with the simulator (starts a control core)",
+        description="Serves the operator console (viser) and, unless --no-core, starts a "
+                    "control-core process on the simulator; both on loopback by default.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _add_core_options(console)
+    console.add_argument("--bus", default=DEFAULT_ENDPOINT, help="Zenoh endpoint of the core")
+    console.add_argument("--host", default="127.0.0.1", help="address the page is served on")
+    console.add_argument("--port", type=int, default=8080, help="port of the page")
+    console.add_argument("--no-core", action="store_true",
+                         help="connect to a running core instead of starting one")
+    console.set_defaults(func=_console)
     return parser
 
 

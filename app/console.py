@@ -1,0 +1,201 @@
+"""The operator console: a viser web page on the bus, for one arm's control core.
+
+It shows the arm (the constant-curvature backbone of the measured q, the tracked tip and the
+reference), the mode and the core's last message, live plots of the tracking error and the
+tendon tensions, and sends the core its commands (start a trajectory, stop, jog, emergency stop,
+reset). It holds no control policy: every command is a message of ``app.messages``, and what the
+core does with it comes back in its status.
+
+The page is served on 127.0.0.1 unless told otherwise. Scene and plots are redrawn at
+``redraw_hz`` from the latest state; the 60 Hz states in between only feed the plots' history.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+import uuid
+
+import numpy as np
+
+from control_core import CONTROLLER_KINDS, Robot
+from control_core.kinematics import backbone
+
+from .bus import Bus
+from .messages import (EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, State, Status,
+                       Stop, decode, encode, keys)
+
+HISTORY_S = 10.0  # s of history in the plots
+TRAJECTORIES = ("circle", "compound")
+
+
+class Console:
+    def __init__(self, robot: Robot, bus: Bus, *, host: str = "127.0.0.1", port: int = 8080,
+                 arm: str = "tdcr", redraw_hz: float = 20.0) -> None:
+        import viser
+
+        self.robot, self.bus, self.names = robot, bus, keys(arm)
+        self.redraw_period = 1.0 / redraw_hz
+        self._lock = threading.Lock()
+        self._state: State | None = None
+        self._status: Status | None = None
+        self._core_alive = False
+        self._history: collections.deque[tuple[float, float, float, float, float, float]] = (
+            collections.deque(maxlen=int(HISTORY_S * 60)))
+        self._trail: collections.deque[np.ndarray] = collections.deque(maxlen=240)
+        self._stop = threading.Event()
+        self.server = viser.ViserServer(host=host, port=port, label="tdcr console",
+                                        verbose=False)
+        self.port = self.server.get_port()  # viser moves to the next free port if taken
+        self._build_scene()
+        self._build_gui()
+        bus.subscribe(self.names["state"], self._on_state)
+        bus.subscribe(self.names["status"], self._on_status)
+        bus.watch_alive(self.names["alive_core"], self._on_core_alive)
+        bus.declare_alive(f"{self.names['alive_console']}/{uuid.uuid4().hex[:8]}")
+        self._thread = threading.Thread(target=self._redraw_loop, name="console redraw",
+                                        daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.port}"
+
+    # -- layout ----------------------------------------------------------------------------
+    def _build_scene(self) -> None:
+        scene = self.server.scene
+        scene.set_up_direction("+y")  # CONVENTIONS.md: gravity along -y
+        scale = self.robot.L + self.robot.H
+        scene.add_grid("/grid", width=2 * scale, height=2 * scale, plane="xz",
+                       cell_size=0.01, section_size=0.05)
+        self.arm = scene.add_spline_catmull_rom(
+            "/arm", points=backbone(self.robot, np.zeros(2), 16), thickness=2 * self.robot.R,
+            color=(70, 110, 160))
+        self.tip = scene.add_icosphere("/tip", radius=0.003, color=(40, 160, 60))
+        self.desired = scene.add_icosphere("/desired", radius=0.003, color=(220, 60, 40),
+                                           opacity=0.7)
+        self.trail = scene.add_point_cloud("/trail", points=np.zeros((1, 3)),
+                                           colors=(40, 160, 60), point_size=0.0015)
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        self.status_text = gui.add_markdown("**waiting for the control core...**")
+        with gui.add_folder("Run"):
+            self.controller = gui.add_dropdown("Controller", CONTROLLER_KINDS,
+                                               initial_value="AFSMC")
+            self.trajectory = gui.add_dropdown("Trajectory", TRAJECTORIES,
+                                               initial_value="circle")
+            self.period = gui.add_number("Period (s)", 20.0, min=2.0, max=120.0, step=1.0)
+            self.cycles = gui.add_number("Cycles", 2, min=1, max=20, step=1)
+            start = gui.add_button("Start", icon=None)
+            stop = gui.add_button("Stop")
+        with gui.add_folder("Jog"):
+            self.jog = gui.add_vector2("Offset (mm)", (0.0, 0.0), min=(-10.0, -10.0),
+                                       max=(10.0, 10.0), step=0.5)
+            jog = gui.add_button("Jog to offset")
+        with gui.add_folder("Safety"):
+            estop = gui.add_button("EMERGENCY STOP", color="red")
+            reset = gui.add_button("Reset")
+        self.error_plot = gui.add_uplot(
+            data=(np.zeros(1), np.zeros(1)), series=({"label": "t (s)"},
+                                                     {"label": "error (mm)", "stroke": "red"}),
+            title="tracking error (tracker)", aspect=2.0)
+        self.tension_plot = gui.add_uplot(
+            data=(np.zeros(1),) + tuple(np.zeros(1) for _ in range(4)),
+            series=({"label": "t (s)"}, {"label": "T1", "stroke": "red"},
+                    {"label": "T2", "stroke": "green"}, {"label": "T3", "stroke": "blue"},
+                    {"label": "T4", "stroke": "orange"}),
+            title="tensions (N)", aspect=2.0)
+
+        start.on_click(lambda _: self.send(Start(
+            controller=self.controller.value, trajectory=self.trajectory.value,
+            period=float(self.period.value), cycles=int(self.cycles.value))))
+        stop.on_click(lambda _: self.send(Stop()))
+        jog.on_click(lambda _: self.send(Jog(dx=self.jog.value[0] * 1e-3,
+                                             dy=self.jog.value[1] * 1e-3)))
+        estop.on_click(lambda _: self.send(EmergencyStop()))
+        reset.on_click(lambda _: self.send(Reset()))
+
+    # -- bus ---------------------------------------------------------------------------------
+    def send(self, command: Start | Stop | Jog | EmergencyStop | Reset) -> None:
+        self.bus.publish(self.names["command"], encode(command))
+
+    def _on_state(self, key: str, payload: bytes) -> None:
+        try:
+            state = decode(payload, key=key, expect=State)
+        except ProtocolError:
+            return  # another protocol's peer: shown nothing rather than misread
+        with self._lock:
+            self._state = state
+            error = (np.nan if state.tip is None or state.tip_desired is None
+                     else float(np.hypot(*np.subtract(state.tip, state.tip_desired))) * 1e3)
+            self._history.append((state.t, error, *state.tensions))
+
+    def _on_status(self, key: str, payload: bytes) -> None:
+        try:
+            status = decode(payload, key=key, expect=Status)
+        except ProtocolError as error:
+            status = Status(mode=Mode.FAULT, message=f"console: {error}")
+        with self._lock:
+            self._status = status
+
+    def _on_core_alive(self, key: str, alive: bool) -> None:
+        with self._lock:
+            self._core_alive = alive
+
+    # -- drawing -----------------------------------------------------------------------------
+    def _redraw_loop(self) -> None:
+        while not self._stop.wait(self.redraw_period):
+            with self._lock:
+                state, status, alive = self._state, self._status, self._core_alive
+                history = np.array(self._history) if self._history else None
+            self.status_text.content = _status_markdown(status, alive)
+            if state is None:
+                continue
+            points = backbone(self.robot, np.array(state.q), 16)
+            height = float(points[-1, 2])  # the tracker gives x, y: drawn at the tip's z
+            with self.server.atomic():
+                self.arm.points = points
+                if state.tip is not None:
+                    tip3 = np.array([*state.tip, height])
+                    self.tip.position = tip3
+                    self._trail.append(tip3)
+                    self.trail.points = np.array(self._trail)
+                if state.tip_desired is not None:
+                    self.desired.position = np.array([*state.tip_desired, height])
+            if history is not None and len(history) > 1:
+                t = history[:, 0]
+                self.error_plot.data = (t, history[:, 1])
+                self.tension_plot.data = (t, *history[:, 2:6].T)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.server.stop()
+        self.bus.close()
+
+
+def _status_markdown(status: Status | None, core_alive: bool) -> str:
+    if not core_alive:
+        return "**control core: not connected** (commands are not delivered)"
+    if status is None:
+        return "**control core connected**, waiting for its status"
+    late = f", {status.late_cycles} late cycles" if status.late_cycles else ""
+    recording = f"  \nrecording `{status.recording}`" if status.recording else ""
+    return (f"**{status.mode.value.upper()}** - {status.robot} on {status.driver}, "
+            f"{status.controller} at {status.rate_hz:g} Hz{late}  \n{status.message}"
+            f"{recording}")
+
+
+def run_console(console: Console, stop: threading.Event | None = None) -> None:
+    """Serve until ``stop`` is set or Ctrl-C."""
+    stop = stop or threading.Event()
+    try:
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        console.close()
+    time.sleep(0)  # let the daemon threads see the stop

@@ -1,0 +1,122 @@
+"""The bus on Zenoh (loopback, no scouting) and the control-core process behind it.
+
+Every process a test starts is stopped by its PID; nothing here leaves the loopback.
+"""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from app.bus import MemoryBus, ZenohBus, _matches
+from app.messages import Mode, Start, State, Status, Stop, decode, encode
+from app.runlog import read_run
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def wait_for(condition, timeout=20.0, what="condition"):
+    """Poll ``condition`` until it holds: never a fixed sleep (LIBRARY-NOTES)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.mark.parametrize("pattern, key, match", [
+    ("a/b", "a/b", True), ("a/*", "a/b", True), ("a/*", "a/b/c", False),
+    ("a/**", "a/b/c", True), ("a/**", "a", True), ("a/*/c", "a/x/c", True), ("b/*", "a/b", False)])
+def test_memory_bus_matches_keys_as_zenoh_does(pattern, key, match):
+    assert _matches(pattern, key) is match
+
+
+def test_memory_bus_liveliness_includes_existing_tokens():
+    hub = MemoryBus.Hub()
+    first, second = MemoryBus(hub), MemoryBus(hub)
+    first.declare_alive("arm/alive/console/a")
+    seen = []
+    second.watch_alive("arm/alive/console/*", lambda key, alive: seen.append((key, alive)))
+    first.close()
+    assert seen == [("arm/alive/console/a", True), ("arm/alive/console/a", False)]
+
+
+def test_zenoh_payloads_and_liveliness_on_loopback():
+    endpoint = free_endpoint()
+    server, client = ZenohBus(listen=endpoint), ZenohBus(connect=endpoint)
+    try:
+        received, alive = [], {}
+        server.subscribe("arm/command", lambda key, payload: received.append((key, payload)))
+        server.watch_alive("arm/alive/console/*", lambda key, up: alive.__setitem__(key, up))
+        client.declare_alive("arm/alive/console/c1")
+        wait_for(lambda: alive.get("arm/alive/console/c1") is True, what="the token")
+        wait_for(lambda: (client.publish("arm/command", b"ping"), received)[1],
+                 what="a payload")  # resent until the route is up
+        assert received[0] == ("arm/command", b"ping")
+    finally:
+        client.close()
+    wait_for(lambda: alive.get("arm/alive/console/c1") is False, what="the token to go")
+    server.close()
+
+
+def test_zenoh_bus_refuses_no_endpoint():
+    with pytest.raises(ValueError, match="needs an endpoint"):
+        ZenohBus()
+
+
+@pytest.fixture
+def core_process(tmp_path):
+    """``tdcr core`` on the ideal plant, on a free loopback port; stopped by PID afterwards."""
+    endpoint = free_endpoint()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "core", "--listen", endpoint, "--plant", "ideal",
+         "--record", str(tmp_path / "runs")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        yield process, endpoint, tmp_path / "runs"
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.wait(timeout=10)
+        process.stdout.close()
+
+
+def test_core_process_runs_a_trajectory_for_a_console_and_stops_cleanly(core_process):
+    process, endpoint, runs = core_process
+    console = ZenohBus(connect=endpoint)
+    states, statuses, core_alive = [], [], threading.Event()
+    console.subscribe("tdcr/state", lambda key, payload: states.append(decode(payload)))
+    console.subscribe("tdcr/status", lambda key, payload: statuses.append(decode(payload)))
+    console.watch_alive("tdcr/alive/core", lambda key, up: core_alive.set() if up else None)
+    console.declare_alive("tdcr/alive/console/test")
+    try:
+        wait_for(core_alive.is_set, timeout=60.0, what="the core's liveliness token")
+        wait_for(lambda: states, what="states")
+        console.publish("tdcr/command", encode(Start(trajectory="circle", period=4.0, cycles=1)))
+        wait_for(lambda: states[-1].mode == Mode.RUNNING, what="the run")
+        wait_for(lambda: (states[-1].run_time or 0.0) > 1.0, what="a second of the run")
+        console.publish("tdcr/command", encode(Stop()))
+        wait_for(lambda: states[-1].mode == Mode.HOLD, what="the hold")
+        assert isinstance(states[-1], State) and all(min(s.command) >= 0.0 for s in states)
+        assert any(isinstance(s, Status) and s.rate_hz == 60.0 for s in statuses)
+        # the loop is paced to its rate (not a benchmark: unpaced it would run at kHz)
+        count, start = len(states), time.monotonic()
+        time.sleep(1.0)
+        rate = (len(states) - count) / (time.monotonic() - start)
+        assert 30.0 < rate < 90.0, rate
+    finally:
+        console.close()
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=10) == 0
+    (log,) = runs.glob("*.csv")
+    assert len(read_run(log)) > 60  # what was recorded is there, the file closed cleanly
