@@ -26,7 +26,7 @@ from control_core.allocation import antagonistic_tensions
 from control_core.controllers import SlidingModeController
 from control_core.inverse_kinematics import bend_limit
 from control_core.laws import DYNAMIC, F_HAT, FORCE, SURFACE, SWITCHING, sliding_mode_law
-from control_core.reference import _joint_reference
+from control_core.reference import OuterLoop, _joint_reference
 from drivers.simulator import Simulator
 from drivers.simulator.kernels import (integrate_cycle, load_start_step, read_encoders,
                                        read_tensions, tracker_due)
@@ -39,15 +39,25 @@ def supported(controller: object, driver: object, allocator: object) -> str | No
     """None if the compiled loop can run this combination, else the reason it cannot."""
     from app.headless import Antagonistic, single_tendon
 
+    # exact types, and no method replaced on the instance: the loop models these, nothing else
     if type(controller) is not SlidingModeController:
         return f"controller {type(controller).__name__} is not a SlidingModeController"
+    if type(controller.outer_loop) is not OuterLoop or _patched(controller, "step",
+                                                                 "control_law"):
+        return "the controller's step or outer loop is replaced"
     if type(driver) is not Simulator:
         return f"driver {type(driver).__name__} is not the Simulator"
+    if _patched(driver, "step", "reset"):
+        return "the driver's step is replaced"
     if driver.effects.actuation_delay > 0.0 or driver.effects.tracker_latency > 0.0:
         return "the plant has an actuation delay or a tracker latency"
-    if not (isinstance(allocator, Antagonistic) or allocator is single_tendon):
+    if not (type(allocator) is Antagonistic or allocator is single_tendon):
         return "the allocator is neither Antagonistic nor single_tendon"
     return None
+
+
+def _patched(instance: object, *methods: str) -> bool:
+    return any(name in vars(instance) for name in methods)
 
 
 def run_compiled(controller: SlidingModeController, driver: Simulator, allocator: object,
@@ -140,6 +150,7 @@ def _run(positions, velocities, accelerations, dt, outer, outer_state, law_argum
         f1, f2 = out[FORCE, 0], out[FORCE, 1]
         if not (math.isfinite(f1) and math.isfinite(f2)):
             command[0], command[1] = f1, f2
+            counters[1] = draw
             return FORCE_NOT_FINITE, clock[0], command
         if single:
             command[0], command[1], command[2], command[3] = -f1, -f2, 0.0, 0.0

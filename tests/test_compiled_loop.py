@@ -108,6 +108,13 @@ def test_objects_are_left_as_the_step_by_step_loop_leaves_them(robot, params):
                                step_ctrl.switching_fuzzy.theta, atol=1e-9)
     np.testing.assert_allclose(compiled_ctrl.outer_loop.correction,
                                step_ctrl.outer_loop.correction, atol=1e-12)
+    assert compiled_ctrl.outer_loop._theta == pytest.approx(step_ctrl.outer_loop._theta,
+                                                            abs=1e-12)
+    np.testing.assert_allclose(compiled_sim.applied, step_sim.applied, atol=1e-8)
+    np.testing.assert_array_equal(compiled_sim.backlash_sign, step_sim.backlash_sign)
+    assert compiled_sim.slack_count == step_sim.slack_count
+    assert compiled_sim.tip_history[-1][0] == step_sim.tip_history[-1][0]
+    np.testing.assert_allclose(compiled_sim.truth.tip, step_sim.truth.tip, atol=1e-12)
     # and both go on from there alike
     frames = [sim.step(np.array([1.0, 2.0, 1.5, 0.5])) for sim in (step_sim, compiled_sim)]
     np.testing.assert_allclose(frames[0].tensions, frames[1].tensions, atol=1e-8)
@@ -138,15 +145,37 @@ def test_divergence_raises_the_same_error(robot, params):
 
 
 def test_non_finite_force_is_refused_by_both(robot, params):
+    next_draws = []
     for compiled in (False, True):
         controller = make_controller("SMC", robot, params)
         gains, *rest = controller.law_arguments
         controller.reset = lambda seed=None: None  # keep the poisoned gains
         controller.law_arguments = ((gains[0], np.array([np.nan, 1.0]), gains[2]), *rest)
+        driver = Simulator(robot, load_plant("rig"), rate=params.rate)
         with pytest.raises(ValueError, match="generalized force is not finite"):
-            run_closed_loop(robot, controller, load_trajectory("circle", robot),
-                            Simulator(robot, load_plant("ideal"), rate=params.rate),
+            run_closed_loop(robot, controller, load_trajectory("circle", robot), driver,
                             duration=1.0, compiled=compiled)
+        next_draws.append(driver.rng.standard_normal())  # the generator is left alike
+    assert next_draws[0] == next_draws[1]
+
+
+@pytest.mark.parametrize("case", ["compound-100Hz", "sign-start-leakage"])
+def test_other_paths_rates_and_fuzzy_options_agree(robot, params, case):
+    kind = "AFSMC"
+    if case == "compound-100Hz":
+        params = replace(params, rate=100.0)
+    if case == "sign-start-leakage":
+        params = replace(params, fuzzy_s=replace(params.fuzzy_s, initial_shape="sign",
+                                                 leakage=0.3))
+    runs = both_loops(robot, params, kind, unquantised_rig(), duration=3.0,
+                      trajectory="compound" if case.startswith("compound") else "circle")
+    assert_logs_agree(runs[False][0], runs[True][0])
+    assert len(runs[True][0].t) == round(3.0 * params.rate)
+
+
+class Halved(Antagonistic):
+    def __call__(self, force):
+        return 0.5 * super().__call__(force)
 
 
 @pytest.mark.parametrize("case, reason", [
@@ -154,6 +183,8 @@ def test_non_finite_force_is_refused_by_both(robot, params):
     ("delay", "actuation delay or a tracker latency"),
     ("latency", "actuation delay or a tracker latency"),
     ("allocator", "neither Antagonistic nor single_tendon"),
+    ("subclassed-allocator", "neither Antagonistic nor single_tendon"),
+    ("patched-driver", "the driver's step is replaced"),
 ])
 def test_what_it_cannot_run_is_refused_when_required_and_stepped_otherwise(robot, params, case,
                                                                             reason):
@@ -166,12 +197,17 @@ def test_what_it_cannot_run_is_refused_when_required_and_stepped_otherwise(robot
         plant = plant.with_effects(tracker_latency=0.02)
     if case == "allocator":
         allocator = lambda force: np.array([0.0, 0.0, *np.maximum(force, 0.0)])  # noqa: E731
+    if case == "subclassed-allocator":
+        allocator = Halved(robot.limits.pretension, robot.limits.tension_max)
     trajectory = load_trajectory("circle", robot)
 
     def run(compiled):
+        driver = Simulator(robot, plant, rate=params.rate)
+        if case == "patched-driver":
+            plain = driver.step
+            driver.step = lambda tensions: plain(0.9 * np.asarray(tensions))
         return run_closed_loop(robot, make_controller(kind, robot, params), trajectory,
-                               Simulator(robot, plant, rate=params.rate), duration=0.5,
-                               allocator=allocator, compiled=compiled)
+                               driver, duration=0.5, allocator=allocator, compiled=compiled)
 
     with pytest.raises(ValueError, match=reason):
         run(True)
