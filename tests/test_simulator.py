@@ -365,6 +365,17 @@ def test_actuation_delay_shifts_the_response_by_the_delay(robot, ideal):
         np.testing.assert_allclose(late[j].q, prompt[j - steps].q, rtol=1e-12, atol=1e-18)
 
 
+def test_a_delayed_command_is_the_one_sent_even_if_the_caller_reuses_its_array(robot, ideal):
+    sim = Simulator(robot, ideal.with_effects(actuation_delay=0.050), RATE)
+    buffer = np.array([2.0, 0.0, 0.0, 0.0])
+    for _ in range(3):
+        sim.step(buffer)
+    buffer[:] = 0.0  # rewritten in place while the 2 N commands are still queued
+    for _ in range(3):
+        sim.step(buffer)
+    assert sim.truth.q[0] < -1e-6  # the queued 2 N acted
+
+
 def test_actuation_delay_at_60hz(robot, ideal):
     weightless = robot.replace(gravity=np.zeros(3))
     sim = Simulator(weightless, ideal.with_effects(actuation_delay=0.020), RATE)

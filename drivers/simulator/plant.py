@@ -166,7 +166,7 @@ class Simulator(Driver):
         if delay <= 0.0:
             table[:] = command
             return table
-        self.pending.append((self.t + delay, command))
+        self.pending.append((self.t + delay, command.copy()))  # the caller may reuse its array
         for j in range(self.substeps):
             step_time = self.t + j * self.h + 1e-12
             while self.pending and self.pending[0][0] <= step_time:
