@@ -119,13 +119,17 @@ def _adapt_shared(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray, bound:
 
 @njit(cache=True)
 def _adapt_rows(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray, bound: float,
-                leak: float, initial: np.ndarray) -> None:
-    """theta[k] += rate[k] * basis[k] - leak (theta[k] - initial[k]), a basis per output k
-    (Fuzzy_s, Eq. 19, with a leakage of leak = sigma dt toward the initial centres), projected."""
+                decay: float, initial: np.ndarray) -> None:
+    """theta[k] += rate[k] * basis[k], a basis per output k (Fuzzy_s, Eq. 19), then a leakage
+    toward the initial centres, theta - theta_0 scaled by ``decay`` = exp(-sigma dt) (the exact
+    solution of dtheta/dt = -sigma (theta - theta_0) over the cycle, stable for any sigma dt;
+    1: no leakage), then the projection."""
     for k in range(theta.shape[0]):
         for r in range(theta.shape[1]):
-            step = rate[k] * basis[k, r] - leak * (theta[k, r] - initial[k, r])
-            theta[k, r] = min(max(theta[k, r] + step, -bound), bound)
+            value = theta[k, r] + rate[k] * basis[k, r]
+            if decay < 1.0:
+                value = initial[k, r] + (value - initial[k, r]) * decay
+            theta[k, r] = min(max(value, -bound), bound)
 
 
 def product_basis(sets: tuple[GaussianSets, ...], inputs: np.ndarray) -> np.ndarray:
@@ -230,5 +234,5 @@ class FuzzySwitching:
 
     def adapt(self, s: np.ndarray, xi: np.ndarray, dt: float) -> None:
         """One explicit Euler step of Eq. (19) over the cycle time dt."""
-        _adapt_rows(self.theta, dt / self.phi * s, xi, self.bound, self.leakage * dt,
-                    self.initial)
+        _adapt_rows(self.theta, dt / self.phi * s, xi, self.bound,
+                    math.exp(-self.leakage * dt), self.initial)

@@ -70,4 +70,4 @@ def sliding_mode_law(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.nd
         _adapt_shared(theta_f, -dt / Gamma * s, xi_f, bound_f)  # Eq. (16), projected
     if use_switching:
         # Eq. (19), with the leakage and the projection
-        _adapt_rows(theta_w, dt / phi * s, xi_s, bound_w, leakage * dt, initial_w)
+        _adapt_rows(theta_w, dt / phi * s, xi_s, bound_w, np.exp(-leakage * dt), initial_w)

@@ -124,14 +124,20 @@ def test_leakage_pulls_the_centres_back_toward_their_start():
     moved = fs.theta - initial
     assert np.abs(moved).max() > 0.1
     xi = fs.basis(s)
-    expected = fs.theta + dt * (s / fs.phi)[:, None] * xi - 0.5 * dt * moved
+    stepped = fs.theta + dt * (s / fs.phi)[:, None] * xi  # Eq. (19), then the exact decay
+    expected = initial + (stepped - initial) * np.exp(-0.5 * dt)
     fs.adapt(s, xi, dt)
     np.testing.assert_allclose(fs.theta, expected, rtol=1e-13)
     zero = np.zeros(2)
     before = fs.theta - initial
-    for _ in range(120):  # then two seconds of s = 0: back by (1 - sigma dt)^120
+    for _ in range(120):  # then two seconds of s = 0: back by exp(-sigma t)
         fs.adapt(zero, fs.basis(zero), dt)
-    np.testing.assert_allclose(fs.theta - initial, before * (1 - 0.5 * dt) ** 120, atol=1e-12)
+    np.testing.assert_allclose(fs.theta - initial, before * np.exp(-0.5 * 2.0), atol=1e-12)
+    # any leakage rate is stable, however fast against the cycle: never past theta_0
+    fast = FuzzySwitching(sets, phi=np.array([2e-3, 2e-3]), initial=initial, leakage=1e3)
+    fast.theta[:] = initial + 1.0
+    fast.adapt(zero, fast.basis(zero), dt)
+    assert np.all(fast.theta - initial >= 0.0) and np.all(fast.theta - initial < 1e-6)
     for bad in (-0.1, np.nan, np.inf):
         with pytest.raises(ValueError, match="leakage"):
             FuzzySwitching(sets, phi=np.ones(2), initial=initial, leakage=bad)
