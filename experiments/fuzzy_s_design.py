@@ -53,7 +53,7 @@ def path_errors(robot_name: str, plant_name: str, kind: str, params) -> list[flo
 
 def long_runs(leakages: list[float], cycles: int) -> None:
     print(f"AFSMC, 60 Hz, {cycles} cycles: RMSE of cycles 1-2 / of the last cycle (mm), "
-          "max |W_hat| (N)")
+          "max |W_hat| (N), max |s| in cycles 1-2 (mm/s), burst: first time |W_hat| > 5 N (s)")
     for robot_name, plant_name in (("experiment", "ideal"), ("experiment", "rig"),
                                    ("simulation", "ideal")):
         robot, plant, base = (load_robot(robot_name), load_plant(plant_name),
@@ -70,28 +70,35 @@ def long_runs(leakages: list[float], cycles: int) -> None:
                     on_path = log.t - path.lead_in
                     first = on_path < 2 * path.period
                     last = on_path >= (cycles - 1) * path.period
-                    cells.append(f"{name} {rmse(log.true_tip[first], log.tip_desired[first]) * 1e3:6.3f}"
-                                 f" / {rmse(log.true_tip[last], log.tip_desired[last]) * 1e3:6.3f}"
-                                 f"  {np.abs(log.switching).max():5.2f}")
+                    burst = np.nonzero(np.abs(log.switching).max(axis=1) > 5.0)[0]
+                    onset = f"{log.t[burst[0]]:5.1f}" if burst.size else "    -"
+                    cells.append(
+                        f"{name} {rmse(log.true_tip[first], log.tip_desired[first]) * 1e3:6.3f}"
+                        f" / {rmse(log.true_tip[last], log.tip_desired[last]) * 1e3:6.3f}"
+                        f"  {np.abs(log.switching).max():5.2f}"
+                        f"  {np.abs(log.s[first]).max() * 1e3:5.2f}  {onset}")
                 print(f"{robot_name:>10} {plant_name:>5}  leakage {leakage:<4g} {shape:>6}:  "
                       + "   ".join(cells), flush=True)
 
 
 def load_runs(leakages: list[float]) -> None:
-    print("AFSMC, experiment robot, rig, constant tip load from t = 0: RMSE (mm), circle / compound")
+    print("AFSMC, experiment robot, rig, constant tip load from t = 0: RMSE (mm) and mean "
+          "|W_hat| over the second cycle (N), circle / compound")
     robot, base = load_robot("experiment"), load_controller("experiment")
     for leakage in leakages:
         params = replace(base, fuzzy_s=replace(base.fuzzy_s, leakage=leakage))
         for grams in (50, 100):
             plant = load_plant("rig").with_load(grams * 1e-3, "constant", start=0.0)
-            errors = []
+            errors, held = [], []
             for name in ("circle", "compound"):
-                log = run_closed_loop(robot, make_controller("AFSMC", robot, params),
-                                      load_trajectory(name, robot, period=20.0, cycles=2),
+                path = load_trajectory(name, robot, period=20.0, cycles=2)
+                log = run_closed_loop(robot, make_controller("AFSMC", robot, params), path,
                                       Simulator(robot, plant, rate=params.rate), seed=0)
                 errors.append(rmse(log.true_tip, log.tip_desired) * 1e3)
-            print(f"  leakage {leakage:<4g} {grams:>3} g: {errors[0]:7.3f} / {errors[1]:7.3f}",
-                  flush=True)
+                second = log.t >= path.lead_in + path.period
+                held.append(np.linalg.norm(log.switching[second], axis=1).mean())
+            print(f"  leakage {leakage:<4g} {grams:>3} g: {errors[0]:7.3f} / {errors[1]:7.3f}"
+                  f"   |W_hat| {held[0]:5.2f} / {held[1]:5.2f}", flush=True)
 
 
 def main() -> None:

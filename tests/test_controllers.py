@@ -209,7 +209,7 @@ def test_sign_start_adds_w_sgn_to_the_random_centres(robot, params):
 
 def test_leakage_stops_the_bursting_of_long_runs():
     """Eq. (19) at 60 Hz on the experiment robot (noise-free plant): W_hat ratchets up to its
-    bound after about 35 s (docs/reproduction.md, "Long runs"); the leakage keeps it bounded."""
+    bound in a few minutes (docs/reproduction.md, "Long runs"); the leakage keeps it bounded."""
     robot, params = load_robot("experiment"), load_controller("experiment")
     path = load_trajectory("circle", robot, cycles=8)
     last_cycle = {}
