@@ -1,0 +1,85 @@
+"""The console in a real headless browser: `tdcr console` (with its own control core) on
+loopback, driven through the page as an operator would. Skipped where no chromium is installed
+(`.ci/run` installs Debian's)."""
+
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+playwright = pytest.importorskip("playwright.sync_api")
+CHROMIUM = shutil.which("chromium")
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def children_of(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    return [int(line) for line in out.split()]
+
+
+def alive(pid: int) -> bool:
+    return subprocess.run(["kill", "-0", str(pid)], capture_output=True).returncode == 0
+
+
+@pytest.fixture
+def console(tmp_path):
+    port, bus = free_port(), f"tcp/127.0.0.1:{free_port()}"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "console", "--port", str(port), "--bus", bus,
+         "--plant", "ideal", "--record", str(tmp_path / "runs")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        yield process, f"http://127.0.0.1:{port}", tmp_path / "runs"
+    finally:
+        for pid in children_of(process.pid):  # the core, if the console did not stop it
+            subprocess.run(["kill", "-9", str(pid)], capture_output=True)
+        if process.poll() is None:
+            process.kill()
+        process.wait(timeout=10)
+        process.stdout.close()
+
+
+def test_operator_starts_a_run_and_stops_it_from_the_page(console):
+    process, url, runs = console
+    with playwright.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=[
+            "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        try:
+            page = browser.new_page()
+            deadline = time.monotonic() + 60.0
+            while True:  # the page is up once the console has started its server
+                try:
+                    page.goto(url, timeout=5000)
+                    break
+                except playwright.Error:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.5)
+            page.get_by_text("IDLE", exact=False).first.wait_for(timeout=60000)
+            page.get_by_role("button", name="Start").click()
+            page.get_by_text("RUNNING", exact=False).first.wait_for(timeout=30000)
+            page.get_by_role("button", name="EMERGENCY STOP").click()
+            page.get_by_text("RELAXED", exact=False).first.wait_for(timeout=10000)
+            page.get_by_role("button", name="Reset").click()
+            page.get_by_text("IDLE", exact=False).first.wait_for(timeout=10000)
+        finally:
+            browser.close()
+    core = children_of(process.pid)
+    assert len(core) == 1
+    process.send_signal(signal.SIGTERM)  # the console stops its core, by PID, before it ends
+    assert process.wait(timeout=15) == 0
+    deadline = time.monotonic() + 10.0
+    while alive(core[0]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not alive(core[0])
+    assert len(list(runs.glob("*.csv"))) == 1  # the run that the E-stop ended was recorded
