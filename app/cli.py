@@ -102,6 +102,18 @@ def _residual(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rerun(args: argparse.Namespace) -> int:
+    """A recorded run as a Rerun recording."""
+    from app.rerun_sink import export_run
+    from app.runlog import read_run
+
+    run = read_run(args.run)
+    out = args.out or args.run.with_suffix(".rrd")
+    export_run(run, out)
+    print(f"{out}: {len(run)} cycles of {args.run.name}; open it with `rerun {out}`")
+    return 0
+
+
 def _make_core(args: argparse.Namespace):
     from app.core import ControlCore, CoreSettings, recorder_in
     from drivers.simulator import Simulator, load_plant
@@ -163,8 +175,10 @@ def _console(args: argparse.Namespace) -> int:
         child = subprocess.Popen(command)
     try:
         console = Console(robot, ZenohBus(connect=args.bus), host=args.host, port=args.port,
-                          arm=args.arm)
+                          arm=args.arm, rerun_port=args.rerun_port)
         print(f"console: {console.url} (Ctrl-C to stop)", flush=True)
+        if console.rerun is not None:
+            print(f"rerun: `rerun --connect {console.rerun.url}`", flush=True)
         run_console(console)
     finally:
         if child is not None:  # stop our core by its PID, and wait for it
@@ -237,6 +251,15 @@ def build_parser() -> argparse.ArgumentParser:
                                "declared vs corrected model in the controller")
     residual.set_defaults(func=_residual)
 
+    rerun = commands.add_parser(
+        "rerun", help="convert a recorded run (tdcr-run/1) to a Rerun recording (.rrd)",
+        description="Writes the run's backbone, tip, reference, error, tensions, commands and "
+                    "extra columns on the timeline 'time'; open the file with `rerun FILE`.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    rerun.add_argument("run", type=Path, help="NAME.csv (with NAME.json)")
+    rerun.add_argument("--out", type=Path, default=None, help="the .rrd file (None: NAME.rrd)")
+    rerun.set_defaults(func=_rerun)
+
     from app.bus import DEFAULT_ENDPOINT
 
     core = commands.add_parser(
@@ -261,6 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--port", type=int, default=8080, help="port of the page")
     console.add_argument("--no-core", action="store_true",
                          help="connect to a running core instead of starting one")
+    console.add_argument("--rerun-port", type=int, default=None,
+                         help="also stream the states to a Rerun viewer on this port")
     console.set_defaults(func=_console)
     return parser
 

@@ -32,10 +32,15 @@ TRAJECTORIES = ("circle", "compound")
 
 class Console:
     def __init__(self, robot: Robot, bus: Bus, *, host: str = "127.0.0.1", port: int = 8080,
-                 arm: str = "tdcr", redraw_hz: float = 20.0) -> None:
+                 arm: str = "tdcr", redraw_hz: float = 20.0, rerun_port: int | None = None
+                 ) -> None:
         import viser
 
         self.robot, self.bus, self.names = robot, bus, keys(arm)
+        self.rerun = None
+        if rerun_port is not None:  # states streamed to a Rerun viewer as they arrive
+            from .rerun_sink import LiveStream
+            self.rerun = LiveStream(robot, rerun_port)
         self.redraw_period = 1.0 / redraw_hz
         self._lock = threading.Lock()
         self._state: State | None = None
@@ -131,6 +136,8 @@ class Console:
             error = (np.nan if state.tip is None or state.tip_desired is None
                      else float(np.hypot(*np.subtract(state.tip, state.tip_desired))) * 1e3)
             self._history.append((state.t, error, *state.tensions))
+        if self.rerun is not None:
+            self.rerun.add(state)
 
     def _on_status(self, key: str, payload: bytes) -> None:
         try:
@@ -151,6 +158,8 @@ class Console:
                 state, status, alive = self._state, self._status, self._core_alive
                 history = np.array(self._history) if self._history else None
             self.status_text.content = _status_markdown(status, alive)
+            if self.rerun is not None:
+                self.rerun.flush()
             if state is None:
                 continue
             points = backbone(self.robot, np.array(state.q), 16)
@@ -172,8 +181,10 @@ class Console:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
+        self.bus.close()  # no more states: then the Rerun stream can end
+        if self.rerun is not None:
+            self.rerun.close()
         self.server.stop()
-        self.bus.close()
 
 
 def _status_markdown(status: Status | None, core_alive: bool) -> str:

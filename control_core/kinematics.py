@@ -231,14 +231,34 @@ def backbone(robot: Robot, q: np.ndarray, n_points: int = 20,
              include_tip: bool = True) -> np.ndarray:
     """Backbone centre line sampled at ``n_points`` equal arc-length steps from the base
     (first row, the origin) to the arc end, then the tip if ``include_tip``: shape (n, 3)."""
+    return backbones(robot, np.asarray(q, dtype=float).reshape(1, 2), n_points, include_tip)[0]
+
+
+def backbones(robot: Robot, q: np.ndarray, n_points: int = 20,
+              include_tip: bool = True) -> np.ndarray:
+    """``backbone`` of every row of ``q`` (k, 2) at once: shape (k, n, 3)."""
     if n_points < 2:
         raise ValueError(f"backbone needs n_points >= 2, got {n_points}")
-    q1, q2 = float(q[0]), float(q[1])
-    rows = [point_kinematics(arc_point(robot, u), robot.R, q1, q2)[0]
-            for u in np.linspace(0.0, 1.0, n_points)]
+    points = [arc_point(robot, u) for u in np.linspace(0.0, 1.0, n_points)]
     if include_tip:
-        rows.append(point_kinematics(tip_point(robot), robot.R, q1, q2)[0])
-    return np.array(rows)
+        points.append(tip_point(robot))
+    table = np.array([[p.lam, p.aC, p.aS, p.bS, p.bCo] for p in points])
+    return _positions(table, robot.R, np.ascontiguousarray(q, dtype=float).reshape(-1, 2))
+
+
+@njit(cache=True)
+def _positions(table: np.ndarray, R: float, q: np.ndarray) -> np.ndarray:
+    """Positions [-(q/R) a(w), b(w)] (Eq. 2) of the arm points in ``table`` for each row of q."""
+    out = np.empty((q.shape[0], table.shape[0], 3))
+    for i in range(q.shape[0]):
+        q1, q2 = q[i, 0], q[i, 1]
+        w = (q1 * q1 + q2 * q2) / (R * R)
+        for j in range(table.shape[0]):
+            profiles = point_profiles(table[j, 0], table[j, 1], table[j, 2], table[j, 3],
+                                      table[j, 4], w)
+            a, b = profiles[0], profiles[3]
+            out[i, j, 0], out[i, j, 1], out[i, j, 2] = -q1 / R * a, -q2 / R * a, b
+    return out
 
 
 def radial_reach(robot: Robot, theta: float) -> tuple[float, float]:

@@ -1,0 +1,131 @@
+"""Runs in Rerun: a recorded run (``tdcr-run/1``) as a recording file (:func:`export_run`), and
+the live states of the bus streamed to a viewer (:class:`LiveStream`).
+
+Timeline ``time``: the run's ``t`` in integer nanoseconds (float durations round differently
+between ``set_time`` and ``send_columns``). Entities:
+
+* ``arm/backbone`` - the constant-curvature backbone of the encoders' q (the declared model's
+  kinematics), ``arm/tip`` the tracker's tip and ``arm/desired`` the reference, both drawn at
+  the backbone tip's height (the tracker gives x, y);
+* ``error/tip_mm`` - |tip - desired| where both exist;
+* ``q/1``, ``q/2`` (mm), ``tension/T1..T4`` and ``command/u1..u4`` (N), and every extra column
+  of the log under ``extra/NAME``.
+
+The whole run goes in with ``send_columns`` (one call per entity), not row by row.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from control_core.kinematics import backbones
+
+from .runlog import RecordedRun
+
+BACKBONE_POINTS = 16
+
+
+def export_run(run: RecordedRun, path: Path) -> Path:
+    """Write ``run`` to the Rerun file ``path`` (``.rrd``) with a default layout."""
+    import rerun as rr
+
+    recording = rr.RecordingStream("tdcr", recording_id=run.path.stem)
+    recording.set_sinks(rr.FileSink(str(path)), default_blueprint=_blueprint())
+    send_rows(recording, run.robot, run.t, run.q, run.tip, run.tip_desired, run.tensions,
+              run.command, run.extras)
+    recording.flush()
+    recording.disconnect()
+    return path
+
+
+def send_rows(recording, robot, t: np.ndarray, q: np.ndarray, tip: np.ndarray,
+              desired: np.ndarray, tensions: np.ndarray, command: np.ndarray,
+              extras: dict[str, np.ndarray] | None = None) -> None:
+    """Rows of a run (NaN where a value is missing) as columns, one ``send_columns`` per
+    entity."""
+    import rerun as rr
+
+    nanoseconds = np.round(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
+    strips = backbones(robot, q, BACKBONE_POINTS)
+    height = strips[:, -1, 2]
+
+    def send(entity, rows, archetype_columns):  # rows: the log rows the columns belong to
+        recording.send_columns(entity, indexes=[rr.TimeColumn("time", duration=nanoseconds[rows])],
+                               columns=archetype_columns)
+
+    send("arm/backbone", np.ones(len(t), dtype=bool), rr.LineStrips3D.columns(strips=list(strips)))
+    for name, points in (("arm/tip", tip), ("arm/desired", desired)):
+        seen = np.all(np.isfinite(points), axis=1)
+        if seen.any():
+            positions = np.column_stack([points[seen], height[seen]])
+            send(name, seen, rr.Points3D.columns(positions=positions))
+    both = np.all(np.isfinite(tip), axis=1) & np.all(np.isfinite(desired), axis=1)
+    if both.any():
+        error = np.linalg.norm(tip[both] - desired[both], axis=1) * 1e3
+        send("error/tip_mm", both, rr.Scalars.columns(scalars=error))
+    scalars = {f"q/{i + 1}": q[:, i] * 1e3 for i in range(2)}
+    scalars.update({f"tension/T{i + 1}": tensions[:, i] for i in range(4)})
+    scalars.update({f"command/u{i + 1}": command[:, i] for i in range(4)})
+    scalars.update({f"extra/{name}": values for name, values in (extras or {}).items()})
+    for entity, values in scalars.items():
+        finite = np.isfinite(values)
+        if finite.any():
+            send(entity, finite, rr.Scalars.columns(scalars=values[finite]))
+
+
+def _blueprint():
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(rrb.Horizontal(
+        rrb.Spatial3DView(origin="arm", name="arm"),
+        rrb.Vertical(rrb.TimeSeriesView(origin="error", name="tip error (mm)"),
+                     rrb.TimeSeriesView(origin="tension", name="tensions (N)"),
+                     rrb.TimeSeriesView(origin="q", name="q (mm)"))))
+
+
+class LiveStream:
+    """The console's states, live, to a Rerun viewer: served by gRPC on 127.0.0.1:``port``
+    (``rerun --connect rerun+http://127.0.0.1:PORT/proxy``), the entities of
+    :func:`export_run`. :meth:`add` only queues a state (it runs on the bus thread);
+    :meth:`flush` sends the queued rows as columns, at most every ``period`` s (a column send
+    costs about the same for 1 row as for 15, so the rows are batched)."""
+
+    def __init__(self, robot, port: int, period: float = 0.25) -> None:
+        import rerun as rr
+
+        self.robot, self.period, self._last = robot, period, 0.0
+        self.recording = rr.RecordingStream("tdcr")
+        self.recording.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port),
+                                 default_blueprint=_blueprint())
+        self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+        self._rows: list = []
+        self._lock = threading.Lock()
+
+    def add(self, state) -> None:
+        with self._lock:
+            self._rows.append(state)
+
+    def flush(self, *, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < self.period:
+            return
+        self._last = now
+        with self._lock:
+            rows, self._rows = self._rows, []
+        if not rows:
+            return
+        nan2 = (np.nan, np.nan)
+        send_rows(self.recording, self.robot, np.array([r.t for r in rows]),
+                  np.array([r.q for r in rows]),
+                  np.array([r.tip if r.tip is not None else nan2 for r in rows]),
+                  np.array([r.tip_desired if r.tip_desired is not None else nan2 for r in rows]),
+                  np.array([r.tensions for r in rows]), np.array([r.command for r in rows]))
+
+    def close(self) -> None:
+        self.flush(force=True)
+        self.recording.flush()
+        self.recording.disconnect()

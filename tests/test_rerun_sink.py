@@ -1,0 +1,57 @@
+"""A recorded run as a Rerun recording (app.rerun_sink, `tdcr rerun`)."""
+
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.experiments import run_log_columns
+from app.headless import run_closed_loop
+from app.runlog import read_run, write_run
+from control_core import load_controller, load_robot, load_trajectory, make_controller
+from drivers.simulator import Simulator, load_plant
+
+rerun_chunk = pytest.importorskip("rerun.chunk")
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """Two seconds of AFSMC on the rig with a 20 Hz tracker: a third of the rows have a tip."""
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    rig = load_plant("rig")
+    plant = replace(rig, sensors=replace(rig.sensors, tracker_rate=20.0))
+    log = run_closed_loop(robot, make_controller("AFSMC", robot, params),
+                          load_trajectory("circle", robot), Simulator(robot, plant, rate=60.0),
+                          duration=2.0)
+    stem = tmp_path_factory.mktemp("runs") / "run"
+    write_run(stem, {**robot.sidecar(), "name": robot.name}, run_log_columns(log))
+    return stem.with_suffix(".csv")
+
+
+def entity_rows(path):
+    summary = rerun_chunk.RrdReader(str(path)).store().summary()
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(/\S+) rows=(\d+)", summary,
+                                                             re.MULTILINE)}
+
+
+def test_every_column_is_on_the_time_line_with_its_rows(recorded, tmp_path, capsys):
+    out = tmp_path / "run.rrd"
+    assert main(["rerun", str(recorded), "--out", str(out)]) == 0
+    assert "open it with `rerun" in capsys.readouterr().out
+    run, rows = read_run(recorded), entity_rows(out)
+    n, seen = len(run), int(np.all(np.isfinite(run.tip), axis=1).sum())
+    assert 0 < seen < n
+    assert rows["/arm/backbone"] == rows["/arm/desired"] == n
+    assert rows["/arm/tip"] == rows["/error/tip_mm"] == seen  # only where the tracker sampled
+    for name in ("q/1", "q/2", "tension/T1", "tension/T4", "command/u1", "command/u4"):
+        assert rows[f"/{name}"] == n
+    assert rows["/extra/f_hat1"] == n and rows["/extra/true_friction2"] == n
+
+
+def test_a_bad_run_is_refused_by_name(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,q1\n0,0\n")
+    assert main(["rerun", str(bad)]) == 2
+    assert "bad" in capsys.readouterr().err
