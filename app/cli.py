@@ -148,7 +148,8 @@ def _core(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stop_when_orphaned(parent: int, stop: "threading.Event") -> None:
+def _stop_when_orphaned(parent: int, stop) -> None:
+    """Set ``stop`` once this process's parent ``parent`` has gone (we were re-parented)."""
     while not stop.wait(0.5):
         if os.getppid() != parent:
             stop.set()

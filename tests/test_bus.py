@@ -3,9 +3,7 @@
 Every process a test starts is stopped by its PID; nothing here leaves the loopback.
 """
 
-import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -16,12 +14,7 @@ import pytest
 from app.bus import MemoryBus, ZenohBus, _matches
 from app.messages import Mode, Start, State, Status, Stop, decode, encode
 from app.runlog import read_run
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+from processes import free_endpoint, stop
 
 
 def wait_for(condition, timeout=20.0, what="condition"):
@@ -85,10 +78,7 @@ def core_process(tmp_path):
     try:
         yield process, endpoint, tmp_path / "runs"
     finally:
-        if process.poll() is None:
-            process.kill()
-        process.wait(timeout=10)
-        process.stdout.close()
+        stop(process)
 
 
 def test_core_process_runs_a_trajectory_for_a_console_and_stops_cleanly(core_process):

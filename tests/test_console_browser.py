@@ -4,22 +4,16 @@ loopback, driven through the page as an operator would. Skipped where no chromiu
 
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
 
 import pytest
+from processes import free_port, stop
 
 playwright = pytest.importorskip("playwright.sync_api")
 CHROMIUM = shutil.which("chromium")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def children_of(pid: int) -> list[int]:
@@ -43,10 +37,7 @@ def console(tmp_path):
     finally:
         for pid in children_of(process.pid):  # the core, if the console did not stop it
             subprocess.run(["kill", "-9", str(pid)], capture_output=True)
-        if process.poll() is None:
-            process.kill()
-        process.wait(timeout=10)
-        process.stdout.close()
+        stop(process)
 
 
 def test_operator_starts_a_run_and_stops_it_from_the_page(console):

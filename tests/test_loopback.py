@@ -2,25 +2,17 @@
 Zenoh endpoint of the core, and the live Rerun stream."""
 
 import shutil
-import socket
 import subprocess
 
-import numpy as np
 import pytest
 
 from app.bus import MemoryBus, ZenohBus
 from app.console import Console
 from app.messages import State
-from app.rerun_sink import LiveStream
 from control_core import load_robot
+from processes import free_port
 
 pytestmark = pytest.mark.skipif(shutil.which("ss") is None, reason="needs ss (iproute2)")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def listening_addresses(port: int) -> set[str]:

@@ -3,7 +3,6 @@ parameter, cuts the held-out error; clean data gives `none`; bad input is refuse
 
 import json
 
-import numpy as np
 import pytest
 
 from app.cli import main

@@ -1,0 +1,23 @@
+"""Loopback ports and the processes the tests start (always stopped by PID)."""
+
+import socket
+import subprocess
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def stop(process: subprocess.Popen) -> None:
+    """Kill ``process`` if it still runs, reap it and close its output pipe."""
+    if process.poll() is None:
+        process.kill()
+    process.wait(timeout=10)
+    if process.stdout is not None:
+        process.stdout.close()
