@@ -164,8 +164,10 @@ def _console(args: argparse.Namespace) -> int:
     from app.console import Console, run_console
 
     robot = load_robot(args.robot)
-    # SIGTERM as Ctrl-C, so the finally below stops the core we started
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # SIGTERM as Ctrl-C, so the finally below stops the core we started; SIGINT too, which a
+    # shell leaves ignored in a process it starts in the background
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.default_int_handler)
     child = None
     if not args.no_core:
         command = [sys.executable, "-m", "app.cli", "core", "--listen", args.bus,

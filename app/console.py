@@ -71,15 +71,20 @@ class Console:
     def _build_scene(self) -> None:
         scene = self.server.scene
         scene.set_up_direction("+y")  # CONVENTIONS.md: gravity along -y
-        scale = self.robot.L + self.robot.H
-        scene.add_grid("/grid", width=2 * scale, height=2 * scale, plane="xz",
-                       cell_size=0.01, section_size=0.05)
+        length = self.robot.L + self.robot.H
+        # a floor below the workspace, and a camera that frames the arm from the side and above
+        scene.add_grid("/grid", width=2 * length, height=2 * length, plane="xz",
+                       cell_size=0.01, section_size=0.05, position=(0.0, -0.6 * length, 0.0))
+        camera = self.server.initial_camera
+        camera.position = (1.6 * length, 0.8 * length, 1.6 * length)
+        camera.look_at = (0.0, 0.0, 0.6 * length)
+        camera.up = (0.0, 1.0, 0.0)
         self.arm = scene.add_spline_catmull_rom(
-            "/arm", points=backbone(self.robot, np.zeros(2), 16), thickness=2 * self.robot.R,
+            "/arm", points=backbone(self.robot, np.zeros(2), 16), thickness=self.robot.R,
             color=(70, 110, 160))
-        self.tip = scene.add_icosphere("/tip", radius=0.003, color=(40, 160, 60))
-        self.desired = scene.add_icosphere("/desired", radius=0.003, color=(220, 60, 40),
-                                           opacity=0.7)
+        self.tip = scene.add_icosphere("/tip", radius=0.004, color=(40, 160, 60))
+        self.desired = scene.add_icosphere("/desired", radius=0.004, color=(220, 60, 40),
+                                           opacity=0.8)
         self.trail = scene.add_point_cloud("/trail", points=np.zeros((1, 3)),
                                            colors=(40, 160, 60), point_size=0.0015)
 
@@ -91,7 +96,10 @@ class Console:
                                                initial_value="AFSMC")
             self.trajectory = gui.add_dropdown("Trajectory", TRAJECTORIES,
                                                initial_value="circle")
-            self.period = gui.add_number("Period (s)", 20.0, min=2.0, max=120.0, step=1.0)
+            self.period = gui.add_number(
+                "Period (s)", 20.0, min=2.0, max=120.0, step=1.0,
+                hint="one cycle of the path; the run also has the trajectory file's lead-in "
+                     "from the centre (3 s for the bundled paths)")
             self.cycles = gui.add_number("Cycles", 2, min=1, max=20, step=1)
             start = gui.add_button("Start", icon=None)
             stop = gui.add_button("Stop")
@@ -102,16 +110,17 @@ class Console:
         with gui.add_folder("Safety"):
             estop = gui.add_button("EMERGENCY STOP", color="red")
             reset = gui.add_button("Reset")
+        seconds = {"x": {"time": False}}  # t is seconds of the run, not a clock time
         self.error_plot = gui.add_uplot(
             data=(np.zeros(1), np.zeros(1)), series=({"label": "t (s)"},
                                                      {"label": "error (mm)", "stroke": "red"}),
-            title="tracking error (tracker)", aspect=2.0)
+            title="tracking error (tracker)", aspect=2.0, scales=seconds)
         self.tension_plot = gui.add_uplot(
             data=(np.zeros(1),) + tuple(np.zeros(1) for _ in range(4)),
             series=({"label": "t (s)"}, {"label": "T1", "stroke": "red"},
                     {"label": "T2", "stroke": "green"}, {"label": "T3", "stroke": "blue"},
                     {"label": "T4", "stroke": "orange"}),
-            title="tensions (N)", aspect=2.0)
+            title="tensions (N)", aspect=2.0, scales=seconds)
 
         start.on_click(lambda _: self.send(Start(
             controller=self.controller.value, trajectory=self.trajectory.value,
@@ -132,6 +141,9 @@ class Console:
         except ProtocolError:
             return  # another protocol's peer: shown nothing rather than misread
         with self._lock:
+            if self._state is not None and state.t < self._state.t:  # the core was reset
+                self._history.clear()
+                self._trail.clear()
             self._state = state
             error = (np.nan if state.tip is None or state.tip_desired is None
                      else float(np.hypot(*np.subtract(state.tip, state.tip_desired))) * 1e3)
@@ -192,7 +204,8 @@ def _status_markdown(status: Status | None, core_alive: bool) -> str:
         return "**control core: not connected** (commands are not delivered)"
     if status is None:
         return "**control core connected**, waiting for its status"
-    late = f", {status.late_cycles} late cycles" if status.late_cycles else ""
+    late = (f", {status.late_cycles} late cycle{'s' if status.late_cycles > 1 else ''}"
+            if status.late_cycles else "")
     recording = f"  \nrecording `{status.recording}`" if status.recording else ""
     return (f"**{status.mode.value.upper()}** - {status.robot} on {status.driver}, "
             f"{status.controller} at {status.rate_hz:g} Hz{late}  \n{status.message}"

@@ -90,19 +90,24 @@ class ControlCore:
         elif isinstance(command, Stop):
             if self.mode in (Mode.RUNNING, Mode.APPROACH):
                 self._hold(self._reference_point(), "stopped by the operator")
+            else:
+                self._refuse(f"stop: nothing is running ({self.mode.value})")
         elif isinstance(command, Jog):
             if self.mode in (Mode.RELAXED, Mode.FAULT):
                 self._refuse(f"jog refused in {self.mode.value}")
             else:
-                clipped = self.jog.set_target((command.dx, command.dy)).clipped
-                if clipped:
-                    self._refuse(f"jog clipped to {self.settings.jog_offset * 1e3:.0f} mm")
+                accepted = self.jog.set_target((command.dx, command.dy))
+                dx, dy = accepted.target * 1e3
+                self._refuse(f"jog to ({dx:.1f}, {dy:.1f}) mm" + (
+                    f", clipped to {self.settings.jog_offset * 1e3:.0f} mm"
+                    if accepted.clipped else ""))
         elif isinstance(command, Start):
             self._start(command)
 
     def _start(self, command: Start) -> None:
         if self.mode not in (Mode.IDLE, Mode.HOLD):
-            self._refuse(f"start refused in {self.mode.value}: stop or reset first")
+            first = "reset" if self.mode in (Mode.RELAXED, Mode.FAULT) else "stop"
+            self._refuse(f"start refused in {self.mode.value}: {first} first")
             return
         if command.controller not in CONTROLLER_KINDS:
             self._refuse(f"unknown controller {command.controller!r} "
@@ -259,8 +264,7 @@ class ControlCore:
                        "trajectory": self.trajectory_name, "rate_hz": 1.0 / self.dt,
                        "driver": self.driver_name}
             self.recorder = self.recorder_factory(name.replace("+", "-"), sidecar)
-        self._set(Mode.RUNNING, f"running {self.trajectory_name} with {self.controller_name}"
-                                + (f", recording {name}" if name else ""))
+        self._set(Mode.RUNNING, f"running {self.trajectory_name} with {self.controller_name}")
 
     def _hold(self, point: np.ndarray, why: str) -> None:
         self._end_run(why)

@@ -2,6 +2,7 @@
 loopback, driven through the page as an operator would. Skipped where no chromium is installed
 (`.ci/run` installs Debian's)."""
 
+import re
 import shutil
 import signal
 import subprocess
@@ -56,13 +57,18 @@ def test_operator_starts_a_run_and_stops_it_from_the_page(console):
                     if time.monotonic() > deadline:
                         raise
                     time.sleep(0.5)
-            page.get_by_text("IDLE", exact=False).first.wait_for(timeout=60000)
+            # the status line starts with the mode in capitals (case-sensitive: the page also
+            # says "WebGL is running in software mode")
+            def mode(name, timeout):
+                page.get_by_text(re.compile(rf"^{name} - ")).first.wait_for(timeout=timeout)
+
+            mode("IDLE", 60000)
             page.get_by_role("button", name="Start").click()
-            page.get_by_text("RUNNING", exact=False).first.wait_for(timeout=30000)
+            mode("RUNNING", 30000)
             page.get_by_role("button", name="EMERGENCY STOP").click()
-            page.get_by_text("RELAXED", exact=False).first.wait_for(timeout=10000)
+            mode("RELAXED", 10000)
             page.get_by_role("button", name="Reset").click()
-            page.get_by_text("IDLE", exact=False).first.wait_for(timeout=10000)
+            mode("IDLE", 10000)
         finally:
             browser.close()
     core = children_of(process.pid)

@@ -12,7 +12,8 @@ import pytest
 from app.bus import MemoryBus
 from app.core import ControlCore, CoreSettings, recorder_in
 from app.core_process import serve
-from app.messages import (EmergencyStop, Jog, Mode, Reset, Start, State, Status, decode, encode)
+from app.messages import (EmergencyStop, Jog, Mode, Reset, Start, State, Status, Stop, decode,
+                          encode)
 from app.runlog import read_run
 from control_core import load_controller, load_robot
 from control_core.trajectories import load_trajectory
@@ -107,7 +108,7 @@ def test_emergency_stop_relaxes_and_keeps_what_was_recorded(tmp_path):
     relaxed = [s for s in h.states if s.mode == Mode.RELAXED]
     np.testing.assert_array_equal(commands(relaxed), h.robot.limits.pretension)
     assert relaxed[-1].mode == Mode.RELAXED  # the Start at 260 was refused
-    assert any("start refused in relaxed" in m for m in h.messages())
+    assert any("start refused in relaxed: reset first" in m for m in h.messages())
     (log,) = sorted(h.folder.glob("*.csv"))
     recorded = len(read_run(log))
     assert recorded == sum(s.mode == Mode.RUNNING for s in h.states) > 100
@@ -178,7 +179,8 @@ def test_sensor_and_driver_failures_fault_safely_and_reset_recovers(tmp_path, fa
     (encode(Start(controller="PID")), "unknown controller 'PID'"),
     (encode(Start(trajectory="spiral")), "start refused"),
     (encode(Start(cycles=0)), "cycles must be 1-20"),
-    (encode(Jog(dx=0.5)), "jog clipped to 10 mm"),
+    (encode(Jog(dx=0.5)), "jog to (10.0, 0.0) mm, clipped to 10 mm"),
+    (encode(Stop()), "stop: nothing is running (idle)"),
 ])
 def test_bad_commands_are_refused_by_name_and_change_nothing(tmp_path, payload, reason):
     h = Harness(tmp_path)
