@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 
@@ -49,6 +50,13 @@ def _track(args: argparse.Namespace) -> int:
               f"{row['sd_mm']:>7.3f} {se:>7} {run.tensions.min():>8.3f} "
               f"{run.tensions.max():>8.2f}")
     return 0
+
+
+def _non_negative_float(text: str) -> float:
+    value = float(text)
+    if not value >= 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
 
 
 def _non_negative_int(text: str) -> int:
@@ -120,9 +128,12 @@ def _make_core(args: argparse.Namespace):
 
     robot = load_robot(args.robot)
     params = load_controller(args.controller_set or args.robot)
+    # live runs are long, the paper's are 43 s: the core's own Fuzzy_s leakage (see --leakage)
+    params = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=args.leakage))
     plant = load_plant(args.plant)
     core = ControlCore(robot, params, driver_name=f"simulator ({plant.name} plant)",
                        settings=CoreSettings(), recorder=recorder_in(args.record))
+    core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
     return core, Simulator(robot, plant, rate=params.rate)
 
 
@@ -172,7 +183,7 @@ def _console(args: argparse.Namespace) -> int:
     if not args.no_core:
         command = [sys.executable, "-m", "app.cli", "core", "--listen", args.bus,
                    "--robot", args.robot, "--plant", args.plant, "--record", str(args.record),
-                   "--arm", args.arm, "--exit-with-parent"]
+                   "--arm", args.arm, "--leakage", repr(args.leakage), "--exit-with-parent"]
         if args.controller_set:
             command += ["--controller-set", args.controller_set]
         child = subprocess.Popen(command)
@@ -202,6 +213,10 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", type=Path, default=Path("runs"),
                         help="folder of the run logs (tdcr-run/1), one per run")
     parser.add_argument("--arm", default="tdcr", help="the arm's name on the bus (key prefix)")
+    parser.add_argument("--leakage", type=_non_negative_float, default=0.3,
+                        help="Fuzzy_s leakage in 1/s for live runs (0: Eq. 19 as printed, "
+                             "which bursts after about 3 min of tracking at 60 Hz, "
+                             "docs/reproduction.md item 8)")
 
 
 def build_parser() -> argparse.ArgumentParser:
