@@ -122,19 +122,37 @@ def _rerun(args: argparse.Namespace) -> int:
     return 0
 
 
+def _robot(args: argparse.Namespace):
+    """The arm: the replayed run's declared model, or ``--robot``."""
+    if args.replay is not None:
+        from app.runlog import read_run
+        return read_run(args.replay).robot
+    return load_robot(args.robot)
+
+
 def _make_core(args: argparse.Namespace):
     from app.core import ControlCore, CoreSettings, recorder_in
     from drivers.simulator import Simulator, load_plant
 
-    robot = load_robot(args.robot)
-    params = load_controller(args.controller_set or args.robot)
+    robot = _robot(args)
+    params = load_controller(args.controller_set or (
+        "experiment" if args.replay is not None else args.robot))
     # live runs are long, the paper's are 43 s: the core's own Fuzzy_s leakage (see --leakage)
     params = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=args.leakage))
-    plant = load_plant(args.plant)
-    core = ControlCore(robot, params, driver_name=f"simulator ({plant.name} plant)",
-                       settings=CoreSettings(), recorder=recorder_in(args.record))
+    if args.replay is not None:  # open loop: the recorded frames, whatever is commanded
+        from app.runlog import read_run
+        from drivers.replay import Replay
+
+        driver, name = Replay(read_run(args.replay)), f"replay of {args.replay.name}"
+        params = replace(params, rate=driver.rate)
+    else:
+        plant = load_plant(args.plant)
+        driver = Simulator(robot, plant, rate=params.rate)
+        name = f"simulator ({plant.name} plant)"
+    core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
+                       recorder=recorder_in(args.record))
     core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
-    return core, Simulator(robot, plant, rate=params.rate)
+    return core, driver
 
 
 def _core(args: argparse.Namespace) -> int:
@@ -174,7 +192,7 @@ def _console(args: argparse.Namespace) -> int:
     from app.bus import ZenohBus
     from app.console import Console, run_console
 
-    robot = load_robot(args.robot)
+    robot = _robot(args)
     # SIGTERM as Ctrl-C, so the finally below stops the core we started; SIGINT too, which a
     # shell leaves ignored in a process it starts in the background
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -186,6 +204,8 @@ def _console(args: argparse.Namespace) -> int:
                    "--arm", args.arm, "--leakage", repr(args.leakage), "--exit-with-parent"]
         if args.controller_set:
             command += ["--controller-set", args.controller_set]
+        if args.replay is not None:
+            command += ["--replay", str(args.replay)]
         child = subprocess.Popen(command)
     try:
         console = Console(robot, ZenohBus(connect=args.bus), host=args.host, port=args.port,
@@ -213,6 +233,9 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", type=Path, default=Path("runs"),
                         help="folder of the run logs (tdcr-run/1), one per run")
     parser.add_argument("--arm", default="tdcr", help="the arm's name on the bus (key prefix)")
+    parser.add_argument("--replay", type=Path, default=None,
+                        help="play back a recorded run (NAME.csv, tdcr-run/1) instead of the "
+                             "simulator: open loop, to look at it")
     parser.add_argument("--leakage", type=_non_negative_float, default=0.3,
                         help="Fuzzy_s leakage in 1/s for live runs (0: Eq. 19 as printed, "
                              "which bursts after about 3 min of tracking at 60 Hz, "

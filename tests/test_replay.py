@@ -1,0 +1,75 @@
+"""A recorded run played back as a driver (drivers.replay), alone and behind the control core."""
+
+import numpy as np
+import pytest
+
+from app.bus import MemoryBus
+from app.cli import _make_core, build_parser
+from app.core_process import serve
+from app.experiments import run_log_columns
+from app.headless import run_closed_loop
+from app.messages import Mode, Reset, State, decode, encode
+from app.runlog import read_run, write_run
+from control_core import load_controller, load_robot, load_trajectory, make_controller
+from drivers.base import CommandError
+from drivers.replay import EndOfRecording, Replay
+from drivers.simulator import Simulator, load_plant
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    log = run_closed_loop(robot, make_controller("AFSMC", robot, params),
+                          load_trajectory("circle", robot), Simulator(robot, load_plant("rig")),
+                          duration=1.0)
+    stem = tmp_path_factory.mktemp("runs") / "run"
+    write_run(stem, {**robot.sidecar(), "name": robot.name}, run_log_columns(log))
+    return read_run(stem.with_suffix(".csv"))
+
+
+def test_replay_returns_the_recorded_frames_in_order(recorded):
+    replay = Replay(recorded)
+    assert replay.rate == pytest.approx(60.0)
+    frames = [replay.reset()] + [replay.step(np.ones(4)) for _ in range(len(recorded) - 1)]
+    np.testing.assert_array_equal([f.q for f in frames], recorded.q)
+    np.testing.assert_array_equal([f.tensions for f in frames], recorded.tensions)
+    assert [f.t for f in frames] == pytest.approx(recorded.t - recorded.t[0])
+    with pytest.raises(EndOfRecording, match="the recording ends at t = 0.98"):
+        replay.step(np.ones(4))
+    assert replay.reset().t == 0.0  # and again from the start
+
+
+def test_replay_checks_commands_like_any_driver(recorded):
+    replay = Replay(recorded)
+    replay.reset()
+    for bad in ([1.0, -0.5, 0.0, 0.0], [np.nan, 0, 0, 0]):
+        with pytest.raises(CommandError):
+            replay.step(np.array(bad))
+    replay.step(np.array([1.0, 2.0, 3.0, 4.0]))
+    np.testing.assert_array_equal(replay.commanded, [1.0, 2.0, 3.0, 4.0])
+
+
+def test_a_core_on_a_replay_shows_the_run_then_faults_and_reset_replays(recorded, tmp_path):
+    args = build_parser().parse_args(["core", "--replay", str(recorded.path),
+                                      "--record", str(tmp_path / "runs")])
+    core, driver = _make_core(args)
+    assert core.robot.L == recorded.robot.L and "replay of run.csv" in core.driver_name
+    hub = MemoryBus.Hub()
+    console = MemoryBus(hub)
+    states, statuses = [], []
+    console.subscribe("tdcr/state", lambda key, payload: states.append(decode(payload)))
+    console.subscribe("tdcr/status", lambda key, payload: statuses.append(decode(payload)))
+
+    def on_state(key, payload):
+        if decode(payload).seq == len(recorded) + 5:
+            console.publish("tdcr/command", encode(Reset()))
+    console.subscribe("tdcr/state", on_state)
+    serve(core, driver, MemoryBus(hub), max_cycles=len(recorded) + 20, pace=False)
+    first = states[:len(recorded)]
+    np.testing.assert_array_equal([s.q for s in first], recorded.q)  # the run, as recorded
+    assert all(isinstance(s, State) for s in states)
+    assert any("EndOfRecording" in s.message for s in statuses)
+    modes = [s.mode for s in states]
+    assert Mode.FAULT in modes and modes[-1] == Mode.IDLE  # Reset replays from the start
+    replayed = [k for k, q in enumerate(recorded.q) if tuple(q) == states[-1].q]
+    assert replayed and replayed[0] < 20  # near the start of the recording again
