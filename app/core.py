@@ -208,8 +208,13 @@ class ControlCore:
             s=_pair(output.s) if output is not None else (0.0, 0.0),
             run_time=self.run_time if self.mode == Mode.RUNNING else None)
         if self.recorder is not None and self.mode == Mode.RUNNING:
-            self.recorder.write_row(self.run_time, frame.q, frame.dq, frame.tensions, tip,
-                                    reference.p, tensions)
+            try:
+                self.recorder.write_row(self.run_time, frame.q, frame.dq, frame.tensions, tip,
+                                        reference.p, tensions)
+            except (OSError, ValueError) as error:  # a full disk must not stop the control
+                self._hold(reference.p,
+                           f"recording failed, run stopped: {type(error).__name__}: {error}")
+                return tensions, state
         self._advance()
         return tensions, state
 
@@ -273,8 +278,11 @@ class ControlCore:
 
     def _end_run(self, why: str) -> None:
         if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
+            recorder, self.recorder = self.recorder, None
+            try:
+                recorder.close()  # what was written is on disk; the rest flushes now
+            except OSError as error:  # e.g. the disk that failed a row: say so, keep going
+                self.message = f"{why}; closing the run log failed: {error}"
         self.approach = None
 
     def _minimum_tensions(self) -> np.ndarray:

@@ -243,3 +243,30 @@ def test_a_long_live_run_stays_bounded_with_the_live_leakage(tmp_path):
                                                           ** 2) for s in last]))))
     assert results[0.0][0] > 5.0  # bursting: W_hat several times its usual 1 N
     assert results[0.3][0] < 2.0 and results[0.3][1] < 0.5 * results[0.0][1]
+
+
+class FailingWriter:
+    """A run log whose disk fills after ``rows`` rows."""
+
+    def __init__(self, rows):
+        self.rows, self.written, self.closed, self.csv_path = rows, 0, False, "full/run.csv"
+
+    def write_row(self, *args):
+        if self.written >= self.rows:
+            raise OSError(28, "No space left on device")
+        self.written += 1
+
+    def close(self):
+        self.closed = True
+
+
+def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
+    h = Harness(tmp_path)
+    writer = FailingWriter(rows=50)
+    h.core.recorder_factory = lambda name, sidecar: writer
+    h.at(5, START).run(200)
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
+    assert any("recording failed, run stopped: OSError" in m for m in h.messages())
+    assert writer.written == 50 and writer.closed
+    assert [s.seq for s in h.states] == list(range(1, 201))  # the loop kept its cycles
+    assert np.all(commands(h.states) >= 0.0)
