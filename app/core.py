@@ -46,6 +46,9 @@ class CoreSettings:
     jog_offset: float = 0.01  # m, largest jog offset from the reference
     jog_rate: float = 0.005  # m/s, fastest change of the jog offset
     max_cycles: int = 20  # a Start asks for at most this many cycles
+    max_period: float = 120.0  # s, longest period a Start may ask for
+    max_speed: float = 0.1  # m/s, fastest path a Start may ask for (the paper's D3: 0.073)
+    trajectories: tuple[str, ...] = ("circle", "compound")  # what a console may name: no paths
     seed: int = 0
 
 
@@ -75,6 +78,7 @@ class ControlCore:
         self.seq = 0
         self.t = 0.0
         self.late_cycles = 0
+        self.runs_started = 0
         self.status_changed = True
 
     # -- commands ----------------------------------------------------------------------------
@@ -95,6 +99,8 @@ class ControlCore:
         elif isinstance(command, Jog):
             if self.mode in (Mode.RELAXED, Mode.FAULT):
                 self._refuse(f"jog refused in {self.mode.value}")
+            elif not math.hypot(command.dx, command.dy) <= 1.0:  # also catches an overflow
+                self._refuse(f"jog refused: ({command.dx:g}, {command.dy:g}) m is not an offset")
             else:
                 accepted = self.jog.set_target((command.dx, command.dy))
                 dx, dy = accepted.target * 1e3
@@ -113,14 +119,27 @@ class ControlCore:
             self._refuse(f"unknown controller {command.controller!r} "
                          f"(known: {', '.join(CONTROLLER_KINDS)})")
             return
-        if not (1 <= command.cycles <= self.settings.max_cycles and command.period > 0.0):
-            self._refuse(f"start refused: cycles must be 1-{self.settings.max_cycles} and the "
-                         f"period positive, got {command.cycles}, {command.period:g} s")
+        settings = self.settings
+        if not (1 <= command.cycles <= settings.max_cycles
+                and 0.0 < command.period <= settings.max_period):
+            self._refuse(f"start refused: cycles must be 1-{settings.max_cycles} and the period "
+                         f"in (0, {settings.max_period:g}] s, got {command.cycles}, "
+                         f"{command.period:g} s")
+            return
+        if command.trajectory not in settings.trajectories:
+            self._refuse(f"start refused: unknown trajectory {command.trajectory!r} (known: "
+                         f"{', '.join(settings.trajectories)})")
             return
         try:
-            trajectory = load_trajectory(command.trajectory, self.robot, period=command.period,
+            trajectory = load_trajectory(command.trajectory, period=command.period,
                                          cycles=command.cycles)
-            check_workspace(self.robot, trajectory, margin_m=self.settings.jog_offset)
+            if trajectory.max_speed > settings.max_speed:
+                raise ValueError(f"its tip speed {trajectory.max_speed * 1e3:.1f} mm/s exceeds "
+                                 f"{settings.max_speed * 1e3:.0f} mm/s: lengthen the period")
+            # this runs between two cycles: one cycle of the path (it repeats), at 1 mm spacing
+            check_workspace(self.robot, load_trajectory(command.trajectory,
+                                                        period=command.period, cycles=1),
+                            margin_m=settings.jog_offset, step_s=1e-3 / trajectory.max_speed)
         except (ConfigError, WorkspaceError, FileNotFoundError, ValueError) as error:
             self._refuse(f"start refused: {error}")
             return
@@ -137,9 +156,11 @@ class ControlCore:
 
     # -- events from the process -------------------------------------------------------------
     def accepts_reset(self) -> bool:
-        """A Reset (driver reset, back to IDLE) is refused while a run or approach is on."""
-        if self.mode in (Mode.RUNNING, Mode.APPROACH):
-            self._refuse(f"reset refused in {self.mode.value}: stop first")
+        """A Reset (driver reset, back to IDLE) only leaves RELAXED or FAULT: elsewhere the arm
+        is where the reference is, and a reset would move it at once."""
+        if self.mode not in (Mode.RELAXED, Mode.FAULT):
+            self._refuse(f"reset refused in {self.mode.value}: only after an emergency stop or "
+                         "a fault")
             return False
         return True
 
@@ -256,19 +277,27 @@ class ControlCore:
         elif self.mode == Mode.RUNNING:
             self.run_time += self.dt
             if self.run_time >= self.trajectory.duration:
-                self._hold(self.trajectory.end_point, "run complete: holding its end point")
+                self._hold(self.trajectory.end_point + self.jog.offset,
+                           "run complete: holding its end point")
 
     def _begin_run(self) -> None:
         self.run_time = 0.0
         self.controller.reset(self.settings.seed)  # every recorded run starts alike
-        name = ""
         if self.recorder_factory is not None:
-            name = f"{time.strftime('%Y%m%d-%H%M%S')}_{self.trajectory_name}_{self.controller_name}"
+            self.runs_started += 1
+            name = (f"{time.strftime('%Y%m%d-%H%M%S')}-{self.runs_started:03d}_"
+                    f"{self.trajectory_name}_{self.controller_name}").replace("+", "-")
             sidecar = {**self.robot.sidecar(), "name": self.robot.name,
                        "controller": self.controller_name, "controller_set": self.params.name,
                        "trajectory": self.trajectory_name, "rate_hz": 1.0 / self.dt,
                        "driver": self.driver_name}
-            self.recorder = self.recorder_factory(name.replace("+", "-"), sidecar)
+            try:
+                self.recorder = self.recorder_factory(name, sidecar)
+            except (OSError, ValueError) as error:  # no run without its record
+                self._hold(self.approach.sample(self.approach.duration).p + self.jog.offset,
+                           f"run not started: cannot record it: {type(error).__name__}: "
+                           f"{error}")
+                return
         self._set(Mode.RUNNING, f"running {self.trajectory_name} with {self.controller_name}")
 
     def _hold(self, point: np.ndarray, why: str) -> None:

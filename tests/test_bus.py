@@ -92,7 +92,7 @@ def test_core_process_runs_a_trajectory_for_a_console_and_stops_cleanly(core_pro
     try:
         wait_for(core_alive.is_set, timeout=60.0, what="the core's liveliness token")
         wait_for(lambda: states, what="states")
-        console.publish("tdcr/command", encode(Start(trajectory="circle", period=4.0, cycles=1)))
+        console.publish("tdcr/command", encode(Start(trajectory="circle", period=6.0, cycles=1)))
         wait_for(lambda: states[-1].mode == Mode.RUNNING, what="the run")
         wait_for(lambda: (states[-1].run_time or 0.0) > 1.0, what="a second of the run")
         console.publish("tdcr/command", encode(Stop()))

@@ -19,7 +19,7 @@ from control_core import load_controller, load_robot
 from control_core.trajectories import load_trajectory
 from drivers.simulator import Simulator, load_plant
 
-START = Start(controller="AFSMC", trajectory="circle", period=4.0, cycles=1)
+START = Start(controller="AFSMC", trajectory="circle", period=6.0, cycles=1)
 
 
 class Harness:
@@ -82,11 +82,11 @@ def commands(states):
 
 
 def test_start_approaches_runs_records_and_holds_the_end(tmp_path):
-    h = Harness(tmp_path).at(5, START).run(600)
+    h = Harness(tmp_path).at(5, START).run(700)
     assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
     assert np.all(commands(h.states) >= 0.0)  # no tendon ever pushes
     running = [s for s in h.states if s.mode == Mode.RUNNING]
-    assert len(running) == pytest.approx(7.0 * 60, abs=2)  # 3 s lead-in + one 4 s cycle
+    assert len(running) == pytest.approx(9.0 * 60, abs=2)  # 3 s lead-in + one 6 s cycle
     # the reference never jumps: from the hold point to the run and to its end point
     desired = np.array([s.tip_desired for s in h.states[4:]])
     assert np.linalg.norm(np.diff(desired, axis=0), axis=1).max() <= max_step(h)
@@ -97,8 +97,8 @@ def test_start_approaches_runs_records_and_holds_the_end(tmp_path):
     np.testing.assert_allclose(run.command, [s.command for s in running])
     assert run.sidecar["controller"] == "AFSMC" and run.robot.name == "experiment"
     hold = h.states[-1]
-    assert hold.mode == Mode.HOLD and hold.tip_desired == pytest.approx(running[-1].tip_desired,
-                                                                        abs=1e-3)
+    assert hold.mode == Mode.HOLD
+    assert np.linalg.norm(np.subtract(hold.tip_desired, running[-1].tip_desired)) <= max_step(h)
 
 
 def test_emergency_stop_relaxes_and_keeps_what_was_recorded(tmp_path):
@@ -181,6 +181,11 @@ def test_sensor_and_driver_failures_fault_safely_and_reset_recovers(tmp_path, fa
     (encode(Start(cycles=0)), "cycles must be 1-20"),
     (encode(Jog(dx=0.5)), "jog to (10.0, 0.0) mm, clipped to 10 mm"),
     (encode(Stop()), "stop: nothing is running (idle)"),
+    (encode(Reset()), "reset refused in idle: only after an emergency stop or a fault"),
+    (encode(Start(trajectory="pyproject.toml")), "unknown trajectory 'pyproject.toml'"),
+    (encode(Start(period=0.05)), "exceeds 100 mm/s: lengthen the period"),
+    (encode(Start(period=1000.0)), "the period in (0, 120] s"),
+    (encode(Jog(dx=1e308, dy=1e308)), "is not an offset"),
 ])
 def test_bad_commands_are_refused_by_name_and_change_nothing(tmp_path, payload, reason):
     h = Harness(tmp_path)
@@ -270,3 +275,32 @@ def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
     assert writer.written == 50 and writer.closed
     assert [s.seq for s in h.states] == list(range(1, 201))  # the loop kept its cycles
     assert np.all(commands(h.states) >= 0.0)
+
+
+def test_a_jog_during_a_run_carries_into_the_hold_without_a_jump(tmp_path):
+    h = Harness(tmp_path).at(100, Jog(dx=6e-3, dy=0.0)).at(5, START).run(700)
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
+    desired = np.array([s.tip_desired for s in h.states[4:]])
+    steps = np.linalg.norm(np.diff(desired, axis=0), axis=1)
+    assert steps.max() <= max_step(h) + CoreSettings().jog_rate / 60
+    held = np.array([s.tip_desired for s in h.states[h.first(Mode.HOLD):]])
+    np.testing.assert_allclose(held - held[0], 0.0, atol=1e-12)  # the jog had finished
+
+
+def test_a_run_log_that_cannot_be_opened_means_no_run(tmp_path):
+    def refuse(name, sidecar):
+        raise PermissionError(13, "Permission denied", str(tmp_path / name))
+    h = Harness(tmp_path)
+    h.core.recorder_factory = refuse
+    h.at(5, START).run(100)
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.HOLD]
+    assert any("run not started: cannot record it: PermissionError" in m for m in h.messages())
+
+
+def test_runs_started_in_the_same_second_get_their_own_logs(tmp_path):
+    h = Harness(tmp_path).at(5, START)
+    # the second starts from the first one's hold: a 70 mm approach at 10 mm/s first
+    h.at(650, START).run(1900)
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD, Mode.APPROACH,
+                         Mode.RUNNING, Mode.HOLD]
+    assert len(list(h.folder.glob("*.csv"))) == 2
