@@ -139,7 +139,12 @@ class ZenohBus(Bus):
             raise ValueError("a Zenoh bus needs an endpoint to listen on or to connect to, "
                              f"e.g. {DEFAULT_ENDPOINT}")
         self._zenoh = zenoh
-        self.session = zenoh.open(zenoh_config(listen=listen, connect=connect, lease_s=lease_s))
+        try:
+            self.session = zenoh.open(zenoh_config(listen=listen, connect=connect,
+                                                   lease_s=lease_s))
+        except zenoh.ZError as error:  # e.g. the endpoint is taken by another process
+            raise OSError(f"Zenoh could not open a session on {listen or connect}: {error} "
+                          "(is another control core listening there?)") from None
         self._publishers: dict[str, object] = {}
         self._handles: list[object] = []  # subscribers and tokens: alive while referenced
         self._lock = threading.Lock()

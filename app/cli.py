@@ -167,9 +167,9 @@ def _core(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):  # stop between cycles, never inside one
         signal.signal(sig, lambda *_: stop.set())
-    if args.exit_with_parent:  # started by `tdcr console`: never outlive it
-        parent = os.getppid()
-        threading.Thread(target=_stop_when_orphaned, args=(parent, stop), daemon=True).start()
+    if args.parent_pid is not None:  # started by `tdcr console`: never outlive it
+        threading.Thread(target=_stop_when_orphaned, args=(args.parent_pid, stop),
+                         daemon=True).start()
     bus = ZenohBus(listen=args.listen)
     print(f"control core: {core.robot.name} on {core.driver_name}, {1 / core.dt:g} Hz, bus "
           f"{args.listen}, run logs in {args.record}", flush=True)
@@ -178,10 +178,11 @@ def _core(args: argparse.Namespace) -> int:
 
 
 def _stop_when_orphaned(parent: int, stop) -> None:
-    """Set ``stop`` once this process's parent ``parent`` has gone (we were re-parented)."""
-    while not stop.wait(0.5):
-        if os.getppid() != parent:
-            stop.set()
+    """Set ``stop`` once the process ``parent`` is no longer this one's parent (it ended, maybe
+    before this process got this far: then it is so at the first look)."""
+    while os.getppid() == parent and not stop.wait(0.5):
+        pass
+    stop.set()
 
 
 def _console(args: argparse.Namespace) -> int:
@@ -201,7 +202,8 @@ def _console(args: argparse.Namespace) -> int:
     if not args.no_core:
         command = [sys.executable, "-m", "app.cli", "core", "--listen", args.bus,
                    "--robot", args.robot, "--plant", args.plant, "--record", str(args.record),
-                   "--arm", args.arm, "--leakage", repr(args.leakage), "--exit-with-parent"]
+                   "--arm", args.arm, "--leakage", repr(args.leakage),
+                   "--parent-pid", str(os.getpid())]
         if args.controller_set:
             command += ["--controller-set", args.controller_set]
         if args.replay is not None:
@@ -210,6 +212,8 @@ def _console(args: argparse.Namespace) -> int:
     try:
         console = Console(robot, ZenohBus(connect=args.bus), host=args.host, port=args.port,
                           arm=args.arm, rerun_port=args.rerun_port)
+        if child is not None:
+            _wait_for_core(console, child, args.bus)
         print(f"console: {console.url} (Ctrl-C to stop)", flush=True)
         if console.rerun is not None:
             print(f"rerun: `rerun --connect {console.rerun.url}`", flush=True)
@@ -223,6 +227,28 @@ def _console(args: argparse.Namespace) -> int:
                 child.kill()
                 child.wait()
     return 0
+
+
+CORE_START_TIMEOUT = 180.0  # s: the first start compiles the kernels
+
+
+def _wait_for_core(console, child, endpoint: str) -> None:
+    """Until our own core (by its PID) is on the bus; a core that exits or never comes up is an
+    error, and so is another core already on the endpoint (ours then fails to listen)."""
+    import time
+
+    deadline = time.monotonic() + CORE_START_TIMEOUT
+    while not console.core_is_up(child.pid):
+        code = child.poll()
+        if code is not None:
+            console.close()
+            raise OSError(f"the control core exited with code {code} before it came up on "
+                          f"{endpoint} (its output is above)")
+        if time.monotonic() > deadline:
+            console.close()
+            raise OSError(f"the control core did not come up on {endpoint} within "
+                          f"{CORE_START_TIMEOUT:g} s")
+        time.sleep(0.1)
 
 
 def _add_core_options(parser: argparse.ArgumentParser) -> None:
@@ -310,8 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     _add_core_options(core)
     core.add_argument("--listen", default=DEFAULT_ENDPOINT, help="Zenoh endpoint to listen on")
-    core.add_argument("--exit-with-parent", action="store_true",
-                      help="stop when the process that started this one ends")
+    core.add_argument("--parent-pid", type=int, default=None,
+                      help="stop when this process (the one that started the core) ends")
     core.set_defaults(func=_core)
 
     console = commands.add_parser(

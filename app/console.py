@@ -13,6 +13,7 @@ The page is served on 127.0.0.1 unless told otherwise. Scene and plots are redra
 from __future__ import annotations
 
 import collections
+import sys
 import threading
 import time
 import uuid
@@ -57,7 +58,8 @@ class Console:
         self._build_gui()
         bus.subscribe(self.names["state"], self._on_state)
         bus.subscribe(self.names["status"], self._on_status)
-        bus.watch_alive(self.names["alive_core"], self._on_core_alive)
+        self.cores_alive: set[str] = set()  # the liveliness keys of the cores seen
+        bus.watch_alive(self.names["alive_core"] + "/*", self._on_core_alive)
         bus.declare_alive(f"{self.names['alive_console']}/{uuid.uuid4().hex[:8]}")
         self._thread = threading.Thread(target=self._redraw_loop, name="console redraw",
                                         daemon=True)
@@ -161,42 +163,63 @@ class Console:
 
     def _on_core_alive(self, key: str, alive: bool) -> None:
         with self._lock:
-            self._core_alive = alive
+            (self.cores_alive.add if alive else self.cores_alive.discard)(key)
+            self._core_alive = bool(self.cores_alive)
+
+    def core_is_up(self, pid: int) -> bool:
+        """Whether the core with process id ``pid`` holds its liveliness token."""
+        with self._lock:
+            return f"{self.names['alive_core']}/{pid}" in self.cores_alive
 
     # -- drawing -----------------------------------------------------------------------------
     def _redraw_loop(self) -> None:
+        reported: set[str] = set()
         while not self._stop.wait(self.redraw_period):
-            with self._lock:
-                state, status, alive = self._state, self._status, self._core_alive
-                history = np.array(self._history) if self._history else None
-            self.status_text.content = _status_markdown(status, alive)
-            if self.rerun is not None:
-                self.rerun.flush()
-            if state is None:
-                continue
-            points = backbone(self.robot, np.array(state.q), 16)
-            height = float(points[-1, 2])  # the tracker gives x, y: drawn at the tip's z
-            with self.server.atomic():
-                self.arm.points = points
-                if state.tip is not None:
-                    tip3 = np.array([*state.tip, height])
-                    self.tip.position = tip3
-                    self._trail.append(tip3)
-                    self.trail.points = np.array(self._trail)
-                if state.tip_desired is not None:
-                    self.desired.position = np.array([*state.tip_desired, height])
-            if history is not None and len(history) > 1:
-                t = history[:, 0]
-                self.error_plot.data = (t, history[:, 1])
-                self.tension_plot.data = (t, *history[:, 2:6].T)
+            try:
+                self._redraw()
+            except Exception as error:  # the page must keep updating: say it once, go on
+                if type(error).__name__ not in reported:
+                    reported.add(type(error).__name__)
+                    print(f"console: redraw failed: {type(error).__name__}: {error}",
+                          file=sys.stderr, flush=True)
+
+    def _redraw(self) -> None:
+        with self._lock:
+            state, status, alive = self._state, self._status, self._core_alive
+            history = np.array(self._history) if self._history else None
+            if state is not None and state.tip is not None:
+                self._trail.append(np.array([*state.tip, np.nan]))  # z: set below
+            trail = np.array(self._trail) if self._trail else None
+        self.status_text.content = _status_markdown(status, alive)
+        if self.rerun is not None:
+            self.rerun.flush()
+        if state is None:
+            return
+        points = backbone(self.robot, np.array(state.q), 16)
+        height = float(points[-1, 2])  # the tracker gives x, y: drawn at the tip's z
+        with self.server.atomic():
+            self.arm.points = points
+            if state.tip is not None:
+                self.tip.position = np.array([*state.tip, height])
+            if trail is not None:
+                trail[:, 2] = height
+                self.trail.points = trail
+            if state.tip_desired is not None:
+                self.desired.position = np.array([*state.tip_desired, height])
+        if history is not None and len(history) > 1:
+            t = history[:, 0]
+            self.error_plot.data = (t, history[:, 1])
+            self.tension_plot.data = (t, *history[:, 2:6].T)
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self.bus.close()  # no more states: then the Rerun stream can end
-        if self.rerun is not None:
-            self.rerun.close()
-        self.server.stop()
+        try:
+            if self.rerun is not None:
+                self.rerun.close()
+        finally:
+            self.server.stop()
 
 
 def _status_markdown(status: Status | None, core_alive: bool) -> str:

@@ -17,6 +17,7 @@ The simulator does not wait in ``step``: this loop paces it to real time.
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
@@ -46,7 +47,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     bus.subscribe(names["command"], lambda key, payload: inbox.put(("command", key, payload)))
     bus.watch_alive(names["alive_console"] + "/*",
                     lambda key, alive: inbox.put(("alive", key, alive)))
-    bus.declare_alive(names["alive_core"])
+    bus.declare_alive(f"{names['alive_core']}/{os.getpid()}")  # who started it can tell
     dt = core.dt
     frame = driver.reset()
     driver_ok = True

@@ -13,7 +13,7 @@ key                        from -> to       message
 ``ARM/state``              core -> all      :class:`State`, every control cycle
 ``ARM/status``             core -> all      :class:`Status`, on every change and at 1 Hz
 ``ARM/command``            console -> core  :data:`Command`
-``ARM/alive/core``         core             liveliness token
+``ARM/alive/core/PID``     core             liveliness token (PID: its process id)
 ``ARM/alive/console/*``    each console     liveliness token
 =========================  ===============  ==========================================
 """

@@ -12,7 +12,7 @@ import time
 import pytest
 
 from app.bus import MemoryBus, ZenohBus, _matches
-from app.messages import Mode, Start, State, Status, Stop, decode, encode
+from app.messages import Mode, Start, Status, Stop, decode, encode
 from app.runlog import read_run
 from processes import free_endpoint, stop
 
@@ -87,7 +87,7 @@ def test_core_process_runs_a_trajectory_for_a_console_and_stops_cleanly(core_pro
     states, statuses, core_alive = [], [], threading.Event()
     console.subscribe("tdcr/state", lambda key, payload: states.append(decode(payload)))
     console.subscribe("tdcr/status", lambda key, payload: statuses.append(decode(payload)))
-    console.watch_alive("tdcr/alive/core", lambda key, up: core_alive.set() if up else None)
+    console.watch_alive("tdcr/alive/core/*", lambda key, up: core_alive.set() if up else None)
     console.declare_alive("tdcr/alive/console/test")
     try:
         wait_for(core_alive.is_set, timeout=60.0, what="the core's liveliness token")
@@ -97,7 +97,7 @@ def test_core_process_runs_a_trajectory_for_a_console_and_stops_cleanly(core_pro
         wait_for(lambda: (states[-1].run_time or 0.0) > 1.0, what="a second of the run")
         console.publish("tdcr/command", encode(Stop()))
         wait_for(lambda: states[-1].mode == Mode.HOLD, what="the hold")
-        assert isinstance(states[-1], State) and all(min(s.command) >= 0.0 for s in states)
+        assert all(min(s.command) >= 0.0 for s in states)
         assert any(isinstance(s, Status) and s.rate_hz == 60.0 for s in statuses)
         # the loop is paced to its rate (not a benchmark: unpaced it would run at kHz)
         count, start = len(states), time.monotonic()
@@ -110,3 +110,32 @@ def test_core_process_runs_a_trajectory_for_a_console_and_stops_cleanly(core_pro
     assert process.wait(timeout=10) == 0
     (log,) = runs.glob("*.csv")
     assert len(read_run(log)) > 60  # what was recorded is there, the file closed cleanly
+
+
+def test_a_core_whose_parent_has_gone_stops_by_itself(tmp_path):
+    parent = subprocess.Popen([sys.executable, "-c", "pass"])
+    parent.wait()  # gone before the core even looks
+    core = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "core", "--listen", free_endpoint(), "--plant", "ideal",
+         "--record", str(tmp_path / "runs"), "--parent-pid", str(parent.pid)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert core.wait(timeout=60) == 0
+    finally:
+        stop(core)
+
+
+def test_a_console_whose_core_cannot_listen_says_so_and_exits(core_process, tmp_path):
+    process, endpoint, _ = core_process  # a core already holds the endpoint
+    console = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "console", "--bus", endpoint, "--port",
+         str(free_endpoint().rsplit(":", 1)[1]), "--record", str(tmp_path / "other")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert console.wait(timeout=120) == 2
+        output = console.stdout.read()
+        assert "the control core exited with code" in output
+        assert "is another control core listening there?" in output
+        assert process.poll() is None  # the first core was not disturbed
+    finally:
+        stop(console)

@@ -36,8 +36,9 @@ def console(tmp_path):
     try:
         yield process, f"http://127.0.0.1:{port}", tmp_path / "runs"
     finally:
-        for pid in children_of(process.pid):  # the core, if the console did not stop it
-            subprocess.run(["kill", "-9", str(pid)], capture_output=True)
+        # our core, found by its unique bus endpoint (even if it was re-parented)
+        subprocess.run(["pkill", "-9", "-f", f"app.cli core --listen {bus} "],
+                       capture_output=True)
         stop(process)
 
 

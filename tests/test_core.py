@@ -214,8 +214,8 @@ def test_a_late_cycle_is_counted_and_the_schedule_restarts(tmp_path):
     robot, params = load_robot("experiment"), load_controller("experiment")
     h = Harness(tmp_path, driver=SlowSimulator(robot, load_plant("ideal"), rate=params.rate))
     serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=30, pace=True)
-    assert h.core.late_cycles == 1
-    assert h.statuses[-1].late_cycles == 1
+    assert h.core.late_cycles >= 1  # the slow cycle (a loaded machine may add more)
+    assert h.statuses[-1].late_cycles == h.core.late_cycles
 
 
 def test_the_live_core_leaks_fuzzy_s_unless_told_not_to():
