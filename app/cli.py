@@ -150,7 +150,7 @@ def _make_core(args: argparse.Namespace):
         driver = Simulator(robot, plant, rate=params.rate)
         name = f"simulator ({plant.name} plant)"
     core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
-                       recorder=recorder_in(args.record))
+                       recorder=recorder_in(args.record), open_loop=args.replay is not None)
     core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
     return core, driver
 

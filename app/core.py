@@ -57,9 +57,10 @@ class ControlCore:
 
     def __init__(self, robot: Robot, params: ControllerParams, *, driver_name: str,
                  controller: str = "AFSMC", settings: CoreSettings = CoreSettings(),
-                 recorder: RecorderFactory | None = None) -> None:
+                 recorder: RecorderFactory | None = None, open_loop: bool = False) -> None:
+        """``open_loop``: the driver ignores the tensions (a replay): nothing can be run."""
         self.robot, self.params, self.settings = robot, params, settings
-        self.driver_name = driver_name
+        self.driver_name, self.open_loop = driver_name, open_loop
         self.dt = 1.0 / params.rate
         self.allocator = antagonistic(robot)
         self.recorder_factory = recorder
@@ -111,6 +112,10 @@ class ControlCore:
             self._start(command)
 
     def _start(self, command: Start) -> None:
+        if self.open_loop:
+            self._refuse(f"start refused: {self.driver_name} is open loop (it plays frames back "
+                         "whatever is commanded)")
+            return
         if self.mode not in (Mode.IDLE, Mode.HOLD):
             first = "reset" if self.mode in (Mode.RELAXED, Mode.FAULT) else "stop"
             self._refuse(f"start refused in {self.mode.value}: {first} first")

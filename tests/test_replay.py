@@ -8,7 +8,7 @@ from app.cli import _make_core, build_parser
 from app.core_process import serve
 from app.experiments import run_log_columns
 from app.headless import run_closed_loop
-from app.messages import Mode, Reset, decode, encode
+from app.messages import Mode, Reset, Start, decode, encode
 from app.runlog import read_run, write_run
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from drivers.base import CommandError
@@ -61,13 +61,17 @@ def test_a_core_on_a_replay_shows_the_run_then_faults_and_reset_replays(recorded
     console.subscribe("tdcr/status", lambda key, payload: statuses.append(decode(payload)))
 
     def on_state(key, payload):
-        if decode(payload).seq == len(recorded) + 5:
+        seq = decode(payload).seq
+        if seq == 3:  # nothing can be run on a replay
+            console.publish("tdcr/command", encode(Start()))
+        if seq == len(recorded) + 5:
             console.publish("tdcr/command", encode(Reset()))
     console.subscribe("tdcr/state", on_state)
     serve(core, driver, MemoryBus(hub), max_cycles=len(recorded) + 20, pace=False)
     first = states[:len(recorded)]
     np.testing.assert_array_equal([s.q for s in first], recorded.q)  # the run, as recorded
     assert any("EndOfRecording" in s.message for s in statuses)
+    assert any("replay of run.csv is open loop" in s.message for s in statuses)
     modes = [s.mode for s in states]
     assert Mode.FAULT in modes and modes[-1] == Mode.IDLE  # Reset replays from the start
     replayed = [k for k, q in enumerate(recorded.q) if tuple(q) == states[-1].q]
