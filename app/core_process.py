@@ -102,6 +102,8 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
             # 5. pace
             if not pace:
                 continue
+            if cycles == 1:  # the first cycle loads the compiled kernels: the schedule starts now
+                deadline = time.monotonic()
             deadline += dt
             now = time.monotonic()
             if now > deadline + dt:
