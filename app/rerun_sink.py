@@ -98,6 +98,7 @@ class LiveStream:
         import rerun as rr
 
         self.robot, self.period, self._last = robot, period, 0.0
+        _check_port_free(port)  # the gRPC sink only logs a busy port; say it here
         self.recording = rr.RecordingStream("tdcr")
         self.recording.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port),
                                  default_blueprint=_blueprint())
@@ -129,3 +130,13 @@ class LiveStream:
         self.flush(force=True)
         self.recording.flush()
         self.recording.disconnect()
+
+
+def _check_port_free(port: int) -> None:
+    import socket
+
+    with socket.socket() as probe:
+        try:
+            probe.bind(("127.0.0.1", port))
+        except OSError as error:
+            raise OSError(f"Rerun stream: port {port} on 127.0.0.1 is not free ({error})") from None

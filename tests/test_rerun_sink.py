@@ -55,3 +55,17 @@ def test_a_bad_run_is_refused_by_name(tmp_path, capsys):
     bad.write_text("t,q1\n0,0\n")
     assert main(["rerun", str(bad)]) == 2
     assert "bad" in capsys.readouterr().err
+
+
+def test_a_live_stream_on_a_taken_port_is_refused_by_name():
+    import socket
+
+    from app.rerun_sink import LiveStream
+    from control_core import load_robot
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(OSError, match=f"Rerun stream: port {port} on 127.0.0.1 is not free"):
+            LiveStream(load_robot("experiment"), port)
