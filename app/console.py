@@ -15,7 +15,6 @@ from __future__ import annotations
 import collections
 import sys
 import threading
-import time
 import uuid
 
 import numpy as np
@@ -46,7 +45,6 @@ class Console:
         self._lock = threading.Lock()
         self._state: State | None = None
         self._status: Status | None = None
-        self._core_alive = False
         self._history: collections.deque[tuple[float, float, float, float, float, float]] = (
             collections.deque(maxlen=int(HISTORY_S * 60)))
         self._trail: collections.deque[np.ndarray] = collections.deque(maxlen=240)
@@ -164,7 +162,6 @@ class Console:
     def _on_core_alive(self, key: str, alive: bool) -> None:
         with self._lock:
             (self.cores_alive.add if alive else self.cores_alive.discard)(key)
-            self._core_alive = bool(self.cores_alive)
 
     def core_is_up(self, pid: int) -> bool:
         """Whether the core with process id ``pid`` holds its liveliness token."""
@@ -185,7 +182,7 @@ class Console:
 
     def _redraw(self) -> None:
         with self._lock:
-            state, status, alive = self._state, self._status, self._core_alive
+            state, status, alive = self._state, self._status, bool(self.cores_alive)
             history = np.array(self._history) if self._history else None
             if state is not None and state.tip is not None:
                 self._trail.append(np.array([*state.tip, np.nan]))  # z: set below
@@ -245,4 +242,3 @@ def run_console(console: Console, stop: threading.Event | None = None) -> None:
         pass
     finally:
         console.close()
-    time.sleep(0)  # let the daemon threads see the stop

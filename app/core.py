@@ -253,25 +253,23 @@ class ControlCore:
                       message=self.message)
 
     # -- internals -------------------------------------------------------------------------
-    def _reference(self) -> Reference:
-        offset, velocity = self.jog.step(self.dt)
+    def _base(self) -> Reference:
+        """The mode's reference before the jog offset, at the mode's clock."""
         if self.mode == Mode.APPROACH:
-            base = self.approach.sample(self.approach.elapsed)
-        elif self.mode == Mode.RUNNING:
-            base = self.trajectory.sample(self.run_time)
-        else:
-            base = Reference(p=self.hold_point.copy(), v=np.zeros(2), a=np.zeros(2))
+            return self.approach.sample(self.approach.elapsed)
+        if self.mode == Mode.RUNNING:
+            return self.trajectory.sample(self.run_time)
+        return Reference(p=self.hold_point.copy(), v=np.zeros(2), a=np.zeros(2))
+
+    def _reference(self) -> Reference:
+        """This cycle's reference: the base plus the jog, which moves by one cycle."""
+        offset, velocity = self.jog.step(self.dt)
+        base = self._base()
         return Reference(p=base.p + offset, v=base.v + velocity, a=base.a)
 
     def _reference_point(self) -> np.ndarray:
         """Where the reference is now (without advancing anything)."""
-        if self.mode == Mode.APPROACH:
-            p = self.approach.sample(self.approach.elapsed).p
-        elif self.mode == Mode.RUNNING:
-            p = self.trajectory.sample(self.run_time).p
-        else:
-            p = self.hold_point
-        return np.asarray(p, dtype=float) + self.jog.offset
+        return np.asarray(self._base().p, dtype=float) + self.jog.offset
 
     def _advance(self) -> None:
         """Move the mode's clock by one cycle, and change mode where a phase ends."""
