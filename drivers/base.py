@@ -6,7 +6,9 @@ logging. One control cycle is exactly one ``step``:
 1. ``reset()`` once: bring the plant to its start state and return the first sensor frame (t = 0).
 2. Then per cycle: the loop computes the tensions from the last frame and calls
    ``step(tensions)``, which applies them (held until the next call, zero-order hold), waits for
-   or simulates one cycle, and returns the sensor frame at the start of the next cycle.
+   or simulates one cycle, and returns the sensor frame at the start of the next cycle. A
+   simulated or replayed plant does not wait (``paces = False``): the loop paces it; a real one
+   waits in ``step`` (``paces = True``) and the loop does not sleep on top.
 3. ``close()`` at the end, also after an error: the driver leaves the plant safe (no tension).
 
 Tensions are T_1..T_4 in newtons. Every driver refuses a non-finite command. A negative entry
@@ -59,6 +61,8 @@ class Driver(abc.ABC):
     """A plant the control loop can run against."""
 
     rate: float  # Hz, the control cycle rate the driver keeps
+    paces: bool = False  # True: ``step`` itself waits for the next cycle start (hardware)
+    late_cycles: int = 0  # a pacing driver counts here the cycles it started late
 
     @abc.abstractmethod
     def reset(self, seed: int | None = None) -> SensorFrame:

@@ -1,0 +1,35 @@
+"""The real rig: Beckhoff ADS actuators and an NDI Polaris tracker behind one driver.
+
+``open_rig(rig)`` is the driver of a rig file, on the real transports (the ``rig`` extra:
+pyads, scikit-surgerynditracker); ``RigDriver`` takes any transports (``mock`` for tests).
+"""
+
+from __future__ import annotations
+
+from .config import RigSpec, load_rig
+from .driver import PlcFault, RigDriver, RigError, SensorError
+
+
+def open_rig(rig: RigSpec) -> RigDriver:
+    """The rig's driver on ADS and the Polaris; nothing connects before its first reset."""
+    import importlib.util
+
+    for module in ("pyads", "sksurgerynditracker"):
+        if importlib.util.find_spec(module) is None:
+            raise ModuleNotFoundError(f"the rig driver needs {module}, which is not installed: "
+                                      "pip install -e '.[rig]'")
+    def actuators():
+        from .ads import AdsActuators
+        return AdsActuators(rig.ads)
+
+    def tracker():
+        if rig.tracker.kind == "none":
+            return None
+        from .polaris import PolarisTracker
+        return PolarisTracker(rig.tracker)
+
+    return RigDriver(rig, actuators, tracker)
+
+
+__all__ = ["PlcFault", "RigDriver", "RigError", "RigSpec", "SensorError", "load_rig",
+           "open_rig"]

@@ -1,0 +1,41 @@
+"""The NDI Polaris tracker through scikit-surgerynditracker: the pose of one passive tool (its
+.rom file) on the arm's tip, in the tracker's frame, converted from millimetres to metres.
+
+NDI's advice (quoted in the library): identify a sample by the tracker's frame number, not by
+the host clock; the driver does so to tell a new sample from a repeated one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import TrackerSettings
+from .transports import ToolPose, TrackerTransport
+
+
+class PolarisTracker(TrackerTransport):
+    def __init__(self, settings: TrackerSettings, *, tracker_type: str = "polaris") -> None:
+        from sksurgerynditracker.nditracker import NDITracker  # the rig extra
+
+        configuration = {"tracker type": tracker_type, "romfiles": [settings.rom_file]}
+        if settings.serial_port:
+            configuration["serial port"] = settings.serial_port
+        self.device = NDITracker(configuration)  # raises IOError/KeyError naming what is wrong
+        self.tracker_type = tracker_type
+        if tracker_type != "dummy":  # the library's device-free test mode has nothing to start
+            self.device.start_tracking()
+
+    def read(self) -> ToolPose:
+        _, _, frames, tracking, _ = self.device.get_frame()
+        if len(tracking) != 1:
+            raise ConnectionError(f"the tracker reports {len(tracking)} tools, 1 expected")
+        pose = np.asarray(tracking[0], dtype=float)
+        frame = int(frames[0]) if np.isfinite(frames[0]) else -1
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            return ToolPose(frame=frame, pose=None)  # the tool is not seen (NaN from the device)
+        pose = pose.copy()
+        pose[:3, 3] *= 1e-3  # mm -> m
+        return ToolPose(frame=frame, pose=pose)
+
+    def close(self) -> None:
+        self.device.close()

@@ -1,0 +1,349 @@
+"""The rig driver (drivers/rig): its file, its policy on mock transports, and a closed loop through
+it on the simulator (tests/rig_doubles.py). The ADS transport itself: tests/test_rig_ads.py."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.headless import run_closed_loop
+from control_core import load_controller, load_robot, load_trajectory, make_controller
+from control_core.config import ConfigError
+from control_core.metrics import rmse
+from drivers.base import CommandError
+from drivers.rig import PlcFault, RigDriver, RigError, SensorError, load_rig
+from drivers.rig.mock import MockActuators, MockTracker
+from drivers.rig.transports import ActuatorSample, ToolPose
+from drivers.simulator import Simulator, load_plant
+
+from rig_doubles import FakeClock, SimulatedRig, rig_spec
+
+RIG_FILE = load_rig("paper-rig")
+
+
+def _write_rig(tmp_path, replace_text=()):
+    text = _bundled().read_text(encoding="utf-8")
+    for old, new in replace_text:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / "rig.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _bundled():
+    from control_core.config import resolve
+    return resolve("paper-rig", "rigs")
+
+
+# -- the rig file ---------------------------------------------------------------------------
+
+def test_bundled_rig_file_reads_in_si():
+    rig = RIG_FILE
+    assert rig.rate == 60.0
+    assert rig.scaling.metres_per_count == pytest.approx((2e-3 / 4096,) * 4)
+    assert rig.ads.timeout == pytest.approx(0.05)
+    assert rig.ads.setpoints == "GVL_Tdcr.aSetpoint"
+    np.testing.assert_array_equal(rig.tracker.registration, np.eye(4))
+    assert rig.tracker.rom_file.endswith("rigs/tip-tool.rom")  # beside the rig file
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("rotation = [1.0, 0.0, 0.0,", "rotation = [2.0, 0.0, 0.0,", "tracker.registration.rotation"),
+    ("rotation = [1.0, 0.0, 0.0,\n            0.0, 1.0, 0.0,",
+     "rotation = [0.0, 1.0, 0.0,\n            1.0, 0.0, 0.0,", "tracker.registration.rotation"),
+    ('metres_per_count = ["0.48828125 um"', 'metres_per_count = ["0 um"',
+     "scaling.metres_per_count[0]"),
+    ('hold_tension = "0.5 N"', 'hold_tension = "40 N"', "safety.hold_tension"),
+    ('counts = "GVL_Tdcr.aEncoderCounts"', 'counts = " "', "ads.symbols.counts"),
+    ('rate = "60 Hz"', 'rate = "60 mm"', "rig.rate"),
+    ('kind = "polaris"', 'kind = "optotrak"', "tracker.kind"),
+])
+def test_a_malformed_rig_file_is_refused_naming_the_key(tmp_path, old, new, key):
+    path = _write_rig(tmp_path, [(old, new)])
+    with pytest.raises(ConfigError) as error:
+        load_rig(path)
+    assert error.value.key == key
+    assert str(path) in str(error.value)
+
+
+def test_a_polaris_needs_its_rom_file(tmp_path):
+    path = _write_rig(tmp_path, [('rom_file = "tip-tool.rom"', 'rom_file = ""')])
+    with pytest.raises(ConfigError, match="tracker.rom_file"):
+        load_rig(path)
+
+
+# -- the policy on mock transports -------------------------------------------------------------
+
+class Plc:
+    """A PLC image: what a read returns, editable by the test."""
+
+    def __init__(self):
+        self.counts = np.array([1000, 2000, 3000, 4000])
+        self.forces = np.full(4, 0.5)
+        self.status = 0
+        self.velocities = np.zeros(4)
+
+    def respond(self, command):
+        return ActuatorSample(counts=self.counts.copy(), forces=self.forces.copy(),
+                              status=self.status,
+                              velocities=None if self.velocities is None
+                              else self.velocities.copy())
+
+
+@pytest.fixture
+def bench():
+    """A driver on a PLC image and a fixed tool pose, with the fake clock."""
+    plc, clock = Plc(), FakeClock()
+    rig = rig_spec(settle_time=0.1)
+    pose = {"frame": 0, "pose": np.eye(4)}
+
+    def tool():
+        return ToolPose(frame=pose["frame"], pose=pose["pose"])
+
+    transports = {}
+
+    def actuators():
+        transports["actuators"] = MockActuators(plc.respond)
+        return transports["actuators"]
+
+    def tracker():
+        transports["tracker"] = MockTracker(tool)
+        return transports["tracker"]
+
+    driver = RigDriver(rig, actuators, tracker, clock=clock, sleep=clock.sleep)
+    return driver, plc, clock, pose, transports
+
+
+def test_reset_holds_the_arm_with_a_live_heartbeat_and_takes_the_zero_once(bench):
+    driver, plc, clock, _, transports = bench
+    start = clock.now
+    frame = driver.reset()
+    writes = transports["actuators"].commands
+    assert clock.now - start == pytest.approx(0.1)
+    assert len(writes) >= 0.1 * 60  # a write every cycle while settling: the watchdog is fed
+    assert all(np.all(w.setpoints == 0.5) and w.enable for w in writes)
+    assert [w.heartbeat for w in writes] == list(range(1, len(writes) + 1))
+    assert frame.t == 0.0
+    np.testing.assert_array_equal(frame.q, [0.0, 0.0])
+    plc.counts = plc.counts + 100  # the arm is not where it was: a second reset keeps the zero
+    frame = driver.reset()
+    assert frame.q == pytest.approx([0.0, 0.0])  # equal hold tensions: the pair's mean, 0
+    assert driver.zero.tolist() == [1000, 2000, 3000, 4000]
+
+
+def test_a_step_writes_at_once_then_returns_the_next_cycles_frame(bench):
+    driver, plc, clock, _, transports = bench
+    driver.reset()
+    t0 = clock.now
+    frame = driver.step(np.array([3.0, 0.0, 0.0, 2.0]))
+    written = transports["actuators"].commands[-1]
+    np.testing.assert_array_equal(written.setpoints, [3.0, 0.0, 0.0, 2.0])
+    assert written.enable
+    assert clock.now - t0 == pytest.approx(1 / 60)
+    assert frame.t == pytest.approx(1 / 60)
+    frames = [driver.step(np.ones(4)) for _ in range(5)]
+    assert [f.t for f in frames] == pytest.approx(np.arange(2, 7) / 60)  # absolute deadlines
+    assert driver.late_cycles == 0
+
+
+def test_a_late_cycle_is_counted_and_the_schedule_restarts(bench):
+    driver, _, clock, _, _ = bench
+    driver.reset()
+    driver.step(np.ones(4))
+    clock.now += 0.1  # the loop stalled for six periods
+    before = clock.now
+    driver.step(np.ones(4))
+    assert driver.late_cycles == 1
+    assert clock.now == before  # no sleep: it is already late
+    driver.step(np.ones(4))
+    assert clock.now == pytest.approx(before + 1 / 60)  # one period, not a catch-up burst
+
+
+@pytest.mark.parametrize("tensions, match", [
+    ([1.0, -0.1, 0.0, 0.0], "T2 = -0.1 N would push"),
+    ([1.0, 0.0, np.nan, 0.0], "T3 is not finite"),
+    ([1.0, 0.0, 0.0, 31.0], "T4 = 31 N exceeds the rig's limit of 30 N"),
+])
+def test_a_command_it_must_not_apply_is_refused_and_not_written(bench, tensions, match):
+    driver, _, _, _, transports = bench
+    driver.reset()
+    written = len(transports["actuators"].commands)
+    with pytest.raises(CommandError, match=match):
+        driver.step(np.array(tensions))
+    assert len(transports["actuators"].commands) == written
+
+
+def test_q_comes_from_the_drive_of_the_pulling_tendon(bench):
+    driver, plc, _, _, _ = bench
+    driver.reset()
+    step = 2e-3 / 4096
+    plc.counts = np.array([1000 - 40, 2000 + 10, 3000 + 30, 4000 - 20])
+    frame = driver.step(np.array([5.0, 0.0, 0.0, 5.0]))  # tendons 1 and 4 pull
+    assert frame.q == pytest.approx([-40 * step, 20 * step])  # q1 = x1, q2 = -x4
+    frame = driver.step(np.array([0.0, 5.0, 5.0, 0.0]))  # tendons 3 and 2 pull
+    assert frame.q == pytest.approx([-30 * step, 10 * step])  # q1 = -x3, q2 = x2
+
+
+def test_velocities_from_the_amplifiers_or_from_the_counts(bench):
+    driver, plc, clock, _, _ = bench
+    step = 2e-3 / 4096
+    plc.velocities = np.array([600.0, 0.0, 0.0, 0.0])
+    driver.reset()
+    assert driver.step(np.array([5.0, 0.0, 0.0, 5.0])).dq == pytest.approx([600 * step, 0.0])
+    plc.velocities = None  # a PLC without the velocity symbol
+    plc.counts = plc.counts + np.array([6, 0, 0, 0])
+    frame = driver.step(np.array([5.0, 0.0, 0.0, 5.0]))
+    assert frame.dq == pytest.approx([6 * step * 60, 0.0])  # counts over the cycle
+
+
+def test_load_cells_are_scaled_tared_and_checked(bench):
+    driver, plc, _, _, _ = bench
+    driver.rig = replace(driver.rig, scaling=replace(
+        driver.rig.scaling, newtons_per_unit=(2.0,) * 4, force_offset=(0.1,) * 4))
+    plc.forces = np.array([1.1, 0.1, 0.05, 2.6])
+    frame = driver.reset()
+    assert frame.tensions == pytest.approx([2.0, 0.0, 0.0, 5.0])  # -0.1 N of noise reads 0
+    plc.forces = np.array([1.1, np.nan, 0.1, 0.1])
+    with pytest.raises(SensorError, match="load cell of tendon 2 reads nan"):
+        driver.step(np.ones(4))
+    plc.forces = np.array([1.1, 0.1, -1.0, 0.1])
+    with pytest.raises(SensorError, match="tendon 3 reads -2.2 N"):
+        driver.step(np.ones(4))
+
+
+def test_a_plc_fault_or_a_lost_link_is_an_error_naming_it(bench):
+    driver, plc, _, _, transports = bench
+    driver.reset()
+    plc.status = 17
+    with pytest.raises(PlcFault, match="fault code 17"):
+        driver.step(np.ones(4))
+    plc.status = 0
+
+    def unplugged(command):
+        raise ConnectionError("ADS timeout")
+
+    transports["actuators"].respond = unplugged
+    with pytest.raises(RigError, match="actuators: read failed: ADS timeout"):
+        driver.step(np.ones(4))
+
+
+def test_the_tip_is_the_registered_tool_tip_and_a_repeat_is_no_sample(bench):
+    driver, _, clock, pose, _ = bench
+    rig = driver.rig
+    tool = np.eye(4)
+    tool[:3, 3] = [0.01, 0.02, 0.2]
+    pose["pose"], pose["frame"] = tool, 1
+    frame = driver.reset()
+    expected = rig.tracker.registration @ tool @ np.append(rig.tracker.tool_tip, 1.0)
+    assert frame.tip == pytest.approx(expected[:2])
+    # registration: 90 deg about z, then (0.1, -0.2, 0.3): x = 0.1 - 0.02, y = -0.2 + 0.01
+    assert frame.tip == pytest.approx([0.08, -0.19])
+    assert driver.step(np.ones(4)).tip is None  # the same tracker frame again
+    pose["frame"] = 2
+    assert driver.step(np.ones(4)).tip is not None
+    pose["frame"], pose["pose"] = 3, None  # the tool is out of view
+    assert driver.step(np.ones(4)).tip is None
+
+
+def test_a_tool_out_of_view_too_long_is_a_sensor_error(bench):
+    driver, _, _, pose, _ = bench
+    pose["frame"] = 1
+    driver.reset()
+    pose["pose"] = None
+    for _ in range(30):  # 0.5 s at 60 Hz
+        assert driver.step(np.ones(4)).tip is None
+    with pytest.raises(SensorError, match="no sample of the tool for 0.5"):
+        driver.step(np.ones(4))
+
+
+def test_close_commands_no_force_disables_and_releases_both(bench):
+    driver, _, _, _, transports = bench
+    driver.reset()
+    driver.step(np.ones(4))
+    driver.close()
+    last = transports["actuators"].commands[-1]
+    np.testing.assert_array_equal(last.setpoints, np.zeros(4))
+    assert not last.enable
+    assert transports["actuators"].closed and transports["tracker"].closed
+    with pytest.raises(RigError, match="reset\\(\\) first"):
+        driver.step(np.ones(4))
+    driver.reset()  # connects again
+    assert not transports["actuators"].closed
+
+
+def test_close_releases_the_tracker_even_when_the_link_is_down(bench):
+    driver, _, _, _, transports = bench
+    driver.reset()
+
+    def down(command):
+        raise ConnectionError("link down")
+
+    transports["actuators"].write = down
+    with pytest.raises(RigError, match="link down"):
+        driver.close()
+    assert transports["actuators"].closed and transports["tracker"].closed
+
+
+def test_a_reset_that_fails_half_way_leaves_the_amplifiers_disabled():
+    clock, plc = FakeClock(), Plc()
+    actuators = MockActuators(plc.respond)
+
+    def no_tracker():
+        raise OSError("could not connect to an NDI device")
+
+    driver = RigDriver(rig_spec(), lambda: actuators, no_tracker, clock=clock,
+                       sleep=clock.sleep)
+    with pytest.raises(OSError, match="NDI"):
+        driver.reset()
+    assert actuators.closed
+    assert actuators.commands == [] or not actuators.commands[-1].enable
+
+
+# -- a closed loop through the driver --------------------------------------------------------
+
+def test_afsmc_tracks_through_the_rig_driver_as_on_the_simulator():
+    """The whole chain (counts, pair sources, load cells, registration, pacing) on the simulated
+    plant: the run through the driver tracks as the run on the simulator directly."""
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    trajectory = load_trajectory("circle", robot)
+    plant = load_plant("ideal")
+
+    def run(driver):
+        controller = make_controller("AFSMC", robot, params)
+        return run_closed_loop(robot, controller, trajectory, driver, duration=20.0,
+                               compiled=False)
+
+    direct = run(Simulator(robot, plant, rate=60.0))
+    clock = FakeClock()
+    simulated = SimulatedRig(Simulator(robot, plant, rate=60.0), rig_spec())
+    through = run(simulated.driver(clock))
+    assert clock.now - 100.0 == pytest.approx(20.0, abs=1e-6)  # 1200 steps, paced at 60 Hz
+    for i in range(2):  # both tendons of each pair pulled, so both drives gave q
+        assert np.any(through.command[:, i] > through.command[:, i + 2])
+        assert np.any(through.command[:, i + 2] > through.command[:, i])
+    direct_error = rmse(direct.tip, direct.tip_desired)
+    through_error = rmse(through.tip, through.tip_desired)
+    assert through_error == pytest.approx(direct_error, rel=0.1)  # encoder counts: 0.5 um
+    assert np.nanmax(np.abs(through.tip - direct.tip)) < 0.5e-3
+    assert np.all(through.command >= 0.0)
+
+
+def test_polaris_transport_on_the_librarys_dummy_tracker_reads_an_unseen_tool(tmp_path):
+    """scikit-surgerynditracker's device-free mode reports the tool as NaN: no sample, not a
+    crash and not a zero."""
+    pytest.importorskip("sksurgerynditracker")
+    from drivers.rig.polaris import PolarisTracker
+
+    rom = tmp_path / "tool.rom"
+    rom.write_bytes(b"")  # the dummy only checks that the file exists
+    settings = replace(RIG_FILE.tracker, rom_file=str(rom))
+    tracker = PolarisTracker(settings, tracker_type="dummy")
+    try:
+        reading = tracker.read()
+        assert reading.pose is None
+    finally:
+        tracker.close()
+    with pytest.raises(FileNotFoundError, match="missing.rom"):
+        PolarisTracker(replace(settings, rom_file=str(tmp_path / "missing.rom")),
+                       tracker_type="dummy")
