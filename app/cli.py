@@ -145,6 +145,12 @@ def _make_core(args: argparse.Namespace):
 
         driver, name = Replay(read_run(args.replay)), f"replay of {args.replay.name}"
         params = replace(params, rate=driver.rate)
+    elif args.rig is not None:  # the real arm: the rig file sets the loop's rate
+        from drivers.rig import load_rig, open_rig
+
+        rig = load_rig(args.rig)
+        driver, name = open_rig(rig), f"rig {rig.name} (ADS {rig.ads.ip_address})"
+        params = replace(params, rate=rig.rate)
     else:
         plant = load_plant(args.plant)
         driver = Simulator(robot, plant, rate=params.rate)
@@ -208,6 +214,8 @@ def _console(args: argparse.Namespace) -> int:
             command += ["--controller-set", args.controller_set]
         if args.replay is not None:
             command += ["--replay", str(args.replay)]
+        if args.rig is not None:
+            command += ["--rig", str(args.rig)]
         child = subprocess.Popen(command)
     try:
         console = Console(robot, ZenohBus(connect=args.bus), host=args.host, port=args.port,
@@ -259,9 +267,14 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", type=Path, default=Path("runs"),
                         help="folder of the run logs (tdcr-run/1), one per run")
     parser.add_argument("--arm", default="tdcr", help="the arm's name on the bus (key prefix)")
-    parser.add_argument("--replay", type=Path, default=None,
+    source = parser.add_mutually_exclusive_group()  # what the core drives
+    source.add_argument("--replay", type=Path, default=None,
                         help="play back a recorded run (NAME.csv, tdcr-run/1) instead of the "
                              "simulator: open loop, to look at it")
+    source.add_argument("--rig", default=None,
+                        help="drive the real arm of this rig file (assets/rigs/NAME.toml or a "
+                             "path; needs the rig extra: pip install -e '.[rig]') instead of the "
+                             "simulator")
     parser.add_argument("--leakage", type=_non_negative_float, default=0.3,
                         help="Fuzzy_s leakage in 1/s for live runs (0: Eq. 19 as printed, "
                              "which bursts after about 3 min of tracking at 60 Hz, "
@@ -330,9 +343,10 @@ def build_parser() -> argparse.ArgumentParser:
     from app.bus import DEFAULT_ENDPOINT
 
     core = commands.add_parser(
-        "core", help="the control-core process (simulator) on the Zenoh bus",
+        "core", help="the control-core process (simulator or rig) on the Zenoh bus",
         description="Runs the control loop at the controller set's rate against the simulator "
-                    "and serves it on the bus (loopback by default).",
+                    "(or a replay, or the real arm of --rig at its rate) and serves it on the "
+                    "bus (loopback by default).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     _add_core_options(core)
     core.add_argument("--listen", default=DEFAULT_ENDPOINT, help="Zenoh endpoint to listen on")
@@ -361,7 +375,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, WorkspaceError, OSError, ValueError) as exc:  # OSError: paths
+    except (ConfigError, WorkspaceError, OSError, ValueError, ImportError) as exc:  # OSError:
+        # paths and connections; ImportError: an optional extra that is not installed
         print(f"tdcr: error: {exc}", file=sys.stderr)
         return 2
 

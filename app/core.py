@@ -190,6 +190,15 @@ class ControlCore:
         self.jog = JogOffset(self.settings.jog_offset, self.settings.jog_rate)
         self._set(Mode.IDLE, "reset: holding the straight arm")
 
+    def warm_up(self) -> None:
+        """Load the compiled kernels (each one's first call takes a while) before a real rig
+        waits on the loop's heartbeat: one cycle of a throwaway controller at the hold point."""
+        spare = make_controller(self.controller_name, self.robot, self.params,
+                                seed=self.settings.seed)
+        output = spare.step(Observation(q=np.zeros(2), dq=np.zeros(2), tip=self.hold_point),
+                            self._reference(), self.dt)
+        self.allocator(output.force)
+
     def shutdown(self) -> None:
         """The process is ending: close the run log (every recorded row stays)."""
         self._end_run("control core stopped")

@@ -12,7 +12,9 @@ Per cycle, in this order (see ``app.core`` for what the core does inside):
    drift; a cycle that starts more than one period late is counted and the schedule restarts
    from now, rather than running a burst of catch-up cycles.
 
-The simulator does not wait in ``step``: this loop paces it to real time.
+The simulator does not wait in ``step``: this loop paces it to real time. A driver that paces
+itself (``driver.paces``, the rig: its ``step`` returns at the next cycle start) is not slept
+for again; its own late cycles (``driver.late_cycles``) are counted as the loop's.
 """
 
 from __future__ import annotations
@@ -24,8 +26,9 @@ import time
 from dataclasses import replace
 
 import msgspec
+import numpy as np
 
-from drivers.base import Driver
+from drivers.base import Driver, SensorFrame
 
 from .bus import Bus
 from .core import ControlCore
@@ -49,12 +52,21 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                     lambda key, alive: inbox.put(("alive", key, alive)))
     bus.declare_alive(f"{names['alive_core']}/{os.getpid()}")  # who started it can tell
     dt = core.dt
-    frame = driver.reset()
     driver_ok = True
     last_status = -float("inf")
-    deadline = time.monotonic()
     cycles = 0
+    late_seen = 0
     try:
+        if driver.paces:  # a real plant must not wait for the kernels to load
+            core.warm_up()
+        try:
+            frame = driver.reset()
+        except Exception as error:  # e.g. the rig is off: come up in FAULT, a Reset retries
+            core.fault(f"driver reset failed: {type(error).__name__}: {error}")
+            driver_ok = _close(driver)
+            frame = SensorFrame(t=0.0, q=np.zeros(2), dq=np.zeros(2), tensions=np.zeros(4),
+                                tip=None)
+        deadline = time.monotonic()
         while not stop.is_set() and (max_cycles is None or cycles < max_cycles):
             # 1. what arrived
             while True:
@@ -100,6 +112,11 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 last_status = now
             cycles += 1
             # 5. pace
+            if driver.paces:
+                for _ in range(max(driver.late_cycles - late_seen, 0)):
+                    core.late()
+                late_seen = driver.late_cycles
+                continue
             if not pace:
                 continue
             if cycles == 1:  # the first cycle loads the compiled kernels: the schedule starts now

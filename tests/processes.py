@@ -2,6 +2,7 @@
 
 import socket
 import subprocess
+import time
 
 
 def free_port() -> int:
@@ -21,3 +22,13 @@ def stop(process: subprocess.Popen) -> None:
     process.wait(timeout=10)
     if process.stdout is not None:
         process.stdout.close()
+
+
+def wait_for(condition, timeout=20.0, what="condition"):
+    """Poll ``condition`` until it holds: never a fixed sleep (LIBRARY-NOTES)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")

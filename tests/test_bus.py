@@ -14,17 +14,7 @@ import pytest
 from app.bus import MemoryBus, ZenohBus, _matches
 from app.messages import Mode, Start, Status, Stop, decode, encode
 from app.runlog import read_run
-from processes import free_endpoint, stop
-
-
-def wait_for(condition, timeout=20.0, what="condition"):
-    """Poll ``condition`` until it holds: never a fixed sleep (LIBRARY-NOTES)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
+from processes import free_endpoint, stop, wait_for
 
 
 @pytest.mark.parametrize("pattern, key, match", [

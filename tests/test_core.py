@@ -304,3 +304,59 @@ def test_runs_started_in_the_same_second_get_their_own_logs(tmp_path):
     assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD, Mode.APPROACH,
                          Mode.RUNNING, Mode.HOLD]
     assert len(list(h.folder.glob("*.csv"))) == 2
+
+
+class UnreachableOnce(Simulator):
+    """A plant that cannot be reached at the first reset (a rig that is off), then can."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)  # (which resets it once itself)
+        self.unreachable = True
+
+    def reset(self, seed=None):
+        if getattr(self, "unreachable", False):
+            self.unreachable = False
+            raise ConnectionError("no ADS device at 192.168.0.10")
+        return super().reset(seed)
+
+
+def test_a_driver_that_cannot_start_leaves_the_core_up_in_fault_until_a_reset(tmp_path):
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    driver = UnreachableOnce(robot, load_plant("ideal"), rate=params.rate)
+    h = Harness(tmp_path, driver=driver).at(5, START).at(10, Reset()).at(15, START).run(40)
+    assert h.modes()[:3] == [Mode.FAULT, Mode.IDLE, Mode.APPROACH]
+    assert any("driver reset failed: ConnectionError: no ADS device" in m for m in h.messages())
+    assert any("start refused" in m for m in h.messages())  # no run while in FAULT
+    assert min(min(s.command) for s in h.states) >= 0.0
+
+
+def test_a_pacing_driver_is_not_slept_for_and_its_late_cycles_are_reported(tmp_path):
+    """The rig waits in its own step (fake clock here): the loop adds no wait of its own, and
+    what the rig counts late reaches the status."""
+    import threading
+
+    from rig_doubles import FakeClock, SimulatedRig, rig_spec
+
+    class WatchedStop(threading.Event):
+        waits = []
+
+        def wait(self, timeout=None):
+            self.waits.append(timeout)
+            return self.is_set()
+
+    robot = load_robot("experiment")
+    clock = FakeClock()
+    driver = SimulatedRig(Simulator(robot, load_plant("ideal"), rate=60.0), rig_spec()
+                          ).driver(clock)
+
+    def stall():
+        clock.now += 0.1  # six periods lost once
+
+    h = Harness(tmp_path, driver=driver).at(20, stall)
+    stop = WatchedStop()
+    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=120, pace=True, stop=stop)
+    assert stop.waits == []  # the loop never slept: the driver paced it
+    assert clock.now - 100.0 == pytest.approx(120 / 60 + 0.1 - 1 / 60)  # 2 s, a late cycle
+    assert h.core.late_cycles == 1
+    assert h.statuses[-1].late_cycles == 1
+    assert h.modes() == [Mode.IDLE]

@@ -1,0 +1,177 @@
+"""The rig's ADS transport against pyads' own ADS test server on loopback, alone and behind the
+control-core process (``tdcr core --rig``). The server listens on 127.0.0.1 at ADS's fixed TCP
+port 48898; the test is skipped if that port is taken. Every process is stopped by its PID."""
+
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+
+pyads = pytest.importorskip("pyads")
+from pyads import constants  # noqa: E402
+from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable  # noqa: E402
+
+from app.bus import ZenohBus  # noqa: E402
+from app.messages import Mode, Reset, decode, encode  # noqa: E402
+from drivers.rig import load_rig  # noqa: E402
+from drivers.rig.ads import AdsActuators  # noqa: E402
+from drivers.rig.transports import ActuatorCommand  # noqa: E402
+from processes import free_endpoint, stop, wait_for  # noqa: E402
+
+ADS_TCP_PORT = 48898
+COUNTS = (1000, 2000, 3000, 4000)
+RIG = """
+[rig]
+name = "loopback-plc"
+rate = "60 Hz"
+
+[ads]
+ams_net_id = "127.0.0.1.1.1"
+ams_port = 851
+ip_address = "127.0.0.1"
+timeout = "200 ms"
+
+[ads.symbols]
+setpoints = "GVL.aSetpoint"
+enable = "GVL.bEnable"
+heartbeat = "GVL.nHeartbeat"
+counts = "GVL.aCounts"
+forces = "GVL.aForce"
+status = "GVL.nFault"
+
+[scaling]
+metres_per_count = "0.5 um"
+newtons_per_unit = "1 N"
+
+[tracker]
+kind = "none"
+
+[safety]
+tension_max = "30 N"
+hold_tension = "0.5 N"
+settle_time = "0.2 s"
+"""
+
+
+def plc_handler() -> AdvancedHandler:
+    """The PLC image the rig file names, with the types docs/hardware.md gives."""
+    handler = AdvancedHandler()
+    for name, value, ads_type, plc_type in (
+            ("GVL.aSetpoint", struct.pack("<4d", *[0.0] * 4), constants.ADST_REAL64,
+             "ARRAY [1..4] OF LREAL"),
+            ("GVL.bEnable", struct.pack("<?", False), constants.ADST_BIT, "BOOL"),
+            ("GVL.nHeartbeat", struct.pack("<I", 0), constants.ADST_UINT32, "UDINT"),
+            ("GVL.aCounts", struct.pack("<4i", *COUNTS), constants.ADST_INT32,
+             "ARRAY [1..4] OF DINT"),
+            ("GVL.aForce", struct.pack("<4d", 0.5, 0.5, 0.5, 0.5), constants.ADST_REAL64,
+             "ARRAY [1..4] OF LREAL"),
+            ("GVL.nFault", struct.pack("<I", 0), constants.ADST_UINT32, "UDINT")):
+        handler.add_variable(PLCVariable(name, value, ads_type, plc_type))
+    return handler
+
+
+def symbol(handler: AdvancedHandler, name: str, fmt: str):
+    return struct.unpack(fmt, handler.get_variable_by_name(name).value)
+
+
+@pytest.fixture
+def plc():
+    with socket.socket() as probe:
+        try:
+            probe.bind(("127.0.0.1", ADS_TCP_PORT))
+        except OSError:
+            pytest.skip(f"127.0.0.1:{ADS_TCP_PORT} (ADS) is taken")
+    handler = plc_handler()
+    server = AdsTestServer(handler=handler, ip_address="127.0.0.1", port=ADS_TCP_PORT,
+                           logging=False)
+    server.start()
+    try:
+        yield server, handler
+    finally:
+        server.stop()
+        server.join(timeout=5)
+
+
+@pytest.fixture
+def rig_file(tmp_path):
+    path = tmp_path / "loopback.toml"
+    path.write_text(RIG, encoding="utf-8")
+    return path
+
+
+def test_ads_transport_writes_and_reads_the_named_symbols(plc, rig_file):
+    _, handler = plc
+    actuators = AdsActuators(load_rig(rig_file).ads)
+    try:
+        actuators.write(ActuatorCommand(setpoints=np.array([1.5, 0.0, 2.5, 0.0]), enable=True,
+                                        heartbeat=7))
+        assert symbol(handler, "GVL.aSetpoint", "<4d") == (1.5, 0.0, 2.5, 0.0)
+        assert symbol(handler, "GVL.bEnable", "<?") == (True,)
+        assert symbol(handler, "GVL.nHeartbeat", "<I") == (7,)
+        sample = actuators.read()
+        assert sample.counts.tolist() == list(COUNTS)
+        assert sample.forces.tolist() == [0.5] * 4
+        assert sample.status == 0 and sample.velocities is None
+    finally:
+        actuators.close()
+
+
+@pytest.fixture
+def rig_core(plc, rig_file, tmp_path):
+    """``tdcr core --rig`` on the loopback PLC; a console's bus to it. Stopped by PID."""
+    endpoint = free_endpoint()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "core", "--rig", str(rig_file), "--listen", endpoint,
+         "--record", str(tmp_path / "runs")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    console = ZenohBus(connect=endpoint)
+    try:
+        yield process, console, plc
+    finally:
+        console.close()
+        stop(process)
+
+
+def _watch(console):
+    statuses, alive = [], threading.Event()
+    console.subscribe("tdcr/status", lambda key, payload: statuses.append(decode(payload)))
+    console.watch_alive("tdcr/alive/core/*", lambda key, up: alive.set() if up else None)
+    return statuses, alive
+
+
+def test_the_core_drives_the_plc_and_leaves_it_disabled_when_stopped(rig_core):
+    process, console, (_, handler) = rig_core
+    statuses, alive = _watch(console)
+    wait_for(alive.is_set, timeout=60.0, what="the core")
+    wait_for(lambda: statuses and statuses[-1].mode == Mode.IDLE
+             and statuses[-1].driver.startswith("rig loopback-plc"), what="IDLE on the rig")
+    assert statuses[-1].rate_hz == 60.0
+    beat = symbol(handler, "GVL.nHeartbeat", "<I")[0]
+    wait_for(lambda: symbol(handler, "GVL.nHeartbeat", "<I")[0] >= beat + 30,
+             what="the heartbeat")  # written every cycle
+    assert symbol(handler, "GVL.bEnable", "<?") == (True,)
+    assert min(symbol(handler, "GVL.aSetpoint", "<4d")) >= 0.0
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=10) == 0
+    assert symbol(handler, "GVL.aSetpoint", "<4d") == (0.0,) * 4
+    assert symbol(handler, "GVL.bEnable", "<?") == (False,)
+
+
+def test_a_lost_plc_is_a_fault_and_a_reset_without_it_stays_one(rig_core):
+    process, console, (server, _) = rig_core
+    statuses, alive = _watch(console)
+    wait_for(alive.is_set, timeout=60.0, what="the core")
+    wait_for(lambda: statuses and statuses[-1].mode == Mode.IDLE, what="IDLE")
+    server.stop()
+    wait_for(lambda: statuses[-1].mode == Mode.FAULT, timeout=10.0, what="the fault")
+    assert "actuators:" in statuses[-1].message
+    console.publish("tdcr/command", encode(Reset()))
+    wait_for(lambda: "driver reset failed" in statuses[-1].message, timeout=10.0,
+             what="the failed reset")
+    assert statuses[-1].mode == Mode.FAULT
+    assert process.poll() is None  # the core itself goes on, safe, for the next Reset
