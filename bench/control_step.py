@@ -4,8 +4,11 @@ Prints the median and p99 of:
 - the AFSMC step (model terms, both fuzzy systems with their adaptive update, the sliding-mode law
   of Eq. 21, the allocation of Eq. 12), i.e. the inner loop of Fig. 4b;
 - the full cycle, adding the outer loop (Eq. 10 and the IK of p_r) in front;
-- model_terms alone.
-Target: AFSMC step median under 100 us, so the core could run at 1 kHz.
+- model_terms alone;
+- the live core's handling of a Start (trajectory, its checks over one cycle at 1 mm spacing, a
+  fresh controller), which runs between two cycles of the loop: as a share of a 60 Hz period.
+Target: AFSMC step median under 100 us, so the core could run at 1 kHz; a Start well inside
+one period (a real rig's watchdog sees a longer gap as a stalled loop).
 
     python bench/control_step.py [--robot experiment] [--repeat 20000]
 """
@@ -78,6 +81,29 @@ def main() -> None:
         median, p99 = timed(body)
         print(f"{label:<52} median {median:7.1f} us   p99 {p99:7.1f} us   "
               f"(max rate at median: {1e6 / median:,.0f} Hz)")
+    start_times(robot, params)
+
+
+def start_times(robot, params) -> None:
+    """Wall time of ``ControlCore.handle(Start)`` for the largest Start the core accepts."""
+    from app.core import ControlCore, CoreSettings
+    from app.messages import Start
+
+    settings = CoreSettings()
+    core = ControlCore(robot, params, driver_name="bench", settings=settings)
+    for name in settings.trajectories:
+        samples = []
+        for _ in range(20):
+            command = Start(controller="AFSMC", trajectory=name, period=settings.max_period,
+                            cycles=settings.max_cycles)
+            start = time.perf_counter()
+            core.handle(command)
+            samples.append(time.perf_counter() - start)
+            core.reset_driver()
+        median = float(np.median(samples[1:]))  # the first loads the kernels
+        label = f"Start {name}, period {settings.max_period:g} s x {settings.max_cycles} cycles"
+        print(f"{label:<52} median {median * 1e3:7.2f} ms   max {max(samples[1:]) * 1e3:5.2f} ms"
+              f"   ({median * 60 * 100:.0f} % of a 60 Hz period)")
 
 
 if __name__ == "__main__":

@@ -55,6 +55,26 @@ def _direction_limits(L: float, H: float, R: float, bend_max: float, stroke: flo
     return theta_max, radial_reach_of(L, H, theta_max)[0]
 
 
+def outside_workspace(robot: Robot, points: np.ndarray) -> np.ndarray:
+    """For each target [x, y] of ``points`` (n, 2): True where the IK would raise
+    :class:`WorkspaceError` (the same test as ``inverse_kinematics``, without solving)."""
+    points = np.ascontiguousarray(points, dtype=float).reshape(-1, 2)
+    return _outside(points, robot.L, robot.H, robot.R, bend_limit(robot), robot.limits.stroke)
+
+
+@njit(cache=True)
+def _outside(points: np.ndarray, L: float, H: float, R: float, bend_max: float,
+             stroke: float) -> np.ndarray:
+    result = np.zeros(points.shape[0], dtype=np.bool_)
+    for k in range(points.shape[0]):
+        x, y = points[k, 0], points[k, 1]
+        distance = math.hypot(x, y)
+        if distance > 0.0:  # the test of _solve_ik
+            r_max = _direction_limits(L, H, R, bend_max, stroke, math.atan2(y, x))[1]
+            result[k] = distance > r_max * (1.0 + 1e-12)
+    return result
+
+
 def inverse_kinematics(robot: Robot, p: np.ndarray, *, theta_start: float | None = None,
                        tol: float = 1e-13, max_iter: int = 60) -> np.ndarray:
     """Full IK: the q with tip(q) = p. Raises :class:`WorkspaceError` outside the workspace.

@@ -24,7 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .config import ConfigError, Field, check_sections, positive, read_section, read_toml, resolve
-from .inverse_kinematics import WorkspaceError, inverse_kinematics
+from .inverse_kinematics import WorkspaceError, inverse_kinematics, outside_workspace
 from .paths import Arc, Line, Path, Segment, left_normal
 from .robot import Robot
 
@@ -405,8 +405,9 @@ def check_workspace(robot: Robot, trajectory: Trajectory, *, margin_m: float = 0
                     step_s: float = 0.01) -> None:
     """Raise :class:`WorkspaceError` at the first sample the robot cannot reach.
 
-    Samples every ``step_s`` seconds from 0 to the end (both included) and runs the full IK on
-    each point; with ``margin_m > 0`` also on the point pushed ``margin_m`` further from the axis
+    Samples every ``step_s`` seconds from 0 to the end (both included) and tests each point
+    against the workspace (the full IK's own test, compiled, for all points at once; the IK
+    then words the error); with ``margin_m > 0`` also the point pushed ``margin_m`` further from the axis
     (room for an operator jog of that size; exact for a rotationally symmetric workspace, and
     near [0, 0] eight directions are tried). Between samples the tip moves at most
     ``step_s * max_speed``.
@@ -418,19 +419,30 @@ def check_workspace(robot: Robot, trajectory: Trajectory, *, margin_m: float = 0
     duration = trajectory.duration
     times = np.append(np.arange(0.0, duration, step_s), duration)
     points = trajectory.sample_many(times)[0]
-    compass = np.array([[math.cos(a), math.sin(a)] for a in np.arange(8) * math.pi / 4.0])
-    for t, p in zip(times, points):
-        targets = [("", p)]
-        if margin_m > 0.0:
-            radius = float(np.linalg.norm(p))
-            grown = [p * (1.0 + margin_m / radius)] if radius > 1e-9 else list(margin_m * compass)
-            targets += [(f" grown by the margin {margin_m * 1e3:.2f} mm to "
-                         f"({g[0] * 1e3:.2f}, {g[1] * 1e3:.2f}) mm", g) for g in grown]
-        for note, target in targets:
-            try:
-                inverse_kinematics(robot, target)
-            except WorkspaceError as exc:
-                raise WorkspaceError(
-                    f"trajectory {trajectory.name!r} leaves the workspace of robot "
-                    f"{robot.name!r} at t = {t:.3f} s, p = ({p[0] * 1e3:.2f}, {p[1] * 1e3:.2f}) "
-                    f"mm{note}: {exc}") from exc
+    candidates = [("", points)]  # each point, then (with a margin) each point grown by it
+    if margin_m > 0.0:
+        radius = np.linalg.norm(points, axis=1)
+        grown = points * (1.0 + margin_m / np.maximum(radius, 1e-300))[:, None]
+        near = (radius <= 1e-9)[:, None]  # no outward direction there: try eight
+        directions = np.arange(8) * math.pi / 4.0 if near.any() else np.zeros(1)
+        candidates += [("grown", np.where(near, margin_m * np.array([math.cos(a), math.sin(a)]),
+                                          grown)) for a in directions]
+    outside = np.array([outside_workspace(robot, targets) for _, targets in candidates])
+    failing = np.nonzero(outside.any(axis=0))[0]
+    if failing.size == 0:
+        return
+    k = int(failing[0])  # the first sample in time, as the run would meet it
+    which = int(np.argmax(outside[:, k]))
+    note, target = candidates[which][0], candidates[which][1][k]
+    if note:
+        note = (f" grown by the margin {margin_m * 1e3:.2f} mm to "
+                f"({target[0] * 1e3:.2f}, {target[1] * 1e3:.2f}) mm")
+    p, t = points[k], times[k]
+    try:
+        inverse_kinematics(robot, target)
+    except WorkspaceError as exc:
+        raise WorkspaceError(
+            f"trajectory {trajectory.name!r} leaves the workspace of robot "
+            f"{robot.name!r} at t = {t:.3f} s, p = ({p[0] * 1e3:.2f}, {p[1] * 1e3:.2f}) "
+            f"mm{note}: {exc}") from exc
+    raise AssertionError("outside_workspace and inverse_kinematics disagree")

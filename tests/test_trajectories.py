@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from control_core.config import ConfigError
-from control_core.inverse_kinematics import WorkspaceError
+from control_core.inverse_kinematics import WorkspaceError, inverse_kinematics, outside_workspace
 from control_core.jog import Jog, apply_jog
 from control_core.paths import Arc, Line, Path
 from control_core.robot import load_robot
@@ -415,10 +415,29 @@ def test_check_workspace_margin_for_a_jog(circle, robots) -> None:
     check_workspace(experiment, circle, margin_m=10 * MM, step_s=0.05)
     with pytest.raises(WorkspaceError, match="grown by the margin 30.00 mm"):
         check_workspace(experiment, circle, margin_m=30 * MM, step_s=0.05)
+    # at the axis (the lead-in's start) the margin is tried in eight directions
+    with pytest.raises(WorkspaceError, match=r"at t = 0.000 s, p = \(0.00, 0.00\) mm grown by "
+                                             r"the margin 200.00 mm to \(200.00, 0.00\) mm"):
+        check_workspace(experiment, circle, margin_m=200 * MM, step_s=0.05)
     with pytest.raises(ValueError, match="margin_m"):
         check_workspace(experiment, circle, margin_m=-1.0)
     with pytest.raises(ValueError, match="step_s"):
         check_workspace(experiment, circle, step_s=0.0)
+
+
+def test_the_vectorised_workspace_test_is_the_ik_s_own(robots) -> None:
+    rng = np.random.default_rng(3)
+    for robot in robots:
+        points = rng.uniform(-0.15, 0.15, size=(2000, 2))
+        outside = outside_workspace(robot, points)
+        assert 0.1 < outside.mean() < 0.9  # both kinds are in the sample
+        for point, out in zip(points, outside):
+            try:
+                inverse_kinematics(robot, point)
+                raised = False
+            except WorkspaceError:
+                raised = True
+            assert raised == out, point
 
 
 # --------------------------------------------------------------------------- file validation
