@@ -122,6 +122,17 @@ def _rerun(args: argparse.Namespace) -> int:
     return 0
 
 
+def _register(args: argparse.Namespace) -> int:
+    """Tracker-to-base registration from paired points, as a rig file's table."""
+    from drivers.rig.registration import read_points, register
+
+    registration = register(*read_points(args.points))
+    for k, residual in enumerate(registration.residuals, start=1):
+        print(f"# point {k}: residual {residual * 1e3:.3f} mm")
+    print(registration.toml(), end="")
+    return 0
+
+
 def _robot(args: argparse.Namespace):
     """The arm: the replayed run's declared model, or ``--robot``."""
     if args.replay is not None:
@@ -339,6 +350,15 @@ def build_parser() -> argparse.ArgumentParser:
     rerun.add_argument("run", type=Path, help="NAME.csv (with NAME.json)")
     rerun.add_argument("--out", type=Path, default=None, help="the .rrd file (None: NAME.rrd)")
     rerun.set_defaults(func=_rerun)
+
+    register = commands.add_parser(
+        "register", help="tracker-to-base registration of a rig from paired points",
+        description="Reads a CSV of points measured by the tracker and the same points' base "
+                    "coordinates (header tracker_x,tracker_y,tracker_z,base_x,base_y,base_z; "
+                    "metres) and prints the rigid least-squares transform as the rig file's "
+                    "[tracker.registration] table, with each point's residual and the FRE.")
+    register.add_argument("points", type=Path, help="the CSV of paired points")
+    register.set_defaults(func=_register)
 
     from app.bus import DEFAULT_ENDPOINT
 

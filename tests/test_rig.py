@@ -347,3 +347,80 @@ def test_polaris_transport_on_the_librarys_dummy_tracker_reads_an_unseen_tool(tm
     with pytest.raises(FileNotFoundError, match="missing.rom"):
         PolarisTracker(replace(settings, rom_file=str(tmp_path / "missing.rom")),
                        tracker_type="dummy")
+
+
+# -- registration ------------------------------------------------------------------------------
+
+def _known_transform():
+    from scipy.spatial.transform import Rotation
+
+    transform = np.eye(4)
+    transform[:3, :3] = Rotation.from_euler("xyz", [20, -35, 110], degrees=True).as_matrix()
+    transform[:3, 3] = [0.4, -1.2, 0.9]
+    return transform
+
+
+def test_registration_recovers_a_rigid_transform_and_reports_its_fre():
+    from drivers.rig.registration import register
+
+    rng = np.random.default_rng(5)
+    truth = _known_transform()
+    base = rng.uniform(-0.1, 0.1, size=(12, 3))
+    tracker = (np.linalg.inv(truth) @ np.c_[base, np.ones(12)].T).T[:, :3]
+    noise = 0.25e-3 / np.sqrt(3)  # a Polaris' ~0.25 mm RMS
+    result = register(tracker + rng.normal(0.0, noise, tracker.shape), base)
+    assert result.transform[:3, :3] == pytest.approx(truth[:3, :3], abs=5e-3)
+    # the translation alone is off by the rotation error times the tracker's distance (~1.5 m);
+    # what matters is where the registered points land: the target registration error
+    landed = (result.transform @ np.c_[tracker, np.ones(12)].T).T[:, :3]
+    assert np.linalg.norm(landed - base, axis=1).max() < 0.3e-3
+    assert 0.1e-3 < result.fre < 0.4e-3
+    exact = register(tracker, base)
+    assert exact.fre < 1e-12
+
+
+def test_the_registration_table_reads_back_into_the_rig_file(tmp_path):
+    from drivers.rig.registration import register
+
+    truth = _known_transform()
+    base = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]])
+    tracker = (np.linalg.inv(truth) @ np.c_[base, np.ones(4)].T).T[:, :3]
+    table = register(tracker, base).toml()
+    text = _bundled().read_text(encoding="utf-8")
+    start = text.index("[tracker.registration]")
+    end = text.index("[safety]")
+    path = tmp_path / "rig.toml"
+    path.write_text(text[:start] + table + "\n" + text[end:], encoding="utf-8")
+    assert load_rig(path).tracker.registration == pytest.approx(truth, abs=1e-8)
+
+
+@pytest.mark.parametrize("rows, match", [
+    ("0,0,0,0,0,0\n1,0,0,1,0,0\n", "at least 3 points"),
+    ("0,0,0,0,0,0\n0.1,0,0,0.1,0,0\n0.2,0,0,0.2,0,0\n", "on one line"),
+    ("0,0,0,0,0,0\n1,0,0,1,0\n", "row 3: 5 values"),
+    ("0,0,0,0,0,0\n1,0,x,1,0,0\n", "row 3: not numbers"),
+])
+def test_bad_registration_points_are_refused_naming_why(tmp_path, rows, match):
+    from drivers.rig.registration import COLUMNS, read_points, register
+
+    path = tmp_path / "points.csv"
+    path.write_text(",".join(COLUMNS) + "\n" + rows, encoding="utf-8")
+    with pytest.raises(ValueError, match=match):
+        register(*read_points(path))
+
+
+def test_tdcr_register_prints_the_table(tmp_path, capsys):
+    from app.cli import main
+    from drivers.rig.registration import COLUMNS
+
+    base = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]])
+    path = tmp_path / "points.csv"
+    path.write_text(",".join(COLUMNS) + "\n" + "\n".join(
+        ",".join(f"{v}" for v in (*(p + 0.5), *p)) for p in base) + "\n", encoding="utf-8")
+    assert main(["register", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "[tracker.registration]" in out and "FRE 0.000 mm over 4 points" in out
+    assert '"-500.0000 mm", "-500.0000 mm", "-500.0000 mm"' in out  # base = tracker - 0.5 m
+    (tmp_path / "bad.csv").write_text("x,y\n", encoding="utf-8")
+    assert main(["register", str(tmp_path / "bad.csv")]) == 2
+    assert "the header must be" in capsys.readouterr().err
