@@ -160,7 +160,7 @@ def _make_core(args: argparse.Namespace):
         from drivers.rig import load_rig, open_rig
 
         rig = load_rig(args.rig)
-        driver, name = open_rig(rig), f"rig {rig.name} (ADS {rig.ads.ip_address})"
+        driver, name = open_rig(rig, robot), f"rig {rig.name} (ADS {rig.ads.ip_address})"
         params = replace(params, rate=rig.rate)
     else:
         plant = load_plant(args.plant)

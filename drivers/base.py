@@ -21,6 +21,7 @@ from __future__ import annotations
 import abc
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -74,3 +75,7 @@ class Driver(abc.ABC):
 
     def close(self) -> None:
         """Leave the plant safe; the default has nothing to release."""
+
+    def interrupt_with(self, should_stop: Callable[[], bool]) -> None:
+        """Let a long ``reset`` (a rig holds the arm for seconds) end early, with an error, once
+        ``should_stop()`` is true; the default resets at once and needs none."""

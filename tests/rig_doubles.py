@@ -1,6 +1,10 @@
 """A rig made of the simulator behind the mock transports, and a clock that only moves when the
-driver sleeps: the rig driver's whole chain (scaling, pair sources, registration, pacing) runs
-in a test against a plant whose truth is known."""
+driver sleeps: the rig driver's whole chain (hold and homing, scaling, pair sources,
+registration, pacing) runs in a test against a plant whose truth is known.
+
+The simulated plant advances one control cycle under each command written (a zero-order hold
+from the write on), and a read returns its latest frame: the driver's hold at reset acts on it
+as on the real arm."""
 
 from __future__ import annotations
 
@@ -27,15 +31,14 @@ class FakeClock:
 
 def rig_spec(**safety):
     """The bundled example rig, with a registration that is not the identity (a rotation of
-    90 deg about z and an offset) and no settling time unless given."""
+    90 deg about z and an offset) and a tool tip offset."""
     rig = load_rig("paper-rig")
     registration = np.eye(4)
     registration[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
     registration[:3, 3] = [0.1, -0.2, 0.3]
     tracker = replace(rig.tracker, registration=registration,
                       tool_tip=np.array([0.0, 0.0, 0.012]))
-    return replace(rig, tracker=tracker,
-                   safety=replace(rig.safety, **{"settle_time": 0.0, **safety}))
+    return replace(rig, tracker=tracker, safety=replace(rig.safety, **safety))
 
 
 class SimulatedRig:
@@ -44,20 +47,25 @@ class SimulatedRig:
     def __init__(self, simulator, rig, counts_offset=(1000, -2000, 3000, 500)) -> None:
         self.simulator, self.rig = simulator, rig
         self.counts_offset = np.array(counts_offset)
-        self.frame = None
+        self.frame = simulator.reset(0)
         self.tracker_frame = 0
 
     def actuators(self) -> MockActuators:
-        return MockActuators(self._sample)
+        transport = MockActuators(self._sample)
+        write = transport.write
+
+        def write_and_run(command):  # the command acts for one cycle from now
+            write(command)
+            setpoints = command.setpoints if command.enable else np.zeros(4)
+            self.frame = self.simulator.step(setpoints)
+
+        transport.write = write_and_run
+        return transport
 
     def tracker(self) -> MockTracker:
         return MockTracker(self._pose)
 
     def _sample(self, command) -> ActuatorSample:
-        if self.frame is None:  # the reset's read: the plant's start
-            self.frame = self.simulator.reset(0)
-        else:  # one cycle under the last command
-            self.frame = self.simulator.step(command.setpoints)
         q, dq = self.frame.q, self.frame.dq
         lengths = np.array([q[0], q[1], -q[0], -q[1]])  # CONVENTIONS: tendon i+2 changes by -q_i
         rates = np.array([dq[0], dq[1], -dq[0], -dq[1]])
@@ -80,5 +88,5 @@ class SimulatedRig:
         return ToolPose(frame=self.tracker_frame, pose=pose)
 
     def driver(self, clock: FakeClock) -> RigDriver:
-        return RigDriver(self.rig, self.actuators, self.tracker, clock=clock,
-                         sleep=clock.sleep)
+        return RigDriver(self.rig, self.simulator.robot, self.actuators, self.tracker,
+                         clock=clock, sleep=clock.sleep)

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from app.headless import run_closed_loop
-from control_core import load_controller, load_robot, load_trajectory, make_controller
+from control_core import (load_controller, load_robot, load_trajectory, make_controller,
+                          model_terms)
 from control_core.config import ConfigError
 from control_core.metrics import rmse
 from drivers.base import CommandError
@@ -58,6 +59,9 @@ def test_bundled_rig_file_reads_in_si():
     ('counts = "GVL_Tdcr.aEncoderCounts"', 'counts = " "', "ads.symbols.counts"),
     ('rate = "60 Hz"', 'rate = "60 mm"', "rig.rate"),
     ('kind = "polaris"', 'kind = "optotrak"', "tracker.kind"),
+    ('ams_net_id = "5.80.201.232.1.1"', 'ams_net_id = "5.80.201.232"', "ads.ams_net_id"),
+    ('ip_address = "192.168.0.10"', 'ip_address = "192.168.0.300"', "ads.ip_address"),
+    ('settle_time = "3 s"', 'settle_time = "30 s"', "safety.settle_time"),
 ])
 def test_a_malformed_rig_file_is_refused_naming_the_key(tmp_path, old, new, key):
     path = _write_rig(tmp_path, [(old, new)])
@@ -91,12 +95,16 @@ class Plc:
                               else self.velocities.copy())
 
 
+STEP = 2e-3 / 4096  # m per count of the example rig
+ROBOT = load_robot("experiment")
+
+
 @pytest.fixture
 def bench():
-    """A driver on a PLC image and a fixed tool pose, with the fake clock."""
+    """A driver on a PLC image and a tool pose (unseen until a test shows it), fake clock."""
     plc, clock = Plc(), FakeClock()
     rig = rig_spec(settle_time=0.1)
-    pose = {"frame": 0, "pose": np.eye(4)}
+    pose = {"frame": 0, "pose": None}
 
     def tool():
         return ToolPose(frame=pose["frame"], pose=pose["pose"])
@@ -111,25 +119,74 @@ def bench():
         transports["tracker"] = MockTracker(tool)
         return transports["tracker"]
 
-    driver = RigDriver(rig, actuators, tracker, clock=clock, sleep=clock.sleep)
+    driver = RigDriver(rig, ROBOT, actuators, tracker, clock=clock, sleep=clock.sleep)
     return driver, plc, clock, pose, transports
 
 
-def test_reset_holds_the_arm_with_a_live_heartbeat_and_takes_the_zero_once(bench):
+def test_reset_holds_the_straight_arm_against_gravity_with_a_live_heartbeat(bench):
     driver, plc, clock, _, transports = bench
     start = clock.now
     frame = driver.reset()
     writes = transports["actuators"].commands
     assert clock.now - start == pytest.approx(0.1)
-    assert len(writes) >= 0.1 * 60  # a write every cycle while settling: the watchdog is fed
-    assert all(np.all(w.setpoints == 0.5) and w.enable for w in writes)
+    assert len(writes) >= 0.1 * 60  # a write every cycle while holding: the watchdog is fed
+    _, _, straight = model_terms(ROBOT, np.zeros(2), np.zeros(2))  # N(0): gravity, here
+    for write in writes:
+        assert write.enable and min(write.setpoints) == pytest.approx(0.5)
+        assert write.setpoints[2:] - write.setpoints[:2] == pytest.approx(straight)  # Q = N(0)
     assert [w.heartbeat for w in writes] == list(range(1, len(writes) + 1))
     assert frame.t == 0.0
     np.testing.assert_array_equal(frame.q, [0.0, 0.0])
-    plc.counts = plc.counts + 100  # the arm is not where it was: a second reset keeps the zero
-    frame = driver.reset()
-    assert frame.q == pytest.approx([0.0, 0.0])  # equal hold tensions: the pair's mean, 0
-    assert driver.zero.tolist() == [1000, 2000, 3000, 4000]
+
+
+def test_the_zero_is_taken_once_and_checked_at_every_reset(bench):
+    driver, plc, _, _, _ = bench
+    driver.reset()
+    plc.counts = plc.counts + [100, 100, 0, 0]  # 0.02 mm off: friction, within the tolerance
+    assert driver.reset().q == pytest.approx([50 * STEP] * 2)  # all taut: each pair's mean
+    plc.counts = plc.counts + [2000, 2000, -2000, -2000]  # 1 mm off: a drive that restarted
+    with pytest.raises(SensorError, match="no longer holds"):
+        driver.reset()
+    assert not driver.actuators  # and the driver is closed
+
+
+def test_a_stale_zero_cannot_make_the_held_arm_pull(bench):
+    """A PLC restart resets its counts: the driver must fault, not report a bend."""
+    driver, plc, _, _, transports = bench
+    driver.reset()
+    plc.counts = driver.zero + [40000, 0, -40000, 0]  # the counts jumped by 19.5 mm
+    with pytest.raises(SensorError, match="q1 = 19.53 mm is beyond the stroke"):
+        driver.step(np.ones(4))
+
+
+def test_the_held_tip_must_be_on_the_axis(bench):
+    driver, _, _, pose, _ = bench
+    pose["frame"], pose["pose"] = 1, np.eye(4)  # registered: 0.22 m from the axis
+    with pytest.raises(SensorError, match="tip is tracked at .* from the axis"):
+        driver.reset()
+    assert driver.zero is None  # a homing that failed its check keeps no zero
+
+
+def test_a_plc_fault_during_the_hold_stops_it_at_once_and_disables(bench):
+    driver, plc, _, _, transports = bench
+    plc.status = 17
+    with pytest.raises(PlcFault, match="fault code 17"):
+        driver.reset()
+    writes = transports["actuators"].commands
+    assert len(writes) == 2  # one enabled hold cycle, then the disable
+    assert not writes[-1].enable and not writes[-1].setpoints.any()
+
+
+def test_a_stop_request_ends_the_hold_and_disables(bench):
+    driver, plc, _, _, _ = bench
+    reads = []
+    actuators = MockActuators(lambda command: (reads.append(command), plc.respond(command))[1])
+    driver._connect_actuators = lambda: actuators
+    driver.interrupt_with(lambda: len(reads) >= 3)  # asked to stop after three hold cycles
+    with pytest.raises(RigError, match="reset interrupted"):
+        driver.reset()
+    assert len(reads) == 3 and [c.enable for c in actuators.commands] == [True] * 3 + [False]
+    assert actuators.closed
 
 
 def test_a_step_writes_at_once_then_returns_the_next_cycles_frame(bench):
@@ -174,27 +231,29 @@ def test_a_command_it_must_not_apply_is_refused_and_not_written(bench, tensions,
     assert len(transports["actuators"].commands) == written
 
 
-def test_q_comes_from_the_drive_of_the_pulling_tendon(bench):
+def test_q_comes_from_the_drives_whose_tendons_are_taut(bench):
     driver, plc, _, _, _ = bench
     driver.reset()
-    step = 2e-3 / 4096
     plc.counts = np.array([1000 - 40, 2000 + 10, 3000 + 30, 4000 - 20])
-    frame = driver.step(np.array([5.0, 0.0, 0.0, 5.0]))  # tendons 1 and 4 pull
-    assert frame.q == pytest.approx([-40 * step, 20 * step])  # q1 = x1, q2 = -x4
-    frame = driver.step(np.array([0.0, 5.0, 5.0, 0.0]))  # tendons 3 and 2 pull
-    assert frame.q == pytest.approx([-30 * step, 10 * step])  # q1 = -x3, q2 = x2
+    plc.forces = np.array([5.0, 0.0, 0.0, 5.0])  # tendons 1 and 4 taut
+    assert driver.step(np.ones(4)).q == pytest.approx([-40 * STEP, 20 * STEP])  # x1, -x4
+    plc.forces = np.array([0.0, 5.0, 5.0, 0.0])  # tendons 3 and 2 taut
+    assert driver.step(np.ones(4)).q == pytest.approx([-30 * STEP, 10 * STEP])  # -x3, x2
+    plc.forces = np.array([5.0, 5.0, 5.0, 5.0])  # all taut: each pair's mean
+    assert driver.step(np.ones(4)).q == pytest.approx([-35 * STEP, 15 * STEP])
+    plc.forces = np.array([0.1, 0.0, 0.05, 0.15])  # none taut: the more tense drive
+    assert driver.step(np.ones(4)).q == pytest.approx([-40 * STEP, 20 * STEP])
 
 
 def test_velocities_from_the_amplifiers_or_from_the_counts(bench):
-    driver, plc, clock, _, _ = bench
-    step = 2e-3 / 4096
+    driver, plc, _, _, _ = bench
     plc.velocities = np.array([600.0, 0.0, 0.0, 0.0])
     driver.reset()
-    assert driver.step(np.array([5.0, 0.0, 0.0, 5.0])).dq == pytest.approx([600 * step, 0.0])
+    plc.forces = np.array([5.0, 5.0, 0.0, 0.0])  # tendons 1 and 2 taut
+    assert driver.step(np.ones(4)).dq == pytest.approx([600 * STEP, 0.0])
     plc.velocities = None  # a PLC without the velocity symbol
     plc.counts = plc.counts + np.array([6, 0, 0, 0])
-    frame = driver.step(np.array([5.0, 0.0, 0.0, 5.0]))
-    assert frame.dq == pytest.approx([6 * step * 60, 0.0])  # counts over the cycle
+    assert driver.step(np.ones(4)).dq == pytest.approx([6 * STEP * 60, 0.0])  # over the cycle
 
 
 def test_load_cells_are_scaled_tared_and_checked(bench):
@@ -204,12 +263,13 @@ def test_load_cells_are_scaled_tared_and_checked(bench):
     plc.forces = np.array([1.1, 0.1, 0.05, 2.6])
     frame = driver.reset()
     assert frame.tensions == pytest.approx([2.0, 0.0, 0.0, 5.0])  # -0.1 N of noise reads 0
-    plc.forces = np.array([1.1, np.nan, 0.1, 0.1])
-    with pytest.raises(SensorError, match="load cell of tendon 2 reads nan"):
-        driver.step(np.ones(4))
-    plc.forces = np.array([1.1, 0.1, -1.0, 0.1])
-    with pytest.raises(SensorError, match="tendon 3 reads -2.2 N"):
-        driver.step(np.ones(4))
+    for raw, match in (([1.1, np.nan, 0.1, 0.1], "load cell of tendon 2 reads nan"),
+                       ([1.1, 0.1, -1.0, 0.1], "tendon 3 reads -2.2 N"),
+                       ([1.1, 0.1, 0.1, 23.0],  # 45.8 N: above 1.5 x the 30 N limit
+                        "tendon 4 reads 45.8 N, above 45 N: the tendon is overloaded")):
+        plc.forces = np.array(raw)
+        with pytest.raises(SensorError, match=match):
+            driver.step(np.ones(4))
 
 
 def test_a_plc_fault_or_a_lost_link_is_an_error_naming_it(bench):
@@ -229,12 +289,13 @@ def test_a_plc_fault_or_a_lost_link_is_an_error_naming_it(bench):
 
 
 def test_the_tip_is_the_registered_tool_tip_and_a_repeat_is_no_sample(bench):
-    driver, _, clock, pose, _ = bench
+    driver, _, _, pose, _ = bench
     rig = driver.rig
+    driver.reset()
     tool = np.eye(4)
     tool[:3, 3] = [0.01, 0.02, 0.2]
     pose["pose"], pose["frame"] = tool, 1
-    frame = driver.reset()
+    frame = driver.step(np.ones(4))
     expected = rig.tracker.registration @ tool @ np.append(rig.tracker.tool_tip, 1.0)
     assert frame.tip == pytest.approx(expected[:2])
     # registration: 90 deg about z, then (0.1, -0.2, 0.3): x = 0.1 - 0.02, y = -0.2 + 0.01
@@ -248,9 +309,7 @@ def test_the_tip_is_the_registered_tool_tip_and_a_repeat_is_no_sample(bench):
 
 def test_a_tool_out_of_view_too_long_is_a_sensor_error(bench):
     driver, _, _, pose, _ = bench
-    pose["frame"] = 1
     driver.reset()
-    pose["pose"] = None
     for _ in range(30):  # 0.5 s at 60 Hz
         assert driver.step(np.ones(4)).tip is None
     with pytest.raises(SensorError, match="no sample of the tool for 0.5"):
@@ -285,19 +344,19 @@ def test_close_releases_the_tracker_even_when_the_link_is_down(bench):
     assert transports["actuators"].closed and transports["tracker"].closed
 
 
-def test_a_reset_that_fails_half_way_leaves_the_amplifiers_disabled():
+def test_a_tracker_that_cannot_connect_leaves_the_actuators_released():
     clock, plc = FakeClock(), Plc()
     actuators = MockActuators(plc.respond)
 
     def no_tracker():
         raise OSError("could not connect to an NDI device")
 
-    driver = RigDriver(rig_spec(), lambda: actuators, no_tracker, clock=clock,
+    driver = RigDriver(rig_spec(), ROBOT, lambda: actuators, no_tracker, clock=clock,
                        sleep=clock.sleep)
     with pytest.raises(OSError, match="NDI"):
         driver.reset()
     assert actuators.closed
-    assert actuators.commands == [] or not actuators.commands[-1].enable
+    assert [c.enable for c in actuators.commands] == [False]  # never enabled, told so anyway
 
 
 # -- a closed loop through the driver --------------------------------------------------------
@@ -318,7 +377,8 @@ def test_afsmc_tracks_through_the_rig_driver_as_on_the_simulator():
     clock = FakeClock()
     simulated = SimulatedRig(Simulator(robot, plant, rate=60.0), rig_spec())
     through = run(simulated.driver(clock))
-    assert clock.now - 100.0 == pytest.approx(20.0, abs=1e-6)  # 1200 steps, paced at 60 Hz
+    held = simulated.rig.safety.settle_time  # the reset's hold of the straight arm
+    assert clock.now - 100.0 == pytest.approx(held + 20.0, abs=1e-6)  # 1200 steps at 60 Hz
     for i in range(2):  # both tendons of each pair pulled, so both drives gave q
         assert np.any(through.command[:, i] > through.command[:, i + 2])
         assert np.any(through.command[:, i + 2] > through.command[:, i])
@@ -424,3 +484,23 @@ def test_tdcr_register_prints_the_table(tmp_path, capsys):
     (tmp_path / "bad.csv").write_text("x,y\n", encoding="utf-8")
     assert main(["register", str(tmp_path / "bad.csv")]) == 2
     assert "the header must be" in capsys.readouterr().err
+
+
+def test_polaris_transport_gives_the_pose_in_metres_and_an_unseen_tool_as_none():
+    from drivers.rig.polaris import PolarisTracker
+
+    class Device:  # what NDITracker.get_frame returns: handles, times, frames, poses, quality
+        pose = np.eye(4)
+
+        def get_frame(self):
+            return [1], [0.0], [42], [self.pose], [0.1]
+
+    tracker = PolarisTracker.__new__(PolarisTracker)  # no serial port here
+    tracker.device = Device()
+    Device.pose = np.eye(4)
+    Device.pose[:3, 3] = [12.0, -3.5, 250.0]  # mm
+    reading = tracker.read()
+    assert reading.frame == 42
+    assert reading.pose[:3, 3] == pytest.approx([0.012, -0.0035, 0.25])
+    Device.pose = np.full((4, 4), np.nan)
+    assert tracker.read().pose is None

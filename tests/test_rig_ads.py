@@ -79,6 +79,14 @@ def symbol(handler: AdvancedHandler, name: str, fmt: str):
     return struct.unpack(fmt, handler.get_variable_by_name(name).value)
 
 
+def _listening() -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", ADS_TCP_PORT), timeout=0.2).close()
+        return True
+    except OSError:
+        return False
+
+
 @pytest.fixture
 def plc():
     with socket.socket() as probe:
@@ -90,6 +98,7 @@ def plc():
     server = AdsTestServer(handler=handler, ip_address="127.0.0.1", port=ADS_TCP_PORT,
                            logging=False)
     server.start()
+    wait_for(_listening, timeout=5.0, what="the ADS test server")  # it listens in its thread
     try:
         yield server, handler
     finally:
@@ -125,10 +134,11 @@ def test_ads_transport_writes_and_reads_the_named_symbols(plc, rig_file):
 def rig_core(plc, rig_file, tmp_path):
     """``tdcr core --rig`` on the loopback PLC; a console's bus to it. Stopped by PID."""
     endpoint = free_endpoint()
-    process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "core", "--rig", str(rig_file), "--listen", endpoint,
-         "--record", str(tmp_path / "runs")],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    with open(tmp_path / "core.log", "w") as log:  # a file, not a pipe nobody reads
+        process = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "core", "--rig", str(rig_file), "--listen",
+             endpoint, "--record", str(tmp_path / "runs")],
+            stdout=log, stderr=subprocess.STDOUT, text=True)
     console = ZenohBus(connect=endpoint)
     try:
         yield process, console, plc
@@ -175,3 +185,19 @@ def test_a_lost_plc_is_a_fault_and_a_reset_without_it_stays_one(rig_core):
              what="the failed reset")
     assert statuses[-1].mode == Mode.FAULT
     assert process.poll() is None  # the core itself goes on, safe, for the next Reset
+
+
+@pytest.mark.parametrize("old, new, match", [
+    ('counts = "GVL.aCounts"', 'counts = "GVL.aCount"', "'GVL.aCount' \\(ads.symbols.counts\\)"),
+    ('status = "GVL.nFault"', 'status = "GVL.aForce"', "'GVL.aForce' \\(ads.symbols.status\\) "
+                                                        "has 4 value"),
+])
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the
+# test server's handler thread dies on an unknown symbol (a real PLC answers with an error)
+def test_a_missing_or_misshapen_symbol_is_named_at_connect(plc, tmp_path, old, new, match):
+    path = tmp_path / "typo.toml"
+    path.write_text(RIG.replace(old, new), encoding="utf-8")
+    _, handler = plc
+    with pytest.raises(ConnectionError, match=match):
+        AdsActuators(load_rig(path).ads)
+    assert symbol(handler, "GVL.bEnable", "<?") == (False,)  # nothing was enabled

@@ -6,11 +6,13 @@ pyads, scikit-surgerynditracker); ``RigDriver`` takes any transports (``mock`` f
 
 from __future__ import annotations
 
+from control_core import Robot
+
 from .config import RigSpec, load_rig
 from .driver import PlcFault, RigDriver, RigError, SensorError
 
 
-def open_rig(rig: RigSpec) -> RigDriver:
+def open_rig(rig: RigSpec, robot: Robot) -> RigDriver:
     """The rig's driver on ADS and the Polaris; nothing connects before its first reset."""
     import importlib.util
 
@@ -28,7 +30,7 @@ def open_rig(rig: RigSpec) -> RigDriver:
         from .polaris import PolarisTracker
         return PolarisTracker(rig.tracker)
 
-    return RigDriver(rig, actuators, tracker)
+    return RigDriver(rig, robot, actuators, tracker)
 
 
 __all__ = ["PlcFault", "RigDriver", "RigError", "RigSpec", "SensorError", "load_rig",

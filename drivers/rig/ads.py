@@ -15,6 +15,8 @@ from .config import AdsSettings
 from .transports import ActuatorCommand, ActuatorSample, ActuatorTransport
 
 ADS_STATE_RUN = 5  # pyads.constants.ADSSTATE_RUN
+SYMBOL_SIZES = {"setpoints": 4, "enable": 1, "heartbeat": 1, "counts": 4, "forces": 4,
+                "status": 1, "velocities": 4}
 
 
 class AdsActuators(ActuatorTransport):
@@ -27,8 +29,8 @@ class AdsActuators(ActuatorTransport):
             pyads.set_local_address(settings.local_ams_net_id)
         self.connection = pyads.Connection(settings.ams_net_id, settings.ams_port,
                                            settings.ip_address)
-        self.connection.open()
         try:
+            self.connection.open()  # on Linux this connects
             self.connection.set_timeout(max(1, round(settings.timeout * 1e3)))  # ms
             state, _ = self.connection.read_state()
         except pyads.ADSError as error:
@@ -38,9 +40,29 @@ class AdsActuators(ActuatorTransport):
             self.connection.close()
             raise ConnectionError(f"the PLC at {self._where()} is not running (ADS state "
                                   f"{state}, RUN is {ADS_STATE_RUN})")
+        try:  # before anything is enabled: every symbol is there, with its size
+            self._check_symbols(pyads.ADSError)
+        except ConnectionError:
+            self.connection.close()
+            raise
         self._read_names = [settings.counts, settings.forces, settings.status]
         if settings.velocities:
             self._read_names.append(settings.velocities)
+
+    def _check_symbols(self, ads_error: type) -> None:
+        for key, length in SYMBOL_SIZES.items():
+            name = getattr(self.settings, key)
+            if not name:
+                continue
+            try:
+                value = self.connection.read_by_name(name)
+            except ads_error as error:
+                raise ConnectionError(f"PLC symbol {name!r} (ads.symbols.{key}) on "
+                                      f"{self._where()}: {error}") from None
+            size = len(value) if isinstance(value, (list, tuple)) else 1
+            if size != length:
+                raise ConnectionError(f"PLC symbol {name!r} (ads.symbols.{key}) has {size} "
+                                      f"value(s), {length} expected (docs/hardware.md)")
 
     def _where(self) -> str:
         s = self.settings

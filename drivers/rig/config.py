@@ -8,6 +8,7 @@ robot file. Every key is checked as the other parameter files are (``control_cor
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import os
 from dataclasses import dataclass
@@ -45,6 +46,7 @@ class Scaling:
     newtons_per_unit: tuple[float, float, float, float]
     force_offset: tuple[float, float, float, float]  # raw units at zero tension (the tare)
     force_floor: float  # N: a reading below -force_floor is a broken cell, not noise
+    taut_tension: float  # N: a drive whose tendon carries this much follows the tendon
 
 
 @dataclass(frozen=True)
@@ -59,8 +61,11 @@ class TrackerSettings:
 @dataclass(frozen=True)
 class Safety:
     tension_max: float  # N: a larger command is refused, whatever the controller says
-    hold_tension: float  # N: what reset() commands while the arm settles
+    tension_ceiling: float  # N: a larger reading is an overloaded tendon or a broken cell
+    hold_tension: float  # N: the least tension of each tendon while reset() holds the arm
     settle_time: float  # s: how long reset() holds before it reads the zero
+    zero_tolerance: float  # m: the held arm must read |q_i| below this (the zero still holds)
+    straight_tolerance: float  # m: ... and its tracked tip be this close to the axis
     tracker_timeout: float  # s: no tracker sample for longer is a fault (the marker is lost)
 
 
@@ -101,6 +106,7 @@ SCALING_SCHEMA = {
     "newtons_per_unit": Field("force", kind="vector", length=4, lo=-1e6, hi=1e6),
     "force_offset": Field(kind="vector", length=4, lo=-1e9, hi=1e9, default=(0.0,) * 4),
     "force_floor": Field("force", lo=0.0, hi=100.0, default=1.0),
+    "taut_tension": Field("force", lo=0.0, hi=50.0, default=0.2),
 }
 TRACKER_SCHEMA = {
     "kind": Field(kind="str", choices=("polaris", "none")),
@@ -114,8 +120,12 @@ REGISTRATION_SCHEMA = {
 }
 SAFETY_SCHEMA = {
     "tension_max": positive("force", hi=500.0),
+    "tension_ceiling": Field("force", lo=0.0, lo_open=True, hi=1000.0, default=None,
+                             doc="default: 1.5 tension_max"),
     "hold_tension": Field("force", lo=0.0, hi=50.0, default=0.5),
-    "settle_time": Field("time", lo=0.0, hi=60.0, default=1.0),
+    "settle_time": Field("time", lo=0.0, hi=5.0, default=3.0),
+    "zero_tolerance": positive("length", hi=0.01, default=0.5e-3),
+    "straight_tolerance": positive("length", hi=0.05, default=3e-3),
     "tracker_timeout": positive("time", hi=10.0, default=0.5),
 }
 
@@ -154,6 +164,11 @@ def load_rig(name_or_path: str | os.PathLike[str]) -> RigSpec:
     safety = read_section(data["safety"], SAFETY_SCHEMA, source=source, section="safety")
     if safety["hold_tension"] >= safety["tension_max"]:
         raise ConfigError(source, "safety.hold_tension", "must be below safety.tension_max")
+    if safety["tension_ceiling"] is None:
+        safety["tension_ceiling"] = 1.5 * safety["tension_max"]
+    elif safety["tension_ceiling"] < safety["tension_max"]:
+        raise ConfigError(source, "safety.tension_ceiling", "must be at least safety.tension_max")
+    _check_address(ads, source)
     return RigSpec(
         name=main["name"], source=main["source"] or source, rate=main["rate"],
         ads=AdsSettings(**ads, **symbols),
@@ -162,6 +177,23 @@ def load_rig(name_or_path: str | os.PathLike[str]) -> RigSpec:
                                 rom_file=rom, registration=transform,
                                 tool_tip=np.array(tracker["tool_tip"])),
         safety=Safety(**safety))
+
+
+def _check_address(ads: dict, source: str) -> None:
+    """An AMS net id is six numbers 0-255 joined by dots; the PLC's address an IP address."""
+    for key in ("ams_net_id", "local_ams_net_id"):
+        text = ads[key]
+        if key == "local_ams_net_id" and not text:
+            continue
+        parts = text.split(".")
+        if len(parts) != 6 or not all(p.isdigit() and int(p) <= 255 for p in parts):
+            raise ConfigError(source, f"ads.{key}", f"{text!r} is not an AMS net id "
+                              "(six numbers 0-255 joined by dots, e.g. 5.80.201.232.1.1)")
+    try:
+        ipaddress.ip_address(ads["ip_address"])
+    except ValueError:
+        raise ConfigError(source, "ads.ip_address",
+                          f"{ads['ip_address']!r} is not an IP address") from None
 
 
 def _registration(table, kind: str, source: str) -> np.ndarray:
@@ -173,11 +205,13 @@ def _registration(table, kind: str, source: str) -> np.ndarray:
     values = read_section(table, REGISTRATION_SCHEMA, source=source,
                           section="tracker.registration")
     rotation = np.array(values["rotation"]).reshape(3, 3)
-    if (not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
-            or not math.isclose(np.linalg.det(rotation), 1.0, abs_tol=1e-6)):
+    if (not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-3)
+            or not math.isclose(np.linalg.det(rotation), 1.0, abs_tol=1e-3)):
         raise ConfigError(source, "tracker.registration.rotation",
-                          "not a rotation (R R^T = I and det R = 1, to 1e-6; 9 values, row "
+                          "not a rotation (R R^T = I and det R = 1, to 1e-3; 9 values, row "
                           "by row)")
+    u, _, vt = np.linalg.svd(rotation)  # printed to a few decimals: the nearest rotation
+    rotation = u @ vt
     transform = np.eye(4)
     transform[:3, :3], transform[:3, 3] = rotation, values["translation"]
     return transform

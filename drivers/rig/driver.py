@@ -1,9 +1,14 @@
 """The real rig as a :class:`drivers.base.Driver`: the policy between the control loop and the
 two transports (actuators, tracker).
 
-``reset()``: connect (again, after a fault), enable the amplifiers at the hold tension for
-``settle_time`` so the backbone straightens, take the encoder zero (only at the first reset: the
-operator starts with the arm straight) and return the first frame.
+``reset()``: connect (again, after a fault) and hold the straight arm for ``settle_time``: the
+hold tensions give Q = N(0), the model's generalized force that holds the straight arm against
+gravity (Eq. 12 with ``hold_tension`` on every tendon), and every hold cycle reads and checks
+the PLC and the load cells. At the first reset the encoder zero is taken there (homing); at every
+reset the held arm must read straight (``zero_tolerance``: a drive or PLC that restarted has
+lost the zero) and, with a tracker, its tip must be on the axis (``straight_tolerance``: the
+registration or the arm is off). A stop requested meanwhile (``interrupt_with``) aborts the
+hold.
 
 ``step(tensions)``, one cycle:
 
@@ -16,16 +21,22 @@ operator starts with the arm straight) and return the first frame.
    :class:`SensorError` naming the channel, a PLC fault :class:`PlcFault`.
 
 The driver paces the loop itself (``paces = True``): its frame is what the sensors show at the
-start of the next cycle, as the contract asks, and the loop must not sleep again.
+start of the next cycle, as the contract asks, and the loop must not sleep again. Any error
+leaves the driver to ``close()``: no force, amplifiers disabled.
 
 Conversions. Drive j's tendon-length change is ``metres_per_count[j] (counts_j - zero_j)``. In
-force mode the drive of a slack tendon does not follow its tendon, so q_i comes from the drive of
-the pair's pulling tendon under the last command (tendon i: q_i = x_i; tendon i+2: q_i = -x_{i+2};
-equal tensions, as at the hold: their mean). Tensions are ``newtons_per_unit (raw - offset)``,
-clipped at 0 (a tared cell's noise around zero), and a reading below ``-force_floor`` is a broken
-cell. The tip is the tool-tip point (``tool_tip``, in the tool's frame) carried by the tool's
-pose and the registration into the base frame, [x, y]; a repeated tracker frame or an unseen tool
-is no sample (None), and no sample for ``tracker_timeout`` is a :class:`SensorError`.
+force mode the drive of a slack tendon does not follow its tendon, so q_i comes from the drives
+whose measured tension is at least ``taut_tension``: both, their mean (x_i - x_{i+2}) / 2; one,
+that one (q_i = x_i, or -x_{i+2}); neither, the more tense. With the robot's pretension at 0
+(Eq. 12 as printed) a pair's slack drive takes up its slack when the pair switches, and q_i
+steps by that slack: a pretension > 0 keeps both drives following. |q_i| beyond the stroke
+(plus ``zero_tolerance``) is a :class:`SensorError`. Tensions are ``newtons_per_unit (raw -
+offset)``, clipped at 0 (a tared cell's noise around zero); a reading below ``-force_floor`` or
+above ``tension_ceiling`` is a broken cell or an overloaded tendon. The tip is the tool-tip point
+(``tool_tip``, in the tool's frame) carried by the tool's pose and the registration into the
+base frame, [x, y]; a repeated tracker frame or an unseen tool is no sample (None), and no
+sample for ``tracker_timeout`` is a :class:`SensorError`. A frame's ``t`` is the clock at its
+read, from the reset.
 """
 
 from __future__ import annotations
@@ -35,6 +46,8 @@ import time
 from typing import Callable
 
 import numpy as np
+
+from control_core import Robot, allocate, model_terms
 
 from ..base import CommandError, Driver, SensorFrame, check_command
 from .config import RigSpec
@@ -57,21 +70,24 @@ class PlcFault(RigError):
 class RigDriver(Driver):
     paces = True
 
-    def __init__(self, rig: RigSpec, connect_actuators: Callable[[], ActuatorTransport],
+    def __init__(self, rig: RigSpec, robot: Robot,
+                 connect_actuators: Callable[[], ActuatorTransport],
                  connect_tracker: Callable[[], TrackerTransport | None], *,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         """``connect_*`` open a transport; they are called by ``reset`` (again after a close).
         ``clock`` and ``sleep`` are injectable so a test runs the rig's timing without waiting."""
-        self.rig, self.rate, self.dt = rig, rig.rate, 1.0 / rig.rate
+        self.rig, self.robot, self.rate, self.dt = rig, robot, rig.rate, 1.0 / rig.rate
         self._connect_actuators, self._connect_tracker = connect_actuators, connect_tracker
         self.clock, self.sleep = clock, sleep
+        self.should_stop: Callable[[], bool] = lambda: False
+        _, _, straight = model_terms(robot, np.zeros(2), np.zeros(2))
+        self.hold = allocate(straight, rig.safety.hold_tension, rig.safety.tension_max).tensions
         self.actuators: ActuatorTransport | None = None
         self.tracker: TrackerTransport | None = None
         self.zero: np.ndarray | None = None  # counts of the straight arm, from the first reset
         self.late_cycles = 0
         self.heartbeat = 0
-        self._pulling = np.zeros(4)  # the last command, which says which drive follows q_i
         self._start = self._deadline = 0.0
         self._last_counts: np.ndarray | None = None
         self._last_read = 0.0
@@ -95,21 +111,44 @@ class RigDriver(Driver):
             self.actuators = self._connect_actuators()
         if self.tracker is None:
             self.tracker = self._connect_tracker()
-        hold = np.full(4, self.rig.safety.hold_tension)
         settle_until = self.clock() + self.rig.safety.settle_time
-        while True:  # keep the heartbeat going while the arm settles
-            self._send(hold, enable=True)
+        while True:  # hold the straight arm; the heartbeat goes on, every reading is checked
+            if self.should_stop():
+                raise RigError("reset interrupted: the process is stopping")
+            self._send(self.hold, enable=True)
+            sample = self._read_actuators()
+            tensions = self._tensions(sample.forces)
             now = self.clock()
             if now >= settle_until:
                 break
             self.sleep(min(self.dt, settle_until - now))
-        sample = self._read_actuators()
-        if self.zero is None:
+        homing = self.zero is None
+        if homing:  # the arm is held straight now
             self.zero = sample.counts.copy()
         self._start = self._deadline = self._last_read = self._last_tip_time = self.clock()
         self._last_counts, self._last_tracker_frame = sample.counts, None
         self.late_cycles = 0
-        return self._frame(sample, 0.0)
+        try:
+            return self._checked_straight(self._frame(sample, tensions, 0.0))
+        except Exception:
+            if homing:  # a zero that failed its checks is not kept
+                self.zero = None
+            raise
+
+    def _checked_straight(self, frame: SensorFrame) -> SensorFrame:
+        safety = self.rig.safety
+        if np.max(np.abs(frame.q)) > safety.zero_tolerance:
+            raise SensorError(
+                f"held straight, the arm reads q = ({frame.q[0] * 1e3:.2f}, "
+                f"{frame.q[1] * 1e3:.2f}) mm, beyond {safety.zero_tolerance * 1e3:g} mm: the "
+                "encoder zero taken when the core started no longer holds (a drive or the PLC "
+                "restarted?). Restart the core with the arm straight to home it again")
+        if frame.tip is not None and np.hypot(*frame.tip) > safety.straight_tolerance:
+            raise SensorError(
+                f"held straight, the tip is tracked at ({frame.tip[0] * 1e3:.2f}, "
+                f"{frame.tip[1] * 1e3:.2f}) mm, beyond {safety.straight_tolerance * 1e3:g} mm "
+                "from the axis: check the registration, the tool tip and the arm")
+        return frame
 
     def step(self, tensions: np.ndarray) -> SensorFrame:
         if self.actuators is None:
@@ -123,7 +162,10 @@ class RigDriver(Driver):
         self._send(command, enable=True)
         self._wait_for_next_cycle()
         sample = self._read_actuators()
-        return self._frame(sample, self.clock() - self._start)
+        return self._frame(sample, self._tensions(sample.forces), self.clock() - self._start)
+
+    def interrupt_with(self, should_stop: Callable[[], bool]) -> None:
+        self.should_stop = should_stop
 
     def close(self) -> None:
         """No force, amplifiers disabled, both transports released; the first failure is
@@ -155,7 +197,6 @@ class RigDriver(Driver):
                                                  heartbeat=self.heartbeat))
         except Exception as error:
             raise RigError(f"actuators: write failed: {error}") from error
-        self._pulling = setpoints.copy()
 
     def _wait_for_next_cycle(self) -> None:
         self._deadline += self.dt
@@ -179,35 +220,41 @@ class RigDriver(Driver):
                 raise SensorError(f"{name}: {np.shape(values)} values, 4 expected")
         return sample
 
-    def _frame(self, sample: ActuatorSample, t: float) -> SensorFrame:
+    def _frame(self, sample: ActuatorSample, tensions: np.ndarray, t: float) -> SensorFrame:
         scaling = self.rig.scaling
         now = self.clock()
         lengths = np.asarray(scaling.metres_per_count) * (sample.counts - self.zero)
         if sample.velocities is not None:
             rates = np.asarray(scaling.metres_per_count) * sample.velocities
-        else:
-            elapsed = max(now - self._last_read, 1e-9)
+        elif t > 0.0:
             rates = np.asarray(scaling.metres_per_count) * (sample.counts - self._last_counts) \
-                / elapsed if t > 0.0 else np.zeros(4)
+                / max(now - self._last_read, 1e-9)
+        else:
+            rates = np.zeros(4)
         self._last_counts, self._last_read = sample.counts, now
-        q, dq = np.empty(2), np.empty(2)
+        taut = tensions >= scaling.taut_tension
+        q = np.array([self._pair_value(i, lengths, tensions, taut) for i in range(2)])
+        dq = np.array([self._pair_value(i, rates, tensions, taut) for i in range(2)])
         for i in range(2):
-            q[i] = self._pair_value(i, lengths)
-            dq[i] = self._pair_value(i, rates)
-        for j, value in enumerate(dq.tolist()):
-            if not math.isfinite(value):
-                raise SensorError(f"drive velocity of pair {j + 1} reads {value}")
-        return SensorFrame(t=t, q=q, dq=dq, tensions=self._tensions(sample.forces),
-                           tip=self._tip(now))
+            if not math.isfinite(dq[i]):
+                raise SensorError(f"drive velocity of pair {i + 1} reads {dq[i]}")
+            limit = self.robot.limits.stroke + self.rig.safety.zero_tolerance
+            if abs(q[i]) > limit:
+                raise SensorError(f"q{i + 1} = {q[i] * 1e3:.2f} mm is beyond the stroke "
+                                  f"({limit * 1e3:.2f} mm with the zero tolerance): the encoder "
+                                  "zero is lost or a drive ran away")
+        return SensorFrame(t=t, q=q, dq=dq, tensions=tensions, tip=self._tip(now))
 
-    def _pair_value(self, i: int, per_drive: np.ndarray) -> float:
-        """Pair i's value from the drive of its pulling tendon (see the module's docstring)."""
-        own, opposite = self._pulling[i], self._pulling[i + 2]
-        if own > opposite:
-            return float(per_drive[i])
-        if opposite > own:
-            return float(-per_drive[i + 2])
-        return 0.5 * float(per_drive[i] - per_drive[i + 2])
+    @staticmethod
+    def _pair_value(i: int, per_drive: np.ndarray, tensions: np.ndarray,
+                    taut: np.ndarray) -> float:
+        """Pair i's value from the drives that follow their tendon (the module's docstring)."""
+        own, opposite = float(per_drive[i]), -float(per_drive[i + 2])
+        if taut[i] and taut[i + 2]:
+            return 0.5 * (own + opposite)
+        if taut[i] or taut[i + 2]:
+            return own if taut[i] else opposite
+        return own if tensions[i] >= tensions[i + 2] else opposite
 
     def _tensions(self, raw: np.ndarray) -> np.ndarray:
         scaling = self.rig.scaling
@@ -218,6 +265,10 @@ class RigDriver(Driver):
             if value < -scaling.force_floor:
                 raise SensorError(f"load cell of tendon {j + 1} reads {value:.3g} N, below "
                                   f"-{scaling.force_floor:g} N: a tendon cannot push")
+            if value > self.rig.safety.tension_ceiling:
+                raise SensorError(f"load cell of tendon {j + 1} reads {value:.3g} N, above "
+                                  f"{self.rig.safety.tension_ceiling:g} N: the tendon is "
+                                  "overloaded or the cell is broken")
         return np.maximum(tensions, 0.0)
 
     def _tip(self, now: float) -> np.ndarray | None:
