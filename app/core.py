@@ -74,6 +74,7 @@ class ControlCore:
         self.trajectory: Trajectory | None = None
         self.trajectory_name = ""
         self.run_time = 0.0
+        self.run_started_at: float | None = None
         self.approach: _Approach | None = None
         self.recorder: RunLogWriter | None = None
         self.seq = 0
@@ -244,7 +245,12 @@ class ControlCore:
             run_time=self.run_time if self.mode == Mode.RUNNING else None)
         if self.recorder is not None and self.mode == Mode.RUNNING:
             try:
-                self.recorder.write_row(self.run_time, frame.q, frame.dq, frame.tensions, tip,
+                if self.run_started_at is None:
+                    self.run_started_at = frame.t
+                # the sensors' own time (a rig's clock, late cycles included), from the run's
+                # first row; the reference's clock is run_time
+                self.recorder.write_row(frame.t - self.run_started_at, frame.q, frame.dq,
+                                        frame.tensions, tip,
                                         reference.p, tensions)
             except (OSError, ValueError) as error:  # a full disk must not stop the control
                 self._hold(reference.p,
@@ -294,6 +300,7 @@ class ControlCore:
 
     def _begin_run(self) -> None:
         self.run_time = 0.0
+        self.run_started_at = None  # the first recorded frame's t
         self.controller.reset(self.settings.seed)  # every recorded run starts alike
         if self.recorder_factory is not None:
             self.runs_started += 1

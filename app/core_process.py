@@ -56,6 +56,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     last_status = -float("inf")
     cycles = 0
     late_seen = 0
+    driver.interrupt_with(stop.is_set)  # a rig's reset holds the arm: a stop ends that too
     try:
         if driver.paces:  # a real plant must not wait for the kernels to load
             core.warm_up()
@@ -112,10 +113,11 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 last_status = now
             cycles += 1
             # 5. pace
-            if driver.paces:
+            if driver.paces and driver_ok:  # a closed driver waits no more: the loop paces
                 for _ in range(max(driver.late_cycles - late_seen, 0)):
                     core.late()
                 late_seen = driver.late_cycles
+                deadline = time.monotonic()  # the loop's own schedule, should the driver close
                 continue
             if not pace:
                 continue
@@ -129,9 +131,9 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
             elif deadline > now:
                 stop.wait(deadline - now)
     finally:
-        core.shutdown()
-        if driver_ok:
+        if driver_ok:  # first: whatever else fails below, the plant is left without tension
             _close(driver)
+        core.shutdown()
         try:
             bus.publish(names["status"], encode(msgspec.structs.replace(
                 core.status(), message="control core stopped")))

@@ -5,6 +5,7 @@ when given cycles are published, as a console would.
 """
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -234,7 +235,6 @@ def test_the_live_core_leaks_fuzzy_s_unless_told_not_to():
 def test_a_long_live_run_stays_bounded_with_the_live_leakage(tmp_path):
     """Ten cycles (3.5 min) on the rig: Eq. (19) as printed bursts in the tenth; with the
     core's leakage W_hat stays small and the error at its first cycles' level."""
-    from dataclasses import replace
 
     results = {}
     for leakage in (0.0, 0.3):
@@ -356,7 +356,48 @@ def test_a_pacing_driver_is_not_slept_for_and_its_late_cycles_are_reported(tmp_p
     stop = WatchedStop()
     serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=120, pace=True, stop=stop)
     assert stop.waits == []  # the loop never slept: the driver paced it
-    assert clock.now - 100.0 == pytest.approx(120 / 60 + 0.1 - 1 / 60)  # 2 s, a late cycle
+    held = driver.rig.safety.settle_time  # the reset's hold of the straight arm
+    assert clock.now - 100.0 == pytest.approx(held + 120 / 60 + 0.1 - 1 / 60)  # a late cycle
     assert h.core.late_cycles == 1
     assert h.statuses[-1].late_cycles == 1
     assert h.modes() == [Mode.IDLE]
+    # once the driver has failed and is closed nothing waits in it: the loop paces again
+    plant = driver._connect_actuators  # the simulated rig's PLC, after 10 more reads: fault 17
+    reads = []
+
+    def failing():
+        transport = plant()
+        respond = transport.respond
+        transport.respond = lambda command: (reads.append(1), replace(
+            respond(command), status=17 if len(reads) > 10 else 0))[1]
+        return transport
+
+    driver._connect_actuators = failing
+    stop, h.states = WatchedStop(), []
+    stop.waits = []
+    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=60, pace=True, stop=stop)
+    assert any("PLC reports fault code 17" in m for m in h.messages())
+    faulted = sum(s.mode == Mode.FAULT for s in h.states)
+    assert faulted > 40 and len(stop.waits) >= faulted - 1  # a wait per cycle, no spinning
+
+
+def test_a_run_log_on_a_rig_carries_the_sensors_time_late_cycles_included(tmp_path):
+    """CONVENTIONS.md: a row's t is when the sensors gave it; on a rig that is its clock, so a
+    stalled cycle shows in the log as it happened (on the simulator it is k dt either way)."""
+    from rig_doubles import FakeClock, SimulatedRig, rig_spec
+
+    robot = load_robot("experiment")
+    clock = FakeClock()
+    driver = SimulatedRig(Simulator(robot, load_plant("ideal"), rate=60.0),
+                          rig_spec(settle_time=0.0)).driver(clock)
+
+    def stall():
+        clock.now += 0.1
+
+    h = Harness(tmp_path, driver=driver).at(2, START).at(150, stall)
+    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=250, pace=True)
+    assert h.first(Mode.RUNNING) < 140
+    (log,) = h.folder.glob("*.csv")
+    steps = np.diff(read_run(log).t)
+    assert steps.max() == pytest.approx(0.1, abs=1 / 60)  # the stall, once
+    assert np.sort(steps)[:-1] == pytest.approx(1 / 60)  # every other row one period apart
