@@ -133,6 +133,30 @@ def _register(args: argparse.Namespace) -> int:
     return 0
 
 
+def _soft_plc(args: argparse.Namespace) -> int:
+    """The rig's PLC contract on loopback with the simulator behind it."""
+    import signal
+    import threading
+
+    from drivers.rig import load_rig
+    from drivers.rig.soft_plc import ADS_TCP_PORT, SoftPlc
+    from drivers.simulator import load_plant
+
+    rig, robot, plant = load_rig(args.rig), load_robot(args.robot), load_plant(args.plant)
+    plc = SoftPlc(rig, robot, plant, damping=args.damping).start()
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"soft PLC: the symbols of rig {rig.name} on 127.0.0.1:{ADS_TCP_PORT} (AMS "
+          f"{rig.ads.ams_net_id}), the simulated {robot.name} arm on plant {plant.name}; "
+          f"try `tdcr console --rig {args.rig}`. Ctrl-C stops", flush=True)
+    try:
+        stop.wait()
+    finally:
+        plc.stop()
+    return 0
+
+
 def _robot(args: argparse.Namespace):
     """The arm: the replayed run's declared model, or ``--robot``."""
     if args.replay is not None:
@@ -169,6 +193,11 @@ def _make_core(args: argparse.Namespace):
     core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
                        recorder=recorder_in(args.record), open_loop=args.replay is not None)
     core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
+    if args.rig is not None and robot.limits.pretension < driver.rig.scaling.taut_tension:
+        print(f"note: the robot's pretension ({robot.limits.pretension:g} N) is below the rig's "
+              f"taut_tension ({driver.rig.scaling.taut_tension:g} N): a slack drive does not "
+              "follow its tendon, so q steps when a pair switches (docs/hardware.md)",
+              flush=True)
     return core, driver
 
 
@@ -359,6 +388,21 @@ def build_parser() -> argparse.ArgumentParser:
                     "[tracker.registration] table, with each point's residual and the FRE.")
     register.add_argument("points", type=Path, help="the CSV of paired points")
     register.set_defaults(func=_register)
+
+    soft_plc = commands.add_parser(
+        "soft-plc", help="serve a rig's PLC contract on loopback, the simulator behind it",
+        description="A soft PLC (drivers/rig/soft_plc.py): the ADS symbols of the rig file on "
+                    "127.0.0.1:48898, a latching heartbeat watchdog, and the simulated arm, so "
+                    "that `tdcr console --rig` runs through the real ADS transport without "
+                    "hardware (no tracker).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    soft_plc.add_argument("--rig", default="soft-plc", help="rig set or TOML path (127.0.0.1)")
+    soft_plc.add_argument("--robot", default="experiment", help="robot set or TOML path")
+    soft_plc.add_argument("--plant", default="rig", help="simulated plant set or TOML path")
+    soft_plc.add_argument("--damping", type=_non_negative_float, default=10.0,  # ARM_DAMPING
+                          help="backbone damping in N s/m added to the plant, so the arm comes "
+                               "to rest as a real one does (drivers/rig/soft_plc.py)")
+    soft_plc.set_defaults(func=_soft_plc)
 
     from app.bus import DEFAULT_ENDPOINT
 

@@ -183,6 +183,11 @@ class ControlCore:
         self._end_run(f"fault: {reason}")
         self._set(Mode.FAULT, f"fault: {reason}")
 
+    def resetting(self) -> None:
+        """The process is about to reset the driver (a rig first holds the arm for seconds)."""
+        self.message = f"resetting {self.driver_name}: the arm is held straight first"
+        self.status_changed = True
+
     def reset_driver(self) -> None:
         """The process has reset the driver (the straight arm): back to IDLE from any mode."""
         self._end_run("reset")

@@ -3,7 +3,9 @@
 Per cycle, in this order (see ``app.core`` for what the core does inside):
 
 1. drain the commands that arrived (decoded and checked by ``app.messages``; a payload that is
-   not a valid command is refused with a status message) and the console liveliness events;
+   not a valid command is refused with a status message) and the console liveliness events. A
+   Reset resets the driver here; a rig's reset holds the arm for seconds, and an emergency stop
+   arriving meanwhile ends it (the driver is then closed: no force);
 2. ``core.cycle(frame)``: the tensions and the state of this cycle;
 3. ``driver.step(tensions)``: apply them and read the next frame; a driver error is a FAULT, the
    driver is closed (which leaves the plant without tension) and no longer stepped until a Reset;
@@ -47,7 +49,14 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     stop = stop or threading.Event()
     names = keys(arm)
     inbox: queue.SimpleQueue = queue.SimpleQueue()
-    bus.subscribe(names["command"], lambda key, payload: inbox.put(("command", key, payload)))
+    emergency = threading.Event()  # seen on arrival: it also ends a driver's long reset
+
+    def on_command(key: str, payload: bytes) -> None:
+        if _is_emergency_stop(payload, key):
+            emergency.set()
+        inbox.put(("command", key, payload))
+
+    bus.subscribe(names["command"], on_command)
     bus.watch_alive(names["alive_console"] + "/*",
                     lambda key, alive: inbox.put(("alive", key, alive)))
     bus.declare_alive(f"{names['alive_core']}/{os.getpid()}")  # who started it can tell
@@ -56,7 +65,8 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     last_status = -float("inf")
     cycles = 0
     late_seen = 0
-    driver.interrupt_with(stop.is_set)  # a rig's reset holds the arm: a stop ends that too
+    # a rig's reset holds the arm for seconds: a stop or an emergency stop ends that too
+    driver.interrupt_with(lambda: stop.is_set() or emergency.is_set())
     try:
         if driver.paces:  # a real plant must not wait for the kernels to load
             core.warm_up()
@@ -86,13 +96,18 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                     continue
                 if isinstance(command, Reset):
                     if core.accepts_reset():
+                        core.resetting()  # the console sees it before a rig's hold begins
+                        bus.publish(names["status"], encode(core.status()))
                         try:
                             frame, driver_ok = driver.reset(), True
+                            late_seen = driver.late_cycles
                             core.reset_driver()
                         except Exception as error:  # any driver failure: stay safe, say why
                             core.fault(f"driver reset failed: {type(error).__name__}: {error}")
                             driver_ok = _close(driver)
                 else:
+                    if isinstance(command, EmergencyStop):
+                        emergency.clear()
                     core.handle(command)
             # 2. the controller's cycle
             tensions, state = core.cycle(frame)
@@ -139,6 +154,13 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 core.status(), message="control core stopped")))
         finally:
             bus.close()
+
+
+def _is_emergency_stop(payload: bytes, key: str) -> bool:
+    try:
+        return isinstance(decode(payload, key=key, expect=COMMANDS), EmergencyStop)
+    except ProtocolError:
+        return False
 
 
 def _close(driver: Driver) -> bool:

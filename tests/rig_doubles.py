@@ -2,9 +2,9 @@
 driver sleeps: the rig driver's whole chain (hold and homing, scaling, pair sources,
 registration, pacing) runs in a test against a plant whose truth is known.
 
-The simulated plant advances one control cycle under each command written (a zero-order hold
-from the write on), and a read returns its latest frame: the driver's hold at reset acts on it
-as on the real arm."""
+The simulated plant follows the fake clock: at each write and each read it is first integrated
+up to now under the command in force (zero-order hold, whole cycles of its rate), so the
+driver's hold at reset acts on it as on the real arm, and two writes in a row do not."""
 
 from __future__ import annotations
 
@@ -13,8 +13,18 @@ from dataclasses import replace
 import numpy as np
 
 from drivers.rig import RigDriver, load_rig
+from drivers.rig.soft_plc import ARM_DAMPING
+from drivers.simulator import load_plant
 from drivers.rig.mock import MockActuators, MockTracker
 from drivers.rig.transports import ActuatorSample, ToolPose
+
+
+def resting_plant(name: str = "ideal"):
+    """The plant with the soft PLC's backbone damping: the simulated arm has almost none at the
+    straight pose and would swing for minutes after a sag, which the homing rightly refuses; a
+    real arm comes to rest (drivers/rig/soft_plc.py)."""
+    plant = load_plant(name)
+    return plant.with_effects(backbone_damping=plant.effects.backbone_damping + ARM_DAMPING)
 
 
 class FakeClock:
@@ -44,28 +54,39 @@ def rig_spec(**safety):
 class SimulatedRig:
     """The simulator seen through raw counts, load-cell units and a tracked tool's pose."""
 
-    def __init__(self, simulator, rig, counts_offset=(1000, -2000, 3000, 500)) -> None:
-        self.simulator, self.rig = simulator, rig
+    def __init__(self, simulator, rig, clock: FakeClock,
+                 counts_offset=(1000, -2000, 3000, 500)) -> None:
+        self.simulator, self.rig, self.clock = simulator, rig, clock
         self.counts_offset = np.array(counts_offset)
         self.frame = simulator.reset(0)
         self.tracker_frame = 0
+        self.acting = np.zeros(4)  # what the amplifiers produce (nothing until enabled)
+        self.synced = clock.now
+
+    def _advance(self) -> None:
+        period = 1.0 / self.simulator.rate
+        cycles = int(round((self.clock.now - self.synced) / period))
+        for _ in range(cycles):
+            self.frame = self.simulator.step(self.acting)
+        self.synced += cycles * period
 
     def actuators(self) -> MockActuators:
         transport = MockActuators(self._sample)
         write = transport.write
 
-        def write_and_run(command):  # the command acts for one cycle from now
+        def write_and_act(command):  # the command acts from now on
+            self._advance()
             write(command)
-            setpoints = command.setpoints if command.enable else np.zeros(4)
-            self.frame = self.simulator.step(setpoints)
+            self.acting = command.setpoints.copy() if command.enable else np.zeros(4)
 
-        transport.write = write_and_run
+        transport.write = write_and_act
         return transport
 
     def tracker(self) -> MockTracker:
         return MockTracker(self._pose)
 
     def _sample(self, command) -> ActuatorSample:
+        self._advance()
         q, dq = self.frame.q, self.frame.dq
         lengths = np.array([q[0], q[1], -q[0], -q[1]])  # CONVENTIONS: tendon i+2 changes by -q_i
         rates = np.array([dq[0], dq[1], -dq[0], -dq[1]])
@@ -87,6 +108,6 @@ class SimulatedRig:
         pose[:3, 3] = tip_tracker[:3] - self.rig.tracker.tool_tip
         return ToolPose(frame=self.tracker_frame, pose=pose)
 
-    def driver(self, clock: FakeClock) -> RigDriver:
+    def driver(self) -> RigDriver:
         return RigDriver(self.rig, self.simulator.robot, self.actuators, self.tracker,
-                         clock=clock, sleep=clock.sleep)
+                         clock=self.clock, sleep=self.clock.sleep)

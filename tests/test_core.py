@@ -335,7 +335,7 @@ def test_a_pacing_driver_is_not_slept_for_and_its_late_cycles_are_reported(tmp_p
     what the rig counts late reaches the status."""
     import threading
 
-    from rig_doubles import FakeClock, SimulatedRig, rig_spec
+    from rig_doubles import FakeClock, SimulatedRig, resting_plant, rig_spec
 
     class WatchedStop(threading.Event):
         waits = []
@@ -346,8 +346,8 @@ def test_a_pacing_driver_is_not_slept_for_and_its_late_cycles_are_reported(tmp_p
 
     robot = load_robot("experiment")
     clock = FakeClock()
-    driver = SimulatedRig(Simulator(robot, load_plant("ideal"), rate=60.0), rig_spec()
-                          ).driver(clock)
+    driver = SimulatedRig(Simulator(robot, resting_plant(), rate=60.0), rig_spec(),
+                          clock).driver()
 
     def stall():
         clock.now += 0.1  # six periods lost once
@@ -356,8 +356,9 @@ def test_a_pacing_driver_is_not_slept_for_and_its_late_cycles_are_reported(tmp_p
     stop = WatchedStop()
     serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=120, pace=True, stop=stop)
     assert stop.waits == []  # the loop never slept: the driver paced it
-    held = driver.rig.safety.settle_time  # the reset's hold of the straight arm
-    assert clock.now - 100.0 == pytest.approx(held + 120 / 60 + 0.1 - 1 / 60)  # a late cycle
+    held = driver.rig.safety.settle_time  # the reset's hold of the straight arm, first
+    ran = held + 120 / 60 + 0.1 - 1 / 60  # 120 cycles, one of them six periods late
+    assert ran < clock.now - 100.0 < ran + 0.1
     assert h.core.late_cycles == 1
     assert h.statuses[-1].late_cycles == 1
     assert h.modes() == [Mode.IDLE]
@@ -384,12 +385,12 @@ def test_a_pacing_driver_is_not_slept_for_and_its_late_cycles_are_reported(tmp_p
 def test_a_run_log_on_a_rig_carries_the_sensors_time_late_cycles_included(tmp_path):
     """CONVENTIONS.md: a row's t is when the sensors gave it; on a rig that is its clock, so a
     stalled cycle shows in the log as it happened (on the simulator it is k dt either way)."""
-    from rig_doubles import FakeClock, SimulatedRig, rig_spec
+    from rig_doubles import FakeClock, SimulatedRig, resting_plant, rig_spec
 
     robot = load_robot("experiment")
     clock = FakeClock()
-    driver = SimulatedRig(Simulator(robot, load_plant("ideal"), rate=60.0),
-                          rig_spec(settle_time=0.0)).driver(clock)
+    driver = SimulatedRig(Simulator(robot, resting_plant(), rate=60.0), rig_spec(),
+                          clock).driver()
 
     def stall():
         clock.now += 0.1
@@ -401,3 +402,49 @@ def test_a_run_log_on_a_rig_carries_the_sensors_time_late_cycles_included(tmp_pa
     steps = np.diff(read_run(log).t)
     assert steps.max() == pytest.approx(0.1, abs=1 / 60)  # the stall, once
     assert np.sort(steps)[:-1] == pytest.approx(1 / 60)  # every other row one period apart
+
+
+def test_an_emergency_stop_ends_a_rigs_reset_hold_at_once(tmp_path):
+    """A rig's Reset holds the arm for seconds inside the loop: an emergency stop arriving then
+    ends the hold (the driver closes: no force) instead of waiting for it."""
+    from rig_doubles import FakeClock, SimulatedRig, resting_plant, rig_spec
+
+    robot = load_robot("experiment")
+    clock = FakeClock()
+    simulated = SimulatedRig(Simulator(robot, resting_plant(), rate=60.0), rig_spec(), clock)
+    h = Harness(tmp_path, driver=simulated.driver())
+    sample, reads = simulated._sample, []
+
+    def sample_and_maybe_press(command):
+        if h.states and h.states[-1].mode == Mode.RELAXED:  # inside the Reset's hold
+            reads.append(command)
+            if len(reads) == 20:
+                h.console.publish("tdcr/command", encode(EmergencyStop()))
+        return sample(command)
+
+    simulated._sample = sample_and_maybe_press
+    h.at(5, EmergencyStop()).at(10, Reset())
+    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=30, pace=True)
+    assert any(m.startswith("resetting ") for m in h.messages())  # said before the hold
+    assert len(reads) == 20  # 20 of the hold's 180 cycles: it stopped at the next one
+    assert h.modes()[-1] == Mode.RELAXED  # the emergency stop, then handled as ever
+    assert h.driver.actuators is None  # the aborted reset closed the driver: no force
+
+
+def test_the_driver_is_closed_even_when_the_core_fails_to_shut_down(tmp_path):
+    class Watched(Simulator):
+        closed = False
+
+        def close(self):
+            self.closed = True
+
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    h = Harness(tmp_path, driver=Watched(robot, load_plant("ideal"), rate=params.rate))
+
+    def broken():
+        raise RuntimeError("the run log's disk is gone")
+
+    h.core.shutdown = broken
+    with pytest.raises(RuntimeError, match="disk is gone"):
+        h.run(5)
+    assert h.driver.closed

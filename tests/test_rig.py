@@ -17,7 +17,7 @@ from drivers.rig.mock import MockActuators, MockTracker
 from drivers.rig.transports import ActuatorSample, ToolPose
 from drivers.simulator import Simulator, load_plant
 
-from rig_doubles import FakeClock, SimulatedRig, rig_spec
+from rig_doubles import FakeClock, SimulatedRig, resting_plant, rig_spec
 
 RIG_FILE = load_rig("paper-rig")
 
@@ -99,12 +99,19 @@ STEP = 2e-3 / 4096  # m per count of the example rig
 ROBOT = load_robot("experiment")
 
 
+def on_axis(rig) -> np.ndarray:
+    """A tool pose whose registered tip is the straight arm's, [0, 0]."""
+    shift = np.eye(4)
+    shift[:3, 3] = -rig.tracker.tool_tip
+    return np.linalg.inv(rig.tracker.registration) @ shift
+
+
 @pytest.fixture
 def bench():
     """A driver on a PLC image and a tool pose (unseen until a test shows it), fake clock."""
     plc, clock = Plc(), FakeClock()
     rig = rig_spec(settle_time=0.1)
-    pose = {"frame": 0, "pose": None}
+    pose = {"frame": 0, "pose": on_axis(rig)}  # the straight arm's tip, in view
 
     def tool():
         return ToolPose(frame=pose["frame"], pose=pose["pose"])
@@ -127,14 +134,15 @@ def test_reset_holds_the_straight_arm_against_gravity_with_a_live_heartbeat(benc
     driver, plc, clock, _, transports = bench
     start = clock.now
     frame = driver.reset()
-    writes = transports["actuators"].commands
-    assert clock.now - start == pytest.approx(0.1)
+    disable, *writes = transports["actuators"].commands
+    assert not disable.enable and not disable.setpoints.any()  # the edge that re-arms the PLC
+    assert clock.now - start == pytest.approx(1 / 60 + 0.1)  # the disable's cycle, the hold
     assert len(writes) >= 0.1 * 60  # a write every cycle while holding: the watchdog is fed
     _, _, straight = model_terms(ROBOT, np.zeros(2), np.zeros(2))  # N(0): gravity, here
     for write in writes:
         assert write.enable and min(write.setpoints) == pytest.approx(0.5)
         assert write.setpoints[2:] - write.setpoints[:2] == pytest.approx(straight)  # Q = N(0)
-    assert [w.heartbeat for w in writes] == list(range(1, len(writes) + 1))
+    assert [w.heartbeat for w in writes] == list(range(2, len(writes) + 2))
     assert frame.t == 0.0
     np.testing.assert_array_equal(frame.q, [0.0, 0.0])
 
@@ -148,6 +156,20 @@ def test_the_zero_is_taken_once_and_checked_at_every_reset(bench):
     with pytest.raises(SensorError, match="no longer holds"):
         driver.reset()
     assert not driver.actuators  # and the driver is closed
+
+
+def test_an_arm_still_moving_after_the_hold_is_not_homed(bench):
+    driver, plc, _, _, _ = bench
+    plc.velocities = np.array([0.0, 4096.0, 0.0, 0.0])  # 2 mm/s on drive 2
+    with pytest.raises(SensorError, match="drive 2 still moves at 2.00 mm/s"):
+        driver.reset()
+    assert driver.zero is None
+    plc.velocities = None  # without the velocity symbol: the counts over the last hold cycle
+    moving = iter(range(0, 10**6, 40))
+    plc.respond = lambda command: replace(Plc.respond(plc, command),
+                                          counts=plc.counts + next(moving))
+    with pytest.raises(SensorError, match="still moves at"):
+        driver.reset()
 
 
 def test_a_stale_zero_cannot_make_the_held_arm_pull(bench):
@@ -173,8 +195,8 @@ def test_a_plc_fault_during_the_hold_stops_it_at_once_and_disables(bench):
     with pytest.raises(PlcFault, match="fault code 17"):
         driver.reset()
     writes = transports["actuators"].commands
-    assert len(writes) == 2  # one enabled hold cycle, then the disable
-    assert not writes[-1].enable and not writes[-1].setpoints.any()
+    assert [w.enable for w in writes] == [False, True, False]  # one hold cycle, then disabled
+    assert not writes[-1].setpoints.any()
 
 
 def test_a_stop_request_ends_the_hold_and_disables(bench):
@@ -185,7 +207,8 @@ def test_a_stop_request_ends_the_hold_and_disables(bench):
     driver.interrupt_with(lambda: len(reads) >= 3)  # asked to stop after three hold cycles
     with pytest.raises(RigError, match="reset interrupted"):
         driver.reset()
-    assert len(reads) == 3 and [c.enable for c in actuators.commands] == [True] * 3 + [False]
+    assert len(reads) == 3
+    assert [c.enable for c in actuators.commands] == [False] + [True] * 3 + [False]
     assert actuators.closed
 
 
@@ -235,14 +258,14 @@ def test_q_comes_from_the_drives_whose_tendons_are_taut(bench):
     driver, plc, _, _, _ = bench
     driver.reset()
     plc.counts = np.array([1000 - 40, 2000 + 10, 3000 + 30, 4000 - 20])
-    plc.forces = np.array([5.0, 0.0, 0.0, 5.0])  # tendons 1 and 4 taut
-    assert driver.step(np.ones(4)).q == pytest.approx([-40 * STEP, 20 * STEP])  # x1, -x4
-    plc.forces = np.array([0.0, 5.0, 5.0, 0.0])  # tendons 3 and 2 taut
-    assert driver.step(np.ones(4)).q == pytest.approx([-30 * STEP, 10 * STEP])  # -x3, x2
     plc.forces = np.array([5.0, 5.0, 5.0, 5.0])  # all taut: each pair's mean
     assert driver.step(np.ones(4)).q == pytest.approx([-35 * STEP, 15 * STEP])
-    plc.forces = np.array([0.1, 0.0, 0.05, 0.15])  # none taut: the more tense drive
-    assert driver.step(np.ones(4)).q == pytest.approx([-40 * STEP, 20 * STEP])
+    plc.forces = np.array([5.0, 0.0, 0.0, 5.0])  # tendons 1 and 4 taut
+    assert driver.step(np.ones(4)).q == pytest.approx([-40 * STEP, 20 * STEP])  # x1, -x4
+    plc.forces = np.array([0.1, 0.15, 0.05, 0.0])  # none taut (switching): still x1, -x4,
+    assert driver.step(np.ones(4)).q == pytest.approx([-40 * STEP, 20 * STEP])  # not noise
+    plc.forces = np.array([0.0, 5.0, 5.0, 0.0])  # tendons 3 and 2 taut
+    assert driver.step(np.ones(4)).q == pytest.approx([-30 * STEP, 10 * STEP])  # -x3, x2
 
 
 def test_velocities_from_the_amplifiers_or_from_the_counts(bench):
@@ -366,7 +389,7 @@ def test_afsmc_tracks_through_the_rig_driver_as_on_the_simulator():
     plant: the run through the driver tracks as the run on the simulator directly."""
     robot, params = load_robot("experiment"), load_controller("experiment")
     trajectory = load_trajectory("circle", robot)
-    plant = load_plant("ideal")
+    plant = resting_plant()
 
     def run(driver):
         controller = make_controller("AFSMC", robot, params)
@@ -375,10 +398,11 @@ def test_afsmc_tracks_through_the_rig_driver_as_on_the_simulator():
 
     direct = run(Simulator(robot, plant, rate=60.0))
     clock = FakeClock()
-    simulated = SimulatedRig(Simulator(robot, plant, rate=60.0), rig_spec())
-    through = run(simulated.driver(clock))
-    held = simulated.rig.safety.settle_time  # the reset's hold of the straight arm
-    assert clock.now - 100.0 == pytest.approx(held + 20.0, abs=1e-6)  # 1200 steps at 60 Hz
+    simulated = SimulatedRig(Simulator(robot, plant, rate=60.0), rig_spec(), clock)
+    through = run(simulated.driver())
+    assert np.diff(through.t) == pytest.approx(1 / 60)  # paced at 60 Hz, on the rig's clock
+    held = simulated.rig.safety.settle_time  # the reset's hold of the straight arm, first
+    assert held + 20.0 < clock.now - 100.0 < held + 20.0 + 0.1
     for i in range(2):  # both tendons of each pair pulled, so both drives gave q
         assert np.any(through.command[:, i] > through.command[:, i + 2])
         assert np.any(through.command[:, i + 2] > through.command[:, i])
@@ -504,3 +528,23 @@ def test_polaris_transport_gives_the_pose_in_metres_and_an_unseen_tool_as_none()
     assert reading.pose[:3, 3] == pytest.approx([0.012, -0.0035, 0.25])
     Device.pose = np.full((4, 4), np.nan)
     assert tracker.read().pose is None
+
+
+def test_a_registration_printed_to_four_decimals_reads_as_the_nearest_rotation(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    rotation = Rotation.from_euler("xyz", [20, -35, 110], degrees=True).as_matrix()
+    rounded = ", ".join(f"{v:.4f}" for v in rotation.ravel())
+    text = _bundled().read_text(encoding="utf-8")
+    start, end = text.index("rotation = ["), text.index("translation = [")
+    path = tmp_path / "rig.toml"
+    path.write_text(text[:start] + f"rotation = [{rounded}]\n" + text[end:], encoding="utf-8")
+    read = load_rig(path).tracker.registration[:3, :3]
+    assert read @ read.T == pytest.approx(np.eye(3), abs=1e-12)  # a rotation exactly
+    assert read == pytest.approx(rotation, abs=1e-4)
+    off = rotation.ravel().copy()
+    off[4] += 1e-3  # a mistyped entry
+    path.write_text(text[:start] + "rotation = [" + ", ".join(f"{v:.6f}" for v in off)
+                    + "]\n" + text[end:], encoding="utf-8")
+    with pytest.raises(ConfigError, match="not a rotation"):
+        load_rig(path)

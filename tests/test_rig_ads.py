@@ -201,3 +201,72 @@ def test_a_missing_or_misshapen_symbol_is_named_at_connect(plc, tmp_path, old, n
     with pytest.raises(ConnectionError, match=match):
         AdsActuators(load_rig(path).ads)
     assert symbol(handler, "GVL.bEnable", "<?") == (False,)  # nothing was enabled
+
+
+# -- the soft PLC: the whole chain over ADS ---------------------------------------------------
+
+@pytest.fixture
+def soft_plc(tmp_path):
+    """``tdcr soft-plc`` (the ideal plant behind the bundled soft-plc rig), stopped by PID."""
+    with socket.socket() as probe:
+        try:
+            probe.bind(("127.0.0.1", ADS_TCP_PORT))
+        except OSError:
+            pytest.skip(f"127.0.0.1:{ADS_TCP_PORT} (ADS) is taken")
+    with open(tmp_path / "plc.log", "w") as log:
+        process = subprocess.Popen([sys.executable, "-m", "app.cli", "soft-plc", "--plant",
+                                    "ideal"], stdout=log, stderr=subprocess.STDOUT)
+    try:
+        wait_for(lambda: _listening() or process.poll() is not None, timeout=60.0,
+                 what="the soft PLC")
+        assert process.poll() is None, (tmp_path / "plc.log").read_text()
+        yield process
+    finally:
+        stop(process)
+
+
+def test_a_run_through_the_soft_plc_tracks_and_a_killed_core_trips_its_watchdog(soft_plc,
+                                                                                tmp_path):
+    from app.messages import Start, State
+    from app.runlog import read_run
+    from control_core import load_robot, tip_position
+
+    endpoint = free_endpoint()
+    with open(tmp_path / "core.log", "w") as log:
+        core = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "core", "--rig", "soft-plc", "--listen", endpoint,
+             "--record", str(tmp_path / "runs")], stdout=log, stderr=subprocess.STDOUT)
+    console = ZenohBus(connect=endpoint)
+    try:
+        statuses, alive = _watch(console)
+        states: list[State] = []
+        console.subscribe("tdcr/state", lambda key, payload: states.append(decode(payload)))
+        console.declare_alive("tdcr/alive/console/test")
+        wait_for(alive.is_set, timeout=60.0, what="the core")
+        try:
+            wait_for(lambda: states and states[-1].mode == Mode.IDLE, timeout=30.0,
+                     what="IDLE after the hold")
+        except AssertionError:
+            raise AssertionError(f"not IDLE: {[s.message for s in statuses][-3:]}") from None
+        wait_for(lambda: (console.publish("tdcr/command", encode(Start(
+            controller="AFSMC", trajectory="circle", period=6.0, cycles=1))),
+            states[-1].mode != Mode.IDLE)[1], timeout=10.0, what="the start")
+        wait_for(lambda: states[-1].mode == Mode.HOLD, timeout=60.0, what="the run's end")
+        assert all(min(s.command) >= 0.0 for s in states)
+        (path,) = (tmp_path / "runs").glob("*.csv")
+        run = read_run(path)
+        robot = load_robot("experiment")
+        tips = np.array([tip_position(robot, q) for q in run.q])  # no tracker: the model's tip
+        error = np.sqrt(np.mean(np.sum((tips - run.tip_desired) ** 2, axis=1)))
+        assert len(run) > 60 * 8 and error < 2e-3, error  # tracked, over real ADS
+        core.kill()  # no close, no last write: only the PLC's watchdog is left
+        core.wait(timeout=10)
+        plc = AdsActuators(load_rig("soft-plc").ads)
+        try:
+            wait_for(lambda: plc.read().status == 1, timeout=5.0, what="the watchdog")
+            wait_for(lambda: plc.read().forces.max() < 0.05, timeout=5.0, what="no force")
+        finally:
+            plc.close()
+    finally:
+        console.close()
+        stop(core)

@@ -64,6 +64,7 @@ class Safety:
     tension_ceiling: float  # N: a larger reading is an overloaded tendon or a broken cell
     hold_tension: float  # N: the least tension of each tendon while reset() holds the arm
     settle_time: float  # s: how long reset() holds before it reads the zero
+    settle_speed: float  # m/s: at the end of the hold every drive must move slower
     zero_tolerance: float  # m: the held arm must read |q_i| below this (the zero still holds)
     straight_tolerance: float  # m: ... and its tracked tip be this close to the axis
     tracker_timeout: float  # s: no tracker sample for longer is a fault (the marker is lost)
@@ -123,7 +124,9 @@ SAFETY_SCHEMA = {
     "tension_ceiling": Field("force", lo=0.0, lo_open=True, hi=1000.0, default=None,
                              doc="default: 1.5 tension_max"),
     "hold_tension": Field("force", lo=0.0, hi=50.0, default=0.5),
-    "settle_time": Field("time", lo=0.0, hi=5.0, default=3.0),
+    "settle_time": Field("time", lo=0.1, hi=5.0, default=3.0,
+                         doc="the hold must be long enough to see the arm at rest"),
+    "settle_speed": positive("velocity", hi=0.1, default=1e-3),
     "zero_tolerance": positive("length", hi=0.01, default=0.5e-3),
     "straight_tolerance": positive("length", hi=0.05, default=3e-3),
     "tracker_timeout": positive("time", hi=10.0, default=0.5),
@@ -164,6 +167,9 @@ def load_rig(name_or_path: str | os.PathLike[str]) -> RigSpec:
     safety = read_section(data["safety"], SAFETY_SCHEMA, source=source, section="safety")
     if safety["hold_tension"] >= safety["tension_max"]:
         raise ConfigError(source, "safety.hold_tension", "must be below safety.tension_max")
+    if safety["hold_tension"] < scaling["taut_tension"]:
+        raise ConfigError(source, "safety.hold_tension", "must be at least "
+                          "scaling.taut_tension: at the hold every drive must follow its tendon")
     if safety["tension_ceiling"] is None:
         safety["tension_ceiling"] = 1.5 * safety["tension_max"]
     elif safety["tension_ceiling"] < safety["tension_max"]:
@@ -205,11 +211,11 @@ def _registration(table, kind: str, source: str) -> np.ndarray:
     values = read_section(table, REGISTRATION_SCHEMA, source=source,
                           section="tracker.registration")
     rotation = np.array(values["rotation"]).reshape(3, 3)
-    if (not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-3)
-            or not math.isclose(np.linalg.det(rotation), 1.0, abs_tol=1e-3)):
+    if (not np.allclose(rotation @ rotation.T, np.eye(3), atol=2e-4)
+            or not math.isclose(np.linalg.det(rotation), 1.0, abs_tol=2e-4)):
         raise ConfigError(source, "tracker.registration.rotation",
-                          "not a rotation (R R^T = I and det R = 1, to 1e-3; 9 values, row "
-                          "by row)")
+                          "not a rotation (R R^T = I and det R = 1, to 2e-4; 9 values, row "
+                          "by row, to 4 decimals or more)")
     u, _, vt = np.linalg.svd(rotation)  # printed to a few decimals: the nearest rotation
     rotation = u @ vt
     transform = np.eye(4)

@@ -1,7 +1,9 @@
 """The real rig as a :class:`drivers.base.Driver`: the policy between the control loop and the
 two transports (actuators, tracker).
 
-``reset()``: connect (again, after a fault) and hold the straight arm for ``settle_time``: the
+``reset()``: connect (again, after a fault), write ``enable`` FALSE once (so the hold's TRUE is
+the edge that re-arms the PLC's latched watchdog), and hold the straight arm for
+``settle_time``: the
 hold tensions give Q = N(0), the model's generalized force that holds the straight arm against
 gravity (Eq. 12 with ``hold_tension`` on every tendon), and every hold cycle reads and checks
 the PLC and the load cells. At the first reset the encoder zero is taken there (homing); at every
@@ -27,7 +29,7 @@ leaves the driver to ``close()``: no force, amplifiers disabled.
 Conversions. Drive j's tendon-length change is ``metres_per_count[j] (counts_j - zero_j)``. In
 force mode the drive of a slack tendon does not follow its tendon, so q_i comes from the drives
 whose measured tension is at least ``taut_tension``: both, their mean (x_i - x_{i+2}) / 2; one,
-that one (q_i = x_i, or -x_{i+2}); neither, the more tense. With the robot's pretension at 0
+that one (q_i = x_i, or -x_{i+2}); neither, the last ones. With the robot's pretension at 0
 (Eq. 12 as printed) a pair's slack drive takes up its slack when the pair switches, and q_i
 steps by that slack: a pretension > 0 keeps both drives following. |q_i| beyond the stroke
 (plus ``zero_tolerance``) is a :class:`SensorError`. Tensions are ``newtons_per_unit (raw -
@@ -43,6 +45,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -82,7 +85,12 @@ class RigDriver(Driver):
         self.clock, self.sleep = clock, sleep
         self.should_stop: Callable[[], bool] = lambda: False
         _, _, straight = model_terms(robot, np.zeros(2), np.zeros(2))
-        self.hold = allocate(straight, rig.safety.hold_tension, rig.safety.tension_max).tensions
+        hold = allocate(straight, rig.safety.hold_tension, rig.safety.tension_max)
+        if hold.saturated.any():
+            raise ValueError(f"{rig.source}: holding robot {robot.name!r} straight needs Q = "
+                             f"{straight.round(2).tolist()} N, beyond safety.tension_max "
+                             f"({rig.safety.tension_max:g} N) with the hold tension")
+        self.hold = hold.tensions
         self.actuators: ActuatorTransport | None = None
         self.tracker: TrackerTransport | None = None
         self.zero: np.ndarray | None = None  # counts of the straight arm, from the first reset
@@ -93,6 +101,7 @@ class RigDriver(Driver):
         self._last_read = 0.0
         self._last_tracker_frame: int | None = None
         self._last_tip_time = 0.0
+        self._sources = ["both", "both"]  # per pair: which drives give q (see _source)
 
     # -- the contract ----------------------------------------------------------------------
 
@@ -111,44 +120,87 @@ class RigDriver(Driver):
             self.actuators = self._connect_actuators()
         if self.tracker is None:
             self.tracker = self._connect_tracker()
+        # FALSE, a cycle for the PLC to see it, then TRUE: the edge that re-arms its latched
+        # watchdog (docs/hardware.md); every read follows a write by a cycle
+        self._send(np.zeros(4), enable=False)
+        self.sleep(self.dt)
         settle_until = self.clock() + self.rig.safety.settle_time
+        previous, held_tip = None, None
         while True:  # hold the straight arm; the heartbeat goes on, every reading is checked
             if self.should_stop():
-                raise RigError("reset interrupted: the process is stopping")
+                raise RigError("reset interrupted (a stop or an emergency stop)")
             self._send(self.hold, enable=True)
-            sample = self._read_actuators()
+            self.sleep(self.dt)
+            sample, now = self._read_actuators(), self.clock()
             tensions = self._tensions(sample.forces)
-            now = self.clock()
+            held_tip = self._held_tip(held_tip)
             if now >= settle_until:
                 break
-            self.sleep(min(self.dt, settle_until - now))
+            previous = (sample.counts, now)
+        self._check_still(sample, previous, now)
         homing = self.zero is None
         if homing:  # the arm is held straight now
             self.zero = sample.counts.copy()
         self._start = self._deadline = self._last_read = self._last_tip_time = self.clock()
         self._last_counts, self._last_tracker_frame = sample.counts, None
+        self._sources = ["both", "both"]  # all four tendons are taut at the hold
         self.late_cycles = 0
         try:
-            return self._checked_straight(self._frame(sample, tensions, 0.0))
+            self._check_straight(sample, held_tip)
+            return replace(self._frame(sample, tensions, 0.0), tip=held_tip)
         except Exception:
             if homing:  # a zero that failed its checks is not kept
                 self.zero = None
             raise
 
-    def _checked_straight(self, frame: SensorFrame) -> SensorFrame:
+    def _held_tip(self, last: np.ndarray | None) -> np.ndarray | None:
+        """The latest tip the tracker gave during the hold (None: no tracker, or not seen)."""
+        if self.tracker is None:
+            return None
+        try:
+            reading = self.tracker.read()
+        except Exception as error:
+            raise RigError(f"tracker: read failed: {error}") from error
+        return last if reading.pose is None else self._registered(reading.pose)
+
+    def _check_still(self, sample: ActuatorSample, previous, now: float) -> None:
+        """A zero taken on a moving arm is wrong by its swing: the drives must be at rest."""
+        scale = np.abs(np.asarray(self.rig.scaling.metres_per_count))
+        if sample.velocities is not None:
+            speeds = scale * np.abs(sample.velocities)
+        elif previous is not None and now > previous[1]:
+            speeds = scale * np.abs(sample.counts - previous[0]) / (now - previous[1])
+        else:
+            return  # a hold of one read: nothing to compare
+        limit = self.rig.safety.settle_speed
+        if np.max(speeds) > limit:
+            j = int(np.argmax(speeds))
+            raise SensorError(f"after the {self.rig.safety.settle_time:g} s hold drive {j + 1} "
+                              f"still moves at {speeds[j] * 1e3:.2f} mm/s (limit "
+                              f"{limit * 1e3:g} mm/s): the arm is not at rest; lengthen "
+                              "safety.settle_time or steady the arm, then reset")
+
+    def _check_straight(self, sample: ActuatorSample, tip: np.ndarray | None) -> None:
+        """Held straight, every drive must read its zero and the tip be on the axis."""
         safety = self.rig.safety
-        if np.max(np.abs(frame.q)) > safety.zero_tolerance:
+        lengths = np.asarray(self.rig.scaling.metres_per_count) * (sample.counts - self.zero)
+        j = int(np.argmax(np.abs(lengths)))
+        if abs(lengths[j]) > safety.zero_tolerance:
             raise SensorError(
-                f"held straight, the arm reads q = ({frame.q[0] * 1e3:.2f}, "
-                f"{frame.q[1] * 1e3:.2f}) mm, beyond {safety.zero_tolerance * 1e3:g} mm: the "
-                "encoder zero taken when the core started no longer holds (a drive or the PLC "
-                "restarted?). Restart the core with the arm straight to home it again")
-        if frame.tip is not None and np.hypot(*frame.tip) > safety.straight_tolerance:
+                f"held straight, drive {j + 1} reads {lengths[j] * 1e3:.2f} mm, beyond "
+                f"{safety.zero_tolerance * 1e3:g} mm: the encoder zero taken when the core "
+                "started no longer holds (a drive or the PLC restarted?). Restart the core "
+                "with the arm straight to home it again")
+        if self.tracker is None:
+            return
+        if tip is None:
+            raise SensorError("tracker: the tool was not seen during the hold, so the straight "
+                              "arm could not be checked: is the marker in view?")
+        if np.hypot(*tip) > safety.straight_tolerance:
             raise SensorError(
-                f"held straight, the tip is tracked at ({frame.tip[0] * 1e3:.2f}, "
-                f"{frame.tip[1] * 1e3:.2f}) mm, beyond {safety.straight_tolerance * 1e3:g} mm "
-                "from the axis: check the registration, the tool tip and the arm")
-        return frame
+                f"held straight, the tip is tracked at ({tip[0] * 1e3:.2f}, {tip[1] * 1e3:.2f})"
+                f" mm, beyond {safety.straight_tolerance * 1e3:g} mm from the axis: check the "
+                "registration, the tool tip and the arm")
 
     def step(self, tensions: np.ndarray) -> SensorFrame:
         if self.actuators is None:
@@ -233,8 +285,10 @@ class RigDriver(Driver):
             rates = np.zeros(4)
         self._last_counts, self._last_read = sample.counts, now
         taut = tensions >= scaling.taut_tension
-        q = np.array([self._pair_value(i, lengths, tensions, taut) for i in range(2)])
-        dq = np.array([self._pair_value(i, rates, tensions, taut) for i in range(2)])
+        for i in range(2):
+            self._sources[i] = _source(taut[i], taut[i + 2], self._sources[i])
+        q = np.array([_pair_value(lengths, i, self._sources[i]) for i in range(2)])
+        dq = np.array([_pair_value(rates, i, self._sources[i]) for i in range(2)])
         for i in range(2):
             if not math.isfinite(dq[i]):
                 raise SensorError(f"drive velocity of pair {i + 1} reads {dq[i]}")
@@ -244,17 +298,6 @@ class RigDriver(Driver):
                                   f"({limit * 1e3:.2f} mm with the zero tolerance): the encoder "
                                   "zero is lost or a drive ran away")
         return SensorFrame(t=t, q=q, dq=dq, tensions=tensions, tip=self._tip(now))
-
-    @staticmethod
-    def _pair_value(i: int, per_drive: np.ndarray, tensions: np.ndarray,
-                    taut: np.ndarray) -> float:
-        """Pair i's value from the drives that follow their tendon (the module's docstring)."""
-        own, opposite = float(per_drive[i]), -float(per_drive[i + 2])
-        if taut[i] and taut[i + 2]:
-            return 0.5 * (own + opposite)
-        if taut[i] or taut[i + 2]:
-            return own if taut[i] else opposite
-        return own if tensions[i] >= tensions[i + 2] else opposite
 
     def _tensions(self, raw: np.ndarray) -> np.ndarray:
         scaling = self.rig.scaling
@@ -287,6 +330,26 @@ class RigDriver(Driver):
                                   "marker in view?")
             return None
         self._last_tracker_frame, self._last_tip_time = reading.frame, now
+        return self._registered(reading.pose)
+
+    def _registered(self, pose: np.ndarray) -> np.ndarray:
+        """The tool-tip point carried by the tool's pose and the registration: base [x, y]."""
         tool_tip = np.append(self.rig.tracker.tool_tip, 1.0)
-        tip = self.rig.tracker.registration @ (reading.pose @ tool_tip)
-        return tip[:2].copy()
+        return (self.rig.tracker.registration @ (pose @ tool_tip))[:2].copy()
+
+
+def _source(own_taut: bool, opposite_taut: bool, last: str) -> str:
+    """Which drives of a pair follow its tendons: those whose tendon is taut; with neither
+    (a pair switching under a pretension of 0) the last ones, until the other takes up its
+    slack, rather than whichever load cell's noise is higher."""
+    if own_taut and opposite_taut:
+        return "both"
+    if own_taut or opposite_taut:
+        return "own" if own_taut else "opposite"
+    return last
+
+
+def _pair_value(per_drive: np.ndarray, i: int, source: str) -> float:
+    """Pair i's value from its drives: x_i, -x_{i+2} (CONVENTIONS.md), or their mean."""
+    own, opposite = float(per_drive[i]), -float(per_drive[i + 2])
+    return {"own": own, "opposite": opposite, "both": 0.5 * (own + opposite)}[source]
