@@ -68,10 +68,14 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     # a rig's reset holds the arm for seconds: a stop or an emergency stop ends that too
     driver.interrupt_with(lambda: stop.is_set() or emergency.is_set())
     try:
-        if driver.paces:  # a real plant must not wait for the kernels to load
-            core.warm_up()
+        if driver.paces:  # a real plant: no waiting for the kernels to load, and its reset
+            core.warm_up()  # holds the arm for seconds first: say so
+            core.resetting()
+            bus.publish(names["status"], encode(core.status()))
         try:
             frame = driver.reset()
+            if driver.paces:
+                core.reset_driver()
         except Exception as error:  # e.g. the rig is off: come up in FAULT, a Reset retries
             core.fault(f"driver reset failed: {type(error).__name__}: {error}")
             driver_ok = _close(driver)
