@@ -219,7 +219,8 @@ def _core(args: argparse.Namespace) -> int:
     bus = ZenohBus(listen=args.listen)
     print(f"control core: {core.robot.name} on {core.driver_name}, {1 / core.dt:g} Hz, bus "
           f"{args.listen}, run logs in {args.record}", flush=True)
-    serve(core, driver, bus, arm=args.arm, stop=stop)
+    serve(core, driver, bus, arm=args.arm, stop=stop,
+          report=lambda status: print(f"{status.mode.value}: {status.message}", flush=True))
     return 0
 
 
@@ -419,7 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
     core.set_defaults(func=_core)
 
     console = commands.add_parser(
-        "console", help="the browser console with the simulator (starts a control core)",
+        "console", help="the browser console (starts a control core: simulator, replay or rig)",
         description="Serves the operator console (viser) and, unless --no-core, starts a "
                     "control-core process on the simulator; both on loopback by default.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)

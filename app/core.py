@@ -137,15 +137,8 @@ class ControlCore:
                          f"{', '.join(settings.trajectories)})")
             return
         try:
-            trajectory = load_trajectory(command.trajectory, period=command.period,
-                                         cycles=command.cycles)
-            if trajectory.max_speed > settings.max_speed:
-                raise ValueError(f"its tip speed {trajectory.max_speed * 1e3:.1f} mm/s exceeds "
-                                 f"{settings.max_speed * 1e3:.0f} mm/s: lengthen the period")
-            # this runs between two cycles: one cycle of the path (it repeats), at 1 mm spacing
-            check_workspace(self.robot, load_trajectory(command.trajectory,
-                                                        period=command.period, cycles=1),
-                            margin_m=settings.jog_offset, step_s=1e-3 / trajectory.max_speed)
+            trajectory = self._checked_trajectory(command.trajectory, command.period,
+                                                  command.cycles)
         except (ConfigError, WorkspaceError, FileNotFoundError, ValueError) as error:
             self._refuse(f"start refused: {error}")
             return
@@ -196,14 +189,29 @@ class ControlCore:
         self.jog = JogOffset(self.settings.jog_offset, self.settings.jog_rate)
         self._set(Mode.IDLE, "reset: holding the straight arm")
 
+    def _checked_trajectory(self, name: str, period: float, cycles: int) -> Trajectory:
+        """A Start's trajectory, checked for the tip speed and the workspace (with the jog's
+        margin). It runs between two cycles: one cycle of the path (it repeats), at 1 mm."""
+        settings = self.settings
+        trajectory = load_trajectory(name, period=period, cycles=cycles)
+        if trajectory.max_speed > settings.max_speed:
+            raise ValueError(f"its tip speed {trajectory.max_speed * 1e3:.1f} mm/s exceeds "
+                             f"{settings.max_speed * 1e3:.0f} mm/s: lengthen the period")
+        check_workspace(self.robot, load_trajectory(name, period=period, cycles=1),
+                        margin_m=settings.jog_offset, step_s=1e-3 / trajectory.max_speed)
+        return trajectory
+
     def warm_up(self) -> None:
-        """Load the compiled kernels (each one's first call takes a while) before a real rig
-        waits on the loop's heartbeat: one cycle of a throwaway controller at the hold point."""
-        spare = make_controller(self.controller_name, self.robot, self.params,
-                                seed=self.settings.seed)
-        output = spare.step(Observation(q=np.zeros(2), dq=np.zeros(2), tip=self.hold_point),
-                            self._reference(), self.dt)
-        self.allocator(output.force)
+        """Load the compiled kernels (each one's first call takes a while, longer than a real
+        rig's watchdog) before the loop starts: a cycle of each controller at the hold point,
+        and a Start's trajectory checks."""
+        for kind in CONTROLLER_KINDS:
+            spare = make_controller(kind, self.robot, self.params, seed=self.settings.seed)
+            output = spare.step(Observation(q=np.zeros(2), dq=np.zeros(2), tip=self.hold_point),
+                                self._reference(), self.dt)
+            self.allocator(output.force)
+        for name in self.settings.trajectories:
+            self._checked_trajectory(name, self.settings.max_period, 1)
 
     def shutdown(self) -> None:
         """The process is ending: close the run log (every recorded row stays)."""

@@ -25,6 +25,7 @@ import os
 import queue
 import threading
 import time
+from typing import Callable
 from dataclasses import replace
 
 import msgspec
@@ -34,8 +35,8 @@ from drivers.base import Driver, SensorFrame
 
 from .bus import Bus
 from .core import ControlCore
-from .messages import (EmergencyStop, Jog, ProtocolError, Reset, Start, Stop, decode, encode,
-                       keys)
+from .messages import (EmergencyStop, Jog, ProtocolError, Reset, Start, Status, Stop, decode,
+                       encode, keys)
 
 COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset)
 STATUS_PERIOD = 1.0  # s
@@ -43,12 +44,22 @@ STATUS_PERIOD = 1.0  # s
 
 def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
           stop: threading.Event | None = None, max_cycles: int | None = None,
-          pace: bool = True) -> None:
+          pace: bool = True, report: Callable[[Status], None] | None = None) -> None:
     """Run until ``stop`` is set (or ``max_cycles`` have run); always leaves the driver closed
-    and the run log closed. ``pace=False`` runs the cycles back to back (simulation tests)."""
+    and the run log closed. ``pace=False`` runs the cycles back to back (simulation tests).
+    ``report`` also gets every status whose mode or message changed (the terminal's log)."""
     stop = stop or threading.Event()
     names = keys(arm)
     inbox: queue.SimpleQueue = queue.SimpleQueue()
+    last_said = None
+
+    def publish_status() -> None:
+        nonlocal last_said
+        status = core.status()
+        bus.publish(names["status"], encode(status))
+        if report is not None and (status.mode, status.message) != last_said:
+            last_said = (status.mode, status.message)
+            report(status)
     emergency = threading.Event()  # seen on arrival: it also ends a driver's long reset
 
     def on_command(key: str, payload: bytes) -> None:
@@ -71,7 +82,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
         if driver.paces:  # a real plant: no waiting for the kernels to load, and its reset
             core.warm_up()  # holds the arm for seconds first: say so
             core.resetting()
-            bus.publish(names["status"], encode(core.status()))
+            publish_status()
         try:
             frame = driver.reset()
             if driver.paces:
@@ -101,7 +112,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 if isinstance(command, Reset):
                     if core.accepts_reset():
                         core.resetting()  # the console sees it before a rig's hold begins
-                        bus.publish(names["status"], encode(core.status()))
+                        publish_status()
                         try:
                             frame, driver_ok = driver.reset(), True
                             late_seen = driver.late_cycles
@@ -128,7 +139,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
             bus.publish(names["state"], encode(state))
             now = time.monotonic()
             if core.status_changed or now - last_status >= STATUS_PERIOD:
-                bus.publish(names["status"], encode(core.status()))
+                publish_status()
                 last_status = now
             cycles += 1
             # 5. pace

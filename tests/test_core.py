@@ -448,3 +448,54 @@ def test_the_driver_is_closed_even_when_the_core_fails_to_shut_down(tmp_path):
     with pytest.raises(RuntimeError, match="disk is gone"):
         h.run(5)
     assert h.driver.closed
+
+
+WARM_UP_SCRIPT = """
+import sys, numpy as np
+from numba.core.registry import CPUDispatcher
+from app.core import ControlCore
+from app.messages import Start
+from control_core import load_controller, load_robot
+from drivers.base import SensorFrame
+
+def compiled():
+    return {f"{module}.{name}" for module, m in list(sys.modules.items())
+            if module.split(".")[0] in ("control_core", "app", "drivers")
+            for name, value in vars(m).items()
+            if isinstance(value, CPUDispatcher) and value.signatures}
+
+core = ControlCore(load_robot("experiment"), load_controller("experiment"), driver_name="x")
+core.warm_up()
+before = compiled()
+for kind in ("AFSMC", "RMRC"):
+    core.handle(Start(controller=kind, trajectory="compound", period=20.0, cycles=1))
+    frame = SensorFrame(t=0.0, q=np.zeros(2), dq=np.zeros(2), tensions=np.zeros(4), tip=None)
+    for _ in range(60):
+        core.cycle(frame)
+    core.reset_driver()
+print(sorted(compiled() - before))
+"""
+
+
+def test_nothing_compiles_on_the_loop_after_the_warm_up():
+    """A kernel compiled (or loaded from the cache) on its first call inside the loop stalls
+    it past a rig's watchdog: the warm-up must have called every one a Start and its cycles
+    use."""
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-c", WARM_UP_SCRIPT], capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
+
+
+def test_the_core_process_reports_each_change_of_mode_or_message_once(tmp_path):
+    h = Harness(tmp_path).at(5, EmergencyStop()).at(10, Reset())
+    said = []
+    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=20, pace=False, report=said.append)
+    lines = [(s.mode, s.message) for s in said]
+    assert [mode for mode, _ in lines[:4]] == [Mode.IDLE, Mode.RELAXED, Mode.RELAXED, Mode.IDLE]
+    assert lines[1][1].startswith("emergency stop") and lines[2][1].startswith("resetting")
+    assert lines[3][1].startswith("reset: holding")
+    assert len(lines) == len(set(lines))  # the 1 Hz repeats are not said again

@@ -73,7 +73,8 @@ class Safety:
 @dataclass(frozen=True)
 class RigSpec:
     name: str
-    source: str
+    source: str  # where its values come from (the file's own words)
+    path: str  # the file
     rate: float  # Hz, the control loop's rate on this rig
     ads: AdsSettings
     scaling: Scaling
@@ -176,7 +177,7 @@ def load_rig(name_or_path: str | os.PathLike[str]) -> RigSpec:
         raise ConfigError(source, "safety.tension_ceiling", "must be at least safety.tension_max")
     _check_address(ads, source)
     return RigSpec(
-        name=main["name"], source=main["source"] or source, rate=main["rate"],
+        name=main["name"], source=main["source"] or source, path=source, rate=main["rate"],
         ads=AdsSettings(**ads, **symbols),
         scaling=Scaling(**scaling),
         tracker=TrackerSettings(kind=tracker["kind"], serial_port=tracker["serial_port"],

@@ -87,7 +87,7 @@ class RigDriver(Driver):
         _, _, straight = model_terms(robot, np.zeros(2), np.zeros(2))
         hold = allocate(straight, rig.safety.hold_tension, rig.safety.tension_max)
         if hold.saturated.any():
-            raise ValueError(f"{rig.source}: holding robot {robot.name!r} straight needs Q = "
+            raise ValueError(f"{rig.path}: holding robot {robot.name!r} straight needs Q = "
                              f"{straight.round(2).tolist()} N, beyond safety.tension_max "
                              f"({rig.safety.tension_max:g} N) with the hold tension")
         self.hold = hold.tensions
@@ -177,8 +177,9 @@ class RigDriver(Driver):
             j = int(np.argmax(speeds))
             raise SensorError(f"after the {self.rig.safety.settle_time:g} s hold drive {j + 1} "
                               f"still moves at {speeds[j] * 1e3:.2f} mm/s (limit "
-                              f"{limit * 1e3:g} mm/s): the arm is not at rest; lengthen "
-                              "safety.settle_time or steady the arm, then reset")
+                              f"{limit * 1e3:g} mm/s): the arm is not at rest (lengthen "
+                              "safety.settle_time or steady the arm, then reset), or "
+                              "scaling.metres_per_count is wrong")
 
     def _check_straight(self, sample: ActuatorSample, tip: np.ndarray | None) -> None:
         """Held straight, every drive must read its zero and the tip be on the axis."""

@@ -7,8 +7,8 @@ hardware (`tdcr soft-plc`, then `tdcr console --rig soft-plc`).
 Its own cycle (``cycle``, 5 ms) runs in a thread:
 
 1. read ``enable``, ``heartbeat`` and ``setpoints`` as the client last wrote them;
-2. the watchdog: a heartbeat that has not changed for ``watchdog`` seconds while enabled trips
-   it; the trip latches (``status`` = ``WATCHDOG_TRIPPED``) until ``enable`` goes FALSE and then
+2. the watchdog: a heartbeat that has not changed for ``ads.timeout`` plus two of the loop's
+   cycles while enabled trips it; the trip latches (``status`` = ``WATCHDOG_TRIPPED``) until ``enable`` goes FALSE and then
    TRUE again;
 3. the plant integrates one cycle under the setpoints (no force if disabled or tripped);
 4. the drives' counts (drive j follows tendon j: [q1, q2, -q1, -q2], CONVENTIONS.md), the load
@@ -43,15 +43,16 @@ WATCHDOG_TRIPPED = 1  # status: the heartbeat stalled; cleared by an enable edge
 
 class SoftPlc:
     def __init__(self, rig: RigSpec, robot: Robot, plant: PlantSpec, *, cycle: float = 0.005,
-                 watchdog: float = 0.1, damping: float = ARM_DAMPING, setpoint_max: float | None = None,
+                 damping: float = ARM_DAMPING, setpoint_max: float | None = None,
                  counts_offset: tuple[int, int, int, int] = (100_000,) * 4) -> None:
         from pyads import constants
         from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
 
         if rig.ads.ip_address != "127.0.0.1":
-            raise ValueError(f"the soft PLC serves 127.0.0.1 only; the rig file {rig.source} "
+            raise ValueError(f"the soft PLC serves 127.0.0.1 only; the rig file {rig.path} "
                              f"names {rig.ads.ip_address}")
-        self.rig, self.cycle, self.watchdog = rig, cycle, watchdog
+        # docs/hardware.md: longer than an ADS call may take, plus two of the loop's cycles
+        self.rig, self.cycle, self.watchdog = rig, cycle, rig.ads.timeout + 2.0 / rig.rate
         self.setpoint_max = rig.safety.tension_max if setpoint_max is None else setpoint_max
         plant = plant.with_effects(backbone_damping=plant.effects.backbone_damping + damping)
         self.simulator = Simulator(robot, plant, rate=1.0 / cycle)
@@ -98,13 +99,16 @@ class SoftPlc:
     def _run(self) -> None:
         s = self.rig.ads
         last_beat, beat_changed_at, was_enabled = None, time.monotonic(), False
-        deadline = time.monotonic()
+        deadline = last_cycle = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
             enabled = self._get(s.enable)[0]
             beat = self._get(s.heartbeat)[0]
-            if beat != last_beat:
+            # a real PLC runs on time; this thread may not (a loaded host): a gap in its own
+            # cycles is not the client's, so the watchdog only counts time it was running
+            if beat != last_beat or now - last_cycle > self.watchdog / 2:
                 last_beat, beat_changed_at = beat, now
+            last_cycle = now
             if enabled and not was_enabled:  # the rising edge re-arms a tripped watchdog
                 self.tripped = False
             was_enabled = enabled
