@@ -62,6 +62,7 @@ def test_bundled_rig_file_reads_in_si():
     ('ams_net_id = "5.80.201.232.1.1"', 'ams_net_id = "5.80.201.232"', "ads.ams_net_id"),
     ('ip_address = "192.168.0.10"', 'ip_address = "192.168.0.300"', "ads.ip_address"),
     ('settle_time = "3 s"', 'settle_time = "30 s"', "safety.settle_time"),
+    ('2 = "amplifier fault"', 'x = "amplifier fault"', "ads.fault_codes.x"),
 ])
 def test_a_malformed_rig_file_is_refused_naming_the_key(tmp_path, old, new, key):
     path = _write_rig(tmp_path, [(old, new)])
@@ -299,7 +300,10 @@ def test_a_plc_fault_or_a_lost_link_is_an_error_naming_it(bench):
     driver, plc, _, _, transports = bench
     driver.reset()
     plc.status = 17
-    with pytest.raises(PlcFault, match="fault code 17"):
+    with pytest.raises(PlcFault, match="fault code 17 \\(not in ads.fault_codes\\)"):
+        driver.step(np.ones(4))
+    plc.status = 3  # the rig file says what its codes mean
+    with pytest.raises(PlcFault, match="fault code 3: hardware emergency stop pressed"):
         driver.step(np.ones(4))
     plc.status = 0
 

@@ -35,7 +35,9 @@ class AdsActuators(ActuatorTransport):
             state, _ = self.connection.read_state()
         except pyads.ADSError as error:
             self.connection.close()
-            raise ConnectionError(f"no ADS device at {self._where()}: {error}") from None
+            raise ConnectionError(f"no ADS device at {self._where()}: {error} (is the host "
+                                  "reachable, its PLC runtime started, and a route to this "
+                                  "host set? docs/hardware.md)") from None
         if state != ADS_STATE_RUN:
             self.connection.close()
             raise ConnectionError(f"the PLC at {self._where()} is not running (ADS state "

@@ -11,7 +11,7 @@ from __future__ import annotations
 import ipaddress
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -35,6 +35,7 @@ class AdsSettings:
     forces: str  # ARRAY [1..4] OF LREAL, read: load-cell values, in the cells' raw unit
     status: str  # UDINT, read: 0 when the PLC is fine, else its fault code
     velocities: str  # ARRAY [1..4] OF LREAL, read, counts/s ("" : differenced encoder counts)
+    fault_codes: dict[int, str] = field(default_factory=dict)  # status code -> what it means
 
 
 @dataclass(frozen=True)
@@ -144,6 +145,7 @@ def load_rig(name_or_path: str | os.PathLike[str]) -> RigSpec:
     main = read_section(data["rig"], RIG_SCHEMA, source=source, section="rig")
     ads_table = dict(data["ads"])
     symbols = ads_table.pop("symbols", None)
+    fault_codes = _fault_codes(ads_table.pop("fault_codes", {}), source)
     if symbols is None:
         raise ConfigError(source, "ads.symbols", "missing required section")
     ads = read_section(ads_table, ADS_SCHEMA, source=source, section="ads")
@@ -178,12 +180,25 @@ def load_rig(name_or_path: str | os.PathLike[str]) -> RigSpec:
     _check_address(ads, source)
     return RigSpec(
         name=main["name"], source=main["source"] or source, path=source, rate=main["rate"],
-        ads=AdsSettings(**ads, **symbols),
+        ads=AdsSettings(**ads, **symbols, fault_codes=fault_codes),
         scaling=Scaling(**scaling),
         tracker=TrackerSettings(kind=tracker["kind"], serial_port=tracker["serial_port"],
                                 rom_file=rom, registration=transform,
                                 tool_tip=np.array(tracker["tool_tip"])),
         safety=Safety(**safety))
+
+
+def _fault_codes(table, source: str) -> dict[int, str]:
+    """``[ads.fault_codes]``: "CODE" = "what it means", so a PLC fault is reported in words."""
+    if not isinstance(table, dict):
+        raise ConfigError(source, "ads.fault_codes", "expected a table of \"code\" = \"text\"")
+    codes = {}
+    for key, text in table.items():
+        if not key.isdigit() or not isinstance(text, str) or int(key) == 0:
+            raise ConfigError(source, f"ads.fault_codes.{key}",
+                              "expected a non-zero code and a text (\"1\" = \"watchdog\")")
+        codes[int(key)] = text
+    return codes
 
 
 def _check_address(ads: dict, source: str) -> None:

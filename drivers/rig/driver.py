@@ -266,7 +266,9 @@ class RigDriver(Driver):
         except Exception as error:
             raise RigError(f"actuators: read failed: {error}") from error
         if sample.status != 0:
-            raise PlcFault(f"the PLC reports fault code {sample.status}")
+            meaning = self.rig.ads.fault_codes.get(sample.status)
+            raise PlcFault(f"the PLC reports fault code {sample.status}"
+                           + (f": {meaning}" if meaning else " (not in ads.fault_codes)"))
         for name, values in (("encoder counts", sample.counts), ("load cells", sample.forces),
                              ("drive velocities", sample.velocities)):
             if values is not None and np.shape(values) != (4,):
