@@ -62,10 +62,15 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
             report(status)
     emergency = threading.Event()  # seen on arrival: it also ends a driver's long reset
 
-    def on_command(key: str, payload: bytes) -> None:
-        if _is_emergency_stop(payload, key):
+    def on_command(key: str, payload: bytes) -> None:  # decoded once, here, on arrival
+        try:
+            command = decode(payload, key=key, expect=COMMANDS)
+        except ProtocolError as error:
+            inbox.put(("refused", key, error))
+            return
+        if isinstance(command, EmergencyStop):
             emergency.set()
-        inbox.put(("command", key, payload))
+        inbox.put(("command", key, command))
 
     bus.subscribe(names["command"], on_command)
     bus.watch_alive(names["alive_console"] + "/*",
@@ -104,11 +109,10 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                     if not value:
                         core.console_lost(key.rsplit("/", 1)[-1])
                     continue
-                try:
-                    command = decode(value, key=key, expect=COMMANDS)
-                except ProtocolError as error:
-                    core.refuse(f"command refused: {error}")
+                if kind == "refused":
+                    core.refuse(f"command refused: {value}")
                     continue
+                command = value
                 if isinstance(command, Reset):
                     if core.accepts_reset():
                         core.resetting()  # the console sees it before a rig's hold begins
@@ -169,13 +173,6 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 core.status(), message="control core stopped")))
         finally:
             bus.close()
-
-
-def _is_emergency_stop(payload: bytes, key: str) -> bool:
-    try:
-        return isinstance(decode(payload, key=key, expect=COMMANDS), EmergencyStop)
-    except ProtocolError:
-        return False
 
 
 def _close(driver: Driver) -> bool:

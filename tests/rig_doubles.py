@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 
 from drivers.rig import RigDriver, load_rig
-from drivers.rig.soft_plc import ARM_DAMPING
+from drivers.rig.soft_plc import ARM_DAMPING, drive_readings
 from drivers.simulator import load_plant
 from drivers.rig.mock import MockActuators, MockTracker
 from drivers.rig.transports import ActuatorSample, ToolPose
@@ -87,15 +87,9 @@ class SimulatedRig:
 
     def _sample(self, command) -> ActuatorSample:
         self._advance()
-        q, dq = self.frame.q, self.frame.dq
-        lengths = np.array([q[0], q[1], -q[0], -q[1]])  # CONVENTIONS: tendon i+2 changes by -q_i
-        rates = np.array([dq[0], dq[1], -dq[0], -dq[1]])
-        scale = np.array(self.rig.scaling.metres_per_count)
-        newtons = np.array(self.rig.scaling.newtons_per_unit)
-        return ActuatorSample(
-            counts=np.round(lengths / scale).astype(np.int64) + self.counts_offset,
-            forces=self.frame.tensions / newtons + np.array(self.rig.scaling.force_offset),
-            status=0, velocities=rates / scale)
+        counts, forces, velocities = drive_readings(self.frame, self.rig.scaling,
+                                                    self.counts_offset)
+        return ActuatorSample(counts=counts, forces=forces, status=0, velocities=velocities)
 
     def _pose(self) -> ToolPose:
         if self.frame is None or self.frame.tip is None:

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -142,12 +141,12 @@ class RigDriver(Driver):
         if homing:  # the arm is held straight now
             self.zero = sample.counts.copy()
         self._start = self._deadline = self._last_read = self._last_tip_time = self.clock()
-        self._last_counts, self._last_tracker_frame = sample.counts, None
+        self._last_counts = sample.counts
         self._sources = ["both", "both"]  # all four tendons are taut at the hold
         self.late_cycles = 0
         try:
             self._check_straight(sample, held_tip)
-            return replace(self._frame(sample, tensions, 0.0), tip=held_tip)
+            return self._frame(sample, tensions, 0.0, held_tip)
         except Exception:
             if homing:  # a zero that failed its checks is not kept
                 self.zero = None
@@ -161,7 +160,10 @@ class RigDriver(Driver):
             reading = self.tracker.read()
         except Exception as error:
             raise RigError(f"tracker: read failed: {error}") from error
-        return last if reading.pose is None else self._registered(reading.pose)
+        if reading.pose is None:
+            return last
+        self._last_tracker_frame = reading.frame  # the first cycle's frame must be a new one
+        return self._registered(reading.pose)
 
     def _check_still(self, sample: ActuatorSample, previous, now: float) -> None:
         """A zero taken on a moving arm is wrong by its swing: the drives must be at rest."""
@@ -215,7 +217,8 @@ class RigDriver(Driver):
         self._send(command, enable=True)
         self._wait_for_next_cycle()
         sample = self._read_actuators()
-        return self._frame(sample, self._tensions(sample.forces), self.clock() - self._start)
+        return self._frame(sample, self._tensions(sample.forces), self.clock() - self._start,
+                           self._tip(self.clock()))
 
     def interrupt_with(self, should_stop: Callable[[], bool]) -> None:
         self.should_stop = should_stop
@@ -275,7 +278,8 @@ class RigDriver(Driver):
                 raise SensorError(f"{name}: {np.shape(values)} values, 4 expected")
         return sample
 
-    def _frame(self, sample: ActuatorSample, tensions: np.ndarray, t: float) -> SensorFrame:
+    def _frame(self, sample: ActuatorSample, tensions: np.ndarray, t: float,
+               tip: np.ndarray | None) -> SensorFrame:
         scaling = self.rig.scaling
         now = self.clock()
         lengths = np.asarray(scaling.metres_per_count) * (sample.counts - self.zero)
@@ -300,7 +304,7 @@ class RigDriver(Driver):
                 raise SensorError(f"q{i + 1} = {q[i] * 1e3:.2f} mm is beyond the stroke "
                                   f"({limit * 1e3:.2f} mm with the zero tolerance): the encoder "
                                   "zero is lost or a drive ran away")
-        return SensorFrame(t=t, q=q, dq=dq, tensions=tensions, tip=self._tip(now))
+        return SensorFrame(t=t, q=q, dq=dq, tensions=tensions, tip=tip)
 
     def _tensions(self, raw: np.ndarray) -> np.ndarray:
         scaling = self.rig.scaling

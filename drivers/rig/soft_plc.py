@@ -34,7 +34,7 @@ import numpy as np
 from control_core import Robot
 
 from ..simulator import PlantSpec, Simulator
-from .config import RigSpec
+from .config import RigSpec, Scaling
 
 ADS_TCP_PORT = 48898  # fixed by ADS
 ARM_DAMPING = 10.0  # N s/m added to the plant, so the arm comes to rest (the docstring)
@@ -123,18 +123,12 @@ class SoftPlc:
             self._stop.wait(max(deadline - time.monotonic(), 0.0))
 
     def _publish(self, frame, *, status: int) -> None:
-        s, scaling = self.rig.ads, self.rig.scaling
-        q, dq = frame.q, frame.dq
-        lengths = np.array([q[0], q[1], -q[0], -q[1]])
-        rates = np.array([dq[0], dq[1], -dq[0], -dq[1]])
-        scale = np.asarray(scaling.metres_per_count)
-        counts = np.round(lengths / scale).astype(int) + self.counts_offset
-        raw = frame.tensions / np.asarray(scaling.newtons_per_unit) + np.asarray(
-            scaling.force_offset)
+        s = self.rig.ads
+        counts, forces, velocities = drive_readings(frame, self.rig.scaling, self.counts_offset)
         self._set(s.counts, counts.tolist())
-        self._set(s.forces, raw.tolist())
+        self._set(s.forces, forces.tolist())
         if s.velocities:
-            self._set(s.velocities, (rates / scale).tolist())
+            self._set(s.velocities, velocities.tolist())
         self._set(s.status, [status])
 
     def _get(self, name: str) -> np.ndarray:
@@ -144,3 +138,18 @@ class SoftPlc:
     def _set(self, name: str, values: list) -> None:
         fmt = self._symbols[name][0]
         self.handler.get_variable_by_name(name).value = struct.pack(fmt, *values)
+
+
+def drive_readings(frame, scaling: Scaling, counts_offset: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the four drives of a rig read for a plant's frame, in the rig file's raw units: the
+    inverse of ``RigDriver``'s conversions. Drive j follows tendon j, whose length changes by
+    [q1, q2, -q1, -q2] (CONVENTIONS.md): counts, load-cell values, velocities in counts/s."""
+    q, dq = frame.q, frame.dq
+    scale = np.asarray(scaling.metres_per_count)
+    lengths = np.array([q[0], q[1], -q[0], -q[1]])
+    rates = np.array([dq[0], dq[1], -dq[0], -dq[1]])
+    counts = np.round(lengths / scale).astype(np.int64) + counts_offset
+    forces = frame.tensions / np.asarray(scaling.newtons_per_unit) + np.asarray(
+        scaling.force_offset)
+    return counts, forces, rates / scale
