@@ -62,10 +62,7 @@ class MemoryBus(Bus):
         self._tokens: list[str] = []
 
     def publish(self, key: str, payload: bytes) -> None:
-        with self.hub.lock:
-            callbacks = [c for pattern, cs in self.hub.subscribers.items()
-                         if _matches(pattern, key) for c in cs]
-        for callback in callbacks:
+        for callback in self._matching(self.hub.subscribers, key):
             callback(key, payload)
 
     def subscribe(self, key: str, callback: Callback) -> None:
@@ -93,11 +90,14 @@ class MemoryBus(Bus):
         self._tokens.clear()
 
     def _notify(self, key: str, alive: bool) -> None:
-        with self.hub.lock:
-            callbacks = [c for pattern, cs in self.hub.watchers.items()
-                         if _matches(pattern, key) for c in cs]
-        for callback in callbacks:
+        for callback in self._matching(self.hub.watchers, key):
             callback(key, alive)
+
+    def _matching(self, table: dict, key: str) -> list:
+        """The callbacks of ``table`` whose pattern matches ``key``, taken under the lock and
+        called outside it (a callback may publish)."""
+        with self.hub.lock:
+            return [c for pattern, cs in table.items() if _matches(pattern, key) for c in cs]
 
 
 def _matches(pattern: str, key: str) -> bool:

@@ -400,7 +400,9 @@ def build_parser() -> argparse.ArgumentParser:
     soft_plc.add_argument("--rig", default="soft-plc", help="rig set or TOML path (127.0.0.1)")
     soft_plc.add_argument("--robot", default="experiment", help="robot set or TOML path")
     soft_plc.add_argument("--plant", default="rig", help="simulated plant set or TOML path")
-    soft_plc.add_argument("--damping", type=_non_negative_float, default=10.0,  # ARM_DAMPING
+    from drivers.rig.soft_plc import ARM_DAMPING
+
+    soft_plc.add_argument("--damping", type=_non_negative_float, default=ARM_DAMPING,
                           help="backbone damping in N s/m added to the plant, so the arm comes "
                                "to rest as a real one does (drivers/rig/soft_plc.py)")
     soft_plc.set_defaults(func=_soft_plc)

@@ -196,6 +196,14 @@ def main() -> None:
         print()
     if not args.no_lookahead:
         print(f"look-ahead fixed point: largest change of f_comp in the last pass {residual:.2e} N")
+    # why row (a) errs without a switching term: N(q) holds the backbone's elastic force
+    # E I theta^2 / (2 L) with theta = |q| / R, a spring k = E I / (L R^2) in tendon space; held
+    # over a cycle, it lags q by dt / 2 on average, a drag of k dt / 2 against K
+    robot, params = load_robot(ROBOT), load_controller(ROBOT)
+    stiffness = robot.E * robot.I / (robot.L * robot.R ** 2)
+    drags = ", ".join(f"{stiffness / (2 * rate):.1f} at {rate:g} Hz" for rate in args.rates)
+    print(f"backbone stiffness in tendon space E I / (L R^2) = {stiffness:.0f} N/m; held over a "
+          f"cycle, a drag k dt / 2 of {drags} N s/m (K = {params.K[0]:g} N s/m)")
     print(f"({time.perf_counter() - started:.0f} s)")
 
 
