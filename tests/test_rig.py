@@ -12,7 +12,7 @@ from control_core import (load_controller, load_robot, load_trajectory, make_con
 from control_core.config import ConfigError
 from control_core.metrics import rmse
 from drivers.base import CommandError
-from drivers.rig import PlcFault, RigDriver, RigError, SensorError, load_rig
+from drivers.rig import PlcFault, RigDriver, RigError, SensorError, load_rig, open_rig
 from drivers.rig.mock import MockActuators, MockTracker
 from drivers.rig.transports import ActuatorSample, ToolPose
 from drivers.simulator import Simulator, load_plant
@@ -63,6 +63,8 @@ def test_bundled_rig_file_reads_in_si():
     ('ip_address = "192.168.0.10"', 'ip_address = "192.168.0.300"', "ads.ip_address"),
     ('settle_time = "3 s"', 'settle_time = "30 s"', "safety.settle_time"),
     ('2 = "amplifier fault"', 'x = "amplifier fault"', "ads.fault_codes.x"),
+    ('follow_time = "0.25 s"', 'follow_time = "0.03 s"', "safety.follow_time"),  # < 2 cycles
+    ('marker_error_max = "1 mm"', 'marker_error_max = "0 mm"', "tracker.marker_error_max"),
 ])
 def test_a_malformed_rig_file_is_refused_naming_the_key(tmp_path, old, new, key):
     path = _write_rig(tmp_path, [(old, new)])
@@ -76,6 +78,11 @@ def test_a_polaris_needs_its_rom_file(tmp_path):
     path = _write_rig(tmp_path, [('rom_file = "tip-tool.rom"', 'rom_file = ""')])
     with pytest.raises(ConfigError, match="tracker.rom_file"):
         load_rig(path)
+    rig = load_rig(_write_rig(tmp_path, []))  # names tip-tool.rom, beside it: not there yet
+    with pytest.raises(ConfigError, match="tracker.rom_file.*tip-tool.rom: no such file"):
+        open_rig(rig, ROBOT)  # before anything connects, not at the first reset
+    (tmp_path / "tip-tool.rom").write_bytes(b"")
+    assert open_rig(rig, ROBOT).actuators is None  # built; nothing connected
 
 
 # -- the policy on mock transports -------------------------------------------------------------
@@ -85,12 +92,18 @@ class Plc:
 
     def __init__(self):
         self.counts = np.array([1000, 2000, 3000, 4000])
-        self.forces = np.full(4, 0.5)
+        self.forces = None  # None: the amplifiers produce the command (1 N per unit)
         self.status = 0
         self.velocities = np.zeros(4)
 
     def respond(self, command):
-        return ActuatorSample(counts=self.counts.copy(), forces=self.forces.copy(),
+        if self.forces is not None:
+            forces = self.forces.copy()
+        elif command is not None and command.enable:
+            forces = command.setpoints.copy()
+        else:
+            forces = np.zeros(4)
+        return ActuatorSample(counts=self.counts.copy(), forces=forces,
                               status=self.status,
                               velocities=None if self.velocities is None
                               else self.velocities.copy())
@@ -343,6 +356,55 @@ def test_a_tool_out_of_view_too_long_is_a_sensor_error(bench):
         driver.step(np.ones(4))
 
 
+def test_a_pose_whose_markers_fit_badly_is_no_sample(bench):
+    driver, _, _, pose, transports = bench
+    driver.reset()
+    tracker = transports["tracker"]  # connected at the reset
+    respond = tracker.respond
+    fits = iter([0.2e-3, 1.5e-3, 0.9e-3])  # m; the rig file allows 1 mm
+    tracker.respond = lambda: replace(respond(), error=next(fits))
+    seen = []
+    for _ in range(3):
+        pose["frame"] += 1
+        seen.append(driver.step(np.ones(4)).tip is not None)
+    assert seen == [True, False, True]
+    tracker.respond = lambda: replace(respond(), error=1.5e-3)
+    for _ in range(30):  # a tool that always fits badly is a lost tool
+        pose["frame"] += 1
+        driver.step(np.ones(4))
+    with pytest.raises(SensorError, match="no sample of the tool"):
+        pose["frame"] += 1
+        driver.step(np.ones(4))
+
+
+def test_a_tendon_that_does_not_follow_its_command_is_a_sensor_error(bench):
+    driver, plc, _, _, _ = bench
+    driver._connect_tracker = lambda: None  # no tracker: this test is about the load cells
+    driver.reset()
+    command = np.array([5.0, 0.0, 0.0, 2.0])
+    plc.forces = np.array([2.0, 0.0, 0.0, 2.0])  # tendon 1 lags by 3 N: the force loop settling
+    for _ in range(14):  # 0.23 s: within follow_time
+        driver.step(command)
+    plc.forces = None  # it caught up: the clock starts again
+    driver.step(command)
+    plc.forces = np.array([5.0, 0.0, 0.0, 0.0])  # tendon 4 detached: it reads nothing
+    for _ in range(15):  # off for 14 cycles: 0.23 s
+        driver.step(command)
+    with pytest.raises(SensorError, match="tendon 4 does not follow its command: 2.00 N "
+                                          "commanded, 0.00 N measured, off by more than 1 N"):
+        for _ in range(2):  # 0.25 s is reached at the next read or the one after (rounding)
+            driver.step(command)
+
+
+def test_a_tendon_that_does_not_hold_at_reset_is_a_sensor_error(bench):
+    driver, plc, _, _, transports = bench
+    driver.rig = replace(driver.rig, safety=replace(driver.rig.safety, settle_time=0.5))
+    plc.forces = np.array([0.5, 0.0, 0.5, 0.5])  # tendon 2 (3.2 N at the hold) reads nothing
+    with pytest.raises(SensorError, match="tendon 2 does not follow its command: 3.20 N"):
+        driver.reset()
+    assert driver.zero is None and not transports["actuators"].commands[-1].enable
+
+
 def test_close_commands_no_force_disables_and_releases_both(bench):
     driver, _, _, _, transports = bench
     driver.reset()
@@ -521,7 +583,8 @@ def test_polaris_transport_gives_the_pose_in_metres_and_an_unseen_tool_as_none()
         pose = np.eye(4)
 
         def get_frame(self):
-            return [1], [0.0], [42], [self.pose], [0.1]
+            return [1], [0.0], [42], [self.pose], [0.1 if np.isfinite(self.pose).all()
+                                                   else np.nan]
 
     tracker = PolarisTracker.__new__(PolarisTracker)  # no serial port here
     tracker.device = Device()
@@ -530,8 +593,9 @@ def test_polaris_transport_gives_the_pose_in_metres_and_an_unseen_tool_as_none()
     reading = tracker.read()
     assert reading.frame == 42
     assert reading.pose[:3, 3] == pytest.approx([0.012, -0.0035, 0.25])
+    assert reading.error == pytest.approx(0.1e-3)  # NDI's RMS fit error, mm -> m
     Device.pose = np.full((4, 4), np.nan)
-    assert tracker.read().pose is None
+    assert tracker.read().pose is None and tracker.read().error is None
 
 
 def test_a_registration_printed_to_four_decimals_reads_as_the_nearest_rotation(tmp_path):

@@ -55,6 +55,7 @@ kind = "none"
 tension_max = "30 N"
 hold_tension = "0.5 N"
 settle_time = "0.2 s"
+follow_tolerance = "40 N"  # this image's load cells read 0.5 N whatever is commanded
 """
 
 

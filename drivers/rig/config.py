@@ -57,6 +57,7 @@ class TrackerSettings:
     rom_file: str  # the tool's .rom, relative to the rig file
     registration: np.ndarray  # 4x4 rigid transform, tracker frame -> base frame, metres
     tool_tip: np.ndarray  # m, the tip point in the tool's frame (a pivot calibration)
+    marker_error_max: float  # m: a pose whose marker fit errs more (RMS) is no sample
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,8 @@ class Safety:
     zero_tolerance: float  # m: the held arm must read |q_i| below this (the zero still holds)
     straight_tolerance: float  # m: ... and its tracked tip be this close to the axis
     tracker_timeout: float  # s: no tracker sample for longer is a fault (the marker is lost)
+    follow_tolerance: float  # N: a tendon's measured tension may differ from its command by this
+    follow_time: float  # s: ... and by more for this long is a fault (the tendon is not driven)
 
 
 @dataclass(frozen=True)
@@ -116,6 +119,8 @@ TRACKER_SCHEMA = {
     "serial_port": Field(kind="str", default=""),
     "rom_file": Field(kind="str", default=""),
     "tool_tip": Field("length", kind="vector", length=3, lo=-1.0, hi=1.0, default=(0.0,) * 3),
+    "marker_error_max": positive("length", hi=0.01, default=1e-3,
+                                 doc="the tracker's RMS error of the tool's marker fit"),
 }
 REGISTRATION_SCHEMA = {
     "rotation": Field(kind="vector", length=9, lo=-1.0, hi=1.0),
@@ -132,6 +137,9 @@ SAFETY_SCHEMA = {
     "zero_tolerance": positive("length", hi=0.01, default=0.5e-3),
     "straight_tolerance": positive("length", hi=0.05, default=3e-3),
     "tracker_timeout": positive("time", hi=10.0, default=0.5),
+    "follow_tolerance": positive("force", hi=50.0, default=1.0),
+    "follow_time": Field("time", lo=0.02, hi=5.0, default=0.25,
+                         doc="longer than the amplifiers' force loop takes to settle"),
 }
 
 
@@ -173,6 +181,9 @@ def load_rig(name_or_path: str | os.PathLike[str]) -> RigSpec:
     if safety["hold_tension"] < scaling["taut_tension"]:
         raise ConfigError(source, "safety.hold_tension", "must be at least "
                           "scaling.taut_tension: at the hold every drive must follow its tendon")
+    if safety["follow_time"] < 2.0 / main["rate"]:
+        raise ConfigError(source, "safety.follow_time", f"must be at least two cycles "
+                          f"({2.0 / main['rate']:g} s at rig.rate): a command acts a cycle late")
     if safety["tension_ceiling"] is None:
         safety["tension_ceiling"] = 1.5 * safety["tension_max"]
     elif safety["tension_ceiling"] < safety["tension_max"]:
@@ -184,7 +195,8 @@ def load_rig(name_or_path: str | os.PathLike[str]) -> RigSpec:
         scaling=Scaling(**scaling),
         tracker=TrackerSettings(kind=tracker["kind"], serial_port=tracker["serial_port"],
                                 rom_file=rom, registration=transform,
-                                tool_tip=np.array(tracker["tool_tip"])),
+                                tool_tip=np.array(tracker["tool_tip"]),
+                                marker_error_max=tracker["marker_error_max"]),
         safety=Safety(**safety))
 
 

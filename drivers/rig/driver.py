@@ -20,7 +20,11 @@ hold.
 3. wait for the next cycle start (absolute deadlines; a cycle more than a period late is
    counted in ``late_cycles`` and the schedule restarts, as in ``app.core_process``);
 4. read the actuators and the tracker and convert them (below); a bad value raises
-   :class:`SensorError` naming the channel, a PLC fault :class:`PlcFault`.
+   :class:`SensorError` naming the channel, a PLC fault :class:`PlcFault`;
+5. check that every tendon follows its command: a measured tension off the command by more
+   than ``follow_tolerance`` for ``follow_time`` is a :class:`SensorError` (a detached or broken
+   tendon reads about 0 N whatever is commanded; an amplifier that does not drive, the same).
+   The hold's cycles are checked so too.
 
 The driver paces the loop itself (``paces = True``): its frame is what the sensors show at the
 start of the next cycle, as the contract asks, and the loop must not sleep again. Any error
@@ -36,8 +40,9 @@ steps by that slack: a pretension > 0 keeps both drives following. |q_i| beyond 
 offset)``, clipped at 0 (a tared cell's noise around zero); a reading below ``-force_floor`` or
 above ``tension_ceiling`` is a broken cell or an overloaded tendon. The tip is the tool-tip point
 (``tool_tip``, in the tool's frame) carried by the tool's pose and the registration into the
-base frame, [x, y]; a repeated tracker frame or an unseen tool is no sample (None), and no
-sample for ``tracker_timeout`` is a :class:`SensorError`. A frame's ``t`` is the clock at its
+base frame, [x, y]; a repeated tracker frame, an unseen tool or a pose whose marker fit errs more
+than ``marker_error_max`` is no sample (None), and no sample for ``tracker_timeout`` is a
+:class:`SensorError`. A frame's ``t`` is the clock at its
 read, from the reset.
 """
 
@@ -101,6 +106,7 @@ class RigDriver(Driver):
         self._last_tracker_frame: int | None = None
         self._last_tip_time = 0.0
         self._sources = ["both", "both"]  # per pair: which drives give q (see _source)
+        self._off_since: list[float | None] = [None] * 4  # when tendon j left its command
 
     # -- the contract ----------------------------------------------------------------------
 
@@ -123,6 +129,7 @@ class RigDriver(Driver):
         # watchdog (docs/hardware.md); every read follows a write by a cycle
         self._send(np.zeros(4), enable=False)
         self.sleep(self.dt)
+        self._off_since = [None] * 4
         settle_until = self.clock() + self.rig.safety.settle_time
         previous, held_tip = None, None
         while True:  # hold the straight arm; the heartbeat goes on, every reading is checked
@@ -132,6 +139,7 @@ class RigDriver(Driver):
             self.sleep(self.dt)
             sample, now = self._read_actuators(), self.clock()
             tensions = self._tensions(sample.forces)
+            self._check_following(self.hold, tensions, now)
             held_tip = self._held_tip(held_tip)
             if now >= settle_until:
                 break
@@ -160,7 +168,7 @@ class RigDriver(Driver):
             reading = self.tracker.read()
         except Exception as error:
             raise RigError(f"tracker: read failed: {error}") from error
-        if reading.pose is None:
+        if not self._seen(reading):
             return last
         self._last_tracker_frame = reading.frame  # the first cycle's frame must be a new one
         return self._registered(reading.pose)
@@ -217,8 +225,9 @@ class RigDriver(Driver):
         self._send(command, enable=True)
         self._wait_for_next_cycle()
         sample = self._read_actuators()
-        return self._frame(sample, self._tensions(sample.forces), self.clock() - self._start,
-                           self._tip(self.clock()))
+        tensions = self._tensions(sample.forces)
+        self._check_following(command, tensions, self.clock())
+        return self._frame(sample, tensions, self.clock() - self._start, self._tip(self.clock()))
 
     def interrupt_with(self, should_stop: Callable[[], bool]) -> None:
         self.should_stop = should_stop
@@ -328,7 +337,7 @@ class RigDriver(Driver):
             reading: ToolPose = self.tracker.read()
         except Exception as error:
             raise RigError(f"tracker: read failed: {error}") from error
-        fresh = reading.pose is not None and reading.frame != self._last_tracker_frame
+        fresh = self._seen(reading) and reading.frame != self._last_tracker_frame
         if not fresh:
             silent = now - self._last_tip_time
             if silent > self.rig.safety.tracker_timeout:
@@ -338,6 +347,29 @@ class RigDriver(Driver):
             return None
         self._last_tracker_frame, self._last_tip_time = reading.frame, now
         return self._registered(reading.pose)
+
+    def _seen(self, reading: ToolPose) -> bool:
+        """The tool is in view and its markers fit (a marker partly hidden, smeared or
+        reflected fits worse, and its pose is off by more than the fit says)."""
+        return reading.pose is not None and (reading.error is None
+                                             or reading.error <= self.rig.tracker.marker_error_max)
+
+    def _check_following(self, commanded: np.ndarray, tensions: np.ndarray, now: float) -> None:
+        """Every tendon's measured tension follows its command (written a cycle before): off
+        by more than ``follow_tolerance`` for ``follow_time`` is a tendon that is not driven."""
+        safety = self.rig.safety
+        for j in range(4):
+            if abs(tensions[j] - commanded[j]) <= safety.follow_tolerance:
+                self._off_since[j] = None
+            elif self._off_since[j] is None:
+                self._off_since[j] = now
+            elif now - self._off_since[j] >= safety.follow_time:
+                raise SensorError(
+                    f"tendon {j + 1} does not follow its command: {commanded[j]:.2f} N "
+                    f"commanded, {tensions[j]:.2f} N measured, off by more than "
+                    f"{safety.follow_tolerance:g} N for {now - self._off_since[j]:.2f} s: a "
+                    "detached or broken tendon, an amplifier that does not drive, or a wrong "
+                    "scaling.newtons_per_unit")
 
     def _registered(self, pose: np.ndarray) -> np.ndarray:
         """The tool-tip point carried by the tool's pose and the registration: base [x, y]."""

@@ -2,7 +2,10 @@
 .rom file) on the arm's tip, in the tracker's frame, converted from millimetres to metres.
 
 NDI's advice (quoted in the library): identify a sample by the tracker's frame number, not by
-the host clock; the driver does so to tell a new sample from a repeated one.
+the host clock; the driver does so to tell a new sample from a repeated one. The library's
+tracking quality is NDI's RMS error of the marker fit (mm), passed on in metres; the driver
+drops a pose that fits worse than ``tracker.marker_error_max``. The library's smoothing buffer
+is set to one frame: an average over frames would delay the tip the outer loop feeds back.
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ class PolarisTracker(TrackerTransport):
     def __init__(self, settings: TrackerSettings, *, tracker_type: str = "polaris") -> None:
         from sksurgerynditracker.nditracker import NDITracker  # the rig extra
 
-        configuration = {"tracker type": tracker_type, "romfiles": [settings.rom_file]}
+        configuration = {"tracker type": tracker_type, "romfiles": [settings.rom_file],
+                         "smoothing buffer": 1}
         if settings.serial_port:
             configuration["serial port"] = settings.serial_port
         self.device = NDITracker(configuration)  # raises IOError/KeyError naming what is wrong
@@ -26,7 +30,7 @@ class PolarisTracker(TrackerTransport):
             self.device.start_tracking()
 
     def read(self) -> ToolPose:
-        _, _, frames, tracking, _ = self.device.get_frame()
+        _, _, frames, tracking, quality = self.device.get_frame()
         if len(tracking) != 1:
             raise ConnectionError(f"the tracker reports {len(tracking)} tools, 1 expected")
         pose = np.asarray(tracking[0], dtype=float)
@@ -35,7 +39,8 @@ class PolarisTracker(TrackerTransport):
             return ToolPose(frame=frame, pose=None)  # the tool is not seen (NaN from the device)
         pose = pose.copy()
         pose[:3, 3] *= 1e-3  # mm -> m
-        return ToolPose(frame=frame, pose=pose)
+        error = float(quality[0]) * 1e-3 if np.isfinite(quality[0]) else None
+        return ToolPose(frame=frame, pose=pose, error=error)
 
     def close(self) -> None:
         self.device.close()
