@@ -20,7 +20,7 @@ import uuid
 import numpy as np
 
 from control_core import CONTROLLER_KINDS, Robot
-from control_core.kinematics import backbone
+from control_core.kinematics import backbone, tip_position
 
 from .bus import Bus
 from .messages import (EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, State, Status,
@@ -45,7 +45,8 @@ class Console:
         self._lock = threading.Lock()
         self._state: State | None = None
         self._status: Status | None = None
-        self._history: collections.deque[tuple[float, float, float, float, float, float]] = (
+        # t, tracked error, model error, T1..T4
+        self._history: collections.deque[tuple[float, ...]] = (
             collections.deque(maxlen=int(HISTORY_S * 60)))
         self._trail: collections.deque[np.ndarray] = collections.deque(maxlen=240)
         self._stop = threading.Event()
@@ -111,10 +112,14 @@ class Console:
             estop = gui.add_button("EMERGENCY STOP", color="red")
             reset = gui.add_button("Reset")
         seconds = {"x": {"time": False}}  # t is seconds of the run, not a clock time
+        # the tracked tip's error is the true one; the model's tip from the encoders' q (Eq. 2)
+        # is shown beside it, so a rig without a tracker has an error plot too, and the gap
+        # between the two is what the kinematic model misses
         self.error_plot = gui.add_uplot(
-            data=(np.zeros(1), np.zeros(1)), series=({"label": "t (s)"},
-                                                     {"label": "error (mm)", "stroke": "red"}),
-            title="tracking error (tracker)", aspect=2.0, scales=seconds)
+            data=(np.zeros(1), np.zeros(1), np.zeros(1)),
+            series=({"label": "t (s)"}, {"label": "tracker (mm)", "stroke": "red"},
+                    {"label": "model tip from q (mm)", "stroke": "gray", "dash": (6.0, 4.0)}),
+            title="tracking error (mm)", aspect=2.0, scales=seconds)
         self.tension_plot = gui.add_uplot(
             data=(np.zeros(1),) + tuple(np.zeros(1) for _ in range(4)),
             series=({"label": "t (s)"}, {"label": "T1", "stroke": "red"},
@@ -145,11 +150,19 @@ class Console:
                 self._history.clear()
                 self._trail.clear()
             self._state = state
-            error = (np.nan if state.tip is None or state.tip_desired is None
-                     else float(np.hypot(*np.subtract(state.tip, state.tip_desired))) * 1e3)
-            self._history.append((state.t, error, *state.tensions))
+            self._history.append((state.t, *self._errors(state), *state.tensions))
         if self.rerun is not None:
             self.rerun.add(state)
+
+    def _errors(self, state: State) -> tuple[float, float]:
+        """mm from the reference: of the tracked tip, and of the model's tip from q (NaN where
+        there is no reference, or no tracker sample)."""
+        if state.tip_desired is None:
+            return np.nan, np.nan
+        model = tip_position(self.robot, np.array(state.q))
+        tracked = (np.nan if state.tip is None
+                   else float(np.hypot(*np.subtract(state.tip, state.tip_desired))) * 1e3)
+        return tracked, float(np.hypot(*(model - state.tip_desired))) * 1e3
 
     def _on_status(self, key: str, payload: bytes) -> None:
         try:
@@ -205,8 +218,8 @@ class Console:
                 self.desired.position = np.array([*state.tip_desired, height])
         if history is not None and len(history) > 1:
             t = history[:, 0]
-            self.error_plot.data = (t, history[:, 1])
-            self.tension_plot.data = (t, *history[:, 2:6].T)
+            self.error_plot.data = (t, history[:, 1], history[:, 2])
+            self.tension_plot.data = (t, *history[:, 3:7].T)
 
     def close(self) -> None:
         self._stop.set()

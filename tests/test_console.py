@@ -1,0 +1,53 @@
+"""The console's plots from the states on the bus (no browser: the viser handles' data)."""
+
+import time
+
+import numpy as np
+import pytest
+
+from app.bus import MemoryBus
+from app.console import Console
+from app.messages import State, encode, keys
+from control_core import load_robot
+from control_core.kinematics import tip_position
+from processes import free_port
+
+ROBOT = load_robot("experiment")
+
+
+def pair(values) -> tuple[float, float]:
+    """The protocol takes Python floats."""
+    return tuple(float(v) for v in values)
+
+
+def plotted(console: Console, rows: int, timeout: float = 5.0):
+    """The error plot's data once the redraw loop has drawn ``rows`` states."""
+    deadline = time.monotonic() + timeout
+    while len(console.error_plot.data[0]) < rows:
+        assert time.monotonic() < deadline, "the console did not redraw"
+        time.sleep(0.02)
+    return console.error_plot.data
+
+
+def test_the_error_plot_shows_the_model_tip_without_a_tracker_and_both_with_one():
+    bus = MemoryBus()
+    console = Console(ROBOT, bus, port=free_port())
+    try:
+        q = np.array([-2e-3, 1e-3])
+        model = tip_position(ROBOT, q)
+        desired = model + [3e-3, -4e-3]  # 5 mm from the model's tip
+        states = [
+            State(seq=0, t=0.0, q=pair(q), tip=None, tip_desired=pair(desired)),  # no tracker
+            State(seq=1, t=1 / 60, q=pair(q), tip=pair(desired + [1e-3, 0.0]),
+                  tip_desired=pair(desired)),  # tracked 1 mm off the reference
+            State(seq=2, t=2 / 60, q=pair(q), tip=None, tip_desired=None),  # no reference
+        ]
+        for state in states:
+            bus.publish(keys()["state"], encode(state))
+        t, tracked, from_model = plotted(console, 3)
+        assert t == pytest.approx([0.0, 1 / 60, 2 / 60])
+        assert np.isnan(tracked[0]) and tracked[1] == pytest.approx(1.0)
+        assert from_model[:2] == pytest.approx([5.0, 5.0])
+        assert np.isnan(tracked[2]) and np.isnan(from_model[2])
+    finally:
+        console.close()
