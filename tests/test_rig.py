@@ -549,6 +549,10 @@ def test_the_registration_table_reads_back_into_the_rig_file(tmp_path):
     ("0,0,0,0,0,0\n0.1,0,0,0.1,0,0\n0.2,0,0,0.2,0,0\n", "on one line"),
     ("0,0,0,0,0,0\n1,0,0,1,0\n", "row 3: 5 values"),
     ("0,0,0,0,0,0\n1,0,x,1,0,0\n", "row 3: not numbers"),
+    ("0,0,0,0,0,0\n5,0,0,0.005,0,0\n0,5,0,0,0.005,0\n",  # tracker in mm, base in m
+     "1000 times as far apart"),
+    ("-20,-40,-1500,0,0,0\n80,-40,-1500,100,0,0\n-20,60,-1500,0,100,0\n",  # both in mm
+     "tracker coordinate is 1500 m"),
 ])
 def test_bad_registration_points_are_refused_naming_why(tmp_path, rows, match):
     from drivers.rig.registration import COLUMNS, read_points, register

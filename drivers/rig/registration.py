@@ -50,6 +50,7 @@ def register(tracker_points: np.ndarray, base_points: np.ndarray) -> Registratio
     if spread[1] < 1e-3 * spread[0] or spread[1] < 1e-6:
         raise ValueError("the registration points lie on one line (or on one point): the "
                          "rotation about that line is not determined")
+    _check_metres(tracker_points, base_points)
     rotation, _ = Rotation.align_vectors(base_points - base_centre,
                                          tracker_points - tracker_centre)
     matrix = rotation.as_matrix()
@@ -57,6 +58,28 @@ def register(tracker_points: np.ndarray, base_points: np.ndarray) -> Registratio
     transform[:3, :3], transform[:3, 3] = matrix, base_centre - matrix @ tracker_centre
     residuals = np.linalg.norm(tracker_points @ matrix.T + transform[:3, 3] - base_points, axis=1)
     return Registration(transform, float(np.sqrt(np.mean(residuals ** 2))), residuals)
+
+
+MAX_COORDINATE = 10.0  # m: beyond any tracker's volume (a Polaris Vega reaches about 3 m)
+
+
+def _check_metres(tracker_points: np.ndarray, base_points: np.ndarray) -> None:
+    """The points are in metres, in both frames: a rigid transform keeps the distances between
+    them, so a set in millimetres shows as a scale of 1000, or as coordinates no tracker
+    reaches."""
+    for name, points in (("tracker", tracker_points), ("base", base_points)):
+        largest = float(np.max(np.abs(points)))
+        if largest > MAX_COORDINATE:
+            raise ValueError(f"a {name} coordinate is {largest:g} m, beyond any tracker's "
+                             "volume: the points must be in metres (millimetres?)")
+    pairs = np.triu_indices(len(base_points), k=1)
+    tracker_distances = np.linalg.norm(tracker_points[pairs[0]] - tracker_points[pairs[1]], axis=1)
+    base_distances = np.linalg.norm(base_points[pairs[0]] - base_points[pairs[1]], axis=1)
+    scale = float(np.sum(tracker_distances) / np.sum(base_distances))
+    if not 0.9 < scale < 1.1:
+        raise ValueError(f"the tracker's points are {scale:.4g} times as far apart as the base "
+                         "points: a rigid transform keeps distances, so the two sets are not "
+                         "the same points in the same unit (one in millimetres?)")
 
 
 def read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
