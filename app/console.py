@@ -15,6 +15,7 @@ from __future__ import annotations
 import collections
 import sys
 import threading
+import time
 import uuid
 
 import numpy as np
@@ -27,6 +28,7 @@ from .messages import (EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, St
                        Stop, decode, encode, keys)
 
 HISTORY_S = 10.0  # s of history in the plots
+STALE_AFTER = 0.5  # s without a state from a live core: the page says the arm shown is old
 TRAJECTORIES = ("circle", "compound")
 
 
@@ -44,6 +46,7 @@ class Console:
         self.redraw_period = 1.0 / redraw_hz
         self._lock = threading.Lock()
         self._state: State | None = None
+        self._state_arrived = 0.0  # monotonic time of the latest state
         self._status: Status | None = None
         # t, tracked error, model error, T1..T4
         self._history: collections.deque[tuple[float, ...]] = (
@@ -149,7 +152,7 @@ class Console:
             if self._state is not None and state.t < self._state.t:  # the core was reset
                 self._history.clear()
                 self._trail.clear()
-            self._state = state
+            self._state, self._state_arrived = state, time.monotonic()
             self._history.append((state.t, *self._errors(state), *state.tensions))
         if self.rerun is not None:
             self.rerun.add(state)
@@ -196,11 +199,12 @@ class Console:
     def _redraw(self) -> None:
         with self._lock:
             state, status, alive = self._state, self._status, bool(self.cores_alive)
+            state_age = None if state is None else time.monotonic() - self._state_arrived
             history = np.array(self._history) if self._history else None
             if state is not None and state.tip is not None:
                 self._trail.append(np.array([*state.tip, np.nan]))  # z: set below
             trail = np.array(self._trail) if self._trail else None
-        self.status_text.content = _status_markdown(status, alive)
+        self.status_text.content = _status_markdown(status, alive, state_age)
         if self.rerun is not None:
             self.rerun.flush()
         if state is None:
@@ -232,17 +236,22 @@ class Console:
             self.server.stop()
 
 
-def _status_markdown(status: Status | None, core_alive: bool) -> str:
+def _status_markdown(status: Status | None, core_alive: bool,
+                     state_age: float | None = None) -> str:
     if not core_alive:
         return "**control core: not connected** (commands are not delivered)"
     if status is None:
         return "**control core connected**, waiting for its status"
+    # a core that publishes no state (a rig's reset holding the arm, a stalled loop): the arm
+    # and the plots shown are the last ones seen, and the page says so
+    stale = (f"  \n**no state for {state_age:.1f} s**: the arm shown is the last one seen"
+             if state_age is not None and state_age > STALE_AFTER else "")
     late = (f", {status.late_cycles} late cycle{'s' if status.late_cycles > 1 else ''}"
             if status.late_cycles else "")
     recording = f"  \nrecording `{status.recording}`" if status.recording else ""
     return (f"**{status.mode.value.upper()}** - {status.robot} on {status.driver}, "
             f"{status.controller} at {status.rate_hz:g} Hz{late}  \n{status.message}"
-            f"{recording}")
+            f"{recording}{stale}")
 
 
 def run_console(console: Console, stop: threading.Event | None = None) -> None:

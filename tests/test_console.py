@@ -7,7 +7,7 @@ import pytest
 
 from app.bus import MemoryBus
 from app.console import Console
-from app.messages import State, encode, keys
+from app.messages import State, Status, encode, keys
 from control_core import load_robot
 from control_core.kinematics import tip_position
 from processes import free_port
@@ -49,5 +49,29 @@ def test_the_error_plot_shows_the_model_tip_without_a_tracker_and_both_with_one(
         assert np.isnan(tracked[0]) and tracked[1] == pytest.approx(1.0)
         assert from_model[:2] == pytest.approx([5.0, 5.0])
         assert np.isnan(tracked[2]) and np.isnan(from_model[2])
+    finally:
+        console.close()
+
+
+def test_the_status_says_when_no_state_has_come_for_a_while():
+    bus = MemoryBus()
+    console = Console(ROBOT, bus, port=free_port())
+    try:
+        bus.declare_alive(keys()["alive_core"] + "/1")
+        bus.publish(keys()["status"], encode(Status(message="resetting rig: held straight")))
+        bus.publish(keys()["state"], encode(State()))
+        deadline = time.monotonic() + 5.0
+        while "resetting rig" not in console.status_text.content:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        assert "no state" not in console.status_text.content  # fresh
+        while "no state for" not in console.status_text.content:  # the core publishes nothing (a rig's hold)
+            assert time.monotonic() < deadline, console.status_text.content
+            time.sleep(0.02)
+        assert "the arm shown is the last one seen" in console.status_text.content
+        bus.publish(keys()["state"], encode(State(seq=1, t=1 / 60)))
+        while "no state for" in console.status_text.content:
+            assert time.monotonic() < deadline, console.status_text.content
+            time.sleep(0.02)
     finally:
         console.close()
