@@ -86,7 +86,8 @@ def _experiment(args: argparse.Namespace) -> int:
         raise ValueError(f"--cycles must be >= 1, got {args.cycles}")
     start = time.perf_counter()
     for name in names:
-        folder = run_experiment(name, args.out, progress=not args.quiet, cycles=args.cycles)
+        folder = run_experiment(name, args.out, progress=not args.quiet, cycles=args.cycles,
+                                rate=args.rate)
         print(f"{name}: {folder / 'report.md'}")
     print(f"wall time {time.perf_counter() - start:.1f} s")
     return 0
@@ -356,6 +357,10 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--out", type=Path, default=Path("out"), help="output folder")
     experiment.add_argument("--cycles", type=int, default=None,
                             help="override the number of cycles (the paper: 2)")
+    experiment.add_argument("--rate", type=float, default=None, metavar="HZ",
+                            help="control rate of every run, up to 1000 Hz (default: the "
+                                 "controller file's, 60 Hz; the paper does not give the rate of "
+                                 "its Appendix B simulation: docs/reproduction.md item 1)")
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")
     experiment.set_defaults(func=_experiment)
 

@@ -24,6 +24,7 @@ PERIODS = {"D1": 20.0, "D2": 10.0, "D3": 6.0}  # Section 3.4
 LOADS_G = (50, 100)  # Tables 4 and 5
 TRAJECTORIES = ("circle", "compound")
 CYCLES = 2  # Section 3.1: "extended to include two cycles"; Appendix B keeps the same paths
+MAX_RATE = 1000.0  # Hz: the plant integrates in steps of at most 1 ms, one or more per cycle
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,7 @@ class RunSpec:
     allocation: str = "antagonistic"  # or "single": no Eq. 12, tendon i alone (slack shown)
     seed: int = 0
     mu: float | None = None  # capstan coefficient of the plant (None: the robot file's)
+    rate: float | None = None  # Hz, the control rate (None: the controller file's)
 
     @property
     def name(self) -> str:
@@ -49,6 +51,8 @@ class RunSpec:
             parts.append(f"{self.allocation}-tendon")
         if self.mu is not None:
             parts.append(f"mu{self.mu:g}")
+        if self.rate is not None:
+            parts.append(f"{self.rate:g}Hz")
         return "_".join(parts)
 
 
@@ -76,6 +80,8 @@ def execute(spec: RunSpec) -> RunResult:
     """One closed-loop run of ``spec``, scored."""
     robot = load_robot(spec.robot)
     params = load_controller(spec.robot)
+    if spec.rate is not None:
+        params = replace(params, rate=spec.rate)
     plant = load_plant(spec.plant)
     if spec.mu is not None:
         plant = replace(plant, friction=replace(plant.friction, mu=spec.mu))
@@ -178,8 +184,10 @@ EXPERIMENTS: dict[str, Callable[[], list[RunSpec]]] = {
 
 
 def run_experiment(name: str, out: Path, *, progress: bool = True,
-                   cycles: int | None = None) -> Path:
-    """Run every run of experiment ``name`` and write ``out/name/``; returns that folder."""
+                   cycles: int | None = None, rate: float | None = None) -> Path:
+    """Run every run of experiment ``name`` and write ``out/name/``; returns that folder.
+    ``cycles`` and ``rate`` (Hz) override the paper's two cycles and the controller file's
+    rate for every run."""
     from app.report import write_report  # matplotlib is only needed here
     from app.runlog import write_run
 
@@ -188,6 +196,10 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
     specs = EXPERIMENTS[name]()
     if cycles is not None:
         specs = [replace(spec, cycles=cycles) for spec in specs]
+    if rate is not None:
+        if not 0.0 < rate <= MAX_RATE:
+            raise ValueError(f"the control rate must be in (0, {MAX_RATE:g}] Hz, got {rate:g}")
+        specs = [replace(spec, rate=rate) for spec in specs]
     folder = Path(out) / name
     (folder / "runs").mkdir(parents=True, exist_ok=True)
     results = []

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from app import paper_numbers as paper
+from app.experiments import CYCLES
 from control_core.metrics import welch_one_tailed
 
 if TYPE_CHECKING:
@@ -128,11 +129,17 @@ def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
     for result in results:
         conditions[_condition(result)].append(result)
     first = results[0].spec
+    rate = results[0].sidecar["rate_hz"]
+    rate_text = (f"{rate:g} Hz (`--rate`; not the controller file's)" if first.rate is not None
+                 else f"{rate:g} Hz (the controller file's)")
+    options = "".join(f" --{key} {value:g}" for key, value in
+                      (("cycles", first.cycles if first.cycles != CYCLES else None),
+                       ("rate", first.rate)) if value is not None)
     md = [f"# Experiment `{name}`", "",
           f"Robot set `{first.robot}`, simulated plant `{first.plant}`, {first.cycles} cycles per "
-          "path, the controller's rate; errors are those of the simulator's true tip (the "
+          f"path, control at {rate_text}; errors are those of the simulator's true tip (the "
           "tracker's noise is not counted as tracking error). Columns 'paper' are the paper's own "
-          "numbers for the same row. Rerun: `tdcr experiment " + name + " --out DIR`.", ""]
+          f"numbers for the same row. Rerun: `tdcr experiment {name}{options} --out DIR`.", ""]
     tests, figures = [], []
     for index, (condition, runs) in enumerate(conditions.items()):
         md += [f"## {_condition_title(condition)}", ""] + _table(name, condition, runs) + [""]
@@ -178,7 +185,7 @@ def _run_entry(result: "RunResult") -> dict:
             "robot": spec.robot, "plant": spec.plant, "load_g": spec.load_g,
             "load_mode": spec.load_mode, "period_s": spec.period, "cycles": spec.cycles,
             "allocation": spec.allocation, "seed": spec.seed,
-            "rmse_mm": m["rmse_mm"], "sd_mm": m["sd_mm"], "se_mm": m["se_mm"],
+            "rate_hz": result.sidecar["rate_hz"], "rmse_mm": m["rmse_mm"], "sd_mm": m["sd_mm"], "se_mm": m["se_mm"],
             "rmse_rel_pct": m["rmse_rel_pct"], "sd_rel_pct": m["sd_rel_pct"],
             "fermse_N": m["fermse_N"], "dynamic_term_N": m["dynamic_term_N"],
             "min_tension_N": m["min_tension_N"], "max_tension_N": m["max_tension_N"],

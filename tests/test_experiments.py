@@ -81,3 +81,20 @@ def test_runs_are_deterministic():
 def test_unknown_experiment_is_a_clear_error(capsys, tmp_path):
     assert main(["experiment", "table-9", "--out", str(tmp_path)]) == 2
     assert "unknown experiment 'table-9'" in capsys.readouterr().err
+
+
+def test_the_control_rate_can_be_set_for_every_run_and_the_report_says_so(tmp_path):
+    folder = run_experiment("appendix-b", tmp_path, progress=False, cycles=1, rate=120.0)
+    report = json.loads((folder / "report.json").read_text())
+    for entry in report["runs"]:
+        assert entry["rate_hz"] == 120.0 and entry["name"].endswith("_120Hz")
+        assert read_run(folder / entry["run_log"]).rate == pytest.approx(120.0)  # rows at 120 Hz
+    text = (folder / "report.md").read_text()
+    assert "control at 120 Hz (`--rate`; not the controller file's)" in text
+    assert "`tdcr experiment appendix-b --cycles 1 --rate 120 --out DIR`" in text
+
+
+@pytest.mark.parametrize("rate", ["0", "2000", "nan"])
+def test_a_rate_out_of_range_is_a_clear_error(capsys, tmp_path, rate):
+    assert main(["experiment", "appendix-b", "--rate", rate, "--out", str(tmp_path)]) == 2
+    assert "the control rate must be in (0, 1000] Hz" in capsys.readouterr().err
