@@ -12,7 +12,8 @@ from control_core import (load_controller, load_robot, load_trajectory, make_con
 from control_core.config import ConfigError
 from control_core.metrics import rmse
 from drivers.base import CommandError
-from drivers.rig import PlcFault, RigDriver, RigError, SensorError, load_rig, open_rig
+from drivers.rig import (PlcFault, RigDriver, RigError, SensorError, TendonError, load_rig,
+                         open_rig)
 from drivers.rig.mock import MockActuators, MockTracker
 from drivers.rig.transports import ActuatorSample, ToolPose
 from drivers.simulator import Simulator, load_plant
@@ -64,6 +65,7 @@ def test_bundled_rig_file_reads_in_si():
     ('settle_time = "3 s"', 'settle_time = "30 s"', "safety.settle_time"),
     ('2 = "amplifier fault"', 'x = "amplifier fault"', "ads.fault_codes.x"),
     ('follow_time = "0.25 s"', 'follow_time = "0.03 s"', "safety.follow_time"),  # < 2 cycles
+    ('follow_tolerance = "1 N"', 'follow_tolerance = "30 N"', "safety.follow_tolerance"),
     ('marker_error_max = "1 mm"', 'marker_error_max = "0 mm"', "tracker.marker_error_max"),
 ])
 def test_a_malformed_rig_file_is_refused_naming_the_key(tmp_path, old, new, key):
@@ -297,8 +299,10 @@ def test_load_cells_are_scaled_tared_and_checked(bench):
     driver, plc, _, _, _ = bench
     driver.rig = replace(driver.rig, scaling=replace(
         driver.rig.scaling, newtons_per_unit=(2.0,) * 4, force_offset=(0.1,) * 4))
+    plc.forces = driver.hold / 2.0 + 0.1  # the held tensions, in the cells' raw unit
+    assert driver.reset().tensions == pytest.approx(driver.hold)
     plc.forces = np.array([1.1, 0.1, 0.05, 2.6])
-    frame = driver.reset()
+    frame = driver.step(np.array([2.0, 0.0, 0.0, 5.0]))
     assert frame.tensions == pytest.approx([2.0, 0.0, 0.0, 5.0])  # -0.1 N of noise reads 0
     for raw, match in (([1.1, np.nan, 0.1, 0.1], "load cell of tendon 2 reads nan"),
                        ([1.1, 0.1, -1.0, 0.1], "tendon 3 reads -2.2 N"),
@@ -377,32 +381,80 @@ def test_a_pose_whose_markers_fit_badly_is_no_sample(bench):
         driver.step(np.ones(4))
 
 
-def test_a_tendon_that_does_not_follow_its_command_is_a_sensor_error(bench):
+class Amplifiers:
+    """Force loops that move each tendon's tension towards its setpoint at ``slew`` N/s (read
+    once a cycle); a detached tendon reads nothing."""
+
+    def __init__(self, plc: Plc, slew: float) -> None:
+        self.plc, self.step = plc, slew / 60.0
+        self.tension = np.zeros(4)
+        self.detached: list[int] = []
+
+    def respond(self, command):
+        target = command.setpoints if command is not None and command.enable else np.zeros(4)
+        self.tension += np.clip(target - self.tension, -self.step, self.step)
+        forces = self.tension.copy()
+        forces[self.detached] = 0.0
+        return replace(Plc.respond(self.plc, command), forces=forces)
+
+
+def amplified(bench, slew: float) -> tuple[RigDriver, Amplifiers]:
     driver, plc, _, _, _ = bench
-    driver._connect_tracker = lambda: None  # no tracker: this test is about the load cells
+    amplifiers = Amplifiers(plc, slew)
+    driver._connect_actuators = lambda: MockActuators(amplifiers.respond)
+    driver._connect_tracker = lambda: None  # no tracker: these tests are about the load cells
     driver.reset()
+    return driver, amplifiers
+
+
+def test_a_lagging_or_slewing_force_loop_follows(bench):
+    driver, amplifiers = amplified(bench, slew=30.0)  # 0.5 N a cycle
+    pull, release = np.array([12.0, 0.0, 0.0, 2.0]), np.array([0.5, 0.5, 0.5, 0.5])
+    for _ in range(40):  # up to 12 N in 0.4 s: off the command for longer than follow_time
+        driver.step(pull)
+    for _ in range(40):  # then the pretension, as an emergency stop commands it
+        driver.step(release)
+    assert amplifiers.tension == pytest.approx(release)
+    for k in range(60):  # a command that swings by 10 N every cycle, followed a cycle late
+        driver.step(np.array([10.0, 0.0, 0.0, 2.0]) if k % 2 else np.array([0.0, 0.0, 10.0, 2.0]))
+
+
+def test_a_tendon_that_does_not_follow_its_command_is_a_tendon_error(bench):
+    driver, amplifiers = amplified(bench, slew=300.0)
     command = np.array([5.0, 0.0, 0.0, 2.0])
-    plc.forces = np.array([2.0, 0.0, 0.0, 2.0])  # tendon 1 lags by 3 N: the force loop settling
-    for _ in range(14):  # 0.23 s: within follow_time
+    for _ in range(20):  # longer than follow_time: the hold's 0.5 N is out of the band
         driver.step(command)
-    plc.forces = None  # it caught up: the clock starts again
-    driver.step(command)
-    plc.forces = np.array([5.0, 0.0, 0.0, 0.0])  # tendon 4 detached: it reads nothing
-    for _ in range(15):  # off for 14 cycles: 0.23 s
+    amplifiers.detached = [3]  # tendon 4 comes off: it reads nothing under its 2 N pull
+    for _ in range(15):  # outside its band for 14 cycles: 0.23 s, less than follow_time
         driver.step(command)
-    with pytest.raises(SensorError, match="tendon 4 does not follow its command: 2.00 N "
-                                          "commanded, 0.00 N measured, off by more than 1 N"):
+    with pytest.raises(TendonError, match="tendon 4 does not follow its command: 0.00 N "
+                                          "measured for 0.2[57] s, 2.00 N commanded"):
         for _ in range(2):  # 0.25 s is reached at the next read or the one after (rounding)
             driver.step(command)
 
 
-def test_a_tendon_that_does_not_hold_at_reset_is_a_sensor_error(bench):
-    driver, plc, _, _, transports = bench
-    driver.rig = replace(driver.rig, safety=replace(driver.rig.safety, settle_time=0.5))
-    plc.forces = np.array([0.5, 0.0, 0.5, 0.5])  # tendon 2 (3.2 N at the hold) reads nothing
-    with pytest.raises(SensorError, match="tendon 2 does not follow its command: 3.20 N"):
+def test_an_amplifier_much_slower_than_follow_time_is_a_tendon_error(bench):
+    driver, amplifiers = amplified(bench, slew=300.0)
+    amplifiers.step = 3.0 / 60.0  # 3 N/s: 12 N takes 4 s
+    with pytest.raises(TendonError, match="tendon 1 does not follow.*PLC's slew limit"):
+        for _ in range(60):
+            driver.step(np.array([12.0, 0.0, 0.0, 2.0]))
+
+
+@pytest.mark.parametrize("tendon", [0, 1, 2, 3])
+def test_a_tendon_that_does_not_hold_at_reset_is_a_tendon_error(bench, tendon):
+    """Each tendon: also those whose hold (0.5 N) is within the follow tolerance of nothing."""
+    driver, plc, _, _, _ = bench
+    amplifiers = Amplifiers(plc, slew=300.0)
+    amplifiers.detached = [tendon]
+    actuators = MockActuators(amplifiers.respond)
+    driver._connect_actuators = lambda: actuators
+    hold = driver.hold[tendon]
+    with pytest.raises(TendonError, match=f"held straight, tendon {tendon + 1} reads 0.00 N for "
+                                          f"a hold of {hold:.2f} N"):
         driver.reset()
-    assert driver.zero is None and not transports["actuators"].commands[-1].enable
+    assert driver.zero is None  # not homed
+    assert not actuators.commands[-1].enable and actuators.closed
 
 
 def test_close_commands_no_force_disables_and_releases_both(bench):

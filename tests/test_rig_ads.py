@@ -55,16 +55,26 @@ kind = "none"
 tension_max = "30 N"
 hold_tension = "0.5 N"
 settle_time = "0.2 s"
-follow_tolerance = "40 N"  # this image's load cells read 0.5 N whatever is commanded
 """
+
+
+class Setpoints(PLCVariable):
+    """The setpoints, which the load cells then read: amplifiers that follow at once."""
+
+    forces: PLCVariable | None = None
+
+    def write(self, value: bytes, request=None) -> None:
+        super().write(value, request)
+        if self.forces is not None:
+            self.forces.write(value, request)
 
 
 def plc_handler() -> AdvancedHandler:
     """The PLC image the rig file names, with the types docs/hardware.md gives."""
     handler = AdvancedHandler()
+    handler.add_variable(Setpoints("GVL.aSetpoint", struct.pack("<4d", *[0.0] * 4),
+                                   constants.ADST_REAL64, "ARRAY [1..4] OF LREAL"))
     for name, value, ads_type, plc_type in (
-            ("GVL.aSetpoint", struct.pack("<4d", *[0.0] * 4), constants.ADST_REAL64,
-             "ARRAY [1..4] OF LREAL"),
             ("GVL.bEnable", struct.pack("<?", False), constants.ADST_BIT, "BOOL"),
             ("GVL.nHeartbeat", struct.pack("<I", 0), constants.ADST_UINT32, "UDINT"),
             ("GVL.aCounts", struct.pack("<4i", *COUNTS), constants.ADST_INT32,
@@ -73,6 +83,8 @@ def plc_handler() -> AdvancedHandler:
              "ARRAY [1..4] OF LREAL"),
             ("GVL.nFault", struct.pack("<I", 0), constants.ADST_UINT32, "UDINT")):
         handler.add_variable(PLCVariable(name, value, ads_type, plc_type))
+    handler.get_variable_by_name("GVL.aSetpoint").forces = handler.get_variable_by_name(
+        "GVL.aForce")
     return handler
 
 
@@ -125,7 +137,7 @@ def test_ads_transport_writes_and_reads_the_named_symbols(plc, rig_file):
         assert symbol(handler, "GVL.nHeartbeat", "<I") == (7,)
         sample = actuators.read()
         assert sample.counts.tolist() == list(COUNTS)
-        assert sample.forces.tolist() == [0.5] * 4
+        assert sample.forces.tolist() == [1.5, 0.0, 2.5, 0.0]  # this image's cells follow
         assert sample.status == 0 and sample.velocities is None
     finally:
         actuators.close()

@@ -10,7 +10,7 @@ from control_core import Robot
 from control_core.config import ConfigError
 
 from .config import RigSpec, load_rig
-from .driver import PlcFault, RigDriver, RigError, SensorError
+from .driver import PlcFault, RigDriver, RigError, SensorError, TendonError
 
 
 def open_rig(rig: RigSpec, robot: Robot) -> RigDriver:
@@ -40,5 +40,5 @@ def open_rig(rig: RigSpec, robot: Robot) -> RigDriver:
     return RigDriver(rig, robot, actuators, tracker)
 
 
-__all__ = ["PlcFault", "RigDriver", "RigError", "RigSpec", "SensorError", "load_rig",
-           "open_rig"]
+__all__ = ["PlcFault", "RigDriver", "RigError", "RigSpec", "SensorError", "TendonError",
+           "load_rig", "open_rig"]

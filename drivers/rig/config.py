@@ -70,8 +70,8 @@ class Safety:
     zero_tolerance: float  # m: the held arm must read |q_i| below this (the zero still holds)
     straight_tolerance: float  # m: ... and its tracked tip be this close to the axis
     tracker_timeout: float  # s: no tracker sample for longer is a fault (the marker is lost)
-    follow_tolerance: float  # N: a tendon's measured tension may differ from its command by this
-    follow_time: float  # s: ... and by more for this long is a fault (the tendon is not driven)
+    follow_tolerance: float  # N: a tendon's tension may lie this far outside its recent commands
+    follow_time: float  # s: how far back "recent" goes (the force loop's lag, the PLC's slew)
 
 
 @dataclass(frozen=True)
@@ -139,7 +139,7 @@ SAFETY_SCHEMA = {
     "tracker_timeout": positive("time", hi=10.0, default=0.5),
     "follow_tolerance": positive("force", hi=50.0, default=1.0),
     "follow_time": Field("time", lo=0.02, hi=5.0, default=0.25,
-                         doc="longer than the amplifiers' force loop takes to settle"),
+                         doc="the force loop's settling plus the PLC's slew of the largest step"),
 }
 
 
@@ -184,6 +184,9 @@ def load_rig(name_or_path: str | os.PathLike[str]) -> RigSpec:
     if safety["follow_time"] < 2.0 / main["rate"]:
         raise ConfigError(source, "safety.follow_time", f"must be at least two cycles "
                           f"({2.0 / main['rate']:g} s at rig.rate): a command acts a cycle late")
+    if safety["follow_tolerance"] >= safety["tension_max"]:
+        raise ConfigError(source, "safety.follow_tolerance", "must be below safety.tension_max "
+                          "(a wider band checks nothing)")
     if safety["tension_ceiling"] is None:
         safety["tension_ceiling"] = 1.5 * safety["tension_max"]
     elif safety["tension_ceiling"] < safety["tension_max"]:

@@ -21,10 +21,14 @@ hold.
    counted in ``late_cycles`` and the schedule restarts, as in ``app.core_process``);
 4. read the actuators and the tracker and convert them (below); a bad value raises
    :class:`SensorError` naming the channel, a PLC fault :class:`PlcFault`;
-5. check that every tendon follows its command: a measured tension off the command by more
-   than ``follow_tolerance`` for ``follow_time`` is a :class:`SensorError` (a detached or broken
-   tendon reads about 0 N whatever is commanded; an amplifier that does not drive, the same).
-   The hold's cycles are checked so too.
+5. check that every tendon follows its commands: its measured tension must lie within
+   ``follow_tolerance`` of the range of what was commanded over the last ``follow_time`` (which
+   allows the force loop's lag and the PLC's slew limit that long); outside it for
+   ``follow_time`` in a row (a disturbance the force loop rejects) is a :class:`TendonError`
+   (a detached or broken tendon reads about 0 N under a sustained pull, and so does one whose
+   amplifier does not drive). At the end of the reset's hold every
+   tendon must carry its hold tension to within ``follow_tolerance``, and at least
+   ``taut_tension``.
 
 The driver paces the loop itself (``paces = True``): its frame is what the sensors show at the
 start of the next cycle, as the contract asks, and the loop must not sleep again. Any error
@@ -48,6 +52,7 @@ read, from the reset.
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from typing import Callable
@@ -72,6 +77,10 @@ class SensorError(RigError):
 
 class PlcFault(RigError):
     """The embedded controller reports a fault of its own."""
+
+
+class TendonError(RigError):
+    """A tendon does not carry the tension commanded: detached, broken, or not driven."""
 
 
 class RigDriver(Driver):
@@ -106,7 +115,10 @@ class RigDriver(Driver):
         self._last_tracker_frame: int | None = None
         self._last_tip_time = 0.0
         self._sources = ["both", "both"]  # per pair: which drives give q (see _source)
-        self._off_since: list[float | None] = [None] * 4  # when tendon j left its command
+        # the commands of the last follow_time (a cycle each): the band a tension may lie in
+        self._recent: collections.deque[np.ndarray] = collections.deque(
+            maxlen=math.ceil(rig.safety.follow_time * rig.rate) + 1)
+        self._outside_since: list[float | None] = [None] * 4  # tendon j left that band then
 
     # -- the contract ----------------------------------------------------------------------
 
@@ -129,7 +141,6 @@ class RigDriver(Driver):
         # watchdog (docs/hardware.md); every read follows a write by a cycle
         self._send(np.zeros(4), enable=False)
         self.sleep(self.dt)
-        self._off_since = [None] * 4
         settle_until = self.clock() + self.rig.safety.settle_time
         previous, held_tip = None, None
         while True:  # hold the straight arm; the heartbeat goes on, every reading is checked
@@ -139,18 +150,21 @@ class RigDriver(Driver):
             self.sleep(self.dt)
             sample, now = self._read_actuators(), self.clock()
             tensions = self._tensions(sample.forces)
-            self._check_following(self.hold, tensions, now)
             held_tip = self._held_tip(held_tip)
             if now >= settle_until:
                 break
             previous = (sample.counts, now)
+        self._check_held(tensions)
         self._check_still(sample, previous, now)
         homing = self.zero is None
         if homing:  # the arm is held straight now
             self.zero = sample.counts.copy()
         self._start = self._deadline = self._last_read = self._last_tip_time = self.clock()
         self._last_counts = sample.counts
-        self._sources = ["both", "both"]  # all four tendons are taut at the hold
+        self._sources = ["both", "both"]  # all four tendons are taut at the hold (checked)
+        self._recent.clear()
+        self._recent.append(self.hold)
+        self._outside_since = [None] * 4
         self.late_cycles = 0
         try:
             self._check_straight(sample, held_tip)
@@ -226,7 +240,8 @@ class RigDriver(Driver):
         self._wait_for_next_cycle()
         sample = self._read_actuators()
         tensions = self._tensions(sample.forces)
-        self._check_following(command, tensions, self.clock())
+        self._recent.append(command)
+        self._check_following(tensions, self.clock())
         return self._frame(sample, tensions, self.clock() - self._start, self._tip(self.clock()))
 
     def interrupt_with(self, should_stop: Callable[[], bool]) -> None:
@@ -354,27 +369,50 @@ class RigDriver(Driver):
         return reading.pose is not None and (reading.error is None
                                              or reading.error <= self.rig.tracker.marker_error_max)
 
-    def _check_following(self, commanded: np.ndarray, tensions: np.ndarray, now: float) -> None:
-        """Every tendon's measured tension follows its command (written a cycle before): off
-        by more than ``follow_tolerance`` for ``follow_time`` is a tendon that is not driven."""
+    def _check_held(self, tensions: np.ndarray) -> None:
+        """At the end of the hold every tendon carries its hold tension (and is taut)."""
+        tolerance = self.rig.safety.follow_tolerance
+        for j in range(4):
+            low = max(self.rig.scaling.taut_tension, self.hold[j] - tolerance)
+            if not low <= tensions[j] <= self.hold[j] + tolerance:
+                raise TendonError(
+                    f"held straight, tendon {j + 1} reads {tensions[j]:.2f} N for a hold of "
+                    f"{self.hold[j]:.2f} N (from {low:.2f} to {self.hold[j] + tolerance:.2f} N "
+                    f"expected after {self.rig.safety.settle_time:g} s): {_NOT_FOLLOWING}")
+
+    def _check_following(self, tensions: np.ndarray, now: float) -> None:
+        """Every tendon's measured tension lies in the band of its commands over the last
+        ``follow_time`` (the last one written a cycle before), widened by the tolerance, or
+        has been outside it for less than ``follow_time``."""
+        recent = np.array(self._recent)
+        lowest, highest = recent.min(axis=0), recent.max(axis=0)
         safety = self.rig.safety
         for j in range(4):
-            if abs(tensions[j] - commanded[j]) <= safety.follow_tolerance:
-                self._off_since[j] = None
-            elif self._off_since[j] is None:
-                self._off_since[j] = now
-            elif now - self._off_since[j] >= safety.follow_time:
-                raise SensorError(
-                    f"tendon {j + 1} does not follow its command: {commanded[j]:.2f} N "
-                    f"commanded, {tensions[j]:.2f} N measured, off by more than "
-                    f"{safety.follow_tolerance:g} N for {now - self._off_since[j]:.2f} s: a "
-                    "detached or broken tendon, an amplifier that does not drive, or a wrong "
-                    "scaling.newtons_per_unit")
+            if lowest[j] - safety.follow_tolerance <= tensions[j] \
+                    <= highest[j] + safety.follow_tolerance:
+                self._outside_since[j] = None
+                continue
+            if self._outside_since[j] is None:
+                self._outside_since[j] = now
+            if now - self._outside_since[j] < safety.follow_time:
+                continue
+            commanded = (f"{lowest[j]:.2f} N" if lowest[j] == highest[j]
+                         else f"{lowest[j]:.2f} to {highest[j]:.2f} N")
+            raise TendonError(
+                f"tendon {j + 1} does not follow its command: {tensions[j]:.2f} N measured "
+                f"for {now - self._outside_since[j]:.2f} s, {commanded} commanded over the last "
+                f"{safety.follow_time:g} s (tolerance {safety.follow_tolerance:g} N): "
+                f"{_NOT_FOLLOWING}, or the force loop or the PLC's slew limit is slower than "
+                "safety.follow_time")
 
     def _registered(self, pose: np.ndarray) -> np.ndarray:
         """The tool-tip point carried by the tool's pose and the registration: base [x, y]."""
         tool_tip = np.append(self.rig.tracker.tool_tip, 1.0)
         return (self.rig.tracker.registration @ (pose @ tool_tip))[:2].copy()
+
+
+_NOT_FOLLOWING = ("a detached or broken tendon, an amplifier that does not drive, or a wrong "
+                  "scaling.newtons_per_unit or force_offset")
 
 
 def _source(own_taut: bool, opposite_taut: bool, last: str) -> str:

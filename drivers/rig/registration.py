@@ -76,7 +76,7 @@ def _check_metres(tracker_points: np.ndarray, base_points: np.ndarray) -> None:
     tracker_distances = np.linalg.norm(tracker_points[pairs[0]] - tracker_points[pairs[1]], axis=1)
     base_distances = np.linalg.norm(base_points[pairs[0]] - base_points[pairs[1]], axis=1)
     scale = float(np.sum(tracker_distances) / np.sum(base_distances))
-    if not 0.9 < scale < 1.1:
+    if not 0.5 < scale < 2.0:  # a unit, not noise or a point out of place (the FRE shows those)
         raise ValueError(f"the tracker's points are {scale:.4g} times as far apart as the base "
                          "points: a rigid transform keeps distances, so the two sets are not "
                          "the same points in the same unit (one in millimetres?)")
