@@ -372,6 +372,12 @@ def test_a_pose_whose_markers_fit_badly_is_no_sample(bench):
         pose["frame"] += 1
         seen.append(driver.step(np.ones(4)).tip is not None)
     assert seen == [True, False, True]
+    tracker.respond = lambda: replace(respond(), outside_volume=True)
+    pose["frame"] += 1
+    assert driver.step(np.ones(4)).tip is None  # outside the tracker's volume: no sample
+    tracker.respond = respond
+    pose["frame"] += 1
+    assert driver.step(np.ones(4)).tip is not None
     tracker.respond = lambda: replace(respond(), error=1.5e-3)
     for _ in range(30):  # a tool that always fits badly is a lost tool
         pose["frame"] += 1
@@ -543,7 +549,11 @@ def test_polaris_transport_on_the_librarys_dummy_tracker_reads_an_unseen_tool(tm
     tracker = PolarisTracker(settings, tracker_type="dummy")
     try:
         reading = tracker.read()
-        assert reading.pose is None
+        assert reading.pose is None and not reading.outside_volume
+        # what the volume check reads of the library, which does not pass the port status on
+        assert tracker.device._capture_string[:2] in ("BX", "TX")
+        assert isinstance(tracker.device._tool_descriptors, list)  # (the dummy's has no port)
+        assert hasattr(tracker.device, "_device")
     finally:
         tracker.close()
     with pytest.raises(FileNotFoundError, match="missing.rom"):
@@ -632,24 +642,35 @@ def test_tdcr_register_prints_the_table(tmp_path, capsys):
     assert "the header must be" in capsys.readouterr().err
 
 
-def test_polaris_transport_gives_the_pose_in_metres_and_an_unseen_tool_as_none():
+def test_polaris_transport_gives_the_pose_in_metres_and_an_unseen_tool_as_none(monkeypatch):
+    ndicapy = pytest.importorskip("ndicapy")
     from drivers.rig.polaris import PolarisTracker
 
     class Device:  # what NDITracker.get_frame returns: handles, times, frames, poses, quality
         pose = np.eye(4)
+        _device, _capture_string = object(), "BX:0801"  # the library's own, for the status
+        _tool_descriptors = [{"port handle": 1, "c_str port handle": b"\x01"}]
 
         def get_frame(self):
             return [1], [0.0], [42], [self.pose], [0.1 if np.isfinite(self.pose).all()
                                                    else np.nan]
 
+    port_status = {"bits": 0x01}  # NDI: 0x01 occupied; 0x40 out of volume; 0x80 partly in
+    monkeypatch.setattr(ndicapy, "ndiGetBXPortStatus",
+                        lambda device, port: port_status["bits"]
+                        if (device, port) == (Device._device, b"\x01") else None)
     tracker = PolarisTracker.__new__(PolarisTracker)  # no serial port here
-    tracker.device = Device()
+    tracker.device, tracker.tracker_type = Device(), "polaris"
     Device.pose = np.eye(4)
     Device.pose[:3, 3] = [12.0, -3.5, 250.0]  # mm
     reading = tracker.read()
     assert reading.frame == 42
     assert reading.pose[:3, 3] == pytest.approx([0.012, -0.0035, 0.25])
     assert reading.error == pytest.approx(0.1e-3)  # NDI's RMS fit error, mm -> m
+    assert not reading.outside_volume
+    for bits in (0x41, 0x81):
+        port_status["bits"] = bits
+        assert tracker.read().outside_volume
     Device.pose = np.full((4, 4), np.nan)
     assert tracker.read().pose is None and tracker.read().error is None
 

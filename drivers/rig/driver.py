@@ -44,10 +44,10 @@ steps by that slack: a pretension > 0 keeps both drives following. |q_i| beyond 
 offset)``, clipped at 0 (a tared cell's noise around zero); a reading below ``-force_floor`` or
 above ``tension_ceiling`` is a broken cell or an overloaded tendon. The tip is the tool-tip point
 (``tool_tip``, in the tool's frame) carried by the tool's pose and the registration into the
-base frame, [x, y]; a repeated tracker frame, an unseen tool or a pose whose marker fit errs more
-than ``marker_error_max`` is no sample (None), and no sample for ``tracker_timeout`` is a
-:class:`SensorError`. A frame's ``t`` is the clock at its
-read, from the reset.
+base frame, [x, y]. A repeated tracker frame, an unseen tool, a tool outside the tracker's
+volume and a pose whose marker fit errs more than ``marker_error_max`` are no sample (None);
+no sample for ``tracker_timeout`` is a :class:`SensorError`. A frame's ``t`` is the clock at
+its read, from the reset.
 """
 
 from __future__ import annotations
@@ -364,10 +364,10 @@ class RigDriver(Driver):
         return self._registered(reading.pose)
 
     def _seen(self, reading: ToolPose) -> bool:
-        """The tool is in view and its markers fit (a marker partly hidden, smeared or
-        reflected fits worse, and its pose is off by more than the fit says)."""
-        return reading.pose is not None and (reading.error is None
-                                             or reading.error <= self.rig.tracker.marker_error_max)
+        """The tool is in view, inside the tracker's volume (where its accuracy holds), and its
+        markers fit (a marker partly hidden, smeared or reflected fits worse)."""
+        return reading.pose is not None and not reading.outside_volume and (
+            reading.error is None or reading.error <= self.rig.tracker.marker_error_max)
 
     def _check_held(self, tensions: np.ndarray) -> None:
         """At the end of the hold every tendon carries its hold tension (and is taut)."""

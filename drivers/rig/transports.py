@@ -35,6 +35,7 @@ class ToolPose:
     frame: int  # the tracker's own frame counter (it advances at the tracker's rate)
     pose: np.ndarray | None  # 4x4, tool frame -> tracker frame, metres; None: tool not seen
     error: float | None = None  # m, RMS error of the marker fit (None: the device gives none)
+    outside_volume: bool = False  # the tool is out of, or partly out of, the tracker's volume
 
 
 class ActuatorTransport(abc.ABC):
