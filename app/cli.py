@@ -179,7 +179,8 @@ def _make_core(args: argparse.Namespace):
         from app.runlog import read_run
         from drivers.replay import Replay
 
-        driver, name = Replay(read_run(args.replay)), f"replay of {args.replay.name}"
+        driver = Replay(read_run(args.replay), loop=True)  # whenever the page is opened
+        name = f"replay of {args.replay.name}"
         params = replace(params, rate=driver.rate)
     elif args.rig is not None:  # the real arm: the rig file sets the loop's rate
         from drivers.rig import load_rig, open_rig

@@ -33,6 +33,7 @@ from control_core.jog import Jog as JogOffset
 from control_core.trajectories import Reference, Trajectory, check_workspace, load_trajectory
 from drivers.base import SensorFrame
 
+from . import software_version
 from .headless import antagonistic
 from .messages import Command, EmergencyStop, Jog, Mode, Reset, Start, State, Status, Stop
 from .runlog import RunLogWriter
@@ -58,14 +59,17 @@ class ControlCore:
     def __init__(self, robot: Robot, params: ControllerParams, *, driver_name: str,
                  controller: str = "AFSMC", settings: CoreSettings = CoreSettings(),
                  recorder: RecorderFactory | None = None, open_loop: bool = False) -> None:
-        """``open_loop``: the driver ignores the tensions (a replay): nothing can be run."""
+        """``open_loop``: the driver ignores the tensions (a replay): nothing can be run, and
+        the states show what the frames recorded (the desired tip, the command) instead of
+        running the controller."""
         self.robot, self.params, self.settings = robot, params, settings
         self.driver_name, self.open_loop = driver_name, open_loop
         self.dt = 1.0 / params.rate
         self.allocator = antagonistic(robot)
         self.recorder_factory = recorder
         self.mode = Mode.IDLE
-        self.message = "started: holding the straight arm"
+        self.message = (f"{driver_name}: the recorded frames, open loop; it starts again at "
+                        "its end" if open_loop else "started: holding the straight arm")
         self.controller_name = controller
         self.controller: Controller = make_controller(controller, robot, params,
                                                       seed=settings.seed)
@@ -73,6 +77,7 @@ class ControlCore:
         self.hold_point = np.zeros(2)  # the straight arm's tip
         self.trajectory: Trajectory | None = None
         self.trajectory_name = ""
+        self.run_request: Start | None = None  # the Start of the run under way
         self.run_time = 0.0
         self.run_started_at: float | None = None
         self.approach: _Approach | None = None
@@ -146,6 +151,7 @@ class ControlCore:
         self.controller = make_controller(command.controller, self.robot, self.params,
                                           seed=self.settings.seed)
         self.trajectory, self.trajectory_name = trajectory, command.trajectory
+        self.run_request = command
         # from the hold point: the jog offset, returning to zero, stays on top of it
         self.approach = _Approach(self.hold_point, trajectory.start_point,
                                   self.settings.approach_speed)
@@ -174,7 +180,7 @@ class ControlCore:
     def fault(self, reason: str) -> None:
         """The driver or controller failed: end the run, command the pretension only."""
         self._end_run(f"fault: {reason}")
-        self._set(Mode.FAULT, f"fault: {reason}")
+        self._set(Mode.FAULT, reason)  # the mode says it is a fault
 
     def resetting(self) -> None:
         """The process is about to reset the driver (a rig first holds the arm for seconds)."""
@@ -235,8 +241,8 @@ class ControlCore:
         if tip is not None and not all(math.isfinite(v) for v in tip):
             tip = None  # a lost tracker sample: the outer loop holds its last correction
         reference, output = None, None
-        if self.mode in (Mode.RELAXED, Mode.FAULT):
-            tensions = self._minimum_tensions()
+        if self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
+            tensions = self._minimum_tensions()  # (a replay plays its frames whatever they are)
         else:
             reference = self._reference()
             try:
@@ -246,12 +252,17 @@ class ControlCore:
             except (ValueError, ArithmeticError) as error:
                 self.fault(f"controller: {error}")
                 tensions, reference, output = self._minimum_tensions(), None, None
+        desired = None if reference is None else reference.p
+        shown_command = tensions
+        if self.open_loop:  # what the replayed run tracked and commanded when it was recorded
+            desired, shown_command = frame.recorded_desired, frame.recorded_command
         state = State(
             seq=self.seq, t=frame.t, mode=self.mode, q=_pair(frame.q), dq=_pair(frame.dq),
             tensions=tuple(float(v) for v in frame.tensions),
-            command=tuple(float(v) for v in tensions),
+            command=tuple(float(v) for v in (np.zeros(4) if shown_command is None
+                                             else shown_command)),
             tip=None if tip is None else _pair(tip),
-            tip_desired=None if reference is None else _pair(reference.p),
+            tip_desired=None if desired is None else _pair(desired),
             f_hat=_pair(output.f_hat) if output is not None else (0.0, 0.0),
             switching=_pair(output.switching) if output is not None else (0.0, 0.0),
             s=_pair(output.s) if output is not None else (0.0, 0.0),
@@ -319,10 +330,15 @@ class ControlCore:
             self.runs_started += 1
             name = (f"{time.strftime('%Y%m%d-%H%M%S')}-{self.runs_started:03d}_"
                     f"{self.trajectory_name}_{self.controller_name}").replace("+", "-")
+            request = self.run_request
             sidecar = {**self.robot.sidecar(), "name": self.robot.name,
                        "controller": self.controller_name, "controller_set": self.params.name,
-                       "trajectory": self.trajectory_name, "rate_hz": 1.0 / self.dt,
-                       "driver": self.driver_name}
+                       "fuzzy_s_leakage": self.params.fuzzy_s.leakage,
+                       "trajectory": self.trajectory_name, "period_s": request.period,
+                       "cycles": request.cycles, "rate_hz": 1.0 / self.dt,
+                       "driver": self.driver_name, "seed": self.settings.seed,
+                       "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                       "software": software_version()}
             try:
                 self.recorder = self.recorder_factory(name, sidecar)
             except (OSError, ValueError) as error:  # no run without its record
@@ -340,8 +356,8 @@ class ControlCore:
     def _end_run(self, why: str) -> None:
         if self.recorder is not None:
             recorder, self.recorder = self.recorder, None
-            try:
-                recorder.close()  # what was written is on disk; the rest flushes now
+            try:  # what was written is on disk; the rest flushes now, and why it ended
+                recorder.close(ended=why, rows=recorder.rows_written)
             except OSError as error:  # e.g. the disk that failed a row: say so, keep going
                 self.message = f"{why}; closing the run log failed: {error}"
         self.approach = None

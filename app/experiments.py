@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from app import software_version
 from app.headless import RunLog, antagonistic, run_closed_loop, single_tendon
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.metrics import error_sd, fermse, rmse, shape_error, tracking_errors
@@ -114,7 +115,7 @@ def execute(spec: RunSpec) -> RunResult:
                "period_s": spec.period, "cycles": spec.cycles, "plant": plant.name,
                "load_g": spec.load_g, "load_mode": spec.load_mode,
                "allocation": spec.allocation, "seed": spec.seed, "rate_hz": params.rate,
-               "software": "tdcr-console " + _version()}
+               "software": software_version()}
     return RunResult(spec=spec, log=log, errors=errors, metrics=metrics,
                      slack_commands=driver.slack_count, sidecar=sidecar)
 
@@ -122,14 +123,6 @@ def execute(spec: RunSpec) -> RunResult:
 def _tracker_rmse(log: RunLog) -> float:
     seen = np.all(np.isfinite(log.tip), axis=1)
     return rmse(log.tip[seen], log.tip_desired[seen]) if np.count_nonzero(seen) > 1 else np.nan
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("tdcr-console")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 # -- the experiments --------------------------------------------------------------------------

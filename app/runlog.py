@@ -386,6 +386,7 @@ class RunLogWriter:
             extra_columns, BASE_COLUMNS, self.csv_path)
         self.extra_columns = self.columns[len(BASE_COLUMNS):]
         text = _sidecar_text(sidecar, self.json_path)  # validate before anything touches the disk
+        self._sidecar = dict(sidecar)
         if not overwrite:
             for path in (self.csv_path, self.json_path):
                 if path.exists():
@@ -449,8 +450,9 @@ class RunLogWriter:
         """Hand every row written so far to the operating system now."""
         self._sink.flush()
 
-    def close(self) -> None:
-        """Flush and close; idempotent."""
+    def close(self, **ending: Any) -> None:
+        """Flush and close; idempotent. Keys given (why the run ended, say) are added to the
+        sidecar, which is rewritten atomically after the last row is on disk."""
         if getattr(self, "_sink", None) is None or self._sink.handle.closed:
             return
         self._stop.set()
@@ -459,6 +461,9 @@ class RunLogWriter:
             self._sink.handle.close()
         if self._thread is not threading.current_thread():
             self._thread.join(timeout=1.0)
+        if ending:
+            self._sidecar.update(ending)
+            _write_atomic(self.json_path, _sidecar_text(self._sidecar, self.json_path))
 
     @property
     def closed(self) -> bool:

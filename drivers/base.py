@@ -35,6 +35,9 @@ class SensorFrame:
     dq: np.ndarray  # m/s
     tensions: np.ndarray  # N, measured T_1..T_4 at the actuators
     tip: np.ndarray | None  # m, tracker [x, y]; None when no sample arrived this cycle
+    # a replayed run's own record of what it tracked and commanded (None on a live plant)
+    recorded_desired: np.ndarray | None = None  # m, [xd, yd]
+    recorded_command: np.ndarray | None = None  # N, [u1..u4]
 
 
 class CommandError(ValueError):

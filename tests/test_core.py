@@ -97,6 +97,13 @@ def test_start_approaches_runs_records_and_holds_the_end(tmp_path):
     assert len(run) == len(running)
     np.testing.assert_allclose(run.command, [s.command for s in running])
     assert run.sidecar["controller"] == "AFSMC" and run.robot.name == "experiment"
+    # what it takes to rerun it, and how it ended (written when the run log closed)
+    assert (run.sidecar["trajectory"], run.sidecar["period_s"], run.sidecar["cycles"]) == \
+        ("circle", 6.0, 1)
+    assert run.sidecar["seed"] == 0 and run.sidecar["fuzzy_s_leakage"] == 0.0
+    assert run.sidecar["software"].startswith("tdcr-console") and run.sidecar["started"]
+    assert run.sidecar["ended"] == "run complete: holding its end point"
+    assert run.sidecar["rows"] == len(running)
     hold = h.states[-1]
     assert hold.mode == Mode.HOLD
     assert np.linalg.norm(np.subtract(hold.tip_desired, running[-1].tip_desired)) <= max_step(h)
@@ -111,8 +118,9 @@ def test_emergency_stop_relaxes_and_keeps_what_was_recorded(tmp_path):
     assert relaxed[-1].mode == Mode.RELAXED  # the Start at 260 was refused
     assert any("start refused in relaxed: reset first" in m for m in h.messages())
     (log,) = sorted(h.folder.glob("*.csv"))
-    recorded = len(read_run(log))
-    assert recorded == sum(s.mode == Mode.RUNNING for s in h.states) > 100
+    run = read_run(log)
+    assert len(run) == sum(s.mode == Mode.RUNNING for s in h.states) > 100
+    assert run.sidecar["ended"] == "emergency stop" and run.sidecar["rows"] == len(run)
 
 
 def test_reset_returns_from_relaxed_to_idle(tmp_path):
@@ -255,14 +263,19 @@ class FailingWriter:
 
     def __init__(self, rows):
         self.rows, self.written, self.closed, self.csv_path = rows, 0, False, "full/run.csv"
+        self.ending = {}
+
+    @property
+    def rows_written(self):
+        return self.written
 
     def write_row(self, *args):
         if self.written >= self.rows:
             raise OSError(28, "No space left on device")
         self.written += 1
 
-    def close(self):
-        self.closed = True
+    def close(self, **ending):
+        self.closed, self.ending = True, ending
 
 
 def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
@@ -273,6 +286,8 @@ def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
     assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
     assert any("recording failed, run stopped: OSError" in m for m in h.messages())
     assert writer.written == 50 and writer.closed
+    assert writer.ending == {"ended": "recording failed, run stopped: OSError: [Errno 28] No "
+                                      "space left on device", "rows": 50}
     assert [s.seq for s in h.states] == list(range(1, 201))  # the loop kept its cycles
     assert np.all(commands(h.states) >= 0.0)
 

@@ -8,7 +8,7 @@ from app.cli import _make_core, build_parser
 from app.core_process import serve
 from app.experiments import run_log_columns
 from app.headless import run_closed_loop
-from app.messages import Mode, Reset, Start, decode, encode
+from app.messages import Mode, Start, decode, encode
 from app.runlog import read_run, write_run
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from drivers.base import CommandError
@@ -49,7 +49,19 @@ def test_replay_checks_commands_like_any_driver(recorded):
     np.testing.assert_array_equal(replay.commanded, [1.0, 2.0, 3.0, 4.0])
 
 
-def test_a_core_on_a_replay_shows_the_run_then_faults_and_reset_replays(recorded, tmp_path):
+def test_a_looping_replay_starts_again_at_its_end(recorded):
+    replay = Replay(recorded, loop=True)
+    replay.reset()
+    for _ in range(len(recorded) - 1):
+        replay.step(np.ones(4))
+    again = replay.step(np.ones(4))
+    assert again.t == 0.0
+    np.testing.assert_array_equal(again.q, recorded.q[0])
+
+
+def test_a_core_on_a_replay_shows_the_run_as_recorded_and_loops(recorded, tmp_path):
+    """The console's core: the frames, with the desired tip and the command the run recorded
+    (not the core's own hold point), again from the start at the end; nothing can be run."""
     args = build_parser().parse_args(["core", "--replay", str(recorded.path),
                                       "--record", str(tmp_path / "runs")])
     core, driver = _make_core(args)
@@ -61,18 +73,16 @@ def test_a_core_on_a_replay_shows_the_run_then_faults_and_reset_replays(recorded
     console.subscribe("tdcr/status", lambda key, payload: statuses.append(decode(payload)))
 
     def on_state(key, payload):
-        seq = decode(payload).seq
-        if seq == 3:  # nothing can be run on a replay
+        if decode(payload).seq == 3:  # nothing can be run on a replay
             console.publish("tdcr/command", encode(Start()))
-        if seq == len(recorded) + 5:
-            console.publish("tdcr/command", encode(Reset()))
     console.subscribe("tdcr/state", on_state)
     serve(core, driver, MemoryBus(hub), max_cycles=len(recorded) + 20, pace=False)
-    first = states[:len(recorded)]
+    n = len(recorded)
+    first = states[:n]
     np.testing.assert_array_equal([s.q for s in first], recorded.q)  # the run, as recorded
-    assert any("EndOfRecording" in s.message for s in statuses)
+    np.testing.assert_array_equal([s.tip_desired for s in first], recorded.tip_desired)
+    np.testing.assert_array_equal([s.command for s in first], recorded.command)
+    assert states[n].t == 0.0 and states[n].q == tuple(recorded.q[0])  # again from the start
+    assert {s.mode for s in states} == {Mode.IDLE}  # its end is not a fault
+    assert "the recorded frames, open loop" in statuses[0].message
     assert any("replay of run.csv is open loop" in s.message for s in statuses)
-    modes = [s.mode for s in states]
-    assert Mode.FAULT in modes and modes[-1] == Mode.IDLE  # Reset replays from the start
-    replayed = [k for k, q in enumerate(recorded.q) if tuple(q) == states[-1].q]
-    assert replayed and replayed[0] < 20  # near the start of the recording again

@@ -160,6 +160,16 @@ def test_sidecar_is_on_disk_when_the_writer_opens(tmp_path: Path) -> None:
         writer.close()
 
 
+def test_close_adds_how_the_run_ended_to_the_sidecar(tmp_path: Path) -> None:
+    writer = RunLogWriter(tmp_path / "ended", sidecar(notes="kept"))
+    _write_rows(writer, 12)
+    writer.close(ended="stopped by the operator", rows=12)
+    writer.close(ended="twice")  # closed already: nothing changes
+    run = read_run(tmp_path / "ended.csv")
+    assert len(run) == 12 and run.sidecar["notes"] == "kept"
+    assert run.sidecar["ended"] == "stopped by the operator" and run.sidecar["rows"] == 12
+
+
 # ---------------------------------------------------------------------------- crash safety
 
 
