@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import json
+import re
 import threading
 from collections import defaultdict
 from typing import Callable
@@ -138,13 +139,18 @@ class ZenohBus(Bus):
         if not (listen or connect):
             raise ValueError("a Zenoh bus needs an endpoint to listen on or to connect to, "
                              f"e.g. {DEFAULT_ENDPOINT}")
+        endpoint = listen or connect
+        if not re.fullmatch(r"(tcp|udp|tls|quic|ws|unixsock-stream)/.+", endpoint):
+            raise ValueError(f"{endpoint!r} is not a Zenoh endpoint: PROTOCOL/ADDRESS, e.g. "
+                             f"{DEFAULT_ENDPOINT}")
         self._zenoh = zenoh
         try:
             self.session = zenoh.open(zenoh_config(listen=listen, connect=connect,
                                                    lease_s=lease_s))
         except zenoh.ZError as error:  # e.g. the endpoint is taken by another process
-            raise OSError(f"Zenoh could not open a session on {listen or connect}: {error} "
-                          "(is another control core listening there?)") from None
+            hint = " (is another control core listening there?)" if listen else ""
+            raise OSError(f"Zenoh could not open a session on {endpoint}: {error}"
+                          f"{hint}") from None
         self._publishers: dict[str, object] = {}
         self._handles: list[object] = []  # subscribers and tokens: alive while referenced
         self._lock = threading.Lock()

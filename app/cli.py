@@ -21,11 +21,8 @@ def _track(args: argparse.Namespace) -> int:
     from app.headless import run_closed_loop
     from drivers.simulator import Simulator, load_plant
 
-    if args.controller_set is None and args.robot.endswith(".toml"):
-        raise ValueError("--controller-set is required with a robot file (the default is the "
-                         "bundled controller set of the same name as a bundled robot)")
-    robot = load_robot(args.robot)
-    params = load_controller(args.controller_set or args.robot)
+    robot = load_robot(args.robot)  # first: a robot file that is not there says so
+    params = load_controller(_controller_set(args))
     trajectory = load_trajectory(args.trajectory, robot, period=args.period, cycles=args.cycles,
                                  smooth=args.smooth)
     plant = load_plant(args.plant)
@@ -50,6 +47,27 @@ def _track(args: argparse.Namespace) -> int:
               f"{row['sd_mm']:>7.3f} {se:>7} {run.tensions.min():>8.3f} "
               f"{run.tensions.max():>8.2f}")
     return 0
+
+
+def _controller_set(args: argparse.Namespace) -> str:
+    """``--controller-set``, else the bundled set named as the bundled robot (a replay's: the
+    experiment set); a robot file of one's own needs its set named."""
+    if args.controller_set is not None:
+        return args.controller_set
+    if getattr(args, "replay", None) is not None:
+        return "experiment"
+    if args.robot.endswith(".toml") or "/" in args.robot or os.sep in args.robot:
+        raise ValueError(f"--controller-set is required with a robot file of your own "
+                         f"({args.robot}): without it, the controller set is the bundled one "
+                         "named as a bundled robot (experiment, simulation)")
+    return args.robot
+
+
+def _port(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a TCP port is 1-65535, got {value}")
+    return value
 
 
 def _non_negative_float(text: str) -> float:
@@ -118,6 +136,8 @@ def _rerun(args: argparse.Namespace) -> int:
 
     run = read_run(args.run)
     out = args.out or args.run.with_suffix(".rrd")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"{out.parent}: no such folder for the recording")
     export_run(run, out)
     print(f"{out}: {len(run)} cycles of {args.run.name}; open it with `rerun {out}`")
     return 0
@@ -171,8 +191,7 @@ def _make_core(args: argparse.Namespace):
     from drivers.simulator import Simulator, load_plant
 
     robot = _robot(args)
-    params = load_controller(args.controller_set or (
-        "experiment" if args.replay is not None else args.robot))
+    params = load_controller(_controller_set(args))
     # live runs are long, the paper's are 43 s: the core's own Fuzzy_s leakage (see --leakage)
     params = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=args.leakage))
     if args.replay is not None:  # open loop: the recorded frames, whatever is commanded
@@ -243,6 +262,8 @@ def _console(args: argparse.Namespace) -> int:
     from app.console import Console, run_console
 
     robot = _robot(args)
+    if not args.no_core:
+        _controller_set(args)  # a mistake the core would make is said here, before it starts
     # SIGTERM as Ctrl-C, so the finally below stops the core we started; SIGINT too, which a
     # shell leaves ignored in a process it starts in the background
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -265,6 +286,9 @@ def _console(args: argparse.Namespace) -> int:
                           arm=args.arm, rerun_port=args.rerun_port)
         if child is not None:
             _wait_for_core(console, child, args.bus)
+        if console.port != args.port:  # viser takes the next free port: say it plainly
+            print(f"console: port {args.port} is taken (another console?); this one is on "
+                  f"port {console.port}", file=sys.stderr, flush=True)
         print(f"console: {console.url} (Ctrl-C to stop)", flush=True)
         if console.rerun is not None:
             print(f"rerun: `rerun --connect {console.rerun.url}`", flush=True)
@@ -435,10 +459,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_core_options(console)
     console.add_argument("--bus", default=DEFAULT_ENDPOINT, help="Zenoh endpoint of the core")
     console.add_argument("--host", default="127.0.0.1", help="address the page is served on")
-    console.add_argument("--port", type=int, default=8080, help="port of the page")
+    console.add_argument("--port", type=_port, default=8080,
+                         help="port of the page (the next free one if it is taken)")
     console.add_argument("--no-core", action="store_true",
                          help="connect to a running core instead of starting one")
-    console.add_argument("--rerun-port", type=int, default=None,
+    console.add_argument("--rerun-port", type=_port, default=None,
                          help="also stream the states to a Rerun viewer on this port")
     console.set_defaults(func=_console)
     return parser

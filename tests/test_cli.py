@@ -34,8 +34,63 @@ def test_circle_given_by_path_still_gets_its_shape_error(capsys):
 
 @pytest.mark.parametrize("argv, message", [
     (["track", "--plant", "nosuch"], "no plant set named 'nosuch'"),
-    (["track", "--robot", "/tmp/own-robot.toml"], "--controller-set is required"),
+    (["track", "--robot", "/tmp/no-such-robot.toml"], "no-such-robot.toml"),  # not "--contr.."
+    (["console", "--no-core", "--bus", "127.0.0.1:17447"], "is not a Zenoh endpoint"),
 ])
 def test_more_bad_options(capsys, argv, message):
     assert main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["track", "console", "core"])
+def test_a_robot_file_of_ones_own_needs_its_controller_set_named(capsys, tmp_path, command):
+    from control_core.config import assets_dir
+    robot = tmp_path / "my-robot.toml"
+    robot.write_text((assets_dir() / "robots" / "experiment.toml").read_text())
+    assert main([command, "--robot", str(robot)]) == 2  # nothing is started
+    assert "--controller-set is required with a robot file of your own" in \
+        capsys.readouterr().err
+
+
+@pytest.mark.parametrize("port", ["0", "99999"])
+def test_a_port_out_of_range_is_refused_by_the_parser(capsys, port):
+    with pytest.raises(SystemExit) as exit_:
+        main(["console", "--port", port])
+    assert exit_.value.code == 2 and "a TCP port is 1-65535" in capsys.readouterr().err
+
+
+def test_rerun_into_a_missing_folder_says_so(capsys, tmp_path):
+    from app.experiments import run_experiment
+    folder = run_experiment("appendix-b", tmp_path, progress=False, cycles=1)
+    run = next((folder / "runs").glob("*.csv"))
+    assert main(["rerun", str(run), "--out", str(tmp_path / "nodir" / "x.rrd")]) == 2
+    assert "nodir: no such folder" in capsys.readouterr().err
+
+
+def test_a_console_whose_port_is_taken_says_where_it_is_instead():
+    import socket
+    import subprocess
+    import sys
+    import threading
+
+    from processes import free_endpoint, stop, wait_for
+
+    with socket.socket() as taken:  # another console, say
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        process = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "console", "--no-core", "--port", str(port),
+             "--bus", free_endpoint()],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        said: list[str] = []
+        reader = threading.Thread(target=lambda: said.extend(process.stderr), daemon=True)
+        reader.start()  # (a readline here would block if the line never came)
+        try:
+            wait_for(lambda: any("is taken" in line for line in said), timeout=60.0,
+                     what="the console's word on its port")
+            assert any(f"port {port} is taken (another console?); this one is on port" in line
+                       for line in said)
+        finally:
+            stop(process)
+            process.stderr.close()
