@@ -102,6 +102,38 @@ def _table(name: str, condition: tuple, results: list["RunResult"]) -> list[str]
     return lines
 
 
+NOTES = [
+    "## Notes", "",
+    "- RMSE and SD: the root mean square and the standard deviation of the distance between "
+    "the simulator's true tip and the desired tip, over the whole run (lead-in included); "
+    "Rel.: as a share of the backbone length L. SE: Eq. (22), "
+    "the spread of the tip's distance from the circle's centre (max - min), after the lead-in; "
+    "circle only. FERMSE: RMSE of f_hat against the plant's true Dahl friction, per tendon pair. "
+    "min T: the least tension of any tendon in the run (never negative).",
+    "- Welch tests: every cycle's error norm of both paths is one sample, as the paper's degrees "
+    "of freedom suggest it did too. Consecutive cycles are correlated, so the p-values overstate "
+    "the evidence; the effect size d does not depend on the sample count.",
+    "- Where and why these numbers differ from the paper's: docs/reproduction.md.", ""]
+
+
+def _per_path(runs: list["RunResult"]) -> list[str]:
+    """AFSMC against each other controller, path by path: a mean can hide a path it loses."""
+    lines = []
+    by_path: dict[str, dict[str, float]] = defaultdict(dict)
+    for r in runs:
+        if r.spec.allocation == "antagonistic":
+            by_path[r.spec.trajectory][r.spec.controller] = r.metrics["rmse_mm"]
+    for trajectory, errors in by_path.items():
+        ours = errors.get("AFSMC")
+        for other in CONTROLLER_ORDER:
+            if ours is None or other == "AFSMC" or other not in errors:
+                continue
+            verdict = "better" if ours < errors[other] else "WORSE"
+            lines.append(f"- {trajectory}: AFSMC {ours:.3f} mm vs {other} {errors[other]:.3f} mm:"
+                         f" AFSMC is {verdict} ({ours / errors[other]:.2f} of it)")
+    return lines + [""] if lines else []
+
+
 def _welch(results: list["RunResult"], better: str, baseline: str) -> dict | None:
     a = [r.errors for r in results if r.spec.controller == better]
     b = [r.errors for r in results if r.spec.controller == baseline]
@@ -143,6 +175,7 @@ def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
     tests, figures = [], []
     for index, (condition, runs) in enumerate(conditions.items()):
         md += [f"## {_condition_title(condition)}", ""] + _table(name, condition, runs) + [""]
+        md += _per_path(runs)
         better = "AFSMC"
         for baseline in ("SMC", "RMRC", "SMC+Fuzzy_f", "SMC+Fuzzy_s"):
             test = _welch(runs, better, baseline)
@@ -172,7 +205,7 @@ def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
         md += [f"Paper (Fig. 6): FERMSE of AFSMC, mean on two trajectories: tendon 1 "
                f"{paper.APPENDIX_B_FERMSE_N['tendon 1']} N, tendon 2 "
                f"{paper.APPENDIX_B_FERMSE_N['tendon 2']} N.", ""]
-    md += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    md += NOTES + ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
     (folder / "report.md").write_text("\n".join(md))
     report = {"experiment": name, "runs": [_run_entry(r) for r in results], "tests": tests,
               "figures": figures}

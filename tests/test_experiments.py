@@ -51,6 +51,15 @@ def test_report_md_puts_the_paper_beside_ours(free_space):
     text = (folder / "report.md").read_text()
     assert "| circle | SMC |" in text and "1.275" in text and "0.618" in text  # Table 2
     assert "t(8221.5) = -63.03" in text  # the paper's test, beside ours
+    for path in ("circle", "compound"):  # a mean must not hide a path AFSMC loses
+        line = next(line for line in text.splitlines()
+                    if line.startswith(f"- {path}: AFSMC ") and " vs SMC " in line)
+        runs = {r["controller"]: r["rmse_mm"] for r in report["runs"]
+                if r["trajectory"] == path and r["allocation"] == "antagonistic"}
+        verdict = "better" if runs["AFSMC"] < runs["SMC"] else "WORSE"
+        assert f"AFSMC {runs['AFSMC']:.3f} mm vs SMC {runs['SMC']:.3f} mm: AFSMC is {verdict}" \
+            in line
+    assert "## Notes" in text and "docs/reproduction.md" in text
     for figure in report["figures"]:
         assert (folder / figure).stat().st_size > 10_000  # a real PNG, not an empty file
 
