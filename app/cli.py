@@ -17,6 +17,7 @@ from control_core.trajectories import load_trajectory
 
 def _track(args: argparse.Namespace) -> int:
     """Closed-loop runs on the simulator, one table row per controller (Table 2 layout)."""
+    from app.core import CoreSettings
     from app.experiments import circle_center
     from app.headless import run_closed_loop
     from drivers.simulator import Simulator, load_plant
@@ -27,6 +28,10 @@ def _track(args: argparse.Namespace) -> int:
                                  smooth=args.smooth)
     plant = load_plant(args.plant)
     center = circle_center(trajectory)
+    limit = CoreSettings().max_speed
+    if trajectory.max_speed > limit:  # the simulator runs it; a live core would refuse it
+        print(f"note: the path's tip speed {trajectory.max_speed * 1e3:.0f} mm/s is above the "
+              f"{limit * 1e3:.0f} mm/s a live core (tdcr console) accepts")
     print(f"robot {robot.name}, controller set {params.name}, trajectory {args.trajectory} "
           f"({trajectory.duration:.1f} s), {params.rate:g} Hz, simulated plant {plant.name} "
           "(Dahl/capstan tendon friction the controllers are not told of)")

@@ -22,6 +22,7 @@ import numpy as np
 
 from control_core import CONTROLLER_KINDS, Robot
 from control_core.kinematics import backbone, tip_position
+from control_core.trajectories import load_trajectory
 
 from .bus import Bus
 from .messages import (EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, State, Status,
@@ -100,10 +101,12 @@ class Console:
                                                initial_value="AFSMC")
             self.trajectory = gui.add_dropdown("Trajectory", TRAJECTORIES,
                                                initial_value="circle")
+            lead_ins = ", ".join(f"{name} {load_trajectory(name).lead_in:g} s"
+                                 for name in TRAJECTORIES)
             self.period = gui.add_number(
                 "Period (s)", 20.0, min=2.0, max=120.0, step=1.0,
                 hint="one cycle of the path; the run also has the trajectory file's lead-in "
-                     "from the centre (3 s for the bundled paths)")
+                     f"from the centre ({lead_ins})")
             self.cycles = gui.add_number("Cycles", 2, min=1, max=20, step=1)
             start = gui.add_button("Start", icon=None)
             stop = gui.add_button("Stop")
@@ -121,7 +124,8 @@ class Console:
         self.error_plot = gui.add_uplot(
             data=(np.zeros(1), np.zeros(1), np.zeros(1)),
             series=({"label": "t (s)"}, {"label": "tracker (mm)", "stroke": "red"},
-                    {"label": "model tip from q (mm)", "stroke": "gray", "dash": (6.0, 4.0)}),
+                    {"label": "model tip from q (mm)", "stroke": "royalblue", "width": 1.5,
+                     "dash": (6.0, 4.0)}),
             title="tracking error (mm)", aspect=2.0, scales=seconds)
         self.tension_plot = gui.add_uplot(
             data=(np.zeros(1),) + tuple(np.zeros(1) for _ in range(4)),

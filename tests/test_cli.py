@@ -23,6 +23,12 @@ def test_bad_input_exits_2_naming_the_problem(capsys, argv, message):
     assert message in capsys.readouterr().err
 
 
+def test_track_notes_a_path_faster_than_a_live_core_accepts(capsys):
+    assert main(["track", "--period", "1", "--cycles", "1", "--controllers", "SMC"]) == 0
+    assert "mm/s is above the 100 mm/s a live core (tdcr console) accepts" in \
+        capsys.readouterr().out
+
+
 def test_circle_given_by_path_still_gets_its_shape_error(capsys):
     from control_core.config import assets_dir
     circle = str(assets_dir() / "trajectories" / "circle.toml")
