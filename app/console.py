@@ -208,7 +208,8 @@ class Console:
             if state is not None and state.tip is not None:
                 self._trail.append(np.array([*state.tip, np.nan]))  # z: set below
             trail = np.array(self._trail) if self._trail else None
-        self.status_text.content = _status_markdown(status, alive, state_age)
+        run_time = None if state is None else state.run_time
+        self.status_text.content = _status_markdown(status, alive, state_age, run_time)
         if self.rerun is not None:
             self.rerun.flush()
         if state is None:
@@ -241,7 +242,7 @@ class Console:
 
 
 def _status_markdown(status: Status | None, core_alive: bool,
-                     state_age: float | None = None) -> str:
+                     state_age: float | None = None, run_time: float | None = None) -> str:
     if not core_alive:
         return "**control core: not connected** (commands are not delivered)"
     if status is None:
@@ -253,6 +254,8 @@ def _status_markdown(status: Status | None, core_alive: bool,
     late = (f", {status.late_cycles} late cycle{'s' if status.late_cycles > 1 else ''}"
             if status.late_cycles else "")
     recording = f"  \nrecording `{status.recording}`" if status.recording else ""
+    if run_time is not None:  # the plots' time is the core's; the run's own clock is this
+        recording += f"  \nrun time {run_time:.1f} s"
     return (f"**{status.mode.value.upper()}** - {status.robot} on {status.driver}, "
             f"{status.controller} at {status.rate_hz:g} Hz{late}  \n{status.message}"
             f"{recording}{stale}")

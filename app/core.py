@@ -346,7 +346,8 @@ class ControlCore:
                            f"run not started: cannot record it: {type(error).__name__}: "
                            f"{error}")
                 return
-        self._set(Mode.RUNNING, f"running {self.trajectory_name} with {self.controller_name}")
+        self._set(Mode.RUNNING, f"running {self.trajectory_name} with {self.controller_name} "
+                                f"for {self.trajectory.duration:.1f} s")
 
     def _hold(self, point: np.ndarray, why: str) -> None:
         self._end_run(why)

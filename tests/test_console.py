@@ -75,3 +75,19 @@ def test_the_status_says_when_no_state_has_come_for_a_while():
             time.sleep(0.02)
     finally:
         console.close()
+
+
+def test_the_status_shows_the_run_time_of_a_running_state():
+    bus = MemoryBus()
+    console = Console(ROBOT, bus, port=free_port())
+    try:
+        bus.declare_alive(keys()["alive_core"] + "/1")
+        bus.publish(keys()["status"], encode(Status(message="running circle with AFSMC for "
+                                                            "43.0 s")))
+        bus.publish(keys()["state"], encode(State(t=130.0, run_time=12.34)))
+        deadline = time.monotonic() + 5.0
+        while "run time 12.3 s" not in console.status_text.content:
+            assert time.monotonic() < deadline, console.status_text.content
+            time.sleep(0.02)
+    finally:
+        console.close()
