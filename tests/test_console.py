@@ -1,4 +1,4 @@
-"""The console's plots from the states on the bus (no browser: the viser handles' data)."""
+"""The console's page from what arrives on the bus (no browser: the viser handles' data)."""
 
 import time
 
@@ -13,6 +13,19 @@ from control_core.kinematics import tip_position
 from processes import free_port
 
 ROBOT = load_robot("experiment")
+NAMES = keys()
+
+
+@pytest.fixture
+def page():
+    """A console on an in-process bus, as a live core would find it: (console, bus)."""
+    bus = MemoryBus()
+    console = Console(ROBOT, bus, port=free_port())
+    bus.declare_alive(NAMES["alive_core"] + "/1")
+    try:
+        yield console, bus
+    finally:
+        console.close()
 
 
 def pair(values) -> tuple[float, float]:
@@ -20,74 +33,49 @@ def pair(values) -> tuple[float, float]:
     return tuple(float(v) for v in values)
 
 
-def plotted(console: Console, rows: int, timeout: float = 5.0):
-    """The error plot's data once the redraw loop has drawn ``rows`` states."""
+def until(condition, what: str, timeout: float = 5.0) -> None:
+    """Wait for the redraw loop (20 Hz) to show ``condition``."""
     deadline = time.monotonic() + timeout
-    while len(console.error_plot.data[0]) < rows:
-        assert time.monotonic() < deadline, "the console did not redraw"
+    while not condition():
+        assert time.monotonic() < deadline, f"the console did not show {what}"
         time.sleep(0.02)
-    return console.error_plot.data
 
 
-def test_the_error_plot_shows_the_model_tip_without_a_tracker_and_both_with_one():
-    bus = MemoryBus()
-    console = Console(ROBOT, bus, port=free_port())
-    try:
-        q = np.array([-2e-3, 1e-3])
-        model = tip_position(ROBOT, q)
-        desired = model + [3e-3, -4e-3]  # 5 mm from the model's tip
-        states = [
+def test_the_error_plot_shows_the_model_tip_without_a_tracker_and_both_with_one(page):
+    console, bus = page
+    q = np.array([-2e-3, 1e-3])
+    desired = tip_position(ROBOT, q) + [3e-3, -4e-3]  # 5 mm from the model's tip
+    for state in (
             State(seq=0, t=0.0, q=pair(q), tip=None, tip_desired=pair(desired)),  # no tracker
             State(seq=1, t=1 / 60, q=pair(q), tip=pair(desired + [1e-3, 0.0]),
                   tip_desired=pair(desired)),  # tracked 1 mm off the reference
-            State(seq=2, t=2 / 60, q=pair(q), tip=None, tip_desired=None),  # no reference
-        ]
-        for state in states:
-            bus.publish(keys()["state"], encode(state))
-        t, tracked, from_model = plotted(console, 3)
-        assert t == pytest.approx([0.0, 1 / 60, 2 / 60])
-        assert np.isnan(tracked[0]) and tracked[1] == pytest.approx(1.0)
-        assert from_model[:2] == pytest.approx([5.0, 5.0])
-        assert np.isnan(tracked[2]) and np.isnan(from_model[2])
-    finally:
-        console.close()
+            State(seq=2, t=2 / 60, q=pair(q), tip=None, tip_desired=None)):  # no reference
+        bus.publish(NAMES["state"], encode(state))
+    until(lambda: len(console.error_plot.data[0]) == 3, "three states")
+    t, tracked, from_model = console.error_plot.data
+    assert t == pytest.approx([0.0, 1 / 60, 2 / 60])
+    assert np.isnan(tracked[0]) and tracked[1] == pytest.approx(1.0)
+    assert from_model[:2] == pytest.approx([5.0, 5.0])
+    assert np.isnan(tracked[2]) and np.isnan(from_model[2])
 
 
-def test_the_status_says_when_no_state_has_come_for_a_while():
-    bus = MemoryBus()
-    console = Console(ROBOT, bus, port=free_port())
-    try:
-        bus.declare_alive(keys()["alive_core"] + "/1")
-        bus.publish(keys()["status"], encode(Status(message="resetting rig: held straight")))
-        bus.publish(keys()["state"], encode(State()))
-        deadline = time.monotonic() + 5.0
-        while "resetting rig" not in console.status_text.content:
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
-        assert "no state" not in console.status_text.content  # fresh
-        while "no state for" not in console.status_text.content:  # the core publishes nothing (a rig's hold)
-            assert time.monotonic() < deadline, console.status_text.content
-            time.sleep(0.02)
-        assert "the arm shown is the last one seen" in console.status_text.content
-        bus.publish(keys()["state"], encode(State(seq=1, t=1 / 60)))
-        while "no state for" in console.status_text.content:
-            assert time.monotonic() < deadline, console.status_text.content
-            time.sleep(0.02)
-    finally:
-        console.close()
+def test_the_status_says_when_no_state_has_come_for_a_while(page):
+    console, bus = page
+
+    def text() -> str:
+        return console.status_text.content
+    bus.publish(NAMES["status"], encode(Status(message="resetting rig: held straight")))
+    bus.publish(NAMES["state"], encode(State()))
+    until(lambda: "resetting rig" in text(), "the status")
+    assert "no state" not in text()  # fresh
+    until(lambda: "no state for" in text(), "the stale notice")  # nothing came (a rig's hold)
+    assert "the arm shown is the last one seen" in text()
+    bus.publish(NAMES["state"], encode(State(seq=1, t=1 / 60)))
+    until(lambda: "no state for" not in text(), "the notice gone with a new state")
 
 
-def test_the_status_shows_the_run_time_of_a_running_state():
-    bus = MemoryBus()
-    console = Console(ROBOT, bus, port=free_port())
-    try:
-        bus.declare_alive(keys()["alive_core"] + "/1")
-        bus.publish(keys()["status"], encode(Status(message="running circle with AFSMC for "
-                                                            "43.0 s")))
-        bus.publish(keys()["state"], encode(State(t=130.0, run_time=12.34)))
-        deadline = time.monotonic() + 5.0
-        while "run time 12.3 s" not in console.status_text.content:
-            assert time.monotonic() < deadline, console.status_text.content
-            time.sleep(0.02)
-    finally:
-        console.close()
+def test_the_status_shows_the_run_time_of_a_running_state(page):
+    console, bus = page
+    bus.publish(NAMES["status"], encode(Status(message="running circle with AFSMC for 43.0 s")))
+    bus.publish(NAMES["state"], encode(State(t=130.0, run_time=12.34)))
+    until(lambda: "run time 12.3 s" in console.status_text.content, "the run time")
