@@ -140,7 +140,7 @@ class ZenohBus(Bus):
             raise ValueError("a Zenoh bus needs an endpoint to listen on or to connect to, "
                              f"e.g. {DEFAULT_ENDPOINT}")
         endpoint = listen or connect
-        if not re.fullmatch(r"(tcp|udp|tls|quic|ws|unixsock-stream)/.+", endpoint):
+        if not re.fullmatch(r"[a-z0-9-]+/.+", endpoint):  # zenoh names the rest
             raise ValueError(f"{endpoint!r} is not a Zenoh endpoint: PROTOCOL/ADDRESS, e.g. "
                              f"{DEFAULT_ENDPOINT}")
         self._zenoh = zenoh

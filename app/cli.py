@@ -11,6 +11,7 @@ from pathlib import Path
 
 from control_core import (CONTROLLER_KINDS, ConfigError, WorkspaceError, load_controller,
                           load_robot, make_controller)
+from control_core.config import assets_dir, resolve
 from control_core.metrics import summarize
 from control_core.trajectories import load_trajectory
 
@@ -61,11 +62,12 @@ def _controller_set(args: argparse.Namespace) -> str:
         return args.controller_set
     if getattr(args, "replay", None) is not None:
         return "experiment"
-    if args.robot.endswith(".toml") or "/" in args.robot or os.sep in args.robot:
+    robot_file = resolve(args.robot, "robots")
+    if robot_file.resolve().parent != (assets_dir() / "robots").resolve():
         raise ValueError(f"--controller-set is required with a robot file of your own "
                          f"({args.robot}): without it, the controller set is the bundled one "
                          "named as a bundled robot (experiment, simulation)")
-    return args.robot
+    return robot_file.stem
 
 
 def _port(text: str) -> int:

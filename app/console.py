@@ -22,7 +22,7 @@ import numpy as np
 
 from control_core import CONTROLLER_KINDS, Robot
 from control_core.kinematics import backbone, tip_position
-from control_core.trajectories import load_trajectory
+from control_core.trajectories import read_trajectory_spec
 
 from .bus import Bus
 from .messages import (EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, State, Status,
@@ -101,7 +101,7 @@ class Console:
                                                initial_value="AFSMC")
             self.trajectory = gui.add_dropdown("Trajectory", TRAJECTORIES,
                                                initial_value="circle")
-            lead_ins = ", ".join(f"{name} {load_trajectory(name).lead_in:g} s"
+            lead_ins = ", ".join(f"{name} {read_trajectory_spec(name).lead_in:g} s"
                                  for name in TRAJECTORIES)
             self.period = gui.add_number(
                 "Period (s)", 20.0, min=2.0, max=120.0, step=1.0,

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Callable
 
@@ -93,8 +94,11 @@ class ControlCore:
         """Apply a console's command; one that cannot be applied now is refused with a
         message in the status, and the mode is kept."""
         if isinstance(command, EmergencyStop):
-            self._end_run("emergency stop")
-            self._set(Mode.RELAXED, "emergency stop: controller off, tensions at pretension")
+            note = self._end_run("emergency stop")
+            self._set(Mode.RELAXED, (f"emergency stop: {self.driver_name} plays on (open loop)"
+                                     if self.open_loop else
+                                     "emergency stop: controller off, tensions at pretension")
+                      + note)
         elif isinstance(command, Reset):  # the process resets the driver, then reset_driver()
             raise ValueError("Reset is the process's to apply: driver.reset(), then "
                              "reset_driver()")
@@ -179,8 +183,8 @@ class ControlCore:
 
     def fault(self, reason: str) -> None:
         """The driver or controller failed: end the run, command the pretension only."""
-        self._end_run(f"fault: {reason}")
-        self._set(Mode.FAULT, reason)  # the mode says it is a fault
+        note = self._end_run(f"fault: {reason}")
+        self._set(Mode.FAULT, reason + note)  # the mode says it is a fault
 
     def resetting(self) -> None:
         """The process is about to reset the driver (a rig first holds the arm for seconds)."""
@@ -189,11 +193,12 @@ class ControlCore:
 
     def reset_driver(self) -> None:
         """The process has reset the driver (the straight arm): back to IDLE from any mode."""
-        self._end_run("reset")
+        note = self._end_run("reset")
         self.controller.reset(self.settings.seed)
         self.hold_point = np.zeros(2)
         self.jog = JogOffset(self.settings.jog_offset, self.settings.jog_rate)
-        self._set(Mode.IDLE, "reset: holding the straight arm")
+        self._set(Mode.IDLE, (f"reset: {self.driver_name} from its first frame" if self.open_loop
+                              else "reset: holding the straight arm") + note)
 
     def _checked_trajectory(self, name: str, period: float, cycles: int) -> Trajectory:
         """A Start's trajectory, checked for the tip speed and the workspace (with the jog's
@@ -254,13 +259,14 @@ class ControlCore:
                 tensions, reference, output = self._minimum_tensions(), None, None
         desired = None if reference is None else reference.p
         shown_command = tensions
-        if self.open_loop:  # what the replayed run tracked and commanded when it was recorded
-            desired, shown_command = frame.recorded_desired, frame.recorded_command
+        if self.open_loop:  # what the replayed run tracked and commanded (NaN: not recorded)
+            desired = frame.recorded_desired
+            shown_command = (np.full(4, np.nan) if frame.recorded_command is None
+                             else frame.recorded_command)
         state = State(
             seq=self.seq, t=frame.t, mode=self.mode, q=_pair(frame.q), dq=_pair(frame.dq),
             tensions=tuple(float(v) for v in frame.tensions),
-            command=tuple(float(v) for v in (np.zeros(4) if shown_command is None
-                                             else shown_command)),
+            command=tuple(float(v) for v in shown_command),
             tip=None if tip is None else _pair(tip),
             tip_desired=None if desired is None else _pair(desired),
             f_hat=_pair(output.f_hat) if output is not None else (0.0, 0.0),
@@ -337,7 +343,7 @@ class ControlCore:
                        "trajectory": self.trajectory_name, "period_s": request.period,
                        "cycles": request.cycles, "rate_hz": 1.0 / self.dt,
                        "driver": self.driver_name, "seed": self.settings.seed,
-                       "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                       "started": datetime.now().astimezone().isoformat(timespec="seconds"),
                        "software": software_version()}
             try:
                 self.recorder = self.recorder_factory(name, sidecar)
@@ -350,18 +356,21 @@ class ControlCore:
                                 f"for {self.trajectory.duration:.1f} s")
 
     def _hold(self, point: np.ndarray, why: str) -> None:
-        self._end_run(why)
+        note = self._end_run(why)
         self.hold_point = np.asarray(point, dtype=float) - self.jog.offset
-        self._set(Mode.HOLD, why)
+        self._set(Mode.HOLD, why + note)
 
-    def _end_run(self, why: str) -> None:
+    def _end_run(self, why: str) -> str:
+        """Close the run log, if a run is on; what to add to the status message (a failure)."""
+        note = ""
         if self.recorder is not None:
             recorder, self.recorder = self.recorder, None
             try:  # what was written is on disk; the rest flushes now, and why it ended
                 recorder.close(ended=why, rows=recorder.rows_written)
             except OSError as error:  # e.g. the disk that failed a row: say so, keep going
-                self.message = f"{why}; closing the run log failed: {error}"
+                note = f"; closing the run log failed: {error}"
         self.approach = None
+        return note
 
     def _minimum_tensions(self) -> np.ndarray:
         return np.full(4, self.robot.limits.pretension)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
@@ -137,6 +138,10 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
                          f"{', '.join(RETRACK_KEYS)} (missing: {', '.join(missing)})")
     sidecar = run.sidecar
     params = load_controller(sidecar.get("controller_set", "experiment"))
+    # as it ran: a live core's Fuzzy_s leakage and a rig's rate are not the file's
+    params = replace(params, rate=float(sidecar.get("rate_hz", params.rate)),
+                     fuzzy_s=replace(params.fuzzy_s, leakage=float(
+                         sidecar.get("fuzzy_s_leakage", params.fuzzy_s.leakage))))
     declared = run.robot.replace(limits=corrected.limits)
     trajectory = load_trajectory(sidecar["trajectory"], declared, period=sidecar["period_s"],
                                  cycles=int(sidecar["cycles"]))

@@ -213,11 +213,15 @@ def _sidecar_text(sidecar: Mapping[str, Any], json_path: Path) -> str:
 def _write_atomic(path: Path, text: str) -> None:
     # a crash mid-write leaves the old file or none, never half a sidecar
     tmp = path.parent / f".{path.name}.tmp"
-    with open(tmp, "w", encoding="utf-8", newline="\n") as handle:
-        handle.write(text)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # a full disk, say: the old file stays, no stray temporary
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def _paths(stem: str | os.PathLike[str]) -> tuple[Path, Path]:
@@ -452,9 +456,14 @@ class RunLogWriter:
 
     def close(self, **ending: Any) -> None:
         """Flush and close; idempotent. Keys given (why the run ended, say) are added to the
-        sidecar, which is rewritten atomically after the last row is on disk."""
+        sidecar, which is rewritten atomically after the last row is on disk; a key it has
+        already (the declared model, say) is refused, before anything is closed."""
         if getattr(self, "_sink", None) is None or self._sink.handle.closed:
             return
+        taken = sorted(set(ending) & (set(self._sidecar) | {"format"}))
+        if taken:
+            raise ValueError(f"{self.json_path}: the sidecar has {', '.join(taken)} already; "
+                             "closing adds keys, it does not change them")
         self._stop.set()
         with self._sink.lock:
             self._sink._flush_locked()

@@ -37,7 +37,7 @@ class SensorFrame:
     tip: np.ndarray | None  # m, tracker [x, y]; None when no sample arrived this cycle
     # a replayed run's own record of what it tracked and commanded (None on a live plant)
     recorded_desired: np.ndarray | None = None  # m, [xd, yd]
-    recorded_command: np.ndarray | None = None  # N, [u1..u4]
+    recorded_command: np.ndarray | None = None  # N, [u1..u4], NaN where not recorded
 
 
 class CommandError(ValueError):

@@ -4,8 +4,8 @@ Each ``step`` returns the next recorded frame, whatever tensions it is given: a 
 loop, for looking at a run through the console (or any consumer of the Driver contract), not for
 controlling anything. The tensions are still checked as every driver checks them (finite, never
 a push), and the last ones are kept in ``commanded``. A frame also carries what the run tracked
-and commanded when it was recorded (``recorded_desired``, ``recorded_command``), so a console
-shows the run's own error. At the end of the recording ``step`` raises
+and commanded when it was recorded (``recorded_desired``, None where the log has no ``xd, yd``;
+``recorded_command``, NaN where it has no ``u``), so a console shows the run's own error. At the end of the recording ``step`` raises
 :class:`EndOfRecording` (``reset`` starts it again), or with ``loop=True`` starts it again
 itself: its ``t`` then falls back to 0.
 """
@@ -51,7 +51,7 @@ class Replay(Driver):
         return SensorFrame(t=float(run.t[k] - run.t[0]), q=run.q[k].copy(), dq=run.dq[k].copy(),
                            tensions=run.tensions[k].copy(), tip=_known(run.tip[k]),
                            recorded_desired=_known(run.tip_desired[k]),
-                           recorded_command=_known(run.command[k]))
+                           recorded_command=run.command[k].copy())  # NaN: not recorded
 
 
 def _known(values: np.ndarray) -> np.ndarray | None:

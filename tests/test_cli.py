@@ -48,10 +48,12 @@ def test_more_bad_options(capsys, argv, message):
     assert message in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("command", ["track", "console", "core"])
-def test_a_robot_file_of_ones_own_needs_its_controller_set_named(capsys, tmp_path, command):
+@pytest.mark.parametrize("command, name", [("track", "my-robot.toml"), ("console", "my.TOML"),
+                                           ("core", "my-robot")])
+def test_a_robot_file_of_ones_own_needs_its_controller_set_named(capsys, tmp_path, command,
+                                                                name):
     from control_core.config import assets_dir
-    robot = tmp_path / "my-robot.toml"
+    robot = tmp_path / name
     robot.write_text((assets_dir() / "robots" / "experiment.toml").read_text())
     assert main([command, "--robot", str(robot)]) == 2  # nothing is started
     assert "--controller-set is required with a robot file of your own" in \

@@ -79,3 +79,10 @@ def test_the_status_shows_the_run_time_of_a_running_state(page):
     bus.publish(NAMES["status"], encode(Status(message="running circle with AFSMC for 43.0 s")))
     bus.publish(NAMES["state"], encode(State(t=130.0, run_time=12.34)))
     until(lambda: "run time 12.3 s" in console.status_text.content, "the run time")
+
+
+def test_the_period_hint_gives_each_paths_own_lead_in(page):
+    from control_core.trajectories import read_trajectory_spec
+    console, _ = page
+    for name in ("circle", "compound"):  # each its own (the hint once said 3 s for both)
+        assert f"{name} {read_trajectory_spec(name).lead_in:g} s" in console.period.hint

@@ -278,6 +278,22 @@ class FailingWriter:
         self.closed, self.ending = True, ending
 
 
+class UnclosableWriter(FailingWriter):
+    """A run log whose closing fails (the sidecar's rewrite on a full disk)."""
+
+    def close(self, **ending):
+        raise OSError(28, "No space left on device")
+
+
+def test_a_run_log_that_cannot_be_closed_is_said_in_the_status(tmp_path):
+    h = Harness(tmp_path)
+    h.core.recorder_factory = lambda name, sidecar: UnclosableWriter(rows=10**6)
+    h.at(5, START).at(300, Stop()).run(320)
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
+    assert any(m == "stopped by the operator; closing the run log failed: [Errno 28] No space "
+                    "left on device" for m in h.messages())
+
+
 def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
     h = Harness(tmp_path)
     writer = FailingWriter(rows=50)

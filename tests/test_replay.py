@@ -8,7 +8,7 @@ from app.cli import _make_core, build_parser
 from app.core_process import serve
 from app.experiments import run_log_columns
 from app.headless import run_closed_loop
-from app.messages import Mode, Start, decode, encode
+from app.messages import EmergencyStop, Mode, Reset, Start, decode, encode
 from app.runlog import read_run, write_run
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from drivers.base import CommandError
@@ -86,3 +86,40 @@ def test_a_core_on_a_replay_shows_the_run_as_recorded_and_loops(recorded, tmp_pa
     assert {s.mode for s in states} == {Mode.IDLE}  # its end is not a fault
     assert "the recorded frames, open loop" in statuses[0].message
     assert any("replay of run.csv is open loop" in s.message for s in statuses)
+
+
+def test_a_replay_without_commands_or_references_shows_them_unknown(recorded, tmp_path):
+    """A log that stops after yd, with some rows' xd, yd empty: NaN and None, not 0 N."""
+    r = recorded
+    desired = r.tip_desired.copy()
+    desired[5:10] = np.nan
+    columns = {"t": r.t, "q1": r.q[:, 0], "q2": r.q[:, 1], "dq1": r.dq[:, 0],
+               "dq2": r.dq[:, 1], **{f"f{i + 1}": r.tensions[:, i] for i in range(4)},
+               "x": r.tip[:, 0], "y": r.tip[:, 1], "xd": desired[:, 0], "yd": desired[:, 1]}
+    write_run(tmp_path / "bare", {**recorded.robot.sidecar(), "name": "bare"}, columns)
+    replay = Replay(read_run(tmp_path / "bare.csv"))
+    frames = [replay.reset()] + [replay.step(np.ones(4)) for _ in range(12)]
+    assert all(np.isnan(f.recorded_command).all() for f in frames)
+    assert [f.recorded_desired is None for f in frames[4:11]] == [False] + [True] * 5 + [False]
+
+
+def test_emergency_stop_and_reset_on_a_replay_say_it_plays_on(recorded, tmp_path):
+    args = build_parser().parse_args(["core", "--replay", str(recorded.path),
+                                      "--record", str(tmp_path / "runs")])
+    core, driver = _make_core(args)
+    hub = MemoryBus.Hub()
+    console = MemoryBus(hub)
+    statuses = []
+    console.subscribe("tdcr/status", lambda key, payload: statuses.append(decode(payload)))
+
+    def on_state(key, payload):
+        seq = decode(payload).seq
+        if seq == 3:
+            console.publish("tdcr/command", encode(EmergencyStop()))
+        if seq == 6:
+            console.publish("tdcr/command", encode(Reset()))
+    console.subscribe("tdcr/state", on_state)
+    serve(core, driver, MemoryBus(hub), max_cycles=10, pace=False)
+    messages = [(s.mode, s.message) for s in statuses]
+    assert (Mode.RELAXED, "emergency stop: replay of run.csv plays on (open loop)") in messages
+    assert (Mode.IDLE, "reset: replay of run.csv from its first frame") in messages

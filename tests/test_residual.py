@@ -130,3 +130,31 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, edit, message):
     assert main(["residual", str(bad), "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "bad.csv" in err and message in err, err
+
+
+def test_retrack_runs_at_the_recorded_rate_and_leakage(tmp_path, monkeypatch):
+    """A console's run: its rate and Fuzzy_s leakage are in the sidecar, not the file's."""
+    import control_core
+    import drivers.simulator
+    from app.residual import retrack
+    from app.runlog import read_run
+
+    run = recorded_run(tmp_path, "live", seed=1)
+    sidecar = json.loads(run.path.with_suffix(".json").read_text())
+    sidecar.update(rate_hz=120.0, fuzzy_s_leakage=0.3)
+    run.path.with_suffix(".json").write_text(json.dumps(sidecar))
+    rates, leakages = [], []
+    simulator, make_controller = drivers.simulator.Simulator, control_core.make_controller
+
+    def recording_simulator(robot, spec, rate):
+        rates.append(rate)
+        return simulator(robot, spec, rate=rate)
+
+    def recording_make_controller(kind, robot, params, **options):
+        leakages.append(params.fuzzy_s.leakage)
+        return make_controller(kind, robot, params, **options)
+
+    monkeypatch.setattr(drivers.simulator, "Simulator", recording_simulator)
+    monkeypatch.setattr(control_core, "make_controller", recording_make_controller)
+    retrack(read_run(run.path), load_robot("experiment"))
+    assert rates == [120.0, 120.0] and leakages == [0.3, 0.3]  # declared and corrected reruns

@@ -170,6 +170,33 @@ def test_close_adds_how_the_run_ended_to_the_sidecar(tmp_path: Path) -> None:
     assert run.sidecar["ended"] == "stopped by the operator" and run.sidecar["rows"] == 12
 
 
+def test_close_does_not_change_what_the_sidecar_declared(tmp_path: Path) -> None:
+    writer = RunLogWriter(tmp_path / "declared", sidecar(notes="kept"))
+    _write_rows(writer, 12)
+    with pytest.raises(ValueError, match="has friction, notes already"):
+        writer.close(friction=None, notes="changed", ended="x")
+    writer.close(ended="stopped")
+    run = read_run(tmp_path / "declared.csv")
+    assert run.sidecar["notes"] == "kept" and run.sidecar["friction"]["model"] == "dahl_capstan"
+
+
+def test_a_sidecar_rewrite_that_fails_keeps_the_old_one_and_no_temporary(tmp_path: Path,
+                                                                         monkeypatch) -> None:
+    import os
+    writer = RunLogWriter(tmp_path / "full", sidecar(notes="kept"))
+    _write_rows(writer, 12)
+
+    def disk_full(fd):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(os, "fsync", disk_full)
+    with pytest.raises(OSError, match="No space left"):
+        writer.close(ended="stopped")
+    monkeypatch.undo()
+    assert json.loads((tmp_path / "full.json").read_text())["notes"] == "kept"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["full.csv", "full.json"]
+    assert len(read_run(tmp_path / "full.csv")) == 12  # every row on disk
+
+
 # ---------------------------------------------------------------------------- crash safety
 
 
