@@ -48,11 +48,13 @@ class Console:
         self._lock = threading.Lock()
         self._state: State | None = None
         self._state_arrived = 0.0  # monotonic time of the latest state
+        self._last_tip: tuple[float, float] | None = None  # the latest tracker sample
         self._status: Status | None = None
         # t, tracked error, model error, T1..T4
         self._history: collections.deque[tuple[float, ...]] = (
             collections.deque(maxlen=int(HISTORY_S * 60)))
-        self._trail: collections.deque[np.ndarray] = collections.deque(maxlen=240)
+        self._trail: collections.deque[np.ndarray] = collections.deque(
+            maxlen=int(HISTORY_S * 60))  # the plots' window, at 60 Hz
         self._stop = threading.Event()
         self.server = viser.ViserServer(host=host, port=port, label="tdcr console",
                                         verbose=False)
@@ -87,7 +89,7 @@ class Console:
         self.arm = scene.add_spline_catmull_rom(
             "/arm", points=backbone(self.robot, np.zeros(2), 16), thickness=self.robot.R,
             color=(70, 110, 160))
-        self.tip = scene.add_icosphere("/tip", radius=0.004, color=(40, 160, 60))
+        self.tip = scene.add_icosphere("/tip", radius=0.004, color=(40, 160, 60), visible=False)
         self.desired = scene.add_icosphere("/desired", radius=0.004, color=(220, 60, 40),
                                            opacity=0.8)
         self.trail = scene.add_point_cloud("/trail", points=np.zeros((1, 3)),
@@ -121,11 +123,9 @@ class Console:
         # the tracked tip's error is the true one; the model's tip from the encoders' q (Eq. 2)
         # is shown beside it, so a rig without a tracker has an error plot too, and the gap
         # between the two is what the kinematic model misses
+        self._tracker_shown = False
         self.error_plot = gui.add_uplot(
-            data=(np.zeros(1), np.zeros(1), np.zeros(1)),
-            series=({"label": "t (s)"}, {"label": "tracker (mm)", "stroke": "red"},
-                    {"label": "model tip from q (mm)", "stroke": "royalblue", "width": 1.5,
-                     "dash": (6.0, 4.0)}),
+            data=(np.zeros(1), np.zeros(1), np.zeros(1)), series=_error_series_config(False),
             title="tracking error (mm)", aspect=2.0, scales=seconds)
         self.tension_plot = gui.add_uplot(
             data=(np.zeros(1),) + tuple(np.zeros(1) for _ in range(4)),
@@ -156,7 +156,11 @@ class Console:
             if self._state is not None and state.t < self._state.t:  # the core was reset
                 self._history.clear()
                 self._trail.clear()
+                self._last_tip = None
             self._state, self._state_arrived = state, time.monotonic()
+            if state.tip is not None:  # every sample, not only those a redraw happens to see
+                self._last_tip = state.tip
+                self._trail.append(np.array([*state.tip, np.nan]))  # z: set when drawn
             self._history.append((state.t, *self._errors(state), *state.tensions))
         if self.rerun is not None:
             self.rerun.add(state)
@@ -204,9 +208,8 @@ class Console:
         with self._lock:
             state, status, alive = self._state, self._status, bool(self.cores_alive)
             state_age = None if state is None else time.monotonic() - self._state_arrived
+            last_tip = self._last_tip
             history = np.array(self._history) if self._history else None
-            if state is not None and state.tip is not None:
-                self._trail.append(np.array([*state.tip, np.nan]))  # z: set below
             trail = np.array(self._trail) if self._trail else None
         run_time = None if state is None else state.run_time
         self.status_text.content = _status_markdown(status, alive, state_age, run_time)
@@ -218,17 +221,26 @@ class Console:
         height = float(points[-1, 2])  # the tracker gives x, y: drawn at the tip's z
         with self.server.atomic():
             self.arm.points = points
-            if state.tip is not None:
-                self.tip.position = np.array([*state.tip, height])
+            self.tip.visible = last_tip is not None  # no tracker sample: no tracked-tip marker
+            if last_tip is not None:
+                self.tip.position = np.array([*last_tip, height])
             if trail is not None:
                 trail[:, 2] = height
                 self.trail.points = trail
             if state.tip_desired is not None:
                 self.desired.position = np.array([*state.tip_desired, height])
-        if history is not None and len(history) > 1:
-            t = history[:, 0]
-            self.error_plot.data = (t, history[:, 1], history[:, 2])
-            self.tension_plot.data = (t, *history[:, 3:7].T)
+        if history is None:
+            return
+        errors, tracked = _error_data(history)
+        tensions = history[np.all(np.isfinite(history[:, 3:7]), axis=1)]
+        with self.server.atomic():
+            if errors is not None:
+                if tracked != self._tracker_shown:
+                    self._tracker_shown = tracked
+                    self.error_plot.series = _error_series_config(tracked)
+                self.error_plot.data = errors
+            if len(tensions) > 1:
+                self.tension_plot.data = (tensions[:, 0], *tensions[:, 3:7].T)
 
     def close(self) -> None:
         self._stop.set()
@@ -239,6 +251,32 @@ class Console:
                 self.rerun.close()
         finally:
             self.server.stop()
+
+
+def _error_series_config(tracked: bool) -> tuple[dict, ...]:
+    """The error plot's series; without a tracker sample its first one is a hidden stand-in."""
+    tracker = ({"label": "tracker (mm, held between samples)", "stroke": "red"} if tracked
+               else {"label": "tracker (no sample)", "stroke": "red", "show": False})
+    return ({"label": "t (s)"}, tracker,
+            {"label": "model tip from q (mm)", "stroke": "royalblue", "width": 1.5,
+             "dash": (6.0, 4.0)})
+
+
+def _error_data(history: np.ndarray) -> tuple[tuple[np.ndarray, ...] | None, bool]:
+    """The error plot's data, with no NaN in it: uPlot draws nothing at all if any value is
+    NaN. The rows with a reference; the tracked error held from one sample to the next (and
+    back from the first one), or without any sample in the window a hidden copy of the model's
+    error; and whether a tracker sample is in the window. None: fewer than two rows."""
+    rows = history[np.isfinite(history[:, 2])]
+    if len(rows) < 2:
+        return None, False
+    t, tracked, model = rows[:, 0], rows[:, 1], rows[:, 2]
+    seen = np.isfinite(tracked)
+    if not seen.any():
+        return (t, model.copy(), model), False
+    last_seen = np.maximum.accumulate(np.where(seen, np.arange(len(rows)), 0))
+    last_seen[:np.argmax(seen)] = np.argmax(seen)
+    return (t, tracked[last_seen], model), True
 
 
 def _status_markdown(status: Status | None, core_alive: bool,

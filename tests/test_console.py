@@ -41,22 +41,41 @@ def until(condition, what: str, timeout: float = 5.0) -> None:
         time.sleep(0.02)
 
 
-def test_the_error_plot_shows_the_model_tip_without_a_tracker_and_both_with_one(page):
+def states(q, desired, tips, t0=0.0):
+    """One state per tip (None: no tracker sample), all at ``q`` with reference ``desired``."""
+    return [State(seq=k, t=t0 + k / 60, q=pair(q), tip=None if tip is None else pair(tip),
+                  tip_desired=None if desired is None else pair(desired))
+            for k, tip in enumerate(tips)]
+
+
+def test_without_a_tracker_the_error_plot_shows_the_model_tip_and_no_nan(page):
+    """uPlot draws nothing at all if a value is NaN: a rig without a tracker had no plot."""
     console, bus = page
     q = np.array([-2e-3, 1e-3])
     desired = tip_position(ROBOT, q) + [3e-3, -4e-3]  # 5 mm from the model's tip
-    for state in (
-            State(seq=0, t=0.0, q=pair(q), tip=None, tip_desired=pair(desired)),  # no tracker
-            State(seq=1, t=1 / 60, q=pair(q), tip=pair(desired + [1e-3, 0.0]),
-                  tip_desired=pair(desired)),  # tracked 1 mm off the reference
-            State(seq=2, t=2 / 60, q=pair(q), tip=None, tip_desired=None)):  # no reference
+    for state in states(q, desired, [None] * 4) + states(q, None, [None], t0=1.0):
+        bus.publish(NAMES["state"], encode(state))  # the last: no reference (RELAXED, say)
+    until(lambda: len(console.error_plot.data[0]) == 4, "the rows with a reference")
+    t, hidden, from_model = console.error_plot.data
+    assert np.all(np.isfinite(np.concatenate(console.error_plot.data)))
+    assert from_model == pytest.approx([5.0] * 4)
+    assert console.error_plot.series[1]["show"] is False  # no tracker: its series is hidden
+    assert console.tip.visible is False  # and so is the tracked tip's marker
+
+
+def test_with_a_tracker_its_error_is_held_between_samples(page):
+    console, bus = page
+    q = np.array([-2e-3, 1e-3])
+    desired = tip_position(ROBOT, q) + [3e-3, -4e-3]
+    tips = [None, desired + [1e-3, 0.0], None, None, desired + [2e-3, 0.0], None]
+    for state in states(q, desired, tips):
         bus.publish(NAMES["state"], encode(state))
-    until(lambda: len(console.error_plot.data[0]) == 3, "three states")
+    until(lambda: len(console.error_plot.data[0]) == 6, "six states")
     t, tracked, from_model = console.error_plot.data
-    assert t == pytest.approx([0.0, 1 / 60, 2 / 60])
-    assert np.isnan(tracked[0]) and tracked[1] == pytest.approx(1.0)
-    assert from_model[:2] == pytest.approx([5.0, 5.0])
-    assert np.isnan(tracked[2]) and np.isnan(from_model[2])
+    assert tracked == pytest.approx([1.0, 1.0, 1.0, 1.0, 2.0, 2.0])  # held, back to the first
+    assert from_model == pytest.approx([5.0] * 6)
+    assert console.error_plot.series[1].get("show", True) is not False
+    assert console.tip.visible is True
 
 
 def test_the_status_says_when_no_state_has_come_for_a_while(page):
