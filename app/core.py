@@ -86,6 +86,7 @@ class ControlCore:
         self.seq = 0
         self.t = 0.0
         self.late_cycles = 0
+        self.late_at_run_start = 0  # late_cycles when the run under way began
         self.runs_started = 0
         self.status_changed = True
 
@@ -183,6 +184,7 @@ class ControlCore:
 
     def fault(self, reason: str) -> None:
         """The driver or controller failed: end the run, command the pretension only."""
+        reason = reason.strip()
         note = self._end_run(f"fault: {reason}")
         self._set(Mode.FAULT, reason + note)  # the mode says it is a fault
 
@@ -198,7 +200,7 @@ class ControlCore:
         self.hold_point = np.zeros(2)
         self.jog = JogOffset(self.settings.jog_offset, self.settings.jog_rate)
         self._set(Mode.IDLE, (f"reset: {self.driver_name} from its first frame" if self.open_loop
-                              else "reset: holding the straight arm") + note)
+                              else "reset done: holding the straight arm") + note)
 
     def _checked_trajectory(self, name: str, period: float, cycles: int) -> Trajectory:
         """A Start's trajectory, checked for the tip speed and the workspace (with the jog's
@@ -331,6 +333,7 @@ class ControlCore:
     def _begin_run(self) -> None:
         self.run_time = 0.0
         self.run_started_at = None  # the first recorded frame's t
+        self.late_at_run_start = self.late_cycles
         self.controller.reset(self.settings.seed)  # every recorded run starts alike
         if self.recorder_factory is not None:
             self.runs_started += 1
@@ -366,7 +369,8 @@ class ControlCore:
         if self.recorder is not None:
             recorder, self.recorder = self.recorder, None
             try:  # what was written is on disk; the rest flushes now, and why it ended
-                recorder.close(ended=why, rows=recorder.rows_written)
+                recorder.close(ended=why, rows=recorder.rows_written,
+                               late_cycles=self.late_cycles - self.late_at_run_start)
             except OSError as error:  # e.g. the disk that failed a row: say so, keep going
                 note = f"; closing the run log failed: {error}"
         self.approach = None

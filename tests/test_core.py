@@ -103,7 +103,7 @@ def test_start_approaches_runs_records_and_holds_the_end(tmp_path):
     assert run.sidecar["seed"] == 0 and run.sidecar["fuzzy_s_leakage"] == 0.0
     assert run.sidecar["software"].startswith("tdcr-console") and run.sidecar["started"]
     assert run.sidecar["ended"] == "run complete: holding its end point"
-    assert run.sidecar["rows"] == len(running)
+    assert run.sidecar["rows"] == len(running) and run.sidecar["late_cycles"] == 0
     hold = h.states[-1]
     assert hold.mode == Mode.HOLD
     assert np.linalg.norm(np.subtract(hold.tip_desired, running[-1].tip_desired)) <= max_step(h)
@@ -303,7 +303,7 @@ def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
     assert any("recording failed, run stopped: OSError" in m for m in h.messages())
     assert writer.written == 50 and writer.closed
     assert writer.ending == {"ended": "recording failed, run stopped: OSError: [Errno 28] No "
-                                      "space left on device", "rows": 50}
+                                      "space left on device", "rows": 50, "late_cycles": 0}
     assert [s.seq for s in h.states] == list(range(1, 201))  # the loop kept its cycles
     assert np.all(commands(h.states) >= 0.0)
 
@@ -430,8 +430,10 @@ def test_a_run_log_on_a_rig_carries_the_sensors_time_late_cycles_included(tmp_pa
     serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=250, pace=True)
     assert h.first(Mode.RUNNING) < 140
     (log,) = h.folder.glob("*.csv")
-    steps = np.diff(read_run(log).t)
+    run = read_run(log)
+    steps = np.diff(run.t)
     assert steps.max() == pytest.approx(0.1, abs=1 / 60)  # the stall, once
+    assert run.sidecar["late_cycles"] == 1 and run.sidecar["ended"] == "control core stopped"
     assert np.sort(steps)[:-1] == pytest.approx(1 / 60)  # every other row one period apart
 
 
@@ -528,5 +530,5 @@ def test_the_core_process_reports_each_change_of_mode_or_message_once(tmp_path):
     lines = [(s.mode, s.message) for s in said]
     assert [mode for mode, _ in lines[:4]] == [Mode.IDLE, Mode.RELAXED, Mode.RELAXED, Mode.IDLE]
     assert lines[1][1].startswith("emergency stop") and lines[2][1].startswith("resetting")
-    assert lines[3][1].startswith("reset: holding")
+    assert lines[3][1].startswith("reset done: holding")
     assert len(lines) == len(set(lines))  # the 1 Hz repeats are not said again
