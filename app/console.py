@@ -30,6 +30,7 @@ from .messages import (EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, St
 
 HISTORY_S = 10.0  # s of history in the plots
 STALE_AFTER = 0.5  # s without a state from a live core: the page says the arm shown is old
+ERROR_TITLE = "tracking error (mm)"
 TRAJECTORIES = ("circle", "compound")
 
 
@@ -93,7 +94,8 @@ class Console:
         self.desired = scene.add_icosphere("/desired", radius=0.004, color=(220, 60, 40),
                                            opacity=0.8)
         self.trail = scene.add_point_cloud("/trail", points=np.zeros((1, 3)),
-                                           colors=(40, 160, 60), point_size=0.0015)
+                                           colors=(40, 160, 60), point_size=0.0015,
+                                           visible=False)
 
     def _build_gui(self) -> None:
         gui = self.server.gui
@@ -126,7 +128,7 @@ class Console:
         self._tracker_shown = False
         self.error_plot = gui.add_uplot(
             data=(np.zeros(1), np.zeros(1), np.zeros(1)), series=_error_series_config(False),
-            title="tracking error (mm)", aspect=2.0, scales=seconds)
+            title=ERROR_TITLE, aspect=2.0, scales=seconds)
         self.tension_plot = gui.add_uplot(
             data=(np.zeros(1),) + tuple(np.zeros(1) for _ in range(4)),
             series=({"label": "t (s)"}, {"label": "T1", "stroke": "red"},
@@ -224,6 +226,7 @@ class Console:
             self.tip.visible = last_tip is not None  # no tracker sample: no tracked-tip marker
             if last_tip is not None:
                 self.tip.position = np.array([*last_tip, height])
+            self.trail.visible = trail is not None  # (cleared by a core's reset)
             if trail is not None:
                 trail[:, 2] = height
                 self.trail.points = trail
@@ -233,7 +236,11 @@ class Console:
             return
         errors, tracked = _error_data(history)
         tensions = history[np.all(np.isfinite(history[:, 3:7]), axis=1)]
+        # no reference in the window (RELAXED, FAULT): the last window stays, and says so
+        title = ERROR_TITLE if errors is not None else f"{ERROR_TITLE}: no reference now"
         with self.server.atomic():
+            if title != self.error_plot.title:
+                self.error_plot.title = title
             if errors is not None:
                 if tracked != self._tracker_shown:
                     self._tracker_shown = tracked
@@ -256,7 +263,8 @@ class Console:
 def _error_series_config(tracked: bool) -> tuple[dict, ...]:
     """The error plot's series; without a tracker sample its first one is a hidden stand-in."""
     tracker = ({"label": "tracker (mm, held between samples)", "stroke": "red"} if tracked
-               else {"label": "tracker (no sample)", "stroke": "red", "show": False})
+               else {"label": "tracker (no sample)", "stroke": "red", "show": False,
+                     "width": 0})  # (not drawn even if its legend entry is clicked)
     return ({"label": "t (s)"}, tracker,
             {"label": "model tip from q (mm)", "stroke": "royalblue", "width": 1.5,
              "dash": (6.0, 4.0)})

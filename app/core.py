@@ -199,8 +199,9 @@ class ControlCore:
         self.controller.reset(self.settings.seed)
         self.hold_point = np.zeros(2)
         self.jog = JogOffset(self.settings.jog_offset, self.settings.jog_rate)
-        self._set(Mode.IDLE, (f"reset: {self.driver_name} from its first frame" if self.open_loop
-                              else "reset done: holding the straight arm") + note)
+        done = (f"{self.driver_name} from its first frame" if self.open_loop
+                else "holding the straight arm")
+        self._set(Mode.IDLE, f"reset done: {done}{note}")
 
     def _checked_trajectory(self, name: str, period: float, cycles: int) -> Trajectory:
         """A Start's trajectory, checked for the tip speed and the workspace (with the jog's
@@ -277,8 +278,9 @@ class ControlCore:
             run_time=self.run_time if self.mode == Mode.RUNNING else None)
         if self.recorder is not None and self.mode == Mode.RUNNING:
             try:
-                if self.run_started_at is None:
+                if self.run_started_at is None:  # the run's first row: its clock starts
                     self.run_started_at = frame.t
+                    self.late_at_run_start = self.late_cycles
                 # the sensors' own time (a rig's clock, late cycles included), from the run's
                 # first row; the reference's clock is run_time
                 self.recorder.write_row(frame.t - self.run_started_at, frame.q, frame.dq,
@@ -333,7 +335,6 @@ class ControlCore:
     def _begin_run(self) -> None:
         self.run_time = 0.0
         self.run_started_at = None  # the first recorded frame's t
-        self.late_at_run_start = self.late_cycles
         self.controller.reset(self.settings.seed)  # every recorded run starts alike
         if self.recorder_factory is not None:
             self.runs_started += 1

@@ -105,3 +105,27 @@ def test_the_period_hint_gives_each_paths_own_lead_in(page):
     console, _ = page
     for name in ("circle", "compound"):  # each its own (the hint once said 3 s for both)
         assert f"{name} {read_trajectory_spec(name).lead_in:g} s" in console.period.hint
+
+
+def test_the_tracker_series_hides_again_and_a_reset_clears_the_tracked_tip(page):
+    console, bus = page
+    q = np.array([-2e-3, 1e-3])
+    desired = tip_position(ROBOT, q)
+    for state in states(q, desired, [desired + [1e-3, 0.0], None]):
+        bus.publish(NAMES["state"], encode(state))
+    until(lambda: console.tip.visible and console.trail.visible, "the tracked tip")
+    for state in states(q, desired, [None, None], t0=-1.0):  # t falls back: the core was reset
+        bus.publish(NAMES["state"], encode(state))
+    until(lambda: console.error_plot.series[1].get("show", True) is False, "the hidden series")
+    assert not console.tip.visible and not console.trail.visible
+
+
+def test_without_a_reference_in_the_window_the_error_plot_says_so(page):
+    console, bus = page
+    for state in states(np.zeros(2), None, [None, None, None]):  # RELAXED: no reference
+        bus.publish(NAMES["state"], encode(state))
+    until(lambda: console.error_plot.title == "tracking error (mm): no reference now",
+          "the title")
+    for state in states(np.zeros(2), np.zeros(2), [None, None], t0=1.0):
+        bus.publish(NAMES["state"], encode(state))
+    until(lambda: console.error_plot.title == "tracking error (mm)", "the title back")

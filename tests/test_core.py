@@ -426,14 +426,16 @@ def test_a_run_log_on_a_rig_carries_the_sensors_time_late_cycles_included(tmp_pa
     def stall():
         clock.now += 0.1
 
-    h = Harness(tmp_path, driver=driver).at(2, START).at(150, stall)
+    h = Harness(tmp_path, driver=driver).at(2, START).at(5, stall).at(150, stall)
     serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=250, pace=True)
-    assert h.first(Mode.RUNNING) < 140
+    assert h.first(Mode.RUNNING) < 140 and h.modes()[1] == Mode.APPROACH
+    assert h.core.late_cycles == 2  # one while approaching, one in the run
     (log,) = h.folder.glob("*.csv")
     run = read_run(log)
     steps = np.diff(run.t)
     assert steps.max() == pytest.approx(0.1, abs=1 / 60)  # the stall, once
     assert run.sidecar["late_cycles"] == 1 and run.sidecar["ended"] == "control core stopped"
+    assert np.sum(steps > 0.05) == 1  # the approach's stall is not in the run's rows
     assert np.sort(steps)[:-1] == pytest.approx(1 / 60)  # every other row one period apart
 
 

@@ -122,4 +122,4 @@ def test_emergency_stop_and_reset_on_a_replay_say_it_plays_on(recorded, tmp_path
     serve(core, driver, MemoryBus(hub), max_cycles=10, pace=False)
     messages = [(s.mode, s.message) for s in statuses]
     assert (Mode.RELAXED, "emergency stop: replay of run.csv plays on (open loop)") in messages
-    assert (Mode.IDLE, "reset: replay of run.csv from its first frame") in messages
+    assert (Mode.IDLE, "reset done: replay of run.csv from its first frame") in messages
