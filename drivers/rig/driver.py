@@ -26,9 +26,8 @@ hold.
    allows the force loop's lag and the PLC's slew limit that long); outside it for
    ``follow_time`` in a row (a disturbance the force loop rejects) is a :class:`TendonError`
    (a detached or broken tendon reads about 0 N under a sustained pull, and so does one whose
-   amplifier does not drive). At the end of the reset's hold every
-   tendon must carry its hold tension to within ``follow_tolerance``, and at least
-   ``taut_tension``.
+   amplifier does not drive). At the end of the reset's hold every tendon must carry its hold
+   tension to within ``follow_tolerance``, and at least ``taut_tension``.
 
 The driver paces the loop itself (``paces = True``): its frame is what the sensors show at the
 start of the next cycle, as the contract asks, and the loop must not sleep again. Any error
