@@ -84,8 +84,8 @@ class Console:
         scene.add_grid("/grid", width=2 * length, height=2 * length, plane="xz",
                        cell_size=0.01, section_size=0.05, position=(0.0, -0.6 * length, 0.0))
         camera = self.server.initial_camera
-        camera.position = (1.6 * length, 0.8 * length, 1.6 * length)
-        camera.look_at = (0.0, 0.0, 0.6 * length)
+        camera.position = (0.45 * length, 0.55 * length, 2.3 * length)
+        camera.look_at = (0.0, 0.0, 0.75 * length)
         camera.up = (0.0, 1.0, 0.0)
         self.arm = scene.add_spline_catmull_rom(
             "/arm", points=backbone(self.robot, np.zeros(2), 16), thickness=self.robot.R,
