@@ -129,6 +129,8 @@ def _residual(args: argparse.Namespace) -> int:
     for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm"):
         print(f"  {key:<13} before {report['before'][key]:.4g}  after {report['after'][key]:.4g}"
               "  (held out)")
+    if args.retrack and report.get("retrack") is None:
+        print("  retrack: not run, as no effect was found (nothing to correct)")
     if report.get("retrack"):
         print(f"  retrack RMSE: declared model {report['retrack']['declared_rmse_mm']:.3f} mm, "
               f"corrected model {report['retrack']['corrected_rmse_mm']:.3f} mm")

@@ -123,6 +123,14 @@ def _diagnostics(residuals: dict[str, np.ndarray], runs: Sequence[RunData]) -> d
 RETRACK_KEYS = ("controller", "trajectory", "period_s", "cycles")
 
 
+def check_retrack_keys(run: RecordedRun) -> None:
+    """What ``retrack`` needs of a run's sidecar (checked before an analysis, not after)."""
+    missing = [key for key in RETRACK_KEYS if key not in run.sidecar]
+    if missing:
+        raise ValueError(f"{run.path.with_suffix('.json')}: --retrack needs the sidecar keys "
+                         f"{', '.join(RETRACK_KEYS)} (missing: {', '.join(missing)})")
+
+
 def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     """Rerun the run's trajectory in the simulator with the found effect present (the simulated
     arm is the corrected model), once with the declared model in the controller and once with
@@ -132,10 +140,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     from control_core.metrics import rmse
     from drivers.simulator import Simulator, load_plant
 
-    missing = [key for key in RETRACK_KEYS if key not in run.sidecar]
-    if missing:
-        raise ValueError(f"{run.path.with_suffix('.json')}: --retrack needs the sidecar keys "
-                         f"{', '.join(RETRACK_KEYS)} (missing: {', '.join(missing)})")
+    check_retrack_keys(run)
     sidecar = run.sidecar
     params = load_controller(sidecar.get("controller_set", "experiment"))
     # as it ran: a live core's Fuzzy_s leakage and a rig's rate are not the file's
@@ -161,6 +166,8 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     """Run the whole analysis and write ``out/report.json``, ``report.md``, the model file and
     the plots; returns the report."""
     recorded = [read_run(Path(p), min_rows=MIN_ROWS) for p in paths]
+    if retrack_runs:
+        check_retrack_keys(recorded[0])
     runs = [_run_data(r) for r in recorded]
     out.mkdir(parents=True, exist_ok=True)
     attribution = attribute(runs, alpha=alpha)
@@ -218,6 +225,15 @@ def _markdown(report: dict) -> str:
     lines = ["# Residual analysis", "",
              f"Runs: {', '.join(report['runs'])}", "",
              f"**Effect: `{report['effect']}`** (significant: {report['significant']})", ""]
+    if report["effect"] == "unexplained":
+        found = report["dependence"]
+        why = [f"the {channel} residual is structured (its held-out prediction from the "
+               "inputs is significant)" for channel in ("kinematic", "force") if found[channel]]
+        if found["pinned_candidate"]:
+            why.append("a significant candidate fits only at a bound of its physical range")
+        lines += [f"Why: {'; '.join(why)}. No effect of the catalogue qualifies (below), so "
+                  "none was added. docs/residual-analysis.md says when this is the right answer "
+                  "(e.g. a chattering controller's friction at the log's rate).", ""]
     for key, value in report["parameters"].items():
         ci = report["parameter_ci95"].get(key)
         lines.append(f"- {key} = {value:.6g}" + (f" (95 % interval {ci[0]:.6g} .. {ci[1]:.6g})"
@@ -245,6 +261,8 @@ def _markdown(report: dict) -> str:
                      f"({before['explained_by_noise']}), after p = "
                      f"{after.get('ljung_box_p', math.nan):.2e} "
                      f"({after.get('explained_by_noise')})")
+    if "retrack" in report and report["retrack"] is None:
+        lines += ["", "Retrack: not run, as no effect was found (nothing to correct)."]
     if report.get("retrack"):
         r = report["retrack"]
         lines += ["", "Retrack in the simulator with the effect present: tracking RMSE "

@@ -158,3 +158,26 @@ def test_retrack_runs_at_the_recorded_rate_and_leakage(tmp_path, monkeypatch):
     monkeypatch.setattr(control_core, "make_controller", recording_make_controller)
     retrack(read_run(run.path), load_robot("experiment"))
     assert rates == [120.0, 120.0] and leakages == [0.3, 0.3]  # declared and corrected reruns
+
+
+def test_retrack_without_its_sidecar_keys_fails_before_the_analysis(tmp_path, capsys):
+    run = recorded_run(tmp_path, "no-trajectory", seed=2)
+    sidecar = json.loads(run.path.with_suffix(".json").read_text())
+    del sidecar["trajectory"]
+    run.path.with_suffix(".json").write_text(json.dumps(sidecar))
+    out = tmp_path / "analysis"
+    assert main(["residual", str(run.path), "--out", str(out), "--retrack"]) == 2
+    assert "--retrack needs the sidecar keys" in capsys.readouterr().err
+    assert not out.exists()  # nothing was analysed first and thrown away
+
+
+def test_the_report_says_why_unexplained_and_that_retrack_had_nothing_to_do(tmp_path, capsys):
+    unexplained = recorded_run(tmp_path, "friction-x3", friction_mu=0.3, seed=7)
+    report = analyse([unexplained.path], tmp_path / "a")
+    text = (tmp_path / "a" / "report.md").read_text()
+    assert report["effect"] == "unexplained"
+    assert "Why: a significant candidate fits only at a bound of its physical range" in text
+    clean = recorded_run(tmp_path, "clean", seed=3)
+    assert main(["residual", str(clean.path), "--out", str(tmp_path / "b"), "--retrack"]) == 0
+    assert "retrack: not run, as no effect was found" in capsys.readouterr().out
+    assert "Retrack: not run, as no effect was found" in (tmp_path / "b" / "report.md").read_text()
