@@ -78,11 +78,12 @@ def _metrics(residuals: dict[str, np.ndarray]) -> dict[str, dict]:
     return out
 
 
-def write_model_file(robot: Robot, path: Path) -> None:
+def write_model_file(robot: Robot, path: Path, *,
+                     limits_from: str = "the library defaults; edit them") -> None:
     """The corrected model as a robot TOML file that ``load_robot`` (controller, simulator)
     reads: the declared robot plus the found effect in ``[model_effects]``."""
     lines = ["# Corrected model written by `tdcr residual`: the run's declared model plus the",
-             "# effect the residual analysis found. Limits are the library defaults; edit them.",
+             f"# effect the residual analysis found. Limits: {limits_from}.",
              "[robot]", f'name = "{robot.name}-corrected"',
              'source = "tdcr residual"']
     for key in ("L", "H", "R", "m1", "m2", "E", "I"):
@@ -101,6 +102,21 @@ def write_model_file(robot: Robot, path: Path) -> None:
         lines += [f"{key} = {int(value) if key == 'backlash_pair' else float(value)!r}"
                   for key, value in effects.items()]
     path.write_text("\n".join(lines) + "\n")
+
+
+def _bundled_limits(run: RecordedRun):
+    """The limits of the bundled robot the run names, if its declared model is that robot's."""
+    from control_core import load_robot
+    from control_core.config import assets_dir
+
+    name = run.sidecar.get("name")
+    if not isinstance(name, str) or not (assets_dir() / "robots" / f"{name}.toml").is_file():
+        return None
+    bundled = load_robot(name)
+    if any(getattr(bundled, key) != getattr(run.robot, key)
+           for key in ("L", "H", "R", "m1", "m2", "E", "I")):
+        return None
+    return bundled.limits
 
 
 def _diagnostics(residuals: dict[str, np.ndarray], runs: Sequence[RunData]) -> dict[str, dict]:
@@ -196,7 +212,13 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     report["diagnostics_before"] = _diagnostics(before, runs)
     report["diagnostics_after"] = _diagnostics(after, runs)
     if chosen is not None:
-        write_model_file(chosen.robot, out / "model.toml")
+        limits = _bundled_limits(recorded[0])  # a run log declares no limits (CONVENTIONS.md)
+        if limits is None:
+            write_model_file(chosen.robot, out / "model.toml")
+        else:
+            write_model_file(chosen.robot.replace(limits=limits), out / "model.toml",
+                             limits_from=f"those of the bundled robot "
+                                         f"{recorded[0].sidecar['name']!r}, the run's")
         report["model_file"] = "model.toml"
     if retrack_runs:
         if chosen is None:

@@ -89,6 +89,8 @@ def test_report_model_file_and_held_out_errors(tmp_path):
     # closing the loop on control: with the payload in the controller's model, tracking improves
     assert report["retrack"]["corrected_rmse_mm"] < 0.5 * report["retrack"]["declared_rmse_mm"]
     assert report["effect"] == "tip_payload" and report["significant"] is True
+    corrected = load_robot(str(out / "model.toml"))
+    assert corrected.limits == load_robot("experiment").limits  # the run's robot's, not defaults
     assert report["parameters"]["mass_kg"] == pytest.approx(0.02, rel=0.05)
     for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm"):
         assert key in report["before"] and key in report["after"]
