@@ -145,6 +145,8 @@ def _rerun(args: argparse.Namespace) -> int:
 
     run = read_run(args.run)
     out = args.out or args.run.with_suffix(".rrd")
+    if out.suffix != ".rrd":
+        raise ValueError(f"{out}: a Rerun recording is a .rrd file")
     if not out.parent.is_dir():
         raise FileNotFoundError(f"{out.parent}: no such folder for the recording")
     export_run(run, out)

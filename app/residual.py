@@ -276,7 +276,10 @@ def _markdown(report: dict) -> str:
         lines.append(f"| {c['effect']} | {c['channel']} | {c['score']:.3f} | {c['p_value']:.2e} | "
                      f"{c['significant']} | {c['large_enough']} | {c['pinned']} | "
                      f"{c['qualifies']} | {c['parameters']} |")
-    lines += ["", "Residual diagnostics before / after (Ljung-Box p, explained by noise):", ""]
+    lines += ["", "Residual diagnostics before / after (Ljung-Box p, explained by noise). The "
+              "force residual is never white, even on a clean run (the differentiator colours "
+              "the sensors' noise), so a tiny p there is no alarm; the attribution judges it by "
+              "its dependence on the motion (docs/residual-analysis.md, section 2):", ""]
     for key, before in report["diagnostics_before"].items():
         after = report["diagnostics_after"].get(key, {})
         lines.append(f"- {key}: before p = {before['ljung_box_p']:.2e} "

@@ -73,6 +73,8 @@ def test_rerun_into_a_missing_folder_says_so(capsys, tmp_path):
     run = next((folder / "runs").glob("*.csv"))
     assert main(["rerun", str(run), "--out", str(tmp_path / "nodir" / "x.rrd")]) == 2
     assert "nodir: no such folder" in capsys.readouterr().err
+    assert main(["rerun", str(run), "--out", str(tmp_path / "x.txt")]) == 2
+    assert "x.txt: a Rerun recording is a .rrd file" in capsys.readouterr().err
 
 
 def test_a_console_whose_port_is_taken_says_where_it_is_instead():

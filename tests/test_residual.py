@@ -182,4 +182,6 @@ def test_the_report_says_why_unexplained_and_that_retrack_had_nothing_to_do(tmp_
     clean = recorded_run(tmp_path, "clean", seed=3)
     assert main(["residual", str(clean.path), "--out", str(tmp_path / "b"), "--retrack"]) == 0
     assert "retrack: not run, as no effect was found" in capsys.readouterr().out
-    assert "Retrack: not run, as no effect was found" in (tmp_path / "b" / "report.md").read_text()
+    clean_text = (tmp_path / "b" / "report.md").read_text()
+    assert "Retrack: not run, as no effect was found" in clean_text
+    assert "so a tiny p there is no alarm" in clean_text  # the force channel's Ljung-Box
