@@ -11,7 +11,7 @@ from pathlib import Path
 
 from control_core import (CONTROLLER_KINDS, ConfigError, WorkspaceError, load_controller,
                           load_robot, make_controller)
-from control_core.config import assets_dir, resolve
+from control_core.config import bundled_name
 from control_core.metrics import summarize
 from control_core.trajectories import load_trajectory
 
@@ -62,12 +62,12 @@ def _controller_set(args: argparse.Namespace) -> str:
         return args.controller_set
     if getattr(args, "replay", None) is not None:
         return "experiment"
-    robot_file = resolve(args.robot, "robots")
-    if robot_file.resolve().parent != (assets_dir() / "robots").resolve():
+    name = bundled_name(args.robot, "robots")
+    if name is None:
         raise ValueError(f"--controller-set is required with a robot file of your own "
                          f"({args.robot}): without it, the controller set is the bundled one "
                          "named as a bundled robot (experiment, simulation)")
-    return robot_file.stem
+    return name
 
 
 def _port(text: str) -> int:

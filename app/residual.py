@@ -107,10 +107,10 @@ def write_model_file(robot: Robot, path: Path, *,
 def _bundled_limits(run: RecordedRun):
     """The limits of the bundled robot the run names, if its declared model is that robot's."""
     from control_core import load_robot
-    from control_core.config import assets_dir
+    from control_core.config import bundled_name
 
     name = run.sidecar.get("name")
-    if not isinstance(name, str) or not (assets_dir() / "robots" / f"{name}.toml").is_file():
+    if not isinstance(name, str) or bundled_name(name, "robots") is None:
         return None
     bundled = load_robot(name)
     if any(getattr(bundled, key) != getattr(run.robot, key)

@@ -89,6 +89,16 @@ def resolve(name_or_path: str | os.PathLike[str], folder: str) -> Path:
     return bundled
 
 
+def bundled_name(name_or_path: str | os.PathLike[str], folder: str) -> str | None:
+    """The bundled set that ``name_or_path`` stands for (its name, or a path into
+    ``assets/FOLDER``), or None: a file of one's own, or nothing that resolves."""
+    try:
+        path = resolve(name_or_path, folder)
+    except FileNotFoundError:
+        return None
+    return path.stem if path.resolve().parent == (assets_dir() / folder).resolve() else None
+
+
 def read_toml(path: Path) -> dict[str, Any]:
     """Parse a TOML file; a syntax error becomes a :class:`ConfigError` naming the file."""
     try:
