@@ -203,7 +203,7 @@ def _make_core(args: argparse.Namespace):
 
     robot = _robot(args)
     params = load_controller(_controller_set(args))
-    # live runs are long, the paper's are 43 s: the core's own Fuzzy_s leakage (see --leakage)
+    # a leakage of Eq. (19) only if asked for (see --leakage)
     params = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=args.leakage))
     if args.replay is not None:  # open loop: the recorded frames, whatever is commanded
         from app.runlog import read_run
@@ -353,10 +353,11 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
                         help="drive the real arm of this rig file (assets/rigs/NAME.toml or a "
                              "path; needs the rig extra: pip install -e '.[rig]') instead of the "
                              "simulator")
-    parser.add_argument("--leakage", type=_non_negative_float, default=0.3,
-                        help="Fuzzy_s leakage in 1/s for live runs (0: Eq. 19 as printed, "
-                             "which bursts after about 3 min of tracking at 60 Hz, "
-                             "docs/reproduction.md item 8)")
+    parser.add_argument("--leakage", type=_non_negative_float, default=0.0,
+                        help="Fuzzy_s leakage in 1/s (default 0: Eq. 19 as printed). The "
+                             "default controller, AFSMC-RA, needs none; the paper's AFSMC bursts "
+                             "within minutes at 60 Hz on the experiment robot, and 0.3 only "
+                             "delays that (docs/reproduction.md item 8)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -370,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--robot", default="simulation", help="robot set or TOML path")
     track.add_argument("--controller-set", default=None,
                        help="controller set or TOML path (None: the robot's name)")
-    track.add_argument("--controllers", nargs="+", default=["SMC", "AFSMC"],
+    track.add_argument("--controllers", nargs="+", default=["SMC", "AFSMC", "AFSMC-RA"],
                        choices=CONTROLLER_KINDS, metavar="KIND",
                        help=f"controllers to run ({', '.join(CONTROLLER_KINDS)})")
     track.add_argument("--trajectory", default="circle", help="trajectory set or TOML path")

@@ -102,7 +102,7 @@ class Console:
         self.status_text = gui.add_markdown("**waiting for the control core...**")
         with gui.add_folder("Run"):
             self.controller = gui.add_dropdown("Controller", CONTROLLER_KINDS,
-                                               initial_value="AFSMC")
+                                               initial_value=Start().controller)
             self.trajectory = gui.add_dropdown("Trajectory", TRAJECTORIES,
                                                initial_value="circle")
             lead_ins = ", ".join(f"{name} {read_trajectory_spec(name).lead_in:g} s"

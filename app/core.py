@@ -58,7 +58,7 @@ class ControlCore:
     """Modes (``messages.Mode``), references and safety around a controller and a driver."""
 
     def __init__(self, robot: Robot, params: ControllerParams, *, driver_name: str,
-                 controller: str = "AFSMC", settings: CoreSettings = CoreSettings(),
+                 controller: str = Start().controller, settings: CoreSettings = CoreSettings(),
                  recorder: RecorderFactory | None = None, open_loop: bool = False) -> None:
         """``open_loop``: the driver ignores the tensions (a replay): nothing can be run, and
         the states show what the frames recorded (the desired tip, the command) instead of

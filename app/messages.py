@@ -91,7 +91,7 @@ class Status(_Message, tag="status"):
 class Start(_Message, tag="start"):
     """Track a trajectory (from IDLE or HOLD): approach its start, then run and record it."""
 
-    controller: str = "AFSMC"
+    controller: str = "AFSMC-RA"  # the live default: bounded in long runs (README)
     trajectory: str = "circle"
     period: float = 20.0  # s per cycle
     cycles: int = 2

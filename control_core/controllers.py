@@ -26,10 +26,12 @@ import numpy as np
 
 from .laws import (DYNAMIC, ERROR, F_HAT, FORCE, STATIC, SURFACE, SWITCHING,
                    sliding_mode_law)
-from .fuzzy import FuzzyFriction, FuzzySwitching, GaussianSets, random_centers
+from .fuzzy import (FuzzyFriction, FuzzySwitching, GaussianSets, random_centers,
+                    step_for_slope)
 from .gains import ControllerParams
 from .inverse_kinematics import differential_ik
 from .kinematics import tip_position
+from .rate_aware import switching_slope_bound
 from .reference import JointReference, OuterLoop, TaskReference
 from .robot import Robot
 
@@ -93,7 +95,8 @@ class SlidingModeController(Controller):
     """SMC (Eq. 11), AFSMC (Eq. 21) and the two ablations, by which fuzzy systems are present."""
 
     def __init__(self, robot: Robot, params: ControllerParams, *, friction: bool,
-                 switching: bool, name: str, seed: int | None = None) -> None:
+                 switching: bool, name: str, seed: int | None = None,
+                 rate_aware: bool = False) -> None:
         self.robot, self.params, self.name = robot, params, name
         self.gamma, self.K, self.W = (np.asarray(v, dtype=float)
                                       for v in (params.gamma, params.K, params.W))
@@ -106,6 +109,8 @@ class SlidingModeController(Controller):
         self._no_switching = FuzzySwitching(unit, phi=np.ones(2), initial=np.zeros((2, 2)))
         self.outer_loop = OuterLoop(robot, params.outer_kp)
         self._use_friction, self._use_switching = friction, switching
+        # AFSMC-RA: W_hat's slope bounded by the control rate (control_core.rate_aware)
+        self.slope_bound = switching_slope_bound(robot, params) if rate_aware else math.inf
         self.friction: FuzzyFriction | None = None
         self.switching_fuzzy: FuzzySwitching | None = None
         self.reset(seed)
@@ -128,10 +133,13 @@ class SlidingModeController(Controller):
             rng = np.random.default_rng(fs.seed if seed is None else (seed, 1))
             sets = GaussianSets.uniform(*fs.surface_range, fs.sets, fs.overlap)
             initial = random_centers(rng, (2, fs.sets), *fs.initial)
-            if fs.initial_shape == "sign":  # start as the term it replaces, W sgn(s) (Eq. 11)
+            rate_aware = self.slope_bound < math.inf
+            shape = p.rate_aware.initial_shape if rate_aware else fs.initial_shape
+            if shape == "sign":  # start as the term it replaces, W sgn(s) (Eq. 11)
                 initial += np.outer(self.W, np.sign(sets.centers))
+            step = step_for_slope(sets, self.slope_bound) if rate_aware else math.inf
             self.switching_fuzzy = FuzzySwitching(sets, phi=p.phi, initial=initial,
-                                                  bound=fs.bound, leakage=fs.leakage)
+                                                  bound=fs.bound, leakage=fs.leakage, step=step)
         self.law_arguments = self._law_arguments()
 
     def _law_arguments(self) -> tuple:
@@ -145,7 +153,7 @@ class SlidingModeController(Controller):
                 (friction is not None, ff.theta, lengths._centers, lengths._scales,
                  velocities._centers, velocities._scales, ff.gamma, ff.bound),
                 (switching is not None, fs.theta, fs.sets._centers, fs.sets._scales, fs.phi,
-                 fs.bound, fs.leakage, fs.initial))
+                 fs.bound, fs.leakage, fs.initial, fs.step))
 
     def step(self, observation: Observation, reference: TaskReference,
              dt: float) -> ControlOutput:
@@ -205,18 +213,19 @@ class RMRC(Controller):
         return ControlOutput(force=force, reference=ref, error=error, s=_ZERO2.copy())
 
 
-CONTROLLER_KINDS = ("SMC", "AFSMC", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC")
+CONTROLLER_KINDS = ("SMC", "AFSMC", "AFSMC-RA", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC")
 
 
 def make_controller(kind: str, robot: Robot, params: ControllerParams,
                     seed: int | None = None) -> Controller:
-    """A controller by the paper's name: SMC, AFSMC, SMC+Fuzzy_f, SMC+Fuzzy_s or RMRC."""
-    fuzzy = {"SMC": (False, False), "AFSMC": (True, True), "SMC+Fuzzy_f": (True, False),
-             "SMC+Fuzzy_s": (False, True)}
+    """A controller by name: the paper's SMC, AFSMC, SMC+Fuzzy_f, SMC+Fuzzy_s or RMRC, or
+    AFSMC-RA (AFSMC with W_hat's slope bounded by the control rate, ``rate_aware``)."""
+    fuzzy = {"SMC": (False, False), "AFSMC": (True, True), "AFSMC-RA": (True, True),
+             "SMC+Fuzzy_f": (True, False), "SMC+Fuzzy_s": (False, True)}
     if kind == "RMRC":
         return RMRC(robot, params)
     if kind not in fuzzy:
         raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLER_KINDS)})")
     friction, switching = fuzzy[kind]
     return SlidingModeController(robot, params, friction=friction, switching=switching,
-                                 name=kind, seed=seed)
+                                 name=kind, seed=seed, rate_aware=kind == "AFSMC-RA")

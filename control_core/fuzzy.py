@@ -119,17 +119,70 @@ def _adapt_shared(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray, bound:
 
 @njit(cache=True)
 def _adapt_rows(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray, bound: float,
-                decay: float, initial: np.ndarray) -> None:
+                decay: float, initial: np.ndarray, step: float) -> None:
     """theta[k] += rate[k] * basis[k], a basis per output k (Fuzzy_s, Eq. 19), then a leakage
     toward the initial centres, theta - theta_0 scaled by ``decay`` = exp(-sigma dt) (the exact
     solution of dtheta/dt = -sigma (theta - theta_0) over the cycle, stable for any sigma dt;
-    1: no leakage), then the projection."""
+    1: no leakage), then the projection (``step``: also onto |theta_j+1 - theta_j| <= step, see
+    ``_limit_steps``; inf for none)."""
     for k in range(theta.shape[0]):
         for r in range(theta.shape[1]):
             value = theta[k, r] + rate[k] * basis[k, r]
             if decay < 1.0:
                 value = initial[k, r] + (value - initial[k, r]) * decay
             theta[k, r] = min(max(value, -bound), bound)
+        if step < math.inf:
+            _limit_steps(theta[k], step, bound, _STEP_SWEEPS)
+
+
+_STEP_SWEEPS = 441  # per cycle, at most: r^2 for 21 sets (the chain relaxes like diffusion);
+# an adaptation step moves theta by far less than ``step``, so one sweep is the usual cost
+
+
+@njit(cache=True)
+def _limit_steps(row: np.ndarray, step: float, bound: float, sweeps: int) -> bool:
+    """Move ``row`` toward {|row_j+1 - row_j| <= step, |row_j| <= bound} by cyclic projections
+    onto its convex pieces: the even pairs, the odd pairs (each pair's exact projection moves
+    both ends by half the excess) and the box. Each projection is onto a convex set that holds
+    every admissible theta*, so the distance to any of them never grows (the update stays
+    Fejer-monotone, as the Lyapunov argument of Appendix A needs) and the cycle converges into
+    the intersection. True once no constraint is violated by more than rounding (within
+    ``sweeps``)."""
+    slack = 1e-12 * max(step, 1.0)
+    for _ in range(sweeps):
+        moved = False
+        for start in (0, 1):
+            for j in range(start, row.size - 1, 2):
+                gap = row[j + 1] - row[j]
+                if gap > step + slack or gap < -step - slack:
+                    excess = 0.5 * (gap - math.copysign(step, gap))
+                    row[j] += excess
+                    row[j + 1] -= excess
+                    moved = True
+        for j in range(row.size):
+            if row[j] > bound or row[j] < -bound:
+                row[j] = min(max(row[j], -bound), bound)
+                moved = True
+        if not moved:
+            return True
+    return False
+
+
+def step_for_slope(sets: GaussianSets, slope: float) -> float:
+    """The largest step between neighbouring rule centres that keeps |dW_hat/ds| <= ``slope``
+    (N s/m) on uniform sets, exactly. Summation by parts gives dW_hat/ds = sum_j (theta_j+1 -
+    theta_j) g_j(s) with g_j = d/ds sum_{i>j} xi_i(s) >= 0 (the normalised Gaussians are a
+    softmax with logits linear in s), so under |theta_j+1 - theta_j| <= step the steepest
+    W_hat is the ramp theta_j = j step, whose slope is step / spacing times kappa = max_s
+    d/ds sum_i c_i xi_i(s) (found on a dense grid): step = slope spacing / kappa."""
+    centers = sets.centers
+    spacing = np.diff(centers)
+    if centers.size < 2 or not np.allclose(spacing, spacing[0]):
+        raise ValueError("a slope bound needs uniform fuzzy sets")
+    grid = np.linspace(centers[0], centers[-1], 20 * 200 + 1)
+    ramp = np.array([centers @ sets.normalized(x) for x in grid])
+    kappa = float(np.max(np.gradient(ramp, grid)))
+    return slope * float(spacing[0]) / kappa
 
 
 def product_basis(sets: tuple[GaussianSets, ...], inputs: np.ndarray) -> np.ndarray:
@@ -197,13 +250,14 @@ class FuzzySwitching:
     """``Fuzzy_s``: switching terms W_hat_k = theta_Wk^T xi(s_k) (Eqs. 18, 20), adapted by
     dtheta_Wk/dt = phi_k^-1 s_k xi(s_k) (Eq. 19). r sets on each s_k, one system per pair.
 
-    Not in the paper, both switchable: the projection onto |theta| <= ``bound``, and a leakage
-    (sigma-modification) - ``leakage`` (theta - theta_initial) added to Eq. (19), which keeps
-    the rules that s rarely reaches from ratcheting up in a sampled loop (0: Eq. 19 as printed).
+    Not in the paper, each switchable: the projection onto |theta| <= ``bound``, a leakage
+    (sigma-modification) - ``leakage`` (theta - theta_initial) added to Eq. (19) (0: Eq. 19 as
+    printed), and the projection onto |theta_j+1 - theta_j| <= ``step``, which bounds the slope
+    of W_hat in s (``control_core.rate_aware``: AFSMC-RA; inf: none).
     """
 
     def __init__(self, surface_sets: GaussianSets, phi: np.ndarray, initial: np.ndarray,
-                 bound: float = math.inf, leakage: float = 0.0) -> None:
+                 bound: float = math.inf, leakage: float = 0.0, step: float = math.inf) -> None:
         self.sets = surface_sets
         self.phi = np.asarray(phi, dtype=float)
         if np.any(self.phi <= 0.0):
@@ -218,7 +272,13 @@ class FuzzySwitching:
         if not (math.isfinite(leakage) and leakage >= 0.0):
             raise ValueError(f"leakage must be a finite rate >= 0 (1/s), got {leakage}")
         self.leakage = float(leakage)
+        if not step > 0.0:
+            raise ValueError(f"step bound must be positive (inf for none), got {step}")
+        self.step = float(step)
         self.initial = np.clip(initial, -self.bound, self.bound)
+        if self.step < math.inf:  # the start obeys the slope bound too
+            for row in self.initial:
+                _limit_steps(row, self.step, self.bound, 1_000_000)
         self.theta = self.initial.copy()
 
     def reset(self) -> None:
@@ -235,4 +295,4 @@ class FuzzySwitching:
     def adapt(self, s: np.ndarray, xi: np.ndarray, dt: float) -> None:
         """One explicit Euler step of Eq. (19) over the cycle time dt."""
         _adapt_rows(self.theta, dt / self.phi * s, xi, self.bound,
-                    math.exp(-self.leakage * dt), self.initial)
+                    math.exp(-self.leakage * dt), self.initial, self.step)

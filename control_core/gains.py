@@ -37,6 +37,14 @@ class FuzzySwitchingParams:
 
 
 @dataclass(frozen=True)
+class RateAwareParams:
+    """AFSMC-RA's rule (``control_core.rate_aware``): the same for every robot."""
+
+    slope_margin: float = 1.0  # S = margin m_min / dt - K; 1: the one-cycle sign-reversal limit
+    initial_shape: str = "sign"  # W_hat starts as W sgn(s) (+ the random draw), or "random"
+
+
+@dataclass(frozen=True)
 class RmrcParams:
     Kp: np.ndarray  # 1/s, Eq. (24)
     servo_kp: float  # N/m, tendon position servo
@@ -57,6 +65,7 @@ class ControllerParams:
     fuzzy_f: FuzzyFrictionParams
     fuzzy_s: FuzzySwitchingParams
     rmrc: RmrcParams
+    rate_aware: RateAwareParams = RateAwareParams()
 
     @property
     def period(self) -> float:
@@ -104,6 +113,13 @@ FUZZY_S_SCHEMA = {
                      doc="sigma-modification of Eq. (19) toward the initial centres (0: as "
                          "printed)"),
 }
+RATE_AWARE_SCHEMA = {
+    "slope_margin": Field(lo=0.0, lo_open=True, hi=2.0, default=1.0,
+                          doc="fraction of the slope at which one held cycle reverses s (above "
+                              "2 the sampled loop is unstable)"),
+    "initial_shape": Field(kind="str", choices=("random", "sign"), default="sign",
+                           doc="AFSMC-RA's start of W_hat"),
+}
 RMRC_SCHEMA = {
     "Kp": _pair("per_second", lo=0.0, hi=1e3),
     "servo_kp": positive("stiffness", hi=1e7),
@@ -124,11 +140,13 @@ def load_controller(name_or_path: str | os.PathLike[str] = "experiment") -> Cont
     source = str(path)
     data = read_toml(path)
     sections = ("controller", "fuzzy_f", "fuzzy_s", "rmrc")
-    check_sections(data, allowed=sections, required=sections, source=source)
+    check_sections(data, allowed=(*sections, "rate_aware"), required=sections, source=source)
     main = read_section(data["controller"], CONTROLLER_SCHEMA, source=source, section="controller")
     ff = read_section(data["fuzzy_f"], FUZZY_F_SCHEMA, source=source, section="fuzzy_f")
     fs = read_section(data["fuzzy_s"], FUZZY_S_SCHEMA, source=source, section="fuzzy_s")
     rm = read_section(data["rmrc"], RMRC_SCHEMA, source=source, section="rmrc")
+    ra = read_section(data.get("rate_aware", {}), RATE_AWARE_SCHEMA, source=source,
+                      section="rate_aware")
     for values, section, keys in ((ff, "fuzzy_f", ("length_range", "velocity_range")),
                                   (fs, "fuzzy_s", ("surface_range",))):
         for key in keys:
@@ -142,4 +160,5 @@ def load_controller(name_or_path: str | os.PathLike[str] = "experiment") -> Cont
         name=main["name"], source=main["source"] or source, rate=main["rate"],
         outer_kp=main["outer_kp"], **vectors,
         fuzzy_f=FuzzyFrictionParams(**ff), fuzzy_s=FuzzySwitchingParams(**fs),
-        rmrc=RmrcParams(Kp=np.array(rm["Kp"]), servo_kp=rm["servo_kp"], servo_kd=rm["servo_kd"]))
+        rmrc=RmrcParams(Kp=np.array(rm["Kp"]), servo_kp=rm["servo_kp"], servo_kd=rm["servo_kd"]),
+        rate_aware=RateAwareParams(**ra))

@@ -29,13 +29,13 @@ def sliding_mode_law(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.nd
     gains = (gamma, K, W); model = (L, H, R, m1, m2, m_tip, EI, gx, gy, gz, damping);
     friction = (use, theta_f, length centres, length scales, velocity centres, velocity scales,
     Gamma, bound); switching = (use, theta_w, surface centres, surface scales, phi, bound,
-    leakage, initial theta_w).
+    leakage, initial theta_w, step bound of neighbouring centres).
     """
     gamma, K, W = gains
     (use_friction, theta_f, length_centers, length_scales, velocity_centers, velocity_scales,
      Gamma, bound_f) = friction
     (use_switching, theta_w, surface_centers, surface_scales, phi, bound_w, leakage,
-     initial_w) = switching
+     initial_w, step_w) = switching
     e = q - q_d  # e = q - q_d
     de = dq - dq_d
     s = gamma * e + de  # s = gamma e + de
@@ -69,5 +69,6 @@ def sliding_mode_law(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.nd
     if use_friction:
         _adapt_shared(theta_f, -dt / Gamma * s, xi_f, bound_f)  # Eq. (16), projected
     if use_switching:
-        # Eq. (19), with the leakage and the projection
-        _adapt_rows(theta_w, dt / phi * s, xi_s, bound_w, np.exp(-leakage * dt), initial_w)
+        # Eq. (19), with the leakage and the projections (value, and slope for AFSMC-RA)
+        _adapt_rows(theta_w, dt / phi * s, xi_s, bound_w, np.exp(-leakage * dt), initial_w,
+                    step_w)

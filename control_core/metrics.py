@@ -27,12 +27,15 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
 __all__ = [
+    "SeedInterval",
     "WelchResult",
     "cohens_d",
     "error_sd",
     "fermse",
+    "proportion_interval",
     "relative",
     "rmse",
+    "seed_interval",
     "shape_error",
     "summarize",
     "tracking_errors",
@@ -231,6 +234,49 @@ def welch_one_tailed(errors_a: ArrayLike, errors_b: ArrayLike) -> WelchResult:
         n_a=int(x.size),
         n_b=int(y.size),
     )
+
+
+# --------------------------------------------------------------------------- over seeds
+
+
+@dataclass(frozen=True)
+class SeedInterval:
+    """Mean of one figure over seeds with its two-sided 95 % t-interval (a claim about a
+    controller holds over seeds, not for one run)."""
+
+    mean: float
+    low: float
+    high: float
+    n: int
+
+    def __str__(self) -> str:
+        return f"{self.mean:.3f} [{self.low:.3f}, {self.high:.3f}]"
+
+
+def seed_interval(values: ArrayLike, confidence: float = 0.95) -> SeedInterval:
+    """Mean and Student-t interval of one value per seed; for runs that share a seed, pass
+    the paired differences (or ratios) so the interval is the paired one."""
+    x = _samples(values, "values", min_n=2)
+    mean = float(np.mean(x))
+    half = float(stats.t.ppf(0.5 + confidence / 2.0, x.size - 1) * np.std(x, ddof=1)
+                 / np.sqrt(x.size))
+    return SeedInterval(mean=mean, low=mean - half, high=mean + half, n=int(x.size))
+
+
+def proportion_interval(successes: int, trials: int,
+                        confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a proportion (how often a run bursts over seeds): unlike the
+    normal approximation it stays inside [0, 1] and is not empty at 0 or n successes."""
+    if not (isinstance(trials, int) and trials > 0 and 0 <= successes <= trials):
+        raise ValueError(f"need 0 <= successes <= trials, trials > 0; got {successes}/{trials}")
+    z = float(stats.norm.ppf(0.5 + confidence / 2.0))
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * np.sqrt(p * (1 - p) / trials + z * z / (4 * trials**2)) / (1 + z * z / trials)
+    # exactly 0 and 1 at the ends, where the formula gives them up to rounding
+    low = 0.0 if successes == 0 else float(centre - half)
+    high = 1.0 if successes == trials else float(centre + half)
+    return low, high
 
 
 # --------------------------------------------------------------------------- table row

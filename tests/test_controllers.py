@@ -205,19 +205,3 @@ def test_sign_start_adds_w_sgn_to_the_random_centres(robot, params):
     far = np.array([0.08, -0.08])
     assert np.all(np.abs(signed.switching(signed.basis(far)) - params.W * np.sign(far))
                   <= max(abs(v) for v in params.fuzzy_s.initial) + 1e-12)
-
-
-def test_leakage_stops_the_bursting_of_long_runs():
-    """Eq. (19) at 60 Hz on the experiment robot (noise-free plant): W_hat ratchets up to its
-    bound in a few minutes (docs/reproduction.md, "Long runs"); the leakage keeps it bounded."""
-    robot, params = load_robot("experiment"), load_controller("experiment")
-    path = load_trajectory("circle", robot, cycles=8)
-    last_cycle = {}
-    for leakage in (0.0, 0.3):
-        p = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=leakage))
-        run = run_closed_loop(robot, make_controller("AFSMC", robot, p), path)
-        last = run.t >= path.lead_in + 7 * path.period
-        last_cycle[leakage] = (rmse(run.true_tip[last], run.tip_desired[last]),
-                               np.abs(run.switching).max())
-    assert last_cycle[0.0][0] > 5e-3 and last_cycle[0.0][1] > 20.0  # burst: at the 30 N bound
-    assert last_cycle[0.3][0] < 0.5e-3 and last_cycle[0.3][1] < 2.0

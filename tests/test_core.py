@@ -227,35 +227,23 @@ def test_a_late_cycle_is_counted_and_the_schedule_restarts(tmp_path):
     assert h.statuses[-1].late_cycles == h.core.late_cycles
 
 
-def test_the_live_core_leaks_fuzzy_s_unless_told_not_to():
-    """`tdcr core` runs for minutes: its default leakage keeps Eq. (19) from bursting."""
+def test_the_live_core_runs_afsmc_ra_and_leaks_fuzzy_s_only_when_told(tmp_path):
+    """The evidence for the default (tests/test_long_runs.py, docs/reproduction.md): AFSMC-RA
+    stays bounded in ten-minute runs without a leakage; the paper's AFSMC does not."""
     from app.cli import _make_core, build_parser
 
-    for argv, leakage in ((["core"], 0.3), (["core", "--leakage", "0"], 0.0)):
+    for argv, leakage in ((["core"], 0.0), (["core", "--leakage", "0.3"], 0.3)):
         core, _ = _make_core(build_parser().parse_args(argv))
         assert core.params.fuzzy_s.leakage == leakage
         assert core.controller.switching_fuzzy.leakage == leakage
+        assert core.controller.name == "AFSMC-RA" and core.controller.slope_bound < np.inf
         assert f"leakage {leakage:g} 1/s" in core.status().message
     with pytest.raises(SystemExit):
         build_parser().parse_args(["core", "--leakage", "-1"])
-
-
-def test_a_long_live_run_stays_bounded_with_the_live_leakage(tmp_path):
-    """Ten cycles (3.5 min) on the rig: Eq. (19) as printed bursts in the tenth; with the
-    core's leakage W_hat stays small and the error at its first cycles' level."""
-
-    results = {}
-    for leakage in (0.0, 0.3):
-        h = Harness(tmp_path / str(leakage), plant="rig")
-        h.core.params = replace(h.params, fuzzy_s=replace(h.params.fuzzy_s, leakage=leakage))
-        h.at(5, Start(trajectory="circle", period=20.0, cycles=10)).run(60 * 215)
-        running = [s for s in h.states if s.mode == Mode.RUNNING]
-        last = running[-1200:]  # the last 20 s
-        results[leakage] = (max(abs(w) for s in last for w in s.switching),
-                            float(np.sqrt(np.mean([np.sum(np.subtract(s.tip, s.tip_desired)
-                                                          ** 2) for s in last]))))
-    assert results[0.0][0] > 5.0  # bursting: W_hat several times its usual 1 N
-    assert results[0.3][0] < 2.0 and results[0.3][1] < 0.5 * results[0.0][1]
+    h = Harness(tmp_path)
+    h.at(5, Start(trajectory="circle", period=6.0, cycles=1)).run(60 * 12)
+    (path,) = (tmp_path / "runs").glob("*.csv")
+    assert read_run(path).sidecar["controller"] == "AFSMC-RA"  # a Start that names none
 
 
 class FailingWriter:

@@ -271,3 +271,28 @@ def test_zero_variance_is_rejected_with_message() -> None:
         welch_one_tailed([1.0, 1.0, 1.0], [2.0, 2.0])
     with pytest.raises(ValueError, match=r"zero variance"):
         cohens_d([1.0, 1.0], [2.0, 2.0])
+
+
+def test_seed_interval_is_the_student_t_interval_of_the_mean():
+    from control_core.metrics import seed_interval
+
+    values = [1.0, 2.0, 3.0, 4.0]
+    interval = seed_interval(values)
+    half = stats.t.ppf(0.975, 3) * np.std(values, ddof=1) / 2.0
+    assert (interval.mean, interval.n) == (2.5, 4)
+    assert interval.low == pytest.approx(2.5 - half) and interval.high == pytest.approx(2.5 + half)
+    with pytest.raises(ValueError):
+        seed_interval([1.0])  # one seed has no spread
+
+
+def test_proportion_interval_is_wilsons_and_stays_inside_0_1():
+    from control_core.metrics import proportion_interval
+
+    low, high = proportion_interval(10, 10)
+    assert high == 1.0 and low == pytest.approx(0.7225, abs=1e-4)  # Wilson, z = 1.96
+    low, high = proportion_interval(0, 10)
+    assert low == 0.0 and high == pytest.approx(0.2775, abs=1e-4)
+    low, high = proportion_interval(5, 10)
+    assert low == pytest.approx(0.2366, abs=1e-4) and high == pytest.approx(0.7634, abs=1e-4)
+    with pytest.raises(ValueError):
+        proportion_interval(3, 2)
