@@ -24,11 +24,17 @@ def stop(process: subprocess.Popen) -> None:
         process.stdout.close()
 
 
-def wait_for(condition, timeout=20.0, what="condition"):
-    """Poll ``condition`` until it holds: never a fixed sleep (LIBRARY-NOTES)."""
+def wait_for(condition, timeout=20.0, what="condition", process=None):
+    """Poll ``condition`` until it holds: never a fixed sleep (LIBRARY-NOTES). With
+    ``process``, fail as soon as it has exited (its output in the message), so ``timeout`` can be
+    a generous safety net for a busy machine rather than a budget the process must meet."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if condition():
             return
+        if process is not None and process.poll() is not None:
+            output = process.stdout.read()[-2000:] if process.stdout is not None else ""
+            raise AssertionError(f"the process exited ({process.returncode}) while waiting for "
+                                 f"{what}: {output}")
         time.sleep(0.02)
     raise AssertionError(f"timed out waiting for {what}")

@@ -49,7 +49,8 @@ def test_operator_starts_a_run_and_stops_it_from_the_page(console):
             "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
         try:
             page = browser.new_page()
-            deadline = time.monotonic() + 60.0
+            # generous safety nets, not budgets: a busy 2-core machine may take minutes
+            deadline = time.monotonic() + 300.0
             while True:  # the page is up once the console has started its server
                 try:
                     page.goto(url, timeout=5000)
@@ -63,20 +64,20 @@ def test_operator_starts_a_run_and_stops_it_from_the_page(console):
             def mode(name, timeout):
                 page.get_by_text(re.compile(rf"^{name} - ")).first.wait_for(timeout=timeout)
 
-            mode("IDLE", 60000)
+            mode("IDLE", 300_000)
             page.get_by_role("button", name="Start").click()
-            mode("RUNNING", 30000)
+            mode("RUNNING", 120_000)
             page.get_by_role("button", name="EMERGENCY STOP").click()
-            mode("RELAXED", 10000)
+            mode("RELAXED", 60_000)
             page.get_by_role("button", name="Reset").click()
-            mode("IDLE", 10000)
+            mode("IDLE", 60_000)
         finally:
             browser.close()
     core = children_of(process.pid)
     assert len(core) == 1
     process.send_signal(signal.SIGTERM)  # the console stops its core, by PID, before it ends
-    assert process.wait(timeout=15) == 0
-    deadline = time.monotonic() + 10.0
+    assert process.wait(timeout=60) == 0
+    deadline = time.monotonic() + 60.0
     while alive(core[0]) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not alive(core[0])
