@@ -112,7 +112,7 @@ def _experiment(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     for name in names:
         folder = run_experiment(name, args.out, progress=not args.quiet, cycles=args.cycles,
-                                rate=args.rate)
+                                rate=args.rate, seeds=args.seeds, jobs=args.jobs)
         print(f"{name}: {folder / 'report.md'}")
     print(f"wall time {time.perf_counter() - start:.1f} s")
     return 0
@@ -398,6 +398,12 @@ def build_parser() -> argparse.ArgumentParser:
                             help="control rate of every run, up to 1000 Hz (default: the "
                                  "controller file's, 60 Hz; the paper does not give the rate of "
                                  "its Appendix B simulation: docs/reproduction.md item 1)")
+    experiment.add_argument("--seeds", type=int, default=1, metavar="N",
+                            help="every run with seeds 0..N-1 (initial rule centres, sensor "
+                                 "noise): each table gives mean and 95 %% interval over seeds, "
+                                 "and the per-path comparisons are paired by seed")
+    experiment.add_argument("--jobs", type=int, default=None, metavar="N",
+                            help="runs at once in separate processes (default: one per core)")
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")
     experiment.set_defaults(func=_experiment)
 

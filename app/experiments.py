@@ -54,6 +54,8 @@ class RunSpec:
             parts.append(f"mu{self.mu:g}")
         if self.rate is not None:
             parts.append(f"{self.rate:g}Hz")
+        if self.seed:
+            parts.append(f"seed{self.seed}")
         return "_".join(parts)
 
 
@@ -96,7 +98,7 @@ def execute(spec: RunSpec) -> RunResult:
     errors = tracking_errors(log.true_tip, log.tip_desired)
     center = circle_center(trajectory)
     on_path = log.t >= getattr(trajectory, "lead_in", 0.0)
-    has_estimate = "Fuzzy_f" in spec.controller or spec.controller == "AFSMC"
+    has_estimate = "Fuzzy_f" in spec.controller or spec.controller.startswith("AFSMC")
     friction_error = fermse(log.f_hat, log.true_friction) if has_estimate else None
     metrics = {
         "rmse_mm": rmse(log.true_tip, log.tip_desired) * 1e3,
@@ -132,15 +134,19 @@ def _pairs(robot: str, plant: str, controllers: tuple[str, ...], **kw) -> list[R
             for t in TRAJECTORIES for c in controllers]
 
 
+# the paper's pair, and beside it AFSMC-RA (beyond the paper: control_core/rate_aware.py)
+COMPARED = ("SMC", "AFSMC", "AFSMC-RA")
+
+
 def appendix_b() -> list[RunSpec]:
     """Fig. B.1 and Fig. 6: simulation robot (Table B.1), Dahl friction, SMC vs AFSMC."""
-    return _pairs("simulation", "ideal", ("SMC", "AFSMC"))
+    return _pairs("simulation", "ideal", COMPARED)
 
 
 def free_space() -> list[RunSpec]:
     """Table 2: experiment robot on the simulated rig, SMC vs AFSMC; plus one AFSMC run without
     the antagonistic allocation, to show what Eq. (12) prevents (slack)."""
-    runs = _pairs("experiment", "rig", ("SMC", "AFSMC"))
+    runs = _pairs("experiment", "rig", COMPARED)
     runs.append(RunSpec(robot="experiment", plant="rig", controller="AFSMC", trajectory="circle",
                         allocation="single"))
     return runs
@@ -154,20 +160,21 @@ def ablation() -> list[RunSpec]:
 def load_constant() -> list[RunSpec]:
     """Table 4: 50 g and 100 g at the tip from the start."""
     return [spec for grams in LOADS_G
-            for spec in _pairs("experiment", "rig", ("SMC", "AFSMC"), load_g=grams)]
+            for spec in _pairs("experiment", "rig", COMPARED, load_g=grams)]
 
 
 def load_variable() -> list[RunSpec]:
     """Table 5: 50 g and 100 g through a sideways fixed pulley (Fig. 10)."""
     return [spec for grams in LOADS_G
-            for spec in _pairs("experiment", "rig", ("SMC", "AFSMC"), load_g=grams,
+            for spec in _pairs("experiment", "rig", COMPARED, load_g=grams,
                                load_mode="pulley")]
 
 
 def speeds() -> list[RunSpec]:
     """Tables 6 and 7: periods 20, 10, 6 s (Exp. D1-D3), RMRC vs AFSMC."""
     return [spec for period in PERIODS.values()
-            for spec in _pairs("experiment", "rig", ("RMRC", "AFSMC"), period=period)]
+            for spec in _pairs("experiment", "rig", ("RMRC", "AFSMC", "AFSMC-RA"),
+                               period=period)]
 
 
 EXPERIMENTS: dict[str, Callable[[], list[RunSpec]]] = {
@@ -177,10 +184,13 @@ EXPERIMENTS: dict[str, Callable[[], list[RunSpec]]] = {
 
 
 def run_experiment(name: str, out: Path, *, progress: bool = True,
-                   cycles: int | None = None, rate: float | None = None) -> Path:
+                   cycles: int | None = None, rate: float | None = None, seeds: int = 1,
+                   jobs: int | None = None) -> Path:
     """Run every run of experiment ``name`` and write ``out/name/``; returns that folder.
     ``cycles`` and ``rate`` (Hz) override the paper's two cycles and the controller file's
-    rate for every run."""
+    rate for every run. ``seeds``: every run with seeds 0..seeds-1 (the random initial rule
+    centres and the sensor noise), ``jobs`` processes at once (default: one per core), so
+    that every table gives its seed spread."""
     from app.report import write_report  # matplotlib is only needed here
     from app.runlog import write_run
 
@@ -193,19 +203,41 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
         if not 0.0 < rate <= MAX_RATE:
             raise ValueError(f"the control rate must be in (0, {MAX_RATE:g}] Hz, got {rate:g}")
         specs = [replace(spec, rate=rate) for spec in specs]
+    if not (isinstance(seeds, int) and 1 <= seeds <= MAX_SEEDS):
+        raise ValueError(f"seeds must be a whole number in [1, {MAX_SEEDS}], got {seeds}")
+    specs = [replace(spec, seed=seed) for seed in range(seeds) for spec in specs]
     folder = Path(out) / name
     (folder / "runs").mkdir(parents=True, exist_ok=True)
     results = []
-    iterator = specs
-    if progress:
-        from tqdm import tqdm
-        iterator = tqdm(specs, desc=name, unit="run", leave=True)
-    for spec in iterator:
-        result = execute(spec)
-        write_run(folder / "runs" / spec.name, result.sidecar, run_log_columns(result.log))
-        results.append(result)
+    with _executor(len(specs), jobs) as pool:
+        iterator = pool.map(execute, specs) if pool is not None else map(execute, specs)
+        if progress:
+            from tqdm import tqdm
+            iterator = tqdm(iterator, total=len(specs), desc=name, unit="run", leave=True)
+        for result in iterator:
+            write_run(folder / "runs" / result.spec.name, result.sidecar,
+                      run_log_columns(result.log))
+            results.append(result)
     write_report(name, results, folder)
     return folder
+
+
+MAX_SEEDS = 1000
+
+
+def _executor(runs: int, jobs: int | None):
+    """A process pool for more than a handful of runs (each run is independent and seeded, so
+    the results do not depend on where it ran), else none: a pool's start costs more."""
+    import contextlib
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = jobs or os.cpu_count() or 1
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    if jobs == 1 or runs < 4 * jobs:
+        return contextlib.nullcontext(None)
+    return ProcessPoolExecutor(max_workers=jobs)
 
 
 def run_log_columns(log: RunLog) -> dict[str, np.ndarray]:

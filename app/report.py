@@ -12,12 +12,13 @@ import numpy as np
 
 from app import paper_numbers as paper
 from app.experiments import CYCLES
-from control_core.metrics import welch_one_tailed
+from control_core.metrics import seed_interval, welch_one_tailed
 
 if TYPE_CHECKING:
     from app.experiments import RunResult
 
-CONTROLLER_ORDER = ("SMC", "AFSMC", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC")
+CONTROLLER_ORDER = ("SMC", "AFSMC", "AFSMC-RA", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC")
+ADAPTIVE = ("AFSMC", "AFSMC-RA")  # the paper's and the rate-aware one, each compared per path
 
 
 def _condition(result: "RunResult") -> tuple:
@@ -60,7 +61,9 @@ def _fmt(value: float | None, digits: int = 3) -> str:
 
 
 def _mean_row(rows: list["RunResult"]) -> dict[str, float | None]:
-    """The paper's 'Mean value on two trajectories': arithmetic means of the rows' metrics."""
+    """Arithmetic means of the rows' metrics: over seeds, and over paths for the paper's
+    'Mean value on two trajectories' (then over both, seed by seed), with ``rmse_interval``
+    the 95 % interval over seeds of the RMSE (None for one seed)."""
     out: dict[str, float | None] = {}
     for key in ("rmse_mm", "rmse_rel_pct", "sd_mm", "sd_rel_pct"):
         out[key] = float(np.mean([r.metrics[key] for r in rows]))
@@ -68,34 +71,46 @@ def _mean_row(rows: list["RunResult"]) -> dict[str, float | None]:
     out["se_mm"] = float(np.mean(se)) if se else None
     estimates = [r.metrics["fermse_N"] for r in rows if r.metrics["fermse_N"] is not None]
     out["fermse_N"] = [float(x) for x in np.mean(estimates, axis=0)] if estimates else None
+    by_seed = _by_seed(rows)
+    out["rmse_interval"] = (seed_interval([np.mean(v) for v in by_seed.values()])
+                            if len(by_seed) > 1 else None)
     return out
 
 
+def _by_seed(rows: list["RunResult"]) -> dict[int, list[float]]:
+    seeds: dict[int, list[float]] = defaultdict(list)
+    for r in rows:
+        seeds[r.spec.seed].append(r.metrics["rmse_mm"])
+    return seeds
+
+
 def _table(name: str, condition: tuple, results: list["RunResult"]) -> list[str]:
-    lines = ["| Trajectory | Controller | RMSE (mm) | paper | Rel. RMSE | SD (mm) | paper | "
+    seeds = len({r.spec.seed for r in results})
+    spread = f" over {seeds} seeds [95 %]" if seeds > 1 else ""
+    lines = [f"| Trajectory | Controller | RMSE (mm){spread} | paper | Rel. RMSE | SD (mm) | paper | "
              "Rel. SD | SE (mm) | paper | FERMSE T1, T2 (N) | min T (N) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    by_trajectory: dict[str, list] = defaultdict(list)
+    groups: dict[tuple[str, str], list] = defaultdict(list)
     for result in results:
-        by_trajectory[result.spec.trajectory].append(result)
-    groups = [(t, sorted(rs, key=lambda r: CONTROLLER_ORDER.index(r.spec.controller)))
-              for t, rs in by_trajectory.items()]
+        groups[result.spec.trajectory, result.spec.controller].append(result)
+    trajectories = list(dict.fromkeys(r.spec.trajectory for r in results))
     controllers = sorted({r.spec.controller for r in results}, key=CONTROLLER_ORDER.index)
-    rows = []
-    for trajectory, runs in groups:
-        for r in runs:
-            rows.append((trajectory, r.spec.controller, r.metrics, r.metrics["min_tension_N"]))
-    if len(groups) > 1:
-        for controller in controllers:
-            runs = [r for r in results if r.spec.controller == controller]
-            rows.append(("mean", controller, _mean_row(runs),
-                         min(r.metrics["min_tension_N"] for r in runs)))
-    for trajectory, controller, m, min_tension in rows:
+    rows = [(trajectory, controller, groups[trajectory, controller])
+            for trajectory in trajectories for controller in controllers
+            if (trajectory, controller) in groups]
+    if len(trajectories) > 1:
+        rows += [("mean", controller, [r for r in results if r.spec.controller == controller])
+                 for controller in controllers]
+    for trajectory, controller, runs in rows:
+        m, min_tension = _mean_row(runs), min(r.metrics["min_tension_N"] for r in runs)
         ref = _paper_row(name, condition, trajectory, controller) or {}
         fer = m.get("fermse_N")
         fer_text = "-" if fer is None else f"{fer[0]:.3f}, {fer[1]:.3f}"
+        interval = m["rmse_interval"]
+        rmse_text = _fmt(m["rmse_mm"]) + ("" if interval is None else
+                                          f" [{interval.low:.3f}, {interval.high:.3f}]")
         lines.append(
-            f"| {trajectory} | {controller} | {_fmt(m['rmse_mm'])} | {_fmt(ref.get('rmse_mm'))} | "
+            f"| {trajectory} | {controller} | {rmse_text} | {_fmt(ref.get('rmse_mm'))} | "
             f"{_fmt(m['rmse_rel_pct'], 2)}% | {_fmt(m['sd_mm'])} | {_fmt(ref.get('sd_mm'))} | "
             f"{_fmt(m['sd_rel_pct'], 2)}% | {_fmt(m['se_mm'])} | {_fmt(ref.get('se_mm'))} | "
             f"{fer_text} | {min_tension:.3f} |")
@@ -112,31 +127,51 @@ NOTES = [
     "min T: the least tension of any tendon in the run (never negative).",
     "- Welch tests: every cycle's error norm of both paths is one sample, as the paper's degrees "
     "of freedom suggest it did too. Consecutive cycles are correlated, so the p-values overstate "
-    "the evidence; the effect size d does not depend on the sample count.",
+    "the evidence; the effect size d does not depend on the sample count. They use seed 0's "
+    "runs; with `--seeds N` the evidence across seeds is the paired comparison per path (each "
+    "seed's difference of RMSE, mean and Student-t 95 % interval) and the RMSE column's "
+    "interval.",
+    "- AFSMC-RA is beyond the paper: AFSMC with the slope of W_hat bounded by the control rate "
+    "(control_core/rate_aware.py); the paper's columns are the paper's AFSMC.",
     "- Where and why these numbers differ from the paper's: docs/reproduction.md.", ""]
 
 
 def _per_path(runs: list["RunResult"]) -> list[str]:
-    """AFSMC against each other controller, path by path: a mean can hide a path it loses."""
+    """Each adaptive controller against each other one, path by path (a mean can hide a path
+    it loses), paired by seed: with several seeds, the mean difference and its 95 % interval,
+    and a verdict only where the interval excludes 0."""
     lines = []
-    by_path: dict[str, dict[str, float]] = defaultdict(dict)
+    by_path: dict[str, dict[str, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
     for r in runs:
         if r.spec.allocation == "antagonistic":
-            by_path[r.spec.trajectory][r.spec.controller] = r.metrics["rmse_mm"]
+            by_path[r.spec.trajectory][r.spec.controller][r.spec.seed] = r.metrics["rmse_mm"]
     for trajectory, errors in by_path.items():
-        ours = errors.get("AFSMC")
-        for other in CONTROLLER_ORDER:
-            if ours is None or other == "AFSMC" or other not in errors:
-                continue
-            verdict = "better" if ours < errors[other] else "WORSE"
-            lines.append(f"- {trajectory}: AFSMC {ours:.3f} mm vs {other} {errors[other]:.3f} mm:"
-                         f" AFSMC is {verdict} ({ours / errors[other]:.2f} of it)")
+        for ours in ADAPTIVE:
+            for other in CONTROLLER_ORDER:
+                if ours not in errors or other == ours or other not in errors or (
+                        other in ADAPTIVE and CONTROLLER_ORDER.index(other) < CONTROLLER_ORDER.index(ours)):
+                    continue
+                seeds = sorted(set(errors[ours]) & set(errors[other]))
+                a = np.array([errors[ours][k] for k in seeds])
+                b = np.array([errors[other][k] for k in seeds])
+                text = (f"- {trajectory}: {ours} {a.mean():.3f} mm vs {other} {b.mean():.3f} mm "
+                        f"({a.mean() / b.mean():.2f} of it)")
+                if len(seeds) > 1:
+                    diff = seed_interval(a - b)
+                    verdict = ("better" if diff.high < 0 else "WORSE" if diff.low > 0 else
+                               "not told apart")
+                    text += (f", paired over {len(seeds)} seeds: difference {diff.mean:+.3f} "
+                             f"[{diff.low:+.3f}, {diff.high:+.3f}] mm: {ours} is {verdict}")
+                else:
+                    text += f": {ours} is {'better' if a.mean() < b.mean() else 'WORSE'}"
+                lines.append(text)
     return lines + [""] if lines else []
 
 
 def _welch(results: list["RunResult"], better: str, baseline: str) -> dict | None:
-    a = [r.errors for r in results if r.spec.controller == better]
-    b = [r.errors for r in results if r.spec.controller == baseline]
+    """The paper's test on one run per path (seed 0): its samples are a run's cycles."""
+    a = [r.errors for r in results if r.spec.controller == better and r.spec.seed == 0]
+    b = [r.errors for r in results if r.spec.controller == baseline and r.spec.seed == 0]
     if not a or not b:
         return None
     test = welch_one_tailed(np.concatenate(a) * 1e3, np.concatenate(b) * 1e3)
@@ -167,23 +202,28 @@ def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
     options = "".join(f" --{key} {value:g}" for key, value in
                       (("cycles", first.cycles if first.cycles != CYCLES else None),
                        ("rate", first.rate)) if value is not None)
+    seeds = len({r.spec.seed for r in results})
+    if seeds > 1:
+        options += f" --seeds {seeds}"
     md = [f"# Experiment `{name}`", "",
           f"Robot set `{first.robot}`, simulated plant `{first.plant}`, {first.cycles} cycles per "
-          f"path, control at {rate_text}; errors are those of the simulator's true tip (the "
+          f"path, control at {rate_text}, {seeds} seed{'s' if seeds > 1 else ''} (initial rule "
+          "centres and sensor noise) per run; errors are those of the simulator's true tip (the "
           "tracker's noise is not counted as tracking error). Columns 'paper' are the paper's own "
           f"numbers for the same row. Rerun: `tdcr experiment {name}{options} --out DIR`.", ""]
     tests, figures = [], []
     for index, (condition, runs) in enumerate(conditions.items()):
         md += [f"## {_condition_title(condition)}", ""] + _table(name, condition, runs) + [""]
         md += _per_path(runs)
-        better = "AFSMC"
-        for baseline in ("SMC", "RMRC", "SMC+Fuzzy_f", "SMC+Fuzzy_s"):
+        for better, baseline in [(b, o) for b in ADAPTIVE
+                                 for o in ("SMC", "RMRC", "SMC+Fuzzy_f", "SMC+Fuzzy_s")]:
             test = _welch(runs, better, baseline)
             if test is None:
                 continue
             test["condition"] = _condition_title(condition)
             tests.append(test)
-            reference = _paper_test(name, condition) if baseline == "SMC" else None
+            reference = (_paper_test(name, condition) if (better, baseline) == ("AFSMC", "SMC")
+                         else None)
             md.append(f"- One-tailed Welch t-test, {better} < {baseline} (error norms in mm, "
                       f"both trajectories): {test['text']}"
                       + (f"; paper: {reference}" if reference else ""))
@@ -195,12 +235,13 @@ def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
         if name == "speeds":
             md += ["", "Table 7: mean |M ddq_r + C dq_r| of AFSMC (N), ours vs paper:", ""]
             for r in runs:
-                if r.spec.controller == "AFSMC":
+                if r.spec.controller == "AFSMC" and r.spec.seed == 0:
                     ref = paper.DYNAMIC_TERMS_N.get((r.spec.period, r.spec.trajectory))
                     md.append(f"- {r.spec.trajectory}: {r.metrics['dynamic_term_N']:.3f} N "
                               f"(paper {_fmt(ref)} N)")
         md.append("")
-        figures += _figures(runs, folder, f"{index}", _condition_title(condition))
+        figures += _figures([r for r in runs if r.spec.seed == 0], folder, f"{index}",
+                            _condition_title(condition))
     if name == "appendix-b":
         md += [f"Paper (Fig. 6): FERMSE of AFSMC, mean on two trajectories: tendon 1 "
                f"{paper.APPENDIX_B_FERMSE_N['tendon 1']} N, tendon 2 "
@@ -266,14 +307,15 @@ def _figures(runs: list["RunResult"], folder: Path, tag: str, title: str) -> lis
         ax.legend(fontsize=7)
     save(fig, "errors")
 
-    adaptive = [r for r in runs if r.spec.controller == "AFSMC"]
+    adaptive = [r for r in runs if r.spec.controller in ADAPTIVE]
     if adaptive:
         fig, axes = plt.subplots(len(adaptive), 3, figsize=(14, 2.8 * len(adaptive)),
                                  squeeze=False)
         for row, r in zip(axes, adaptive):
             for i in range(4):
                 row[0].plot(r.log.t, r.log.tensions[:, i], lw=0.8, label=f"T{i + 1}")
-            row[0].set(title=f"{r.spec.trajectory}: tensions", xlabel="t (s)", ylabel="N")
+            row[0].set(title=f"{r.spec.trajectory}, {r.spec.controller}: tensions",
+                       xlabel="t (s)", ylabel="N")
             row[0].legend(fontsize=7)
             for k in range(2):
                 row[1].plot(r.log.t, r.log.true_friction[:, k], lw=0.8, color=f"C{k}",

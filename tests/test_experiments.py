@@ -8,6 +8,7 @@ import pytest
 from app.cli import main
 from app.experiments import EXPERIMENTS, RunSpec, execute, run_experiment
 from app.runlog import read_run
+from control_core.metrics import seed_interval
 
 REQUIRED_KEYS = {"trajectory", "controller", "robot", "load_g", "period_s", "rmse_mm", "sd_mm",
                  "se_mm", "fermse_N"}
@@ -57,8 +58,8 @@ def test_report_md_puts_the_paper_beside_ours(free_space):
         runs = {r["controller"]: r["rmse_mm"] for r in report["runs"]
                 if r["trajectory"] == path and r["allocation"] == "antagonistic"}
         verdict = "better" if runs["AFSMC"] < runs["SMC"] else "WORSE"
-        assert f"AFSMC {runs['AFSMC']:.3f} mm vs SMC {runs['SMC']:.3f} mm: AFSMC is {verdict}" \
-            in line
+        assert line == (f"- {path}: AFSMC {runs['AFSMC']:.3f} mm vs SMC {runs['SMC']:.3f} mm "
+                        f"({runs['AFSMC'] / runs['SMC']:.2f} of it): AFSMC is {verdict}")
     assert "## Notes" in text and "docs/reproduction.md" in text
     for figure in report["figures"]:
         assert (folder / figure).stat().st_size > 10_000  # a real PNG, not an empty file
@@ -107,3 +108,31 @@ def test_the_control_rate_can_be_set_for_every_run_and_the_report_says_so(tmp_pa
 def test_a_rate_out_of_range_is_a_clear_error(capsys, tmp_path, rate):
     assert main(["experiment", "appendix-b", "--rate", rate, "--out", str(tmp_path)]) == 2
     assert "the control rate must be in (0, 1000] Hz" in capsys.readouterr().err
+
+
+def test_seeds_give_every_row_its_spread_and_pair_the_comparisons(tmp_path):
+    folder = run_experiment("appendix-b", tmp_path, progress=False, cycles=1, seeds=3, jobs=2)
+    report = json.loads((folder / "report.json").read_text())
+    seeds = {}
+    for entry in report["runs"]:
+        seeds.setdefault((entry["trajectory"], entry["controller"]), []).append(entry)
+        assert (folder / entry["run_log"]).exists()
+    assert all(sorted(e["seed"] for e in v) == [0, 1, 2] for v in seeds.values())
+    assert len({e["name"] for e in report["runs"]}) == len(report["runs"])  # one log each
+    text = (folder / "report.md").read_text()
+    assert "RMSE (mm) over 3 seeds [95 %]" in text and "--seeds 3" in text
+    values = [e["rmse_mm"] for e in seeds["compound", "AFSMC-RA"]]
+    interval = seed_interval(values)
+    assert (f"| compound | AFSMC-RA | {np.mean(values):.3f} [{interval.low:.3f}, "
+            f"{interval.high:.3f}] |") in text
+    line = next(line for line in text.splitlines()
+                if line.startswith("- compound: AFSMC-RA ") and " vs SMC " in line)
+    smc = {e["seed"]: e["rmse_mm"] for e in seeds["compound", "SMC"]}
+    diff = seed_interval([e["rmse_mm"] - smc[e["seed"]] for e in seeds["compound", "AFSMC-RA"]])
+    assert f"paired over 3 seeds: difference {diff.mean:+.3f} [{diff.low:+.3f}, " \
+           f"{diff.high:+.3f}] mm" in line
+    # where a run ran does not change it: seed 0 in the pool equals the serial run
+    serial = execute(RunSpec(robot="simulation", plant="ideal", controller="AFSMC-RA",
+                             trajectory="compound", cycles=1))
+    pooled = next(e for e in seeds["compound", "AFSMC-RA"] if e["seed"] == 0)
+    assert pooled["rmse_mm"] == serial.metrics["rmse_mm"]
