@@ -110,7 +110,7 @@ def run_compiled(controller: SlidingModeController, driver: Simulator, allocator
 
 
 _LOG_FIELDS = ("t", "q", "dq", "tensions", "tip", "tip_desired", "command", "f_hat",
-               "switching", "s", "dynamic", "true_tip", "true_friction")
+               "switching", "s", "dynamic", "force", "true_tip", "true_friction")
 
 
 @njit(cache=True)
@@ -118,7 +118,7 @@ def _run(positions, velocities, accelerations, dt, outer, outer_state, law_argum
          allocation, state, applied, backlash_sign, previous_encoder, last_tip, clock, counters,
          physics, substeps, load_start, has_load, sensors, q_trace, tip_trace, table, draws,
          q, dq, tensions, tip, log_t, log_q, log_dq, log_tensions, log_tip, log_tip_desired,
-         log_command, log_f_hat, log_switching, log_s, log_dynamic, log_true_tip,
+         log_command, log_f_hat, log_switching, log_s, log_dynamic, log_force, log_true_tip,
          log_true_friction):
     """The cycles of ``app.headless.run_closed_loop``; returns (status, time, command)."""
     kp, L, H, R, bend_max, stroke = outer
@@ -159,7 +159,7 @@ def _run(positions, velocities, accelerations, dt, outer, outer_state, law_argum
         log_tip_desired[k] = positions[k]
         log_command[k] = command
         log_f_hat[k], log_switching[k] = out[F_HAT], out[SWITCHING]
-        log_s[k], log_dynamic[k] = out[SURFACE], out[DYNAMIC]
+        log_s[k], log_dynamic[k], log_force[k] = out[SURFACE], out[DYNAMIC], out[FORCE]
         log_true_tip[k], log_true_friction[k] = last_tip, state[4:6]
         # 5. the plant: one cycle of Simulator.step
         for i in range(4):

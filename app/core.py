@@ -37,7 +37,7 @@ from drivers.base import SensorFrame
 from . import software_version
 from .headless import antagonistic
 from .messages import Command, EmergencyStop, Jog, Mode, Reset, Start, State, Status, Stop
-from .runlog import RunLogWriter
+from .runlog import INTERNAL_COLUMNS, RunLogWriter
 
 RecorderFactory = Callable[[str, dict], RunLogWriter]
 
@@ -275,7 +275,10 @@ class ControlCore:
             f_hat=_pair(output.f_hat) if output is not None else (0.0, 0.0),
             switching=_pair(output.switching) if output is not None else (0.0, 0.0),
             s=_pair(output.s) if output is not None else (0.0, 0.0),
-            run_time=self.run_time if self.mode == Mode.RUNNING else None)
+            run_time=self.run_time if self.mode == Mode.RUNNING else None,
+            force=_pair(output.force) if output is not None else (0.0, 0.0),
+            true_friction=(None if frame.true_friction is None
+                           else _pair(frame.true_friction)))
         if self.recorder is not None and self.mode == Mode.RUNNING:
             try:
                 if self.run_started_at is None:  # the run's first row: its clock starts
@@ -285,7 +288,7 @@ class ControlCore:
                 # first row; the reference's clock is run_time
                 self.recorder.write_row(frame.t - self.run_started_at, frame.q, frame.dq,
                                         frame.tensions, tip,
-                                        reference.p, tensions)
+                                        reference.p, tensions, _internals(frame, output))
             except (OSError, ValueError) as error:  # a full disk must not stop the control
                 self._hold(reference.p,
                            f"recording failed, run stopped: {type(error).__name__}: {error}")
@@ -409,6 +412,16 @@ def _pair(values: object) -> tuple[float, float]:
 
 
 def recorder_in(folder: Path) -> RecorderFactory:
-    """Run logs written to ``folder`` as ``NAME.csv`` / ``NAME.json`` (tdcr-run/1)."""
+    """Run logs written to ``folder`` as ``NAME.csv`` / ``NAME.json`` (tdcr-run/1), with the
+    columns an experiment's logs have too (``INTERNAL_COLUMNS``)."""
     folder.mkdir(parents=True, exist_ok=True)
-    return lambda name, sidecar: RunLogWriter(folder / name, sidecar)
+    return lambda name, sidecar: RunLogWriter(folder / name, sidecar, INTERNAL_COLUMNS)
+
+
+def _internals(frame: SensorFrame, output) -> np.ndarray:
+    """The ``INTERNAL_COLUMNS`` of a recorded row: the simulator's truth (NaN on a real
+    plant), then f_hat, the switching term, s and F_d."""
+    nan2 = (np.nan, np.nan)
+    truth = [*(nan2 if frame.true_tip is None else frame.true_tip),
+             *(nan2 if frame.true_friction is None else frame.true_friction)]
+    return np.array([*truth, *output.f_hat, *output.switching, *output.s, *output.force])

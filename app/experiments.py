@@ -16,6 +16,7 @@ import numpy as np
 
 from app import software_version
 from app.headless import RunLog, antagonistic, run_closed_loop, single_tendon
+from app.runlog import INTERNAL_COLUMNS
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.metrics import error_sd, fermse, rmse, shape_error, tracking_errors
 from control_core.paths import Arc
@@ -250,11 +251,7 @@ def run_log_columns(log: RunLog) -> dict[str, np.ndarray]:
                     "yd": log.tip_desired[:, 1]})
     for i in range(4):  # what reached the actuators: a push command is recorded as slack (0 N)
         columns[f"u{i + 1}"] = np.maximum(log.command[:, i], 0.0)
-    for k in range(2):
-        columns["true_x" if k == 0 else "true_y"] = log.true_tip[:, k]
-    for k in range(2):
-        columns[f"true_friction{k + 1}"] = log.true_friction[:, k]
-        columns[f"f_hat{k + 1}"] = log.f_hat[:, k]
-        columns[f"W_hat{k + 1}"] = log.switching[:, k]
-        columns[f"s{k + 1}"] = log.s[:, k]
+    internal = np.column_stack([log.true_tip, log.true_friction, log.f_hat, log.switching,
+                                log.s, log.force])
+    columns.update(zip(INTERNAL_COLUMNS, internal.T))
     return columns

@@ -77,6 +77,7 @@ class RunLog:
     switching: np.ndarray
     s: np.ndarray
     dynamic: np.ndarray  # M ddq_r + C dq_r (Table 7)
+    force: np.ndarray  # F_d (the generalized force, before Eq. 12)
     true_tip: np.ndarray
     true_friction: np.ndarray
 
@@ -122,7 +123,7 @@ def run_closed_loop(robot: Robot, controller: Controller, trajectory: Trajectory
 
 
 _LOG_WIDTHS = {"t": 0, "q": 2, "dq": 2, "tensions": 4, "tip": 2, "tip_desired": 2, "command": 4,
-               "f_hat": 2, "switching": 2, "s": 2, "dynamic": 2, "true_tip": 2,
+               "f_hat": 2, "switching": 2, "s": 2, "dynamic": 2, "force": 2, "true_tip": 2,
                "true_friction": 2}
 
 
@@ -143,7 +144,7 @@ def _step_by_step(controller: Controller, driver: Driver, allocator: Allocator, 
                 ("tip", nan2 if frame.tip is None else frame.tip),
                 ("tip_desired", reference.p), ("command", command), ("f_hat", output.f_hat),
                 ("switching", output.switching), ("s", output.s),
-                ("dynamic", output.dynamic),
+                ("dynamic", output.dynamic), ("force", output.force),
                 ("true_tip", nan2 if truth is None else truth.tip),
                 ("true_friction", nan2 if truth is None else truth.friction)):
             rows[name].append(value)

@@ -70,6 +70,8 @@ class State(_Message, tag="state"):
     switching: Pair = (0.0, 0.0)  # N, W sgn(s) or W_hat
     s: Pair = (0.0, 0.0)  # m/s, sliding variable
     run_time: float | None = None  # s into the running trajectory
+    force: Pair = (0.0, 0.0)  # N, the controller's F_d (Q, Eq. 9) before Eq. (12); 0 when none
+    true_friction: Pair | None = None  # N, a simulator's own friction per pair (None: unknown)
 
 
 class Status(_Message, tag="status"):

@@ -47,13 +47,20 @@ from control_core.robot import (FRICTION_SCHEMA, MODEL_EFFECTS_SCHEMA, ROBOT_SCH
                                 ModelEffects, Robot)
 
 __all__ = [
-    "BASE_COLUMNS", "FORMAT", "MIN_COLUMNS", "RecordedRun", "RunLogError", "RunLogWriter",
+    "BASE_COLUMNS", "FORMAT", "INTERNAL_COLUMNS", "MIN_COLUMNS", "RecordedRun", "RunLogError", "RunLogWriter",
     "read_run", "validate_sidecar", "write_run",
 ]
 
 FORMAT = "tdcr-run/1"
 BASE_COLUMNS: tuple[str, ...] = ("t", "q1", "q2", "dq1", "dq2", "f1", "f2", "f3", "f4",
                                  "x", "y", "xd", "yd", "u1", "u2", "u3", "u4")
+# Extra columns of every run the project records, live or in an experiment (NaN, an empty field,
+# where unknown: the truth on a real plant, the controller's terms when no controller ran):
+# a simulator's ground truth, then the controller's internals (f_hat, the switching term W_hat
+# or W sgn(s), s, and F_d before Eq. 12), each per pair.
+INTERNAL_COLUMNS: tuple[str, ...] = ("true_x", "true_y", "true_friction1", "true_friction2",
+                                     "f_hat1", "f_hat2", "W_hat1", "W_hat2", "s1", "s2",
+                                     "F_d1", "F_d2")
 MIN_COLUMNS: tuple[str, ...] = BASE_COLUMNS[:BASE_COLUMNS.index("yd") + 1]
 COMMAND_COLUMNS: tuple[str, ...] = BASE_COLUMNS[len(MIN_COLUMNS):]
 

@@ -38,6 +38,10 @@ class SensorFrame:
     # a replayed run's own record of what it tracked and commanded (None on a live plant)
     recorded_desired: np.ndarray | None = None  # m, [xd, yd]
     recorded_command: np.ndarray | None = None  # N, [u1..u4], NaN where not recorded
+    # a simulator's ground truth at ``t``, for the page and the logs only (no controller reads
+    # it); None on a real plant
+    true_friction: np.ndarray | None = None  # N, the plant's friction per pair
+    true_tip: np.ndarray | None = None  # m, [x, y] of the plant's own tip
 
 
 class CommandError(ValueError):

@@ -21,7 +21,7 @@ FIELDS = list(RunLog.__dataclass_fields__)
 # agreement to rounding, per field: m, m/s, N, m/s for s
 TOLERANCE = {"q": 1e-12, "dq": 1e-10, "tip": 1e-12, "true_tip": 1e-12, "tip_desired": 0.0,
              "t": 0.0, "tensions": 1e-8, "command": 1e-8, "f_hat": 1e-8, "switching": 1e-8,
-             "s": 1e-10, "dynamic": 1e-8, "true_friction": 1e-8}
+             "s": 1e-10, "dynamic": 1e-8, "force": 1e-8, "true_friction": 1e-8}
 
 
 @pytest.fixture(scope="module")

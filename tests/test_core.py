@@ -15,7 +15,7 @@ from app.core import ControlCore, CoreSettings, recorder_in
 from app.core_process import serve
 from app.messages import (EmergencyStop, Jog, Mode, Reset, Start, State, Status, Stop, decode,
                           encode)
-from app.runlog import read_run
+from app.runlog import INTERNAL_COLUMNS, read_run
 from control_core import load_controller, load_robot
 from control_core.trajectories import load_trajectory
 from drivers.simulator import Simulator, load_plant
@@ -104,6 +104,18 @@ def test_start_approaches_runs_records_and_holds_the_end(tmp_path):
     assert run.sidecar["software"].startswith("tdcr-console") and run.sidecar["started"]
     assert run.sidecar["ended"] == "run complete: holding its end point"
     assert run.sidecar["rows"] == len(running) and run.sidecar["late_cycles"] == 0
+    # the controller's insides, in the columns an experiment's logs have, equal to the states
+    assert tuple(run.extras) == INTERNAL_COLUMNS
+    for names, field in ((("f_hat1", "f_hat2"), "f_hat"), (("W_hat1", "W_hat2"), "switching"),
+                         (("s1", "s2"), "s"), (("F_d1", "F_d2"), "force"),
+                         (("true_friction1", "true_friction2"), "true_friction")):
+        np.testing.assert_allclose(np.column_stack([run.extras[n] for n in names]),
+                                   [getattr(s, field) for s in running])
+    assert np.abs(run.extras["W_hat1"]).max() > 0.0 and np.abs(run.extras["f_hat2"]).max() > 0.0
+    # F_d is what Eq. (12) allocated: Q_i = T_i+2 - T_i (no tension at its cap here)
+    np.testing.assert_allclose(run.command[:, 2:] - run.command[:, :2],
+                               np.column_stack([run.extras["F_d1"], run.extras["F_d2"]]),
+                               atol=1e-9)
     hold = h.states[-1]
     assert hold.mode == Mode.HOLD
     assert np.linalg.norm(np.subtract(hold.tip_desired, running[-1].tip_desired)) <= max_step(h)

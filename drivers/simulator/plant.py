@@ -264,4 +264,6 @@ class Simulator(Driver):
         read_tensions(self.applied, noise, self.rng.standard_normal(4) if noise > 0.0
                       else self._no_draws, tensions)
         return SensorFrame(t=self.t, q=encoder, dq=self._velocity(encoder, earlier),
-                           tensions=tensions, tip=self._tracker())
+                           tensions=tensions, tip=self._tracker(),
+                           true_friction=self.state[4:6].copy(),
+                           true_tip=self.tip_history[-1][1].copy())
