@@ -8,8 +8,14 @@ between ``set_time`` and ``send_columns``). Entities:
   kinematics), ``arm/tip`` the tracker's tip and ``arm/desired`` the reference, both drawn at
   the backbone tip's height (the tracker gives x, y);
 * ``error/tip_mm`` - |tip - desired| where both exist;
-* ``q/1``, ``q/2`` (mm), ``tension/T1..T4`` and ``command/u1..u4`` (N), and every extra column
-  of the log under ``extra/NAME``.
+* ``q/1``, ``q/2`` (mm), ``dq/1``, ``dq/2`` (mm/s), ``tension/T1..T4`` and ``command/u1..u4``
+  (N);
+* the controller's insides (``runlog.INTERNAL_COLUMNS``): ``force/F_d1..2`` (N),
+  ``switching/W_hat1..2`` (N), ``friction/f_hat1..2`` beside ``friction/true1..2`` (N, a
+  simulator's truth), ``sliding/s1..2`` (mm/s), and ``arm/true_tip`` with
+  ``error/true_tip_mm`` (a simulator's tip); any other extra column under ``extra/NAME``.
+
+One blueprint (``VIEWS``) puts every entity in a view, for recorded and live runs alike.
 
 The whole run goes in with ``send_columns`` (one call per entity), not row by row.
 """
@@ -27,6 +33,21 @@ from control_core.kinematics import backbones
 from .runlog import RecordedRun
 
 BACKBONE_POINTS = 16
+# (view name, the entity roots it shows); the arm is the 3-D view, every other a time series
+VIEWS = (("arm", ("arm",)), ("tip error (mm)", ("error",)),
+         ("tensions T and commands u (N)", ("tension", "command")), ("F_d (N)", ("force",)),
+         ("switching term W_hat (N)", ("switching",)),
+         ("friction: f_hat and the truth (N)", ("friction",)),
+         ("sliding variable s (mm/s)", ("sliding",)), ("q (mm), dq (mm/s)", ("q", "dq")),
+         ("other columns", ("extra",)))
+# an internal column's entity and the factor to its unit there
+_INTERNAL_ENTITIES = {
+    **{f"f_hat{k}": (f"friction/f_hat{k}", 1.0) for k in (1, 2)},
+    **{f"true_friction{k}": (f"friction/true{k}", 1.0) for k in (1, 2)},
+    **{f"W_hat{k}": (f"switching/W_hat{k}", 1.0) for k in (1, 2)},
+    **{f"s{k}": (f"sliding/s{k}", 1e3) for k in (1, 2)},
+    **{f"F_d{k}": (f"force/F_d{k}", 1.0) for k in (1, 2)},
+}
 
 
 def export_run(run: RecordedRun, path: Path) -> Path:
@@ -36,7 +57,7 @@ def export_run(run: RecordedRun, path: Path) -> Path:
     recording = rr.RecordingStream("tdcr", recording_id=run.path.stem)
     recording.set_sinks(rr.FileSink(str(path)), default_blueprint=_blueprint())
     send_rows(recording, run.robot, run.t, run.q, run.tip, run.tip_desired, run.tensions,
-              run.command, run.extras)
+              run.command, run.extras, run.dq)
     recording.flush()
     recording.disconnect()
     return path
@@ -44,7 +65,7 @@ def export_run(run: RecordedRun, path: Path) -> Path:
 
 def send_rows(recording, robot, t: np.ndarray, q: np.ndarray, tip: np.ndarray,
               desired: np.ndarray, tensions: np.ndarray, command: np.ndarray,
-              extras: dict[str, np.ndarray] | None = None) -> None:
+              extras: dict[str, np.ndarray] | None = None, dq: np.ndarray | None = None) -> None:
     """Rows of a run (NaN where a value is missing) as columns, one ``send_columns`` per
     entity."""
     import rerun as rr
@@ -58,19 +79,27 @@ def send_rows(recording, robot, t: np.ndarray, q: np.ndarray, tip: np.ndarray,
                                columns=archetype_columns)
 
     send("arm/backbone", np.ones(len(t), dtype=bool), rr.LineStrips3D.columns(strips=list(strips)))
-    for name, points in (("arm/tip", tip), ("arm/desired", desired)):
+    extras = dict(extras or {})
+    nan = np.full(len(t), np.nan)
+    true_tip = np.column_stack([extras.pop("true_x", nan), extras.pop("true_y", nan)])
+    for name, points in (("arm/tip", tip), ("arm/desired", desired), ("arm/true_tip", true_tip)):
         seen = np.all(np.isfinite(points), axis=1)
         if seen.any():
             positions = np.column_stack([points[seen], height[seen]])
             send(name, seen, rr.Points3D.columns(positions=positions))
-    both = np.all(np.isfinite(tip), axis=1) & np.all(np.isfinite(desired), axis=1)
-    if both.any():
-        error = np.linalg.norm(tip[both] - desired[both], axis=1) * 1e3
-        send("error/tip_mm", both, rr.Scalars.columns(scalars=error))
+    for name, points in (("error/tip_mm", tip), ("error/true_tip_mm", true_tip)):
+        both = np.all(np.isfinite(points), axis=1) & np.all(np.isfinite(desired), axis=1)
+        if both.any():
+            error = np.linalg.norm(points[both] - desired[both], axis=1) * 1e3
+            send(name, both, rr.Scalars.columns(scalars=error))
     scalars = {f"q/{i + 1}": q[:, i] * 1e3 for i in range(2)}
+    if dq is not None:
+        scalars.update({f"dq/{i + 1}": dq[:, i] * 1e3 for i in range(2)})
     scalars.update({f"tension/T{i + 1}": tensions[:, i] for i in range(4)})
     scalars.update({f"command/u{i + 1}": command[:, i] for i in range(4)})
-    scalars.update({f"extra/{name}": values for name, values in (extras or {}).items()})
+    for name, values in extras.items():
+        entity, factor = _INTERNAL_ENTITIES.get(name, (f"extra/{name}", 1.0))
+        scalars[entity] = values * factor
     for entity, values in scalars.items():
         finite = np.isfinite(values)
         if finite.any():
@@ -80,11 +109,13 @@ def send_rows(recording, robot, t: np.ndarray, q: np.ndarray, tip: np.ndarray,
 def _blueprint():
     import rerun.blueprint as rrb
 
+    (arm_name, _), *series = VIEWS
+    plots = [rrb.TimeSeriesView(name=name, origin="/",
+                                contents=[f"+ /{root}/**" for root in roots])
+             for name, roots in series]
     return rrb.Blueprint(rrb.Horizontal(
-        rrb.Spatial3DView(origin="arm", name="arm"),
-        rrb.Vertical(rrb.TimeSeriesView(origin="error", name="tip error (mm)"),
-                     rrb.TimeSeriesView(origin="tension", name="tensions (N)"),
-                     rrb.TimeSeriesView(origin="q", name="q (mm)"))))
+        rrb.Spatial3DView(origin="arm", name=arm_name),
+        rrb.Grid(*plots), column_shares=[2, 3]))
 
 
 class LiveStream:
@@ -94,15 +125,18 @@ class LiveStream:
     :meth:`flush` sends the queued rows as columns, at most every ``period`` s (a column send
     costs about the same for 1 row as for 15, so the rows are batched)."""
 
-    def __init__(self, robot, port: int, period: float = 0.25) -> None:
+    def __init__(self, robot, port: int | None, period: float = 0.25, *, sink=None) -> None:
+        """``sink``: another Rerun sink instead of the gRPC server (``port`` None), e.g. an
+        ``rr.FileSink`` to keep the live stream as a file."""
         import rerun as rr
 
         self.robot, self.period, self._last = robot, period, 0.0
-        _check_port_free(port)  # the gRPC sink only logs a busy port; say it here
+        if sink is None:
+            _check_port_free(port)  # the gRPC sink only logs a busy port; say it here
+            sink = rr.GrpcServerSink(bind_ip="127.0.0.1", port=port)
         self.recording = rr.RecordingStream("tdcr")
-        self.recording.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port),
-                                 default_blueprint=_blueprint())
-        self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+        self.recording.set_sinks(sink, default_blueprint=_blueprint())
+        self.url = None if port is None else f"rerun+http://127.0.0.1:{port}/proxy"
         self._rows: list = []
         self._lock = threading.Lock()
 
@@ -120,11 +154,19 @@ class LiveStream:
         if not rows:
             return
         nan2 = (np.nan, np.nan)
+        truth = np.array([r.true_friction if r.true_friction is not None else nan2
+                          for r in rows])
+        internals = {"true_friction1": truth[:, 0], "true_friction2": truth[:, 1]}
+        for field, name in (("f_hat", "f_hat"), ("switching", "W_hat"), ("s", "s"),
+                            ("force", "F_d")):
+            values = np.array([getattr(r, field) for r in rows])
+            internals.update({f"{name}{k + 1}": values[:, k] for k in range(2)})
         send_rows(self.recording, self.robot, np.array([r.t for r in rows]),
                   np.array([r.q for r in rows]),
                   np.array([r.tip if r.tip is not None else nan2 for r in rows]),
                   np.array([r.tip_desired if r.tip_desired is not None else nan2 for r in rows]),
-                  np.array([r.tensions for r in rows]), np.array([r.command for r in rows]))
+                  np.array([r.tensions for r in rows]), np.array([r.command for r in rows]),
+                  internals, np.array([r.dq for r in rows]))
 
     def close(self) -> None:
         self.flush(force=True)

@@ -47,7 +47,7 @@ def test_every_column_is_on_the_time_line_with_its_rows(recorded, tmp_path, caps
     assert rows["/arm/tip"] == rows["/error/tip_mm"] == seen  # only where the tracker sampled
     for name in ("q/1", "q/2", "tension/T1", "tension/T4", "command/u1", "command/u4"):
         assert rows[f"/{name}"] == n
-    assert rows["/extra/f_hat1"] == n and rows["/extra/true_friction2"] == n
+    assert rows["/friction/f_hat1"] == n and rows["/friction/true2"] == n
 
 
 def test_a_bad_run_is_refused_by_name(tmp_path, capsys):
@@ -69,3 +69,53 @@ def test_a_live_stream_on_a_taken_port_is_refused_by_name():
         port = taken.getsockname()[1]
         with pytest.raises(OSError, match=f"Rerun stream: port {port} on 127.0.0.1 is not free"):
             LiveStream(load_robot("experiment"), port)
+
+
+def test_every_entity_of_a_recording_is_in_a_view_and_rerun_verifies_it(recorded, tmp_path):
+    """The .rrd of an experiment's run and of a live stream alike: every entity is shown by one
+    view of the blueprint, and Rerun's own `rerun rrd verify` loads it."""
+    import shutil
+    import subprocess
+
+    from app.rerun_sink import _INTERNAL_ENTITIES, VIEWS
+    from app.runlog import INTERNAL_COLUMNS
+
+    assert set(_INTERNAL_ENTITIES) | {"true_x", "true_y"} == set(INTERNAL_COLUMNS)
+    out = tmp_path / "run.rrd"
+    assert main(["rerun", str(recorded), "--out", str(out)]) == 0
+    roots = {root for _, view_roots in VIEWS for root in view_roots}
+    entities = entity_rows(out)
+    for entity in entities:  # (Rerun's own /__properties aside)
+        assert entity.startswith("/__") or entity.split("/")[1] in roots, entity
+    for name in ("/force/F_d1", "/switching/W_hat2", "/friction/f_hat1", "/friction/true1",
+                 "/sliding/s2", "/dq/1", "/arm/true_tip", "/error/true_tip_mm"):
+        assert entities[name] == len(read_run(recorded)), name
+    assert not any(e.startswith("/extra/") for e in entities)  # every column has its place
+    rerun = shutil.which("rerun")
+    assert rerun is not None, "the rerun CLI comes with rerun-sdk"
+    verified = subprocess.run([rerun, "rrd", "verify", str(out)], capture_output=True,
+                              text=True, timeout=120)
+    assert verified.returncode == 0, verified.stderr[-2000:]
+
+
+def test_a_live_stream_sends_every_state_field(tmp_path):
+    """LiveStream's rows as the console's states carry them, written to a file sink here."""
+    import rerun as rr
+
+    from app.messages import Mode, State
+    from app.rerun_sink import LiveStream
+
+    out = tmp_path / "live.rrd"
+    stream = LiveStream(load_robot("experiment"), None, period=0.0, sink=rr.FileSink(str(out)))
+    for k in range(10):
+        stream.add(State(seq=k, t=k / 60, mode=Mode.RUNNING, q=(-1e-3, 0.0), dq=(1e-3, 0.0),
+                         tensions=(1.0, 0.0, 0.0, 0.0), command=(1.0, 0.0, 0.0, 0.0),
+                         tip=(0.01, 0.0) if k % 3 == 0 else None, tip_desired=(0.01, 0.001),
+                         f_hat=(0.1, 0.2), switching=(0.3, 0.4), s=(1e-3, 2e-3),
+                         force=(-1.0, 0.0), true_friction=(0.05, 0.06)))
+    stream.close()
+    entities = entity_rows(out)
+    for name in ("/force/F_d1", "/switching/W_hat1", "/friction/f_hat2", "/friction/true2",
+                 "/sliding/s1", "/dq/2", "/tension/T1", "/command/u4", "/arm/desired"):
+        assert entities[name] == 10, name
+    assert entities["/arm/tip"] == 4
