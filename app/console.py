@@ -2,17 +2,23 @@
 
 It shows the arm (the constant-curvature backbone of the measured q, the tracked tip and the
 reference), the mode and the core's last message, live plots of the tracking error and the
-tendon tensions, and sends the core its commands (start a trajectory, stop, jog, emergency stop,
-reset). It holds no control policy: every command is a message of ``app.messages``, and what the
+tendon tensions, and of the controller's insides: F_d, the switching term (W_hat, or W sgn(s)
+for SMC), the friction estimate f_hat beside a simulator's true friction, and the sliding
+variable s, all over one time window the operator chooses. It sends the core its commands (start
+a trajectory, stop, jog, emergency stop, reset). It holds no control policy: every command is a message of ``app.messages``, and what the
 core does with it comes back in its status.
 
 The page is served on 127.0.0.1 unless told otherwise. Scene and plots are redrawn at
-``redraw_hz`` from the latest state; the 60 Hz states in between only feed the plots' history.
+``redraw_hz`` from the latest state; the states in between only feed the plots' history, and a
+plot sends at most ``PLOT_POINTS`` points (every n-th row of its window), so what a redraw costs
+the browsers does not grow with the core's rate or the window. The redraw runs in its own
+thread, never in the bus's: a slow browser delays the page, not the states.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import sys
 import threading
 import time
@@ -28,7 +34,14 @@ from .bus import Bus
 from .messages import (EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, State, Status,
                        Stop, decode, encode, keys)
 
-HISTORY_S = 10.0  # s of history in the plots
+WINDOW_S = 10.0  # s of history the plots show, until the operator picks another window
+MAX_WINDOW_S = 60.0  # s of history kept
+PLOT_POINTS = 600  # points a plot sends at most per redraw
+# the history's columns: t, tracked and model error (mm), T1..T4, F_d, W, f_hat, true f, s (mm/s)
+TIME, TRACKED, MODEL = 0, 1, 2
+TENSIONS, FORCE, SWITCHING, F_HAT, TRUE_F, SURFACE = (slice(3, 7), slice(7, 9), slice(9, 11),
+                                                      slice(11, 13), slice(13, 15),
+                                                      slice(15, 17))
 STALE_AFTER = 0.5  # s without a state from a live core: the page says the arm shown is old
 ERROR_TITLE = "tracking error (mm)"
 TRAJECTORIES = ("circle", "compound")
@@ -51,11 +64,11 @@ class Console:
         self._state_arrived = 0.0  # monotonic time of the latest state
         self._last_tip: tuple[float, float] | None = None  # the latest tracker sample
         self._status: Status | None = None
-        # t, tracked error, model error, T1..T4
+        # the _COLUMNS of every state, MAX_WINDOW_S of them at up to 1 kHz
         self._history: collections.deque[tuple[float, ...]] = (
-            collections.deque(maxlen=int(HISTORY_S * 60)))
+            collections.deque(maxlen=int(MAX_WINDOW_S * 1000)))
         self._trail: collections.deque[np.ndarray] = collections.deque(
-            maxlen=int(HISTORY_S * 60))  # the plots' window, at 60 Hz
+            maxlen=int(WINDOW_S * 60))  # the tracked tip's last samples
         self._stop = threading.Event()
         self.server = viser.ViserServer(host=host, port=port, label="tdcr console",
                                         verbose=False)
@@ -135,6 +148,26 @@ class Console:
                     {"label": "T2", "stroke": "green"}, {"label": "T3", "stroke": "blue"},
                     {"label": "T4", "stroke": "orange"}),
             title="tensions (N)", aspect=2.0, scales=seconds)
+        with gui.add_folder("Controller insides") as self._insides:
+            self.window = gui.add_slider(
+                "Plot window (s)", min=2.0, max=MAX_WINDOW_S, step=1.0, initial_value=WINDOW_S,
+                hint="the time every plot shows, up to the latest state")
+            self.force_plot = gui.add_uplot(
+                data=(np.zeros(1), np.zeros(1), np.zeros(1)),
+                series=_pair_series("F_d"), title="F_d (N), the force before Eq. 12",
+                aspect=2.0, scales=seconds)
+            self.switching_plot = gui.add_uplot(
+                data=(np.zeros(1), np.zeros(1), np.zeros(1)),
+                series=_pair_series("W"), title="switching term W_hat, SMC: W sgn(s) (N)",
+                aspect=2.0, scales=seconds)
+            self._truth_shown = False
+            self.friction_plot = gui.add_uplot(
+                data=(np.zeros(1),) * 3, series=_friction_series(False),
+                title="friction estimate f_hat (N)", aspect=2.0, scales=seconds)
+            self.sliding_plot = gui.add_uplot(
+                data=(np.zeros(1), np.zeros(1), np.zeros(1)),
+                series=_pair_series("s"), title="sliding variable s (mm/s)", aspect=2.0,
+                scales=seconds)
 
         start.on_click(lambda _: self.send(Start(
             controller=self.controller.value, trajectory=self.trajectory.value,
@@ -163,7 +196,10 @@ class Console:
             if state.tip is not None:  # every sample, not only those a redraw happens to see
                 self._last_tip = state.tip
                 self._trail.append(np.array([*state.tip, np.nan]))  # z: set when drawn
-            self._history.append((state.t, *self._errors(state), *state.tensions))
+            truth = (np.nan, np.nan) if state.true_friction is None else state.true_friction
+            self._history.append((state.t, *self._errors(state), *state.tensions,
+                                  *state.force, *state.switching, *state.f_hat, *truth,
+                                  *(1e3 * np.array(state.s))))
         if self.rerun is not None:
             self.rerun.add(state)
 
@@ -211,7 +247,7 @@ class Console:
             state, status, alive = self._state, self._status, bool(self.cores_alive)
             state_age = None if state is None else time.monotonic() - self._state_arrived
             last_tip = self._last_tip
-            history = np.array(self._history) if self._history else None
+            history = _window(self._history, float(self.window.value))
             trail = np.array(self._trail) if self._trail else None
         run_time = None if state is None else state.run_time
         self.status_text.content = _status_markdown(status, alive, state_age, run_time)
@@ -235,7 +271,12 @@ class Console:
         if history is None:
             return
         errors, tracked = _error_data(history)
-        tensions = history[np.all(np.isfinite(history[:, 3:7]), axis=1)]
+        stride = max(1, -(-len(history) // PLOT_POINTS))  # every n-th row of the window
+        if errors is not None:
+            errors = tuple(column[::stride] for column in errors)
+        history = history[::stride]
+        tensions = history[np.all(np.isfinite(history[:, TENSIONS]), axis=1)]
+        truth = bool(np.all(np.isfinite(history[:, TRUE_F])))  # a simulator says its friction
         # no reference in the window (RELAXED, FAULT): the last window stays, and says so
         title = ERROR_TITLE if errors is not None else f"{ERROR_TITLE}: no reference now"
         with self.server.atomic():
@@ -244,10 +285,35 @@ class Console:
             if errors is not None:
                 if tracked != self._tracker_shown:
                     self._tracker_shown = tracked
-                    self.error_plot.series = _error_series_config(tracked)
+                    self.error_plot = self._rebuilt(self.error_plot, None,
+                                                    _error_series_config(tracked), errors)
                 self.error_plot.data = errors
             if len(tensions) > 1:
-                self.tension_plot.data = (tensions[:, 0], *tensions[:, 3:7].T)
+                self.tension_plot.data = (tensions[:, TIME], *tensions[:, TENSIONS].T)
+            t = history[:, TIME]
+            self.force_plot.data = (t, *history[:, FORCE].T)
+            self.switching_plot.data = (t, *history[:, SWITCHING].T)
+            self.sliding_plot.data = (t, *history[:, SURFACE].T)
+            friction = (t, *history[:, F_HAT.start:TRUE_F.stop if truth else F_HAT.stop].T)
+            if truth != self._truth_shown:  # no NaN may reach uPlot: no truth, no series
+                self._truth_shown = truth
+                self.friction_plot = self._rebuilt(
+                    self.friction_plot, self._insides, _friction_series(truth), friction,
+                    title=("friction: f_hat and the simulator's (dashed) (N)" if truth
+                           else "friction estimate f_hat (N)"))
+            self.friction_plot.data = friction
+
+    def _rebuilt(self, plot, folder, series: tuple[dict, ...], data: tuple[np.ndarray, ...],
+                 title: str | None = None):
+        """``plot`` with other series, as a new chart in its place: uPlot keeps the x-scale of
+        a chart whose series change (it showed t from 1 to 9984 s over a 10 s window), while a
+        new chart fits it to its data."""
+        gui = self.server.gui
+        keep = {"title": plot.title if title is None else title, "aspect": plot.aspect,
+                "scales": plot.scales, "order": plot.order}
+        plot.remove()
+        with folder if folder is not None else contextlib.nullcontext():
+            return gui.add_uplot(data=data, series=series, **keep)
 
     def close(self) -> None:
         self._stop.set()
@@ -258,6 +324,30 @@ class Console:
                 self.rerun.close()
         finally:
             self.server.stop()
+
+
+def _window(history: collections.deque, seconds: float) -> np.ndarray | None:
+    """The rows of the last ``seconds`` of ``history`` (up to its latest state), or None."""
+    if not history:
+        return None
+    rows = np.array(history)
+    return rows[rows[:, 0] >= rows[-1, 0] - seconds]
+
+
+_PAIR_COLOURS = ("red", "green")
+
+
+def _pair_series(name: str) -> tuple[dict, ...]:
+    return ({"label": "t (s)"}, *({"label": f"{name}{k + 1}", "stroke": colour}
+                                  for k, colour in enumerate(_PAIR_COLOURS)))
+
+
+def _friction_series(truth: bool) -> tuple[dict, ...]:
+    estimate = _pair_series("f_hat")
+    if not truth:
+        return estimate
+    return estimate + tuple({"label": f"true f{k + 1}", "stroke": colour, "dash": (6.0, 4.0)}
+                            for k, colour in enumerate(_PAIR_COLOURS))
 
 
 def _error_series_config(tracked: bool) -> tuple[dict, ...]:
@@ -275,10 +365,10 @@ def _error_data(history: np.ndarray) -> tuple[tuple[np.ndarray, ...] | None, boo
     NaN. The rows with a reference; the tracked error held from one sample to the next (and
     back from the first one), or without any sample in the window a hidden copy of the model's
     error; and whether a tracker sample is in the window. None: fewer than two rows."""
-    rows = history[np.isfinite(history[:, 2])]
+    rows = history[np.isfinite(history[:, MODEL])]
     if len(rows) < 2:
         return None, False
-    t, tracked, model = rows[:, 0], rows[:, 1], rows[:, 2]
+    t, tracked, model = rows[:, TIME], rows[:, TRACKED], rows[:, MODEL]
     seen = np.isfinite(tracked)
     if not seen.any():
         return (t, model.copy(), model), False

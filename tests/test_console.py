@@ -129,3 +129,52 @@ def test_without_a_reference_in_the_window_the_error_plot_says_so(page):
     for state in states(np.zeros(2), np.zeros(2), [None, None], t0=1.0):
         bus.publish(NAMES["state"], encode(state))
     until(lambda: console.error_plot.title == "tracking error (mm)", "the title back")
+
+
+def insides(k: int, t0: float = 0.0, truth=(0.05, -0.05)) -> State:
+    """A state whose controller terms move with k."""
+    return State(seq=k, t=t0 + k / 60, q=(-1e-3, 0.0), tip_desired=(0.01, 0.0),
+                 force=(-1.0 - k, 0.5), switching=(0.1 * k, -0.1), f_hat=(0.01 * k, 0.02),
+                 s=(1e-3 * k, -2e-3), true_friction=truth)
+
+
+def test_the_controllers_insides_are_plotted_over_the_chosen_window(page):
+    console, bus = page
+    for k in range(120):  # 2 s at 60 Hz
+        bus.publish(NAMES["state"], encode(insides(k)))
+    until(lambda: len(console.switching_plot.data[0]) == 120, "two seconds of states")
+    t, w1, w2 = console.switching_plot.data
+    assert w1 == pytest.approx([0.1 * k for k in range(120)]) and set(w2) == {-0.1}
+    assert console.force_plot.data[1] == pytest.approx([-1.0 - k for k in range(120)])
+    assert console.sliding_plot.data[1] == pytest.approx([1.0 * k for k in range(120)])  # mm/s
+    t, f1, f2, true1, true2 = console.friction_plot.data  # the simulator's truth beside
+    assert f1[-1] == pytest.approx(1.19) and set(true1) == {0.05} and set(true2) == {-0.05}
+    assert [s.get("dash") for s in console.friction_plot.series[3:]] == [(6.0, 4.0)] * 2
+    console.window.value = 2.0  # the operator narrows every plot to the last 1 s ... 2 s
+    for k in range(120, 240):
+        bus.publish(NAMES["state"], encode(insides(k)))
+    until(lambda: console.sliding_plot.data[0][-1] == 239 / 60, "the last state")
+    for plot in (console.force_plot, console.switching_plot, console.friction_plot,
+                 console.tension_plot, console.error_plot):
+        assert plot.data[0][0] >= 239 / 60 - 2.0 - 1e-9 and plot.data[0][-1] == 239 / 60
+
+
+def test_without_a_simulators_truth_the_friction_plot_has_no_nan(page):
+    console, bus = page
+    for k in range(10):
+        bus.publish(NAMES["state"], encode(insides(k, truth=None)))  # a rig
+    until(lambda: len(console.friction_plot.data[0]) == 10, "the estimate")
+    assert len(console.friction_plot.data) == 3  # t, f_hat1, f_hat2: no NaN series
+    assert np.all(np.isfinite(np.concatenate(console.friction_plot.data)))
+
+
+def test_a_long_window_at_a_high_rate_sends_a_bounded_number_of_points(page):
+    from app.console import PLOT_POINTS
+    console, bus = page
+    console.window.value = 60.0
+    for k in range(3000):  # 3 s at 1 kHz
+        bus.publish(NAMES["state"], encode(State(seq=k, t=k / 1000, tip_desired=(0.0, 0.0),
+                                                 switching=(float(k), 0.0))))
+    until(lambda: console.switching_plot.data[0][-1] >= 2.99, "the last states")
+    assert len(console.switching_plot.data[0]) <= PLOT_POINTS
+    assert console.switching_plot.data[1][0] == 0.0  # the window's start is still in it

@@ -2,12 +2,15 @@
 loopback, driven through the page as an operator would. Skipped where no chromium is installed
 (`.ci/run` installs Debian's)."""
 
+import os
 import re
 import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import pytest
 from processes import free_port, stop
@@ -42,6 +45,18 @@ def console(tmp_path):
         stop(process)
 
 
+SCREENSHOTS = Path(os.environ.get("TDCR_SCREENSHOTS", tempfile.gettempdir()))
+INSIDES = ["switching term W_hat, SMC: W sgn(s) (N)",
+           "friction: f_hat and the simulator's (dashed) (N)", "sliding variable s (mm/s)",
+           "F_d (N), the force before Eq. 12"]
+# every chart of the page by its title: its data, series by series (x first)
+CHARTS = """() => Object.fromEntries(Object.values(window.__viserTestpoints?.uplots ?? {})
+    .map(({chart}) => [chart.root.querySelector('.u-title')?.innerText,
+                       chart.data.map(column => Array.from(column))]))"""
+PLOTTED = """([titles, rows]) => { const charts = (""" + CHARTS + """)();
+    return titles.every(title => charts[title] && charts[title][0].length >= rows); }"""
+
+
 def test_operator_starts_a_run_and_stops_it_from_the_page(console):
     process, url, runs = console
     with playwright.sync_playwright() as p:
@@ -67,6 +82,16 @@ def test_operator_starts_a_run_and_stops_it_from_the_page(console):
             mode("IDLE", 300_000)
             page.get_by_role("button", name="Start").click()
             mode("RUNNING", 120_000)
+            # the controller's insides, from the page's own charts (viser's uPlot testpoints):
+            # every plot has data over the same window, and the adaptive terms move
+            page.wait_for_function(PLOTTED, arg=[INSIDES, 120], timeout=120_000)
+            charts = page.evaluate(CHARTS)
+            assert set(INSIDES) <= set(charts), charts.keys()
+            for title in INSIDES:
+                t, *series = charts[title]
+                assert t[-1] - t[0] > 1.0, title  # a second or more of the run
+                assert all(max(s) - min(s) > 0.0 for s in series), title  # they move
+            page.screenshot(path=str(SCREENSHOTS / "running.png"), full_page=True)
             page.get_by_role("button", name="EMERGENCY STOP").click()
             mode("RELAXED", 60_000)
             page.get_by_role("button", name="Reset").click()
