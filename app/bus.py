@@ -148,9 +148,11 @@ class ZenohBus(Bus):
             self.session = zenoh.open(zenoh_config(listen=listen, connect=connect,
                                                    lease_s=lease_s))
         except zenoh.ZError as error:  # e.g. the endpoint is taken by another process
-            hint = " (is another control core listening there?)" if listen else ""
-            raise OSError(f"Zenoh could not open a session on {endpoint}: {error}"
-                          f"{hint}") from None
+            hint = (" (is another control core listening there? Give this one another "
+                    "endpoint with --listen / --bus, or join that core with `tdcr console "
+                    f"--no-core --bus {endpoint}`)") if listen else ""
+            raise OSError(f"Zenoh could not open a session on {endpoint}: "
+                          f"{_without_source_paths(str(error))}{hint}") from None
         self._publishers: dict[str, object] = {}
         self._handles: list[object] = []  # subscribers and tokens: alive while referenced
         self._lock = threading.Lock()
@@ -191,3 +193,10 @@ class ZenohBus(Bus):
             self.session.close()
         except Exception:  # a peer frozen mid-close (LIBRARY-NOTES): the process is ending
             pass
+
+
+def _without_source_paths(message: str) -> str:
+    """Zenoh's error text less the Rust source locations it appends (`` at /path/file.rs:61``),
+    which say nothing to an operator; bounded in length."""
+    message = re.sub(r"\s+at \S+\.rs:\d+\.?", "", message)
+    return message if len(message) <= 300 else message[:297] + "..."

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
+import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -275,10 +277,14 @@ def _console(args: argparse.Namespace) -> int:
     robot = _robot(args)
     if not args.no_core:
         _controller_set(args)  # a mistake the core would make is said here, before it starts
-    # SIGTERM as Ctrl-C, so the finally below stops the core we started; SIGINT too, which a
-    # shell leaves ignored in a process it starts in the background
+        _check_bus_free(args.bus)  # ... and a taken endpoint, before the page is served
+    # SIGINT and SIGTERM end the console once, between its steps, so the finally below stops
+    # the core we started (SIGINT too, which a shell leaves ignored in a process it starts in
+    # the background); a second signal while it stops changes nothing (two SIGTERMs a few ms
+    # apart once interrupted the shutdown itself and left the console hanging on its port)
+    stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.default_int_handler)
+        signal.signal(sig, lambda *_: stop.set())
     child = None
     if not args.no_core:
         command = [sys.executable, "-m", "app.cli", "core", "--listen", args.bus,
@@ -296,14 +302,14 @@ def _console(args: argparse.Namespace) -> int:
         console = Console(robot, ZenohBus(connect=args.bus), host=args.host, port=args.port,
                           arm=args.arm, rerun_port=args.rerun_port)
         if child is not None:
-            _wait_for_core(console, child, args.bus)
+            _wait_for_core(console, child, args.bus, stop)
         if console.port != args.port:  # viser takes the next free port: say it plainly
             print(f"console: port {args.port} is taken (another console?); this one is on "
                   f"port {console.port}", file=sys.stderr, flush=True)
         print(f"console: {console.url} (Ctrl-C to stop)", flush=True)
         if console.rerun is not None:
             print(f"rerun: `rerun --connect {console.rerun.url}`", flush=True)
-        run_console(console)
+        run_console(console, stop)
     finally:
         if child is not None:  # stop our core by its PID, and wait for it
             child.terminate()
@@ -318,13 +324,32 @@ def _console(args: argparse.Namespace) -> int:
 CORE_START_TIMEOUT = 180.0  # s: the first start compiles the kernels
 
 
-def _wait_for_core(console, child, endpoint: str) -> None:
-    """Until our own core (by its PID) is on the bus; a core that exits or never comes up is an
-    error, and so is another core already on the endpoint (ours then fails to listen)."""
+def _check_bus_free(endpoint: str) -> None:
+    """A loopback TCP endpoint another process already listens on is refused here, with what to
+    do instead (our core would only fail to listen on it, after the page was up)."""
+    import socket
+
+    match = re.fullmatch(r"tcp/(127\.\d+\.\d+\.\d+|localhost):(\d+)", endpoint)
+    if match is None:
+        return  # another host or protocol: the core says what it finds
+    with socket.socket() as probe:
+        try:
+            probe.bind((match.group(1), int(match.group(2))))
+        except OSError as error:
+            raise OSError(f"the bus endpoint {endpoint} is taken ({error.strerror}): is a "
+                          "control core running there? Join it with `tdcr console --no-core "
+                          f"--bus {endpoint}`, or start this console's own core on another "
+                          "endpoint with --bus tcp/127.0.0.1:PORT") from None
+
+
+def _wait_for_core(console, child, endpoint: str, stop: threading.Event) -> None:
+    """Until our own core (by its PID) is on the bus, or ``stop``; a core that exits or never
+    comes up is an error, and so is another core already on the endpoint (ours then fails to
+    listen)."""
     import time
 
     deadline = time.monotonic() + CORE_START_TIMEOUT
-    while not console.core_is_up(child.pid):
+    while not console.core_is_up(child.pid) and not stop.is_set():
         code = child.poll()
         if code is not None:
             console.close()

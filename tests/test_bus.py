@@ -123,8 +123,17 @@ def test_a_core_whose_parent_has_gone_stops_by_itself(tmp_path):
         stop(core)
 
 
+def listening(endpoint: str) -> bool:
+    import socket
+
+    host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+    with socket.socket() as probe:
+        return probe.connect_ex((host, int(port))) == 0
+
+
 def test_a_console_whose_core_cannot_listen_says_so_and_exits(core_process, tmp_path):
     process, endpoint, _ = core_process  # a core already holds the endpoint
+    wait_for(lambda: listening(endpoint), timeout=300.0, what="the core", process=process)
     console = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "console", "--bus", endpoint, "--port",
          str(free_endpoint().rsplit(":", 1)[1]), "--record", str(tmp_path / "other")],
@@ -132,8 +141,21 @@ def test_a_console_whose_core_cannot_listen_says_so_and_exits(core_process, tmp_
     try:
         assert console.wait(timeout=120) == 2
         output = console.stdout.read()
-        assert "the control core exited with code" in output
-        assert "is another control core listening there?" in output
+        # said before the page is served, with what to do instead
+        assert f"the bus endpoint {endpoint} is taken" in output
+        assert f"tdcr console --no-core --bus {endpoint}" in output and "--bus tcp/" in output
+        assert "viser" not in output and "http://" not in output
         assert process.poll() is None  # the first core was not disturbed
     finally:
         stop(console)
+
+
+def test_a_core_whose_endpoint_is_taken_says_so_without_rust_paths(core_process):
+    process, endpoint, _ = core_process
+    wait_for(lambda: listening(endpoint), timeout=300.0, what="the core", process=process)
+    with pytest.raises(OSError) as raised:
+        ZenohBus(listen=endpoint)
+    message = str(raised.value)
+    assert f"Zenoh could not open a session on {endpoint}" in message
+    assert "Address already in use" in message and ".rs:" not in message
+    assert f"tdcr console --no-core --bus {endpoint}" in message and len(message) < 600

@@ -104,3 +104,42 @@ def test_a_console_whose_port_is_taken_says_where_it_is_instead():
         finally:
             stop(process)
             process.stderr.close()
+
+
+def test_two_sigterms_a_few_ms_apart_stop_the_console_and_its_core_cleanly(tmp_path):
+    """They once interrupted the shutdown itself: a console that hung on its port, or exited
+    with a traceback."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from processes import free_endpoint, free_port, stop, wait_for
+
+    bus, port = free_endpoint(), free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "console", "--port", str(port), "--bus", bus,
+         "--plant", "ideal", "--record", str(tmp_path / "runs")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    said: list[str] = []
+    threading.Thread(target=lambda: said.extend(process.stdout), daemon=True).start()
+    try:
+        wait_for(lambda: any("console: http" in line for line in said), timeout=300.0,
+                 what="the console up", process=None)
+        os.kill(process.pid, signal.SIGTERM)
+        time.sleep(0.002)
+        os.kill(process.pid, signal.SIGTERM)
+        assert process.wait(timeout=120) == 0
+        assert not any("Traceback" in line for line in said), "".join(said)[-2000:]
+        core = subprocess.run(["pgrep", "-f", f"app.cli core --listen {bus} "],
+                              capture_output=True, text=True)
+        assert core.stdout.strip() == "", "the console's core outlived it"
+        import socket
+        with socket.socket() as again:  # its port is free again
+            again.bind(("127.0.0.1", port))
+    finally:
+        subprocess.run(["pkill", "-9", "-f", f"app.cli core --listen {bus} "],
+                       capture_output=True)
+        stop(process)
