@@ -9,8 +9,8 @@ calls, per control cycle and in this order:
    while a run is on, and returns the tensions to apply and the :class:`State` to publish;
 3. the driver applies the tensions (``driver.step``); if that raises, :meth:`fault`.
 
-Safety: a tension is never negative (the allocation never pushes; RELAXED and FAULT command the
-pretension only); a sensor frame with a non-finite value, a controller error or a driver error
+Safety: a tension is never negative (the allocation never pushes; RELAXED ramps the last
+command down to the pretension, FAULT commands the pretension at once); a sensor frame with a non-finite value, a controller error or a driver error
 puts the core in FAULT, which only :meth:`reset_driver` leaves; a lost console while a run is
 on stops the run and holds where the reference was (HOLD); every recorded cycle stays in the run
 log (``RunLogWriter`` flushes at least every second and is closed on every way out of a run).
@@ -52,6 +52,13 @@ class CoreSettings:
     max_speed: float = 0.1  # m/s, fastest path a Start may ask for (the paper's D3: 0.073)
     trajectories: tuple[str, ...] = ("circle", "compound")  # what a console may name: no paths
     seed: int = 0
+    # s: an emergency stop is IEC 60204-1 stop category 1 - the controller goes off at once, the
+    # tensions ramp from the last command to the pretension over this time (the actuators still
+    # powered), then stay there. Category 0 (every tendon released at once) lets an arm inside
+    # a patient spring back to straight; category 2 (a powered hold) is not allowed for an
+    # emergency stop. A FAULT is category 0: its cause may be the very sensor or controller a
+    # controlled stop would need.
+    estop_ramp: float = 1.0
 
 
 class ControlCore:
@@ -86,6 +93,8 @@ class ControlCore:
         self.seq = 0
         self.t = 0.0
         self.late_cycles = 0
+        self.last_tensions = self._minimum_tensions()  # the last cycle's command
+        self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
         self.late_at_run_start = 0  # late_cycles when the run under way began
         self.runs_started = 0
         self.status_changed = True
@@ -96,10 +105,16 @@ class ControlCore:
         message in the status, and the mode is kept."""
         if isinstance(command, EmergencyStop):
             note = self._end_run("emergency stop")
+            if self.mode != Mode.RELAXED:  # (a second one does not restart the ramp)
+                self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
+            pretension, ramp = self.robot.limits.pretension, self.settings.estop_ramp
+            slack = ": every tendon slack" if pretension == 0.0 else ""
             self._set(Mode.RELAXED, (f"emergency stop: {self.driver_name} plays on (open loop)"
                                      if self.open_loop else
-                                     "emergency stop: controller off, tensions at pretension")
-                      + note)
+                                     f"emergency stop (category 1): controller off, tensions "
+                                     f"ramp from the last command to the pretension, "
+                                     f"{pretension:g} N, over {ramp:g} s, then stay there"
+                                     f"{slack}") + note)
         elif isinstance(command, Reset):  # the process resets the driver, then reset_driver()
             raise ValueError("Reset is the process's to apply: driver.reset(), then "
                              "reset_driver()")
@@ -249,7 +264,9 @@ class ControlCore:
         if tip is not None and not all(math.isfinite(v) for v in tip):
             tip = None  # a lost tracker sample: the outer loop holds its last correction
         reference, output = None, None
-        if self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
+        if self.mode == Mode.RELAXED and not self.open_loop:
+            tensions = self._released()
+        elif self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
             tensions = self._minimum_tensions()  # (a replay plays its frames whatever they are)
         else:
             reference = self._reference()
@@ -260,6 +277,7 @@ class ControlCore:
             except (ValueError, ArithmeticError) as error:
                 self.fault(f"controller: {error}")
                 tensions, reference, output = self._minimum_tensions(), None, None
+        self.last_tensions = np.asarray(tensions, dtype=float).copy()
         desired = None if reference is None else reference.p
         shown_command = tensions
         if self.open_loop:  # what the replayed run tracked and commanded (NaN: not recorded)
@@ -382,6 +400,16 @@ class ControlCore:
 
     def _minimum_tensions(self) -> np.ndarray:
         return np.full(4, self.robot.limits.pretension)
+
+    def _released(self) -> np.ndarray:
+        """This cycle's tensions of the emergency stop's ramp: the last command before it,
+        down to the pretension along a straight line over ``estop_ramp`` (never below either,
+        so never negative); the pretension once it is over."""
+        floor = self._minimum_tensions()
+        ramp = self.settings.estop_ramp
+        remaining = max(0.0, 1.0 - self.release_elapsed / ramp) if ramp > 0.0 else 0.0
+        self.release_elapsed += self.dt
+        return floor + remaining * np.maximum(self.release_from - floor, 0.0)
 
     def _set(self, mode: Mode, message: str) -> None:
         self.mode, self.message, self.status_changed = mode, message, True

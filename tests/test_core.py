@@ -121,13 +121,24 @@ def test_start_approaches_runs_records_and_holds_the_end(tmp_path):
     assert np.linalg.norm(np.subtract(hold.tip_desired, running[-1].tip_desired)) <= max_step(h)
 
 
-def test_emergency_stop_relaxes_and_keeps_what_was_recorded(tmp_path):
+def test_emergency_stop_ramps_down_and_keeps_what_was_recorded(tmp_path):
     h = Harness(tmp_path).at(5, START)
-    h.at(200, EmergencyStop()).at(260, START).run(320)
+    h.at(200, EmergencyStop()).at(260, START).at(270, EmergencyStop()).run(320)
     assert Mode.RELAXED in h.modes()
-    relaxed = [s for s in h.states if s.mode == Mode.RELAXED]
-    np.testing.assert_array_equal(commands(relaxed), h.robot.limits.pretension)
-    assert relaxed[-1].mode == Mode.RELAXED  # the Start at 260 was refused
+    before = h.states[h.states.index(next(s for s in h.states if s.mode == Mode.RELAXED)) - 1]
+    relaxed = np.array(commands([s for s in h.states if s.mode == Mode.RELAXED]))
+    pretension, ramp = h.robot.limits.pretension, h.core.settings.estop_ramp
+    cycles = int(round(ramp * 60))
+    # category 1: from the last command, each tension straight down to the pretension over
+    # the ramp (never below it, never up), then held there; a second E-stop does not restart it
+    expected = pretension + np.outer(np.clip(1.0 - np.arange(len(relaxed)) / cycles, 0, 1),
+                                     np.subtract(before.command, pretension))
+    np.testing.assert_allclose(relaxed, expected, atol=1e-12)
+    assert np.all(np.diff(relaxed, axis=0) <= 1e-12) and relaxed.min() >= pretension >= 0.0
+    assert max(before.command) > pretension + 1.0  # (a run's command: a real ramp to test)
+    np.testing.assert_array_equal(relaxed[cycles:], pretension)
+    assert any(f"pretension, {pretension:g} N, over {ramp:g} s" in m for m in h.messages())
+    assert any("start refused in relaxed: reset first" in m for m in h.messages())
     assert any("start refused in relaxed: reset first" in m for m in h.messages())
     (log,) = sorted(h.folder.glob("*.csv"))
     run = read_run(log)
