@@ -24,6 +24,7 @@ import threading
 import time
 import uuid
 
+import msgspec
 import numpy as np
 
 from control_core import CONTROLLER_KINDS, Robot
@@ -31,8 +32,8 @@ from control_core.kinematics import backbone, tip_position
 from control_core.trajectories import read_trajectory_spec
 
 from .bus import Bus
-from .messages import (EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, State, Status,
-                       Stop, decode, encode, keys)
+from .messages import (Command, EmergencyStop, Jog, Mode, ProtocolError, ReleaseControl, Reset,
+                       Start, State, Status, Stop, TakeControl, decode, encode, keys)
 
 WINDOW_S = 10.0  # s of history the plots show, until the operator picks another window
 MAX_WINDOW_S = 60.0  # s of history kept
@@ -79,7 +80,8 @@ class Console:
         bus.subscribe(self.names["status"], self._on_status)
         self.cores_alive: set[str] = set()  # the liveliness keys of the cores seen
         bus.watch_alive(self.names["alive_core"] + "/*", self._on_core_alive)
-        bus.declare_alive(f"{self.names['alive_console']}/{uuid.uuid4().hex[:8]}")
+        self.id = uuid.uuid4().hex[:8]  # its name on the bus: its token, and in its commands
+        bus.declare_alive(f"{self.names['alive_console']}/{self.id}")
         self._thread = threading.Thread(target=self._redraw_loop, name="console redraw",
                                         daemon=True)
         self._thread.start()
@@ -113,6 +115,10 @@ class Console:
     def _build_gui(self) -> None:
         gui = self.server.gui
         self.status_text = gui.add_markdown("**waiting for the control core...**")
+        with gui.add_folder("Control"):
+            self.control_text = gui.add_markdown("no console is in control")
+            take = gui.add_button("Take control")
+            release = gui.add_button("Release control")
         with gui.add_folder("Run"):
             self.controller = gui.add_dropdown("Controller", CONTROLLER_KINDS,
                                                initial_value=Start().controller)
@@ -127,13 +133,21 @@ class Console:
             self.cycles = gui.add_number("Cycles", 2, min=1, max=20, step=1)
             start = gui.add_button("Start", icon=None)
             stop = gui.add_button("Stop")
+            self.start_button, self.stop_button = start, stop
         with gui.add_folder("Jog"):
             self.jog = gui.add_vector2("Offset (mm)", (0.0, 0.0), min=(-10.0, -10.0),
                                        max=(10.0, 10.0), step=0.5)
             jog = gui.add_button("Jog to offset")
+            self.jog_button = jog
         with gui.add_folder("Safety"):
             estop = gui.add_button("EMERGENCY STOP", color="red")
             reset = gui.add_button("Reset")
+            self.reset_button = reset
+        # what only the console in control may use (the emergency stop: every console)
+        self._controls = (self.controller, self.trajectory, self.period, self.cycles, start,
+                          stop, self.jog, jog, reset)
+        self._in_control: bool | None = None
+        self._set_controls(False)
         seconds = {"x": {"time": False}}  # t is seconds of the run, not a clock time
         # the tracked tip's error is the true one; the model's tip from the encoders' q (Eq. 2)
         # is shown beside it, so a rig without a tracker has an error plot too, and the gap
@@ -177,10 +191,23 @@ class Console:
                                              dy=self.jog.value[1] * 1e-3)))
         estop.on_click(lambda _: self.send(EmergencyStop()))
         reset.on_click(lambda _: self.send(Reset()))
+        take.on_click(lambda _: self.send(TakeControl()))
+        release.on_click(lambda _: self.send(ReleaseControl()))
 
     # -- bus ---------------------------------------------------------------------------------
-    def send(self, command: Start | Stop | Jog | EmergencyStop | Reset) -> None:
-        self.bus.publish(self.names["command"], encode(command))
+    def send(self, command: Command) -> None:
+        """Publish ``command`` as this console's (the core obeys the console in control)."""
+        self.bus.publish(self.names["command"],
+                         encode(msgspec.structs.replace(command, console=self.id)))
+
+    def _set_controls(self, in_control: bool) -> None:
+        """Enable what only the console in control may use, or disable it (only on a change:
+        every assignment is a message to every browser)."""
+        if in_control == self._in_control:
+            return
+        self._in_control = in_control
+        for control in self._controls:
+            control.disabled = not in_control
 
     def _on_state(self, key: str, payload: bytes) -> None:
         try:
@@ -251,6 +278,11 @@ class Console:
             trail = np.array(self._trail) if self._trail else None
         run_time = None if state is None else state.run_time
         self.status_text.content = _status_markdown(status, alive, state_age, run_time)
+        operator = status.operator if status is not None and alive else ""
+        self._set_controls(operator == self.id)
+        control = _control_markdown(operator, self.id)
+        if control != self.control_text.content:
+            self.control_text.content = control
         if self.rerun is not None:
             self.rerun.flush()
         if state is None:
@@ -375,6 +407,15 @@ def _error_data(history: np.ndarray) -> tuple[tuple[np.ndarray, ...] | None, boo
     last_seen = np.maximum.accumulate(np.where(seen, np.arange(len(rows)), 0))
     last_seen[:np.argmax(seen)] = np.argmax(seen)
     return (t, tracked[last_seen], model), True
+
+
+def _control_markdown(operator: str, me: str) -> str:
+    if operator == me:
+        return "**this console is in control**"
+    if operator:
+        return (f"console `{operator}` is in control: this one watches (its controls are off; "
+                "the emergency stop works from every console)")
+    return "no console is in control: take control to run the arm"
 
 
 def _status_markdown(status: Status | None, core_alive: bool,

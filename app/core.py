@@ -36,7 +36,8 @@ from drivers.base import SensorFrame
 
 from . import software_version
 from .headless import antagonistic
-from .messages import Command, EmergencyStop, Jog, Mode, Reset, Start, State, Status, Stop
+from .messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, Start, State,
+                       Status, Stop, TakeControl)
 from .runlog import INTERNAL_COLUMNS, RunLogWriter
 
 RecorderFactory = Callable[[str, dict], RunLogWriter]
@@ -93,6 +94,7 @@ class ControlCore:
         self.seq = 0
         self.t = 0.0
         self.late_cycles = 0
+        self.operator: str | None = None  # the console in control (its liveliness name)
         self.last_tensions = self._minimum_tensions()  # the last cycle's command
         self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
         self.late_at_run_start = 0  # late_cycles when the run under way began
@@ -100,10 +102,38 @@ class ControlCore:
         self.status_changed = True
 
     # -- commands ----------------------------------------------------------------------------
+    def obeys(self, command: Command) -> bool:
+        """Whether ``command`` comes from the console in control (an emergency stop, and taking
+        or giving up control, from any); a refusal is said in the status."""
+        if isinstance(command, (EmergencyStop, TakeControl, ReleaseControl)):
+            return True
+        what = type(command).__name__.lower()
+        if self.operator is None:
+            self._refuse(f"{what} from console {_name(command.console)} refused: no console is "
+                         "in control (take control first)")
+            return False
+        if command.console != self.operator:
+            self._refuse(f"{what} from console {_name(command.console)} refused: console "
+                         f"{_name(self.operator)} is in control")
+            return False
+        return True
+
     def handle(self, command: Command) -> None:
         """Apply a console's command; one that cannot be applied now is refused with a
         message in the status, and the mode is kept."""
-        if isinstance(command, EmergencyStop):
+        if not self.obeys(command):
+            return
+        if isinstance(command, TakeControl):
+            self._take_control(command.console)
+        elif isinstance(command, ReleaseControl):
+            if command.console and command.console == self.operator:
+                self.operator = None
+                self._refuse(f"console {_name(command.console)} released control: no console "
+                             "is in control")
+            else:
+                self._refuse(f"release refused: console {_name(command.console)} is not in "
+                             "control")
+        elif isinstance(command, EmergencyStop):
             note = self._end_run("emergency stop")
             if self.mode != Mode.RELAXED:  # (a second one does not restart the ramp)
                 self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
@@ -193,9 +223,27 @@ class ControlCore:
         """Report a command the process could not even decode."""
         self._refuse(message)
 
+    def _take_control(self, who: str) -> None:
+        if not who:
+            self._refuse("take control refused: the command names no console")
+        elif self.operator in (None, who):
+            self.operator = who
+            self._refuse(f"console {_name(who)} in control")
+        else:  # hand-over is explicit: the console in control releases it first
+            self._refuse(f"console {_name(who)} asked for control: console "
+                         f"{_name(self.operator)} holds it and must release it")
+
     def console_lost(self, who: str) -> None:
+        """A console's liveliness token went: if it was in control, nobody is, and a run
+        under way stops and holds; another console's loss changes nothing."""
+        if who != self.operator:
+            return
+        self.operator = None
         if self.mode in (Mode.RUNNING, Mode.APPROACH):
-            self._hold(self._reference_point(), f"console {who} lost: run stopped, holding")
+            self._hold(self._reference_point(),
+                       f"console {_name(who)}, in control, lost: run stopped, holding")
+        else:
+            self._refuse(f"console {_name(who)}, in control, lost: no console is in control")
 
     def fault(self, reason: str) -> None:
         """The driver or controller failed: end the run, command the pretension only."""
@@ -320,7 +368,7 @@ class ControlCore:
                       controller=self.controller_name, trajectory=self.trajectory_name,
                       rate_hz=1.0 / self.dt, late_cycles=self.late_cycles,
                       recording=str(self.recorder.csv_path) if self.recorder else "",
-                      message=self.message)
+                      message=self.message, operator=self.operator or "")
 
     # -- internals -------------------------------------------------------------------------
     def _base(self) -> Reference:
@@ -453,3 +501,11 @@ def _internals(frame: SensorFrame, output) -> np.ndarray:
     truth = [*(nan2 if frame.true_tip is None else frame.true_tip),
              *(nan2 if frame.true_friction is None else frame.true_friction)]
     return np.array([*truth, *output.f_hat, *output.switching, *output.s, *output.force])
+
+
+NAME_LIMIT = 64  # characters of a console's name a message repeats
+
+
+def _name(who: str) -> str:
+    """A console's name as a message says it: bounded (a peer may send any string)."""
+    return who if len(who) <= NAME_LIMIT else who[:NAME_LIMIT] + "..."

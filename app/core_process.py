@@ -35,10 +35,10 @@ from drivers.base import Driver, SensorFrame
 
 from .bus import Bus
 from .core import ControlCore
-from .messages import (EmergencyStop, Jog, ProtocolError, Reset, Start, Status, Stop, decode,
-                       encode, keys)
+from .messages import (EmergencyStop, Jog, ProtocolError, ReleaseControl, Reset, Start, Status,
+                       Stop, TakeControl, decode, encode, keys)
 
-COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset)
+COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl)
 STATUS_PERIOD = 1.0  # s
 
 
@@ -113,6 +113,8 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                     core.refuse(f"command refused: {value}")
                     continue
                 command = value
+                if not core.obeys(command):  # (said in the status)
+                    continue
                 if isinstance(command, Reset):
                     if core.accepts_reset():
                         core.resetting()  # the console sees it before a rig's hold begins

@@ -1,6 +1,6 @@
 """The bus protocol between the control core and its consoles: every message, defined once.
 
-Protocol ``tdcr-bus/1``. Messages are msgpack-encoded msgspec structs, tagged by type, and
+Protocol ``tdcr-bus/2``. Messages are msgpack-encoded msgspec structs, tagged by type, and
 carry the protocol version; a peer refuses a message of another version or of an unknown type
 with :class:`ProtocolError` (naming the key, the type and the version) rather than guessing.
 Units are SI and frames those of CONVENTIONS.md.
@@ -14,8 +14,14 @@ key                        from -> to       message
 ``ARM/status``             core -> all      :class:`Status`, on every change and at 1 Hz
 ``ARM/command``            console -> core  :data:`Command`
 ``ARM/alive/core/PID``     core             liveliness token (PID: its process id)
-``ARM/alive/console/*``    each console     liveliness token
+``ARM/alive/console/NAME`` each console     liveliness token (NAME: in its commands)
 =========================  ===============  ==========================================
+
+Control: every command names its console (``console``). The core obeys only the console in
+control (``Status.operator``), which took it with :class:`TakeControl` while no other held it;
+an :class:`EmergencyStop` is obeyed from any console. The name is what a peer says it is: on a
+shared machine only Zenoh's own authentication and access control (not yet configured here)
+stop a peer from sending under another console's name.
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ from typing import Union
 import msgspec
 
 PROTOCOL = "tdcr-bus"
-VERSION = 1
+VERSION = 2  # 2: State.force and State.true_friction; commands name their console; control
 
 Pair = tuple[float, float]
 Quad = tuple[float, float, float, float]
@@ -86,11 +92,28 @@ class Status(_Message, tag="status"):
     late_cycles: int = 0  # cycles that started more than one period late
     recording: str = ""  # the run log being written, "" when none
     message: str = ""  # why the last transition happened (errors in full)
+    operator: str = ""  # the console in control (its liveliness name), "" when none
 
 
 # -- consoles -> core ------------------------------------------------------------------------
 
-class Start(_Message, tag="start"):
+class _Command(_Message):
+    """A console's command. ``console`` names the sender (its liveliness token's last part):
+    the core obeys only the console in control, except for an emergency stop."""
+
+    console: str = ""
+
+
+class TakeControl(_Command, tag="take"):
+    """Become the console in control: granted when no console holds control (or this one
+    does); a console in control must release it first (hand-over is explicit)."""
+
+
+class ReleaseControl(_Command, tag="release"):
+    """Give control up: no console is in control until one takes it."""
+
+
+class Start(_Command, tag="start"):
     """Track a trajectory (from IDLE or HOLD): approach its start, then run and record it."""
 
     controller: str = "AFSMC-RA"  # the live default: bounded in long runs (README)
@@ -99,27 +122,29 @@ class Start(_Message, tag="start"):
     cycles: int = 2
 
 
-class Stop(_Message, tag="stop"):
+class Stop(_Command, tag="stop"):
     """End the run: hold where the reference is now."""
 
 
-class Jog(_Message, tag="jog"):
+class Jog(_Command, tag="jog"):
     """Offset the reference by (dx, dy) m, rate-limited and bounded by the core."""
 
     dx: float = 0.0
     dy: float = 0.0
 
 
-class EmergencyStop(_Message, tag="estop"):
-    """Controller off, tensions to their minimum (never a push): RELAXED until reset."""
+class EmergencyStop(_Command, tag="estop"):
+    """Controller off, tensions ramped to their minimum (never a push): RELAXED until reset.
+    Obeyed from any console."""
 
 
-class Reset(_Message, tag="reset"):
+class Reset(_Command, tag="reset"):
     """From RELAXED or FAULT back to IDLE, holding the straight arm."""
 
 
-Command = Union[Start, Stop, Jog, EmergencyStop, Reset]
-Message = Union[State, Status, Start, Stop, Jog, EmergencyStop, Reset]
+Command = Union[Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl]
+Message = Union[State, Status, Start, Stop, Jog, EmergencyStop, Reset, TakeControl,
+                ReleaseControl]
 
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)

@@ -38,3 +38,16 @@ def wait_for(condition, timeout=20.0, what="condition", process=None):
                                  f"{what}: {output}")
         time.sleep(0.02)
     raise AssertionError(f"timed out waiting for {what}")
+
+
+def operator(bus, name: str = "test", key: str = "tdcr/command"):
+    """Take control of the core on ``bus`` as console ``name`` (its liveliness token's name)
+    and return a ``send(command)`` that publishes commands as that console's."""
+    import msgspec
+
+    from app.messages import TakeControl, encode
+
+    def send(command) -> None:
+        bus.publish(key, encode(msgspec.structs.replace(command, console=name)))
+    send(TakeControl())
+    return send

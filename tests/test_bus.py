@@ -14,7 +14,7 @@ import pytest
 from app.bus import MemoryBus, ZenohBus, _matches
 from app.messages import Mode, Start, Status, Stop, decode, encode
 from app.runlog import read_run
-from processes import free_endpoint, stop, wait_for
+from processes import free_endpoint, operator, stop, wait_for
 
 
 @pytest.mark.parametrize("pattern, key, match", [
@@ -85,12 +85,13 @@ def test_core_process_runs_a_trajectory_for_a_console_and_stops_cleanly(core_pro
         for condition, what in (
                 (core_alive.is_set, "the core's liveliness token"), (lambda: states, "states")):
             wait_for(condition, timeout=300.0, what=what, process=process)
-        console.publish("tdcr/command", encode(Start(trajectory="circle", period=6.0, cycles=1)))
+        send = operator(console)
+        send(Start(trajectory="circle", period=6.0, cycles=1))
         wait_for(lambda: states[-1].mode == Mode.RUNNING, timeout=300.0, what="the run",
                  process=process)
         wait_for(lambda: (states[-1].run_time or 0.0) > 1.0, timeout=300.0,
                  what="a second of the run", process=process)
-        console.publish("tdcr/command", encode(Stop()))
+        send(Stop())
         wait_for(lambda: states[-1].mode == Mode.HOLD, timeout=300.0, what="the hold",
                  process=process)
         assert all(min(s.command) >= 0.0 for s in states)

@@ -37,7 +37,7 @@ def console(tmp_path):
          "--plant", "ideal", "--record", str(tmp_path / "runs")],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        yield process, f"http://127.0.0.1:{port}", tmp_path / "runs"
+        yield process, f"http://127.0.0.1:{port}", tmp_path / "runs", bus
     finally:
         # our core, found by its unique bus endpoint (even if it was re-parented)
         subprocess.run(["pkill", "-9", "-f", f"app.cli core --listen {bus} "],
@@ -58,29 +58,60 @@ PLOTTED = """([titles, rows]) => { const charts = (""" + CHARTS + """)();
 
 
 def test_operator_starts_a_run_and_stops_it_from_the_page(console):
-    process, url, runs = console
+    process, url, runs, bus = console
+    second_port = free_port()
+    second = subprocess.Popen(  # a further console on the running core (no core of its own)
+        [sys.executable, "-m", "app.cli", "console", "--no-core", "--port", str(second_port),
+         "--bus", bus], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    second_url = f"http://127.0.0.1:{second_port}"
+    try:
+        _operate(process, url, runs, second_url)
+    finally:
+        stop(second)
+
+
+def opened(page, url: str) -> None:
+    """Load ``url`` once its console serves it (generous safety nets, not budgets: a busy
+    2-core machine may take minutes)."""
+    deadline = time.monotonic() + 300.0
+    while True:
+        try:
+            page.goto(url, timeout=5000)
+            return
+        except playwright.Error:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.5)
+
+
+def _operate(process, url, runs, second_url):
     with playwright.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=[
             "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
         try:
             page = browser.new_page()
-            # generous safety nets, not budgets: a busy 2-core machine may take minutes
-            deadline = time.monotonic() + 300.0
-            while True:  # the page is up once the console has started its server
-                try:
-                    page.goto(url, timeout=5000)
-                    break
-                except playwright.Error:
-                    if time.monotonic() > deadline:
-                        raise
-                    time.sleep(0.5)
+            opened(page, url)
             # the status line starts with the mode in capitals (case-sensitive: the page also
             # says "WebGL is running in software mode")
             def mode(name, timeout):
                 page.get_by_text(re.compile(rf"^{name} - ")).first.wait_for(timeout=timeout)
 
             mode("IDLE", 300_000)
-            page.get_by_role("button", name="Start").click()
+            start = page.get_by_role("button", name="Start")
+            assert start.is_disabled()  # no console in control yet
+            page.get_by_role("button", name="Take control").click()
+            page.get_by_text("this console is in control").wait_for(timeout=60_000)
+            # a second console on the same core, in a second browser: it watches
+            watcher = browser.new_page()
+            opened(watcher, second_url)
+            watcher.get_by_text(re.compile(r"^console \w+ is in control")).first.wait_for(
+                timeout=120_000)
+            assert watcher.get_by_role("button", name="Start").is_disabled()
+            assert watcher.get_by_role("button", name="Take control").is_enabled()
+            assert watcher.get_by_role("button", name="EMERGENCY STOP").is_enabled()
+            watcher.screenshot(path=str(SCREENSHOTS / "watcher.png"), full_page=True)
+            assert start.is_enabled()
+            start.click()
             mode("RUNNING", 120_000)
             # the controller's insides, from the page's own charts (viser's uPlot testpoints):
             # every plot has data over the same window, and the adaptive terms move

@@ -7,20 +7,29 @@ when given cycles are published, as a console would.
 import time
 from dataclasses import replace
 
+import msgspec
 import numpy as np
 import pytest
 
 from app.bus import MemoryBus
 from app.core import ControlCore, CoreSettings, recorder_in
 from app.core_process import serve
-from app.messages import (EmergencyStop, Jog, Mode, Reset, Start, State, Status, Stop, decode,
-                          encode)
+from app.messages import (PROTOCOL, VERSION, EmergencyStop, Jog, Mode, ReleaseControl, Reset,
+                          Start, State, Status, Stop, TakeControl, decode, encode)
 from app.runlog import INTERNAL_COLUMNS, read_run
 from control_core import load_controller, load_robot
 from control_core.trajectories import load_trajectory
 from drivers.simulator import Simulator, load_plant
 
 START = Start(controller="AFSMC", trajectory="circle", period=6.0, cycles=1)
+
+
+CONSOLE = "test"  # the Harness's console: its liveliness name
+
+
+def mine(command):
+    """``command`` as the Harness's console sends it."""
+    return msgspec.structs.replace(command, console=CONSOLE)
 
 
 class Harness:
@@ -32,11 +41,12 @@ class Harness:
         self.console = MemoryBus(self.hub)
         self.states: list[State] = []
         self.statuses: list[Status] = []
-        self.script: dict[int, list] = {}
+        # the test's console takes control at the first state; its commands carry its name
+        self.script: dict[int, list] = {1: [TakeControl()]}
         self.console.subscribe("tdcr/state", self._on_state)
         self.console.subscribe("tdcr/status",
                                lambda key, payload: self.statuses.append(decode(payload)))
-        self.console.declare_alive("tdcr/alive/console/test")
+        self.console.declare_alive(f"tdcr/alive/console/{CONSOLE}")
         self.folder = tmp_path / "runs"
         self.core = ControlCore(self.robot, self.params, driver_name="simulator",
                                 recorder=recorder_in(self.folder), settings=CoreSettings())
@@ -50,8 +60,8 @@ class Harness:
         state = decode(payload)
         self.states.append(state)
         for action in self.script.pop(state.seq, []):
-            action() if callable(action) else self.console.publish("tdcr/command",
-                                                                     encode(action))
+            action() if callable(action) else self.console.publish(
+                "tdcr/command", encode(action if action.console else mine(action)))
 
     def run(self, cycles, **kw):
         serve(self.core, self.driver, MemoryBus(self.hub), max_cycles=cycles, pace=False, **kw)
@@ -206,18 +216,18 @@ def test_sensor_and_driver_failures_fault_safely_and_reset_recovers(tmp_path, fa
 
 
 @pytest.mark.parametrize("payload, reason", [
-    (b"not msgpack", "command refused: tdcr/command: not a tdcr-bus/1 message"),
+    (b"not msgpack", f"command refused: tdcr/command: not a {PROTOCOL}/{VERSION} message"),
     (encode(State()), "a State message is not expected here"),
-    (encode(Start(controller="PID")), "unknown controller 'PID'"),
-    (encode(Start(trajectory="spiral")), "start refused"),
-    (encode(Start(cycles=0)), "cycles must be 1-20"),
-    (encode(Jog(dx=0.5)), "jog to (10.0, 0.0) mm, clipped to 10 mm"),
-    (encode(Stop()), "stop: nothing is running (idle)"),
-    (encode(Reset()), "reset refused in idle: only after an emergency stop or a fault"),
-    (encode(Start(trajectory="pyproject.toml")), "unknown trajectory 'pyproject.toml'"),
-    (encode(Start(period=0.05)), "exceeds 100 mm/s: lengthen the period"),
-    (encode(Start(period=1000.0)), "the period in (0, 120] s"),
-    (encode(Jog(dx=1e308, dy=1e308)), "is not an offset"),
+    (encode(mine(Start(controller="PID"))), "unknown controller 'PID'"),
+    (encode(mine(Start(trajectory="spiral"))), "start refused"),
+    (encode(mine(Start(cycles=0))), "cycles must be 1-20"),
+    (encode(mine(Jog(dx=0.5))), "jog to (10.0, 0.0) mm, clipped to 10 mm"),
+    (encode(mine(Stop())), "stop: nothing is running (idle)"),
+    (encode(mine(Reset())), "reset refused in idle: only after an emergency stop or a fault"),
+    (encode(mine(Start(trajectory="pyproject.toml"))), "unknown trajectory 'pyproject.toml'"),
+    (encode(mine(Start(period=0.05))), "exceeds 100 mm/s: lengthen the period"),
+    (encode(mine(Start(period=1000.0))), "the period in (0, 120] s"),
+    (encode(mine(Jog(dx=1e308, dy=1e308))), "is not an offset"),
 ])
 def test_bad_commands_are_refused_by_name_and_change_nothing(tmp_path, payload, reason):
     h = Harness(tmp_path)
@@ -541,7 +551,52 @@ def test_the_core_process_reports_each_change_of_mode_or_message_once(tmp_path):
     said = []
     serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=20, pace=False, report=said.append)
     lines = [(s.mode, s.message) for s in said]
+    assert lines[1] == (Mode.IDLE, f"console {CONSOLE} in control")  # the Harness took it
+    del lines[1]
     assert [mode for mode, _ in lines[:4]] == [Mode.IDLE, Mode.RELAXED, Mode.RELAXED, Mode.IDLE]
     assert lines[1][1].startswith("emergency stop") and lines[2][1].startswith("resetting")
     assert lines[3][1].startswith("reset done: holding")
     assert len(lines) == len(set(lines))  # the 1 Hz repeats are not said again
+
+
+def test_only_the_console_in_control_commands_the_arm_and_hand_over_is_explicit(tmp_path):
+    h = Harness(tmp_path)
+    other = msgspec.structs.replace
+    h.at(3, other(Start(), console="other"))  # watching: refused, nothing moves
+    h.at(4, other(TakeControl(), console="other"))  # "test" holds control: refused
+    h.at(6, ReleaseControl()).at(7, other(TakeControl(), console="other"))  # hand-over
+    h.at(8, Start(trajectory="circle", period=6.0, cycles=1))  # "test" now watches
+    h.at(10, other(Start(trajectory="circle", period=6.0, cycles=1), console="other"))
+    h.at(200, EmergencyStop())  # the emergency stop, from any console
+    h.run(260)
+    said = h.messages()
+    assert "start from console other refused: console test is in control" in said
+    assert ("console other asked for control: console test holds it and must release it"
+            in said)
+    assert "console test released control: no console is in control" in said
+    assert "console other in control" in said
+    assert "start from console test refused: console other is in control" in said
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.RELAXED]
+    assert h.statuses[-1].operator == "other"
+
+
+def test_losing_the_console_in_control_holds_a_run_and_losing_a_watcher_does_not(tmp_path):
+    h = Harness(tmp_path)
+    watcher = MemoryBus(h.hub)
+    watcher.declare_alive("tdcr/alive/console/watcher")
+    h.at(5, Start(trajectory="circle", period=6.0, cycles=1))
+    h.at(250, watcher.close)  # a watching console goes: the run goes on
+    h.at(300, h.console.close)  # the console in control goes: HOLD, and nobody is in control
+    h.run(360)
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
+    assert h.first(Mode.HOLD) >= 299
+    assert h.core.operator is None
+    assert h.core.message.startswith("console test, in control, lost: run stopped, holding")
+
+
+def test_a_console_name_is_bounded_in_what_the_core_says(tmp_path):
+    h = Harness(tmp_path)
+    h.at(3, msgspec.structs.replace(Start(), console="x" * 100_000))
+    h.run(6)
+    refusal = next(m for m in h.messages() if m.startswith("start from console"))
+    assert len(refusal) < 200 and "x" * 64 + "..." in refusal

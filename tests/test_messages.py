@@ -36,12 +36,13 @@ def test_another_version_is_refused_by_name():
 
 
 @pytest.mark.parametrize("payload, reason", [
-    (b"\x93\x01\x02", "not a tdcr-bus/1 message"),
-    (msgspec.msgpack.encode({"type": "fly", "version": VERSION}), "not a tdcr-bus/1 message"),
+    (b"\x93\x01\x02", f"not a tdcr-bus/{VERSION} message"),
+    (msgspec.msgpack.encode({"type": "fly", "version": VERSION}),
+     f"not a tdcr-bus/{VERSION} message"),
     (msgspec.msgpack.encode({"type": "jog", "version": VERSION, "dx": "far"}),
-     "not a tdcr-bus/1 message"),
+     f"not a tdcr-bus/{VERSION} message"),
     (msgspec.msgpack.encode({"type": "jog", "version": VERSION, "speed": 1.0}),
-     "not a tdcr-bus/1 message"),
+     f"not a tdcr-bus/{VERSION} message"),
     (encode(Jog(dx=math.nan)), r"Jog.dx is not finite"),
     (encode(Start(period=math.inf)), r"Start.period is not finite"),
 ])

@@ -14,6 +14,7 @@ from control_core import load_controller, load_robot, load_trajectory, make_cont
 from drivers.base import CommandError
 from drivers.replay import EndOfRecording, Replay
 from drivers.simulator import Simulator, load_plant
+from processes import operator
 
 
 @pytest.fixture(scope="module")
@@ -73,8 +74,11 @@ def test_a_core_on_a_replay_shows_the_run_as_recorded_and_loops(recorded, tmp_pa
     console.subscribe("tdcr/status", lambda key, payload: statuses.append(decode(payload)))
 
     def on_state(key, payload):
-        if decode(payload).seq == 3:  # nothing can be run on a replay
-            console.publish("tdcr/command", encode(Start()))
+        seq = decode(payload).seq
+        if seq == 2:
+            on_state.send = operator(console)
+        if seq == 3:  # nothing can be run on a replay
+            on_state.send(Start())
     console.subscribe("tdcr/state", on_state)
     serve(core, driver, MemoryBus(hub), max_cycles=len(recorded) + 20, pace=False)
     n = len(recorded)
@@ -114,10 +118,12 @@ def test_emergency_stop_and_reset_on_a_replay_say_it_plays_on(recorded, tmp_path
 
     def on_state(key, payload):
         seq = decode(payload).seq
+        if seq == 2:
+            on_state.send = operator(console)
         if seq == 3:
-            console.publish("tdcr/command", encode(EmergencyStop()))
+            on_state.send(EmergencyStop())
         if seq == 6:
-            console.publish("tdcr/command", encode(Reset()))
+            on_state.send(Reset())
     console.subscribe("tdcr/state", on_state)
     serve(core, driver, MemoryBus(hub), max_cycles=10, pace=False)
     messages = [(s.mode, s.message) for s in statuses]

@@ -21,7 +21,7 @@ from app.messages import Mode, Reset, decode, encode  # noqa: E402
 from drivers.rig import load_rig  # noqa: E402
 from drivers.rig.ads import AdsActuators  # noqa: E402
 from drivers.rig.transports import ActuatorCommand  # noqa: E402
-from processes import free_endpoint, stop, wait_for  # noqa: E402
+from processes import free_endpoint, operator, stop, wait_for  # noqa: E402
 
 ADS_TCP_PORT = 48898
 COUNTS = (1000, 2000, 3000, 4000)
@@ -193,7 +193,7 @@ def test_a_lost_plc_is_a_fault_and_a_reset_without_it_stays_one(rig_core):
     server.stop()
     wait_for(lambda: statuses[-1].mode == Mode.FAULT, timeout=10.0, what="the fault")
     assert "actuators:" in statuses[-1].message
-    console.publish("tdcr/command", encode(Reset()))
+    operator(console)(Reset())
     wait_for(lambda: "driver reset failed" in statuses[-1].message, timeout=10.0,
              what="the failed reset")
     assert statuses[-1].mode == Mode.FAULT
@@ -262,9 +262,11 @@ def test_a_run_through_the_soft_plc_tracks_and_a_killed_core_trips_its_watchdog(
                      what="IDLE after the hold", process=core)
         except AssertionError:
             raise AssertionError(f"not IDLE: {[s.message for s in statuses][-3:]}") from None
-        wait_for(lambda: (console.publish("tdcr/command", encode(Start(
-            controller="AFSMC-RA", trajectory="circle", period=10.0, cycles=1))),
-            states[-1].mode != Mode.IDLE)[1], timeout=60.0, what="the start", process=core)
+        send = operator(console)
+        wait_for(lambda: (send(Start(controller="AFSMC-RA", trajectory="circle", period=10.0,
+                                     cycles=1)),
+                          states[-1].mode != Mode.IDLE)[1], timeout=60.0, what="the start",
+                 process=core)
         wait_for(lambda: states[-1].mode == Mode.HOLD, timeout=300.0, what="the run's end",
                  process=core)
         assert all(min(s.command) >= 0.0 for s in states)
