@@ -33,7 +33,7 @@ from control_core.trajectories import read_trajectory_spec
 
 from .bus import Bus
 from .messages import (Command, EmergencyStop, Jog, Mode, ProtocolError, ReleaseControl, Reset,
-                       Start, State, Status, Stop, TakeControl, decode, encode, keys)
+                       SetLoad, Start, State, Status, Stop, TakeControl, decode, encode, keys)
 
 WINDOW_S = 10.0  # s of history the plots show, until the operator picks another window
 MAX_WINDOW_S = 60.0  # s of history kept
@@ -139,13 +139,23 @@ class Console:
                                        max=(10.0, 10.0), step=0.5)
             jog = gui.add_button("Jog to offset")
             self.jog_button = jog
+        with gui.add_folder("Simulator load"):  # the paper's Figs. 9-10, switched live
+            self.load_grams = gui.add_dropdown("Tip load", ("0 g", "50 g", "100 g"),
+                                               initial_value="0 g",
+                                               hint="the simulator's only; the controller is "
+                                                    "not told of it")
+            self.load_mode = gui.add_dropdown("Hung", ("constant", "pulley"),
+                                              initial_value="constant",
+                                              hint="from the tip, or sideways through a pulley")
+            apply_load = gui.add_button("Apply load")
         with gui.add_folder("Safety"):
             estop = gui.add_button("EMERGENCY STOP", color="red")
             reset = gui.add_button("Reset")
             self.reset_button = reset
         # what only the console in control may use (the emergency stop: every console)
         self._controls = (self.controller, self.trajectory, self.period, self.cycles, start,
-                          stop, self.jog, jog, reset)
+                          stop, self.jog, jog, reset, self.load_grams, self.load_mode,
+                          apply_load)
         self._in_control: bool | None = None
         self._set_controls(False)
         seconds = {"x": {"time": False}}  # t is seconds of the run, not a clock time
@@ -191,6 +201,8 @@ class Console:
                                              dy=self.jog.value[1] * 1e-3)))
         estop.on_click(lambda _: self.send(EmergencyStop()))
         reset.on_click(lambda _: self.send(Reset()))
+        apply_load.on_click(lambda _: self.send(SetLoad(
+            grams=float(self.load_grams.value.split()[0]), mode=self.load_mode.value)))
         take.on_click(lambda _: self.send(TakeControl()))
         release.on_click(lambda _: self.send(ReleaseControl()))
 

@@ -36,8 +36,8 @@ from drivers.base import SensorFrame
 
 from . import software_version
 from .headless import antagonistic
-from .messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, Start, State,
-                       Status, Stop, TakeControl)
+from .messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, SetLoad, Start,
+                       State, Status, Stop, TakeControl)
 from .runlog import INTERNAL_COLUMNS, RunLogWriter
 
 RecorderFactory = Callable[[str, dict], RunLogWriter]
@@ -95,6 +95,8 @@ class ControlCore:
         self.t = 0.0
         self.late_cycles = 0
         self.operator: str | None = None  # the console in control (its liveliness name)
+        self.load_changes: list[dict] = []  # the tip load switched during the run under way
+        self.switched_load: dict | None = None  # the load a console switched on, if any
         self.last_tensions = self._minimum_tensions()  # the last cycle's command
         self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
         self.late_at_run_start = 0  # late_cycles when the run under way began
@@ -232,6 +234,30 @@ class ControlCore:
         else:  # hand-over is explicit: the console in control releases it first
             self._refuse(f"console {_name(who)} asked for control: console "
                          f"{_name(self.operator)} holds it and must release it")
+
+    def accepts_load(self, command: SetLoad, switchable: bool) -> bool:
+        """Whether the process may switch the driver's tip load as ``command`` asks (it is
+        said in the status either way, and a run's log records it when it closes)."""
+        if not switchable:
+            self._refuse(f"load refused: {self.driver_name} has no load to switch (the "
+                         "simulator's only)")
+            return False
+        if command.mode not in ("constant", "pulley"):
+            self._refuse(f"load refused: mode {command.mode[:20]!r} is neither constant nor "
+                         "pulley")
+            return False
+        if not 0.0 <= command.grams <= MAX_LOAD_G:
+            self._refuse(f"load refused: {command.grams:g} g is outside 0-{MAX_LOAD_G:g} g")
+            return False
+        change = {"t": self.t if self.run_started_at is None else self.t - self.run_started_at,
+                  "grams": command.grams, "mode": command.mode}
+        if self.recorder is not None:
+            self.load_changes.append(change)
+        self.switched_load = ({"grams": command.grams, "mode": command.mode} if command.grams
+                              else None)
+        self._refuse(f"load {command.grams:g} g ({command.mode}) on from t = {self.t:.2f} s"
+                     if command.grams else f"load off from t = {self.t:.2f} s")
+        return True
 
     def console_lost(self, who: str) -> None:
         """A console's liveliness token went: if it was in control, nobody is, and a run
@@ -417,7 +443,10 @@ class ControlCore:
                        "cycles": request.cycles, "rate_hz": 1.0 / self.dt,
                        "driver": self.driver_name, "seed": self.settings.seed,
                        "started": datetime.now().astimezone().isoformat(timespec="seconds"),
-                       "software": software_version()}
+                       "software": software_version(),
+                       # a tip load switched on from a console (undeclared: not in the model)
+                       "switched_load_at_start": self.switched_load}
+            self.load_changes = []
             try:
                 self.recorder = self.recorder_factory(name, sidecar)
             except (OSError, ValueError) as error:  # no run without its record
@@ -440,7 +469,8 @@ class ControlCore:
             recorder, self.recorder = self.recorder, None
             try:  # what was written is on disk; the rest flushes now, and why it ended
                 recorder.close(ended=why, rows=recorder.rows_written,
-                               late_cycles=self.late_cycles - self.late_at_run_start)
+                               late_cycles=self.late_cycles - self.late_at_run_start,
+                               load_changes=self.load_changes)
             except OSError as error:  # e.g. the disk that failed a row: say so, keep going
                 note = f"; closing the run log failed: {error}"
         self.approach = None
@@ -503,6 +533,7 @@ def _internals(frame: SensorFrame, output) -> np.ndarray:
     return np.array([*truth, *output.f_hat, *output.switching, *output.s, *output.force])
 
 
+MAX_LOAD_G = 200.0  # g: a switched load at most twice the paper's largest
 NAME_LIMIT = 64  # characters of a console's name a message repeats
 
 

@@ -35,10 +35,10 @@ from drivers.base import Driver, SensorFrame
 
 from .bus import Bus
 from .core import ControlCore
-from .messages import (EmergencyStop, Jog, ProtocolError, ReleaseControl, Reset, Start, Status,
-                       Stop, TakeControl, decode, encode, keys)
+from .messages import (EmergencyStop, Jog, ProtocolError, ReleaseControl, Reset, SetLoad, Start,
+                       Status, Stop, TakeControl, decode, encode, keys)
 
-COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl)
+COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl, SetLoad)
 STATUS_PERIOD = 1.0  # s
 
 
@@ -114,6 +114,10 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                     continue
                 command = value
                 if not core.obeys(command):  # (said in the status)
+                    continue
+                if isinstance(command, SetLoad):  # the driver's, if it has one to switch
+                    if core.accepts_load(command, hasattr(driver, "set_load")):
+                        driver.set_load(command.grams * 1e-3, command.mode)
                     continue
                 if isinstance(command, Reset):
                     if core.accepts_reset():

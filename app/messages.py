@@ -138,13 +138,22 @@ class EmergencyStop(_Command, tag="estop"):
     Obeyed from any console."""
 
 
+class SetLoad(_Command, tag="load"):
+    """A simulator's tip load from now on (the paper's Figs. 9-10): ``grams`` at the tip, hung
+    from it (``constant``) or pulled sideways through a fixed pulley (``pulley``); 0 g takes it
+    off. The controller is not told of it."""
+
+    grams: float = 0.0
+    mode: str = "constant"
+
+
 class Reset(_Command, tag="reset"):
     """From RELAXED or FAULT back to IDLE, holding the straight arm."""
 
 
-Command = Union[Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl]
+Command = Union[Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl, SetLoad]
 Message = Union[State, Status, Start, Stop, Jog, EmergencyStop, Reset, TakeControl,
-                ReleaseControl]
+                ReleaseControl, SetLoad]
 
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)
@@ -170,7 +179,7 @@ def decode(payload: bytes, *, key: str = "?", expect: type | tuple[type, ...] = 
                             f"{PROTOCOL}/{VERSION}")
     if not isinstance(message, expect):
         raise ProtocolError(f"{key}: a {type(message).__name__} message is not expected here")
-    if isinstance(message, (Start, Jog)):  # a State may report a sensor's NaN; a command not
+    if isinstance(message, (Start, Jog, SetLoad)):  # a State may report a NaN; a command not
         _check_finite(message, key)
     return message
 

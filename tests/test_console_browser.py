@@ -53,6 +53,8 @@ INSIDES = ["switching term W_hat, SMC: W sgn(s) (N)",
 CHARTS = """() => Object.fromEntries(Object.values(window.__viserTestpoints?.uplots ?? {})
     .map(({chart}) => [chart.root.querySelector('.u-title')?.innerText,
                        chart.data.map(column => Array.from(column))]))"""
+GROWN = """([title, level]) => { const charts = (""" + CHARTS + """)();
+    return charts[title] && charts[title].slice(1).some(s => s.some(v => Math.abs(v) > level)); }"""
 PLOTTED = """([titles, rows]) => { const charts = (""" + CHARTS + """)();
     return titles.every(title => charts[title] && charts[title][0].length >= rows); }"""
 
@@ -122,6 +124,13 @@ def _operate(process, url, runs, second_url):
                 t, *series = charts[title]
                 assert t[-1] - t[0] > 1.0, title  # a second or more of the run
                 assert all(max(s) - min(s) > 0.0 for s in series), title  # they move
+            # a 100 g load switched on (the paper's Fig. 9): W_hat grows to hold it
+            switching = INSIDES[0]
+            before = max(abs(v) for series in charts[switching][1:] for v in series)
+            page.get_by_label("Tip load", exact=True).click()
+            page.get_by_role("option", name="100 g").click()
+            page.get_by_role("button", name="Apply load").click()
+            page.wait_for_function(GROWN, arg=[switching, 3.0 * before], timeout=120_000)
             page.screenshot(path=str(SCREENSHOTS / "running.png"), full_page=True)
             page.get_by_role("button", name="EMERGENCY STOP").click()
             mode("RELAXED", 60_000)

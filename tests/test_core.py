@@ -15,7 +15,7 @@ from app.bus import MemoryBus
 from app.core import ControlCore, CoreSettings, recorder_in
 from app.core_process import serve
 from app.messages import (PROTOCOL, VERSION, EmergencyStop, Jog, Mode, ReleaseControl, Reset,
-                          Start, State, Status, Stop, TakeControl, decode, encode)
+                          SetLoad, Start, State, Status, Stop, TakeControl, decode, encode)
 from app.runlog import INTERNAL_COLUMNS, read_run
 from control_core import load_controller, load_robot
 from control_core.trajectories import load_trajectory
@@ -600,3 +600,48 @@ def test_a_console_name_is_bounded_in_what_the_core_says(tmp_path):
     h.run(6)
     refusal = next(m for m in h.messages() if m.startswith("start from console"))
     assert len(refusal) < 200 and "x" * 64 + "..." in refusal
+
+
+def test_a_load_switched_on_during_a_run_is_applied_said_and_recorded(tmp_path):
+    """SetLoad reaches the simulator (the paper's Fig. 9: W_hat grows to hold the load)."""
+    h = Harness(tmp_path)
+    h.at(5, Start(trajectory="circle", period=6.0, cycles=1)).at(300, SetLoad(grams=100.0))
+    h.at(302, SetLoad(grams=500.0)).at(303, SetLoad(grams=50.0, mode="string"))
+    h.run(620)
+    said = h.messages()
+    assert any(m.startswith("load 100 g (constant) on from t = ") for m in said)
+    assert "load refused: 500 g is outside 0-200 g" in said
+    assert "load refused: mode 'string' is neither constant nor pulley" in said
+    assert h.driver.spec.load.mass == pytest.approx(0.1)
+    running = [s for s in h.states if s.mode == Mode.RUNNING]
+    before = max(abs(w) for s in running if s.seq < 300 for w in s.switching)
+    after = max(abs(w) for s in running if s.seq > 400 for w in s.switching)
+    assert after > 3.0 * before  # W_hat grew to hold the load the controller is not told of
+    (log,) = sorted(h.folder.glob("*.csv"))
+    run = read_run(log)
+    (change,) = run.sidecar["load_changes"]
+    assert change["grams"] == 100.0 and change["mode"] == "constant"
+    assert 0.0 < change["t"] < run.t[-1] and run.sidecar["switched_load_at_start"] is None
+    other = Harness(tmp_path / "replay", driver=_NoLoad(h.driver))
+    other.at(3, SetLoad(grams=50.0)).run(6)
+    assert any("has no load to switch" in m for m in other.messages())
+
+
+class _NoLoad:
+    """A driver without a switchable load (a rig, a replay)."""
+
+    def __init__(self, simulator):
+        self._simulator = simulator
+        self.rate, self.paces, self.late_cycles = simulator.rate, False, 0
+
+    def reset(self, seed=None):
+        return self._simulator.reset(seed)
+
+    def step(self, tensions):
+        return self._simulator.step(tensions)
+
+    def close(self):
+        pass
+
+    def interrupt_with(self, should_stop):
+        pass

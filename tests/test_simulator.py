@@ -788,3 +788,33 @@ def test_disabled_effect_table_is_still_validated(tmp_path, old, new):
 def test_effect_that_is_not_a_table_is_a_config_error(tmp_path, text):
     error = config_error(write(tmp_path, text))
     assert "effects" in error.key
+
+
+def test_a_load_switched_on_acts_from_the_next_step_like_one_there_from_the_start():
+    """Simulator.set_load (the console's load switch): from the switch on, the plant is the one
+    built with that load, and 0 kg takes it off again."""
+    robot = load_robot("experiment")
+    ideal = load_plant("ideal")
+    hold = np.array([0.0, 2.0, 0.0, 0.0])
+    switched = Simulator(robot, ideal)
+    for _ in range(30):
+        switched.step(hold)
+    loaded = Simulator(robot, ideal.with_load(0.1, "constant", start=0.0))
+    loaded.state[:] = switched.state  # the same state, with the load built in
+    loaded.t = switched.t
+    unloaded = Simulator(robot, ideal)
+    unloaded.state[:], unloaded.t = switched.state, switched.t
+    switched.set_load(0.1, "constant")
+    for _ in range(30):
+        a, b, c = switched.step(hold), loaded.step(hold), unloaded.step(hold)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-12)
+    assert np.abs(a.q - c.q).max() > 1e-5  # (the load moves the arm: the test can fail)
+    free = Simulator(robot, ideal)
+    free.state[:] = switched.state
+    free.t = switched.t
+    switched.set_load(0.0)
+    for _ in range(30):
+        a, b = switched.step(hold), free.step(hold)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-12)
+    with pytest.raises(ValueError, match="mode constant or pulley"):
+        switched.set_load(0.05, "string")

@@ -117,6 +117,18 @@ class Simulator(Driver):
         self.previous_encoder = encoder
         return self._frame(encoder, encoder)
 
+    def set_load(self, mass: float, mode: str = "constant") -> None:
+        """Switch the tip load from now on: ``mass`` kg hung at the tip (``constant``) or
+        pulled through the plant file's pulley (``pulley``); 0 takes it off. It acts from the
+        next ``step`` and stays through a ``reset`` (a reset homes the arm; the world stays).
+        The plant's own world, not the robot's declared model: no controller is told of it."""
+        if not (math.isfinite(mass) and mass >= 0.0) or mode not in ("constant", "pulley"):
+            raise ValueError(f"a load needs a mass >= 0 kg and mode constant or pulley, got "
+                             f"{mass!r} kg, {mode!r}")
+        self.spec = self.spec.with_load(mass, mode, start=0.0)
+        self._load_states = self._build_load_states()
+        self.physics = self._physics_arguments()
+
     def step(self, tensions: np.ndarray) -> SensorFrame:
         if self.diverged is not None:
             raise PlantDivergedError(f"{self.diverged}; reset() before stepping again")
