@@ -29,7 +29,7 @@ import numpy as np
 
 from control_core import CONTROLLER_KINDS, Robot
 from control_core.kinematics import backbone, tip_position
-from control_core.trajectories import read_trajectory_spec
+from control_core.trajectories import bundled_trajectories, read_trajectory_spec
 
 from .bus import Bus
 from .messages import (Command, EmergencyStop, Jog, Mode, ProtocolError, ReleaseControl, Reset,
@@ -45,7 +45,7 @@ TENSIONS, FORCE, SWITCHING, F_HAT, TRUE_F, SURFACE = (slice(3, 7), slice(7, 9), 
                                                       slice(15, 17))
 STALE_AFTER = 0.5  # s without a state from a live core: the page says the arm shown is old
 ERROR_TITLE = "tracking error (mm)"
-TRAJECTORIES = ("circle", "compound")
+TRAJECTORIES = bundled_trajectories()
 
 
 class Console:
@@ -131,6 +131,9 @@ class Console:
                 hint="one cycle of the path; the run also has the trajectory file's lead-in "
                      f"from the centre ({lead_ins})")
             self.cycles = gui.add_number("Cycles", 2, min=1, max=20, step=1)
+            self.smooth = gui.add_checkbox(
+                "Smooth", False, hint="the jerk-limited variant: the path through an FIR "
+                                      "smoother, no jumps of velocity at its corners (Sec. 3.5)")
             start = gui.add_button("Start", icon=None)
             stop = gui.add_button("Stop")
             self.start_button, self.stop_button = start, stop
@@ -153,7 +156,8 @@ class Console:
             reset = gui.add_button("Reset")
             self.reset_button = reset
         # what only the console in control may use (the emergency stop: every console)
-        self._controls = (self.controller, self.trajectory, self.period, self.cycles, start,
+        self._controls = (self.controller, self.trajectory, self.period, self.cycles,
+                          self.smooth, start,
                           stop, self.jog, jog, reset, self.load_grams, self.load_mode,
                           apply_load)
         self._in_control: bool | None = None
@@ -195,7 +199,8 @@ class Console:
 
         start.on_click(lambda _: self.send(Start(
             controller=self.controller.value, trajectory=self.trajectory.value,
-            period=float(self.period.value), cycles=int(self.cycles.value))))
+            period=float(self.period.value), cycles=int(self.cycles.value),
+            smooth=bool(self.smooth.value))))
         stop.on_click(lambda _: self.send(Stop()))
         jog.on_click(lambda _: self.send(Jog(dx=self.jog.value[0] * 1e-3,
                                              dy=self.jog.value[1] * 1e-3)))

@@ -31,7 +31,8 @@ from control_core import (CONTROLLER_KINDS, ConfigError, Controller, Observation
                           WorkspaceError, make_controller)
 from control_core.gains import ControllerParams
 from control_core.jog import Jog as JogOffset
-from control_core.trajectories import Reference, Trajectory, check_workspace, load_trajectory
+from control_core.trajectories import (Reference, Trajectory, bundled_trajectories,
+                                      check_workspace, load_trajectory)
 from drivers.base import SensorFrame
 
 from . import software_version
@@ -51,7 +52,8 @@ class CoreSettings:
     max_cycles: int = 20  # a Start asks for at most this many cycles
     max_period: float = 120.0  # s, longest period a Start may ask for
     max_speed: float = 0.1  # m/s, fastest path a Start may ask for (the paper's D3: 0.073)
-    trajectories: tuple[str, ...] = ("circle", "compound")  # what a console may name: no paths
+    # what a console may name: the bundled files, no paths
+    trajectories: tuple[str, ...] = bundled_trajectories()
     seed: int = 0
     # s: an emergency stop is IEC 60204-1 stop category 1 - the controller goes off at once, the
     # tensions ramp from the last command to the pretension over this time (the actuators still
@@ -195,7 +197,7 @@ class ControlCore:
             return
         try:
             trajectory = self._checked_trajectory(command.trajectory, command.period,
-                                                  command.cycles)
+                                                  command.cycles, command.smooth)
         except (ConfigError, WorkspaceError, FileNotFoundError, ValueError) as error:
             self._refuse(f"start refused: {error}")
             return
@@ -292,15 +294,17 @@ class ControlCore:
                 else "holding the straight arm")
         self._set(Mode.IDLE, f"reset done: {done}{note}")
 
-    def _checked_trajectory(self, name: str, period: float, cycles: int) -> Trajectory:
+    def _checked_trajectory(self, name: str, period: float, cycles: int,
+                            smooth: bool = False) -> Trajectory:
         """A Start's trajectory, checked for the tip speed and the workspace (with the jog's
         margin). It runs between two cycles: one cycle of the path (it repeats), at 1 mm."""
         settings = self.settings
-        trajectory = load_trajectory(name, period=period, cycles=cycles)
+        trajectory = load_trajectory(name, period=period, cycles=cycles, smooth=smooth)
         if trajectory.max_speed > settings.max_speed:
             raise ValueError(f"its tip speed {trajectory.max_speed * 1e3:.1f} mm/s exceeds "
                              f"{settings.max_speed * 1e3:.0f} mm/s: lengthen the period")
-        check_workspace(self.robot, load_trajectory(name, period=period, cycles=1),
+        check_workspace(self.robot, load_trajectory(name, period=period, cycles=1,
+                                                    smooth=smooth),
                         margin_m=settings.jog_offset, step_s=1e-3 / trajectory.max_speed)
         return trajectory
 
@@ -314,7 +318,8 @@ class ControlCore:
                                 self._reference(), self.dt)
             self.allocator(output.force)
         for name in self.settings.trajectories:
-            self._checked_trajectory(name, self.settings.max_period, 1)
+            for smooth in (False, True):
+                self._checked_trajectory(name, self.settings.max_period, 1, smooth)
 
     def shutdown(self) -> None:
         """The process is ending: close the run log (every recorded row stays)."""
@@ -439,7 +444,8 @@ class ControlCore:
             sidecar = {**self.robot.sidecar(), "name": self.robot.name,
                        "controller": self.controller_name, "controller_set": self.params.name,
                        "fuzzy_s_leakage": self.params.fuzzy_s.leakage,
-                       "trajectory": self.trajectory_name, "period_s": request.period,
+                       "trajectory": self.trajectory_name, "smooth": request.smooth,
+                       "period_s": request.period,
                        "cycles": request.cycles, "rate_hz": 1.0 / self.dt,
                        "driver": self.driver_name, "seed": self.settings.seed,
                        "started": datetime.now().astimezone().isoformat(timespec="seconds"),

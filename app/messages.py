@@ -120,6 +120,7 @@ class Start(_Command, tag="start"):
     trajectory: str = "circle"
     period: float = 20.0  # s per cycle
     cycles: int = 2
+    smooth: bool = False  # the jerk-limited (FIR-smoothed) variant of the path
 
 
 class Stop(_Command, tag="stop"):

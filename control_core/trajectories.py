@@ -23,7 +23,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .config import ConfigError, Field, check_sections, positive, read_section, read_toml, resolve
+from .config import (ConfigError, Field, assets_dir, check_sections, positive, read_section,
+                     read_toml, resolve)
 from .inverse_kinematics import WorkspaceError, inverse_kinematics, outside_workspace
 from .paths import Arc, Line, Path, Segment, left_normal
 from .robot import Robot
@@ -364,6 +365,11 @@ def _override(value: float | int | None, name: str, *, integer: bool = False,
         raise ValueError(f"{name} override must be a {'non-negative' if allow_zero else 'positive'}"
                          f" finite time in s, got {value!r}")
     return value
+
+
+def bundled_trajectories() -> tuple[str, ...]:
+    """The names of the trajectory files in ``assets/trajectories`` (what a console may name)."""
+    return tuple(sorted(path.stem for path in (assets_dir() / "trajectories").glob("*.toml")))
 
 
 def load_trajectory(name_or_path: str | os.PathLike[str], robot: Robot | None = None, *,

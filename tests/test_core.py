@@ -324,7 +324,8 @@ def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
     assert any("recording failed, run stopped: OSError" in m for m in h.messages())
     assert writer.written == 50 and writer.closed
     assert writer.ending == {"ended": "recording failed, run stopped: OSError: [Errno 28] No "
-                                      "space left on device", "rows": 50, "late_cycles": 0}
+                                      "space left on device", "rows": 50, "late_cycles": 0,
+                             "load_changes": []}
     assert [s.seq for s in h.states] == list(range(1, 201))  # the loop kept its cycles
     assert np.all(commands(h.states) >= 0.0)
 
