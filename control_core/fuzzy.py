@@ -132,11 +132,9 @@ def _adapt_rows(theta: np.ndarray, rate: np.ndarray, basis: np.ndarray, bound: f
                 value = initial[k, r] + (value - initial[k, r]) * decay
             theta[k, r] = min(max(value, -bound), bound)
         if step < math.inf:
-            _limit_steps(theta[k], step, bound, _STEP_SWEEPS)
-
-
-_STEP_SWEEPS = 441  # per cycle, at most: r^2 for 21 sets (the chain relaxes like diffusion);
-# an adaptation step moves theta by far less than ``step``, so one sweep is the usual cost
+            # at most r^2 sweeps a cycle (the chain relaxes like diffusion); an adaptation step
+            # moves theta by far less than ``step``, so one sweep is the usual cost
+            _limit_steps(theta[k], step, bound, theta.shape[1] ** 2)
 
 
 @njit(cache=True)
@@ -170,18 +168,31 @@ def _limit_steps(row: np.ndarray, step: float, bound: float, sweeps: int) -> boo
 
 def step_for_slope(sets: GaussianSets, slope: float) -> float:
     """The largest step between neighbouring rule centres that keeps |dW_hat/ds| <= ``slope``
-    (N s/m) on uniform sets, exactly. Summation by parts gives dW_hat/ds = sum_j (theta_j+1 -
-    theta_j) g_j(s) with g_j = d/ds sum_{i>j} xi_i(s) >= 0 (the normalised Gaussians are a
-    softmax with logits linear in s), so under |theta_j+1 - theta_j| <= step the steepest
-    W_hat is the ramp theta_j = j step, whose slope is step / spacing times kappa = max_s
-    d/ds sum_i c_i xi_i(s) (found on a dense grid): step = slope spacing / kappa."""
-    centers = sets.centers
+    (N s/m) on uniform sets of equal width. Summation by parts gives dW_hat/ds = sum_j
+    (theta_j+1 - theta_j) g_j(s) with g_j = d/ds sum_{i>j} xi_i(s) >= 0 (equal-width normalised
+    Gaussians are a softmax with logits linear in s), so under |theta_j+1 - theta_j| <= step the
+    steepest W_hat is the ramp theta_j = j step, whose slope is (step / spacing) kappa with
+    kappa = max_s d/ds sum_i c_i xi_i(s) = max_s Var_xi(s)(c) / sigma^2 (maximised on a grid,
+    then refined): step = slope spacing / kappa."""
+    from scipy.optimize import minimize_scalar
+
+    centers, widths = sets.centers, sets.widths
     spacing = np.diff(centers)
-    if centers.size < 2 or not np.allclose(spacing, spacing[0]):
-        raise ValueError("a slope bound needs uniform fuzzy sets")
-    grid = np.linspace(centers[0], centers[-1], 20 * 200 + 1)
-    ramp = np.array([centers @ sets.normalized(x) for x in grid])
-    kappa = float(np.max(np.gradient(ramp, grid)))
+    if (centers.size < 2 or not np.allclose(spacing, spacing[0], rtol=1e-9, atol=0.0)
+            or not np.allclose(widths, widths[0], rtol=1e-9, atol=0.0)):
+        raise ValueError("a slope bound needs uniform fuzzy sets of equal width")
+
+    def ramp_slope(x: float) -> float:
+        weights = sets.normalized(x)
+        mean = weights @ centers
+        return float(weights @ (centers - mean) ** 2) / widths[0] ** 2
+
+    grid = np.linspace(centers[0], centers[-1], 20 * centers.size + 1)
+    best = grid[int(np.argmax([ramp_slope(x) for x in grid]))]
+    h = grid[1] - grid[0]
+    refined = minimize_scalar(lambda x: -ramp_slope(x), bounds=(best - h, best + h),
+                              method="bounded", options={"xatol": 1e-12 * spacing[0]})
+    kappa = max(ramp_slope(best), -float(refined.fun))
     return slope * float(spacing[0]) / kappa
 
 

@@ -40,7 +40,7 @@ class FuzzySwitchingParams:
 class RateAwareParams:
     """AFSMC-RA's rule (``control_core.rate_aware``): the same for every robot."""
 
-    slope_margin: float = 1.0  # S = margin m_min / dt - K; 1: the one-cycle sign-reversal limit
+    slope_margin: float = 1.0  # S = margin G* - K; 1: the one-cycle sign-reversal limit G*
     initial_shape: str = "sign"  # W_hat starts as W sgn(s) (+ the random draw), or "random"
 
 
@@ -114,9 +114,9 @@ FUZZY_S_SCHEMA = {
                          "printed)"),
 }
 RATE_AWARE_SCHEMA = {
-    "slope_margin": Field(lo=0.0, lo_open=True, hi=2.0, default=1.0,
-                          doc="fraction of the slope at which one held cycle reverses s (above "
-                              "2 the sampled loop is unstable)"),
+    "slope_margin": Field(lo=0.0, lo_open=True, hi=1.0, default=1.0,
+                          doc="fraction of the gain G* at which one held cycle reverses s "
+                              "(control_core/rate_aware.py); 1 is that limit"),
     "initial_shape": Field(kind="str", choices=("random", "sign"), default="sign",
                            doc="AFSMC-RA's start of W_hat"),
 }

@@ -18,7 +18,7 @@ details: a single run is no evidence either way. This runs every (robot, plant, 
 Errors are of the simulator's true tip. Seeds run in parallel across the machine's cores.
 
     python experiments/long_runs.py [--seeds 10] [--cycles 30] [--leakages 0 0.3]
-        [--kinds AFSMC] [--robots experiment simulation] [--plants ideal rig] [--jobs N]
+        [--kinds AFSMC AFSMC-RA] [--robots experiment simulation] [--plants ideal rig] [--jobs N]
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--cycles", type=int, default=30)
     parser.add_argument("--leakages", type=float, nargs="+", default=[0.0, 0.3])
-    parser.add_argument("--kinds", nargs="+", default=["AFSMC"])
+    parser.add_argument("--kinds", nargs="+", default=["AFSMC", "AFSMC-RA"])
     parser.add_argument("--robots", nargs="+", default=["experiment", "simulation"])
     parser.add_argument("--plants", nargs="+", default=["ideal", "rig"])
     parser.add_argument("--paths", nargs="+", default=["circle", "compound"])

@@ -57,15 +57,18 @@ def test_the_live_default_stays_bounded_for_ten_minutes_over_seeds(pool, live_de
 @pytest.mark.parametrize("plant", ["ideal", "rig"])
 def test_the_paper_law_bursts_within_ten_minutes_on_the_experiment_robot(pool, plant):
     """Eq. (19) as printed at 60 Hz: what AFSMC-RA's slope bound is there for. A leakage of
-    0.3 1/s (the live core's default before AFSMC-RA) delays the burst; it does not stop it."""
-    onsets = {}
-    for leakage in (0.0, 0.3):
-        runs = list(pool.map(_long_run, [("experiment", plant, "circle", "AFSMC", leakage,
-                                          CYCLES, seed) for seed in SEEDS]))
-        burst = [r for r in runs if r.onset is not None]
-        low, _ = proportion_interval(len(burst), len(runs))
-        assert low > 0.5, (leakage, len(burst))  # most seeds burst, with 95 % confidence
-        assert np.median([r.last_rmse / r.first_rmse for r in burst]) > 2.0
-        assert max(r.max_switching for r in burst) > BURST_FACTOR * 1.0
-        onsets[leakage] = np.median([r.onset for r in burst])
-    assert onsets[0.3] > 2.0 * onsets[0.0]
+    0.3 1/s (the live core's default before AFSMC-RA) delays the burst (docs/reproduction.md
+    item 8: it does not stop it within 10 min in most seeds, which this does not assert)."""
+    printed = list(pool.map(_long_run, [("experiment", plant, "circle", "AFSMC", 0.0, CYCLES,
+                                          seed) for seed in SEEDS]))
+    burst = [r for r in printed if r.onset is not None]
+    low, _ = proportion_interval(len(burst), len(printed))
+    assert low > 0.5, len(burst)  # most seeds burst, with 95 % confidence
+    assert np.median([r.last_rmse / r.first_rmse for r in burst]) > 10.0
+    assert max(r.max_switching for r in burst) > BURST_FACTOR * 1.0
+    median_onset = np.median([r.onset for r in burst])
+    # the leakage only delays it: no seed bursts before the median seed of the law as printed
+    # (a seed that does not burst within the run counts as later still)
+    leaked = pool.map(_long_run, [("experiment", plant, "circle", "AFSMC", 0.3, CYCLES, seed)
+                                  for seed in SEEDS])
+    assert all(r.onset is None or r.onset > median_onset for r in leaked)

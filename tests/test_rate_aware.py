@@ -8,7 +8,8 @@ import pytest
 from control_core import load_controller, load_robot, make_controller
 from control_core.dynamics import mass_matrix
 from control_core.fuzzy import GaussianSets, _limit_steps, step_for_slope
-from control_core.rate_aware import lightest_mass, switching_slope_bound
+from control_core.rate_aware import (held_cycle_map, lightest_mass, reversal_gain,
+                                     stiffest_static, switching_slope_bound)
 
 SETS = GaussianSets.uniform(-0.1, 0.1, 21, overlap=0.5)
 
@@ -55,21 +56,59 @@ def test_the_projection_is_feasible_and_never_moves_away_from_an_admissible_thet
     np.testing.assert_array_equal(unchanged, admissible)  # nothing to do: nothing done
 
 
+def integrated_map(gain, mass, stiffness, gamma, dt):
+    """The held-cycle map by integrating e'' = -(k/m)(e - e_k) + c numerically (scipy), column
+    by column: an independent check of ``held_cycle_map``'s closed form."""
+    from scipy.integrate import solve_ivp
+
+    columns = []
+    for e0, de0 in ((1.0, 0.0), (0.0, 1.0)):
+        c = -gamma * de0 - gain / mass * (gamma * e0 + de0)
+        solution = solve_ivp(lambda t, x: [x[1], -stiffness / mass * (x[0] - e0) + c],
+                             (0.0, dt), [e0, de0], rtol=1e-12, atol=1e-14)
+        columns.append(solution.y[:, -1])
+    return np.column_stack(columns)
+
+
+@pytest.mark.parametrize("stiffness", [0.0, 2000.0])
+def test_the_held_cycle_map_is_the_loop_integrated(stiffness):
+    np.testing.assert_allclose(held_cycle_map(60.0, 1.7, stiffness, 20.0, 1 / 60),
+                               integrated_map(60.0, 1.7, stiffness, 20.0, 1 / 60), atol=1e-9)
+
+
+def test_without_stiffness_the_reversal_gain_is_the_closed_form():
+    """trace 2 - x - y - xy/2, determinant 1 - x - y + xy/2 (x = G dt / m, y = gamma dt): an
+    eigenvalue crosses 0 at x = (1 - y) / (1 - y / 2)."""
+    mass, gamma, dt = 1.7, 20.0, 1 / 60
+    y = gamma * dt
+    assert reversal_gain(mass, 0.0, gamma, dt) == pytest.approx(
+        mass / dt * (1 - y) / (1 - y / 2), rel=1e-9)
+    x = 0.4
+    step = held_cycle_map(x * mass / dt, mass, 0.0, gamma, dt)
+    assert np.trace(step) == pytest.approx(2 - x - y - x * y / 2)
+    assert np.linalg.det(step) == pytest.approx(1 - x - y + x * y / 2)
+
+
 @pytest.mark.parametrize("name", ["experiment", "simulation"])
-def test_the_rule_is_computed_from_the_robot_the_gains_and_the_rate(name):
+def test_at_the_rule_s_keeps_its_sign_over_a_held_cycle_and_just_above_it_does_not(name):
+    """The sampled loop, integrated (not the rule's own formula), for the lightest, stiffest
+    direction: at G = S + K every eigenvalue of the cycle's map has Re >= 0; 10 % above, one
+    is negative (s alternates from cycle to cycle)."""
     robot, params = load_robot(name), load_controller(name)
-    m_min = lightest_mass(robot)
+    mass, stiffness = lightest_mass(robot), stiffest_static(robot)
+    gamma, dt = float(params.gamma.max()), 1 / params.rate
+    gain = switching_slope_bound(robot, params) + params.K.max()
+    at = np.linalg.eigvals(integrated_map(gain * (1 - 1e-6), mass, stiffness, gamma, dt))
+    above = np.linalg.eigvals(integrated_map(gain * 1.1, mass, stiffness, gamma, dt))
+    assert at.real.min() >= 0.0 and above.real.min() < 0.0
+    # the ingredients: the stroke's lightest mass and stiffest static term
     stroke = robot.limits.stroke
     corners = [np.linalg.eigvalsh(mass_matrix(robot, np.array([a, b]))).min()
                for a in (-stroke, stroke) for b in (-stroke, stroke)]
-    assert m_min <= min(corners) + 1e-12 and m_min <= np.linalg.eigvalsh(
-        mass_matrix(robot, np.zeros(2))).min()
-    slope = switching_slope_bound(robot, params)
-    assert slope == pytest.approx(m_min * params.rate - params.K.max())
-    # twice the rate, more than twice the slope (K is subtracted once)
-    assert switching_slope_bound(robot, replace(params, rate=2 * params.rate)) > 2 * slope
+    assert mass <= min(corners) + 1e-12
+    assert stiffness >= robot.E * robot.I / (robot.L * robot.R ** 2)  # elastic, plus gravity
     with pytest.raises(ValueError, match="raise the rate or lower K"):
-        switching_slope_bound(robot, replace(params, K=np.full(2, m_min * params.rate)))
+        switching_slope_bound(robot, replace(params, K=np.full(2, 10 * gain)))
 
 
 @pytest.mark.parametrize("name", ["experiment", "simulation"])
