@@ -28,7 +28,7 @@ import msgspec
 import numpy as np
 
 from control_core import CONTROLLER_KINDS, Robot
-from control_core.kinematics import backbone, tip_position
+from control_core.kinematics import backbone, disk_frames, tendon_paths, tip_position
 from control_core.trajectories import bundled_trajectories, read_trajectory_spec
 
 from .bus import Bus
@@ -43,6 +43,9 @@ TIME, TRACKED, MODEL = 0, 1, 2
 TENSIONS, FORCE, SWITCHING, F_HAT, TRUE_F, SURFACE = (slice(3, 7), slice(7, 9), slice(9, 11),
                                                       slice(11, 13), slice(13, 15),
                                                       slice(15, 17))
+DISKS = 12  # spacer disks drawn (a drawing choice: the model has none)
+TENSION_RED = 15.0  # N: a tendon at this tension or more is drawn red
+SLACK, TAUT = np.array([170.0, 170.0, 170.0]), np.array([220.0, 40.0, 40.0])
 STALE_AFTER = 0.5  # s without a state from a live core: the page says the arm shown is old
 ERROR_TITLE = "tracking error (mm)"
 TRAJECTORIES = bundled_trajectories()
@@ -102,9 +105,20 @@ class Console:
         camera.position = (0.45 * length, 0.55 * length, 2.3 * length)
         camera.look_at = (0.0, 0.0, 0.75 * length)
         camera.up = (0.0, 1.0, 0.0)
+        # the backbone, its spacer disks, and the four tendons through them, coloured by their
+        # measured tension (grey: slack, red: TENSION_RED N or more)
         self.arm = scene.add_spline_catmull_rom(
-            "/arm", points=backbone(self.robot, np.zeros(2), 16), thickness=self.robot.R,
+            "/arm", points=backbone(self.robot, np.zeros(2), 16), thickness=0.3 * self.robot.R,
             color=(70, 110, 160))
+        centres, rotations = disk_frames(self.robot, np.zeros(2), DISKS)
+        vertices, faces = _disk_mesh(1.25 * self.robot.R, 0.001)
+        self.disks = scene.add_batched_meshes_simple(
+            "/disks", vertices, faces, batched_wxyzs=_quaternions(rotations),
+            batched_positions=centres, batched_colors=(150, 150, 160), side="double",
+            opacity=0.45)
+        segments, colours = self._tendon_segments(np.zeros(2), np.zeros(4))
+        self.tendons = scene.add_line_segments("/tendons", points=segments, colors=colours,
+                                               thickness=0.0012)
         self.tip = scene.add_icosphere("/tip", radius=0.004, color=(40, 160, 60), visible=False)
         self.desired = scene.add_icosphere("/desired", radius=0.004, color=(220, 60, 40),
                                            opacity=0.8)
@@ -308,6 +322,12 @@ class Console:
         height = float(points[-1, 2])  # the tracker gives x, y: drawn at the tip's z
         with self.server.atomic():
             self.arm.points = points
+            centres, rotations = disk_frames(self.robot, np.array(state.q), DISKS)
+            self.disks.batched_positions = centres
+            self.disks.batched_wxyzs = _quaternions(rotations)
+            segments, colours = self._tendon_segments(np.array(state.q),
+                                                      np.array(state.tensions))
+            self.tendons.points, self.tendons.colors = segments, colours
             self.tip.visible = last_tip is not None  # no tracker sample: no tracked-tip marker
             if last_tip is not None:
                 self.tip.position = np.array([*last_tip, height])
@@ -352,6 +372,17 @@ class Console:
                            else "friction estimate f_hat (N)"))
             self.friction_plot.data = friction
 
+    def _tendon_segments(self, q: np.ndarray, tensions: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """Line segments (4 (DISKS - 1), 2, 3) of the tendons between the disks, and their
+        colours by tension (a non-finite reading is drawn slack)."""
+        paths = tendon_paths(self.robot, q, DISKS)
+        segments = np.stack([paths[:, :-1], paths[:, 1:]], axis=2).reshape(-1, 2, 3)
+        share = np.clip(np.nan_to_num(tensions, nan=0.0) / TENSION_RED, 0.0, 1.0)
+        colours = ((1.0 - share)[:, None] * SLACK + share[:, None] * TAUT).astype(np.uint8)
+        per_segment = np.repeat(colours, DISKS - 1, axis=0)
+        return segments, np.repeat(per_segment[:, None, :], 2, axis=1)
+
     def _rebuilt(self, plot, folder, series: tuple[dict, ...], data: tuple[np.ndarray, ...],
                  title: str | None = None):
         """``plot`` with other series, as a new chart in its place: uPlot keeps the x-scale of
@@ -373,6 +404,29 @@ class Console:
                 self.rerun.close()
         finally:
             self.server.stop()
+
+
+def _disk_mesh(radius: float, thickness: float, sides: int = 24
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """A flat cylinder about z (a spacer disk): vertices and triangle faces."""
+    angles = np.linspace(0.0, 2 * np.pi, sides, endpoint=False)
+    ring = np.column_stack([radius * np.cos(angles), radius * np.sin(angles)])
+    vertices = np.vstack([np.column_stack([ring, np.full(sides, z)])
+                          for z in (-thickness / 2, thickness / 2)] +
+                         [[0.0, 0.0, -thickness / 2], [0.0, 0.0, thickness / 2]])
+    faces = []
+    for i in range(sides):
+        j = (i + 1) % sides
+        faces += [(i, j, sides + i), (j, sides + j, sides + i),  # the rim
+                  (2 * sides, j, i), (2 * sides + 1, sides + i, sides + j)]  # both faces
+    return vertices.astype(np.float32), np.array(faces, dtype=np.uint32)
+
+
+def _quaternions(rotations: np.ndarray) -> np.ndarray:
+    """(n, 4) wxyz of (n, 3, 3) rotation matrices."""
+    import viser.transforms as tf
+
+    return np.array([tf.SO3.from_matrix(r).wxyz for r in rotations])
 
 
 def _window(history: collections.deque, seconds: float) -> np.ndarray | None:

@@ -261,6 +261,36 @@ def _positions(table: np.ndarray, R: float, q: np.ndarray) -> np.ndarray:
     return out
 
 
+def disk_frames(robot: Robot, q: np.ndarray, n_disks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames of ``n_disks`` spacer disks at equal arc-length steps from the base (first) to the
+    arc end (last): centres (n, 3) on the backbone and rotations (n, 3, 3) whose third column is
+    the backbone's tangent. Constant curvature: the disk at arc fraction u is the base frame
+    turned by theta u about z x (cos phi, sin phi, 0), the axis normal to the bending plane."""
+    if n_disks < 2:
+        raise ValueError(f"need at least 2 disks, got {n_disks}")
+    centres = backbone(robot, q, n_disks, include_tip=False)
+    phi, theta = configuration(robot, q)
+    axis = np.array([-math.sin(phi), math.cos(phi), 0.0])
+    cross = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
+                      [-axis[1], axis[0], 0.0]])
+    rotations = np.empty((n_disks, 3, 3))
+    for k, u in enumerate(np.linspace(0.0, 1.0, n_disks)):  # Rodrigues
+        angle = theta * u
+        rotations[k] = (np.eye(3) + math.sin(angle) * cross
+                        + (1.0 - math.cos(angle)) * cross @ cross)
+    return centres, rotations
+
+
+def tendon_paths(robot: Robot, q: np.ndarray, n_disks: int) -> np.ndarray:
+    """Where tendons 1..4 pass the disks of ``disk_frames``: (4, n, 3); tendon i sits at radius
+    R on the disk's own x / y axes (CONVENTIONS.md: tendon 1 on +x, 2 on +y, 3 on -x, 4 on -y),
+    so its polyline's length is L + q_i (L - q_i for tendons 3, 4) as n grows."""
+    centres, rotations = disk_frames(robot, q, n_disks)
+    offsets = robot.R * np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0],
+                                  [0.0, -1.0, 0.0]])
+    return centres[None, :, :] + np.einsum("nij,tj->tni", rotations, offsets)
+
+
 def radial_reach(robot: Robot, theta: float) -> tuple[float, float]:
     """Tip distance from the base axis, r(theta) = L (1 - cos theta)/theta + H sin theta, and
     dr/dtheta. Written through the even functions, so it is exact near theta = 0."""

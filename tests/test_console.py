@@ -178,3 +178,22 @@ def test_a_long_window_at_a_high_rate_sends_a_bounded_number_of_points(page):
     until(lambda: console.switching_plot.data[0][-1] >= 2.99, "the last states")
     assert len(console.switching_plot.data[0]) <= PLOT_POINTS
     assert console.switching_plot.data[1][0] == 0.0  # the window's start is still in it
+
+
+def test_the_tendons_are_drawn_through_the_disks_coloured_by_tension(page):
+    from app.console import DISKS, SLACK, TAUT, TENSION_RED
+    from control_core.kinematics import tendon_paths
+
+    console, bus = page
+    q = (-3e-3, 1e-3)
+    tensions = (TENSION_RED, 0.0, 7.5, float("nan"))
+    bus.publish(NAMES["state"], encode(State(q=q, tensions=tensions)))
+    until(lambda: np.abs(console.tendons.points).max() > 0 and
+          console.tendons.colors[0, 0].tolist() == TAUT.tolist(), "the tendons")
+    paths = tendon_paths(ROBOT, np.array(q), DISKS)
+    np.testing.assert_allclose(console.tendons.points[0, 0], paths[0, 0], atol=1e-6)
+    per_tendon = console.tendons.colors.reshape(4, DISKS - 1, 2, 3)[:, 0, 0]
+    np.testing.assert_array_equal(per_tendon[1], SLACK.astype(np.uint8))  # slack: grey
+    np.testing.assert_array_equal(per_tendon[3], SLACK.astype(np.uint8))  # no reading: grey
+    np.testing.assert_array_equal(per_tendon[2], ((SLACK + TAUT) / 2).astype(np.uint8))
+    assert len(console.disks.batched_positions) == DISKS

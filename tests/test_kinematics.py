@@ -170,3 +170,23 @@ def test_differential_ik_inverts_the_jacobian(robot):
     dp = np.array([0.02, -0.01])
     dq = differential_ik(robot, q, dp)
     np.testing.assert_allclose(jacobian(robot, q) @ dq, dp, rtol=1e-12)
+
+
+def test_tendons_through_the_disks_have_the_lengths_q_says():
+    """The drawing's geometry agrees with CONVENTIONS.md: tendon i's length is L + q_i
+    (tendon i+2: L - q_i), each disk is normal to the backbone and centred on it."""
+    from control_core.kinematics import disk_frames, tendon_paths
+
+    robot = load_robot("experiment")
+    q = np.array([-4e-3, 1.5e-3])
+    paths = tendon_paths(robot, q, 400)
+    lengths = np.linalg.norm(np.diff(paths, axis=1), axis=2).sum(axis=1)
+    np.testing.assert_allclose(lengths - robot.L, [q[0], q[1], -q[0], -q[1]], atol=2e-6)
+    centres, rotations = disk_frames(robot, q, 400)
+    np.testing.assert_allclose(centres, backbone(robot, q, 400, include_tip=False), atol=1e-12)
+    tangents = np.gradient(centres, axis=0)
+    tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+    np.testing.assert_allclose(rotations[5:-5, :, 2], tangents[5:-5], atol=1e-4)
+    np.testing.assert_allclose(np.linalg.norm(paths - centres, axis=2), robot.R, rtol=1e-12)
+    straight = tendon_paths(robot, np.zeros(2), 5)
+    np.testing.assert_allclose(straight[0, :, :2], [[robot.R, 0.0]] * 5, atol=1e-15)
