@@ -1,12 +1,12 @@
 """The operator console: a viser web page on the bus, for one arm's control core.
 
 It shows the arm (the constant-curvature backbone of the measured q, the tracked tip and the
-reference), the mode and the core's last message, live plots of the tracking error and the
-tendon tensions, and of the controller's insides: F_d, the switching term (W_hat, or W sgn(s)
-for SMC), the friction estimate f_hat beside a simulator's true friction, and the sliding
-variable s, all over one time window the operator chooses. It sends the core its commands (start
-a trajectory, stop, jog, emergency stop, reset). It holds no control policy: every command is a message of ``app.messages``, and what the
-core does with it comes back in its status.
+reference), the mode and the core's last message, live plots of the tracking error and the tendon
+tensions, and of the controller's insides: F_d, the switching term (W_hat, or W sgn(s) for SMC),
+the friction estimate f_hat beside a simulator's true friction, and the sliding variable s, all
+over one time window the operator chooses. It sends the core its commands (start a trajectory,
+stop, jog, emergency stop, reset). It holds no control policy: every command is a message of
+``app.messages``, and what the core does with it comes back in its status.
 
 The page is served on 127.0.0.1 unless told otherwise. Scene and plots are redrawn at
 ``redraw_hz`` from the latest state; the states in between only feed the plots' history, and a

@@ -87,8 +87,8 @@ def _by_seed(rows: list["RunResult"]) -> dict[int, list[float]]:
 def _table(name: str, condition: tuple, results: list["RunResult"]) -> list[str]:
     seeds = len({r.spec.seed for r in results})
     spread = f" over {seeds} seeds [95 %]" if seeds > 1 else ""
-    lines = [f"| Trajectory | Controller | RMSE (mm){spread} | paper | Rel. RMSE | SD (mm) | paper | "
-             "Rel. SD | SE (mm) | paper | FERMSE T1, T2 (N) | min T (N) |",
+    lines = [f"| Trajectory | Controller | RMSE (mm){spread} | paper | Rel. RMSE | SD (mm) | "
+             "paper | Rel. SD | SE (mm) | paper | FERMSE T1, T2 (N) | min T (N) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     groups: dict[tuple[str, str], list] = defaultdict(list)
     for result in results:
@@ -148,9 +148,10 @@ def _per_path(runs: list["RunResult"]) -> list[str]:
     for trajectory, errors in by_path.items():
         for ours in ADAPTIVE:
             for other in CONTROLLER_ORDER:
-                if ours not in errors or other == ours or other not in errors or (
-                        other in ADAPTIVE and CONTROLLER_ORDER.index(other) < CONTROLLER_ORDER.index(ours)):
-                    continue
+                earlier = (other in ADAPTIVE
+                           and CONTROLLER_ORDER.index(other) < CONTROLLER_ORDER.index(ours))
+                if ours not in errors or other == ours or other not in errors or earlier:
+                    continue  # (a pair of adaptive ones once, not twice)
                 seeds = sorted(set(errors[ours]) & set(errors[other]))
                 a = np.array([errors[ours][k] for k in seeds])
                 b = np.array([errors[other][k] for k in seeds])
