@@ -13,9 +13,8 @@ Safety: a tension is never negative (the allocation never pushes; RELAXED ramps 
 down to the pretension, FAULT commands the pretension at once); a sensor frame with a non-finite
 value, a controller error or a driver error puts the core in FAULT, which only :meth:`reset_driver`
 leaves; the loss of the console in control while a run is on stops the run and holds where the
-reference was (HOLD);
-every recorded cycle stays in the run log (``RunLogWriter`` flushes at least every second and is
-closed on every way out of a run)."""
+reference was (HOLD); every recorded cycle stays in the run log (``RunLogWriter`` flushes at least
+every second and is closed on every way out of a run)."""
 
 from __future__ import annotations
 
