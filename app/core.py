@@ -181,7 +181,7 @@ class ControlCore:
             self._refuse(f"start refused in {self.mode.value}: {first} first")
             return
         if command.controller not in CONTROLLER_KINDS:
-            self._refuse(f"unknown controller {command.controller!r} "
+            self._refuse(f"unknown controller {_shown(command.controller)} "
                          f"(known: {', '.join(CONTROLLER_KINDS)})")
             return
         settings = self.settings
@@ -192,7 +192,7 @@ class ControlCore:
                          f"{command.period:g} s")
             return
         if command.trajectory not in settings.trajectories:
-            self._refuse(f"start refused: unknown trajectory {command.trajectory!r} (known: "
+            self._refuse(f"start refused: unknown trajectory {_shown(command.trajectory)} (known: "
                          f"{', '.join(settings.trajectories)})")
             return
         try:
@@ -245,7 +245,7 @@ class ControlCore:
                          "simulator's only)")
             return False
         if command.mode not in ("constant", "pulley"):
-            self._refuse(f"load refused: mode {command.mode[:20]!r} is neither constant nor "
+            self._refuse(f"load refused: mode {_shown(command.mode)} is neither constant nor "
                          "pulley")
             return False
         if not 0.0 <= command.grams <= MAX_LOAD_G:
@@ -496,10 +496,10 @@ class ControlCore:
         return floor + remaining * np.maximum(self.release_from - floor, 0.0)
 
     def _set(self, mode: Mode, message: str) -> None:
-        self.mode, self.message, self.status_changed = mode, message, True
+        self.mode, self.message, self.status_changed = mode, _bounded(message), True
 
     def _refuse(self, message: str) -> None:
-        self.message, self.status_changed = message, True
+        self.message, self.status_changed = _bounded(message), True
 
 
 class _Approach:
@@ -543,6 +543,18 @@ MAX_LOAD_G = 200.0  # g: a switched load at most twice the paper's largest
 NAME_LIMIT = 64  # characters of a console's name a message repeats
 
 
+MESSAGE_LIMIT = 1000  # characters of a status message (a driver's error text may be long)
+
+
 def _name(who: str) -> str:
     """A console's name as a message says it: bounded (a peer may send any string)."""
     return who if len(who) <= NAME_LIMIT else who[:NAME_LIMIT] + "..."
+
+
+def _shown(value: str) -> str:
+    """A string a command sent, quoted as a refusal repeats it: bounded."""
+    return repr(value) if len(value) <= NAME_LIMIT else repr(value[:NAME_LIMIT]) + "..."
+
+
+def _bounded(message: str) -> str:
+    return message if len(message) <= MESSAGE_LIMIT else message[:MESSAGE_LIMIT] + "..."

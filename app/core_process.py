@@ -2,10 +2,15 @@
 
 Per cycle, in this order (see ``app.core`` for what the core does inside):
 
-1. drain the commands that arrived (decoded and checked by ``app.messages``; a payload that is
-   not a valid command is refused with a status message) and the console liveliness events. A
-   Reset resets the driver here; a rig's reset holds the arm for seconds, and an emergency stop
-   arriving meanwhile ends it (the driver is then closed: no force);
+1. take what arrived: an emergency stop first, whatever else waits; then at most
+   ``COMMANDS_PER_CYCLE`` commands and console liveliness events, oldest first, and of those at
+   most one Start (its checks cost milliseconds) - the rest wait for the next cycles, and what
+   does not fit the inbox (``INBOX_LIMIT``) is dropped and counted in one status, so a flood of
+   commands costs each cycle a bounded amount of work and the loop keeps its rate. Commands
+   are decoded and checked by ``app.messages`` on arrival (a payload that is not a valid
+   command is refused with a status message). A Reset resets the driver here; a rig's reset
+   holds the arm for seconds, and an emergency stop arriving meanwhile ends it (the driver is
+   then closed: no force);
 2. ``core.cycle(frame)``: the tensions and the state of this cycle;
 3. ``driver.step(tensions)``: apply them and read the next frame; a driver error is a FAULT, the
    driver is closed (which leaves the plant without tension) and no longer stepped until a Reset;
@@ -40,6 +45,8 @@ from .messages import (EmergencyStop, Jog, ProtocolError, ReleaseControl, Reset,
 
 COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl, SetLoad)
 STATUS_PERIOD = 1.0  # s
+COMMANDS_PER_CYCLE = 16  # inbox items handled per cycle, at most (one Start among them)
+INBOX_LIMIT = 256  # items waiting, at most: beyond, an arrival is dropped and counted
 
 
 def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
@@ -50,8 +57,15 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     ``report`` also gets every status whose mode or message changed (the terminal's log)."""
     stop = stop or threading.Event()
     names = keys(arm)
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    inbox: queue.Queue = queue.Queue(maxsize=INBOX_LIMIT)
+    dropped = [0]  # arrivals the full inbox refused, since the last status said so
     last_said = None
+
+    def deliver(item: tuple) -> None:  # on the bus's thread: never blocks, never grows
+        try:
+            inbox.put_nowait(item)
+        except queue.Full:
+            dropped[0] += 1
 
     def publish_status() -> None:
         nonlocal last_said
@@ -66,15 +80,15 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
         try:
             command = decode(payload, key=key, expect=COMMANDS)
         except ProtocolError as error:
-            inbox.put(("refused", key, error))
+            deliver(("refused", key, error))
             return
         if isinstance(command, EmergencyStop):
-            emergency.set()
-        inbox.put(("command", key, command))
+            emergency.set()  # taken first in the next cycle, even when the inbox is full
+        deliver(("command", key, command))
 
     bus.subscribe(names["command"], on_command)
     bus.watch_alive(names["alive_console"] + "/*",
-                    lambda key, alive: inbox.put(("alive", key, alive)))
+                    lambda key, alive: deliver(("alive", key, alive)))
     bus.declare_alive(f"{names['alive_core']}/{os.getpid()}")  # who started it can tell
     dt = core.dt
     driver_ok = True
@@ -99,8 +113,12 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                                 tip=None)
         deadline = time.monotonic()
         while not stop.is_set() and (max_cycles is None or cycles < max_cycles):
-            # 1. what arrived
-            while True:
+            # 1. what arrived: an emergency stop before anything else, then a bounded share
+            if emergency.is_set():
+                emergency.clear()
+                core.handle(EmergencyStop(console="(first in line)"))
+            started = False
+            for _ in range(COMMANDS_PER_CYCLE):
                 try:
                     kind, key, value = inbox.get_nowait()
                 except queue.Empty:
@@ -115,6 +133,11 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 command = value
                 if not core.obeys(command):  # (said in the status)
                     continue
+                if isinstance(command, Start):
+                    if started:  # its checks cost milliseconds: one per cycle
+                        core.refuse("start refused: another Start came in the same cycle")
+                        continue
+                    started = True
                 if isinstance(command, SetLoad):  # the driver's, if it has one to switch
                     if core.accepts_load(command, hasattr(driver, "set_load")):
                         driver.set_load(command.grams * 1e-3, command.mode)
@@ -130,10 +153,12 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                         except Exception as error:  # any driver failure: stay safe, say why
                             core.fault(f"driver reset failed: {type(error).__name__}: {error}")
                             driver_ok = _close(driver)
-                else:
-                    if isinstance(command, EmergencyStop):
-                        emergency.clear()
+                elif not isinstance(command, EmergencyStop):  # (taken first, above)
                     core.handle(command)
+            if dropped[0]:  # said last, so that it is what this cycle's status says
+                count, dropped[0] = dropped[0], 0
+                core.refuse(f"{count} command{'s' if count > 1 else ''} dropped: more than "
+                            f"{INBOX_LIMIT} were waiting (a flood?)")
             # 2. the controller's cycle
             tensions, state = core.cycle(frame)
             # 3. the driver

@@ -164,17 +164,28 @@ def encode(message: Message) -> bytes:
     return _encoder.encode(message)
 
 
+MAX_PAYLOAD = 64 * 1024  # bytes: a state is about 300; anything larger is refused undecoded
+MAX_REASON = 200  # characters of a decoder's complaint repeated in a refusal
+
+
 def decode(payload: bytes, *, key: str = "?", expect: type | tuple[type, ...] = object
            ) -> Message:
-    """The message in ``payload``; :class:`ProtocolError` names the key and what was wrong."""
+    """The message in ``payload``; :class:`ProtocolError` names the key and what was wrong, in
+    a bounded number of characters, whatever the payload (any size, any nesting)."""
+    if len(payload) > MAX_PAYLOAD:
+        raise ProtocolError(f"{key}: a payload of {len(payload)} bytes is over the "
+                            f"{MAX_PAYLOAD}-byte limit of {PROTOCOL}/{VERSION}")
     try:
         message = _decoder.decode(payload)
-    except msgspec.DecodeError as error:
+    except (msgspec.DecodeError, RecursionError) as error:
         version = _peek_version(payload)
         if version is not None and version != VERSION:
             raise ProtocolError(f"{key}: protocol version {version}, this peer speaks "
                                 f"{PROTOCOL}/{VERSION}") from None
-        raise ProtocolError(f"{key}: not a {PROTOCOL}/{VERSION} message ({error})") from None
+        reason = str(error) if isinstance(error, msgspec.DecodeError) else "nested too deep"
+        if len(reason) > MAX_REASON:
+            reason = reason[:MAX_REASON] + "..."
+        raise ProtocolError(f"{key}: not a {PROTOCOL}/{VERSION} message ({reason})") from None
     if message.version != VERSION:
         raise ProtocolError(f"{key}: protocol version {message.version}, this peer speaks "
                             f"{PROTOCOL}/{VERSION}")
@@ -188,7 +199,7 @@ def decode(payload: bytes, *, key: str = "?", expect: type | tuple[type, ...] = 
 def _peek_version(payload: bytes) -> int | None:
     try:
         raw = msgspec.msgpack.decode(payload)
-    except msgspec.DecodeError:
+    except (msgspec.DecodeError, RecursionError):  # (deep nesting: a hostile peer's)
         return None
     version = raw.get("version") if isinstance(raw, dict) else None
     return version if isinstance(version, int) else None

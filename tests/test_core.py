@@ -597,7 +597,7 @@ def test_losing_the_console_in_control_holds_a_run_and_losing_a_watcher_does_not
 
 def test_a_console_name_is_bounded_in_what_the_core_says(tmp_path):
     h = Harness(tmp_path)
-    h.at(3, msgspec.structs.replace(Start(), console="x" * 100_000))
+    h.at(3, msgspec.structs.replace(Start(), console="x" * 60_000))  # (under MAX_PAYLOAD)
     h.run(6)
     refusal = next(m for m in h.messages() if m.startswith("start from console"))
     assert len(refusal) < 200 and "x" * 64 + "..." in refusal
@@ -646,3 +646,56 @@ class _NoLoad:
 
     def interrupt_with(self, should_stop):
         pass
+
+
+def test_a_command_flood_costs_each_cycle_a_bounded_share_and_an_estop_goes_first(tmp_path):
+    """10 000 Start/Stop pairs and a jog flood in one cycle: every cycle still runs and
+    publishes, at most one Start is checked per cycle, what did not fit is dropped and said
+    once with its count, and an emergency stop behind the flood is taken in the next cycle."""
+    from app.core_process import INBOX_LIMIT
+
+    h = Harness(tmp_path)
+    checked = []
+    real = h.core._checked_trajectory
+    h.core._checked_trajectory = lambda *a: (checked.append(h.states[-1].seq), real(*a))[1]
+    flood = [encode(mine(Start(trajectory="circle", period=6.0, cycles=1))),
+             encode(mine(Stop()))] * 10_000
+
+    def burst():
+        for payload in flood:
+            h.console.publish("tdcr/command", payload)
+        for k in range(5000):
+            h.console.publish("tdcr/command", encode(mine(Jog(dx=1e-6 * k))))
+        h.console.publish("tdcr/command", encode(mine(EmergencyStop())))
+    h.at(5, burst).run(40)
+    assert [s.seq for s in h.states] == list(range(1, 41))  # no cycle was lost
+    assert h.states[5].mode == Mode.RELAXED  # the E-stop, first in the cycle after the flood
+    assert len(checked) == len(set(checked)) <= 1  # (one Start checked, before the E-stop)
+    said = [m for m in h.messages() if "dropped" in m]
+    assert len(said) == 1 and said[0].startswith(f"{2 * 10_000 + 5000 + 1 - INBOX_LIMIT} "
+                                                 f"commands dropped: more than {INBOX_LIMIT}")
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (b"\x91" * 2000 + b"\xc0", "not a tdcr-bus"),  # (it raised RecursionError once)
+    (b"\xc4" + b"x" * 10, "not a tdcr-bus"),
+    (msgspec.msgpack.encode({"type": "start", "version": 2, "trajectory": "x" * 10_000_000}),
+     "over the 65536-byte limit"),
+])
+def test_hostile_payloads_are_refused_with_a_bounded_reason(tmp_path, payload, reason, capfd):
+    h = Harness(tmp_path)
+    h.at(3, lambda: h.console.publish("tdcr/command", payload)).run(8)
+    refusal = next(m for m in h.messages() if m.startswith("command refused"))
+    assert reason in refusal and len(refusal) < 400
+    assert "Traceback" not in capfd.readouterr().err
+    assert h.modes() == [Mode.IDLE] and [s.seq for s in h.states] == list(range(1, 9))
+
+
+def test_a_long_name_in_a_command_is_echoed_bounded(tmp_path):
+    h = Harness(tmp_path)
+    h.at(3, Start(trajectory="y" * 50_000 + ".toml")).at(4, Start(controller="z" * 50_000))
+    h.at(5, SetLoad(grams=50.0, mode="w" * 30_000)).run(8)
+    for message in h.messages():
+        assert len(message) < 400, message[:100]
+    assert any("unknown trajectory 'yyyy" in m for m in h.messages())
+    assert any("unknown controller 'zzzz" in m for m in h.messages())
