@@ -276,7 +276,7 @@ def test_a_run_through_the_soft_plc_tracks_and_a_killed_core_trips_its_watchdog(
         tips = np.array([tip_position(robot, q) for q in run.q])  # no tracker: the model's tip
         error = np.sqrt(np.mean(np.sum((tips - run.tip_desired) ** 2, axis=1)))
         # tracked, over real ADS: about 1.1 mm on the 10 s circle, idle or with both cores busy
-        # (the 6 s circle erred 1.8-2.0 mm, at the bound, from the undeclared damping alone)
+        # (the 6 s circle erred 1.8-2.0 mm, at the bound even on an idle machine)
         assert len(run) > 60 * 10 and error < 2e-3, error
         core.kill()  # no close, no last write: only the PLC's watchdog is left
         core.wait(timeout=10)
