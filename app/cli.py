@@ -199,6 +199,23 @@ def _robot(args: argparse.Namespace):
     return load_robot(args.robot)
 
 
+# A real backbone in its sheath rings down in well under a second; the paper's model has no
+# damping, so the live simulator adds one (the paper gives no value: this is the project's
+# choice, not a measurement). 0.25 of critical on the first bending mode decays with a time
+# constant 1 / (zeta omega) of about 0.1 s on the experiment robot.
+DAMPING_RATIO = 0.25
+
+
+def structural_damping(robot, ratio: float) -> float:
+    """c = 2 zeta sqrt(k m) (N s/m in tendon space) for the first bending mode: the stiffest N
+    and the lightest mass over the stroke (``control_core.rate_aware``)."""
+    import math
+
+    from control_core.rate_aware import lightest_mass, stiffest_static
+
+    return 2.0 * ratio * math.sqrt(stiffest_static(robot) * lightest_mass(robot))
+
+
 def _make_core(args: argparse.Namespace):
     from app.core import ControlCore, CoreSettings, recorder_in
     from drivers.simulator import Simulator, load_plant
@@ -222,8 +239,11 @@ def _make_core(args: argparse.Namespace):
         params = replace(params, rate=rig.rate)
     else:
         plant = load_plant(args.plant)
+        damping = structural_damping(robot, args.damping_ratio)
+        plant = plant.with_effects(backbone_damping=plant.effects.backbone_damping + damping)
         driver = Simulator(robot, plant, rate=params.rate)
-        name = f"simulator ({plant.name} plant)"
+        name = (f"simulator ({plant.name} plant, structural damping {damping:.1f} N s/m, "
+                "undeclared)")
     core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
                        recorder=recorder_in(args.record), open_loop=args.replay is not None)
     core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
@@ -288,6 +308,7 @@ def _console(args: argparse.Namespace) -> int:
     child = None
     if not args.no_core:
         command = [sys.executable, "-m", "app.cli", "core", "--listen", args.bus,
+                   "--damping-ratio", repr(args.damping_ratio),
                    "--robot", args.robot, "--plant", args.plant, "--record", str(args.record),
                    "--arm", args.arm, "--leakage", repr(args.leakage),
                    "--parent-pid", str(os.getpid())]
@@ -369,6 +390,10 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plant", default="rig", help="simulated plant set or TOML path")
     parser.add_argument("--record", type=Path, default=Path("runs"),
                         help="folder of the run logs (tdcr-run/1), one per run")
+    parser.add_argument("--damping-ratio", type=_non_negative_float, default=DAMPING_RATIO,
+                        help="the simulated backbone's structural damping, as the damping ratio "
+                             "of its first bending mode (0: none, the paper's model); the "
+                             "controllers are not told of it")
     parser.add_argument("--arm", default="tdcr", help="the arm's name on the bus (key prefix)")
     source = parser.add_mutually_exclusive_group()  # what the core drives
     source.add_argument("--replay", type=Path, default=None,
