@@ -127,6 +127,8 @@ def _residual(args: argparse.Namespace) -> int:
     if not 0.0 < args.alpha < 1.0:
         raise ValueError(f"--alpha must be in (0, 1), got {args.alpha}")
     report = analyse(args.runs, args.out, alpha=args.alpha, retrack_runs=args.retrack)
+    for note in report["cut_short"]:
+        print(f"note: {note}", file=sys.stderr)
     print(f"effect: {report['effect']}  parameters: {report['parameters']}")
     for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm"):
         print(f"  {key:<13} before {report['before'][key]:.4g}  after {report['after'][key]:.4g}"
@@ -146,6 +148,8 @@ def _rerun(args: argparse.Namespace) -> int:
     from app.runlog import read_run
 
     run = read_run(args.run)
+    if run.cut_short:
+        print(f"note: {run.cut_short}", file=sys.stderr)
     out = args.out or args.run.with_suffix(".rrd")
     if out.suffix != ".rrd":
         raise ValueError(f"{out}: a Rerun recording is a .rrd file")

@@ -191,6 +191,7 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     before_metrics, after_metrics = _metrics(before), _metrics(after)
     chosen = attribution.chosen
     report = {
+        "cut_short": [r.cut_short for r in recorded if r.cut_short],
         "effect": attribution.effect,
         "significant": attribution.significant,
         "parameters": {} if chosen is None else chosen.parameters,
@@ -245,8 +246,11 @@ def _finite(value):
 
 def _markdown(report: dict) -> str:
     lines = ["# Residual analysis", "",
-             f"Runs: {', '.join(report['runs'])}", "",
-             f"**Effect: `{report['effect']}`** (significant: {report['significant']})", ""]
+             f"Runs: {', '.join(report['runs'])}", ""]
+    lines += [f"Note: {note}" for note in report.get("cut_short", [])]
+    lines += ["" if report.get("cut_short") else None,
+              f"**Effect: `{report['effect']}`** (significant: {report['significant']})", ""]
+    lines = [line for line in lines if line is not None]
     if report["effect"] == "unexplained":
         found = report["dependence"]
         why = [f"the {channel} residual is structured (its held-out prediction from the "

@@ -595,6 +595,23 @@ class RecordedRun:
     def __len__(self) -> int:
         return int(self.t.size)
 
+    @property
+    def cut_short(self) -> str | None:
+        """Why this log may be missing rows at its end, or None: fewer rows than its sidecar's
+        ``rows``, or a recorder's sidecar without ``rows`` (the log was never closed: the
+        process was killed, or lost power, while the run was on)."""
+        written = self.sidecar.get("rows")
+        if isinstance(written, int) and not isinstance(written, bool):
+            if len(self) < written:
+                return (f"{self.path.name} is cut short: {len(self)} of the {written} rows its "
+                        "sidecar says were written")
+            return None
+        if "started" in self.sidecar:  # a recorder's sidecar gets rows when the log closes
+            return (f"{self.path.name} was never closed (its sidecar has no 'rows': the process "
+                    f"ended during the run, e.g. killed): {len(self)} rows, the last at t = "
+                    f"{self.t[-1]:.2f} s; the run's end is missing")
+        return None
+
     @cached_property
     def robot(self) -> Robot:
         """The run's declared model as a :class:`Robot` (``Robot``'s default :class:`Limits`: a run

@@ -239,11 +239,12 @@ def test_killed_process_keeps_rows_older_than_the_interval(tmp_path: Path) -> No
         "time.sleep(0.2)\n"
         "os.kill(os.getpid(), signal.SIGKILL)\n")
     proc = subprocess.run([sys.executable, "-c", script, str(ROOT), str(tmp_path / "killed"),
-                           json.dumps(sidecar())],
+                           json.dumps({**sidecar(), "started": "2026-12-18T05:00:00+00:00"})],
                           cwd=ROOT, capture_output=True, timeout=30)
     assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()
     run = read_run(tmp_path / "killed.csv")
     assert len(run) == 20 and run.command[19, 2] == 2.0
+    assert run.cut_short.startswith("killed.csv was never closed")  # and the reader says so
 
 
 # ------------------------------------------------------------------------- writer refusals
@@ -529,3 +530,28 @@ def test_error_is_a_value_error_with_file_row_and_column(good: Path) -> None:
     assert isinstance(error, ValueError)
     assert (error.path, error.row, error.column) == (str(good), 3, "f2")
     assert str(error).startswith(f"{good}: row 3 (line 4), column f2: ")
+
+
+def test_a_log_cut_short_or_never_closed_says_so_when_read(tmp_path):
+    """A core killed during a run leaves a sidecar without 'rows'; a log that lost its end has
+    fewer rows than its sidecar says: both are named by the reader (and by tdcr rerun)."""
+    from app.cli import main
+
+    n = 40
+    columns = {"t": np.arange(n) / 60.0, **{name: np.zeros(n) for name in
+                                              ("q1", "q2", "dq1", "dq2", "f1", "f2", "f3", "f4",
+                                               "x", "y", "xd", "yd")}}
+    robot = ROBOT
+    write_run(tmp_path / "closed", {**robot.sidecar(), "rows": n}, columns)
+    assert read_run(tmp_path / "closed.csv").cut_short is None
+    write_run(tmp_path / "short", {**robot.sidecar(), "rows": n + 25}, columns)
+    assert read_run(tmp_path / "short.csv").cut_short == (
+        f"short.csv is cut short: {n} of the {n + 25} rows its sidecar says were written")
+    write_run(tmp_path / "killed", {**robot.sidecar(), "started": "2026-12-18T05:00:00+00:00"},
+              columns)
+    note = read_run(tmp_path / "killed.csv").cut_short
+    assert note.startswith("killed.csv was never closed (its sidecar has no 'rows'")
+    assert f"{n} rows, the last at t = {(n - 1) / 60:.2f} s" in note
+    write_run(tmp_path / "foreign", robot.sidecar(), columns)  # another tool's log: no claim
+    assert read_run(tmp_path / "foreign.csv").cut_short is None
+    assert main(["rerun", str(tmp_path / "killed.csv"), "--out", str(tmp_path / "k.rrd")]) == 0
