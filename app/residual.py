@@ -244,6 +244,17 @@ def _finite(value):
     return value
 
 
+def _fitted(candidate: dict) -> str:
+    """A candidate's fit as the report says it: only a significant fit is a measurement (a
+    clean run's delay fit is the centre of the log's lowest step, not a delay), and an infinite
+    value is said in words."""
+    if not candidate["significant"]:
+        return "none measured (not significant)"
+    return ", ".join(f"{key} " + ("infinite (none)" if isinstance(value, float)
+                                  and math.isinf(value) else f"{value:.4g}")
+                     for key, value in candidate["parameters"].items()) or "-"
+
+
 def _markdown(report: dict) -> str:
     lines = ["# Residual analysis", "",
              f"Runs: {', '.join(report['runs'])}", ""]
@@ -279,7 +290,7 @@ def _markdown(report: dict) -> str:
     for c in report["candidates"]:
         lines.append(f"| {c['effect']} | {c['channel']} | {c['score']:.3f} | {c['p_value']:.2e} | "
                      f"{c['significant']} | {c['large_enough']} | {c['pinned']} | "
-                     f"{c['qualifies']} | {c['parameters']} |")
+                     f"{c['qualifies']} | {_fitted(c)} |")
     lines += ["", "Residual diagnostics before / after (Ljung-Box p, explained by noise). The "
               "force residual is never white, even on a clean run (the differentiator colours "
               "the sensors' noise), so a tiny p there is no alarm; the attribution judges it by "

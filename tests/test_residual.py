@@ -1,6 +1,7 @@
 """Residual analysis on data with an undeclared effect: the tool names it, recovers its
 parameter, cuts the held-out error; clean data gives `none`; bad input is refused clearly."""
 
+import math
 import json
 
 import pytest
@@ -185,3 +186,14 @@ def test_the_report_says_why_unexplained_and_that_retrack_had_nothing_to_do(tmp_
     clean_text = (tmp_path / "b" / "report.md").read_text()
     assert "Retrack: not run, as no effect was found" in clean_text
     assert "so a tiny p there is no alarm" in clean_text  # the force channel's Ljung-Box
+
+
+def test_the_report_says_none_measured_and_infinite_in_words():
+    from app.residual import _fitted
+
+    clean_delay = {"significant": False, "parameters": {"delay_s": 0.00825}}
+    assert _fitted(clean_delay) == "none measured (not significant)"
+    rigid = {"significant": True, "parameters": {"stiffness_N_per_m": math.inf}}
+    assert _fitted(rigid) == "stiffness_N_per_m infinite (none)"
+    delay = {"significant": True, "parameters": {"delay_s": 0.0166667}}
+    assert _fitted(delay) == "delay_s 0.01667"
