@@ -499,7 +499,7 @@ def _status_markdown(status: Status | None, core_alive: bool,
     # and the plots shown are the last ones seen, and the page says so
     stale = (f"  \n**no state for {state_age:.1f} s**: the arm shown is the last one seen"
              if state_age is not None and state_age > STALE_AFTER else "")
-    late = (f", {status.late_cycles} late cycle{'s' if status.late_cycles > 1 else ''}"
+    late = (f", {status.late_cycles} missed cycle{'s' if status.late_cycles > 1 else ''}"
             if status.late_cycles else "")
     recording = f"  \nrecording `{status.recording}`" if status.recording else ""
     if run_time is not None:  # the plots' time is the core's; the run's own clock is this

@@ -325,9 +325,14 @@ class ControlCore:
         """The process is ending: close the run log (every recorded row stays)."""
         self._end_run("control core stopped")
 
-    def late(self) -> None:
-        """A cycle started more than one period late (the process's clock says so)."""
-        self.late_cycles += 1
+    def late(self, missed: int = 1, lateness: float | None = None) -> None:
+        """A cycle started ``lateness`` s late, ``missed`` periods (the process's clock says
+        so): each missed period counts; a stall of the core longer than ``STALL`` is said, as
+        the core's own (not a lost console, not the driver)."""
+        self.late_cycles += max(int(missed), 1)
+        if lateness is not None and lateness > STALL:
+            self._refuse(f"the control core stalled for {lateness:.2f} s ({missed} cycles "
+                         f"missed; {self.late_cycles} in all)")
         self.status_changed = True
 
     # -- one cycle -------------------------------------------------------------------------
@@ -539,6 +544,7 @@ def _internals(frame: SensorFrame, output) -> np.ndarray:
     return np.array([*truth, *output.f_hat, *output.switching, *output.s, *output.force])
 
 
+STALL = 0.25  # s: a cycle this late is a stall of the core, said in the status
 MAX_LOAD_G = 200.0  # g: a switched load at most twice the paper's largest
 NAME_LIMIT = 64  # characters of a console's name a message repeats
 

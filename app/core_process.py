@@ -16,8 +16,9 @@ Per cycle, in this order (see ``app.core`` for what the core does inside):
    driver is closed (which leaves the plant without tension) and no longer stepped until a Reset;
 4. publish the state, and the status when it changed (and at 1 Hz);
 5. sleep to the next deadline. Deadlines are absolute (start + k dt), so the rate does not
-   drift; a cycle that starts more than one period late is counted and the schedule restarts
-   from now, rather than running a burst of catch-up cycles.
+   drift; a cycle that starts more than one period late counts every period it missed, a stall
+   of the core (``STALL``) is said as such, and the schedule restarts from now, rather than
+   running a burst of catch-up cycles.
 
 The simulator does not wait in ``step``: this loop paces it to real time. A driver that paces
 itself (``driver.paces``, the rig: its ``step`` returns at the next cycle start) is not slept
@@ -190,8 +191,8 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 deadline = time.monotonic()
             deadline += dt
             now = time.monotonic()
-            if now > deadline + dt:
-                core.late()
+            if now > deadline + dt:  # every period it missed counts, not the one event
+                core.late(int((now - deadline) / dt), now - deadline)
                 deadline = now
             elif deadline > now:
                 stop.wait(deadline - now)

@@ -256,7 +256,7 @@ def test_a_late_cycle_is_counted_and_the_schedule_restarts(tmp_path):
     robot, params = load_robot("experiment"), load_controller("experiment")
     h = Harness(tmp_path, driver=SlowSimulator(robot, load_plant("ideal"), rate=params.rate))
     serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=30, pace=True)
-    assert h.core.late_cycles >= 1  # the slow cycle (a loaded machine may add more)
+    assert h.core.late_cycles >= 5  # the slow cycle's missed periods (a loaded machine adds)
     assert h.statuses[-1].late_cycles == h.core.late_cycles
 
 
@@ -718,3 +718,20 @@ def test_after_an_emergency_stop_the_live_simulators_arm_comes_to_rest_within_2_
         speed = np.linalg.norm(np.diff(tips, axis=0), axis=1) * 60.0  # m/s
         assert speed[:30].max() > 0.02  # (it was moving: the test can fail)
         assert speed[2 * 60:].max() < 1e-3, speed[2 * 60:].max()
+
+
+class StallingSimulator(Simulator):
+    def step(self, tensions):
+        frame = super().step(tensions)
+        if round(frame.t * self.rate) == 10:
+            time.sleep(0.4)  # the core stalls: 24 periods
+        return frame
+
+
+def test_a_stall_of_the_core_is_said_as_such_with_the_cycles_it_missed(tmp_path):
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    h = Harness(tmp_path, driver=StallingSimulator(robot, load_plant("ideal"), rate=params.rate))
+    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=30, pace=True)
+    assert h.core.late_cycles >= 22
+    said = [m for m in h.messages() if m.startswith("the control core stalled for ")]
+    assert said and "cycles missed" in said[0] and "lost" not in said[0]
