@@ -12,7 +12,7 @@ import time
 import pytest
 
 from app.bus import MemoryBus, ZenohBus, _matches
-from app.messages import Mode, Start, Status, Stop, decode, encode
+from app.messages import Mode, Start, Status, Stop, decode
 from app.runlog import read_run
 from processes import free_endpoint, operator, stop, wait_for
 

@@ -17,7 +17,7 @@ from pyads import constants  # noqa: E402
 from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable  # noqa: E402
 
 from app.bus import ZenohBus  # noqa: E402
-from app.messages import Mode, Reset, decode, encode  # noqa: E402
+from app.messages import Mode, Reset, decode  # noqa: E402
 from drivers.rig import load_rig  # noqa: E402
 from drivers.rig.ads import AdsActuators  # noqa: E402
 from drivers.rig.transports import ActuatorCommand  # noqa: E402
