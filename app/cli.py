@@ -86,6 +86,13 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
+def _control_rate(text: str) -> float:
+    value = float(text)
+    if not 1.0 <= value <= 1000.0:
+        raise argparse.ArgumentTypeError(f"must be a rate in [1, 1000] Hz, got {text}")
+    return value
+
+
 def _non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
@@ -228,6 +235,11 @@ def _make_core(args: argparse.Namespace):
     params = load_controller(_controller_set(args))
     # a leakage of Eq. (19) only if asked for (see --leakage)
     params = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=args.leakage))
+    if args.rate is not None:  # the simulator's loop (a rig's rate is its file's, a replay's its own)
+        if args.rig is not None or args.replay is not None:
+            raise ValueError("--rate is for the simulator: a rig file sets its own rate, and a "
+                             "replay plays at its recorded one")
+        params = replace(params, rate=args.rate)
     if args.replay is not None:  # open loop: the recorded frames, whatever is commanded
         from app.runlog import read_run
         from drivers.replay import Replay
@@ -313,6 +325,7 @@ def _console(args: argparse.Namespace) -> int:
     if not args.no_core:
         command = [sys.executable, "-m", "app.cli", "core", "--listen", args.bus,
                    "--damping-ratio", repr(args.damping_ratio),
+                   *(["--rate", repr(args.rate)] if args.rate is not None else []),
                    "--robot", args.robot, "--plant", args.plant, "--record", str(args.record),
                    "--arm", args.arm, "--leakage", repr(args.leakage),
                    "--parent-pid", str(os.getpid())]
@@ -394,6 +407,9 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plant", default="rig", help="simulated plant set or TOML path")
     parser.add_argument("--record", type=Path, default=Path("runs"),
                         help="folder of the run logs (tdcr-run/1), one per run")
+    parser.add_argument("--rate", type=_control_rate, default=None, metavar="HZ",
+                        help="the simulator's control rate (default: the controller set's, 60 "
+                             "Hz), up to 1000 Hz where the plant's sensors allow it")
     parser.add_argument("--damping-ratio", type=_non_negative_float, default=DAMPING_RATIO,
                         help="the simulated backbone's structural damping, as the damping ratio "
                              "of its first bending mode (0: none, the paper's model); the "

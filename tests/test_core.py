@@ -735,3 +735,19 @@ def test_a_stall_of_the_core_is_said_as_such_with_the_cycles_it_missed(tmp_path)
     assert h.core.late_cycles >= 22
     said = [m for m in h.messages() if m.startswith("the control core stalled for ")]
     assert said and "cycles missed" in said[0] and "lost" not in said[0]
+
+
+def test_the_live_core_runs_the_simulator_at_the_rate_asked_for():
+    from app.cli import _make_core, build_parser
+
+    core, driver = _make_core(build_parser().parse_args(["core", "--rate", "120",
+                                                         "--plant", "ideal"]))
+    assert core.dt == pytest.approx(1 / 120) and driver.rate == 120.0
+    assert core.status().rate_hz == pytest.approx(120.0)
+    for bad in (["core", "--rate", "5000"], ["core", "--rate", "0"]):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(bad)
+    with pytest.raises(ValueError, match="--rate is for the simulator"):
+        _make_core(build_parser().parse_args(["core", "--rate", "120", "--rig", "soft-plc"]))
+    with pytest.raises(ValueError, match="velocity window 0.005 s is longer than the control"):
+        _make_core(build_parser().parse_args(["core", "--rate", "1000"]))  # the rig plant's

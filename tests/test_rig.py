@@ -16,7 +16,7 @@ from drivers.rig import (PlcFault, RigDriver, RigError, SensorError, TendonError
                          open_rig)
 from drivers.rig.mock import MockActuators, MockTracker
 from drivers.rig.transports import ActuatorSample, ToolPose
-from drivers.simulator import Simulator, load_plant
+from drivers.simulator import Simulator
 
 from rig_doubles import FakeClock, SimulatedRig, resting_plant, rig_spec
 
