@@ -161,8 +161,12 @@ class ZenohBus(Bus):
         with self._lock:
             publisher = self._publishers.get(key)
             if publisher is None:
+                # a command (an emergency stop) must not be dropped under congestion; a state
+                # may be, the next one comes a cycle later
+                congestion = (self._zenoh.CongestionControl.BLOCK if key.endswith("/command")
+                              else self._zenoh.CongestionControl.DROP)
                 publisher = self.session.declare_publisher(
-                    key, congestion_control=self._zenoh.CongestionControl.DROP, express=True)
+                    key, congestion_control=congestion, express=True)
                 self._publishers[key] = publisher
         publisher.put(payload)
 

@@ -319,9 +319,15 @@ def _console(args: argparse.Namespace) -> int:
     # the background); a second signal while it stops changes nothing (two SIGTERMs a few ms
     # apart once interrupted the shutdown itself and left the console hanging on its port)
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
     child = None
+
+    def on_signal(*_) -> None:
+        if not stop.is_set():  # the first: stop, and make sure the process does end
+            stop.set()
+            threading.Thread(target=_end_after, args=(SHUTDOWN_LIMIT, lambda: child),
+                             daemon=True).start()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
     if not args.no_core:
         command = [sys.executable, "-m", "app.cli", "core", "--listen", args.bus,
                    "--damping-ratio", repr(args.damping_ratio),
@@ -360,6 +366,20 @@ def _console(args: argparse.Namespace) -> int:
 
 
 CORE_START_TIMEOUT = 180.0  # s: the first start compiles the kernels
+SHUTDOWN_LIMIT = 15.0  # s a console may take to stop once told to, before it is ended
+
+
+def _end_after(seconds: float, child_of) -> None:
+    """If the console has not ended ``seconds`` after a stop signal (a frozen peer can block a
+    bus or server close), kill its core and end the process: told to stop, it stops."""
+    import time
+
+    time.sleep(seconds)
+    child = child_of()
+    if child is not None and child.poll() is None:
+        child.kill()
+    print(f"console: did not stop within {seconds:g} s; ended", file=sys.stderr, flush=True)
+    os._exit(3)
 
 
 def _check_bus_free(endpoint: str) -> None:
@@ -371,8 +391,11 @@ def _check_bus_free(endpoint: str) -> None:
     if match is None:
         return  # another host or protocol: the core says what it finds
     with socket.socket() as probe:
+        # as a listener binds (SO_REUSEADDR): a stopped core's TIME_WAIT sockets are no owner
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             probe.bind((match.group(1), int(match.group(2))))
+            probe.listen()
         except OSError as error:
             raise OSError(f"the bus endpoint {endpoint} is taken ({error.strerror}): is a "
                           "control core running there? Join it with `tdcr console --no-core "

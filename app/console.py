@@ -58,6 +58,7 @@ class Console:
         import viser
 
         self.robot, self.bus, self.names = robot, bus, keys(arm)
+        self.id = uuid.uuid4().hex[:8]  # its name on the bus: its token, and in its commands
         self.rerun = None
         if rerun_port is not None:  # states streamed to a Rerun viewer as they arrive
             from .rerun_sink import LiveStream
@@ -83,7 +84,6 @@ class Console:
         bus.subscribe(self.names["status"], self._on_status)
         self.cores_alive: set[str] = set()  # the liveliness keys of the cores seen
         bus.watch_alive(self.names["alive_core"] + "/*", self._on_core_alive)
-        self.id = uuid.uuid4().hex[:8]  # its name on the bus: its token, and in its commands
         bus.declare_alive(f"{self.names['alive_console']}/{self.id}")
         self._thread = threading.Thread(target=self._redraw_loop, name="console redraw",
                                         daemon=True)

@@ -97,6 +97,7 @@ class ControlCore:
         self.t = 0.0
         self.late_cycles = 0
         self.operator: str | None = None  # the console in control (its liveliness name)
+        self.consoles_alive: set[str] = set()  # the consoles whose tokens are on the bus
         self.load_changes: list[dict] = []  # the tip load switched during the run under way
         self.switched_load: dict | None = None  # the load a console switched on, if any
         self.last_tensions = self._minimum_tensions()  # the last cycle's command
@@ -106,6 +107,21 @@ class ControlCore:
         self.status_changed = True
 
     # -- commands ----------------------------------------------------------------------------
+    def may_command(self, command: Command) -> bool:
+        """On arrival (any thread): False for a command that ``obeys`` would refuse because
+        another console is in control - such a flood is dropped before it queues."""
+        operator = self.operator  # (one read: it may change meanwhile, obeys decides again)
+        return (isinstance(command, (EmergencyStop, TakeControl, ReleaseControl))
+                or operator is None or command.console == operator)
+
+    def console_seen(self, who: str, alive: bool) -> None:
+        """A console's liveliness token came or went."""
+        if alive:
+            self.consoles_alive.add(who)
+        else:
+            self.consoles_alive.discard(who)
+            self.console_lost(who)
+
     def obeys(self, command: Command) -> bool:
         """Whether ``command`` comes from the console in control (an emergency stop, and taking
         or giving up control, from any); a refusal is said in the status."""
@@ -132,11 +148,20 @@ class ControlCore:
         elif isinstance(command, ReleaseControl):
             if command.console and command.console == self.operator:
                 self.operator = None
-                self._refuse(f"console {_name(command.console)} released control: no console "
-                             "is in control")
+                if self.mode in (Mode.RUNNING, Mode.APPROACH):  # nobody would supervise it
+                    self._hold(self._reference_point(),
+                               f"console {_name(command.console)} released control: run "
+                               "stopped, holding")
+                else:
+                    self._refuse(f"console {_name(command.console)} released control: no "
+                                 "console is in control")
             else:
                 self._refuse(f"release refused: console {_name(command.console)} is not in "
                              "control")
+        elif isinstance(command, EmergencyStop) and self.mode == Mode.FAULT:
+            noted = "; emergency stop: already at the pretension"
+            if not self.message.endswith(noted):  # the fault stays, and why (noted once)
+                self._refuse(self.message + noted)
         elif isinstance(command, EmergencyStop):
             note = self._end_run("emergency stop")
             if self.mode != Mode.RELAXED:  # (a second one does not restart the ramp)
@@ -230,6 +255,12 @@ class ControlCore:
     def _take_control(self, who: str) -> None:
         if not who:
             self._refuse("take control refused: the command names no console")
+        elif len(who) > NAME_LIMIT:
+            self._refuse(f"take control refused: a console name of {len(who)} characters is "
+                         f"over {NAME_LIMIT}")
+        elif who not in self.consoles_alive:  # control of a console already gone would stick
+            self._refuse(f"take control refused: console {_name(who)} has no liveliness token "
+                         "on the bus")
         elif self.operator in (None, who):
             self.operator = who
             self._refuse(f"console {_name(who)} in control")
@@ -251,7 +282,7 @@ class ControlCore:
         if not 0.0 <= command.grams <= MAX_LOAD_G:
             self._refuse(f"load refused: {command.grams:g} g is outside 0-{MAX_LOAD_G:g} g")
             return False
-        change = {"t": self.t if self.run_started_at is None else self.t - self.run_started_at,
+        change = {"t": 0.0 if self.run_started_at is None else self.t - self.run_started_at,
                   "grams": command.grams, "mode": command.mode}
         if self.recorder is not None:
             self.load_changes.append(change)
@@ -496,8 +527,8 @@ class ControlCore:
         so never negative); the pretension once it is over."""
         floor = self._minimum_tensions()
         ramp = self.settings.estop_ramp
+        self.release_elapsed += self.dt  # the ramp is under way from its first cycle
         remaining = max(0.0, 1.0 - self.release_elapsed / ramp) if ramp > 0.0 else 0.0
-        self.release_elapsed += self.dt
         return floor + remaining * np.maximum(self.release_from - floor, 0.0)
 
     def _set(self, mode: Mode, message: str) -> None:

@@ -27,6 +27,7 @@ for again; its own late cycles (``driver.late_cycles``) are counted as the loop'
 
 from __future__ import annotations
 
+import itertools
 import os
 import queue
 import threading
@@ -59,14 +60,22 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     stop = stop or threading.Event()
     names = keys(arm)
     inbox: queue.Queue = queue.Queue(maxsize=INBOX_LIMIT)
+    # consoles' liveliness apart: never dropped (one event per token change), all taken each
+    # cycle, so a flood cannot hide that the console in control went
+    alive_events: queue.SimpleQueue = queue.SimpleQueue()
+    arrivals = itertools.count(1)  # every command's place in line (the bus threads number them)
+    last_estop = [0]  # the place of the latest emergency stop
     dropped = [0]  # arrivals the full inbox refused, since the last status said so
+    ignored = [0]  # commands from consoles not in control, dropped on arrival
+    dropped_lock = threading.Lock()
     last_said = None
 
     def deliver(item: tuple) -> None:  # on the bus's thread: never blocks, never grows
         try:
             inbox.put_nowait(item)
         except queue.Full:
-            dropped[0] += 1
+            with dropped_lock:
+                dropped[0] += 1
 
     def publish_status() -> None:
         nonlocal last_said
@@ -83,13 +92,19 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
         except ProtocolError as error:
             deliver(("refused", key, error))
             return
+        place = next(arrivals)
         if isinstance(command, EmergencyStop):
+            last_estop[0] = max(last_estop[0], place)  # a Reset sent before it must not undo it
             emergency.set()  # taken first in the next cycle, even when the inbox is full
-        deliver(("command", key, command))
+        elif not core.may_command(command):  # a watching console's flood never queues
+            with dropped_lock:
+                ignored[0] += 1
+            return
+        deliver(("command", place, command))
 
     bus.subscribe(names["command"], on_command)
     bus.watch_alive(names["alive_console"] + "/*",
-                    lambda key, alive: deliver(("alive", key, alive)))
+                    lambda key, alive: alive_events.put((key, alive)))
     bus.declare_alive(f"{names['alive_core']}/{os.getpid()}")  # who started it can tell
     dt = core.dt
     driver_ok = True
@@ -115,6 +130,12 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
         deadline = time.monotonic()
         while not stop.is_set() and (max_cycles is None or cycles < max_cycles):
             # 1. what arrived: an emergency stop before anything else, then a bounded share
+            while True:  # every liveliness change first: who may command is known
+                try:
+                    key, alive = alive_events.get_nowait()
+                except queue.Empty:
+                    break
+                core.console_seen(key.rsplit("/", 1)[-1], alive)
             if emergency.is_set():
                 emergency.clear()
                 core.handle(EmergencyStop(console="(first in line)"))
@@ -124,10 +145,6 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                     kind, key, value = inbox.get_nowait()
                 except queue.Empty:
                     break
-                if kind == "alive":
-                    if not value:
-                        core.console_lost(key.rsplit("/", 1)[-1])
-                    continue
                 if kind == "refused":
                     core.refuse(f"command refused: {value}")
                     continue
@@ -141,7 +158,13 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                     started = True
                 if isinstance(command, SetLoad):  # the driver's, if it has one to switch
                     if core.accepts_load(command, hasattr(driver, "set_load")):
-                        driver.set_load(command.grams * 1e-3, command.mode)
+                        try:
+                            driver.set_load(command.grams * 1e-3, command.mode)
+                        except Exception as error:  # stay up and safe, say why
+                            core.refuse(f"load failed: {type(error).__name__}: {error}")
+                    continue
+                if isinstance(command, Reset) and key < last_estop[0]:
+                    core.refuse("reset refused: an emergency stop came after it")
                     continue
                 if isinstance(command, Reset):
                     if core.accepts_reset():
@@ -156,8 +179,13 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                             driver_ok = _close(driver)
                 elif not isinstance(command, EmergencyStop):  # (taken first, above)
                     core.handle(command)
-            if dropped[0]:  # said last, so that it is what this cycle's status says
+            with dropped_lock:
                 count, dropped[0] = dropped[0], 0
+                others, ignored[0] = ignored[0], 0
+            if others:
+                core.refuse(f"{others} command{'s' if others > 1 else ''} from consoles not in "
+                            f"control ignored ({core.status().operator or 'none'} is)")
+            if count:  # said last, so that it is what this cycle's status says
                 core.refuse(f"{count} command{'s' if count > 1 else ''} dropped: more than "
                             f"{INBOX_LIMIT} were waiting (a flood?)")
             # 2. the controller's cycle
@@ -195,7 +223,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 core.late(int((now - deadline) / dt), now - deadline)
                 deadline = now
             elif deadline > now:
-                stop.wait(deadline - now)
+                _sleep_until(deadline, stop, emergency)
     finally:
         if driver_ok:  # first: whatever else fails below, the plant is left without tension
             _close(driver)
@@ -214,3 +242,12 @@ def _close(driver: Driver) -> bool:
     except Exception:  # already failed: nothing more can be done from here
         pass
     return False
+
+
+def _sleep_until(deadline: float, stop: threading.Event, emergency: threading.Event) -> None:
+    """Sleep to ``deadline``, waking early for a stop or an emergency stop (at a low rate a
+    period is long: the E-stop must not wait for it)."""
+    while not emergency.is_set():
+        left = deadline - time.monotonic()
+        if left <= 0.0 or stop.wait(min(left, 0.05)):  # slices: an E-stop waits <= 50 ms
+            return

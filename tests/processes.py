@@ -40,13 +40,16 @@ def wait_for(condition, timeout=20.0, what="condition", process=None):
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def operator(bus, name: str = "test", key: str = "tdcr/command"):
-    """Take control of the core on ``bus`` as console ``name`` (its liveliness token's name)
-    and return a ``send(command)`` that publishes commands as that console's."""
+def operator(bus, name: str = "test", key: str = "tdcr/command", *, token: bool = False):
+    """Take control of the core on ``bus`` as console ``name`` (its liveliness token's name;
+    ``token``: declare that token first - on an in-process bus, where it arrives in order) and
+    return a ``send(command)`` that publishes commands as that console's."""
     import msgspec
 
     from app.messages import TakeControl, encode
 
+    if token:
+        bus.declare_alive(f"{key.rsplit('/', 1)[0]}/alive/console/{name}")
     def send(command) -> None:
         bus.publish(key, encode(msgspec.structs.replace(command, console=name)))
     send(TakeControl())

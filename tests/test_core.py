@@ -141,12 +141,13 @@ def test_emergency_stop_ramps_down_and_keeps_what_was_recorded(tmp_path):
     cycles = int(round(ramp * 60))
     # category 1: from the last command, each tension straight down to the pretension over
     # the ramp (never below it, never up), then held there; a second E-stop does not restart it
-    expected = pretension + np.outer(np.clip(1.0 - np.arange(len(relaxed)) / cycles, 0, 1),
-                                     np.subtract(before.command, pretension))
+    expected = pretension + np.outer(
+        np.clip(1.0 - np.arange(1, len(relaxed) + 1) / cycles, 0, 1),
+        np.subtract(before.command, pretension))
     np.testing.assert_allclose(relaxed, expected, atol=1e-12)
     assert np.all(np.diff(relaxed, axis=0) <= 1e-12) and relaxed.min() >= pretension >= 0.0
     assert max(before.command) > pretension + 1.0  # (a run's command: a real ramp to test)
-    np.testing.assert_array_equal(relaxed[cycles:], pretension)
+    np.testing.assert_array_equal(relaxed[cycles - 1:], pretension)
     assert any(f"pretension, {pretension:g} N, over {ramp:g} s" in m for m in h.messages())
     assert any("start refused in relaxed: reset first" in m for m in h.messages())
     assert any("start refused in relaxed: reset first" in m for m in h.messages())
@@ -484,7 +485,10 @@ def test_an_emergency_stop_ends_a_rigs_reset_hold_at_once(tmp_path):
     serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=30, pace=True)
     assert any(m.startswith("resetting ") for m in h.messages())  # said before the hold
     assert len(reads) == 20  # 20 of the hold's 180 cycles: it stopped at the next one
-    assert h.modes()[-1] == Mode.RELAXED  # the emergency stop, then handled as ever
+    # the aborted reset is a fault (the driver was closed), and the emergency stop is noted on
+    # it rather than hiding why
+    assert h.modes()[-1] == Mode.FAULT
+    assert h.core.message.endswith("; emergency stop: already at the pretension")
     assert h.driver.actuators is None  # the aborted reset closed the driver: no force
 
 
@@ -562,6 +566,7 @@ def test_the_core_process_reports_each_change_of_mode_or_message_once(tmp_path):
 
 def test_only_the_console_in_control_commands_the_arm_and_hand_over_is_explicit(tmp_path):
     h = Harness(tmp_path)
+    MemoryBus(h.hub).declare_alive("tdcr/alive/console/other")  # a second console, watching
     other = msgspec.structs.replace
     h.at(3, other(Start(), console="other"))  # watching: refused, nothing moves
     h.at(4, other(TakeControl(), console="other"))  # "test" holds control: refused
@@ -571,12 +576,13 @@ def test_only_the_console_in_control_commands_the_arm_and_hand_over_is_explicit(
     h.at(200, EmergencyStop())  # the emergency stop, from any console
     h.run(260)
     said = h.messages()
-    assert "start from console other refused: console test is in control" in said
+    # a watching console's command is dropped on arrival, and the drop said once a cycle
+    assert "1 command from consoles not in control ignored (test is)" in said
     assert ("console other asked for control: console test holds it and must release it"
             in said)
     assert "console test released control: no console is in control" in said
     assert "console other in control" in said
-    assert "start from console test refused: console other is in control" in said
+    assert "1 command from consoles not in control ignored (other is)" in said
     assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.RELAXED]
     assert h.statuses[-1].operator == "other"
 
@@ -597,10 +603,13 @@ def test_losing_the_console_in_control_holds_a_run_and_losing_a_watcher_does_not
 
 def test_a_console_name_is_bounded_in_what_the_core_says(tmp_path):
     h = Harness(tmp_path)
-    h.at(3, msgspec.structs.replace(Start(), console="x" * 60_000))  # (under MAX_PAYLOAD)
-    h.run(6)
+    h.at(3, ReleaseControl()).at(4, msgspec.structs.replace(Start(), console="x" * 60_000))
+    h.at(5, msgspec.structs.replace(TakeControl(), console="y" * 60_000))  # (under MAX_PAYLOAD)
+    h.run(8)
     refusal = next(m for m in h.messages() if m.startswith("start from console"))
     assert len(refusal) < 200 and "x" * 64 + "..." in refusal
+    assert ("take control refused: a console name of 60000 characters is over 64"
+            in h.messages())
 
 
 def test_a_load_switched_on_during_a_run_is_applied_said_and_recorded(tmp_path):
@@ -751,3 +760,41 @@ def test_the_live_core_runs_the_simulator_at_the_rate_asked_for():
         _make_core(build_parser().parse_args(["core", "--rate", "120", "--rig", "soft-plc"]))
     with pytest.raises(ValueError, match="velocity window 0.005 s is longer than the control"):
         _make_core(build_parser().parse_args(["core", "--rate", "1000"]))  # the rig plant's
+
+
+def test_a_reset_sent_before_an_emergency_stop_does_not_undo_it(tmp_path):
+    """Both in one cycle's inbox, the Reset first: the emergency stop stands."""
+    h = Harness(tmp_path)
+
+    def both():
+        h.console.publish("tdcr/command", encode(mine(Reset())))
+        h.console.publish("tdcr/command", encode(mine(EmergencyStop())))
+    h.at(5, EmergencyStop()).at(10, both).run(20)
+    assert h.modes() == [Mode.IDLE, Mode.RELAXED]
+    assert "reset refused: an emergency stop came after it" in h.messages()
+
+
+def test_releasing_control_during_a_run_holds_it_and_control_needs_a_live_console(tmp_path):
+    h = Harness(tmp_path)
+    h.at(5, Start(trajectory="circle", period=6.0, cycles=1)).at(200, ReleaseControl())
+    h.at(210, msgspec.structs.replace(TakeControl(), console="ghost")).run(220)
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
+    assert "console test released control: run stopped, holding" in h.messages()
+    assert ("take control refused: console ghost has no liveliness token on the bus"
+            in h.messages())
+    assert h.core.operator is None
+
+
+def test_a_watching_consoles_flood_is_dropped_on_arrival_and_the_operator_still_commands(
+        tmp_path):
+    h = Harness(tmp_path)
+    flood = encode(msgspec.structs.replace(Jog(dx=1e-3), console="stray"))
+
+    def burst():
+        for _ in range(5000):
+            h.console.publish("tdcr/command", flood)
+        h.console.publish("tdcr/command", encode(mine(Start(trajectory="circle", period=6.0,
+                                                             cycles=1))))
+    h.at(5, burst).run(12)
+    assert h.modes()[-1] == Mode.APPROACH  # the operator's Start was not starved
+    assert "5000 commands from consoles not in control ignored (test is)" in h.messages()

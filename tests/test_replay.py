@@ -76,7 +76,7 @@ def test_a_core_on_a_replay_shows_the_run_as_recorded_and_loops(recorded, tmp_pa
     def on_state(key, payload):
         seq = decode(payload).seq
         if seq == 2:
-            on_state.send = operator(console)
+            on_state.send = operator(console, token=True)
         if seq == 3:  # nothing can be run on a replay
             on_state.send(Start())
     console.subscribe("tdcr/state", on_state)
@@ -119,7 +119,7 @@ def test_emergency_stop_and_reset_on_a_replay_say_it_plays_on(recorded, tmp_path
     def on_state(key, payload):
         seq = decode(payload).seq
         if seq == 2:
-            on_state.send = operator(console)
+            on_state.send = operator(console, token=True)
         if seq == 3:
             on_state.send(EmergencyStop())
         if seq == 6:

@@ -187,6 +187,7 @@ def test_the_core_drives_the_plc_and_leaves_it_disabled_when_stopped(rig_core):
 
 def test_a_lost_plc_is_a_fault_and_a_reset_without_it_stays_one(rig_core):
     process, console, (server, _) = rig_core
+    console.declare_alive("tdcr/alive/console/test")  # (long before it takes control)
     statuses, alive = _watch(console)
     wait_for(alive.is_set, timeout=60.0, what="the core")
     wait_for(lambda: statuses and statuses[-1].mode == Mode.IDLE, what="IDLE")
