@@ -1,0 +1,104 @@
+"""Does a console redrawing for several browsers slow the control core? (issue: the loop keeps its
+rate with the page open.)
+
+Starts ``tdcr console`` with its own core on free loopback ports, opens ``--browsers`` pages of
+it in Debian's chromium (Playwright), takes control from the first, starts a long run, and for
+``--seconds`` listens on the bus as a further peer: it prints the states received per second and
+the core's missed control periods (``Status.late_cycles``) over that time, with the machine's
+load average. Run it on an otherwise idle machine for the figure that counts; everything it
+started is stopped by PID at the end.
+
+    python bench/console_redraw.py [--browsers 3] [--seconds 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--browsers", type=int, default=3)
+    parser.add_argument("--seconds", type=float, default=300.0)
+    args = parser.parse_args()
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        sys.exit("needs Debian's chromium (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    from app.bus import ZenohBus
+    from app.messages import Status, decode
+
+    port, bus = free_port(), f"tcp/127.0.0.1:{free_port()}"
+    records = tempfile.mkdtemp(prefix="tdcr-bench-")
+    console = subprocess.Popen([sys.executable, "-m", "app.cli", "console", "--port", str(port),
+                                "--bus", bus, "--record", records],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    peer = None
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=[
+                "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+            pages = [browser.new_page() for _ in range(args.browsers)]
+            for page in pages:
+                deadline = time.monotonic() + 300.0
+                while True:
+                    try:
+                        page.goto(f"http://127.0.0.1:{port}", timeout=5000)
+                        break
+                    except Exception:
+                        if time.monotonic() > deadline:
+                            raise
+                        time.sleep(0.5)
+            first = pages[0]
+            first.get_by_text(re.compile(r"^IDLE - ")).first.wait_for(timeout=300_000)
+            first.get_by_role("button", name="Take control").click()
+            first.get_by_text("this console is in control").wait_for(timeout=60_000)
+            first.get_by_label("Cycles", exact=True).fill("20")
+            first.get_by_role("button", name="Start").click()
+            first.get_by_text(re.compile(r"^RUNNING - ")).first.wait_for(timeout=120_000)
+            peer = ZenohBus(connect=bus)
+            states, statuses = [0], []
+            peer.subscribe("tdcr/state", lambda key, payload: states.__setitem__(0, states[0] + 1))
+            peer.subscribe("tdcr/status", lambda key, payload: statuses.append(
+                decode(payload, expect=Status)))
+            time.sleep(2.0)  # the first statuses
+            start, states[0] = time.monotonic(), 0
+            missed_before = statuses[-1].late_cycles if statuses else 0
+            time.sleep(args.seconds)
+            elapsed = time.monotonic() - start
+            missed = statuses[-1].late_cycles - missed_before
+            load = os.getloadavg()
+            print(f"{args.browsers} browsers, {elapsed:.0f} s: {states[0] / elapsed:.1f} states/s "
+                  f"received, {missed} control periods missed "
+                  f"({missed / (elapsed * statuses[-1].rate_hz) * 100:.3f} %); load average "
+                  f"{load[0]:.2f} / {load[1]:.2f} (1 / 5 min) on {os.cpu_count()} cores")
+            browser.close()
+    finally:
+        if peer is not None:
+            peer.close()
+        console.terminate()
+        try:
+            console.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            console.kill()
+        subprocess.run(["pkill", "-9", "-f", f"app.cli core --listen {bus} "],
+                       capture_output=True)
+
+
+if __name__ == "__main__":
+    main()
