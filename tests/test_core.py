@@ -713,20 +713,26 @@ def test_a_long_name_in_a_command_is_echoed_bounded(tmp_path):
 def test_after_an_emergency_stop_the_live_simulators_arm_comes_to_rest_within_2_s(tmp_path):
     """The live core's simulator (its structural damping, the category-1 ramp): the tip, from
     the encoders' q, moves less than 1 mm/s from 2 s after the E-stop on, wherever in a run it
-    came. Without the damping it swings on at about 150 mm/s."""
+    came. Without the damping it swings on (at tens of mm/s)."""
     from app.cli import _make_core, build_parser
     from control_core import tip_position
 
-    for stop_at in (60 * 8, 60 * 13):
-        _, driver = _make_core(build_parser().parse_args(["core", "--record", str(tmp_path)]))
-        h = Harness(tmp_path / str(stop_at), driver=driver)
+    def speeds_after_estop(stop_at: int, *options: str) -> np.ndarray:
+        _, driver = _make_core(build_parser().parse_args(["core", "--record", str(tmp_path),
+                                                          *options]))
+        h = Harness(tmp_path / f"{stop_at}{''.join(options)}", driver=driver)
         h.at(5, Start(trajectory="circle", period=20.0, cycles=1)).at(stop_at, EmergencyStop())
         h.run(stop_at + 60 * 4)
         relaxed = [s for s in h.states if s.mode == Mode.RELAXED]
         tips = np.array([tip_position(h.robot, np.array(s.q)) for s in relaxed])
-        speed = np.linalg.norm(np.diff(tips, axis=0), axis=1) * 60.0  # m/s
+        return np.linalg.norm(np.diff(tips, axis=0), axis=1) * 60.0  # m/s
+
+    for stop_at in (60 * 8, 60 * 13):
+        speed = speeds_after_estop(stop_at)
         assert speed[:30].max() > 0.02  # (it was moving: the test can fail)
         assert speed[2 * 60:].max() < 1e-3, speed[2 * 60:].max()
+    undamped = speeds_after_estop(60 * 8, "--damping-ratio", "0")
+    assert undamped[2 * 60:].max() > 0.02  # the paper's undamped model: it swings on
 
 
 class StallingSimulator(Simulator):
