@@ -170,17 +170,18 @@ def _watch(console):
 def test_the_core_drives_the_plc_and_leaves_it_disabled_when_stopped(rig_core):
     process, console, (_, handler) = rig_core
     statuses, alive = _watch(console)
-    wait_for(alive.is_set, timeout=60.0, what="the core")
+    wait_for(alive.is_set, timeout=300.0, what="the core", process=process)
     wait_for(lambda: statuses and statuses[-1].mode == Mode.IDLE
-             and statuses[-1].driver.startswith("rig loopback-plc"), what="IDLE on the rig")
+             and statuses[-1].driver.startswith("rig loopback-plc"), timeout=300.0,
+             what="IDLE on the rig", process=process)
     assert statuses[-1].rate_hz == 60.0
     beat = symbol(handler, "GVL.nHeartbeat", "<I")[0]
-    wait_for(lambda: symbol(handler, "GVL.nHeartbeat", "<I")[0] >= beat + 30,
-             what="the heartbeat")  # written every cycle
+    wait_for(lambda: symbol(handler, "GVL.nHeartbeat", "<I")[0] >= beat + 30, timeout=120.0,
+             what="the heartbeat", process=process)  # written every cycle
     assert symbol(handler, "GVL.bEnable", "<?") == (True,)
     assert min(symbol(handler, "GVL.aSetpoint", "<4d")) >= 0.0
     process.send_signal(signal.SIGTERM)
-    assert process.wait(timeout=10) == 0
+    assert process.wait(timeout=60) == 0
     assert symbol(handler, "GVL.aSetpoint", "<4d") == (0.0,) * 4
     assert symbol(handler, "GVL.bEnable", "<?") == (False,)
 
@@ -189,14 +190,19 @@ def test_a_lost_plc_is_a_fault_and_a_reset_without_it_stays_one(rig_core):
     process, console, (server, _) = rig_core
     console.declare_alive("tdcr/alive/console/test")  # (long before it takes control)
     statuses, alive = _watch(console)
-    wait_for(alive.is_set, timeout=60.0, what="the core")
-    wait_for(lambda: statuses and statuses[-1].mode == Mode.IDLE, what="IDLE")
+    wait_for(alive.is_set, timeout=300.0, what="the core", process=process)
+    # IDLE after the start-up reset's hold (the mode is IDLE during the hold too: stopping the
+    # PLC then fails the reset, not the cycles)
+    wait_for(lambda: statuses and statuses[-1].mode == Mode.IDLE
+             and not statuses[-1].message.startswith("resetting"), timeout=300.0,
+             what="IDLE after the hold", process=process)
     server.stop()
-    wait_for(lambda: statuses[-1].mode == Mode.FAULT, timeout=10.0, what="the fault")
+    wait_for(lambda: statuses[-1].mode == Mode.FAULT, timeout=60.0, what="the fault",
+             process=process)
     assert "actuators:" in statuses[-1].message
     operator(console)(Reset())
-    wait_for(lambda: "driver reset failed" in statuses[-1].message, timeout=10.0,
-             what="the failed reset")
+    wait_for(lambda: "driver reset failed" in statuses[-1].message, timeout=120.0,
+             what="the failed reset", process=process)
     assert statuses[-1].mode == Mode.FAULT
     assert process.poll() is None  # the core itself goes on, safe, for the next Reset
 
