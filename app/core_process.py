@@ -184,7 +184,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 others, ignored[0] = ignored[0], 0
             if others:
                 core.refuse(f"{others} command{'s' if others > 1 else ''} from consoles not in "
-                            f"control ignored ({core.status().operator or 'none'} is)")
+                            f"control ignored ({core.operator or 'none'} is)")
             if count:  # said last, so that it is what this cycle's status says
                 core.refuse(f"{count} command{'s' if count > 1 else ''} dropped: more than "
                             f"{INBOX_LIMIT} were waiting (a flood?)")
