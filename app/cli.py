@@ -278,6 +278,7 @@ def _core(args: argparse.Namespace) -> int:
 
     from app.bus import ZenohBus
     from app.core_process import serve
+    from app.realtime import freeze_heap, prioritise_this_thread
 
     core, driver = _make_core(args)
     stop = threading.Event()
@@ -287,8 +288,12 @@ def _core(args: argparse.Namespace) -> int:
         threading.Thread(target=_stop_when_orphaned, args=(args.parent_pid, stop),
                          daemon=True).start()
     bus = ZenohBus(listen=args.listen)
+    core.warm_up()  # the compiled kernels load now, not in the first cycles or the first Start
+    # after the bus's threads have started (they keep the ordinary policy)
+    scheduling = prioritise_this_thread(args.scheduling)
+    freeze_heap()
     print(f"control core: {core.robot.name} on {core.driver_name}, {1 / core.dt:g} Hz, bus "
-          f"{args.listen}, run logs in {args.record}", flush=True)
+          f"{args.listen}, run logs in {args.record}; {scheduling}", flush=True)
     serve(core, driver, bus, arm=args.arm, stop=stop,
           report=lambda status: print(f"{status.mode.value}: {status.message}", flush=True))
     return 0
@@ -334,6 +339,7 @@ def _console(args: argparse.Namespace) -> int:
                    *(["--rate", repr(args.rate)] if args.rate is not None else []),
                    "--robot", args.robot, "--plant", args.plant, "--record", str(args.record),
                    "--arm", args.arm, "--leakage", repr(args.leakage),
+                   "--scheduling", args.scheduling,
                    "--parent-pid", str(os.getpid())]
         if args.controller_set:
             command += ["--controller-set", args.controller_set]
@@ -432,12 +438,16 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
                         help="folder of the run logs (tdcr-run/1), one per run")
     parser.add_argument("--rate", type=_control_rate, default=None, metavar="HZ",
                         help="the simulator's control rate (default: the controller set's, 60 "
-                             "Hz), up to 1000 Hz where the plant's sensors allow it")
+                             "Hz), up to 1000 Hz")
     parser.add_argument("--damping-ratio", type=_non_negative_float, default=DAMPING_RATIO,
                         help="the simulated backbone's structural damping, as the damping ratio "
                              "of its first bending mode (0: none, the paper's model); the "
                              "controllers are not told of it")
     parser.add_argument("--arm", default="tdcr", help="the arm's name on the bus (key prefix)")
+    parser.add_argument("--scheduling", choices=("auto", "fifo", "normal"), default="auto",
+                        help="the control loop thread's scheduling: auto takes SCHED_FIFO where "
+                             "allowed (else nice -10, else none), fifo insists, normal leaves it "
+                             "(app/realtime.py)")
     source = parser.add_mutually_exclusive_group()  # what the core drives
     source.add_argument("--replay", type=Path, default=None,
                         help="play back a recorded run (NAME.csv, tdcr-run/1) instead of the "

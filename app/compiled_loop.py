@@ -29,7 +29,7 @@ from control_core.laws import DYNAMIC, F_HAT, FORCE, SURFACE, SWITCHING, sliding
 from control_core.reference import OuterLoop, _joint_reference
 from drivers.simulator import Simulator
 from drivers.simulator.kernels import (integrate_cycle, load_start_step, read_encoders,
-                                       read_tensions, tracker_due)
+                                       read_tensions, remember_steps, tracker_due)
 
 # status of ``_run``
 FINISHED, DIVERGED, FORCE_NOT_FINITE = 0, 1, 2
@@ -87,12 +87,12 @@ def run_compiled(controller: SlidingModeController, driver: Simulator, allocator
         positions, velocities, accelerations, driver.dt,
         (outer.kp, robot.L, robot.H, robot.R, bend_limit(robot), robot.limits.stroke),
         outer_state, controller.law_arguments, allocation, driver.state, driver.applied,
-        driver.backlash_sign, driver.previous_encoder, last_tip, clock, counters,
+        driver.backlash_sign, last_tip, clock, counters,
         driver.physics, driver.substeps, driver.spec.load.start, driver.spec.load.mass > 0.0,
         (effects.tendon_compliance, effects.backlash, effects.backlash_pair - 1,
          sensors.encoder_resolution, driver.window_steps, sensors.tension_noise,
          sensors.tracker_noise, sensors.tracker_rate),
-        driver.q_trace, driver.tip_trace, driver._table, draws,
+        driver.q_trace, driver.q_history, driver.tip_trace, driver._table, draws,
         np.asarray(first_frame.q, float), np.asarray(first_frame.dq, float),
         np.asarray(first_frame.tensions, float), tip0, *(log[name] for name in _LOG_FIELDS))
     # leave the objects as the step-by-step loop leaves them
@@ -115,8 +115,9 @@ _LOG_FIELDS = ("t", "q", "dq", "tensions", "tip", "tip_desired", "command", "f_h
 
 @njit(cache=True)
 def _run(positions, velocities, accelerations, dt, outer, outer_state, law_arguments,
-         allocation, state, applied, backlash_sign, previous_encoder, last_tip, clock, counters,
-         physics, substeps, load_start, has_load, sensors, q_trace, tip_trace, table, draws,
+         allocation, state, applied, backlash_sign, last_tip, clock, counters,
+         physics, substeps, load_start, has_load, sensors, q_trace, q_history, tip_trace, table,
+         draws,
          q, dq, tensions, tip, log_t, log_q, log_dq, log_tensions, log_tip, log_tip_desired,
          log_command, log_f_hat, log_switching, log_s, log_dynamic, log_force, log_true_tip,
          log_true_friction):
@@ -178,9 +179,9 @@ def _run(positions, velocities, accelerations, dt, outer, outer_state, law_argum
         applied[:] = table[substeps - 1]
         clock[0] = t + dt
         last_tip[:] = tip_trace[substeps - 1]
-        index = substeps - 1 - window_steps
-        if window_steps and index >= 0:
-            rows[0], rows[1] = state[:2], q_trace[index]
+        if window_steps:  # the reading window_steps integration steps ago
+            remember_steps(q_history, q_trace)
+            rows[0], rows[1] = state[:2], q_history[0]
             read_encoders(rows, applied, compliance, backlash, pair, backlash_sign, resolution,
                           readings)
             earlier = readings[1].copy()
@@ -188,9 +189,8 @@ def _run(positions, velocities, accelerations, dt, outer, outer_state, law_argum
             rows[0] = state[:2]
             read_encoders(rows[:1], applied, compliance, backlash, pair, backlash_sign,
                           resolution, readings[:1])
-            earlier = previous_encoder.copy() if window_steps else readings[0].copy()
+            earlier = readings[0].copy()
         q = readings[0].copy()
-        previous_encoder[:] = q
         dq = (q - earlier) / (window_steps * h) if window_steps else state[2:4].copy()
         tensions = np.empty(4)
         read_tensions(applied, tension_noise, draws[draw:draw + 4], tensions)

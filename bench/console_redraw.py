@@ -8,7 +8,7 @@ the core's missed control periods (``Status.late_cycles``) over that time, with 
 load average. Run it on an otherwise idle machine for the figure that counts; everything it
 started is stopped by PID at the end.
 
-    python bench/console_redraw.py [--browsers 3] [--seconds 300]
+    python bench/console_redraw.py [--browsers 3] [--seconds 300] [--scheduling auto|normal]
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--browsers", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=300.0)
+    parser.add_argument("--scheduling", choices=("auto", "fifo", "normal"), default="auto",
+                        help="the core loop's scheduling (tdcr core --scheduling)")
     args = parser.parse_args()
     chromium = shutil.which("chromium")
     if chromium is None:
@@ -46,7 +48,8 @@ def main() -> None:
     port, bus = free_port(), f"tcp/127.0.0.1:{free_port()}"
     records = tempfile.mkdtemp(prefix="tdcr-bench-")
     console = subprocess.Popen([sys.executable, "-m", "app.cli", "console", "--port", str(port),
-                                "--bus", bus, "--record", records],
+                                "--bus", bus, "--record", records,
+                                "--scheduling", args.scheduling],
                                stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     peer = None
     try:
@@ -83,7 +86,7 @@ def main() -> None:
             elapsed = time.monotonic() - start
             missed = statuses[-1].late_cycles - missed_before
             load = os.getloadavg()
-            print(f"{args.browsers} browsers, {elapsed:.0f} s: {states[0] / elapsed:.1f} states/s "
+            print(f"{args.browsers} browsers, {elapsed:.0f} s, scheduling {args.scheduling}: {states[0] / elapsed:.1f} states/s "
                   f"received, {missed} control periods missed "
                   f"({missed / (elapsed * statuses[-1].rate_hz) * 100:.3f} %); load average "
                   f"{load[0]:.2f} / {load[1]:.2f} (1 / 5 min) on {os.cpu_count()} cores")

@@ -97,8 +97,7 @@ def test_objects_are_left_as_the_step_by_step_loop_leaves_them(robot, params):
     (_, step_ctrl, step_sim), (_, compiled_ctrl, compiled_sim) = runs[False], runs[True]
     assert compiled_sim.t == step_sim.t
     np.testing.assert_allclose(compiled_sim.state, step_sim.state, atol=1e-9)
-    np.testing.assert_allclose(compiled_sim.previous_encoder, step_sim.previous_encoder,
-                               atol=1e-12)
+    np.testing.assert_allclose(compiled_sim.q_history, step_sim.q_history, atol=1e-12)
     assert compiled_sim.next_tracker_sample == step_sim.next_tracker_sample
     # the generator has given exactly the draws the step-by-step loop took
     assert compiled_sim.rng.standard_normal() == step_sim.rng.standard_normal()
@@ -212,3 +211,11 @@ def test_what_it_cannot_run_is_refused_when_required_and_stepped_otherwise(robot
     with pytest.raises(ValueError, match=reason):
         run(True)
     assert_logs_agree(run(False), run(None))  # the default steps it
+
+
+def test_a_velocity_window_longer_than_the_cycle_agrees_at_1_khz(robot, params):
+    """The rig's 5 ms differentiator at 1 kHz spans five cycles: both loops keep the steps."""
+    fast = replace(params, rate=1000.0)
+    runs = both_loops(robot, fast, "AFSMC", unquantised_rig(), duration=1.0)
+    assert runs[False][2].window_steps > runs[False][2].substeps
+    assert_logs_agree(runs[False][0], runs[True][0])

@@ -764,8 +764,9 @@ def test_the_live_core_runs_the_simulator_at_the_rate_asked_for():
             build_parser().parse_args(bad)
     with pytest.raises(ValueError, match="--rate is for the simulator"):
         _make_core(build_parser().parse_args(["core", "--rate", "120", "--rig", "soft-plc"]))
-    with pytest.raises(ValueError, match="velocity window 0.005 s is longer than the control"):
-        _make_core(build_parser().parse_args(["core", "--rate", "1000"]))  # the rig plant's
+    # the rig plant at 1 kHz: its 5 ms velocity window spans five cycles
+    core, driver = _make_core(build_parser().parse_args(["core", "--rate", "1000"]))
+    assert driver.rate == 1000.0 and driver.window_steps == 5 * driver.substeps
 
 
 def test_a_reset_sent_before_an_emergency_stop_does_not_undo_it(tmp_path):

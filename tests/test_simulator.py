@@ -620,6 +620,26 @@ def test_velocity_is_the_encoder_difference_over_the_window(robot, rig, rig_run)
     assert np.sqrt(np.mean((dq - true) ** 2)) < 0.1 * np.sqrt(np.mean(true ** 2))
 
 
+def test_a_window_longer_than_the_cycle_differences_over_earlier_cycles(robot, rig):
+    """At about 1 kHz the rig's 5 ms window spans five cycles: dq is still the count difference
+    over the window, the counts before the reset those of the arm at rest where it started."""
+    res, window = rig.sensors.encoder_resolution, rig.sensors.velocity_window
+    n = round(window * FINE)
+    assert n > 1
+    commands = np.repeat(rig_commands(60), 17, axis=0)
+    windowed = Simulator(robot, rig, FINE)
+    windowed.reset()
+    frames = run(windowed, commands)[0]
+    reference = Simulator(robot, replace(rig, sensors=replace(rig.sensors, velocity_window=0.0)),
+                          FINE)
+    grid = np.array([reference.truth.q] + [tr.q for tr in run(reference, commands)[1]])
+    counts = np.round(grid / res)
+    for k, frame in enumerate(frames, start=1):
+        expected = (counts[k] - counts[max(k - n, 0)]) * res * FINE / n
+        np.testing.assert_allclose(frame.dq, expected, rtol=1e-9, atol=1e-12)
+    assert np.abs([f.dq for f in frames]).max() > 0.0  # it moved
+
+
 def test_rig_first_frame_is_the_straight_arm_at_rest(rig, rig_run):
     first, _, _ = rig_run
     assert first.t == 0.0

@@ -30,6 +30,18 @@ def integrate_cycle(state: np.ndarray, table: np.ndarray, first: int, last: int,
 
 
 @njit(cache=True)
+def remember_steps(history: np.ndarray, q_trace: np.ndarray) -> None:
+    """Shift this cycle's integration steps ``q_trace`` into ``history`` (oldest first, the
+    newest last; its length is the velocity window + 1, which may exceed a cycle's steps)."""
+    n, steps = history.shape[0], q_trace.shape[0]
+    keep = max(n - steps, 0)
+    for i in range(keep):  # forward: each row reads one further on, never one already moved
+        history[i] = history[i + steps]
+    for i in range(keep, n):
+        history[i] = q_trace[steps - (n - i)]
+
+
+@njit(cache=True)
 def load_start_step(t: float, start: float, h: float, substeps: int, has_load: bool) -> int:
     """Index of the first integration step of the cycle starting at t with the load on (0 if
     it already is, ``substeps`` if it is not yet)."""

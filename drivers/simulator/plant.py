@@ -22,6 +22,7 @@ from control_core.kinematics import point_kinematics, tip_point
 from ..base import Driver, SensorFrame, check_command
 from .config import EffectsSpec, PlantSpec
 from .kernels import (integrate_cycle, load_start_step, read_encoders, read_tensions,
+                      remember_steps,
                       tracker_due)
 
 
@@ -103,10 +104,10 @@ class Simulator(Driver):
         self.tip_trace = np.zeros((self.substeps, 2))
         window = self.spec.sensors.velocity_window
         self.window_steps = max(1, round(window / self.h)) if window > 0.0 else 0
-        if self.window_steps > self.substeps:
-            raise ValueError(f"velocity window {window} s is longer than the control cycle "
-                             f"{self.dt} s")
-        self.previous_encoder = None  # reading at the end of the last cycle
+        # the true q over the last window_steps integration steps (oldest first, the last is
+        # now): a window may span earlier cycles (5 ms at 1 kHz); before the reset the arm was
+        # at rest where it starts
+        self.q_history = np.zeros((self.window_steps + 1, 2))
         self.tip_history: deque[tuple[float, np.ndarray]] = deque()
         self.backlash_sign = np.ones(2)
         self.next_tracker_sample = 0.0
@@ -114,7 +115,6 @@ class Simulator(Driver):
         self.diverged: str | None = None
         self._record_tip(0.0, self._tip(self.state[:2]))
         encoder = self._read_encoders(self.state[:2])
-        self.previous_encoder = encoder
         return self._frame(encoder, encoder)
 
     def set_load(self, mass: float, mode: str = "constant") -> None:
@@ -151,16 +151,12 @@ class Simulator(Driver):
         else:
             self._record_tip(self.t, self.tip_trace[-1].copy())
         if self.window_steps:  # the reading window_steps integration steps ago
-            index = self.substeps - 1 - self.window_steps
-            if index < 0:
-                encoder, earlier = self._read_encoders(self.state[:2]), self.previous_encoder
-            else:
-                both = self._encoder_rows
-                both[0], both[1] = self.state[:2], self.q_trace[index]
-                encoder, earlier = self._read_encoders(both)
+            remember_steps(self.q_history, self.q_trace)
+            both = self._encoder_rows
+            both[0], both[1] = self.state[:2], self.q_history[0]
+            encoder, earlier = self._read_encoders(both)
         else:
             encoder = earlier = self._read_encoders(self.state[:2])
-        self.previous_encoder = encoder
         return self._frame(encoder, earlier)
 
     # -- what the sensors do not show -------------------------------------------------------

@@ -1,0 +1,56 @@
+"""What the platform offers the control loop's thread, where it is allowed (issue: the loop keeps
+its rate while browsers, a console and Rerun share the machine).
+
+* ``SCHED_FIFO`` (Linux, with CAP_SYS_NICE or root): the loop's thread runs as soon as it is
+  woken, ahead of every ordinary process, instead of waiting for the fair scheduler to give it a
+  slice among a busy machine's runnable tasks. The loop sleeps most of each period, so it takes
+  little; the kernel's real-time throttling (95 % of each second by default) still leaves the
+  rest of the machine time should a cycle ever overrun for good. Threads the process has already
+  started (the bus's) keep their ordinary policy: call this after the bus is open.
+* Otherwise a lower nice value where allowed, else nothing (said so).
+* ``gc.freeze()`` after the kernels have loaded: everything allocated so far moves to the
+  permanent generation, so the collector's full passes no longer walk the warm-up's objects
+  inside a cycle.
+
+``bench/console_redraw.py --scheduling`` measures what they buy (docs: README, "The loop's
+timing").
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+
+FIFO_PRIORITY = 10  # of 1..99: above every ordinary task, below the kernel's own RT threads
+
+
+def prioritise_this_thread(policy: str = "auto") -> str:
+    """Raise the calling thread's scheduling as ``policy`` asks ("auto": SCHED_FIFO if allowed,
+    else a nice of -10 if allowed, else unchanged; "fifo": SCHED_FIFO or an OSError; "normal":
+    unchanged). Returns what it got, in words."""
+    if policy == "normal":
+        return "ordinary scheduling (--scheduling normal)"
+    if policy not in ("auto", "fifo"):
+        raise ValueError(f"scheduling policy must be auto, fifo or normal, got {policy[:32]!r}")
+    fifo = getattr(os, "SCHED_FIFO", None)
+    if fifo is not None:
+        try:
+            os.sched_setscheduler(0, fifo, os.sched_param(FIFO_PRIORITY))
+            return f"SCHED_FIFO priority {FIFO_PRIORITY} for the loop's thread"
+        except OSError as error:
+            if policy == "fifo":
+                raise OSError(f"SCHED_FIFO for the control loop was refused ({error.strerror}): "
+                              "run with CAP_SYS_NICE, or --scheduling auto") from None
+    elif policy == "fifo":
+        raise OSError("SCHED_FIFO is not offered on this platform: use --scheduling auto")
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+        return "nice -10 (SCHED_FIFO not allowed)"
+    except (OSError, AttributeError):
+        return "ordinary scheduling (neither SCHED_FIFO nor a lower nice value is allowed)"
+
+
+def freeze_heap() -> None:
+    """Move every object allocated so far out of the collector's way (``gc.freeze``)."""
+    gc.collect()
+    gc.freeze()
