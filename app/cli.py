@@ -121,7 +121,8 @@ def _experiment(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     for name in names:
         folder = run_experiment(name, args.out, progress=not args.quiet, cycles=args.cycles,
-                                rate=args.rate, seeds=args.seeds, jobs=args.jobs)
+                                rate=args.rate, seeds=args.seeds, jobs=args.jobs,
+                                reference_rate=args.reference_rate)
         print(f"{name}: {folder / 'report.md'}")
     print(f"wall time {time.perf_counter() - start:.1f} s")
     return 0
@@ -501,6 +502,9 @@ def build_parser() -> argparse.ArgumentParser:
                             help="control rate of every run, up to 1000 Hz (default: the "
                                  "controller file's, 60 Hz; the paper does not give the rate of "
                                  "its Appendix B simulation: docs/reproduction.md item 1)")
+    experiment.add_argument("--reference-rate", type=float, default=1000.0, metavar="HZ",
+                            help="every run again at this rate, reported in a column of its own "
+                                 "beside the RMSE as the near-continuous reference (0: none)")
     experiment.add_argument("--seeds", type=int, default=1, metavar="N",
                             help="every run with seeds 0..N-1 (initial rule centres, sensor "
                                  "noise): each table gives mean and 95 %% interval over seeds, "

@@ -27,6 +27,9 @@ LOADS_G = (50, 100)  # Tables 4 and 5
 TRAJECTORIES = ("circle", "compound")
 CYCLES = 2  # Section 3.1: "extended to include two cycles"; Appendix B keeps the same paths
 MAX_RATE = 1000.0  # Hz: the plant integrates in steps of at most 1 ms, one or more per cycle
+# Hz: every run again at this rate, the near-continuous reference beside the control rate's
+# figure (the paper's simulation states no rate; its rig ran at 60 Hz)
+REFERENCE_RATE = 1000.0
 
 
 @dataclass(frozen=True)
@@ -43,6 +46,7 @@ class RunSpec:
     seed: int = 0
     mu: float | None = None  # capstan coefficient of the plant (None: the robot file's)
     rate: float | None = None  # Hz, the control rate (None: the controller file's)
+    reference: bool = False  # the near-continuous reference of a run (its own column)
 
     @property
     def name(self) -> str:
@@ -186,12 +190,14 @@ EXPERIMENTS: dict[str, Callable[[], list[RunSpec]]] = {
 
 def run_experiment(name: str, out: Path, *, progress: bool = True,
                    cycles: int | None = None, rate: float | None = None, seeds: int = 1,
-                   jobs: int | None = None) -> Path:
+                   jobs: int | None = None,
+                   reference_rate: float | None = REFERENCE_RATE) -> Path:
     """Run every run of experiment ``name`` and write ``out/name/``; returns that folder.
     ``cycles`` and ``rate`` (Hz) override the paper's two cycles and the controller file's
     rate for every run. ``seeds``: every run with seeds 0..seeds-1 (the random initial rule
     centres and the sensor noise), ``jobs`` processes at once (default: one per core), so
-    that every table gives its seed spread."""
+    that every table gives its seed spread. ``reference_rate``: every run also at this rate,
+    reported in a column of its own (None or 0: not; nor when it is ``rate``)."""
     from app.report import write_report  # matplotlib is only needed here
     from app.runlog import write_run
 
@@ -207,6 +213,12 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
     if not (isinstance(seeds, int) and 1 <= seeds <= MAX_SEEDS):
         raise ValueError(f"seeds must be a whole number in [1, {MAX_SEEDS}], got {seeds}")
     specs = [replace(spec, seed=seed) for seed in range(seeds) for spec in specs]
+    if reference_rate:
+        if not 0.0 < reference_rate <= MAX_RATE:
+            raise ValueError(f"the reference rate must be in (0, {MAX_RATE:g}] Hz, got "
+                             f"{reference_rate:g}")
+        if reference_rate != rate:
+            specs += [replace(spec, rate=reference_rate, reference=True) for spec in specs]
     folder = Path(out) / name
     (folder / "runs").mkdir(parents=True, exist_ok=True)
     results = []

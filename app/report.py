@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from app import paper_numbers as paper
-from app.experiments import CYCLES
+from app.experiments import CYCLES, REFERENCE_RATE
 from control_core.metrics import seed_interval, welch_one_tailed
 
 if TYPE_CHECKING:
@@ -84,15 +84,38 @@ def _by_seed(rows: list["RunResult"]) -> dict[int, list[float]]:
     return seeds
 
 
-def _table(name: str, condition: tuple, results: list["RunResult"]) -> list[str]:
+def _rate_text(rate: float) -> str:
+    return f"{rate / 1000:g} kHz" if rate >= 1000 else f"{rate:g} Hz"
+
+
+def _rmse_text(rows: list["RunResult"]) -> str:
+    if not rows:
+        return "-"
+    m = _mean_row(rows)
+    interval = m["rmse_interval"]
+    return _fmt(m["rmse_mm"]) + ("" if interval is None else
+                                 f" [{interval.low:.3f}, {interval.high:.3f}]")
+
+
+def _table(name: str, condition: tuple, results: list["RunResult"],
+           references: list["RunResult"] = ()) -> list[str]:
+    """The paper's table for one condition; ``references``: the same runs at the reference
+    rate, in a column of their own beside the RMSE."""
     seeds = len({r.spec.seed for r in results})
     spread = f" over {seeds} seeds [95 %]" if seeds > 1 else ""
-    lines = [f"| Trajectory | Controller | RMSE (mm){spread} | paper | Rel. RMSE | SD (mm) | "
-             "paper | Rel. SD | SE (mm) | paper | FERMSE T1, T2 (N) | min T (N) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    reference_rate = references[0].sidecar["rate_hz"] if references else None
+    extra = f" RMSE at {_rate_text(reference_rate)} (mm) |" if references else ""
+    lines = [f"| Trajectory | Controller | RMSE (mm){spread} | paper |{extra} Rel. RMSE | "
+             "SD (mm) | paper | Rel. SD | SE (mm) | paper | FERMSE T1, T2 (N) | min T (N) |",
+             "|---|---|---|---|" + ("---|" if references else "") + "---|---|---|---|---|---|"
+             "---|---|"]
     groups: dict[tuple[str, str], list] = defaultdict(list)
     for result in results:
         groups[result.spec.trajectory, result.spec.controller].append(result)
+    at_reference: dict[tuple[str, str], list] = defaultdict(list)
+    for result in references:
+        at_reference[result.spec.trajectory, result.spec.controller].append(result)
+        at_reference["mean", result.spec.controller].append(result)
     trajectories = list(dict.fromkeys(r.spec.trajectory for r in results))
     controllers = sorted({r.spec.controller for r in results}, key=CONTROLLER_ORDER.index)
     rows = [(trajectory, controller, groups[trajectory, controller])
@@ -106,12 +129,11 @@ def _table(name: str, condition: tuple, results: list["RunResult"]) -> list[str]
         ref = _paper_row(name, condition, trajectory, controller) or {}
         fer = m.get("fermse_N")
         fer_text = "-" if fer is None else f"{fer[0]:.3f}, {fer[1]:.3f}"
-        interval = m["rmse_interval"]
-        rmse_text = _fmt(m["rmse_mm"]) + ("" if interval is None else
-                                          f" [{interval.low:.3f}, {interval.high:.3f}]")
+        reference = (f" {_rmse_text(at_reference[trajectory, controller])} |" if references
+                     else "")
         lines.append(
-            f"| {trajectory} | {controller} | {rmse_text} | {_fmt(ref.get('rmse_mm'))} | "
-            f"{_fmt(m['rmse_rel_pct'], 2)}% | {_fmt(m['sd_mm'])} | {_fmt(ref.get('sd_mm'))} | "
+            f"| {trajectory} | {controller} | {_rmse_text(runs)} | {_fmt(ref.get('rmse_mm'))} "
+            f"|{reference} {_fmt(m['rmse_rel_pct'], 2)}% | {_fmt(m['sd_mm'])} | {_fmt(ref.get('sd_mm'))} | "
             f"{_fmt(m['sd_rel_pct'], 2)}% | {_fmt(m['se_mm'])} | {_fmt(ref.get('se_mm'))} | "
             f"{fer_text} | {min_tension:.3f} |")
     return lines
@@ -193,28 +215,44 @@ def _paper_test(name: str, condition: tuple) -> str | None:
 
 def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
     """``report.md``, ``report.json`` and the figures of one experiment into ``folder``."""
+    main = [r for r in results if not r.spec.reference]
     conditions: dict[tuple, list] = defaultdict(list)
-    for result in results:
+    references: dict[tuple, list] = defaultdict(list)
+    for result in main:
         conditions[_condition(result)].append(result)
-    first = results[0].spec
-    rate = results[0].sidecar["rate_hz"]
+    for result in results:
+        if result.spec.reference:
+            references[_condition(result)].append(result)
+    first = main[0].spec
+    rate = main[0].sidecar["rate_hz"]
     rate_text = (f"{rate:g} Hz (`--rate`; not the controller file's)" if first.rate is not None
                  else f"{rate:g} Hz (the controller file's)")
     options = "".join(f" --{key} {value:g}" for key, value in
                       (("cycles", first.cycles if first.cycles != CYCLES else None),
                        ("rate", first.rate)) if value is not None)
-    seeds = len({r.spec.seed for r in results})
+    seeds = len({r.spec.seed for r in main})
     if seeds > 1:
         options += f" --seeds {seeds}"
+    reference_rate = next((r.sidecar["rate_hz"] for r in results if r.spec.reference), None)
+    if reference_rate is None:
+        options += " --reference-rate 0"
+    elif reference_rate != REFERENCE_RATE:
+        options += f" --reference-rate {reference_rate:g}"
     md = [f"# Experiment `{name}`", "",
           f"Robot set `{first.robot}`, simulated plant `{first.plant}`, {first.cycles} cycles per "
           f"path, control at {rate_text}, {seeds} seed{'s' if seeds > 1 else ''} (initial rule "
           "centres and sensor noise) per run; errors are those of the simulator's true tip (the "
           "tracker's noise is not counted as tracking error). Columns 'paper' are the paper's own "
-          f"numbers for the same row. Rerun: `tdcr experiment {name}{options} --out DIR`.", ""]
+          "numbers for the same row." + (
+              "" if reference_rate is None else
+              f" The column 'RMSE at {_rate_text(reference_rate)}' is every run again at "
+              f"{reference_rate:g} Hz, the near-continuous reference beside the control rate's "
+              "figure (`--reference-rate`).") + f" Rerun: `tdcr experiment {name}{options} --out DIR`.",
+          ""]
     tests, figures = [], []
     for index, (condition, runs) in enumerate(conditions.items()):
-        md += [f"## {_condition_title(condition)}", ""] + _table(name, condition, runs) + [""]
+        md += [f"## {_condition_title(condition)}", ""] + _table(
+            name, condition, runs, references.get(condition, [])) + [""]
         md += _per_path(runs)
         for better, baseline in [(b, o) for b in ADAPTIVE
                                  for o in ("SMC", "RMRC", "SMC+Fuzzy_f", "SMC+Fuzzy_s")]:
@@ -260,7 +298,7 @@ def _run_entry(result: "RunResult") -> dict:
             "robot": spec.robot, "plant": spec.plant, "load_g": spec.load_g,
             "load_mode": spec.load_mode, "period_s": spec.period, "cycles": spec.cycles,
             "allocation": spec.allocation, "seed": spec.seed,
-            "rate_hz": result.sidecar["rate_hz"],
+            "rate_hz": result.sidecar["rate_hz"], "reference": spec.reference,
             "rmse_mm": m["rmse_mm"], "sd_mm": m["sd_mm"], "se_mm": m["se_mm"],
             "rmse_rel_pct": m["rmse_rel_pct"], "sd_rel_pct": m["sd_rel_pct"],
             "fermse_N": m["fermse_N"], "dynamic_term_N": m["dynamic_term_N"],

@@ -21,10 +21,17 @@ def free_space(tmp_path_factory):
     return folder, json.loads((folder / "report.json").read_text())
 
 
+def main_runs(report: dict) -> list[dict]:
+    """The runs at the control rate (not the near-continuous reference's)."""
+    return [run for run in report["runs"] if not run["reference"]]
+
+
 def test_report_json_has_one_entry_per_run(free_space):
     folder, report = free_space
     assert report["experiment"] == "free-space"
-    assert len(report["runs"]) == len(EXPERIMENTS["free-space"]())
+    specs = EXPERIMENTS["free-space"]()
+    assert len(main_runs(report)) == len(specs)
+    assert len(report["runs"]) == 2 * len(specs)  # each again at the reference rate
     for run in report["runs"]:
         assert REQUIRED_KEYS <= set(run)
         assert run["rmse_mm"] > 0 and run["sd_mm"] > 0
@@ -35,7 +42,7 @@ def test_report_json_has_one_entry_per_run(free_space):
 
 def test_afsmc_beats_smc_and_the_allocation_prevents_slack(free_space):
     _, report = free_space
-    runs = {(r["trajectory"], r["controller"], r["allocation"]): r for r in report["runs"]}
+    runs = {(r["trajectory"], r["controller"], r["allocation"]): r for r in main_runs(report)}
     for trajectory in ("circle", "compound"):
         assert (runs[(trajectory, "AFSMC", "antagonistic")]["rmse_mm"]
                 < runs[(trajectory, "SMC", "antagonistic")]["rmse_mm"])
@@ -55,7 +62,7 @@ def test_report_md_puts_the_paper_beside_ours(free_space):
     for path in ("circle", "compound"):  # a mean must not hide a path AFSMC loses
         line = next(line for line in text.splitlines()
                     if line.startswith(f"- {path}: AFSMC ") and " vs SMC " in line)
-        runs = {r["controller"]: r["rmse_mm"] for r in report["runs"]
+        runs = {r["controller"]: r["rmse_mm"] for r in main_runs(report)
                 if r["trajectory"] == path and r["allocation"] == "antagonistic"}
         verdict = "better" if runs["AFSMC"] < runs["SMC"] else "WORSE"
         assert line == (f"- {path}: AFSMC {runs['AFSMC']:.3f} mm vs SMC {runs['SMC']:.3f} mm "
@@ -73,7 +80,8 @@ def test_run_logs_are_tdcr_run_1_with_the_declared_model(free_space):
         assert run.robot.L == pytest.approx(0.148) and run.sidecar["friction"]["model"] == \
             "dahl_capstan"
         assert np.all(run.tensions >= 0.0) and np.all(run.command >= 0.0)
-        assert run.rate == pytest.approx(60.0)
+        assert run.rate == pytest.approx(entry["rate_hz"])
+        assert entry["rate_hz"] == (1000.0 if entry["reference"] else 60.0)
         error = np.linalg.norm(np.column_stack([run.extras["true_x"], run.extras["true_y"]])
                                - run.tip_desired, axis=1)
         assert np.sqrt(np.mean(error ** 2)) * 1e3 == pytest.approx(entry["rmse_mm"], rel=1e-9)
@@ -96,7 +104,7 @@ def test_unknown_experiment_is_a_clear_error(capsys, tmp_path):
 def test_the_control_rate_can_be_set_for_every_run_and_the_report_says_so(tmp_path):
     folder = run_experiment("appendix-b", tmp_path, progress=False, cycles=1, rate=120.0)
     report = json.loads((folder / "report.json").read_text())
-    for entry in report["runs"]:
+    for entry in main_runs(report):
         assert entry["rate_hz"] == 120.0 and entry["name"].endswith("_120Hz")
         assert read_run(folder / entry["run_log"]).rate == pytest.approx(120.0)  # rows at 120 Hz
     text = (folder / "report.md").read_text()
@@ -111,7 +119,8 @@ def test_a_rate_out_of_range_is_a_clear_error(capsys, tmp_path, rate):
 
 
 def test_seeds_give_every_row_its_spread_and_pair_the_comparisons(tmp_path):
-    folder = run_experiment("appendix-b", tmp_path, progress=False, cycles=1, seeds=3, jobs=2)
+    folder = run_experiment("appendix-b", tmp_path, progress=False, cycles=1, seeds=3, jobs=2,
+                            reference_rate=None)
     report = json.loads((folder / "report.json").read_text())
     seeds = {}
     for entry in report["runs"]:
@@ -136,3 +145,35 @@ def test_seeds_give_every_row_its_spread_and_pair_the_comparisons(tmp_path):
                              trajectory="compound", cycles=1))
     pooled = next(e for e in seeds["compound", "AFSMC-RA"] if e["seed"] == 0)
     assert pooled["rmse_mm"] == serial.metrics["rmse_mm"]
+
+
+def test_every_row_carries_the_same_runs_at_the_reference_rate(free_space):
+    folder, report = free_space
+    at = {(r["trajectory"], r["controller"], r["allocation"], r["reference"]): r
+          for r in report["runs"]}
+    text = (folder / "report.md").read_text()
+    assert "| Trajectory | Controller | RMSE (mm) | paper | RMSE at 1 kHz (mm) |" in text
+    for trajectory in ("circle", "compound"):
+        for controller in ("SMC", "AFSMC", "AFSMC-RA"):
+            main = at[trajectory, controller, "antagonistic", False]
+            reference = at[trajectory, controller, "antagonistic", True]
+            assert reference["rate_hz"] == 1000.0 and reference["name"].endswith("_1000Hz")
+            assert reference["rmse_mm"] != main["rmse_mm"]  # a run of its own
+            assert (f"| {trajectory} | {controller} | {main['rmse_mm']:.3f} | "
+                    in text)
+            row = next(line for line in text.splitlines()
+                       if line.startswith(f"| {trajectory} | {controller} | "))
+            assert row.split(" | ")[4] == f"{reference['rmse_mm']:.3f}"
+    mean = next(line for line in text.splitlines() if line.startswith("| mean | AFSMC | "))
+    expected = np.mean([at[t, "AFSMC", "antagonistic", True]["rmse_mm"]
+                        for t in ("circle", "compound")])
+    assert mean.split(" | ")[4] == f"{expected:.3f}"
+
+
+def test_no_reference_rate_gives_the_table_without_its_column(tmp_path):
+    folder = run_experiment("appendix-b", tmp_path, progress=False, cycles=1,
+                            reference_rate=None)
+    report = json.loads((folder / "report.json").read_text())
+    assert not any(r["reference"] for r in report["runs"])
+    text = (folder / "report.md").read_text()
+    assert "RMSE at" not in text and "--reference-rate 0" in text
