@@ -12,8 +12,9 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
-from processes import free_port, stop
+from processes import free_port, stop, wait_for
 
 playwright = pytest.importorskip("playwright.sync_api")
 CHROMIUM = shutil.which("chromium")
@@ -67,7 +68,7 @@ def test_operator_starts_a_run_and_stops_it_from_the_page(console):
          "--bus", bus], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     second_url = f"http://127.0.0.1:{second_port}"
     try:
-        _operate(process, url, runs, second_url)
+        _operate(process, url, runs, second_url, bus)
     finally:
         stop(second)
 
@@ -86,7 +87,36 @@ def opened(page, url: str) -> None:
             time.sleep(0.5)
 
 
-def _operate(process, url, runs, second_url):
+def tip_speeds_after(bus: str, press, robot: str = "experiment"
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Listen to the core's states on ``bus``, call ``press()`` (the E-stop), and return the
+    tip's speed (m/s, from the encoders' q) over the RELAXED states before and from 2 s after
+    the stop (5 s of them, waited for as events)."""
+    from app.bus import ZenohBus
+    from app.messages import Mode, State, decode
+    from control_core import load_robot, tip_position
+
+    arm, relaxed = load_robot(robot), []
+    peer = ZenohBus(connect=bus)
+    try:
+        def on_state(key, payload):
+            state = decode(payload, expect=State)
+            if state.mode == Mode.RELAXED:
+                relaxed.append((state.t, np.array(state.q)))
+        peer.subscribe("tdcr/state", on_state)
+        press()
+        wait_for(lambda: len(relaxed) > 1 and relaxed[-1][0] - relaxed[0][0] > 5.0,
+                 timeout=300.0, what="5 s of states after the emergency stop")
+    finally:
+        peer.close()
+    t = np.array([r[0] for r in relaxed])
+    tips = np.array([tip_position(arm, q) for _, q in relaxed])
+    speed = np.linalg.norm(np.diff(tips, axis=0), axis=1) / np.diff(t)
+    after = t[1:] - t[0] >= 2.0
+    return speed[~after], speed[after]
+
+
+def _operate(process, url, runs, second_url, bus):
     with playwright.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=[
             "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
@@ -132,7 +162,12 @@ def _operate(process, url, runs, second_url):
             page.get_by_role("button", name="Apply load").click()
             page.wait_for_function(GROWN, arg=[switching, 3.0 * before], timeout=120_000)
             page.screenshot(path=str(SCREENSHOTS / "running.png"), full_page=True)
-            page.get_by_role("button", name="EMERGENCY STOP").click()
+            # the emergency stop (category 1, a ramp): the simulated arm, 100 g and all, is at
+            # rest within 2 s (it has the live simulator's structural damping)
+            stopping, rest = tip_speeds_after(
+                bus, page.get_by_role("button", name="EMERGENCY STOP").click)
+            assert stopping.max() > 5e-3  # it was moving (the check below can fail)
+            assert rest.size > 60 and rest.max() < 1e-3, rest.max()
             mode("RELAXED", 60_000)
             page.get_by_role("button", name="Reset").click()
             mode("IDLE", 60_000)
