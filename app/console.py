@@ -499,8 +499,9 @@ def _status_markdown(status: Status | None, core_alive: bool,
     # and the plots shown are the last ones seen, and the page says so
     stale = (f"  \n**no state for {state_age:.1f} s**: the arm shown is the last one seen"
              if state_age is not None and state_age > STALE_AFTER else "")
-    late = (f", {status.late_cycles} missed cycle{'s' if status.late_cycles > 1 else ''}"
-            if status.late_cycles else "")
+    late = (f", {status.late_cycles} missed cycle{'s' if status.late_cycles > 1 else ''} "
+            f"since the core started (start lateness p99 {status.lateness_ms[1]:.1f} ms, max "
+            f"{status.lateness_ms[2]:.1f} ms)" if status.late_cycles else "")
     recording = f"  \nrecording `{status.recording}`" if status.recording else ""
     if run_time is not None:  # the plots' time is the core's; the run's own clock is this
         recording += f"  \nrun time {run_time:.1f} s"

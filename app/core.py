@@ -39,7 +39,8 @@ from . import software_version
 from .headless import antagonistic
 from .messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, SetLoad, Start,
                        State, Status, Stop, TakeControl)
-from .runlog import INTERNAL_COLUMNS, RunLogWriter
+from .runlog import LIVE_COLUMNS, RunLogWriter
+from .timing import LatenessHistogram
 
 RecorderFactory = Callable[[str, dict], RunLogWriter]
 
@@ -103,6 +104,10 @@ class ControlCore:
         self.last_tensions = self._minimum_tensions()  # the last cycle's command
         self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
         self.late_at_run_start = 0  # late_cycles when the run under way began
+        self.lateness = LatenessHistogram()  # every cycle's start since the core started
+        self.run_lateness = LatenessHistogram()  # the run under way's
+        self.wall = math.nan  # the process's monotonic clock at this cycle's start (s)
+        self.run_wall_start = math.nan  # ... at the run's first row
         self.runs_started = 0
         self.status_changed = True
 
@@ -366,6 +371,15 @@ class ControlCore:
                          f"missed; {self.late_cycles} in all)")
         self.status_changed = True
 
+    def clock(self, wall: float, lateness: float = math.nan) -> None:
+        """This cycle's start on the process's monotonic clock and how late it started
+        against its deadline (s; NaN where the loop does not pace it): the run log's ``t_wall``
+        column and the lateness figures of the status and of the run log's sidecar."""
+        self.wall = wall
+        self.lateness.add(lateness)
+        if self.recorder is not None:
+            self.run_lateness.add(lateness)
+
     # -- one cycle -------------------------------------------------------------------------
     def cycle(self, frame: SensorFrame) -> tuple[np.ndarray, State]:
         """The tensions for this cycle and the state to publish (the step order above)."""
@@ -415,13 +429,15 @@ class ControlCore:
         if self.recorder is not None and self.mode == Mode.RUNNING:
             try:
                 if self.run_started_at is None:  # the run's first row: its clock starts
-                    self.run_started_at = frame.t
+                    self.run_started_at, self.run_wall_start = frame.t, self.wall
                     self.late_at_run_start = self.late_cycles
                 # the sensors' own time (a rig's clock, late cycles included), from the run's
                 # first row; the reference's clock is run_time
                 self.recorder.write_row(frame.t - self.run_started_at, frame.q, frame.dq,
                                         frame.tensions, tip,
-                                        reference.p, tensions, _internals(frame, output))
+                                        reference.p, tensions,
+                                        (*_internals(frame, output),
+                                         self.wall - self.run_wall_start))
             except (OSError, ValueError) as error:  # a full disk must not stop the control
                 self._hold(reference.p,
                            f"recording failed, run stopped: {type(error).__name__}: {error}")
@@ -434,6 +450,7 @@ class ControlCore:
         return Status(mode=self.mode, robot=self.robot.name, driver=self.driver_name,
                       controller=self.controller_name, trajectory=self.trajectory_name,
                       rate_hz=1.0 / self.dt, late_cycles=self.late_cycles,
+                      lateness_ms=self.lateness.summary_ms(),
                       recording=str(self.recorder.csv_path) if self.recorder else "",
                       message=self.message, operator=self.operator or "")
 
@@ -489,6 +506,7 @@ class ControlCore:
                        # a tip load switched on from a console (undeclared: not in the model)
                        "switched_load_at_start": self.switched_load}
             self.load_changes = []
+            self.run_lateness = LatenessHistogram()
             try:
                 self.recorder = self.recorder_factory(name, sidecar)
             except (OSError, ValueError) as error:  # no run without its record
@@ -510,8 +528,11 @@ class ControlCore:
         if self.recorder is not None:
             recorder, self.recorder = self.recorder, None
             try:  # what was written is on disk; the rest flushes now, and why it ended
+                p50, p99, latest = self.run_lateness.summary_ms()
                 recorder.close(ended=why, rows=recorder.rows_written,
                                late_cycles=self.late_cycles - self.late_at_run_start,
+                               lateness_ms={"p50": p50, "p99": p99, "max": latest,
+                                            "cycles": self.run_lateness.count},
                                load_changes=self.load_changes)
             except OSError as error:  # e.g. the disk that failed a row: say so, keep going
                 note = f"; closing the run log failed: {error}"
@@ -561,9 +582,10 @@ def _pair(values: object) -> tuple[float, float]:
 
 def recorder_in(folder: Path) -> RecorderFactory:
     """Run logs written to ``folder`` as ``NAME.csv`` / ``NAME.json`` (tdcr-run/1), with the
-    columns an experiment's logs have too (``INTERNAL_COLUMNS``)."""
+    columns an experiment's logs have too (``INTERNAL_COLUMNS``) and the wall clock
+    (``LIVE_COLUMNS``)."""
     folder.mkdir(parents=True, exist_ok=True)
-    return lambda name, sidecar: RunLogWriter(folder / name, sidecar, INTERNAL_COLUMNS)
+    return lambda name, sidecar: RunLogWriter(folder / name, sidecar, LIVE_COLUMNS)
 
 
 def _internals(frame: SensorFrame, output) -> np.ndarray:

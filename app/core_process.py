@@ -18,7 +18,8 @@ Per cycle, in this order (see ``app.core`` for what the core does inside):
 5. sleep to the next deadline. Deadlines are absolute (start + k dt), so the rate does not
    drift; a cycle that starts more than one period late counts every period it missed, a stall
    of the core (``STALL``) is said as such, and the schedule restarts from now, rather than
-   running a burst of catch-up cycles.
+   running a burst of catch-up cycles. How late each cycle started goes into the status
+   (p50 / p99 / max) and the run log (its ``t_wall`` column, its sidecar's ``lateness_ms``).
 
 The simulator does not wait in ``step``: this loop paces it to real time. A driver that paces
 itself (``driver.paces``, the rig: its ``step`` returns at the next cycle start) is not slept
@@ -28,6 +29,7 @@ for again; its own late cycles (``driver.late_cycles``) are counted as the loop'
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import queue
 import threading
@@ -128,7 +130,10 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
             frame = SensorFrame(t=0.0, q=np.zeros(2), dq=np.zeros(2), tensions=np.zeros(4),
                                 tip=None)
         deadline = time.monotonic()
+        lateness = math.nan  # how late this cycle started against its deadline (s)
         while not stop.is_set() and (max_cycles is None or cycles < max_cycles):
+            core.clock(time.monotonic(), lateness)
+            lateness = math.nan  # (unless the pacing below measures the next one)
             # 1. what arrived: an emergency stop before anything else, then a bounded share
             while True:  # every liveliness change first: who may command is known
                 try:
@@ -221,9 +226,12 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
             now = time.monotonic()
             if now > deadline + dt:  # every period it missed counts, not the one event
                 core.late(int((now - deadline) / dt), now - deadline)
-                deadline = now
+                lateness, deadline = now - deadline, now
             elif deadline > now:
                 _sleep_until(deadline, stop, emergency)
+                lateness = time.monotonic() - deadline
+            else:
+                lateness = now - deadline
     finally:
         if driver_ok:  # first: whatever else fails below, the plant is left without tension
             _close(driver)

@@ -89,7 +89,10 @@ class Status(_Message, tag="status"):
     controller: str = ""
     trajectory: str = ""
     rate_hz: float = 0.0
-    late_cycles: int = 0  # control periods missed (a stall of n periods counts n)
+    late_cycles: int = 0  # control periods missed since the core started (a stall of n: n)
+    # ms, how late the cycles started against their deadlines since the core started: p50,
+    # p99, max (0 where the loop does not pace itself: a rig's drive does)
+    lateness_ms: tuple[float, float, float] = (0.0, 0.0, 0.0)
     recording: str = ""  # the run log being written, "" when none
     message: str = ""  # why the last transition happened (errors in full)
     operator: str = ""  # the console in control (its liveliness name), "" when none

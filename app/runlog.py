@@ -47,7 +47,7 @@ from control_core.robot import (FRICTION_SCHEMA, MODEL_EFFECTS_SCHEMA, ROBOT_SCH
                                 ModelEffects, Robot)
 
 __all__ = [
-    "BASE_COLUMNS", "FORMAT", "INTERNAL_COLUMNS", "MIN_COLUMNS", "RecordedRun", "RunLogError", "RunLogWriter",
+    "BASE_COLUMNS", "FORMAT", "INTERNAL_COLUMNS", "LIVE_COLUMNS", "MIN_COLUMNS", "RecordedRun", "RunLogError", "RunLogWriter",
     "read_run", "validate_sidecar", "write_run",
 ]
 
@@ -61,6 +61,10 @@ BASE_COLUMNS: tuple[str, ...] = ("t", "q1", "q2", "dq1", "dq2", "f1", "f2", "f3"
 INTERNAL_COLUMNS: tuple[str, ...] = ("true_x", "true_y", "true_friction1", "true_friction2",
                                      "f_hat1", "f_hat2", "W_hat1", "W_hat2", "s1", "s2",
                                      "F_d1", "F_d2")
+# A live run's log adds the wall clock: ``t_wall`` (s), the process's monotonic clock at each
+# cycle's start, from the run's first row. ``t`` is the plant's (or a rig's) own clock, which a
+# stall of the core does not advance: t_wall - t grows by every stall.
+LIVE_COLUMNS: tuple[str, ...] = INTERNAL_COLUMNS + ("t_wall",)
 MIN_COLUMNS: tuple[str, ...] = BASE_COLUMNS[:BASE_COLUMNS.index("yd") + 1]
 COMMAND_COLUMNS: tuple[str, ...] = BASE_COLUMNS[len(MIN_COLUMNS):]
 

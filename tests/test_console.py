@@ -142,7 +142,10 @@ def test_the_controllers_insides_are_plotted_over_the_chosen_window(page):
     console, bus = page
     for k in range(120):  # 2 s at 60 Hz
         bus.publish(NAMES["state"], encode(insides(k)))
-    until(lambda: len(console.switching_plot.data[0]) == 120, "two seconds of states")
+    # (every plot: the redraw thread sets them one after another)
+    insides_plots = (console.force_plot, console.switching_plot, console.sliding_plot)
+    until(lambda: all(len(plot.data[0]) == 120 for plot in
+                      (*insides_plots, console.friction_plot)), "two seconds of states")
     t, w1, w2 = console.switching_plot.data
     assert w1 == pytest.approx([0.1 * k for k in range(120)]) and set(w2) == {-0.1}
     assert console.force_plot.data[1] == pytest.approx([-1.0 - k for k in range(120)])
@@ -153,7 +156,8 @@ def test_the_controllers_insides_are_plotted_over_the_chosen_window(page):
     console.window.value = 2.0  # the operator narrows every plot to the last 1 s ... 2 s
     for k in range(120, 240):
         bus.publish(NAMES["state"], encode(insides(k)))
-    until(lambda: console.sliding_plot.data[0][-1] == 239 / 60, "the last state")
+    until(lambda: all(plot.data[0][-1] == 239 / 60 for plot in
+                      (*insides_plots, console.friction_plot)), "the last state")
     for plot in (console.force_plot, console.switching_plot, console.friction_plot,
                  console.tension_plot, console.error_plot):
         assert plot.data[0][0] >= 239 / 60 - 2.0 - 1e-9 and plot.data[0][-1] == 239 / 60

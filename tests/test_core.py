@@ -115,7 +115,7 @@ def test_start_approaches_runs_records_and_holds_the_end(tmp_path):
     assert run.sidecar["ended"] == "run complete: holding its end point"
     assert run.sidecar["rows"] == len(running) and run.sidecar["late_cycles"] == 0
     # the controller's insides, in the columns an experiment's logs have, equal to the states
-    assert tuple(run.extras) == INTERNAL_COLUMNS
+    assert tuple(run.extras) == INTERNAL_COLUMNS + ("t_wall",)
     for names, field in ((("f_hat1", "f_hat2"), "f_hat"), (("W_hat1", "W_hat2"), "switching"),
                          (("s1", "s2"), "s"), (("F_d1", "F_d2"), "force"),
                          (("true_friction1", "true_friction2"), "true_friction")):
@@ -326,7 +326,8 @@ def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
     assert writer.written == 50 and writer.closed
     assert writer.ending == {"ended": "recording failed, run stopped: OSError: [Errno 28] No "
                                       "space left on device", "rows": 50, "late_cycles": 0,
-                             "load_changes": []}
+                             "lateness_ms": {"p50": 0.0, "p99": 0.0, "max": 0.0, "cycles": 0},
+                             "load_changes": []}  # (unpaced: no deadlines to be late for)
     assert [s.seq for s in h.states] == list(range(1, 201))  # the loop kept its cycles
     assert np.all(commands(h.states) >= 0.0)
 
@@ -750,6 +751,35 @@ def test_a_stall_of_the_core_is_said_as_such_with_the_cycles_it_missed(tmp_path)
     assert h.core.late_cycles >= 22
     said = [m for m in h.messages() if m.startswith("the control core stalled for ")]
     assert said and "cycles missed" in said[0] and "lost" not in said[0]
+    p50, p99, latest = h.statuses[-1].lateness_ms  # the cycle after the stall started late
+    assert latest >= 380.0 and p50 < latest
+
+
+class RunStallingSimulator(Simulator):
+    """Stalls the process for 0.4 s once, at the plant's t = 3 s."""
+
+    def step(self, tensions):
+        frame = super().step(tensions)
+        if round(frame.t * self.rate) == 180:
+            time.sleep(0.4)
+        return frame
+
+
+def test_the_run_log_records_the_wall_clock_beside_the_plants(tmp_path):
+    """A stall of the core does not advance the plant's t: it shows in t_wall - t, and the
+    sidecar gives the run's lateness (not paced here: no deadlines, so no lateness figures)."""
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    h = Harness(tmp_path, driver=RunStallingSimulator(robot, load_plant("ideal"),
+                                                      rate=params.rate))
+    h.at(5, Start(trajectory="circle", period=6.0, cycles=1)).run(500)
+    run = read_run(next(h.folder.glob("*.csv")))
+    drift = run.extras["t_wall"] - run.t  # s
+    assert np.all(np.diff(run.extras["t_wall"]) > 0.0)
+    steps = np.sort(np.diff(drift))
+    assert steps[-1] >= 0.38 and steps[-2] < 0.1  # the one stall, as long as it was
+    began = h.states[h.first(Mode.RUNNING)].t  # the plant's t at the run's first row
+    assert run.t[np.diff(drift).argmax() + 1] + began == pytest.approx(3.0, abs=0.02)
+    assert run.sidecar["lateness_ms"]["cycles"] == 0  # unpaced: no deadline to be late for
 
 
 def test_the_live_core_runs_the_simulator_at_the_rate_asked_for():
