@@ -279,7 +279,7 @@ def _core(args: argparse.Namespace) -> int:
 
     from app.bus import ZenohBus
     from app.core_process import serve
-    from app.realtime import freeze_heap, prioritise_this_thread
+    from app.realtime import freeze_heap, prioritise_this_thread, switch_threads_often
 
     core, driver = _make_core(args)
     stop = threading.Event()
@@ -292,6 +292,7 @@ def _core(args: argparse.Namespace) -> int:
     core.warm_up()  # the compiled kernels load now, not in the first cycles or the first Start
     # after the bus's threads have started (they keep the ordinary policy)
     scheduling = prioritise_this_thread(args.scheduling)
+    switch_threads_often()
     freeze_heap()
     print(f"control core: {core.robot.name} on {core.driver_name}, {1 / core.dt:g} Hz, bus "
           f"{args.listen}, run logs in {args.record}; {scheduling}", flush=True)

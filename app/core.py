@@ -65,6 +65,15 @@ class CoreSettings:
     estop_ramp: float = 1.0
 
 
+@dataclass(frozen=True)
+class PreparedStart:
+    """A Start's costly part, done: its checked trajectory and a fresh controller."""
+
+    command: Start
+    trajectory: Trajectory
+    controller: Controller
+
+
 class ControlCore:
     """Modes (``messages.Mode``), references and safety around a controller and a driver."""
 
@@ -202,38 +211,59 @@ class ControlCore:
             self._start(command)
 
     def _start(self, command: Start) -> None:
+        if self.start_refusal(command) is None:
+            self.begin(self.prepare_start(command))
+
+    def start_refusal(self, command: Start) -> str | None:
+        """Why the core cannot start a run now (an open-loop driver, its mode), said in the
+        status; None if it can."""
+        reason = None
         if self.open_loop:
-            self._refuse(f"start refused: {self.driver_name} is open loop (it plays frames back "
-                         "whatever is commanded)")
-            return
-        if self.mode not in (Mode.IDLE, Mode.HOLD):
+            reason = (f"start refused: {self.driver_name} is open loop (it plays frames back "
+                      "whatever is commanded)")
+        elif self.mode not in (Mode.IDLE, Mode.HOLD):
             first = "reset" if self.mode in (Mode.RELAXED, Mode.FAULT) else "stop"
-            self._refuse(f"start refused in {self.mode.value}: {first} first")
-            return
+            reason = f"start refused in {self.mode.value}: {first} first"
+        if reason is not None:
+            self._refuse(reason)
+        return reason
+
+    def prepare_start(self, command: Start) -> PreparedStart | str:
+        """What a Start costs milliseconds for (the trajectory, its checks, a fresh
+        controller), from the core's fixed configuration only (robot, gains, settings), so the
+        process may run it off the loop's thread; a reason (str) where the Start is refused.
+        ``begin`` then swaps it in at a cycle boundary."""
         if command.controller not in CONTROLLER_KINDS:
-            self._refuse(f"unknown controller {_shown(command.controller)} "
-                         f"(known: {', '.join(CONTROLLER_KINDS)})")
-            return
+            return (f"unknown controller {_shown(command.controller)} "
+                    f"(known: {', '.join(CONTROLLER_KINDS)})")
         settings = self.settings
         if not (1 <= command.cycles <= settings.max_cycles
                 and 0.0 < command.period <= settings.max_period):
-            self._refuse(f"start refused: cycles must be 1-{settings.max_cycles} and the period "
-                         f"in (0, {settings.max_period:g}] s, got {command.cycles}, "
-                         f"{command.period:g} s")
-            return
+            return (f"start refused: cycles must be 1-{settings.max_cycles} and the period "
+                    f"in (0, {settings.max_period:g}] s, got {command.cycles}, "
+                    f"{command.period:g} s")
         if command.trajectory not in settings.trajectories:
-            self._refuse(f"start refused: unknown trajectory {_shown(command.trajectory)} (known: "
-                         f"{', '.join(settings.trajectories)})")
-            return
+            return (f"start refused: unknown trajectory {_shown(command.trajectory)} (known: "
+                    f"{', '.join(settings.trajectories)})")
         try:
             trajectory = self._checked_trajectory(command.trajectory, command.period,
                                                   command.cycles, command.smooth)
         except (ConfigError, WorkspaceError, FileNotFoundError, ValueError) as error:
-            self._refuse(f"start refused: {error}")
+            return f"start refused: {error}"
+        controller = make_controller(command.controller, self.robot, self.params,
+                                     seed=self.settings.seed)
+        return PreparedStart(command, trajectory, controller)
+
+    def begin(self, prepared: PreparedStart | str) -> None:
+        """Start the prepared run (or say why it was refused), if the mode still allows it:
+        the core may have stopped or faulted while the Start was being prepared."""
+        if isinstance(prepared, str):
+            self._refuse(prepared)
             return
-        self.controller_name = command.controller
-        self.controller = make_controller(command.controller, self.robot, self.params,
-                                          seed=self.settings.seed)
+        if self.start_refusal(prepared.command) is not None:
+            return
+        command, trajectory = prepared.command, prepared.trajectory
+        self.controller_name, self.controller = command.controller, prepared.controller
         self.trajectory, self.trajectory_name = trajectory, command.trajectory
         self.run_request = command
         # from the hold point: the jog offset, returning to zero, stays on top of it

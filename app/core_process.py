@@ -3,10 +3,13 @@
 Per cycle, in this order (see ``app.core`` for what the core does inside):
 
 1. take what arrived: an emergency stop first, whatever else waits; then at most
-   ``COMMANDS_PER_CYCLE`` commands and console liveliness events, oldest first, and of those at
-   most one Start (its checks cost milliseconds) - the rest wait for the next cycles, and what
-   does not fit the inbox (``INBOX_LIMIT``) is dropped and counted in one status, so a flood of
-   commands costs each cycle a bounded amount of work and the loop keeps its rate. Commands
+   ``COMMANDS_PER_CYCLE`` commands and console liveliness events, oldest first - the rest wait
+   for the next cycles, and what does not fit the inbox (``INBOX_LIMIT``) is dropped and
+   counted in one status, so a flood of commands costs each cycle a bounded amount of work and
+   the loop keeps its rate. A Start's costly part (its trajectory, the checks, a fresh
+   controller: milliseconds, more than a 1 kHz period) is prepared on a thread of its own, one
+   Start at a time, and swapped in at the first cycle boundary after it is ready, unless an
+   emergency stop came after it or the mode no longer allows it (``ControlCore.begin``). Commands
    are decoded and checked by ``app.messages`` on arrival (a payload that is not a valid
    command is refused with a status message). A Reset resets the driver here; a rig's reset
    holds the arm for seconds, and an emergency stop arriving meanwhile ends it (the driver is
@@ -55,10 +58,14 @@ INBOX_LIMIT = 256  # items waiting, at most: beyond, an arrival is dropped and c
 
 def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
           stop: threading.Event | None = None, max_cycles: int | None = None,
-          pace: bool = True, report: Callable[[Status], None] | None = None) -> None:
+          pace: bool = True, report: Callable[[Status], None] | None = None,
+          prepare_apart: bool | None = None) -> None:
     """Run until ``stop`` is set (or ``max_cycles`` have run); always leaves the driver closed
     and the run log closed. ``pace=False`` runs the cycles back to back (simulation tests).
-    ``report`` also gets every status whose mode or message changed (the terminal's log)."""
+    ``report`` also gets every status whose mode or message changed (the terminal's log).
+    ``prepare_apart``: prepare a Start on its own thread (default: when paced; unpaced, in
+    the cycle, so that a simulation test's cycles are deterministic)."""
+    prepare_apart = pace if prepare_apart is None else prepare_apart
     stop = stop or threading.Event()
     names = keys(arm)
     inbox: queue.Queue = queue.Queue(maxsize=INBOX_LIMIT)
@@ -104,6 +111,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
             return
         deliver(("command", place, command))
 
+    preparer = _StartPreparer(core) if prepare_apart else None
     bus.subscribe(names["command"], on_command)
     bus.watch_alive(names["alive_console"] + "/*",
                     lambda key, alive: alive_events.put((key, alive)))
@@ -145,6 +153,14 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 emergency.clear()
                 core.handle(EmergencyStop(console="(first in line)"))
             started = False
+            if preparer is not None:  # a Start prepared meanwhile: now, at a cycle boundary
+                ready = preparer.take()
+                if ready is not None:
+                    place, prepared = ready
+                    if place < last_estop[0]:
+                        core.refuse("start refused: an emergency stop came after it")
+                    else:
+                        core.begin(prepared)
             for _ in range(COMMANDS_PER_CYCLE):
                 try:
                     kind, key, value = inbox.get_nowait()
@@ -155,6 +171,10 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                     continue
                 command = value
                 if not core.obeys(command):  # (said in the status)
+                    continue
+                if isinstance(command, Start) and preparer is not None:
+                    if core.start_refusal(command) is None and not preparer.submit(key, command):
+                        core.refuse("start refused: another Start is being prepared")
                     continue
                 if isinstance(command, Start):
                     if started:  # its checks cost milliseconds: one per cycle
@@ -235,12 +255,56 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     finally:
         if driver_ok:  # first: whatever else fails below, the plant is left without tension
             _close(driver)
+        if preparer is not None:
+            preparer.close()
         core.shutdown()
         try:
             bus.publish(names["status"], encode(msgspec.structs.replace(
                 core.status(), message="control core stopped")))
         finally:
             bus.close()
+
+
+class _StartPreparer:
+    """One thread that runs ``ControlCore.prepare_start`` off the loop's thread, one Start at a
+    time: ``submit`` hands one over (False while another is under way), ``take`` returns the
+    finished one (its arrival place and the prepared run or the refusal), else None."""
+
+    def __init__(self, core: ControlCore) -> None:
+        self._core = core
+        self._work: queue.Queue = queue.Queue(maxsize=1)
+        self._done: queue.SimpleQueue = queue.SimpleQueue()
+        self._busy = False  # (only the loop's thread reads and writes it)
+        self._thread = threading.Thread(target=self._run, name="start-preparer", daemon=True)
+        self._thread.start()
+
+    def submit(self, place: int, command: Start) -> bool:
+        if self._busy:
+            return False
+        self._busy = True
+        self._work.put((place, command))
+        return True
+
+    def take(self) -> tuple | None:
+        try:
+            ready = self._done.get_nowait()
+        except queue.Empty:
+            return None
+        self._busy = False
+        return ready
+
+    def close(self) -> None:
+        self._work.put(None)
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        while (item := self._work.get()) is not None:
+            place, command = item
+            try:
+                prepared = self._core.prepare_start(command)
+            except Exception as error:  # a bug must not end the thread: refuse, say why
+                prepared = f"start refused: {type(error).__name__}: {error}"
+            self._done.put((place, prepared))
 
 
 def _close(driver: Driver) -> bool:

@@ -8,6 +8,8 @@ its rate while browsers, a console and Rerun share the machine).
   rest of the machine time should a cycle ever overrun for good. Threads the process has already
   started (the bus's) keep their ordinary policy: call this after the bus is open.
 * Otherwise a lower nice value where allowed, else nothing (said so).
+* a short interpreter switch interval, so that the loop gets the GIL soon while a Start is
+  prepared on another thread;
 * ``gc.freeze()`` after the kernels have loaded: everything allocated so far moves to the
   permanent generation, so the collector's full passes no longer walk the warm-up's objects
   inside a cycle.
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import gc
 import os
+import sys
 
 FIFO_PRIORITY = 10  # of 1..99: above every ordinary task, below the kernel's own RT threads
 
@@ -48,6 +51,13 @@ def prioritise_this_thread(policy: str = "auto") -> str:
         return "nice -10 (SCHED_FIFO not allowed)"
     except (OSError, AttributeError):
         return "ordinary scheduling (neither SCHED_FIFO nor a lower nice value is allowed)"
+
+
+def switch_threads_often(interval: float = 0.5e-3) -> None:
+    """Let a thread that wants the interpreter (the loop) have it within ``interval`` s of
+    asking, instead of the default 5 ms, while another thread (a Start being prepared) computes
+    in Python: at 1 kHz, 5 ms is five missed cycles."""
+    sys.setswitchinterval(interval)
 
 
 def freeze_heap() -> None:

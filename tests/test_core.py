@@ -4,6 +4,7 @@ The loop runs unpaced (cycles back to back) against the simulator; a script send
 when given cycles are published, as a console would.
 """
 
+import threading
 import time
 from dataclasses import replace
 
@@ -835,3 +836,48 @@ def test_a_watching_consoles_flood_is_dropped_on_arrival_and_the_operator_still_
     h.at(5, burst).run(12)
     assert h.modes()[-1] == Mode.APPROACH  # the operator's Start was not starved
     assert "5000 commands from consoles not in control ignored (test is)" in h.messages()
+
+
+class SlowPreparation:
+    """Wraps a core's ``prepare_start`` so that it takes ``seconds`` longer (a long path's
+    checks on a busy machine), and says when it is under way."""
+
+    def __init__(self, core, seconds):
+        self.prepare, self.seconds = core.prepare_start, seconds
+        self.begun = threading.Event()
+        core.prepare_start = self
+
+    def __call__(self, command):
+        self.begun.set()
+        time.sleep(self.seconds)
+        return self.prepare(command)
+
+
+def paced(h, cycles):
+    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=cycles, pace=True)
+    return h
+
+
+def test_a_start_is_prepared_off_the_loops_thread_and_swapped_in_at_a_cycle(tmp_path):
+    h = Harness(tmp_path)
+    slow = SlowPreparation(h.core, 0.4)  # 24 periods at 60 Hz
+    h.at(5, Start(trajectory="circle", period=6.0, cycles=1))
+    paced(h, 60)
+    assert slow.begun.is_set()
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH]
+    begun = h.first(Mode.APPROACH)
+    assert begun > 5 + 12  # the run began once prepared, the loop going on meanwhile ...
+    assert [s.seq for s in h.states] == list(range(1, 61))
+    assert h.core.late_cycles < 12  # ... not stalled for it (which would miss 24 periods)
+
+
+def test_an_emergency_stop_during_a_starts_preparation_refuses_it(tmp_path):
+    h = Harness(tmp_path)
+    SlowPreparation(h.core, 0.3)
+    start = Start(trajectory="circle", period=6.0, cycles=1)
+    h.at(5, start).at(6, start).at(8, EmergencyStop()).at(9, start)
+    paced(h, 50)
+    assert h.modes() == [Mode.IDLE, Mode.RELAXED]
+    assert "start refused: another Start is being prepared" in h.messages()  # the second
+    assert "start refused: an emergency stop came after it" in h.messages()  # the first
+    assert "start refused in relaxed: reset first" in h.messages()  # the one after the stop
