@@ -36,6 +36,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=300.0)
     parser.add_argument("--scheduling", choices=("auto", "fifo", "normal"), default="auto",
                         help="the core loop's scheduling (tdcr core --scheduling)")
+    parser.add_argument("--rate", type=float, default=60.0, help="the control rate (Hz)")
     args = parser.parse_args()
     chromium = shutil.which("chromium")
     if chromium is None:
@@ -49,7 +50,7 @@ def main() -> None:
     records = tempfile.mkdtemp(prefix="tdcr-bench-")
     console = subprocess.Popen([sys.executable, "-m", "app.cli", "console", "--port", str(port),
                                 "--bus", bus, "--record", records,
-                                "--scheduling", args.scheduling],
+                                "--scheduling", args.scheduling, "--rate", repr(args.rate)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     peer = None
     try:
@@ -86,7 +87,10 @@ def main() -> None:
             elapsed = time.monotonic() - start
             missed = statuses[-1].late_cycles - missed_before
             load = os.getloadavg()
-            print(f"{args.browsers} browsers, {elapsed:.0f} s, scheduling {args.scheduling}: {states[0] / elapsed:.1f} states/s "
+            p50, p99, latest = statuses[-1].lateness_ms
+            print(f"{args.rate:g} Hz, {args.browsers} browsers, {elapsed:.0f} s, scheduling "
+                  f"{args.scheduling}: cycle start lateness since the core started p50 {p50:.3f} "
+                  f"ms, p99 {p99:.3f} ms, max {latest:.3f} ms; {states[0] / elapsed:.1f} states/s "
                   f"received, {missed} control periods missed "
                   f"({missed / (elapsed * statuses[-1].rate_hz) * 100:.3f} %); load average "
                   f"{load[0]:.2f} / {load[1]:.2f} (1 / 5 min) on {os.cpu_count()} cores")
