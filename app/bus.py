@@ -15,6 +15,8 @@ import json
 import re
 import threading
 from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 Callback = Callable[[str, bytes], None]
@@ -112,11 +114,73 @@ def _matches(pattern: str, key: str) -> bool:
     return match(pattern.split("/"), key.split("/"))
 
 
+@dataclass(frozen=True)
+class Credentials:
+    """What a connecting peer presents (Zenoh's user/password authentication)."""
+
+    user: str
+    password: str = field(repr=False)
+
+
+@dataclass(frozen=True)
+class UserTable:
+    """What a listening peer (the control core) accepts: the users of ``path`` (Zenoh's
+    dictionary file, one ``user:password`` per line), of whom only ``operators`` may put
+    commands; the others watch (the state, the status) and may put an emergency stop (its own
+    key). A peer that is not in the file cannot connect at all."""
+
+    path: Path
+    operators: frozenset[str]
+
+    def watchers(self) -> list[str]:
+        return sorted(set(read_users(self.path)) - self.operators)
+
+
+MAX_FILE = 1 << 20  # bytes: a users or password file larger than this is refused unread
+_USER = re.compile(r"[A-Za-z0-9_.@-]{1,64}")
+
+
+def read_users(path: Path) -> list[str]:
+    """The user names of a Zenoh dictionary file, checked: every line ``user:password``."""
+    text = _small_text(path, "users file")
+    users = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        user, colon, password = line.partition(":")
+        if not (colon and _USER.fullmatch(user) and password):
+            raise ValueError(f"{path}: line {number} is not user:password (a user is 1-64 "
+                             "letters, digits or _.@-, the password not empty)")
+        users.append(user)
+    if not users:
+        raise ValueError(f"{path}: no users (one user:password per line)")
+    return users
+
+
+def read_password(path: Path) -> str:
+    """A password from the first line of ``path`` (a file, so that it is not on the command
+    line for every process list to show)."""
+    password = _small_text(path, "password file").splitlines()[0:1]
+    if not password or not password[0]:
+        raise ValueError(f"{path}: the first line must hold the password")
+    return password[0]
+
+
+def _small_text(path: Path, what: str) -> str:
+    path = Path(path)
+    if path.stat().st_size > MAX_FILE:
+        raise ValueError(f"{path}: a {what} of more than {MAX_FILE} bytes is refused")
+    return path.read_text(encoding="utf-8")
+
+
 def zenoh_config(*, listen: str | None = None, connect: str | None = None,
-                 lease_s: float = 1.0):
+                 lease_s: float = 1.0, credentials: Credentials | None = None,
+                 users: UserTable | None = None, arm: str = "tdcr"):
     """A peer configuration on explicit endpoints only: no multicast or gossip scouting, so
     nothing leaves the endpoints named (loopback by default). ``lease_s`` bounds how long a
-    frozen peer's liveliness token outlives it."""
+    frozen peer's liveliness token outlives it. ``credentials``: this peer's user and
+    password; ``users``: the peers this one accepts, and its access control (Zenoh's own:
+    an ingress rule denies the watchers' puts on ``ARM/command``)."""
     import zenoh
 
     config = zenoh.Config()
@@ -126,6 +190,22 @@ def zenoh_config(*, listen: str | None = None, connect: str | None = None,
     config.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
     config.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
     config.insert_json5("transport/link/tx/lease", str(int(lease_s * 1000)))
+    if credentials is not None:
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(credentials.user))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(credentials.password))
+    if users is not None:
+        config.insert_json5("transport/auth/usrpwd/dictionary_file",
+                            json.dumps(str(Path(users.path).resolve())))
+        watchers = users.watchers()
+        if watchers:
+            config.insert_json5("access_control", json.dumps({
+                "enabled": True, "default_permission": "allow",
+                "rules": [{"id": "watchers-do-not-command", "permission": "deny",
+                           "flows": ["ingress"], "messages": ["put", "delete"],
+                           "key_exprs": [f"{arm}/command"]}],
+                "subjects": [{"id": "watchers", "usernames": watchers}],
+                "policies": [{"rules": ["watchers-do-not-command"],
+                              "subjects": ["watchers"]}]}))
     return config
 
 
@@ -133,7 +213,8 @@ class ZenohBus(Bus):
     """Zenoh peer: ``listen`` on an endpoint (the control core) or ``connect`` to one."""
 
     def __init__(self, *, listen: str | None = None, connect: str | None = None,
-                 lease_s: float = 1.0) -> None:
+                 lease_s: float = 1.0, credentials: Credentials | None = None,
+                 users: UserTable | None = None, arm: str = "tdcr") -> None:
         import zenoh
 
         if not (listen or connect):
@@ -146,7 +227,8 @@ class ZenohBus(Bus):
         self._zenoh = zenoh
         try:
             self.session = zenoh.open(zenoh_config(listen=listen, connect=connect,
-                                                   lease_s=lease_s))
+                                                   lease_s=lease_s, credentials=credentials,
+                                                   users=users, arm=arm))
         except zenoh.ZError as error:  # e.g. the endpoint is taken by another process
             hint = (" (is another control core listening there? Give this one another "
                     "endpoint with --listen / --bus, or join that core with `tdcr console "

@@ -288,7 +288,7 @@ def _core(args: argparse.Namespace) -> int:
     if args.parent_pid is not None:  # started by `tdcr console`: never outlive it
         threading.Thread(target=_stop_when_orphaned, args=(args.parent_pid, stop),
                          daemon=True).start()
-    bus = ZenohBus(listen=args.listen)
+    bus = ZenohBus(listen=args.listen, users=_user_table(args), arm=args.arm)
     core.warm_up()  # the compiled kernels load now, not in the first cycles or the first Start
     # after the bus's threads have started (they keep the ordinary policy)
     scheduling = prioritise_this_thread(args.scheduling)
@@ -299,6 +299,38 @@ def _core(args: argparse.Namespace) -> int:
     serve(core, driver, bus, arm=args.arm, stop=stop,
           report=lambda status: print(f"{status.mode.value}: {status.message}", flush=True))
     return 0
+
+
+def _user_table(args: argparse.Namespace):
+    """The core's accepted users and operators (--users, --operators), checked; None: no
+    authentication (loopback on one machine)."""
+    from app.bus import UserTable, read_users
+
+    if args.users is None:
+        if args.operators:
+            raise ValueError("--operators needs --users (the file of users and passwords)")
+        return None
+    users = set(read_users(args.users))
+    operators = frozenset(name for name in (args.operators or "").split(",") if name)
+    unknown = sorted(operators - users)
+    if unknown:
+        raise ValueError(f"--operators: {', '.join(u[:64] for u in unknown[:5])} not in "
+                         f"{args.users}")
+    if not operators:
+        raise ValueError("--users needs --operators: the users who may command the arm "
+                         "(comma-separated; the others only watch)")
+    return UserTable(args.users, operators)
+
+
+def _credentials(args: argparse.Namespace):
+    """This console's user and password on the bus (--user, --password-file), or None."""
+    from app.bus import Credentials, read_password
+
+    if (args.user is None) != (args.password_file is None):
+        raise ValueError("--user and --password-file go together")
+    if args.user is None:
+        return None
+    return Credentials(args.user, read_password(args.password_file))
 
 
 def _stop_when_orphaned(parent: int, stop) -> None:
@@ -318,8 +350,12 @@ def _console(args: argparse.Namespace) -> int:
     from app.console import Console, run_console
 
     robot = _robot(args)
+    credentials = _credentials(args)
     if not args.no_core:
         _controller_set(args)  # a mistake the core would make is said here, before it starts
+        if _user_table(args) is not None and credentials is None:
+            raise ValueError("with --users this console needs --user and --password-file to "
+                             "join its own core")
         _check_bus_free(args.bus)  # ... and a taken endpoint, before the page is served
     # SIGINT and SIGTERM end the console once, between its steps, so the finally below stops
     # the core we started (SIGINT too, which a shell leaves ignored in a process it starts in
@@ -349,10 +385,13 @@ def _console(args: argparse.Namespace) -> int:
             command += ["--replay", str(args.replay)]
         if args.rig is not None:
             command += ["--rig", str(args.rig)]
+        if args.users is not None:
+            command += ["--users", str(args.users), "--operators", args.operators or ""]
         child = subprocess.Popen(command)
     try:
-        console = Console(robot, ZenohBus(connect=args.bus), host=args.host, port=args.port,
-                          arm=args.arm, rerun_port=args.rerun_port)
+        console = Console(robot, ZenohBus(connect=args.bus, credentials=credentials),
+                          host=args.host, port=args.port, arm=args.arm,
+                          rerun_port=args.rerun_port)
         if child is not None:
             _wait_for_core(console, child, args.bus, stop)
         if console.port != args.port:  # viser takes the next free port: say it plainly
@@ -446,6 +485,12 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
                              "of its first bending mode (0: none, the paper's model); the "
                              "controllers are not told of it")
     parser.add_argument("--arm", default="tdcr", help="the arm's name on the bus (key prefix)")
+    parser.add_argument("--users", type=Path, default=None, metavar="FILE",
+                        help="authenticate every peer of the core's bus against this Zenoh "
+                             "dictionary (one user:password per line; others cannot connect)")
+    parser.add_argument("--operators", default=None, metavar="NAMES",
+                        help="with --users: the users who may command the arm (comma-"
+                             "separated); the others watch and may only stop it (docs/bus.md)")
     parser.add_argument("--scheduling", choices=("auto", "fifo", "normal"), default="auto",
                         help="the control loop thread's scheduling: auto takes SCHED_FIFO where "
                              "allowed (else nice -10, else none), fifo insists, normal leaves it "
@@ -587,6 +632,10 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--host", default="127.0.0.1", help="address the page is served on")
     console.add_argument("--port", type=_port, default=8080,
                          help="port of the page (the next free one if it is taken)")
+    console.add_argument("--user", default=None,
+                         help="this console's user on an authenticated bus (docs/bus.md)")
+    console.add_argument("--password-file", type=Path, default=None, metavar="FILE",
+                         help="the file whose first line is --user's password")
     console.add_argument("--no-core", action="store_true",
                          help="connect to a running core instead of starting one")
     console.add_argument("--rerun-port", type=_port, default=None,

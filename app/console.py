@@ -228,8 +228,8 @@ class Console:
     # -- bus ---------------------------------------------------------------------------------
     def send(self, command: Command) -> None:
         """Publish ``command`` as this console's (the core obeys the console in control)."""
-        self.bus.publish(self.names["command"],
-                         encode(msgspec.structs.replace(command, console=self.id)))
+        key = self.names["estop" if isinstance(command, EmergencyStop) else "command"]
+        self.bus.publish(key, encode(msgspec.structs.replace(command, console=self.id)))
 
     def _set_controls(self, in_control: bool) -> None:
         """Enable what only the console in control may use, or disable it (only on a change:

@@ -97,7 +97,8 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
 
     def on_command(key: str, payload: bytes) -> None:  # decoded once, here, on arrival
         try:
-            command = decode(payload, key=key, expect=COMMANDS)
+            command = decode(payload, key=key, expect=(EmergencyStop,) if key == names["estop"]
+                             else COMMANDS)
         except ProtocolError as error:
             deliver(("refused", key, error))
             return
@@ -113,6 +114,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
 
     preparer = _StartPreparer(core) if prepare_apart else None
     bus.subscribe(names["command"], on_command)
+    bus.subscribe(names["estop"], on_command)  # (its own key: see messages.keys)
     bus.watch_alive(names["alive_console"] + "/*",
                     lambda key, alive: alive_events.put((key, alive)))
     bus.declare_alive(f"{names['alive_core']}/{os.getpid()}")  # who started it can tell

@@ -220,5 +220,8 @@ def _check_finite(message: Message, key: str) -> None:
 
 def keys(arm: str = "tdcr") -> dict[str, str]:
     """The key expressions of an arm's bus."""
+    # the emergency stop has a key of its own, so that the bus's access control can let every
+    # authenticated console stop the arm while only operators may command it
     return {"state": f"{arm}/state", "status": f"{arm}/status", "command": f"{arm}/command",
-            "alive_core": f"{arm}/alive/core", "alive_console": f"{arm}/alive/console"}
+            "estop": f"{arm}/estop", "alive_core": f"{arm}/alive/core",
+            "alive_console": f"{arm}/alive/console"}

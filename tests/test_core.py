@@ -881,3 +881,12 @@ def test_an_emergency_stop_during_a_starts_preparation_refuses_it(tmp_path):
     assert "start refused: another Start is being prepared" in h.messages()  # the second
     assert "start refused: an emergency stop came after it" in h.messages()  # the first
     assert "start refused in relaxed: reset first" in h.messages()  # the one after the stop
+
+
+def test_the_emergency_stop_has_a_key_of_its_own_that_takes_nothing_else(tmp_path):
+    """(So that the bus's access control can let a watching console stop the arm.)"""
+    h = Harness(tmp_path)
+    h.at(5, lambda: h.console.publish("tdcr/estop", encode(mine(START))))
+    h.at(8, lambda: h.console.publish("tdcr/estop", encode(mine(EmergencyStop())))).run(12)
+    assert h.modes() == [Mode.IDLE, Mode.RELAXED]
+    assert any("tdcr/estop: a Start message is not expected here" in m for m in h.messages())

@@ -58,7 +58,8 @@ def test_a_message_of_the_wrong_kind_for_the_key_is_refused():
 
 def test_keys_are_under_the_arm():
     assert set(keys("left").values()) == {"left/state", "left/status", "left/command",
-                                          "left/alive/core", "left/alive/console"}
+                                          "left/estop", "left/alive/core",
+                                          "left/alive/console"}
 
 
 def test_a_state_may_report_a_sensor_nan_but_a_command_may_not():
