@@ -147,6 +147,9 @@ NOTES = [
     "the spread of the tip's distance from the circle's centre (max - min), after the lead-in; "
     "circle only. FERMSE: RMSE of f_hat against the plant's true Dahl friction, per tendon pair. "
     "min T: the least tension of any tendon in the run (never negative).",
+    "- Per-path comparisons with several seeds: the mean of the seeds' paired differences "
+    "with its unadjusted Student-t 95 % interval, and a verdict from a two-sided paired t-test "
+    "whose p-values are Holm-adjusted over every such comparison in this report.",
     "- Welch tests: every cycle's error norm of both paths is one sample, as the paper's degrees "
     "of freedom suggest it did too. Consecutive cycles are correlated, so the p-values overstate "
     "the evidence; the effect size d does not depend on the sample count. They use seed 0's "
@@ -158,11 +161,10 @@ NOTES = [
     "- Where and why these numbers differ from the paper's: docs/reproduction.md.", ""]
 
 
-def _per_path(runs: list["RunResult"]) -> list[str]:
+def _comparisons(runs: list["RunResult"]) -> list[dict]:
     """Each adaptive controller against each other one, path by path (a mean can hide a path
-    it loses), paired by seed: with several seeds, the mean difference and its 95 % interval,
-    and a verdict only where the interval excludes 0."""
-    lines = []
+    it loses), paired by seed: the RMSEs of the seeds both have."""
+    found = []
     by_path: dict[str, dict[str, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
     for r in runs:
         if r.spec.allocation == "antagonistic":
@@ -177,18 +179,58 @@ def _per_path(runs: list["RunResult"]) -> list[str]:
                 seeds = sorted(set(errors[ours]) & set(errors[other]))
                 a = np.array([errors[ours][k] for k in seeds])
                 b = np.array([errors[other][k] for k in seeds])
-                text = (f"- {trajectory}: {ours} {a.mean():.3f} mm vs {other} {b.mean():.3f} mm "
-                        f"({a.mean() / b.mean():.2f} of it)")
-                if len(seeds) > 1:
-                    diff = seed_interval(a - b)
-                    verdict = ("better" if diff.high < 0 else "WORSE" if diff.low > 0 else
-                               "not told apart")
-                    text += (f", paired over {len(seeds)} seeds: difference {diff.mean:+.3f} "
-                             f"[{diff.low:+.3f}, {diff.high:+.3f}] mm: {ours} is {verdict}")
-                else:
-                    text += f": {ours} is {'better' if a.mean() < b.mean() else 'WORSE'}"
-                lines.append(text)
+                found.append({"trajectory": trajectory, "ours": ours, "other": other,
+                              "a": a, "b": b, "p": _paired_p(a, b)})
+    return found
+
+
+def _paired_p(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Two-sided paired t-test of the seeds' differences (None for one seed)."""
+    if len(a) < 2:
+        return None
+    difference = a - b
+    if np.all(difference == difference[0]):  # no spread: exact, unless it is no difference
+        return 1.0 if difference[0] == 0.0 else 0.0
+    from scipy.stats import ttest_1samp
+
+    return float(ttest_1samp(difference, 0.0).pvalue)
+
+
+def holm(p_values: list[float]) -> list[float]:
+    """Holm's step-down adjustment of a family of p-values (same order as given)."""
+    order = sorted(range(len(p_values)), key=p_values.__getitem__)
+    adjusted, running = [0.0] * len(p_values), 0.0
+    for rank, index in enumerate(order):
+        running = max(running, min(1.0, (len(p_values) - rank) * p_values[index]))
+        adjusted[index] = running
+    return adjusted
+
+
+def _per_path(comparisons: list[dict], family: int) -> list[str]:
+    """The lines of ``comparisons`` (their ``p_holm`` adjusted over the report's ``family``):
+    with several seeds, the mean difference and its (unadjusted) 95 % interval, and a verdict
+    only where the Holm-adjusted p is below 0.05."""
+    lines = []
+    for c in comparisons:
+        a, b, ours, other = c["a"], c["b"], c["ours"], c["other"]
+        text = (f"- {c['trajectory']}: {ours} {a.mean():.3f} mm vs {other} {b.mean():.3f} mm "
+                f"({a.mean() / b.mean():.2f} of it)")
+        if len(a) > 1:
+            diff = seed_interval(a - b)
+            significant = c["p_holm"] < 0.05
+            verdict = ("better" if significant and diff.mean < 0 else
+                       "WORSE" if significant and diff.mean > 0 else "not told apart")
+            text += (f", paired over {len(a)} seeds: difference {diff.mean:+.3f} "
+                     f"[{diff.low:+.3f}, {diff.high:+.3f}] mm, Holm-adjusted p "
+                     f"{_p_text(c['p_holm'])} (of {family}): {ours} is {verdict}")
+        else:
+            text += f": {ours} is {'better' if a.mean() < b.mean() else 'WORSE'}"
+        lines.append(text)
     return lines + [""] if lines else []
+
+
+def _p_text(p: float) -> str:
+    return "< 1e-12" if p < 1e-12 else f"{p:.2g}"
 
 
 def _welch(results: list["RunResult"], better: str, baseline: str) -> dict | None:
@@ -250,10 +292,15 @@ def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
               "figure (`--reference-rate`).") + f" Rerun: `tdcr experiment {name}{options} --out DIR`.",
           ""]
     tests, figures = [], []
+    # the report's paired comparisons are one family: Holm-adjusted together
+    comparisons = {condition: _comparisons(runs) for condition, runs in conditions.items()}
+    family = [c for found in comparisons.values() for c in found if c["p"] is not None]
+    for c, adjusted in zip(family, holm([c["p"] for c in family])):
+        c["p_holm"] = adjusted
     for index, (condition, runs) in enumerate(conditions.items()):
         md += [f"## {_condition_title(condition)}", ""] + _table(
             name, condition, runs, references.get(condition, [])) + [""]
-        md += _per_path(runs)
+        md += _per_path(comparisons[condition], len(family))
         for better, baseline in [(b, o) for b in ADAPTIVE
                                  for o in ("SMC", "RMRC", "SMC+Fuzzy_f", "SMC+Fuzzy_s")]:
             test = _welch(runs, better, baseline)

@@ -139,7 +139,9 @@ def test_seeds_give_every_row_its_spread_and_pair_the_comparisons(tmp_path):
     smc = {e["seed"]: e["rmse_mm"] for e in seeds["compound", "SMC"]}
     diff = seed_interval([e["rmse_mm"] - smc[e["seed"]] for e in seeds["compound", "AFSMC-RA"]])
     assert f"paired over 3 seeds: difference {diff.mean:+.3f} [{diff.low:+.3f}, " \
-           f"{diff.high:+.3f}] mm" in line
+           f"{diff.high:+.3f}] mm, Holm-adjusted p " in line
+    family = sum("paired over 3 seeds" in other for other in text.splitlines())
+    assert f"(of {family}): AFSMC-RA is " in line
     # where a run ran does not change it: seed 0 in the pool equals the serial run
     serial = execute(RunSpec(robot="simulation", plant="ideal", controller="AFSMC-RA",
                              trajectory="compound", cycles=1))
@@ -177,3 +179,11 @@ def test_no_reference_rate_gives_the_table_without_its_column(tmp_path):
     assert not any(r["reference"] for r in report["runs"])
     text = (folder / "report.md").read_text()
     assert "RMSE at" not in text and "--reference-rate 0" in text
+
+
+def test_holm_adjusts_a_family_step_down():
+    from app.report import holm
+
+    # sorted 0.01, 0.02, 0.03, 0.2 -> 4 x 0.01, 3 x 0.02, 2 x 0.03 (kept monotone), 1 x 0.2
+    assert holm([0.03, 0.01, 0.2, 0.02]) == pytest.approx([0.06, 0.04, 0.2, 0.06])
+    assert holm([0.5, 0.9]) == pytest.approx([1.0, 1.0])  # capped at 1
