@@ -42,6 +42,10 @@ class SensorFrame:
     # it); None on a real plant
     true_friction: np.ndarray | None = None  # N, the plant's friction per pair
     true_tip: np.ndarray | None = None  # m, [x, y] of the plant's own tip
+    # a plant whose arm is not the CC curve (MuJoCo): its disks' frames from the base to the
+    # arc end, then the tip's, rows [x, y, z, qw, qx, qy, qz] (for the page only); None: the
+    # CC curve of q is the arm
+    backbone: np.ndarray | None = None
 
 
 class CommandError(ValueError):

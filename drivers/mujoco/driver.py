@@ -1,0 +1,225 @@
+"""The MuJoCo plant behind the ``Driver`` contract: physics someone else wrote.
+
+Per control cycle of length dt: the commanded tensions are the actuators' controls, held
+(zero-order hold) over ``substeps`` MuJoCo steps of h = dt / substeps <= the plant file's
+timestep. The sensors then read the arm as a rig's would:
+
+- q_i = l_i - L0 of tendons 1 and 2 (MuJoCo's tendon lengths; L0 their straight length), as an
+  encoder on the motor would, quantised by the encoder resolution; dq the tendon velocity, or
+  the encoder difference over the velocity window;
+- the tensions MuJoCo applied (the actuator forces, never negative), with the tension noise;
+- the tip from the site H along the end tangent, as a tracker would, with its noise and rate.
+
+The stepping is split (``mj_step2`` then ``mj_step1``), so after each step the positions,
+tendon lengths and sites are those of the new state: a frame is what the arm is at its time.
+A negative command is refused (``CommandError``), as a hardware driver does, unless the driver
+is built with ``allow_push=True`` (an experiment that shows what an allocation without Eq. 12
+commands): then a push is slack (zero force) and counted, as the simulator does. Either way
+MuJoCo's actuators cannot push: their control and force ranges are [0, T_max].
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from control_core import Robot
+
+from ..base import CommandError, Driver, SensorFrame, check_command
+from ..simulator import PlantDivergedError, Truth
+from ..simulator.kernels import read_tensions, tracker_due
+from .config import MujocoSpec
+from .model import ArmModel, build_model
+
+
+def _mujoco():
+    try:
+        import mujoco
+    except ImportError as error:  # the optional extra
+        raise ImportError("the MuJoCo plant needs the mujoco extra: pip install -e "
+                          "'.[mujoco]'") from error
+    return mujoco
+
+
+class MujocoDriver(Driver):
+    """The arm ``robot`` in MuJoCo, in the world ``spec`` (``assets/plants/mujoco.toml``)."""
+
+    def __init__(self, robot: Robot, spec: MujocoSpec, rate: float = 60.0, *,
+                 allow_push: bool = False) -> None:
+        if not (math.isfinite(rate) and rate > 0.0):
+            raise ValueError(f"control rate must be positive, got {rate}")
+        mujoco = self._mj = _mujoco()
+        self.robot, self.spec, self.rate = robot, spec, float(rate)
+        self.allow_push = allow_push
+        self.dt = 1.0 / self.rate
+        self.substeps = max(1, math.ceil(self.dt / spec.timestep - 1e-9))
+        self.h = self.dt / self.substeps
+        self.arm: ArmModel = build_model(robot, spec.links, timestep=self.h,
+                                         frictionloss=spec.frictionloss,
+                                         damping_ratio=spec.damping_ratio,
+                                         integrator=spec.integrator)
+        self.model = mujoco.MjModel.from_xml_string(self.arm.xml)
+        self.data = mujoco.MjData(self.model)
+        model = self.model
+        self.tip_site = model.site("tip").id
+        self.end_body = model.body(f"link{spec.links}").id
+        self.centre_sites = np.array([model.site(f"c{k}").id for k in range(spec.links + 1)])
+        self.tension_max = robot.limits.tension_max
+        self.q_limit = 5.0 * robot.limits.stroke  # beyond: the run cannot be trusted
+        window = spec.sensors.velocity_window
+        self.window_steps = max(1, round(window / self.h)) if window > 0.0 else 0
+        if self.window_steps > self.substeps:
+            raise ValueError(f"velocity window {window} s is longer than the control cycle "
+                             f"{self.dt} s")
+        self._friction_rows = None
+        self.reset(spec.seed)
+
+    # -- the Driver contract ---------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> SensorFrame:
+        mujoco = self._mj
+        seed = self.spec.seed if seed is None else seed
+        self.rng = np.random.default_rng(seed)
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_step1(self.model, self.data)  # kinematics of the straight arm
+        self.rest_length = self.data.ten_length.copy()  # L0 of each tendon
+        self.t = 0.0
+        self.applied = np.zeros(4)
+        self.friction = np.zeros(2)
+        self.slack_count = 0
+        self.next_tracker_sample = 0.0
+        self.diverged: str | None = None
+        encoder = self._encoder(self._true_q())
+        self.previous_encoder = encoder
+        return self._frame(encoder, self._true_dq())
+
+    def step(self, tensions: np.ndarray) -> SensorFrame:
+        if self.diverged is not None:
+            raise PlantDivergedError(f"{self.diverged}; reset() before stepping again")
+        command = check_command(tensions, allow_push=self.allow_push)
+        if command.min() < 0.0:  # (only with allow_push)
+            self.slack_count += int(np.count_nonzero(command < 0.0))
+            command = np.maximum(command, 0.0)
+        if command.max() > self.tension_max * (1.0 + 1e-9):
+            i = int(np.argmax(command))
+            raise CommandError(f"tension command T{i + 1} = {command[i]} N is above the "
+                               f"actuators' range (0-{self.tension_max:g} N)")
+        mujoco, model, data = self._mj, self.model, self.data
+        data.ctrl[:] = command
+        earlier = None
+        for j in range(self.substeps):
+            if j == self.substeps - self.window_steps:  # the encoder window_steps steps ago
+                earlier = self._encoder(self._true_q())
+            self._apply_load()
+            mujoco.mj_step2(model, data)
+            if j == self.substeps - 1:
+                self.friction = self._friction()  # of this step's constraint solve
+            mujoco.mj_step1(model, data)  # the new state's kinematics and tendon lengths
+        self.t += self.dt
+        self.applied = data.actuator_force.copy()
+        q = self._true_q()
+        if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
+                and np.all(np.abs(q) <= self.q_limit)
+                and data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number == 0):
+            self.diverged = f"the MuJoCo plant diverged at t = {self.t:.4f} s"
+            raise PlantDivergedError(f"{self.diverged}: q = {q} m (limit "
+                                     f"{self.q_limit * 1e3:.0f} mm), command {command} N")
+        encoder = self._encoder(q)
+        if self.window_steps:
+            if earlier is None:  # (window == cycle: the reading at the cycle's start)
+                earlier = self.previous_encoder
+            dq = (encoder - earlier) / (self.window_steps * self.h)
+        else:
+            dq = self._true_dq()
+        self.previous_encoder = encoder
+        return self._frame(encoder, dq)
+
+    def close(self) -> None:
+        self.data.ctrl[:] = 0.0  # no tension
+
+    # -- the world --------------------------------------------------------------------------
+    def set_load(self, mass: float, mode: str = "constant") -> None:
+        """A tip load from the next ``step`` on, as ``Simulator.set_load``: ``mass`` kg hung at
+        the tip (``constant``) or pulled towards the plant file's pulley (``pulley``)."""
+        if not (math.isfinite(mass) and mass >= 0.0) or mode not in ("constant", "pulley"):
+            raise ValueError(f"a load needs a mass >= 0 kg and mode constant or pulley, got "
+                             f"{mass!r} kg, {mode!r}")
+        self.spec = self.spec.with_load(mass, mode, start=0.0)
+
+    @property
+    def truth(self) -> Truth:
+        return Truth(t=self.t, q=self._true_q(), dq=self._true_dq(), tip=self._true_tip(),
+                     friction=self.friction.copy(), tensions=self.applied.copy())
+
+    def disk_frames(self) -> np.ndarray:
+        """The disks' frames from the base to the arc end, then the tip's: (n + 2, 7) rows of
+        [x, y, z, qw, qx, qy, qz] (m, unit quaternion), the arm as MuJoCo has it."""
+        mujoco, data = self._mj, self.data
+        sites = [*self.centre_sites.tolist(), self.tip_site]
+        rows = np.empty((len(sites), 7))
+        for row, site in zip(rows, sites):
+            row[:3] = data.site_xpos[site]
+            mujoco.mju_mat2Quat(row[3:], data.site_xmat[site])
+        return rows
+
+    # -- internals -------------------------------------------------------------------------
+    def _true_q(self) -> np.ndarray:
+        return self.data.ten_length[:2] - self.rest_length[:2]
+
+    def _true_dq(self) -> np.ndarray:
+        return self.data.ten_velocity[:2].copy()
+
+    def _true_tip(self) -> np.ndarray:
+        return self.data.site_xpos[self.tip_site, :2].copy()
+
+    def _encoder(self, q: np.ndarray) -> np.ndarray:
+        resolution = self.spec.sensors.encoder_resolution
+        return np.round(q / resolution) * resolution if resolution > 0.0 else q.copy()
+
+    def _apply_load(self) -> None:
+        """The tip load as a force at the tip site on the last link (xfrc_applied acts at the
+        body's centre of mass: the force's moment about it goes with it)."""
+        load, data = self.spec.load, self.data
+        if load.mass <= 0.0 or self.t < load.start:
+            data.xfrc_applied[self.end_body] = 0.0
+            return
+        tip = data.site_xpos[self.tip_site]
+        g = np.asarray(self.robot.gravity_xyz)
+        if load.mode == "constant":
+            force = load.mass * g
+        else:  # a string from the tip over the pulley to the weight: m |g| towards the pulley
+            towards = np.asarray(load.pulley) - tip
+            force = load.mass * float(np.linalg.norm(g)) * towards / np.linalg.norm(towards)
+        data.xfrc_applied[self.end_body, :3] = force
+        data.xfrc_applied[self.end_body, 3:] = np.cross(tip - data.xipos[self.end_body], force)
+
+    def _friction(self) -> np.ndarray:
+        """MuJoCo's tendon friction loss as the CC model's f per pair (actuator space, on the
+        left of M ddq + ... + f = Q): tendon i's length moves with +dq_i, tendon i + 2's with
+        -dq_i, and the constraint force acts on the arm, so f_i = F_{i+2} - F_i."""
+        data, mujoco = self.data, self._mj
+        forces = np.zeros(4)
+        kind = mujoco.mjtConstraint.mjCNSTR_FRICTION_TENDON
+        for row in np.flatnonzero(data.efc_type[:data.nefc] == kind):
+            forces[data.efc_id[row]] = data.efc_force[row]
+        return np.array([forces[2] - forces[0], forces[3] - forces[1]])
+
+    def _tracker(self) -> np.ndarray | None:
+        sensors = self.spec.sensors
+        due, self.next_tracker_sample = tracker_due(self.t, self.next_tracker_sample,
+                                                    sensors.tracker_rate)
+        if not due:
+            return None
+        tip = self._true_tip()
+        if sensors.tracker_noise > 0.0:
+            tip += sensors.tracker_noise * self.rng.standard_normal(2)
+        return tip
+
+    def _frame(self, encoder: np.ndarray, dq: np.ndarray) -> SensorFrame:
+        noise = self.spec.sensors.tension_noise
+        tensions = np.empty(4)
+        read_tensions(self.applied, noise, self.rng.standard_normal(4) if noise > 0.0
+                      else np.zeros(4), tensions)
+        return SensorFrame(t=self.t, q=encoder, dq=dq, tensions=tensions, tip=self._tracker(),
+                           true_friction=self.friction.copy(), true_tip=self._true_tip(),
+                           backbone=self.disk_frames())

@@ -1,0 +1,171 @@
+"""The MuJoCo plant (drivers/mujoco): its MJCF, its statics against the CC model and beam theory,
+a tendon that never pushes, its sensors, and closed-loop runs on it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import fsolve
+
+mujoco = pytest.importorskip("mujoco")
+
+from control_core import load_robot  # noqa: E402
+from control_core.dynamics import model_terms  # noqa: E402
+from control_core.kinematics import tip_position_3d  # noqa: E402
+from drivers.base import CommandError  # noqa: E402
+from drivers.mujoco import build_model, load_mujoco_plant  # noqa: E402
+from drivers.mujoco.driver import MujocoDriver  # noqa: E402
+from drivers.plants import load_any_plant, make_driver  # noqa: E402
+
+ROBOTS = ("experiment", "simulation")
+
+
+def settle(robot, links: int, tensions, seconds: float = 2.0) -> np.ndarray:
+    """The tip [x, y, z] at rest under constant tensions (critically damped, no friction)."""
+    arm = build_model(robot, links, timestep=5e-4, damping_ratio=1.0)
+    model = mujoco.MjModel.from_xml_string(arm.xml)
+    data = mujoco.MjData(model)
+    data.ctrl[:] = tensions
+    for _ in range(int(seconds / 5e-4)):
+        mujoco.mj_step(model, data)
+    assert np.abs(data.qvel).max() < 1e-6  # at rest
+    mujoco.mj_forward(model, data)
+    return data.site_xpos[model.site("tip").id].copy()
+
+
+def cc_static_tip(robot, tensions) -> np.ndarray:
+    """The CC model's static tip: N(q) = Q with Q_i = T_{i+2} - T_i (CONVENTIONS.md)."""
+    Q = np.array([tensions[2] - tensions[0], tensions[3] - tensions[1]])
+    q = fsolve(lambda q: model_terms(robot, q, np.zeros(2))[2] - Q, -1e-3 * np.sign(Q + 1e-9),
+               xtol=1e-13)
+    return tip_position_3d(robot, q)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_mjcf_builds_from_the_bundled_robots(name):
+    robot = load_robot(name)
+    arm = build_model(robot, 10, timestep=5e-4, frictionloss=0.3, damping_ratio=0.25)
+    model = mujoco.MjModel.from_xml_string(arm.xml)
+    assert model.njnt == 20 and model.ntendon == 4 and model.nu == 4
+    assert np.allclose(model.jnt_stiffness, robot.E * robot.I / (robot.L / 10))  # k = E I / l
+    assert np.all(model.dof_damping > 0.0) and np.allclose(model.tendon_frictionloss, 0.3)
+    # the moving masses: m1 as a uniform rod (less the fixed base disk's half share), and m2
+    moving = model.body_mass[1:].sum()
+    assert moving == pytest.approx(robot.m1 * (1 - 1 / 20) + robot.m2, rel=1e-9)
+    # first moment of m1 about the base: m1 L / 2, as the CC model's arc-midpoint mass
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    disks = [model.geom(f"disk{k}").id for k in range(11)]
+    moment = sum(arm.disk_masses[k] * data.geom_xpos[g][2] for k, g in enumerate(disks))
+    assert moment == pytest.approx(robot.m1 * robot.L / 2, rel=1e-9)
+    # tendon 1 on +x, 2 on +y (CONVENTIONS.md); every tendon is L long when straight
+    for i, (x, y) in enumerate(((1, 0), (0, 1), (-1, 0), (0, -1)), start=1):
+        assert data.site_xpos[model.site(f"s{i}_10").id][:2] == pytest.approx(
+            [x * robot.R, y * robot.R], abs=1e-12)
+    assert data.ten_length == pytest.approx(np.full(4, robot.L), rel=1e-12)
+    assert data.site_xpos[model.site("tip").id] == pytest.approx([0, 0, robot.L + robot.H])
+    assert model.opt.gravity == pytest.approx(robot.gravity)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_static_tip_agrees_with_the_cc_model_without_gravity(name):
+    """Tendon tension alone bends a backbone at constant curvature, so MuJoCo's static tip must
+    meet the CC model's: within 1 % of the deflection at 10 links for small bends (theta up to
+    about 0.3 rad), and the gap shrinks as 1 / n^2 (the joints at the links' midpoints)."""
+    robot = load_robot(name).replace(gravity=np.zeros(3))
+    for tensions in ([2.0, 0, 0, 0], [0, 0, 0, 3.0], [1.5, 0, 0, 1.5]):
+        cc = cc_static_tip(robot, tensions)
+        deflection = np.linalg.norm(cc[:2])
+        errors = [np.linalg.norm(settle(robot, n, tensions) - cc) for n in (10, 20)]
+        assert errors[0] < 0.01 * deflection, (tensions, errors, deflection)
+        assert 3.0 < errors[0] / errors[1] < 5.0  # second order in 1 / n
+
+
+def test_gravity_sag_is_the_beam_s_not_the_cc_model_s():
+    """Under its own weight the straight arm is a cantilever: MuJoCo's sag meets
+    Euler-Bernoulli beam theory (uniform m1, m2 a force and a moment at the arc end) within 2 %
+    (the experiment robot sags 0.14 rad: the linear theory's own error is about 1 %), while the
+    one-mode CC model, stiffer as every Ritz model is, sags at least 15 % less."""
+    robot = load_robot("experiment")
+    EI, L, H, g = robot.E * robot.I, robot.L, robot.H, 9.8
+    w, P = robot.m1 * g / L, robot.m2 * g
+    M = P * H / 2
+    sag = w * L**4 / (8 * EI) + P * L**3 / (3 * EI) + M * L**2 / (2 * EI)
+    slope = w * L**3 / (6 * EI) + P * L**2 / (2 * EI) + M * L / EI
+    beam = sag + H * slope
+    tip = settle(robot, 10, np.zeros(4))
+    assert tip[0] == pytest.approx(0.0, abs=1e-9) and tip[1] < 0.0  # down, along -y
+    assert -tip[1] == pytest.approx(beam, rel=0.02)
+    cc = cc_static_tip(robot, np.zeros(4))
+    assert -cc[1] < 0.85 * -tip[1]
+
+
+def test_a_tendon_never_pushes():
+    robot = load_robot("experiment")
+    driver = MujocoDriver(robot, load_mujoco_plant("mujoco"), rate=60.0)
+    driver.reset(0)
+    with pytest.raises(CommandError, match="T3 = -0.5 N would push"):
+        driver.step(np.array([1.0, 0.0, -0.5, 0.0]))
+    with pytest.raises(CommandError, match="not finite"):
+        driver.step(np.array([np.nan, 0.0, 0.0, 0.0]))
+    with pytest.raises(CommandError, match="above the actuators' range"):
+        driver.step(np.array([robot.limits.tension_max + 1.0, 0.0, 0.0, 0.0]))
+    # MuJoCo itself cannot push either: a negative control is clamped to zero force
+    driver.data.ctrl[:] = [-5.0, -5.0, -5.0, -5.0]
+    mujoco.mj_step(driver.model, driver.data)
+    assert np.all(driver.data.actuator_force == 0.0)
+    # allow_push (an experiment without Eq. 12): a push is slack, and counted
+    slack = MujocoDriver(robot, load_mujoco_plant("mujoco"), rate=60.0, allow_push=True)
+    slack.reset(0)
+    frame = slack.step(np.array([-2.0, 0.0, 0.0, 1.0]))
+    assert slack.slack_count == 1 and frame.tensions[0] == pytest.approx(0.0, abs=0.3)
+    assert np.all(slack.truth.tensions >= 0.0) and slack.truth.tensions[3] == pytest.approx(1.0)
+
+
+def test_sensors_read_the_arm_as_a_rig_would():
+    """q from the tendon lengths (q_i = l_i - L0, tendons 3 and 4 nearly -q), the tip from the
+    site at H, tensions the applied forces, friction opposing the motion, noise as set."""
+    robot = load_robot("experiment")
+    spec = load_any_plant("mujoco")
+    driver = make_driver(robot, spec, 60.0)
+    frame = driver.reset(3)
+    slid = 0
+    assert np.all(frame.q == 0.0) and frame.backbone.shape == (spec.links + 2, 7)
+    for _ in range(30):  # pull tendon 1: the arm bends to +x, q1 < 0
+        frame = driver.step(np.array([4.0, 0.0, 0.0, 0.0]))
+        truth = driver.truth
+        # while it slides (not at a reversal within the cycle): the friction opposes dq
+        if abs(truth.dq[0]) > 3e-3:
+            assert truth.friction[0] * truth.dq[0] > 0.0
+            slid += 1
+            assert abs(truth.friction[0]) <= 2 * spec.frictionloss + 1e-9
+    assert slid >= 5
+    lengths = driver.data.ten_length - driver.rest_length
+    assert frame.q[0] < -1e-3 and frame.true_tip[0] > 0.01
+    assert lengths[2] == pytest.approx(-lengths[0], rel=0.05)  # incompressible, to first order
+    assert abs(frame.q[0] - lengths[0]) <= spec.sensors.encoder_resolution / 2 + 1e-15
+    assert frame.backbone[-1, :2] == pytest.approx(frame.true_tip)  # the tip row is the site
+    seen = [frame.tip - frame.true_tip for frame in (driver.step(np.array([4.0, 0, 0, 0]))
+                                                   for _ in range(300)) if frame.tip is not None]
+    assert len(seen) == 300  # the tracker's 60 Hz: a sample every cycle at 60 Hz
+    assert np.std(seen) == pytest.approx(spec.sensors.tracker_noise, rel=0.15)
+    again = make_driver(robot, spec, 60.0)
+    assert again.reset(3).tip == pytest.approx(driver.reset(3).tip)  # deterministic per seed
+
+
+def test_a_load_pulls_the_tip_down():
+    robot = load_robot("experiment")
+    driver = make_driver(robot, load_any_plant("mujoco"), 60.0)
+    driver.reset(0)
+    for _ in range(120):
+        driver.step(np.zeros(4))
+    unloaded = driver.truth.tip
+    driver.set_load(0.05)
+    for _ in range(120):
+        driver.step(np.zeros(4))
+    # 50 g at the tip, about twice the end effector's weight at twice its lever: many mm lower
+    assert driver.truth.tip[1] < unloaded[1] - 0.01
+    with pytest.raises(ValueError, match="mass >= 0"):
+        driver.set_load(-1.0)
