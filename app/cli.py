@@ -23,27 +23,29 @@ def _track(args: argparse.Namespace) -> int:
     from app.core import CoreSettings
     from app.experiments import circle_center
     from app.headless import run_closed_loop
-    from drivers.simulator import Simulator, load_plant
+    from drivers.plants import describe, load_any_plant, make_driver
+    from drivers.simulator import PlantSpec
 
     robot = load_robot(args.robot)  # first: a robot file that is not there says so
     params = load_controller(_controller_set(args))
     trajectory = load_trajectory(args.trajectory, robot, period=args.period, cycles=args.cycles,
                                  smooth=args.smooth)
-    plant = load_plant(args.plant)
+    plant = load_any_plant(args.plant)
     center = circle_center(trajectory)
     limit = CoreSettings().max_speed
     if trajectory.max_speed > limit:  # the simulator runs it; a live core would refuse it
         print(f"note: the path's tip speed {trajectory.max_speed * 1e3:.0f} mm/s is above the "
               f"{limit * 1e3:.0f} mm/s a live core (tdcr console) accepts")
+    told = ("Dahl/capstan tendon friction the controllers are not told of"
+            if isinstance(plant, PlantSpec) else "a plant the controllers' model was not built from")
     print(f"robot {robot.name}, controller set {params.name}, trajectory {args.trajectory} "
-          f"({trajectory.duration:.1f} s), {params.rate:g} Hz, simulated plant {plant.name} "
-          "(Dahl/capstan tendon friction the controllers are not told of)")
+          f"({trajectory.duration:.1f} s), {params.rate:g} Hz, {describe(plant)} ({told})")
     print(f"{'controller':<13} {'RMSE mm':>8} {'rel %':>6} {'SD mm':>7} {'SE mm':>7} "
           f"{'min T N':>8} {'max T N':>8}")
     for kind in args.controllers:
         controller = make_controller(kind, robot, params, seed=args.seed)
         run = run_closed_loop(robot, controller, trajectory,
-                              Simulator(robot, plant, rate=params.rate), seed=args.seed)
+                              make_driver(robot, plant, params.rate), seed=args.seed)
         # scored on the true tip: the tracker's own noise is not a tracking error
         row = summarize(run.true_tip, run.tip_desired, robot.L)
         if center is not None:  # Eq. (22) on the circle itself, after the lead-in
@@ -121,7 +123,8 @@ def _experiment(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     for name in names:
         folder = run_experiment(name, args.out, progress=not args.quiet, cycles=args.cycles,
-                                rate=args.rate, seeds=args.seeds, jobs=args.jobs)
+                                rate=args.rate, seeds=args.seeds, jobs=args.jobs,
+                                plant=args.plant)
         print(f"{name}: {folder / 'report.md'}")
     print(f"wall time {time.perf_counter() - start:.1f} s")
     return 0
@@ -229,7 +232,8 @@ def structural_damping(robot, ratio: float) -> float:
 
 def _make_core(args: argparse.Namespace):
     from app.core import ControlCore, CoreSettings, recorder_in
-    from drivers.simulator import Simulator, load_plant
+    from drivers.mujoco import MujocoSpec
+    from drivers.plants import describe, load_any_plant, make_driver
 
     robot = _robot(args)
     params = load_controller(_controller_set(args))
@@ -254,12 +258,16 @@ def _make_core(args: argparse.Namespace):
         driver, name = open_rig(rig, robot), f"rig {rig.name} (ADS {rig.ads.ip_address})"
         params = replace(params, rate=rig.rate)
     else:
-        plant = load_plant(args.plant)
-        damping = structural_damping(robot, args.damping_ratio)
-        plant = plant.with_effects(backbone_damping=plant.effects.backbone_damping + damping)
-        driver = Simulator(robot, plant, rate=params.rate)
-        name = (f"simulator ({plant.name} plant, structural damping {damping:.1f} N s/m, "
-                "undeclared)")
+        plant = load_any_plant(args.plant)
+        if isinstance(plant, MujocoSpec):  # MuJoCo's own joint damping, of this ratio
+            plant = replace(plant, damping_ratio=args.damping_ratio)
+            name = describe(plant)
+        else:
+            damping = structural_damping(robot, args.damping_ratio)
+            plant = plant.with_effects(backbone_damping=plant.effects.backbone_damping + damping)
+            name = (f"simulator ({plant.name} plant, structural damping {damping:.1f} N s/m, "
+                    "undeclared)")
+        driver = make_driver(robot, plant, params.rate)
     core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
                        recorder=recorder_in(args.record), open_loop=args.replay is not None)
     core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
@@ -427,7 +435,9 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", default="experiment", help="robot set or TOML path")
     parser.add_argument("--controller-set", default=None,
                         help="controller set or TOML path (None: the robot's name)")
-    parser.add_argument("--plant", default="rig", help="simulated plant set or TOML path")
+    parser.add_argument("--plant", default="rig",
+                        help="simulated plant set or TOML path (mujoco: the arm in MuJoCo, "
+                             "the mujoco extra)")
     parser.add_argument("--record", type=Path, default=Path("runs"),
                         help="folder of the run logs (tdcr-run/1), one per run")
     parser.add_argument("--rate", type=_control_rate, default=None, metavar="HZ",
@@ -435,8 +445,9 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
                              "Hz), up to 1000 Hz where the plant's sensors allow it")
     parser.add_argument("--damping-ratio", type=_non_negative_float, default=DAMPING_RATIO,
                         help="the simulated backbone's structural damping, as the damping ratio "
-                             "of its first bending mode (0: none, the paper's model); the "
-                             "controllers are not told of it")
+                             "of its first bending mode (0: none, the paper's model; on the "
+                             "MuJoCo plant, its joint damping); the controllers are not told of "
+                             "it")
     parser.add_argument("--arm", default="tdcr", help="the arm's name on the bus (key prefix)")
     source = parser.add_mutually_exclusive_group()  # what the core drives
     source.add_argument("--replay", type=Path, default=None,
@@ -473,7 +484,8 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--smooth", action="store_true", default=None,
                        help="use the jerk-limited variant (None: the trajectory file's)")
     track.add_argument("--plant", default="ideal",
-                       help="plant set or TOML path (ideal: Appendix B; rig: with sensor noise)")
+                       help="plant set or TOML path (ideal: Appendix B; rig: with sensor noise; "
+                            "mujoco: the arm in MuJoCo)")
     track.add_argument("--seed", type=_non_negative_int, default=None,
                        help="seed of the fuzzy initial values (None: the controller file's)")
     track.set_defaults(func=_track)
@@ -495,6 +507,9 @@ def build_parser() -> argparse.ArgumentParser:
                             help="every run with seeds 0..N-1 (initial rule centres, sensor "
                                  "noise): each table gives mean and 95 %% interval over seeds, "
                                  "and the per-path comparisons are paired by seed")
+    experiment.add_argument("--plant", default=None,
+                            help="run every run on this plant (set or TOML path, e.g. mujoco) "
+                                 "instead of each experiment's own (ideal or rig)")
     experiment.add_argument("--jobs", type=int, default=None, metavar="N",
                             help="runs at once in separate processes (default: one per core)")
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")

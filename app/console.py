@@ -1,6 +1,7 @@
 """The operator console: a viser web page on the bus, for one arm's control core.
 
-It shows the arm (the constant-curvature backbone of the measured q, the tracked tip and the
+It shows the arm (the constant-curvature backbone of the measured q, or the plant's own disks
+where its state carries them - the MuJoCo plant's real shape -, the tracked tip and the
 reference), the mode and the core's last message, live plots of the tracking error and the tendon
 tensions, and of the controller's insides: F_d, the switching term (W_hat, or W sgn(s) for SMC),
 the friction estimate f_hat beside a simulator's true friction, and the sliding variable s, all
@@ -111,11 +112,8 @@ class Console:
             "/arm", points=backbone(self.robot, np.zeros(2), 16), thickness=0.3 * self.robot.R,
             color=(70, 110, 160))
         centres, rotations = disk_frames(self.robot, np.zeros(2), DISKS)
-        vertices, faces = _disk_mesh(1.25 * self.robot.R, 0.001)
-        self.disks = scene.add_batched_meshes_simple(
-            "/disks", vertices, faces, batched_wxyzs=_quaternions(rotations),
-            batched_positions=centres, batched_colors=(150, 150, 160), side="double",
-            opacity=0.45)
+        self.disks = None
+        self._add_disks(centres, _quaternions(rotations))
         segments, colours = self._tendon_segments(np.zeros(2), np.zeros(4))
         self.tendons = scene.add_line_segments("/tendons", points=segments, colors=colours,
                                                thickness=0.0012)
@@ -125,6 +123,15 @@ class Console:
         self.trail = scene.add_point_cloud("/trail", points=np.zeros((1, 3)),
                                            colors=(40, 160, 60), point_size=0.0015,
                                            visible=False)
+
+    def _add_disks(self, centres: np.ndarray, wxyzs: np.ndarray) -> None:
+        """The spacer disks as one batch of ``len(centres)`` (replacing the batch there was)."""
+        if self.disks is not None:
+            self.disks.remove()
+        vertices, faces = _disk_mesh(1.25 * self.robot.R, 0.001)
+        self.disks = self.server.scene.add_batched_meshes_simple(
+            "/disks", vertices, faces, batched_wxyzs=wxyzs, batched_positions=centres,
+            batched_colors=(150, 150, 160), side="double", opacity=0.45)
 
     def _build_gui(self) -> None:
         gui = self.server.gui
@@ -318,15 +325,24 @@ class Console:
             self.rerun.flush()
         if state is None:
             return
-        points = backbone(self.robot, np.array(state.q), 16)
-        height = float(points[-1, 2])  # the tracker gives x, y: drawn at the tip's z
-        with self.server.atomic():
-            self.arm.points = points
+        if state.backbone is not None:  # the plant's own arm (MuJoCo): its disks, its tip
+            poses = np.array(state.backbone)
+            points, centres, wxyzs = poses[:, :3], poses[:-1, :3], poses[:-1, 3:]
+            segments, colours = _tendon_segments_of(self.robot.R, centres, _rotations(wxyzs),
+                                                    np.array(state.tensions))
+        else:  # the CC curve of the measured q
+            points = backbone(self.robot, np.array(state.q), 16)
             centres, rotations = disk_frames(self.robot, np.array(state.q), DISKS)
-            self.disks.batched_positions = centres
-            self.disks.batched_wxyzs = _quaternions(rotations)
+            wxyzs = _quaternions(rotations)
             segments, colours = self._tendon_segments(np.array(state.q),
                                                       np.array(state.tensions))
+        height = float(points[-1, 2])  # the tracker gives x, y: drawn at the tip's z
+        if len(centres) != len(self.disks.batched_positions):  # another plant's disk count
+            self._add_disks(centres, wxyzs)
+        with self.server.atomic():
+            self.arm.points = points
+            self.disks.batched_positions = centres
+            self.disks.batched_wxyzs = wxyzs
             self.tendons.points, self.tendons.colors = segments, colours
             self.tip.visible = last_tip is not None  # no tracker sample: no tracked-tip marker
             if last_tip is not None:
@@ -420,6 +436,30 @@ def _disk_mesh(radius: float, thickness: float, sides: int = 24
         faces += [(i, j, sides + i), (j, sides + j, sides + i),  # the rim
                   (2 * sides, j, i), (2 * sides + 1, sides + i, sides + j)]  # both faces
     return vertices.astype(np.float32), np.array(faces, dtype=np.uint32)
+
+
+def _rotations(wxyzs: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotation matrices of (n, 4) unit quaternions wxyz."""
+    w, x, y, z = np.asarray(wxyzs, dtype=float).T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=1)
+
+
+def _tendon_segments_of(R: float, centres: np.ndarray, rotations: np.ndarray,
+                        tensions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """As ``Console._tendon_segments``, through disks given by their frames (the plant's own):
+    tendon i at radius R on each disk's own x / y axes (CONVENTIONS.md)."""
+    offsets = R * np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0],
+                            [0.0, -1.0, 0.0]])
+    paths = centres[None, :, :] + np.einsum("nij,tj->tni", rotations, offsets)
+    segments = np.stack([paths[:, :-1], paths[:, 1:]], axis=2).reshape(-1, 2, 3)
+    share = np.clip(np.nan_to_num(tensions, nan=0.0) / TENSION_RED, 0.0, 1.0)
+    colours = ((1.0 - share)[:, None] * SLACK + share[:, None] * TAUT).astype(np.uint8)
+    per_segment = np.repeat(colours, len(centres) - 1, axis=0)
+    return segments, np.repeat(per_segment[:, None, :], 2, axis=1)
 
 
 def _quaternions(rotations: np.ndarray) -> np.ndarray:

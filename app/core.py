@@ -411,7 +411,9 @@ class ControlCore:
             run_time=self.run_time if self.mode == Mode.RUNNING else None,
             force=_pair(output.force) if output is not None else (0.0, 0.0),
             true_friction=(None if frame.true_friction is None
-                           else _pair(frame.true_friction)))
+                           else _pair(frame.true_friction)),
+            backbone=(None if frame.backbone is None
+                      else tuple(tuple(row) for row in frame.backbone.tolist())))
         if self.recorder is not None and self.mode == Mode.RUNNING:
             try:
                 if self.run_started_at is None:  # the run's first row: its clock starts

@@ -20,7 +20,8 @@ from app.runlog import INTERNAL_COLUMNS
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.metrics import error_sd, fermse, rmse, shape_error, tracking_errors
 from control_core.paths import Arc
-from drivers.simulator import Simulator, load_plant
+from drivers.mujoco import MujocoSpec
+from drivers.plants import load_any_plant, make_driver
 
 PERIODS = {"D1": 20.0, "D2": 10.0, "D3": 6.0}  # Section 3.4
 LOADS_G = (50, 100)  # Tables 4 and 5
@@ -86,13 +87,16 @@ def execute(spec: RunSpec) -> RunResult:
     params = load_controller(spec.robot)
     if spec.rate is not None:
         params = replace(params, rate=spec.rate)
-    plant = load_plant(spec.plant)
+    plant = load_any_plant(spec.plant)
     if spec.mu is not None:
+        if isinstance(plant, MujocoSpec):
+            raise ValueError(f"the plant {plant.name} has no capstan coefficient to set (mu)")
         plant = replace(plant, friction=replace(plant.friction, mu=spec.mu))
     if spec.load_g:
         plant = plant.with_load(spec.load_g * 1e-3, spec.load_mode, start=0.0)
     trajectory = load_trajectory(spec.trajectory, robot, period=spec.period, cycles=spec.cycles)
-    driver = Simulator(robot, plant, rate=params.rate)
+    # a run without Eq. (12) shows the pushes it commands: every plant makes them slack
+    driver = make_driver(robot, plant, params.rate, allow_push=spec.allocation == "single")
     allocator = single_tendon if spec.allocation == "single" else antagonistic(robot)
     log = run_closed_loop(robot, make_controller(spec.controller, robot, params), trajectory,
                           driver, allocator=allocator, seed=spec.seed)
@@ -186,18 +190,22 @@ EXPERIMENTS: dict[str, Callable[[], list[RunSpec]]] = {
 
 def run_experiment(name: str, out: Path, *, progress: bool = True,
                    cycles: int | None = None, rate: float | None = None, seeds: int = 1,
-                   jobs: int | None = None) -> Path:
+                   jobs: int | None = None, plant: str | None = None) -> Path:
     """Run every run of experiment ``name`` and write ``out/name/``; returns that folder.
     ``cycles`` and ``rate`` (Hz) override the paper's two cycles and the controller file's
     rate for every run. ``seeds``: every run with seeds 0..seeds-1 (the random initial rule
     centres and the sensor noise), ``jobs`` processes at once (default: one per core), so
-    that every table gives its seed spread."""
+    that every table gives its seed spread. ``plant``: every run on this plant (e.g.
+    ``mujoco``) instead of the experiment's own; the report's folder is ``name-PLANT``."""
     from app.report import write_report  # matplotlib is only needed here
     from app.runlog import write_run
 
     if name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)}, all)")
     specs = EXPERIMENTS[name]()
+    if plant is not None:
+        load_any_plant(plant)  # a plant that is not there says so before any run
+        specs = [replace(spec, plant=str(plant)) for spec in specs]
     if cycles is not None:
         specs = [replace(spec, cycles=cycles) for spec in specs]
     if rate is not None:
@@ -207,7 +215,7 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
     if not (isinstance(seeds, int) and 1 <= seeds <= MAX_SEEDS):
         raise ValueError(f"seeds must be a whole number in [1, {MAX_SEEDS}], got {seeds}")
     specs = [replace(spec, seed=seed) for seed in range(seeds) for spec in specs]
-    folder = Path(out) / name
+    folder = Path(out) / (name if plant is None else f"{name}-{Path(str(plant)).stem}")
     (folder / "runs").mkdir(parents=True, exist_ok=True)
     results = []
     with _executor(len(specs), jobs) as pool:

@@ -197,3 +197,36 @@ def test_the_tendons_are_drawn_through_the_disks_coloured_by_tension(page):
     np.testing.assert_array_equal(per_tendon[3], SLACK.astype(np.uint8))  # no reading: grey
     np.testing.assert_array_equal(per_tendon[2], ((SLACK + TAUT) / 2).astype(np.uint8))
     assert len(console.disks.batched_positions) == DISKS
+
+
+def test_a_plant_s_own_backbone_is_drawn_instead_of_the_cc_curve(page):
+    """A state that carries the plant's disk frames (the MuJoCo plant) is drawn as they are:
+    the arm through its disks and tip, as many disks as it has, the tendons through them."""
+    from app.console import SLACK
+
+    console, bus = page
+    poses = [(0.001 * k, -0.002 * k, 0.015 * k, 1.0, 0.0, 0.0, 0.0) for k in range(11)]
+    poses.append((0.012, -0.025, 0.2, 1.0, 0.0, 0.0, 0.0))  # the tip
+    q = (-3e-3, 1e-3)  # a CC curve that would look otherwise
+    bus.publish(NAMES["state"], encode(State(q=q, tensions=(0.0,) * 4, backbone=tuple(poses))))
+    until(lambda: len(console.disks.batched_positions) == 11, "the plant's 11 disks")
+    np.testing.assert_allclose(console.arm.points, np.array(poses)[:, :3], atol=1e-6)
+    np.testing.assert_allclose(console.disks.batched_positions, np.array(poses)[:-1, :3],
+                               atol=1e-6)
+    # tendon 1 on the disks' own +x at radius R, grey when slack
+    assert console.tendons.points.shape == (4 * 10, 2, 3)
+    np.testing.assert_allclose(console.tendons.points[0, 0], [ROBOT.R, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_array_equal(console.tendons.colors[0, 0], SLACK.astype(np.uint8))
+
+
+def test_disk_quaternions_become_the_rotations_they_stand_for():
+    import viser.transforms as tf
+
+    from app.console import _quaternions, _rotations
+
+    rng = np.random.default_rng(1)
+    wxyzs = rng.standard_normal((5, 4))
+    wxyzs /= np.linalg.norm(wxyzs, axis=1, keepdims=True)
+    expected = np.array([tf.SO3(w).as_matrix() for w in wxyzs])
+    np.testing.assert_allclose(_rotations(wxyzs), expected, atol=1e-12)
+    np.testing.assert_allclose(_rotations(_quaternions(expected)), expected, atol=1e-12)

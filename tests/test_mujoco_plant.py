@@ -169,3 +169,69 @@ def test_a_load_pulls_the_tip_down():
     assert driver.truth.tip[1] < unloaded[1] - 0.01
     with pytest.raises(ValueError, match="mass >= 0"):
         driver.set_load(-1.0)
+
+
+def test_a_20_s_afsmc_ra_run_completes_and_stays_in_the_workspace():
+    """The default live controller on a plant its model was not built from: 20 s of the circle
+    (one lap of 20 s) on the MuJoCo arm, through the step-by-step loop, stays in the workspace
+    with tensions in [0, T_max] and tracks to within a few mm (it is no claim about accuracy:
+    that is the experiments' job)."""
+    from app.headless import run_closed_loop
+    from control_core import load_controller, make_controller
+    from control_core.inverse_kinematics import outside_workspace
+    from control_core.trajectories import load_trajectory
+
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    trajectory = load_trajectory("circle", robot, period=20.0, cycles=1)
+    driver = make_driver(robot, load_any_plant("mujoco"), params.rate)
+    run = run_closed_loop(robot, make_controller("AFSMC-RA", robot, params), trajectory, driver,
+                          duration=20.0, seed=0)
+    assert len(run.t) == 1200 and np.all(np.isfinite(run.true_tip))
+    assert not outside_workspace(robot, run.true_tip).any()
+    assert run.tensions.min() >= 0.0 and run.command.max() <= robot.limits.tension_max
+    errors = np.linalg.norm(run.true_tip - run.tip_desired, axis=1)
+    assert np.sqrt(np.mean(errors[run.t > 5.0] ** 2)) < 5e-3
+    assert np.all(np.isfinite(run.true_friction))  # MuJoCo's own friction, for FERMSE
+
+
+def test_the_core_runs_on_the_mujoco_plant_and_publishes_its_shape(tmp_path):
+    """`tdcr core --plant mujoco` (so `tdcr console --plant mujoco`): the MuJoCo driver with the
+    command line's damping ratio, and states that carry the arm's own disk frames."""
+    from app.bus import MemoryBus
+    from app.cli import _make_core, build_parser
+    from app.core_process import serve
+    from app.messages import Start, TakeControl, decode, encode
+
+    argv = ["core", "--plant", "mujoco", "--damping-ratio", "0.5", "--record", str(tmp_path)]
+    core, driver = _make_core(build_parser().parse_args(argv))
+    assert isinstance(driver, MujocoDriver) and driver.spec.damping_ratio == 0.5
+    assert "MuJoCo" in core.driver_name
+    hub = MemoryBus.Hub()
+    console, states = MemoryBus(hub), []
+    console.declare_alive("tdcr/alive/console/test")
+
+    def on_state(key, payload):
+        states.append(decode(payload))
+        if states[-1].seq == 1:
+            console.publish("tdcr/command", encode(TakeControl(console="test")))
+        if states[-1].seq == 3:
+            console.publish("tdcr/command", encode(Start(console="test", period=6.0,
+                                                         cycles=1)))
+    console.subscribe("tdcr/state", on_state)
+    serve(core, driver, MemoryBus(hub), max_cycles=240, pace=False)
+    assert states[-1].mode.value in ("approach", "running")
+    shape = np.array(states[-1].backbone)
+    assert shape.shape == (driver.spec.links + 2, 7)
+    assert shape[-1, :2] == pytest.approx(states[-1].tip, abs=2e-3)  # the tracker saw it
+
+
+def test_an_experiment_runs_on_the_mujoco_plant_and_a_single_tendon_run_is_slack():
+    from app.experiments import RunSpec, execute
+
+    result = execute(RunSpec(robot="experiment", plant="mujoco", controller="AFSMC",
+                             trajectory="circle", period=6.0, cycles=1, allocation="single"))
+    assert result.sidecar["plant"] == "mujoco" and result.slack_commands > 0
+    assert np.isfinite(result.metrics["rmse_mm"]) and result.metrics["min_tension_N"] >= 0.0
+    with pytest.raises(ValueError, match="no capstan coefficient"):
+        execute(RunSpec(robot="experiment", plant="mujoco", controller="SMC",
+                        trajectory="circle", mu=0.2))
