@@ -39,7 +39,8 @@ def cc_static_tip(robot, tensions) -> np.ndarray:
     """The CC model's static tip: N(q) = Q with Q_i = T_{i+2} - T_i (CONVENTIONS.md)."""
     Q = np.array([tensions[2] - tensions[0], tensions[3] - tensions[1]])
     q = fsolve(lambda q: model_terms(robot, q, np.zeros(2))[2] - Q, -1e-3 * np.sign(Q + 1e-9),
-               xtol=1e-13)
+               xtol=1e-10)
+    assert np.abs(model_terms(robot, q, np.zeros(2))[2] - Q).max() < 1e-9
     return tip_position_3d(robot, q)
 
 
@@ -235,3 +236,18 @@ def test_an_experiment_runs_on_the_mujoco_plant_and_a_single_tendon_run_is_slack
     with pytest.raises(ValueError, match="no capstan coefficient"):
         execute(RunSpec(robot="experiment", plant="mujoco", controller="SMC",
                         trajectory="circle", mu=0.2))
+
+
+def test_the_disk_frames_are_mujoco_s_own():
+    robot = load_robot("experiment")
+    driver = MujocoDriver(robot, load_mujoco_plant("mujoco"), rate=60.0)
+    driver.reset(0)
+    for _ in range(30):
+        driver.step(np.array([6.0, 0.0, 0.0, 2.0]))
+    frames = driver.disk_frames()
+    for row, site in zip(frames, driver._frame_sites):
+        expected = np.empty(4)
+        mujoco.mju_mat2Quat(expected, driver.data.site_xmat[site])
+        assert row[3:] == pytest.approx(expected, abs=1e-12)
+        assert row[:3] == pytest.approx(driver.data.site_xpos[site])
+    assert frames[0, :3] == pytest.approx(np.zeros(3))  # the base disk does not move

@@ -65,6 +65,8 @@ class MujocoDriver(Driver):
         self.tip_site = model.site("tip").id
         self.end_body = model.body(f"link{spec.links}").id
         self.centre_sites = np.array([model.site(f"c{k}").id for k in range(spec.links + 1)])
+        self._frame_sites = np.array([*self.centre_sites.tolist(), self.tip_site])
+        self._friction_kind = mujoco.mjtConstraint.mjCNSTR_FRICTION_TENDON
         self.tension_max = robot.limits.tension_max
         self.q_limit = 5.0 * robot.limits.stroke  # beyond: the run cannot be trusted
         window = spec.sensors.velocity_window
@@ -72,7 +74,6 @@ class MujocoDriver(Driver):
         if self.window_steps > self.substeps:
             raise ValueError(f"velocity window {window} s is longer than the control cycle "
                              f"{self.dt} s")
-        self._friction_rows = None
         self.reset(spec.seed)
 
     # -- the Driver contract ---------------------------------------------------------------
@@ -154,12 +155,20 @@ class MujocoDriver(Driver):
     def disk_frames(self) -> np.ndarray:
         """The disks' frames from the base to the arc end, then the tip's: (n + 2, 7) rows of
         [x, y, z, qw, qx, qy, qz] (m, unit quaternion), the arm as MuJoCo has it."""
-        mujoco, data = self._mj, self.data
-        sites = [*self.centre_sites.tolist(), self.tip_site]
+        data, sites = self.data, self._frame_sites
         rows = np.empty((len(sites), 7))
-        for row, site in zip(rows, sites):
-            row[:3] = data.site_xpos[site]
-            mujoco.mju_mat2Quat(row[3:], data.site_xmat[site])
+        rows[:, :3] = data.site_xpos[sites]
+        m = data.site_xmat[sites]  # row-major 3 x 3, one row per site
+        # the quaternion's components from the diagonal, their signs from the skew part
+        # (vectorised: one call per cycle rather than one per disk)
+        diagonal = np.stack([1 + m[:, 0] + m[:, 4] + m[:, 8], 1 + m[:, 0] - m[:, 4] - m[:, 8],
+                             1 - m[:, 0] + m[:, 4] - m[:, 8], 1 - m[:, 0] - m[:, 4] + m[:, 8]],
+                            axis=1)
+        rows[:, 3:] = 0.5 * np.sqrt(np.maximum(diagonal, 0.0))
+        rows[:, 4] = np.copysign(rows[:, 4], m[:, 7] - m[:, 5])
+        rows[:, 5] = np.copysign(rows[:, 5], m[:, 2] - m[:, 6])
+        rows[:, 6] = np.copysign(rows[:, 6], m[:, 3] - m[:, 1])
+        rows[:, 3:] /= np.linalg.norm(rows[:, 3:], axis=1, keepdims=True)
         return rows
 
     # -- internals -------------------------------------------------------------------------
@@ -197,11 +206,10 @@ class MujocoDriver(Driver):
         """MuJoCo's tendon friction loss as the CC model's f per pair (actuator space, on the
         left of M ddq + ... + f = Q): tendon i's length moves with +dq_i, tendon i + 2's with
         -dq_i, and the constraint force acts on the arm, so f_i = F_{i+2} - F_i."""
-        data, mujoco = self.data, self._mj
+        data = self.data
         forces = np.zeros(4)
-        kind = mujoco.mjtConstraint.mjCNSTR_FRICTION_TENDON
-        for row in np.flatnonzero(data.efc_type[:data.nefc] == kind):
-            forces[data.efc_id[row]] = data.efc_force[row]
+        rows = data.efc_type[:data.nefc] == self._friction_kind
+        forces[data.efc_id[:data.nefc][rows]] = data.efc_force[:data.nefc][rows]
         return np.array([forces[2] - forces[0], forces[3] - forces[1]])
 
     def _tracker(self) -> np.ndarray | None:

@@ -1,0 +1,94 @@
+"""Real-time factor of the MuJoCo plant under the live loop, at 60 Hz and 1 kHz.
+
+    python bench/mujoco_plant.py [--links 10 20] [--seconds 10] [--paced]
+
+The live loop is ``app.core_process.serve`` (the loop of `tdcr core --plant mujoco`): per cycle
+the core's AFSMC-RA on the circle, the MuJoCo driver, the state published on a bus (an
+in-process MemoryBus here, so the figure is the loop's and not the network's). Unpaced, the
+cycles run back to back: the real-time factor is simulated over wall time, the headroom a paced
+loop has (>= 1 keeps real time); the plant's share of the wall time is beside it. --paced also
+runs the loop at real time and counts the control periods it missed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from app.bus import MemoryBus
+from app.core import ControlCore, CoreSettings
+from app.core_process import serve
+from app.messages import Start, TakeControl, encode
+from control_core import load_controller, load_robot
+from drivers.mujoco import load_mujoco_plant
+from drivers.mujoco.driver import MujocoDriver
+
+
+def live_loop(links: int, rate: float, seconds: float, paced: bool) -> dict[str, float]:
+    robot = load_robot("experiment")
+    params = replace(load_controller("experiment"), rate=rate)
+    plant = load_mujoco_plant("mujoco").with_links(links)
+    driver = MujocoDriver(robot, plant, rate=rate)
+    core = ControlCore(robot, params, driver_name="MuJoCo", settings=CoreSettings())
+    core.warm_up()
+    hub = MemoryBus.Hub()
+    console = MemoryBus(hub)
+    console.declare_alive("tdcr/alive/console/bench")
+    seen = {"n": 0}
+
+    def on_state(key, payload):  # take control, then start the circle
+        seen["n"] += 1
+        if seen["n"] == 2:
+            console.publish("tdcr/command", encode(TakeControl(console="bench")))
+        if seen["n"] == 4:
+            console.publish("tdcr/command", encode(Start(console="bench", period=20.0,
+                                                         cycles=1)))
+    console.subscribe("tdcr/state", on_state)
+    plant_time = [0.0]
+    step = driver.step
+
+    def timed(tensions, step=step):
+        start = time.perf_counter()
+        frame = step(tensions)
+        plant_time[0] += time.perf_counter() - start
+        return frame
+    driver.step = timed
+    cycles = int(seconds * rate)
+    start = time.perf_counter()
+    serve(core, driver, MemoryBus(hub), max_cycles=cycles, pace=paced,
+          stop=threading.Event())
+    wall = time.perf_counter() - start
+    return {"rtf": cycles / rate / wall, "plant_share": plant_time[0] / wall,
+            "late": float(core.late_cycles), "cycles": float(cycles),
+            "mode": core.status().mode.value, "substeps": float(driver.substeps)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--links", type=int, nargs="+", default=[10, 20])
+    parser.add_argument("--seconds", type=float, default=10.0, help="simulated seconds a run")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--paced", action="store_true", help="also run paced, count late")
+    args = parser.parse_args()
+    for links in args.links:
+        for rate in (60.0, 1000.0):
+            runs = [live_loop(links, rate, args.seconds, paced=False)
+                    for _ in range(args.repeats)]
+            rtf = np.median([r["rtf"] for r in runs])
+            share = np.median([r["plant_share"] for r in runs])
+            line = (f"MuJoCo plant, {links:>2} links, {rate:>6g} Hz ({runs[0]['substeps']:g} "
+                    f"MuJoCo steps a cycle), live loop unpaced: {rtf:6.1f}x real time (median "
+                    f"of {args.repeats}; plant {share:.0%} of the wall time), ends "
+                    f"{runs[0]['mode']}")
+            if args.paced:
+                paced = live_loop(links, rate, args.seconds, paced=True)
+                line += (f"; paced: {paced['late']:g} of {paced['cycles']:g} periods missed")
+            print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()
