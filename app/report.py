@@ -123,7 +123,8 @@ NOTES = [
     "the simulator's true tip and the desired tip, over the whole run (lead-in included); "
     "Rel.: as a share of the backbone length L. SE: Eq. (22), "
     "the spread of the tip's distance from the circle's centre (max - min), after the lead-in; "
-    "circle only. FERMSE: RMSE of f_hat against the plant's true Dahl friction, per tendon pair. "
+    "circle only. FERMSE: RMSE of f_hat against the plant's true friction (the simulator's Dahl "
+    "friction; on the MuJoCo plant, its tendon friction loss), per tendon pair. "
     "min T: the least tension of any tendon in the run (never negative).",
     "- Welch tests: every cycle's error norm of both paths is one sample, as the paper's degrees "
     "of freedom suggest it did too. Consecutive cycles are correlated, so the p-values overstate "
@@ -206,6 +207,8 @@ def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
     seeds = len({r.spec.seed for r in results})
     if seeds > 1:
         options += f" --seeds {seeds}"
+    if first.plant not in ("ideal", "rig"):  # run on another plant (tdcr experiment --plant)
+        options += f" --plant {first.plant}"
     md = [f"# Experiment `{name}`", "",
           f"Robot set `{first.robot}`, simulated plant `{first.plant}`, {first.cycles} cycles per "
           f"path, control at {rate_text}, {seeds} seed{'s' if seeds > 1 else ''} (initial rule "

@@ -207,6 +207,9 @@ def test_the_core_runs_on_the_mujoco_plant_and_publishes_its_shape(tmp_path):
     core, driver = _make_core(build_parser().parse_args(argv))
     assert isinstance(driver, MujocoDriver) and driver.spec.damping_ratio == 0.5
     assert "MuJoCo" in core.driver_name
+    with pytest.raises(ValueError, match="damping ratio of at least"):  # (tdcr says it)
+        _make_core(build_parser().parse_args(["core", "--plant", "mujoco",
+                                              "--damping-ratio", "0"]))
     hub = MemoryBus.Hub()
     console, states = MemoryBus(hub), []
     console.declare_alive("tdcr/alive/console/test")
@@ -251,3 +254,27 @@ def test_the_disk_frames_are_mujoco_s_own():
         assert row[3:] == pytest.approx(expected, abs=1e-12)
         assert row[:3] == pytest.approx(driver.data.site_xpos[site])
     assert frames[0, :3] == pytest.approx(np.zeros(3))  # the base disk does not move
+
+
+def test_the_arm_needs_some_damping_and_then_its_step_resolves_it():
+    """Undamped, the chain's fast modes diverge (refused by name); with the least damping
+    allowed and no friction, a hard tension profile stays bounded at the plant's 0.5 ms step,
+    and halving the step changes the motion by little: the step resolves the dynamics."""
+    from drivers.mujoco.model import MIN_DAMPING_RATIO
+
+    robot = load_robot("experiment")
+    with pytest.raises(ValueError, match="damping ratio of at least"):
+        build_model(robot, 10, timestep=5e-4, damping_ratio=0.0)
+    for links in (10, 40):
+        tips = []
+        for step in (5e-4, 2.5e-4):
+            arm = build_model(robot, links, timestep=step, damping_ratio=MIN_DAMPING_RATIO)
+            model = mujoco.MjModel.from_xml_string(arm.xml)
+            data = mujoco.MjData(model)
+            for k in range(int(1.0 / step)):
+                data.ctrl[:] = [10.0 * (k * step % 0.4 < 0.2), 0.0, 5.0, 0.0]
+                mujoco.mj_step(model, data)
+            assert np.all(np.isfinite(data.qpos)) and np.abs(data.qvel).max() < 10.0
+            mujoco.mj_forward(model, data)
+            tips.append(data.site_xpos[model.site("tip").id].copy())
+        assert np.linalg.norm(tips[0] - tips[1]) < 5e-4, links

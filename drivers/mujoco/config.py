@@ -14,6 +14,7 @@ from pathlib import Path
 from control_core.config import (Field, check_sections, read_section, read_toml, resolve)
 
 from ..simulator.config import LOAD_SCHEMA, SENSOR_SCHEMA, LoadSpec, SensorSpec
+from .model import MIN_DAMPING_RATIO
 
 INTEGRATORS = ("implicitfast", "implicit", "Euler")  # those mj_step1 / mj_step2 can split
 
@@ -25,7 +26,7 @@ class MujocoSpec:
     timestep: float = 5e-4  # s, the largest MuJoCo step; the driver divides the cycle evenly
     integrator: str = "implicitfast"
     frictionloss: float = 0.0  # N, MuJoCo's dry friction on every tendon's length
-    damping_ratio: float = 0.0  # of critical on the first bending mode, as joint damping
+    damping_ratio: float = 0.25  # of critical on the first bending mode, as joint damping
     seed: int = 0
     sensors: SensorSpec = field(default_factory=SensorSpec)
     load: LoadSpec = field(default_factory=LoadSpec)
@@ -49,8 +50,9 @@ MUJOCO_SCHEMA = {
     "integrator": Field(kind="str", choices=INTEGRATORS, default="implicitfast"),
     "frictionloss": Field("force", lo=0.0, hi=100.0, default=0.0,
                           doc="tendon friction loss (MuJoCo's dry friction), per tendon"),
-    "damping_ratio": Field(lo=0.0, hi=10.0, default=0.0,
-                           doc="joint damping as a ratio of critical on the first mode"),
+    "damping_ratio": Field(lo=MIN_DAMPING_RATIO, hi=10.0, default=0.25,
+                           doc="joint damping as a ratio of critical on the first mode (at "
+                               "least 0.05: drivers/mujoco/model.py)"),
 }
 
 

@@ -36,6 +36,11 @@ from dataclasses import dataclass
 from control_core import Robot
 
 DISK_RADIUS = 1.25  # x R: the disks' radius (inertia and drawing)
+# Without joint damping the chain's highest modes (a short, light link between two stiff
+# joints, neighbours in anti-phase: tens of thousands of rad/s) diverge within milliseconds even
+# at 0.1 ms steps; a little damping, which implicitfast integrates implicitly, damps them
+# heavily (their inertia is tiny) and keeps the arm bounded at 0.5-1 ms steps with 10-100 links.
+MIN_DAMPING_RATIO = 0.05
 DISK_THICKNESS = 1e-3  # m
 TENDON_OFFSETS = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))  # x R, tendons 1..4
 
@@ -75,8 +80,12 @@ def build_model(robot: Robot, links: int, *, timestep: float, frictionloss: floa
         raise ValueError(f"the backbone needs 2-100 links, got {links}")
     if not (0.0 < timestep <= 1e-3):
         raise ValueError(f"the MuJoCo timestep must be in (0, 1 ms], got {timestep} s")
-    if not (frictionloss >= 0.0 and damping_ratio >= 0.0):
-        raise ValueError("friction loss and damping ratio must be >= 0")
+    if not frictionloss >= 0.0:
+        raise ValueError(f"the tendon friction loss must be >= 0 N, got {frictionloss}")
+    if not damping_ratio >= MIN_DAMPING_RATIO:
+        raise ValueError(f"the MuJoCo backbone needs a damping ratio of at least "
+                         f"{MIN_DAMPING_RATIO:g} to be stable (got {damping_ratio:g}): without "
+                         "damping its short links' modes diverge at any practical step")
     L, H, R = robot.L, robot.H, robot.R
     l = L / links
     stiffness = robot.E * robot.I / l  # k = E I / l per hinge (Eq. 8 over n joints)
