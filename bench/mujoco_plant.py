@@ -6,8 +6,9 @@ The live loop is ``app.core_process.serve`` (the loop of `tdcr core --plant mujo
 the core's AFSMC-RA on the circle, the MuJoCo driver, the state published on a bus (an
 in-process MemoryBus here, so the figure is the loop's and not the network's). Unpaced, the
 cycles run back to back: the real-time factor is simulated over wall time, the headroom a paced
-loop has (>= 1 keeps real time); the plant's share of the wall time is beside it. --paced also
-runs the loop at real time and counts the control periods it missed.
+loop has (>= 1 keeps real time); the plant's share of the wall time is beside it, and the same
+factor per CPU second the process got (on a shared machine the wall-time figure is the load's
+as much as the loop's). --paced also runs the loop at real time and counts the periods missed.
 """
 
 from __future__ import annotations
@@ -58,11 +59,12 @@ def live_loop(links: int, rate: float, seconds: float, paced: bool) -> dict[str,
         return frame
     driver.step = timed
     cycles = int(seconds * rate)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     serve(core, driver, MemoryBus(hub), max_cycles=cycles, pace=paced,
           stop=threading.Event())
-    wall = time.perf_counter() - start
-    return {"rtf": cycles / rate / wall, "plant_share": plant_time[0] / wall,
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return {"rtf": cycles / rate / wall, "rtf_cpu": cycles / rate / cpu,
+            "plant_share": plant_time[0] / wall,
             "late": float(core.late_cycles), "cycles": float(cycles),
             "mode": core.status().mode.value, "substeps": float(driver.substeps)}
 
@@ -80,10 +82,11 @@ def main() -> None:
                     for _ in range(args.repeats)]
             rtf = np.median([r["rtf"] for r in runs])
             share = np.median([r["plant_share"] for r in runs])
+            cpu = np.median([r["rtf_cpu"] for r in runs])
             line = (f"MuJoCo plant, {links:>2} links, {rate:>6g} Hz ({runs[0]['substeps']:g} "
                     f"MuJoCo steps a cycle), live loop unpaced: {rtf:6.1f}x real time (median "
-                    f"of {args.repeats}; plant {share:.0%} of the wall time), ends "
-                    f"{runs[0]['mode']}")
+                    f"of {args.repeats}; plant {share:.0%} of the wall time; {cpu:.1f}x per "
+                    f"CPU second, what an idle core would give), ends {runs[0]['mode']}")
             if args.paced:
                 paced = live_loop(links, rate, args.seconds, paced=True)
                 line += (f"; paced: {paced['late']:g} of {paced['cycles']:g} periods missed")

@@ -278,3 +278,12 @@ def test_the_arm_needs_some_damping_and_then_its_step_resolves_it():
             mujoco.mj_forward(model, data)
             tips.append(data.site_xpos[model.site("tip").id].copy())
         assert np.linalg.norm(tips[0] - tips[1]) < 5e-4, links
+
+
+def test_tdcr_track_runs_on_the_mujoco_plant(capsys):
+    from app.cli import main
+
+    assert main(["track", "--robot", "experiment", "--plant", "mujoco", "--controllers",
+                 "AFSMC-RA", "--period", "6", "--cycles", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "MuJoCo (mujoco plant, 20 links" in out and "AFSMC-RA" in out.splitlines()[-1]
