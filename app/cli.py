@@ -37,7 +37,8 @@ def _track(args: argparse.Namespace) -> int:
         print(f"note: the path's tip speed {trajectory.max_speed * 1e3:.0f} mm/s is above the "
               f"{limit * 1e3:.0f} mm/s a live core (tdcr console) accepts")
     told = ("Dahl/capstan tendon friction the controllers are not told of"
-            if isinstance(plant, PlantSpec) else "a plant the controllers' model was not built from")
+            if isinstance(plant, PlantSpec)
+            else "a plant the controllers' model was not built from")
     print(f"robot {robot.name}, controller set {params.name}, trajectory {args.trajectory} "
           f"({trajectory.duration:.1f} s), {params.rate:g} Hz, {describe(plant)} ({told})")
     print(f"{'controller':<13} {'RMSE mm':>8} {'rel %':>6} {'SD mm':>7} {'SE mm':>7} "
