@@ -145,7 +145,8 @@ NOTES = [
     "the simulator's true tip and the desired tip, over the whole run (lead-in included); "
     "Rel.: as a share of the backbone length L. SE: Eq. (22), "
     "the spread of the tip's distance from the circle's centre (max - min), after the lead-in; "
-    "circle only. FERMSE: RMSE of f_hat against the plant's true Dahl friction, per tendon pair. "
+    "circle only. FERMSE: RMSE of f_hat against the plant's true friction (the simulator's Dahl "
+    "friction; on the MuJoCo plant, its tendon friction loss), per tendon pair. "
     "min T: the least tension of any tendon in the run (never negative).",
     "- Per-path comparisons with several seeds: the mean of the seeds' paired differences "
     "with its unadjusted Student-t 95 % interval, and a verdict from a two-sided paired t-test "
@@ -280,6 +281,8 @@ def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
         options += " --reference-rate 0"
     elif reference_rate != REFERENCE_RATE:
         options += f" --reference-rate {reference_rate:g}"
+    if first.plant not in ("ideal", "rig"):  # run on another plant (tdcr experiment --plant)
+        options += f" --plant {first.plant}"
     md = [f"# Experiment `{name}`", "",
           f"Robot set `{first.robot}`, simulated plant `{first.plant}`, {first.cycles} cycles per "
           f"path, control at {rate_text}, {seeds} seed{'s' if seeds > 1 else ''} (initial rule "
