@@ -25,7 +25,7 @@ MIN_ROWS = 120  # 2 s at 60 Hz: shorter runs cannot be cut into held-out blocks
 
 def _run_data(run: RecordedRun) -> RunData:
     return RunData(t=run.t, q=run.q, tensions=run.tensions, tip=run.tip, command=run.command,
-                   robot=run.robot)
+                   robot=run.robot, dq=run.dq)
 
 
 def _rmse(values: np.ndarray) -> float:

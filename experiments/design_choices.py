@@ -89,13 +89,16 @@ def chattering_residual() -> None:
             write_run(Path(folder) / "run", result.sidecar, run_log_columns(result.log))
             run = read_run(Path(folder) / "run.csv")
         reversals = int(np.sum(np.diff(np.sign(np.diff(run.q, axis=0)), axis=0) != 0))
-        declared = declared_friction(run.robot, run.q, run.tensions)
+        row_rate = declared_friction(run.robot, run.q, run.tensions)
+        between = declared_friction(run.robot, run.q, run.tensions, t=run.t, dq=run.dq)
         true = np.column_stack([run.extras["true_friction1"], run.extras["true_friction2"]])
         answer = attribute([RunData(run.t, run.q, run.tensions, run.tip, run.command,
-                                    run.robot)]).effect
+                                    run.robot, dq=run.dq)]).effect
         print(f"4. clean {kind} run (free-space setting, circle x2): answer {answer!r}, "
               f"{reversals} encoder reversals, declared friction "
-              f"{np.sqrt(np.mean((declared - true) ** 2)):.3f} N RMS off the true one")
+              f"{np.sqrt(np.mean((row_rate - true) ** 2)):.4f} N RMS off the true one "
+              f"integrated once per row, {np.sqrt(np.mean((between - true) ** 2)):.4f} N "
+              "between the rows (the residual analysis's)")
 
 
 def main() -> None:

@@ -485,3 +485,45 @@ def test_declared_drive_effects_need_their_inputs(robot, clean_closed):
     np.testing.assert_allclose(declared_q(compliant, run.q, run.tensions), run.q - Q / 4e4,
                                rtol=0, atol=1e-18)
     np.testing.assert_array_equal(declared_q(robot, run.q), run.q)
+
+
+# ------------------------------------------------------ declared friction between the rows
+
+
+@pytest.mark.parametrize("plant", ["ideal", "rig"])
+def test_declared_friction_between_rows_follows_a_chattering_run(robot, plant):
+    """SMC chatters: the motion reverses inside the cycles. One Dahl update per row misses it
+    (measured 0.13 N / 0.11 N RMS off the plant's own state, ideal / rig plant); sub-steps on
+    the Hermite path of the encoders and their logged velocities (lag-corrected on the rig,
+    whose velocity is a 5 ms difference) follow it (measured 3.6 / 3.1 mN)."""
+    params = load_controller("experiment")
+    log = run_closed_loop(robot, make_controller("SMC", robot, params),
+                          load_trajectory("circle", robot, cycles=1),
+                          Simulator(robot, load_plant(plant), rate=RATE), duration=10.0)
+    truth = log.true_friction
+    row_rate = declared_friction(robot, log.q, log.tensions)
+    between = declared_friction(robot, log.q, log.tensions, t=log.t, dq=log.dq)
+    assert rms(row_rate - truth) > 0.05
+    assert rms(between - truth) < 0.01, rms(between - truth)
+    theta = np.hypot(log.q[:, 0], log.q[:, 1]) / robot.R
+    pull = np.maximum(log.tensions[:, :2], log.tensions[:, 2:])
+    f_c = pull * (1.0 - np.exp(-robot.friction.mu * theta))[:, None]
+    assert np.all(np.abs(between[1:]) <= f_c[1:] + 1e-9)  # rows 1..: each row's own tension
+
+
+def test_velocity_lag_is_recovered_from_a_held_force_path():
+    """Piecewise-constant acceleration per row (a held force), velocities read 2.5 ms late
+    (a 5 ms difference window): the lag is found from the positions' consistency alone."""
+    from control_core.residuals.friction_path import velocity_lag
+
+    rng = np.random.default_rng(4)
+    h, n, tau = 1.0 / 60.0, 400, 2.5e-3
+    acc = rng.normal(0.0, 0.3, (n, 2))  # m/s^2, a chattering force's accelerations
+    t = np.arange(n) * h
+    v, q = np.zeros((n, 2)), np.zeros((n, 2))
+    for k in range(n - 1):
+        v[k + 1] = v[k] + acc[k] * h
+        q[k + 1] = q[k] + v[k] * h + 0.5 * acc[k] * h * h
+    late = np.vstack([v[:1], v[1:] - tau * acc[:-1]])  # v(t_k - tau), in row k-1's quadratic
+    assert velocity_lag(t, q, late) == pytest.approx(tau, abs=2e-4)
+    assert velocity_lag(t, q, v) == pytest.approx(0.0, abs=2e-4)

@@ -10,7 +10,7 @@ from app.cli import main
 from app.residual import analyse
 from control_core import load_robot
 from control_core.residuals.attribution import EFFECT_IDS, RunData, attribute
-from residual_runs import recorded_run
+from residual_runs import recorded_run, reversal_run
 
 RATE = 60.0
 
@@ -40,7 +40,7 @@ CASES = [
 
 def run_data(run):
     return RunData(t=run.t, q=run.q, tensions=run.tensions, tip=run.tip, command=run.command,
-                   robot=run.robot)
+                   robot=run.robot, dq=run.dq)
 
 
 def test_the_catalogue_has_the_issue_ids():
@@ -80,6 +80,23 @@ def test_clean_runs_give_none(tmp_path, seed):
     assert result.effect == "none", [(c.effect, c.score, c.p_value, c.significant)
                                      for c in result.candidates]
     assert result.chosen is None and not result.significant
+
+
+@pytest.mark.parametrize("case", ["SMC-chattering", "reversals-mu0.3-seed1",
+                                  "reversals-mu0.6-seed2"])
+def test_declared_friction_is_never_reported_as_undeclared(tmp_path, case):
+    """A clean run with declared Dahl/capstan friction: a chattering SMC run (the motion
+    reverses inside the cycles) and open-loop paths reversing several times a second under a
+    moderate to large capstan mu. The declared friction, integrated between the rows, explains
+    them: `none`."""
+    if case == "SMC-chattering":
+        run = recorded_run(tmp_path, case, controller="SMC", seed=8)
+    else:
+        mu, seed = float(case.split("mu")[1].split("-")[0]), int(case[-1])
+        run = reversal_run(tmp_path, case, declared_mu=mu, seed=seed)
+    result = attribute([run_data(run)])
+    assert result.effect == "none", (result.dependence, [(c.effect, c.score, c.p_value)
+                                                         for c in result.candidates])
 
 
 def test_report_model_file_and_held_out_errors(tmp_path):

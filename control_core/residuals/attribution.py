@@ -61,6 +61,7 @@ class RunData:
     tip: Array
     command: Array  # (n, 4), NaN where unknown
     robot: Robot
+    dq: Array | None = None  # (n, 2) logged velocities: the declared friction's path in a row
 
 
 # the smallest parameter worth a model term, per effect (in the fitted variable x)
@@ -114,7 +115,8 @@ def channel_residual(robot: Robot, run: RunData, channel: str,
         return kinematic_residual(robot, run.q, run.tip, tensions=run.tensions, t=run.t)
     if channel == "actuation":
         return actuation_residual(run.t, run.tensions, run.command, robot.effects.actuation_delay)
-    return force_residual(robot, run.t, run.q, run.tensions, window_s=window_s).residual
+    return force_residual(robot, run.t, run.q, run.tensions, window_s=window_s,
+                          dq=run.dq).residual
 
 
 def actuation_residual(t: Array, tensions: Array, command: Array, delay: float) -> Array:

@@ -46,6 +46,8 @@ from control_core.dynamics import model_terms
 from control_core.kinematics import point_profiles, tip_point
 from control_core.robot import ModelEffects, Robot
 
+from .friction_path import SUBSTEPS, friction_path, row_slopes, substep_count
+
 __all__ = [
     "DEFAULT_WINDOW_S", "ForceResidual", "FreeRun", "ResidualSet", "differentiator_bandwidth",
     "declared_friction", "declared_q", "force_residual", "free_run", "kernel_average",
@@ -347,8 +349,17 @@ def kinematic_residual(robot: Robot, q: ArrayLike, tip: ArrayLike, *,
 
 
 def declared_friction(robot: Robot, q: ArrayLike, tensions: ArrayLike,
-                      f0: ArrayLike | None = None) -> Array:
+                      f0: ArrayLike | None = None, *, t: ArrayLike | None = None,
+                      dq: ArrayLike | None = None, substeps: int = SUBSTEPS,
+                      delay: float = 0.0) -> Array:
     """The declared ``dahl_capstan`` friction (N, (n, 2), actuator space) along a recorded path.
+
+    With the row times ``t``, integrated *between* the rows (:mod:`.friction_path`): ``substeps``
+    per row along the cubic Hermite path of the encoders (slopes: the logged velocities ``dq``,
+    lag-corrected, or a spline's without them) under the tension acting over each sub-step (the
+    held tension of the next row, or its timeline under a declared actuation ``delay``). That is
+    what :func:`force_residual` uses. Without ``t``, the row-rate update below (kept as the
+    reference it improves on):
 
     Appendix B, Eqs. (B.1)-(B.2), integrated over the displacement between rows (the Dahl law is
     rate-independent, so this is a function of the path alone):
@@ -383,6 +394,14 @@ def declared_friction(robot: Robot, q: ArrayLike, tensions: ArrayLike,
         return f
     if f0 is not None:
         f[0] = np.asarray(f0, dtype=float).reshape(2)
+    if t is not None:
+        times = _times(t)
+        _rows(q, "q", times.size, 2)
+        slopes = row_slopes(times, q, None if dq is None else _rows(dq, "dq", n, 2))
+        m = substep_count(substeps)
+        fine_t, fine_f = friction_path(robot, times, q, _substep_tensions(
+            times, tensions, m, delay, "hold"), slopes, m, f[0])
+        return fine_f[::m]
     mu, sigma, alpha = float(friction.mu), float(friction.sigma), float(friction.alpha)
     theta = np.hypot(q[:, 0], q[:, 1]) / robot.R
     pull = np.maximum(tensions[:, :2], tensions[:, 2:]) * (1.0 - np.exp(-mu * theta))[:, None]
@@ -394,6 +413,21 @@ def declared_friction(robot: Robot, q: ArrayLike, tensions: ArrayLike,
         f2 = update(f2, float(steps[k, 1]), float(pull[k + 1, 1]), sigma, alpha)
         f[k + 1, 0], f[k + 1, 1] = f1, f2
     return f
+
+
+def _substep_tensions(t: Array, tensions: Array, substeps: int, delay: float,
+                      timing: str) -> Array:
+    """The tensions acting over each of the ``substeps`` equal sub-steps of every row
+    ((n-1) m, 4): under the hold, the timeline of :func:`_tension_timeline` (row j+1's tension
+    over (t_j, t_{j+1}], shifted by a declared delay) at each sub-step's middle; with
+    ``timing='linear'`` the tension linear between its samples there."""
+    h = np.diff(t)
+    middle = (t[:-1, None] + h[:, None] * (np.arange(substeps) + 0.5)[None, :] / substeps
+              ).reshape(-1)
+    if timing == "linear":
+        return np.column_stack([np.interp(middle, t, tensions[:, j]) for j in range(4)])
+    starts, values = _tension_timeline(t, tensions, delay)
+    return values[np.searchsorted(starts, middle, side="right") - 1]
 
 
 # ---------------------------------------------------------------------------- force residual
@@ -544,6 +578,26 @@ class _Kernel:
         """int K g, g linear between the rows."""
         return _apply(self.linear, self.lo, g)
 
+    def fine(self, g: Array, substeps: int) -> Array:
+        """int K g, g linear between the fine points of ``substeps`` equal sub-steps per row
+        (g ((n-1) m + 1, k), row j at fine index j m): K is linear between the rows, so the
+        product on each sub-step is integrated exactly."""
+        m, samples = int(substeps), self.nodes.shape[1]
+        span = (samples - 1) * m  # fine intervals per window
+        frac = (np.arange(span + 1) % m) / m
+        row = np.minimum(np.arange(span + 1) // m, samples - 2)
+        frac[-1] = 1.0
+        k_fine = self.nodes[:, row] * (1.0 - frac) + self.nodes[:, row + 1] * frac  # (n, span+1)
+        index = self.lo[:, None] * m + np.arange(span + 1)
+        times = self.t[self.lo[:, None] + row] + frac * np.diff(self.t)[np.minimum(
+            self.lo[:, None] + row, self.t.size - 2)]
+        gaps = np.diff(times, axis=1)
+        left, right = k_fine[:, :-1], k_fine[:, 1:]
+        weights = np.zeros_like(k_fine)
+        weights[:, :-1] += gaps * (2.0 * left + right) / 6.0
+        weights[:, 1:] += gaps * (left + 2.0 * right) / 6.0
+        return np.einsum("kj,kj...->k...", weights, g[index])
+
     def smooth(self, g: Array) -> Array:
         """int K g for a smooth g: linear between the rows, corrected by the interpolation's
         leading error, int K (g - g_lin) = -(h^2 / 12) int K g'' (Euler-Maclaurin)."""
@@ -574,7 +628,8 @@ def kernel_average(t: ArrayLike, g: ArrayLike, window_s: float, polyorder: int =
 
 def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike, *,
                    window_s: float, polyorder: int = 3,
-                   tension_timing: Literal["hold", "linear"] = "hold") -> ForceResidual:
+                   tension_timing: Literal["hold", "linear"] = "hold",
+                   dq: ArrayLike | None = None, substeps: int = SUBSTEPS) -> ForceResidual:
     """The generalized force the declared model cannot explain (Eq. 9), along a recorded run.
 
         r = Q - (M(q) ddq + C(q, dq) dq + N(q) + f),    Q_i = T_{i+2} - T_i,
@@ -657,12 +712,26 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
         measured = kernel.held(generalized)
     terms = {"inertial": inertial, "coriolis": kernel.smooth(coriolis),
              "static": kernel.smooth(static),
-             "friction": kernel.piecewise_linear(declared_friction(robot, q, tensions)),
+             "friction": _friction_term(robot, kernel, t, q, dq, tensions, substeps, delay,
+                                        tension_timing),
              "damping": kernel.smooth(_effects(robot).backbone_damping * dq_s)}
     predicted = sum(terms.values())
     return ForceResidual(t=t, q_smooth=q_s, dq=dq_s, ddq=ddq_s, measured=measured,
                          predicted=predicted, residual=measured - predicted, terms=terms,
                          window_s=float(window_s))
+
+
+def _friction_term(robot: Robot, kernel: "_Kernel", t: Array, q: Array, dq: ArrayLike | None,
+                   tensions: Array, substeps: int, delay: float, timing: str) -> Array:
+    """int K f for the declared friction integrated between the rows (:mod:`.friction_path`)."""
+    n = t.size
+    if robot.friction is None:
+        return np.zeros((n, 2))
+    m = substep_count(substeps)
+    slopes = row_slopes(t, q, None if dq is None else _rows(dq, "dq", n, 2))
+    _, values = friction_path(robot, t, q, _substep_tensions(t, tensions, m, delay, timing),
+                              slopes, m)
+    return kernel.fine(values, m)
 
 
 # -------------------------------------------------------------------------------- free run
@@ -830,8 +899,8 @@ def residual_set(run: RunLike, *, window_s: float = DEFAULT_WINDOW_S,
     tensions = _rows(run.tensions, "run.tensions", n, 4, nonnegative=True)
     tip = _rows(run.tip, "run.tip", n, 2, finite=False)
     kinematic = kinematic_residual(robot, q, tip, tensions=tensions, t=t)
-    force = force_residual(robot, t, q, tensions, window_s=window_s)
     dq = getattr(run, "dq", None)
+    force = force_residual(robot, t, q, tensions, window_s=window_s, dq=dq)
     dq0 = force.dq[0] if dq is None else _rows(dq, "run.dq", n, 2)[0]
     delay = _effects(robot).actuation_delay
     _, acting = _tension_timeline(t, tensions, delay)  # row j+1's tension over (t_j, t_j+1]
