@@ -205,6 +205,7 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
                         "qualifies": c.qualifies, "parameters": c.parameters}
                        for c in attribution.candidates],
         "dependence": attribution.dependence,
+        "ambiguous": list(attribution.ambiguous),
         "alpha": alpha,
         "runs": [str(p) for p in paths],
     }
@@ -268,9 +269,12 @@ def _markdown(report: dict) -> str:
                "inputs is significant)" for channel in ("kinematic", "force") if found[channel]]
         if found["pinned_candidate"]:
             why.append("a significant candidate fits only at a bound of its physical range")
-        lines += [f"Why: {'; '.join(why)}. No effect of the catalogue qualifies (below), so "
-                  "none was added. docs/residual-analysis.md says when this is the right answer "
-                  "(e.g. a chattering controller's friction at the log's rate).", ""]
+        if report.get("ambiguous"):
+            first, second = report["ambiguous"]
+            why.append(f"{first} and {second} both qualify and the held-out data does not tell "
+                       f"them apart ({first} is not significantly better)")
+        lines += [f"Why: {'; '.join(why)}. No effect of the catalogue was added (candidates "
+                  "below). docs/residual-analysis.md says when this is the right answer.", ""]
     for key, value in report["parameters"].items():
         ci = report["parameter_ci95"].get(key)
         lines.append(f"- {key} = {value:.6g}" + (f" (95 % interval {ci[0]:.6g} .. {ci[1]:.6g})"
@@ -282,7 +286,8 @@ def _markdown(report: dict) -> str:
         lines.append(f"| {key} | {_num(b)} [{_num(bc[0])}, {_num(bc[1])}] | "
                      f"{_num(a)} [{_num(ac[0])}, {_num(ac[1])}] |")
     lines += ["", "Candidates: score = held-out cut of the channel's MSE; p = one-sided "
-              "Diebold-Mariano with a HAC variance; significant = p below alpha / 7; qualifies = "
+              "Diebold-Mariano with a HAC variance; significant = p below alpha / "
+              f"{len(report['candidates'])}; qualifies = "
               "significant, score >= 0.3, larger than the effect's smallest size and not pinned "
               "at a bound of its range.", "",
               "| candidate | channel | score | p | significant | large enough | pinned | qualifies "
@@ -331,6 +336,11 @@ def regressor(effect: str, run: RunData) -> tuple[np.ndarray, str]:
         return gravity, "-J_tip^T g (N/kg)"
     if effect == "backbone_damping":
         return dq, "dq (m/s)"
+    if effect == "friction_error":
+        from control_core.residuals.model_residuals import declared_friction
+
+        return (declared_friction(run.robot, q, run.tensions, t=t, dq=run.dq),
+                "declared friction f (N)")
     if effect == "stiffness_error":
         return q * run.robot.bending_stiffness / run.robot.R ** 2, "E I q / (L R^2) (N)"
     if effect in ("tendon_compliance", "backlash"):

@@ -4,6 +4,7 @@ parameter, cuts the held-out error; clean data gives `none`; bad input is refuse
 import math
 import json
 
+import numpy as np
 import pytest
 
 from app.cli import main
@@ -45,7 +46,8 @@ def run_data(run):
 
 def test_the_catalogue_has_the_issue_ids():
     assert set(EFFECT_IDS) == {"actuation_delay", "tendon_compliance", "backlash", "tip_payload",
-                               "backbone_damping", "tracker_latency", "stiffness_error"}
+                               "backbone_damping", "tracker_latency", "stiffness_error",
+                               "friction_error"}
 
 
 @pytest.mark.parametrize("case, effects, ei_scale, effect, parameter, value, tolerance", CASES,
@@ -62,15 +64,55 @@ def test_undeclared_effect_is_named_and_recovered(tmp_path, case, effects, ei_sc
     assert result.chosen.score > 0.5  # held-out MSE of its channel more than halved
 
 
-@pytest.mark.parametrize("case, friction_mu", [("friction-x3", 0.3), ("no-friction", 0.0)])
-def test_a_residual_outside_the_catalogue_is_unexplained(tmp_path, case, friction_mu):
-    """The true tendon friction differs from the declared one (mu 0.1): the force residual is
-    structured, but no catalogue term fits it (the damping fit runs to its bound)."""
+@pytest.mark.parametrize("case, friction_mu, scale, tolerance", [
+    ("friction-x3", 0.3, 3.0, 0.2 * 3.0), ("friction-x0.5", 0.05, 0.5, 0.2 * 0.5),
+    ("no-friction", 0.0, 0.0, 0.05)])
+def test_a_friction_level_other_than_the_declared_one_is_named(tmp_path, case, friction_mu,
+                                                                scale, tolerance):
+    """The true capstan mu differs from the declared 0.1: ``friction_error`` with the mu scale
+    (measured 2.99, 0.496 and 0.003), not the damping (which a tripled friction pulls to its
+    bound) nor the stiffness (the friction follows the direction of motion, not q)."""
     run = recorded_run(tmp_path, case, friction_mu=friction_mu, seed=7)
+    result = attribute([run_data(run)])
+    assert result.effect == "friction_error", [(c.effect, c.score, c.p_value, c.pinned)
+                                               for c in result.candidates]
+    assert result.chosen.parameters["mu_scale"] == pytest.approx(scale, abs=tolerance)
+    assert result.chosen.score > 0.5
+
+
+def test_a_residual_outside_the_catalogue_is_unexplained(tmp_path):
+    """A friction six times the declared one is beyond the mu scale's range (0-5): the fit is
+    pinned at its bound, so no term is named, and the structured residual is `unexplained`."""
+    run = recorded_run(tmp_path, "friction-x6", friction_mu=0.6, seed=7)
     result = attribute([run_data(run)])
     assert result.effect == "unexplained", [(c.effect, c.score, c.p_value, c.pinned)
                                             for c in result.candidates]
     assert any(result.dependence.values()) and result.chosen is None
+
+
+def test_two_effects_the_data_does_not_separate_are_not_named():
+    """The rival rule: the best qualifying candidate must beat every other qualifying one of
+    its channel on the held-out loss (Diebold-Mariano), or neither is named."""
+    from control_core.residuals.attribution import CandidateResult, _rival
+
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0.0, 0.01, (600, 2))
+
+    def result(effect, after):
+        return CandidateResult(effect=effect, channel="force", parameters={}, interval={},
+                               score=0.9, p_value=1e-9, dm_statistic=9.0, qualifies=True,
+                               held_out_after=[after])
+
+    friction = result("friction_error", noise)
+    # another fit as good (an independent residual of the same size): not told apart
+    stiffness = result("stiffness_error", rng.normal(0.0, 0.01, noise.shape))
+    assert _rival(friction, [friction, stiffness], 0.05) == ("friction_error",
+                                                              "stiffness_error")
+    worse = result("stiffness_error", noise + rng.normal(0.0, 0.02, noise.shape))
+    assert _rival(friction, [friction, worse], 0.05) == ()
+    other_channel = result("tracker_latency", noise)
+    other_channel.channel = "kinematic"
+    assert _rival(friction, [friction, other_channel], 0.05) == ()
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
@@ -192,7 +234,7 @@ def test_retrack_without_its_sidecar_keys_fails_before_the_analysis(tmp_path, ca
 
 
 def test_the_report_says_why_unexplained_and_that_retrack_had_nothing_to_do(tmp_path, capsys):
-    unexplained = recorded_run(tmp_path, "friction-x3", friction_mu=0.3, seed=7)
+    unexplained = recorded_run(tmp_path, "friction-x6", friction_mu=0.6, seed=7)
     report = analyse([unexplained.path], tmp_path / "a")
     text = (tmp_path / "a" / "report.md").read_text()
     assert report["effect"] == "unexplained"

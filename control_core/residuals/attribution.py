@@ -17,7 +17,13 @@ id                     parameter (SI, name in results)     channel      bounds
 ``backbone_damping``   ``damping_N_s_per_m``               force        0 .. 50 N s/m
 ``tracker_latency``    ``latency_s``                       kinematic    0 .. 0.1 s
 ``stiffness_error``    ``EI_scale`` (true E I / declared)  force        0.5 .. 2
+``friction_error``     ``mu_scale`` or ``sigma_scale``     force        mu 0 .. 5, sigma 0.1 .. 10
 =====================  ==================================  ===========  ==========================
+
+``friction_error`` scales the *declared* Dahl/capstan friction (only when one is declared): its
+capstan mu (the friction level) or its sigma (the presliding stiffness, fitted as log10 of the
+scale); the better of the two is kept. When two qualifying candidates of one channel are not
+told apart on the held-out data (:func:`_rival`), neither is named: ``unexplained``.
 
 Held-out evaluation: the run is cut into ``folds`` contiguous blocks (whole runs when there are
 several); each block's residual comes from the parameter fitted on the others. The score is the
@@ -67,7 +73,7 @@ class RunData:
 # the smallest parameter worth a model term, per effect (in the fitted variable x)
 MIN_SIZE = {"actuation_delay": 2e-3, "tendon_compliance": 1.0 / 2e5, "backlash": 2e-5,
             "tip_payload": 2e-3, "backbone_damping": 0.5, "tracker_latency": 2e-3,
-            "stiffness_error": 0.02}
+            "stiffness_error": 0.02, "friction_error": 0.1}  # friction: 10 % of mu, 26 % of sigma
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,14 @@ class Candidate:
     bounds: tuple[float, float]  # of the fitted variable x
     build: Callable[[Robot, float], Robot]  # the declared model with the effect at x
     to_si: Callable[[float], float] = lambda x: x  # x -> the reported parameter
+    size: Callable[[float], float] = lambda x: x  # x -> its distance from "no effect"
+    pin_low: bool = False  # the lower bound is unphysical too (a scale far below 1)
+
+
+def _scaled_friction(robot: Robot, **scales: float) -> Robot:
+    """The declared Dahl/capstan friction with ``mu`` and / or ``sigma`` scaled."""
+    f = robot.friction
+    return robot.replace(friction=replace(f, **{k: getattr(f, k) * v for k, v in scales.items()}))
 
 
 def _with_effects(robot: Robot, **values: float) -> Robot:
@@ -100,11 +114,24 @@ def _catalogue(pair: int = 1) -> list[Candidate]:
         Candidate("tracker_latency", "latency_s", "kinematic", (0.0, 0.1),
                   lambda r, x: _with_effects(r, tracker_latency=x)),
         Candidate("stiffness_error", "EI_scale", "force", (0.5, 2.0),
-                  lambda r, x: r.replace(E=r.E * x)),
+                  lambda r, x: r.replace(E=r.E * x), size=lambda x: abs(x - 1.0), pin_low=True),
+    ] + friction_candidates()
+
+
+def friction_candidates() -> list[Candidate]:
+    """``friction_error``: the declared Dahl/capstan friction with its capstan mu scaled (the
+    friction level, f_c = T_pull (1 - exp(-mu theta))), or its sigma (the presliding stiffness,
+    fitted as log10 of the scale). mu scale 0 (no friction) is physical; 5 is the bound."""
+    return [
+        Candidate("friction_error", "mu_scale", "force", (0.0, 5.0),
+                  lambda r, x: _scaled_friction(r, mu=x), size=lambda x: abs(x - 1.0)),
+        Candidate("friction_error", "sigma_scale", "force", (-1.0, 1.0),
+                  lambda r, x: _scaled_friction(r, sigma=10.0 ** x), to_si=lambda x: 10.0 ** x,
+                  size=abs, pin_low=True),
     ]
 
 
-EFFECT_IDS = tuple(c.effect for c in _catalogue())
+EFFECT_IDS = tuple(dict.fromkeys(c.effect for c in _catalogue()))
 
 
 def channel_residual(robot: Robot, run: RunData, channel: str,
@@ -263,12 +290,11 @@ def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: 
     interval = {candidate.parameter: (bounds_si[0], bounds_si[1])}
     if candidate.effect == "backlash":
         parameters["pair"] = float(candidate.build(runs[0].robot, x_all).effects.backlash_pair)
-    size = abs(x_all - 1.0) if candidate.effect == "stiffness_error" else x_all
+    size = candidate.size(x_all)
     lo_x, hi_x = candidate.bounds
     margin = 1e-3 * (hi_x - lo_x)
     # a fit pinned at a physical bound is the catalogue forced onto a residual it does not fit
-    pinned = x_all >= hi_x - margin or (candidate.effect == "stiffness_error"
-                                        and x_all <= lo_x + margin)
+    pinned = x_all >= hi_x - margin or (candidate.pin_low and x_all <= lo_x + margin)
     return CandidateResult(effect=candidate.effect, channel=candidate.channel,
                            large_enough=size >= MIN_SIZE[candidate.effect], pinned=pinned,
                            parameters=parameters, interval=interval,
@@ -287,6 +313,8 @@ class Attribution:
     dependence: dict[str, bool]  # channel -> its declared residual depends on an input
     alpha: float
     min_score: float
+    # two qualifying candidates of one channel the held-out data does not tell apart
+    ambiguous: tuple[str, ...] = ()
 
 
 def _state_features(run: RunData, channel: str) -> Array:
@@ -339,15 +367,21 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
     if unknown:
         raise ValueError(f"unknown effects {sorted(unknown)} (catalogue: {', '.join(EFFECT_IDS)})")
     catalogue = [c for c in _catalogue(1) if c.effect in wanted]
-    results = []
+    results: list[CandidateResult] = []
     has_command = all(np.isfinite(r.command).all(axis=1).mean() > 0.9 for r in runs)
+    has_friction = all(r.robot.friction is not None for r in runs)
     for candidate in catalogue:
         if candidate.channel == "actuation" and not has_command:
             continue  # no commanded tensions recorded: the delay cannot be seen
+        if candidate.effect == "friction_error" and not has_friction:
+            continue  # nothing declared to scale
         result = evaluate_candidate(candidate, runs, folds=folds, window_s=window_s)
         if candidate.effect == "backlash":  # the play may be in either pair: keep the better
             other = evaluate_candidate(_catalogue(2)[2], runs, folds=folds, window_s=window_s)
             result = max(result, other, key=lambda r: r.score)
+        if results and results[-1].effect == result.effect:  # a variant (friction's mu, sigma)
+            results[-1] = max(results[-1], result, key=lambda r: r.score)
+            continue
         results.append(result)
     threshold = alpha / max(len(results), 1)  # Bonferroni over the catalogue
     for result in results:
@@ -355,6 +389,9 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
         result.qualifies = (result.significant and result.score >= min_score
                             and result.large_enough and not result.pinned)
     chosen = max((r for r in results if r.qualifies), key=lambda r: r.score, default=None)
+    ambiguous = _rival(chosen, results, alpha)
+    if ambiguous:
+        chosen = None
     blocks = _blocks(runs, folds)
     dependence = {}
     for channel in ("kinematic", "force"):
@@ -367,7 +404,26 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
     if chosen is not None:
         effect = chosen.effect
     else:
-        effect = "unexplained" if any(dependence.values()) else "none"
+        effect = "unexplained" if any(dependence.values()) or ambiguous else "none"
     return Attribution(effect=effect, significant=chosen is not None, chosen=chosen,
                        candidates=results, dependence=dependence, alpha=alpha,
-                       min_score=min_score)
+                       min_score=min_score, ambiguous=ambiguous)
+
+
+def _rival(chosen: CandidateResult | None, results: Sequence[CandidateResult],
+           alpha: float) -> tuple[str, ...]:
+    """The best candidate and a qualifying rival of the same channel whose held-out loss it
+    does not beat significantly (one-sided Diebold-Mariano at ``alpha``): then the data does not
+    separate the two effects (e.g. a friction level and a stiffness on a path that never
+    reverses), and neither is named. () when the best stands alone."""
+    if chosen is None:
+        return ()
+    best = np.concatenate([_squared(a) for a in chosen.held_out_after])
+    for other in results:
+        if other is chosen or not other.qualifies or other.channel != chosen.channel:
+            continue
+        loss = np.concatenate([_squared(a) for a in other.held_out_after])
+        valid = np.isfinite(best) & np.isfinite(loss)
+        if diebold_mariano(loss[valid], best[valid])[1] >= alpha:
+            return (chosen.effect, other.effect)
+    return ()

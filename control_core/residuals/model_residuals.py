@@ -651,8 +651,8 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
         static_k = int K_k N(q) du,  friction_k = int K_k f du,  damping_k = int K_k D dq du.
 
     For a declared model that holds, the residual is then zero up to the change of M(q) within a
-    window, the quadrature of the smooth terms and the row-rate friction integration - however
-    the tensions jump from cycle to cycle (a controller's chattering, the step at t = 0); an
+    window, the quadrature of the smooth terms and the friction integration between the rows -
+    however the tensions jump from cycle to cycle (a controller's chattering, the step at t = 0); an
     undeclared force d(t) appears as int K_k d (d low-passed at the ddq bandwidth; filter a
     regressor the same way with :func:`kernel_average`). N, M and f are evaluated at the encoder
     samples q_k themselves, not at the smoothed q: K is already the smoothing, and a smoothed q
