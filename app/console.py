@@ -33,6 +33,7 @@ from control_core.kinematics import backbone, disk_frames, tendon_paths, tip_pos
 from control_core.trajectories import bundled_trajectories, read_trajectory_spec
 
 from .bus import Bus
+from .history import History
 from .messages import (Command, EmergencyStop, Jog, Mode, ProtocolError, ReleaseControl, Reset,
                        SetLoad, Start, State, Status, Stop, TakeControl, decode, encode, keys)
 
@@ -70,9 +71,8 @@ class Console:
         self._state_arrived = 0.0  # monotonic time of the latest state
         self._last_tip: tuple[float, float] | None = None  # the latest tracker sample
         self._status: Status | None = None
-        # the _COLUMNS of every state, MAX_WINDOW_S of them at up to 1 kHz
-        self._history: collections.deque[tuple[float, ...]] = (
-            collections.deque(maxlen=int(MAX_WINDOW_S * 1000)))
+        # the columns of every state (TIME ... SURFACE), MAX_WINDOW_S of them at up to 1 kHz
+        self._history = History(int(MAX_WINDOW_S * 1000), SURFACE.stop)
         self._trail: collections.deque[np.ndarray] = collections.deque(
             maxlen=int(WINDOW_S * 60))  # the tracked tip's last samples
         self._stop = threading.Event()
@@ -312,7 +312,7 @@ class Console:
             state, status, alive = self._state, self._status, bool(self.cores_alive)
             state_age = None if state is None else time.monotonic() - self._state_arrived
             last_tip = self._last_tip
-            history = _window(self._history, float(self.window.value))
+            history = self._history.window(float(self.window.value))
             trail = np.array(self._trail) if self._trail else None
         run_time = None if state is None else state.run_time
         self.status_text.content = _status_markdown(status, alive, state_age, run_time)
@@ -467,14 +467,6 @@ def _quaternions(rotations: np.ndarray) -> np.ndarray:
     import viser.transforms as tf
 
     return np.array([tf.SO3.from_matrix(r).wxyz for r in rotations])
-
-
-def _window(history: collections.deque, seconds: float) -> np.ndarray | None:
-    """The rows of the last ``seconds`` of ``history`` (up to its latest state), or None."""
-    if not history:
-        return None
-    rows = np.array(history)
-    return rows[rows[:, 0] >= rows[-1, 0] - seconds]
 
 
 _PAIR_COLOURS = ("red", "green")
