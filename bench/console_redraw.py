@@ -9,6 +9,7 @@ load average. Run it on an otherwise idle machine for the figure that counts; ev
 started is stopped by PID at the end.
 
     python bench/console_redraw.py [--browsers 3] [--seconds 300] [--scheduling auto|normal]
+                                   [--rate 1000] [--rerun]
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ def main() -> None:
     parser.add_argument("--scheduling", choices=("auto", "fifo", "normal"), default="auto",
                         help="the core loop's scheduling (tdcr core --scheduling)")
     parser.add_argument("--rate", type=float, default=60.0, help="the control rate (Hz)")
+    parser.add_argument("--rerun", action="store_true",
+                        help="the console also streams every state to Rerun (--rerun-port)")
     args = parser.parse_args()
     chromium = shutil.which("chromium")
     if chromium is None:
@@ -50,7 +53,8 @@ def main() -> None:
     records = tempfile.mkdtemp(prefix="tdcr-bench-")
     console = subprocess.Popen([sys.executable, "-m", "app.cli", "console", "--port", str(port),
                                 "--bus", bus, "--record", records,
-                                "--scheduling", args.scheduling, "--rate", repr(args.rate)],
+                                "--scheduling", args.scheduling, "--rate", repr(args.rate),
+                                *(["--rerun-port", str(free_port())] if args.rerun else [])],
                                stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     peer = None
     try:
@@ -88,7 +92,8 @@ def main() -> None:
             missed = statuses[-1].late_cycles - missed_before
             load = os.getloadavg()
             p50, p99, latest = statuses[-1].lateness_ms
-            print(f"{args.rate:g} Hz, {args.browsers} browsers, {elapsed:.0f} s, scheduling "
+            print(f"{args.rate:g} Hz, {args.browsers} browsers{', Rerun' if args.rerun else ''}, "
+                  f"{elapsed:.0f} s, scheduling "
                   f"{args.scheduling}: cycle start lateness since the core started p50 {p50:.3f} "
                   f"ms, p99 {p99:.3f} ms, max {latest:.3f} ms; {states[0] / elapsed:.1f} states/s "
                   f"received, {missed} control periods missed "
