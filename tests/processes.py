@@ -2,6 +2,7 @@
 
 import socket
 import subprocess
+import sys
 import time
 
 
@@ -54,3 +55,14 @@ def operator(bus, name: str = "test", key: str = "tdcr/command", *, token: bool 
         bus.publish(key, encode(msgspec.structs.replace(command, console=name)))
     send(TakeControl())
     return send
+
+
+def start_core(folder, *options: str) -> tuple[subprocess.Popen, str]:
+    """``tdcr core`` on the ideal plant on a free loopback endpoint, recording into
+    ``folder/runs``, with further ``options``; the caller stops it by PID (``stop``)."""
+    endpoint = free_endpoint()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "core", "--listen", endpoint, "--plant", "ideal",
+         "--record", str(folder / "runs"), *options],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return process, endpoint

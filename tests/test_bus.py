@@ -14,7 +14,7 @@ import pytest
 from app.bus import MemoryBus, ZenohBus, _matches
 from app.messages import Mode, Start, Status, Stop, decode
 from app.runlog import read_run
-from processes import free_endpoint, operator, stop, wait_for
+from processes import free_endpoint, operator, start_core, stop, wait_for
 
 
 @pytest.mark.parametrize("pattern, key, match", [
@@ -60,11 +60,7 @@ def test_zenoh_bus_refuses_no_endpoint():
 @pytest.fixture
 def core_process(tmp_path):
     """``tdcr core`` on the ideal plant, on a free loopback port; stopped by PID afterwards."""
-    endpoint = free_endpoint()
-    process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "core", "--listen", endpoint, "--plant", "ideal",
-         "--record", str(tmp_path / "runs")],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    process, endpoint = start_core(tmp_path)
     try:
         yield process, endpoint, tmp_path / "runs"
     finally:

@@ -5,15 +5,12 @@ stop it but its commands are refused by the bus, an operator commands it.
 Every process is stopped by its PID; everything stays on the loopback.
 """
 
-import subprocess
-import sys
-
 import msgspec
 import pytest
 
 from app.bus import Credentials, UserTable, ZenohBus, read_users
 from app.messages import EmergencyStop, Mode, Status, TakeControl, decode, encode
-from processes import free_endpoint, stop, wait_for
+from processes import start_core, stop, wait_for
 
 
 @pytest.fixture
@@ -46,11 +43,7 @@ def as_console(bus: ZenohBus, name: str, command, key: str = "tdcr/command") -> 
 
 
 def test_only_authenticated_peers_connect_and_only_operators_command(tmp_path, users):
-    endpoint = free_endpoint()
-    core = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "core", "--listen", endpoint, "--plant", "ideal",
-         "--record", str(tmp_path / "runs"), "--users", str(users), "--operators", "surgeon"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    core, endpoint = start_core(tmp_path, "--users", str(users), "--operators", "surgeon")
     peers = []
     try:
         # first the ones the core must turn away: they have had as long as the others below

@@ -8,8 +8,6 @@ traceback is logged, and no tension is ever negative or non-finite.
 """
 
 import math
-import subprocess
-import sys
 import time
 
 import msgspec
@@ -18,7 +16,7 @@ import pytest
 from app.bus import ZenohBus
 from app.messages import (EmergencyStop, Jog, Mode, Start, State, Status, Stop, TakeControl,
                           decode, encode)
-from processes import free_endpoint, stop, wait_for
+from processes import start_core, stop, wait_for
 
 RATE = 60.0
 
@@ -48,11 +46,7 @@ def hostile_payloads(count: int, console: str) -> list[bytes]:
 
 @pytest.fixture
 def core(tmp_path):
-    endpoint = free_endpoint()
-    process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "core", "--listen", endpoint, "--plant", "ideal",
-         "--record", str(tmp_path / "runs")],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    process, endpoint = start_core(tmp_path)
     try:
         yield process, endpoint
     finally:
