@@ -51,6 +51,8 @@ def supported(controller: object, driver: object, allocator: object) -> str | No
         return "the driver's step is replaced"
     if driver.effects.actuation_delay > 0.0 or driver.effects.tracker_latency > 0.0:
         return "the plant has an actuation delay or a tracker latency"
+    if driver.effects.encoder_play > 0.0:  # its play operator runs in Simulator.step only
+        return "the plant has an encoder play"
     if not (type(allocator) is Antagonistic or allocator is single_tendon):
         return "the allocator is neither Antagonistic nor single_tendon"
     return None

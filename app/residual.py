@@ -60,7 +60,8 @@ def _residuals(attribution: Attribution | None, runs: Sequence[RunData]) -> dict
     corrected one: every row from the model fitted without that row's block."""
     kinds = {"kinematic": lambda r, d: channel_residual(r, d, "kinematic"),
              "force": lambda r, d: channel_residual(r, d, "force"),
-             "free": _free_run_error}
+             "free": _free_run_error,
+             "window": lambda r, d: channel_residual(r, d, "free")}
     chosen = None if attribution is None else attribution.chosen
     if chosen is None:
         return {k: np.vstack([f(d.robot, d) for d in runs]) for k, f in kinds.items()}
@@ -72,7 +73,8 @@ def _metrics(residuals: dict[str, np.ndarray]) -> dict[str, dict]:
     kinematic, force, free = residuals["kinematic"], residuals["force"], residuals["free"]
     out = {}
     for key, values, scale in (("tip_rmse_mm", kinematic, 1e3), ("force_rmse_N", force, 1.0),
-                               ("sim_rmse_mm", free, 1e3)):
+                               ("sim_rmse_mm", free, 1e3),
+                               ("window_sim_rmse_mm", residuals["window"], 1e3)):
         lo, hi = _block_bootstrap_ci(values)
         out[key] = {"value": _rmse(values) * scale, "ci95": [lo * scale, hi * scale]}
     return out
@@ -99,7 +101,7 @@ def write_model_file(robot: Robot, path: Path, *,
     effects = robot.effects.nonzero()
     if effects:
         lines += ["", "[model_effects]"]
-        lines += [f"{key} = {int(value) if key == 'backlash_pair' else float(value)!r}"
+        lines += [f"{key} = {int(value) if key.endswith('_pair') else float(value)!r}"
                   for key, value in effects.items()]
     path.write_text("\n".join(lines) + "\n")
 
@@ -206,6 +208,11 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
                        for c in attribution.candidates],
         "dependence": attribution.dependence,
         "ambiguous": list(attribution.ambiguous),
+        "rejected": None if attribution.rejected is None else {
+            "effect": attribution.rejected.effect,
+            "parameters": attribution.rejected.parameters,
+            "score": attribution.rejected.score},
+        "worse": attribution.worse,
         "alpha": alpha,
         "runs": [str(p) for p in paths],
     }
@@ -269,6 +276,15 @@ def _markdown(report: dict) -> str:
                "inputs is significant)" for channel in ("kinematic", "force") if found[channel]]
         if found["pinned_candidate"]:
             why.append("a significant candidate fits only at a bound of its physical range")
+        if report.get("worse"):
+            rejected = report["rejected"]
+            said = ", ".join(f"{w['channel']} (held-out MSE {w['mse_before']:.4g} -> "
+                             f"{w['mse_after']:.4g}, p = {w['p_value']:.2g}"
+                             + (f", {w['ran_away']} rows ran away" if w["ran_away"] else "")
+                             + ")" for w in report["worse"])
+            why.append(f"the best candidate, {rejected['effect']} ({_params(rejected)}), cuts "
+                       f"its own channel's held-out MSE by {rejected['score']:.0%} but makes "
+                       f"other channels significantly worse: {said}")
         if report.get("ambiguous"):
             first, second = report["ambiguous"]
             why.append(f"{first} and {second} both qualify and the held-out data does not tell "
@@ -280,7 +296,7 @@ def _markdown(report: dict) -> str:
         lines.append(f"- {key} = {value:.6g}" + (f" (95 % interval {ci[0]:.6g} .. {ci[1]:.6g})"
                                                  if ci and None not in ci else ""))
     lines += ["", "| error (held out) | before | after |", "|---|---|---|"]
-    for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm"):
+    for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm", "window_sim_rmse_mm"):
         b, a = report["before"][key], report["after"][key]
         bc, ac = report["before_ci95"][key], report["after_ci95"][key]
         lines.append(f"| {key} | {_num(b)} [{_num(bc[0])}, {_num(bc[1])}] | "
@@ -317,6 +333,10 @@ def _markdown(report: dict) -> str:
     return "\n".join(lines)
 
 
+def _params(candidate: dict) -> str:
+    return ", ".join(f"{k} {v:.4g}" for k, v in candidate["parameters"].items())
+
+
 def _num(value) -> str:
     return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) \
         else f"{value:.4g}"
@@ -345,6 +365,8 @@ def regressor(effect: str, run: RunData) -> tuple[np.ndarray, str]:
         return q * run.robot.bending_stiffness / run.robot.R ** 2, "E I q / (L R^2) (N)"
     if effect in ("tendon_compliance", "backlash"):
         return force, "Q = T_(i+2) - T_i (N)"
+    if effect == "encoder_play":
+        return dq, "dq (m/s): the play's side follows the direction of motion"
     if effect == "tracker_latency":
         return np.gradient(run.tip, t, axis=0), "tip velocity (m/s)"
     commanded = run.command[:, 2:] - run.command[:, :2]

@@ -52,12 +52,17 @@ class ModelEffects:
     backlash: float = 0.0  # m
     backlash_pair: int = 1
     tracker_latency: float = 0.0  # s
+    encoder_play: float = 0.0  # m, a play set by the direction of motion (see the simulator's)
+    encoder_play_pair: int = 1
 
     def nonzero(self) -> dict[str, float]:
-        """The declared effects, by name (backlash_pair only with a backlash)."""
-        values = {k: v for k, v in self.__dict__.items() if k != "backlash_pair" and v}
+        """The declared effects, by name (a pair only with its play)."""
+        values = {k: v for k, v in self.__dict__.items()
+                  if k not in ("backlash_pair", "encoder_play_pair") and v}
         if self.backlash:
             values["backlash_pair"] = self.backlash_pair
+        if self.encoder_play:
+            values["encoder_play_pair"] = self.encoder_play_pair
         return values
 
 
@@ -134,6 +139,8 @@ MODEL_EFFECTS_SCHEMA = {
     "backlash": Field("length", lo=0.0, hi=0.01, default=0.0),
     "backlash_pair": Field(kind="int", lo=1, hi=2, default=1),
     "tracker_latency": Field("time", lo=0.0, hi=1.0, default=0.0),
+    "encoder_play": Field("length", lo=0.0, hi=0.01, default=0.0),
+    "encoder_play_pair": Field(kind="int", lo=1, hi=2, default=1),
 }
 FRICTION_SCHEMA = {
     "model": Field(kind="str", choices=("dahl_capstan",)),

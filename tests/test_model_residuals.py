@@ -527,3 +527,34 @@ def test_velocity_lag_is_recovered_from_a_held_force_path():
     late = np.vstack([v[:1], v[1:] - tau * acc[:-1]])  # v(t_k - tau), in row k-1's quadratic
     assert velocity_lag(t, q, late) == pytest.approx(tau, abs=2e-4)
     assert velocity_lag(t, q, v) == pytest.approx(0.0, abs=2e-4)
+
+
+# ------------------------------------------------------- a play set by the direction of motion
+
+
+def test_encoder_play_follows_the_direction_of_motion(robot, ideal):
+    """The simulator's encoder_play: the reading follows q through a play operator of width b
+    (never more than b / 2 from q; where it moves, b / 2 behind the motion); the declared
+    correction (declared_q) takes most of it out of the kinematic residual (measured in the
+    comments), where a force-sided backlash of the same width does not."""
+    b = 3e-4
+    sim = Simulator(robot, ideal.with_effects(encoder_play=b), rate=RATE)
+    frame = sim.reset()
+    rows = []
+    for _ in range(int(6 * RATE)):
+        rows.append((frame.q.copy(), sim.truth.q.copy(), frame.tip.copy(), frame.tensions.copy()))
+        frame = sim.step(allocate(program(frame.t), 1.0, 30.0).tensions)
+    e, q, tip, tensions = (np.array(c) for c in zip(*rows))
+    assert np.all(np.abs(e[:, 0] - q[:, 0]) <= 0.5 * b + 1e-12)
+    np.testing.assert_array_equal(e[:, 1], q[:, 1])  # pair 2 has no play
+    moved = np.flatnonzero(np.abs(np.diff(e[:, 0])) > 1e-9) + 1
+    behind = np.abs(e[moved, 0] - q[moved, 0]
+                    + 0.5 * b * np.sign(np.diff(e[:, 0]))[moved - 1]) < 1e-9
+    assert behind.mean() > 0.9  # the others: q turned back within the row after e moved
+    undeclared = rms(kinematic_residual(robot, e, tip))
+    played = robot.replace(effects=ModelEffects(encoder_play=b))
+    declared = rms(kinematic_residual(played, e, tip))
+    force_sided = rms(kinematic_residual(robot.replace(effects=ModelEffects(backlash=b)), e, tip,
+                                         tensions=tensions))
+    assert declared < 0.4 * undeclared, (declared, undeclared)  # measured 0.31
+    assert force_sided > 0.7 * undeclared, (force_sided, undeclared)

@@ -3,6 +3,7 @@ parameter, cuts the held-out error; clean data gives `none`; bad input is refuse
 
 import math
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -27,6 +28,9 @@ CASES = [
      0.15 * 30.0),
     ("latency", {"tracker_latency": 0.03}, 1.0, "tracker_latency", "latency_s", 0.03, 3e-3),
     ("stiffness", {}, 1.15, "stiffness_error", "EI_scale", 1.15, 0.02),
+    # a play set by the direction of motion (measured 0.297 and 0.915 mm), told apart from the
+    # force-sided backlash above
+    ("encoder-play", {"encoder_play": 3e-4}, 1.0, "encoder_play", "play_m", 3e-4, 0.1 * 3e-4),
     # a second magnitude of each
     ("delay-40ms", {"actuation_delay": 0.04}, 1.0, "actuation_delay", "delay_s", 0.04, 1 / RATE),
     ("compliance-50Nmm", {"tendon_compliance": 5e4}, 1.0, "tendon_compliance",
@@ -36,6 +40,8 @@ CASES = [
      15.0, 0.2 * 15.0),
     ("latency-10ms", {"tracker_latency": 0.01}, 1.0, "tracker_latency", "latency_s", 0.01, 3e-3),
     ("stiffness-0p9", {}, 0.9, "stiffness_error", "EI_scale", 0.9, 0.02),
+    ("encoder-play-1mm", {"encoder_play": 1e-3}, 1.0, "encoder_play", "play_m", 1e-3,
+     0.15 * 1e-3),
 ]
 
 
@@ -47,7 +53,7 @@ def run_data(run):
 def test_the_catalogue_has_the_issue_ids():
     assert set(EFFECT_IDS) == {"actuation_delay", "tendon_compliance", "backlash", "tip_payload",
                                "backbone_damping", "tracker_latency", "stiffness_error",
-                               "friction_error"}
+                               "friction_error", "encoder_play"}
 
 
 @pytest.mark.parametrize("case, effects, ei_scale, effect, parameter, value, tolerance", CASES,
@@ -62,6 +68,23 @@ def test_undeclared_effect_is_named_and_recovered(tmp_path, case, effects, ei_sc
     lo, hi = result.chosen.interval[parameter]
     assert lo <= result.chosen.parameters[parameter] <= hi
     assert result.chosen.score > 0.5  # held-out MSE of its channel more than halved
+
+
+@pytest.mark.parametrize("delay, seed, tolerance", [(1 / RATE, 3, 1e-3), (0.012, 7, 0.2 * 0.012)],
+                         ids=["one-period", "fractional-12ms"])
+def test_a_delay_is_resolved_below_the_log_period(tmp_path, delay, seed, tolerance):
+    """An actuation delay of exactly one log period (measured 16.672 ms) and one below a period
+    (the actuation channel cannot see it; the force channel's kernel places the switching
+    instants continuously; measured 12.8 ms): named with a delay within tolerance and an
+    interval of non-zero width, and their corrections pass the pay-off rule."""
+    run = recorded_run(tmp_path, f"delay-{delay}", effects={"actuation_delay": delay}, seed=seed)
+    result = attribute([run_data(run)])
+    assert result.effect == "actuation_delay", [(c.effect, c.score, c.p_value)
+                                                for c in result.candidates]
+    assert result.chosen.parameters["delay_s"] == pytest.approx(delay, abs=tolerance)
+    lo, hi = result.chosen.interval["delay_s"]
+    assert hi - lo > 0.0 and lo <= result.chosen.parameters["delay_s"] <= hi
+    assert not result.worse
 
 
 @pytest.mark.parametrize("case, friction_mu, scale, tolerance", [
@@ -256,3 +279,33 @@ def test_the_report_says_none_measured_and_infinite_in_words():
     assert _fitted(rigid) == "stiffness_N_per_m infinite (none)"
     delay = {"significant": True, "parameters": {"delay_s": 0.0166667}}
     assert _fitted(delay) == "delay_s 0.01667"
+
+
+def test_a_correction_that_makes_another_channel_worse_is_not_reported(tmp_path):
+    """Planted: a clean run whose tracker reads the tip as a tendon compliance of 20 N/mm would
+    show it (the tip of q - Q / 2k), while the encoders and the dynamics have none. The
+    compliance fits the kinematic channel, but its correction moves q in the force residual and
+    the free runs, which it makes significantly worse: the pay-off rule names no effect and the
+    report says what got worse."""
+    from app.residual import analyse
+    from app.runlog import write_run
+    from control_core.residuals.model_residuals import kinematic_residual
+
+    run = recorded_run(tmp_path, "clean", seed=9)
+    compliant = run.robot.replace(effects=replace(run.robot.effects, tendon_compliance=2e4))
+    shift = (kinematic_residual(compliant, run.q, run.tip, tensions=run.tensions)
+             - kinematic_residual(run.robot, run.q, run.tip))  # p(q) - p(q - Q / 2k)
+    tip = run.tip - shift  # the tip of q - Q / 2k: what the compliance predicts
+    columns = {"t": run.t, "q1": run.q[:, 0], "q2": run.q[:, 1], "dq1": run.dq[:, 0],
+               "dq2": run.dq[:, 1], **{f"f{i + 1}": run.tensions[:, i] for i in range(4)},
+               "x": tip[:, 0], "y": tip[:, 1], "xd": run.tip_desired[:, 0],
+               "yd": run.tip_desired[:, 1], **{f"u{i + 1}": run.command[:, i] for i in range(4)}}
+    write_run(tmp_path / "planted", run.sidecar, columns)
+    report = analyse([tmp_path / "planted.csv"], tmp_path / "analysis")
+    assert report["effect"] == "unexplained", report["candidates"]
+    assert report["rejected"]["effect"] == "tendon_compliance"
+    assert {w["channel"] for w in report["worse"]} >= {"force"}
+    assert all(w["mse_after"] > w["mse_before"] for w in report["worse"])
+    assert not (tmp_path / "analysis" / "model.toml").exists()
+    text = (tmp_path / "analysis" / "report.md").read_text()
+    assert "makes other channels significantly worse: " in text and "force (held-out" in text

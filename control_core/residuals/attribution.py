@@ -16,6 +16,7 @@ id                     parameter (SI, name in results)     channel      bounds
 ``tip_payload``        ``mass_kg``                         force        0 .. 0.3 kg
 ``backbone_damping``   ``damping_N_s_per_m``               force        0 .. 50 N s/m
 ``tracker_latency``    ``latency_s``                       kinematic    0 .. 0.1 s
+``encoder_play``       ``play_m``, ``pair``                kinematic    0 .. 2 mm, pair 1 or 2
 ``stiffness_error``    ``EI_scale`` (true E I / declared)  force        0.5 .. 2
 ``friction_error``     ``mu_scale`` or ``sigma_scale``     force        mu 0 .. 5, sigma 0.1 .. 10
 =====================  ==================================  ===========  ==========================
@@ -32,13 +33,17 @@ significance is a one-sided Diebold-Mariano test of the per-sample loss differen
 ``|e_before|^2 - |e_after|^2`` with a Newey-West (HAC) variance, so autocorrelated residuals do
 not inflate it, Bonferroni-corrected over the catalogue. An effect is chosen when it is
 significant, cuts the held-out MSE by at least ``min_score`` (30 %), its fit is not pinned at a
-bound of the physical range, and its parameter is beyond the effect's smallest physical size (``MIN_SIZE``: below it an effect is not worth a model term, and
+bound of the physical range, and its parameter is beyond the effect's smallest physical size
+(``MIN_SIZE``: below it an effect is not worth a model term, and
 small systematic residuals of any real model, e.g. a load cell's clipped noise near zero tension,
 can be fitted by some candidate); when none is, the answer is ``none`` unless a generic linear
 model of the state (offsets, q, dq, sgn(dq), sgn(dq)|Q|) predicts a channel's residual on the
 held-out blocks by the same criteria (significant, >= ``min_score``), or a significant candidate
 is pinned at a bound of its range: then ``unexplained``, a structured residual the catalogue does
-not fit.
+not fit. An effect so chosen is still not named unless its correction pays off (the pay-off
+rule, :func:`made_worse`): no other channel, nor the free run over 0.5 s windows restarted from
+the measured state, significantly worse on held-out data; otherwise ``unexplained``, with what
+got worse in ``Attribution.worse``.
 """
 
 from __future__ import annotations
@@ -52,7 +57,8 @@ from scipy import optimize, stats
 
 from control_core.robot import Robot
 
-from .model_residuals import DEFAULT_WINDOW_S, force_residual, kinematic_residual
+from .model_residuals import (DEFAULT_WINDOW_S, force_residual, kinematic_residual,
+                              window_persistence, windowed_free_run)
 
 Array = np.ndarray
 
@@ -73,7 +79,8 @@ class RunData:
 # the smallest parameter worth a model term, per effect (in the fitted variable x)
 MIN_SIZE = {"actuation_delay": 2e-3, "tendon_compliance": 1.0 / 2e5, "backlash": 2e-5,
             "tip_payload": 2e-3, "backbone_damping": 0.5, "tracker_latency": 2e-3,
-            "stiffness_error": 0.02, "friction_error": 0.1}  # friction: 10 % of mu, 26 % of sigma
+            "stiffness_error": 0.02, "friction_error": 0.1,  # 10 % of mu, 26 % of sigma
+            "encoder_play": 2e-5}
 
 
 @dataclass(frozen=True)
@@ -86,6 +93,7 @@ class Candidate:
     to_si: Callable[[float], float] = lambda x: x  # x -> the reported parameter
     size: Callable[[float], float] = lambda x: x  # x -> its distance from "no effect"
     pin_low: bool = False  # the lower bound is unphysical too (a scale far below 1)
+    pin_high: bool = True  # the upper bound is a physical limit (not a variant's range)
 
 
 def _scaled_friction(robot: Robot, **scales: float) -> Robot:
@@ -113,9 +121,21 @@ def _catalogue(pair: int = 1) -> list[Candidate]:
                   lambda r, x: _with_effects(r, backbone_damping=r.effects.backbone_damping + x)),
         Candidate("tracker_latency", "latency_s", "kinematic", (0.0, 0.1),
                   lambda r, x: _with_effects(r, tracker_latency=x)),
+        Candidate("encoder_play", "play_m", "kinematic", (0.0, 2e-3),
+                  lambda r, x: _with_effects(r, encoder_play=x, encoder_play_pair=pair)),
         Candidate("stiffness_error", "EI_scale", "force", (0.5, 2.0),
                   lambda r, x: r.replace(E=r.E * x), size=lambda x: abs(x - 1.0), pin_low=True),
     ] + friction_candidates()
+
+
+def sub_period_delay(period: float) -> Candidate:
+    """The actuation delay below one log period, fitted on the force channel: the actuation
+    channel cannot see it (the tension measured at t_k is the last command either way), the
+    measured motion can (it answers to the switching instants t_j + delay, which the force
+    residual's kernel places continuously). Above a period the force channel sees only the
+    delay modulo the period; the actuation channel's step gives the whole periods."""
+    return Candidate("actuation_delay", "delay_s", "force", (0.0, period),
+                     lambda r, x: _with_effects(r, actuation_delay=x), pin_high=False)
 
 
 def friction_candidates() -> list[Candidate]:
@@ -142,6 +162,8 @@ def channel_residual(robot: Robot, run: RunData, channel: str,
         return kinematic_residual(robot, run.q, run.tip, tensions=run.tensions, t=run.t)
     if channel == "actuation":
         return actuation_residual(run.t, run.tensions, run.command, robot.effects.actuation_delay)
+    if channel == "free":  # the tip of free runs restarted from the measured state (0.5 s)
+        return windowed_free_run(robot, run.t, run.q, run.tensions, run.tip, dq=run.dq)
     return force_residual(robot, run.t, run.q, run.tensions, window_s=window_s,
                           dq=run.dq).residual
 
@@ -236,8 +258,8 @@ def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
 
     lo, hi = candidate.bounds
     if candidate.channel == "actuation":
-        # the loss is a staircase in the delay (steps at whole cycles of the log): take the
-        # centre of the lowest step, the delay's best estimate at the log's resolution
+        # the loss is a staircase in the delay (steps at whole cycles of the log): its lowest
+        # step brackets the delay at the log's resolution ...
         grid = np.linspace(lo, hi, 201)
         values = np.array([loss(x) for x in grid])
         best = np.flatnonzero(values <= values.min() * (1 + 1e-9) + 1e-300)
@@ -245,7 +267,10 @@ def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
         run_end = run_start
         while run_end + 1 < grid.size and run_end + 1 in best:
             run_end += 1
-        return float(0.5 * (grid[run_start] + grid[run_end]))
+        if values[run_start] >= values[0] * (1.0 - 1e-9):
+            return float(0.5 * (grid[run_start] + grid[run_end]))  # no step beats none
+        return _refine_delay(runs, masks, window_s, float(grid[run_start]),
+                             float(grid[run_end]), candidate.build)
     grid = np.linspace(lo, hi, 13)
     values = [loss(x) for x in grid]
     best = int(np.argmin(values))
@@ -256,6 +281,34 @@ def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
         if result.fun <= values[best]:
             return float(result.x)
     return float(grid[best])
+
+
+def _refine_delay(runs: Sequence[RunData], masks: Sequence[Array], window_s: float,
+                  first: float, last: float, build: Callable[[Robot, float], Robot]) -> float:
+    """... and the force residual resolves it within the step: the measured motion answers to
+    the tension timeline's switching instants t_j + delay, which the kernel integral of
+    :func:`force_residual` places continuously (a fractional-delay fit). The minimum of the
+    force channel's MSE over the step, widened by half a log period each side (a delay of a
+    whole number of periods sits on a step's edge)."""
+    h = float(np.median(np.diff(runs[0].t)))
+
+    def force_loss(x: float) -> float:
+        total, count = 0.0, 0
+        for run, mask in zip(runs, masks):
+            squared = _squared(channel_residual(build(run.robot, x), run, "force",
+                                                window_s))[mask]
+            squared = squared[np.isfinite(squared)]
+            total, count = total + float(squared.sum()), count + squared.size
+        return total / max(count, 1)
+
+    a, b = max(first - 0.5 * h, 0.0), last + 0.5 * h
+    grid = np.linspace(a, b, 9)
+    values = [force_loss(x) for x in grid]
+    k = int(np.argmin(values))
+    left, right = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+    result = optimize.minimize_scalar(force_loss, bounds=(left, right), method="bounded",
+                                      options={"xatol": 1e-5})
+    return float(result.x) if result.fun <= values[k] else float(grid[k])
 
 
 def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: int = 5,
@@ -290,11 +343,15 @@ def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: 
     interval = {candidate.parameter: (bounds_si[0], bounds_si[1])}
     if candidate.effect == "backlash":
         parameters["pair"] = float(candidate.build(runs[0].robot, x_all).effects.backlash_pair)
+    if candidate.effect == "encoder_play":
+        parameters["pair"] = float(
+            candidate.build(runs[0].robot, x_all).effects.encoder_play_pair)
     size = candidate.size(x_all)
     lo_x, hi_x = candidate.bounds
     margin = 1e-3 * (hi_x - lo_x)
     # a fit pinned at a physical bound is the catalogue forced onto a residual it does not fit
-    pinned = x_all >= hi_x - margin or (candidate.pin_low and x_all <= lo_x + margin)
+    pinned = ((candidate.pin_high and x_all >= hi_x - margin)
+              or (candidate.pin_low and x_all <= lo_x + margin))
     return CandidateResult(effect=candidate.effect, channel=candidate.channel,
                            large_enough=size >= MIN_SIZE[candidate.effect], pinned=pinned,
                            parameters=parameters, interval=interval,
@@ -315,6 +372,10 @@ class Attribution:
     min_score: float
     # two qualifying candidates of one channel the held-out data does not tell apart
     ambiguous: tuple[str, ...] = ()
+    # the pay-off rule: the best candidate, not named because its correction made these
+    # channels significantly worse (channel, held-out MSE before and after, p)
+    rejected: CandidateResult | None = None
+    worse: list[dict] = field(default_factory=list)
 
 
 def _state_features(run: RunData, channel: str) -> Array:
@@ -376,9 +437,15 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
         if candidate.effect == "friction_error" and not has_friction:
             continue  # nothing declared to scale
         result = evaluate_candidate(candidate, runs, folds=folds, window_s=window_s)
-        if candidate.effect == "backlash":  # the play may be in either pair: keep the better
-            other = evaluate_candidate(_catalogue(2)[2], runs, folds=folds, window_s=window_s)
-            result = max(result, other, key=lambda r: r.score)
+        if candidate.effect == "actuation_delay":  # below a period: on the force channel
+            period = float(np.median(np.diff(runs[0].t)))
+            below = evaluate_candidate(sub_period_delay(period), runs, folds=folds,
+                                       window_s=window_s)
+            result = max(result, below, key=lambda r: r.score)
+        if candidate.effect in ("backlash", "encoder_play"):  # either pair: keep the better
+            other = next(c for c in _catalogue(2) if c.effect == candidate.effect)
+            other_result = evaluate_candidate(other, runs, folds=folds, window_s=window_s)
+            result = max(result, other_result, key=lambda r: r.score)
         if results and results[-1].effect == result.effect:  # a variant (friction's mu, sigma)
             results[-1] = max(results[-1], result, key=lambda r: r.score)
             continue
@@ -392,6 +459,11 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
     ambiguous = _rival(chosen, results, alpha)
     if ambiguous:
         chosen = None
+    rejected, worse = None, []
+    if chosen is not None:
+        worse = made_worse(chosen, runs, alpha, window_s, has_command)
+        if worse:
+            rejected, chosen = chosen, None
     blocks = _blocks(runs, folds)
     dependence = {}
     for channel in ("kinematic", "force"):
@@ -404,10 +476,57 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
     if chosen is not None:
         effect = chosen.effect
     else:
-        effect = "unexplained" if any(dependence.values()) or ambiguous else "none"
+        effect = ("unexplained" if any(dependence.values()) or ambiguous or worse
+                  else "none")
     return Attribution(effect=effect, significant=chosen is not None, chosen=chosen,
                        candidates=results, dependence=dependence, alpha=alpha,
-                       min_score=min_score, ambiguous=ambiguous)
+                       min_score=min_score, ambiguous=ambiguous, rejected=rejected,
+                       worse=worse)
+
+
+PAYOFF_CHANNELS = ("kinematic", "force", "actuation", "free")
+FREE_SKILL = 0.25  # the windowed free run counts if its MSE is below 1/4 of the tip's motion's
+
+
+def made_worse(chosen: CandidateResult, runs: Sequence[RunData], alpha: float,
+               window_s: float = DEFAULT_WINDOW_S, has_command: bool = True) -> list[dict]:
+    """The pay-off rule: the channels other than the candidate's own that its correction makes
+    significantly worse on held-out data (each row from the fit without its block). Channels:
+    kinematic, force, actuation (with commands) and ``free``, the tip of free runs restarted
+    from the measured state every 0.5 s (:func:`windowed_free_run`), used only where the
+    declared model's free run has skill: its RMS error below half the tip's own motion within
+    the windows (:func:`window_persistence`; measured: 3 % on clean runs, 70 % on a run whose
+    loop oscillates under a 40 ms delay, which neither model predicts and which then says
+    nothing about the correction). Worse: the one-sided
+    Diebold-Mariano test of E[loss_after - loss_before] > 0 below alpha / (channels checked),
+    or a free-run window that runs away under the correction but not under the declared model.
+    Returns one dict per worse channel (``channel``, ``mse_before``, ``mse_after``, ``p_value``,
+    ``ran_away``)."""
+    channels = [c for c in PAYOFF_CHANNELS
+                if c != chosen.channel and (c != "actuation" or has_command)]
+    threshold = alpha / max(len(channels), 1)
+    out = []
+    for channel in channels:
+        def residual(robot: Robot, run: RunData, channel: str = channel) -> Array:
+            return channel_residual(robot, run, channel, window_s)
+
+        before = np.concatenate([_squared(residual(r.robot, r)) for r in runs])
+        if channel == "free":  # a free run without skill judges nothing
+            still = np.concatenate([_squared(window_persistence(r.t, r.tip)) for r in runs])
+            both = np.isfinite(before) & np.isfinite(still)
+            if not both.any() or before[both].mean() >= FREE_SKILL * still[both].mean():
+                continue
+        after = np.concatenate([_squared(a) for a in chosen.held_out(runs, residual)])
+        valid = np.isfinite(before) & np.isfinite(after)
+        ran_away = int(np.count_nonzero(np.isfinite(before) & ~np.isfinite(after)))
+        if not valid.any():
+            continue
+        _, p_value = diebold_mariano(after[valid], before[valid])
+        if p_value < threshold or ran_away > 0.05 * np.count_nonzero(np.isfinite(before)):
+            out.append({"channel": channel, "mse_before": float(before[valid].mean()),
+                        "mse_after": float(after[valid].mean()), "p_value": p_value,
+                        "ran_away": ran_away})
+    return out
 
 
 def _rival(chosen: CandidateResult | None, results: Sequence[CandidateResult],

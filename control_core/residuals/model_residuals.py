@@ -49,7 +49,8 @@ from control_core.robot import ModelEffects, Robot
 from .friction_path import SUBSTEPS, friction_path, row_slopes, substep_count
 
 __all__ = [
-    "DEFAULT_WINDOW_S", "ForceResidual", "FreeRun", "ResidualSet", "differentiator_bandwidth",
+    "DEFAULT_WINDOW_S", "FREE_WINDOW_S", "ForceResidual", "FreeRun", "ResidualSet",
+    "differentiator_bandwidth", "windowed_free_run",
     "declared_friction", "declared_q", "force_residual", "free_run", "kernel_average",
     "kinematic_residual", "residual_set", "smooth_derivatives",
 ]
@@ -286,10 +287,20 @@ def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) ->
     with k the declared ``tendon_compliance`` (each tendon stretches T / k; the motor-side encoder
     reads the pair's stretch difference) and b the declared ``backlash`` of pair
     ``backlash_pair``, s_k = sgn(Q_pair) of the latest row with Q_pair != 0 (+1 before any).
-    ``q`` itself when neither is declared; ``tensions`` (n, 4) are needed when one is.
+    A declared ``encoder_play`` b of pair ``encoder_play_pair`` (a play set by the direction of
+    motion: the encoder lags q by b / 2 behind the motion) adds (b / 2) d_k, d_k the direction
+    of the encoder's latest motion (+1 before any), which flips only once the reading has come
+    back ``PLAY_HYSTERESIS`` from its extreme (so a count's dither at rest does not flip it).
+    Right while the encoder moves; during the travel b after a reversal the encoder stands
+    still, and d_k goes linearly from one side to the other (:func:`motion_direction`).
+    ``q`` itself when none is declared; ``tensions`` (n, 4) are needed for the first two.
     """
     q = _encoders(q)
     effects = _effects(robot)
+    if effects.encoder_play:
+        pair = int(effects.encoder_play_pair) - 1
+        q = q.copy()
+        q[:, pair] += 0.5 * effects.encoder_play * motion_direction(q[:, pair])
     if not (effects.tendon_compliance or effects.backlash):
         return q
     if tensions is None:
@@ -306,6 +317,34 @@ def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) ->
         held = np.maximum.accumulate(np.where(sign != 0.0, np.arange(sign.size), -1))
         side = np.where(held >= 0, sign[np.maximum(held, 0)], 1.0)
         out[:, pair] -= 0.5 * effects.backlash * side
+    return out
+
+
+PLAY_HYSTERESIS = 1e-6  # m: two counts of the rig's 0.5 um encoder
+
+
+def motion_direction(e: Array, hysteresis: float = PLAY_HYSTERESIS) -> Array:
+    """The side of a play set by the direction of motion, from the reading ``e`` (n,): +1 / -1
+    the direction of the latest motion, which flips when ``e`` comes back more than
+    ``hysteresis`` from its extreme since the last flip (+1 before any motion). Between the
+    first row at that extreme (where the motion reversed and the reading stopped) and the flip
+    (where it moves again) the side goes linearly from one to the other: the play is being
+    crossed then, at about the speed the motion had (offline, so the flip's row is known)."""
+    out = np.empty(e.size)
+    side, extreme, at = 1.0, float(e[0]), 0
+    flips: list[tuple[int, int, float]] = []  # (row of the extreme, row of the flip, new side)
+    for k, value in enumerate(e.tolist()):
+        if (value > extreme) if side > 0.0 else (value < extreme):
+            extreme, at = value, k
+        if abs(value - extreme) > hysteresis:
+            side = -side
+            flips.append((at, k, side))
+            extreme, at = value, k
+        out[k] = side
+    for start, end, new_side in flips:
+        if end > start + 1:
+            ramp = (np.arange(start, end) - start) / (end - start)
+            out[start:end] = -new_side + 2.0 * new_side * ramp
     return out
 
 
@@ -765,8 +804,10 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
     any last row; :func:`residual_set` does this.
 
     ``delay`` shifts the hold: row k then acts from t_k + delay to t_{k+1} + delay, and
-    ``initial`` (default zero tension) before t_0 + delay, switching at the first integration
-    step that starts at or after the switch time, as the simulator's actuation delay does.
+    ``initial`` (default zero tension) before t_0 + delay, switching at the integration step
+    whose middle is past the switch time (the simulator's actuation delay switches at the first
+    step that starts at or after it: the same for delays on its step grid, and a fitted delay a
+    hair off the grid rounds to the nearest step instead of a whole step late).
 
     ``friction0`` is the Dahl state at t_0 (default zero). Raises ValueError naming the row and
     time if the state becomes non-finite or leaves |q_i| <= ``q_limit`` (default 5x the robot's
@@ -824,7 +865,9 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
         m = int(substeps[k])
         h = float(gaps[k]) / m
         if delay > 0.0:
-            piece = np.searchsorted(starts, t[k] + np.arange(m) * h + 1e-12, side="right") - 1
+            # the piece acting at each step's middle: the switch at the nearest step boundary
+            # (a fitted delay a hair past a whole step must not hold the old tension a step)
+            piece = np.searchsorted(starts, t[k] + (np.arange(m) + 0.5) * h, side="right") - 1
             held = acting[piece]
         else:
             held = np.repeat(table[k:k + 1], m, axis=0)
@@ -912,3 +955,66 @@ def residual_set(run: RunLike, *, window_s: float = DEFAULT_WINDOW_S,
                "sim_rmse_mm": _rms_norm(sim_error) * 1e3}
     return ResidualSet(kinematic=kinematic, force=force, free=free, sim_tip_error=sim_error,
                        summary=summary)
+
+
+# -------------------------------------------------------------------- windowed free run
+
+FREE_WINDOW_S = 0.5  # s: a horizon over which a lightly damped model's free run means something
+
+
+def window_persistence(t: ArrayLike, tip: ArrayLike, window_s: float = FREE_WINDOW_S) -> Array:
+    """The tip's motion since the start of its window (m, (n, 2)), on the windows of
+    :func:`windowed_free_run`: the error of predicting that the tip stays where it was. A free
+    run has skill over the windows only if its error is below this."""
+    t = _times(t)
+    tip = _rows(tip, "tip", t.size, 2, finite=False)
+    rows = max(2, int(round(window_s / float(np.median(np.diff(t))))))
+    out = np.full_like(tip, np.nan)
+    for start in range(0, t.size - 1, rows):
+        end = min(start + rows, t.size - 1)
+        out[start + 1:end + 1] = tip[start + 1:end + 1] - tip[start]
+    return out
+
+
+def windowed_free_run(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike,
+                      tip: ArrayLike, *, dq: ArrayLike | None = None,
+                      window_s: float = FREE_WINDOW_S, step: float = 1e-3) -> Array:
+    """Measured tip minus the declared model's free run (m, (n, 2)), restarted from the measured
+    state at the start of every window of ``window_s``.
+
+    The free run of the whole run (:func:`free_run`) drifts: open loop, a lightly damped model
+    wanders within the friction dead band, so its error over a long run says little. Here each
+    window starts from the state the sensors give: q through :func:`declared_q`, dq the logged
+    velocity (lag-corrected, :func:`.friction_path.row_slopes`), the Dahl state of the declared
+    friction integrated between the rows; the measured tensions are replayed as in
+    :func:`residual_set`. NaN at each window's first row (the kinematic residual's, not the
+    dynamics'), where the tracker gave no sample, and over a window whose free run ran away.
+    """
+    t = _times(t)
+    n = t.size
+    q = _rows(q, "q", n, 2)
+    tensions = _rows(tensions, "tensions", n, 4, nonnegative=True)
+    tip = _rows(tip, "tip", n, 2, finite=False)
+    velocity = None if dq is None else _rows(dq, "dq", n, 2)
+    if not (math.isfinite(window_s) and window_s > 0.0):
+        raise ValueError(f"window_s must be a positive number of seconds, got {window_s!r}")
+    effects = _effects(robot)
+    delay = effects.actuation_delay
+    corrected = declared_q(robot, q, tensions)
+    slopes = row_slopes(t, corrected, velocity)
+    friction = declared_friction(robot, corrected, tensions, t=t, dq=velocity, delay=delay)
+    _, acting = _tension_timeline(t, tensions, delay)  # acting[j + 1]: command j's tension
+    rows = max(2, int(round(window_s / float(np.median(np.diff(t))))))
+    error = np.full((n, 2), np.nan)
+    for start in range(0, n - 1, rows):
+        end = min(start + rows, n - 1)
+        span = slice(start, end + 1)
+        try:
+            free = free_run(robot, t[span], acting[start + 1:end + 2], corrected[start],
+                            slopes[start], step=step, friction0=friction[start], delay=delay,
+                            initial=acting[start])
+        except ValueError:
+            continue  # ran away: the window stays NaN (a caller counts it)
+        error[start + 1:end + 1] = (tip[span] - _delayed(t[span], free.tip,
+                                                         effects.tracker_latency))[1:]
+    return error

@@ -50,6 +50,11 @@ class EffectsSpec:
     tip_payload (kg): a point mass at the tip the model does not know of.
     backbone_damping (N s/m): viscous damping D dq in tendon space.
     tracker_latency (s): the tracker reports the tip as it was ``latency`` earlier.
+    encoder_play (m): a play set by the direction of *motion* in pair ``encoder_play_pair`` (a
+        loose encoder coupling, or gear backlash between the motor and its capstan): the
+        encoder follows q through a play operator of width b, e = min(max(e_prev, q - b/2),
+        q + b/2) at every integration step, so it lags q by b/2 behind the motion and stands
+        still for a travel b after each reversal; the dynamics are unchanged.
     """
 
     actuation_delay: float = 0.0
@@ -59,6 +64,8 @@ class EffectsSpec:
     tip_payload: float = 0.0
     backbone_damping: float = 0.0
     tracker_latency: float = 0.0
+    encoder_play: float = 0.0
+    encoder_play_pair: int = 1
 
 
 @dataclass(frozen=True)
@@ -113,6 +120,8 @@ EFFECT_SCHEMAS = {
     "tip_payload": {"mass": Field("mass", lo=0.0, hi=1.0)},
     "backbone_damping": {"damping": Field("damping", lo=0.0, hi=1e4)},
     "tracker_latency": {"latency": Field("time", lo=0.0, hi=1.0)},
+    "encoder_play": {"play": Field("length", lo=0.0, hi=0.01),
+                     "pair": Field(kind="int", lo=1, hi=2, default=1)},
 }
 
 
@@ -162,6 +171,8 @@ def _read_effects(data: dict, source: str) -> EffectsSpec:
             values["tip_payload"] = read["mass"]
         elif name == "backbone_damping":
             values["backbone_damping"] = read["damping"]
+        elif name == "encoder_play":
+            values["encoder_play"], values["encoder_play_pair"] = read["play"], read["pair"]
         else:
             values["tracker_latency"] = read["latency"]
     return EffectsSpec(**values)

@@ -33,6 +33,8 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
 
     if plant.backlash and declared.backlash:
         raise ValueError("backlash is both declared by the robot and set in the plant file")
+    if plant.encoder_play and declared.encoder_play:
+        raise ValueError("encoder_play is both declared by the robot and set in the plant file")
     return EffectsSpec(
         actuation_delay=plant.actuation_delay + declared.actuation_delay,
         tendon_compliance=series(plant.tendon_compliance, declared.tendon_compliance),
@@ -40,7 +42,10 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
         backlash_pair=plant.backlash_pair if plant.backlash else declared.backlash_pair,
         tip_payload=plant.tip_payload + declared.tip_payload,
         backbone_damping=plant.backbone_damping + declared.backbone_damping,
-        tracker_latency=plant.tracker_latency + declared.tracker_latency)
+        tracker_latency=plant.tracker_latency + declared.tracker_latency,
+        encoder_play=plant.encoder_play or declared.encoder_play,
+        encoder_play_pair=(plant.encoder_play_pair if plant.encoder_play
+                           else declared.encoder_play_pair))
 
 
 class PlantDivergedError(RuntimeError):
@@ -109,6 +114,7 @@ class Simulator(Driver):
         self.previous_encoder = None  # reading at the end of the last cycle
         self.tip_history: deque[tuple[float, np.ndarray]] = deque()
         self.backlash_sign = np.ones(2)
+        self.play_output = None  # the encoder_play operator's state (its output), from q at rest
         self.next_tracker_sample = 0.0
         self.slack_count = 0
         self.diverged: str | None = None
@@ -150,18 +156,34 @@ class Simulator(Driver):
                 self._record_tip(self.t - self.dt + (j + 1) * self.h, self.tip_trace[j].copy())
         else:
             self._record_tip(self.t, self.tip_trace[-1].copy())
+        seen = self._played(self.q_trace)  # what the encoder shaft follows, step by step
         if self.window_steps:  # the reading window_steps integration steps ago
             index = self.substeps - 1 - self.window_steps
             if index < 0:
-                encoder, earlier = self._read_encoders(self.state[:2]), self.previous_encoder
+                encoder, earlier = self._read_encoders(seen[-1]), self.previous_encoder
             else:
                 both = self._encoder_rows
-                both[0], both[1] = self.state[:2], self.q_trace[index]
+                both[0], both[1] = seen[-1], seen[index]
                 encoder, earlier = self._read_encoders(both)
         else:
-            encoder = earlier = self._read_encoders(self.state[:2])
+            encoder = earlier = self._read_encoders(seen[-1])
         self.previous_encoder = encoder
         return self._frame(encoder, earlier)
+
+    def _played(self, trace: np.ndarray) -> np.ndarray:
+        """q along this cycle's integration steps as the encoder shaft follows it: through the
+        ``encoder_play`` operator (the play pair's column), or ``trace`` itself without one."""
+        b = self.effects.encoder_play
+        if not b > 0.0:
+            return trace
+        pair = self.effects.encoder_play_pair - 1
+        out = trace.copy()
+        e = trace[0, pair] if self.play_output is None else self.play_output
+        for j in range(trace.shape[0]):
+            e = min(max(e, trace[j, pair] - 0.5 * b), trace[j, pair] + 0.5 * b)
+            out[j, pair] = e
+        self.play_output = e
+        return out
 
     # -- what the sensors do not show -------------------------------------------------------
     @property
