@@ -60,6 +60,7 @@ Array = NDArray[np.float64]
 DEFAULT_WINDOW_S = 0.1  # s: 7 samples at 60 Hz; ddq (and the force residual) -3 dB at 6.2 Hz
 UNIFORM_TOLERANCE = 0.01  # sampling is uniform when max |dt - median dt| < 1 % of the median
 V_LIMIT = 10.0  # m/s, a free run faster than this has run away (the simulator's own limit)
+SWITCH_SLACK = 0.05  # of a step: a delayed switch this far past a step's start acts from it
 
 
 # ---------------------------------------------------------------------------------- checks
@@ -804,10 +805,11 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
     any last row; :func:`residual_set` does this.
 
     ``delay`` shifts the hold: row k then acts from t_k + delay to t_{k+1} + delay, and
-    ``initial`` (default zero tension) before t_0 + delay, switching at the integration step
-    whose middle is past the switch time (the simulator's actuation delay switches at the first
-    step that starts at or after it: the same for delays on its step grid, and a fitted delay a
-    hair off the grid rounds to the nearest step instead of a whole step late).
+    ``initial`` (default zero tension) before t_0 + delay, switching at the first integration
+    step that starts at or after the switch time, as the simulator's actuation delay does, or
+    at the step it falls within ``SWITCH_SLACK`` (5 %) of a step after the start of (a fitted
+    delay a few microseconds past a step's start, e.g. 16.672 ms for one 60 Hz period, then
+    switches where the plant did, not a whole step late).
 
     ``friction0`` is the Dahl state at t_0 (default zero). Raises ValueError naming the row and
     time if the state becomes non-finite or leaves |q_i| <= ``q_limit`` (default 5x the robot's
@@ -865,9 +867,11 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
         m = int(substeps[k])
         h = float(gaps[k]) / m
         if delay > 0.0:
-            # the piece acting at each step's middle: the switch at the nearest step boundary
-            # (a fitted delay a hair past a whole step must not hold the old tension a step)
-            piece = np.searchsorted(starts, t[k] + (np.arange(m) + 0.5) * h, side="right") - 1
+            # the piece started at or before the step (the simulator's rule), or within
+            # SWITCH_SLACK of a step after its start: a fitted delay a few microseconds past a
+            # step's start must not hold the old tension a whole step
+            piece = np.searchsorted(starts, t[k] + (np.arange(m) + SWITCH_SLACK) * h,
+                                    side="right") - 1
             held = acting[piece]
         else:
             held = np.repeat(table[k:k + 1], m, axis=0)
