@@ -452,7 +452,9 @@ def test_a_run_log_on_a_rig_carries_the_sensors_time_late_cycles_included(tmp_pa
         clock.now += 0.1
 
     h = Harness(tmp_path, driver=driver).at(2, START).at(5, stall).at(150, stall)
-    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=250, pace=True)
+    # (the Start inside the cycle: on the fake clock the cycles take no time, so a Start
+    # prepared on its own thread would begin at a cycle that depends on the machine's load)
+    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=250, pace=True, prepare_apart=False)
     assert h.first(Mode.RUNNING) < 140 and h.modes()[1] == Mode.APPROACH
     assert h.core.late_cycles == 2  # one while approaching, one in the run
     (log,) = h.folder.glob("*.csv")

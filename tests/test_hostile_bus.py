@@ -89,7 +89,8 @@ def test_a_10k_hostile_flood_leaves_the_core_alive_on_rate_and_bounded(core):
         assert all(math.isfinite(t) and t >= 0.0 for t in state.command), state.command
     messages = {s.message for s in statuses}
     assert all(len(m) < 400 for m in messages), max(messages, key=len)[:200]
-    assert any(m.startswith("command refused") for m in messages)
+    # (a cycle's status says its last refusal: which one that is depends on the arrival order)
+    assert any("refused" in m or "dropped" in m for m in messages), messages
     process.terminate()
     output = process.communicate(timeout=60)[0]
     assert "Traceback" not in output, output[-2000:]
