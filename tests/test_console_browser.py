@@ -142,7 +142,8 @@ def _operate(process, url, runs, second_url, bus):
             assert watcher.get_by_role("button", name="Take control").is_enabled()
             assert watcher.get_by_role("button", name="EMERGENCY STOP").is_enabled()
             watcher.screenshot(path=str(SCREENSHOTS / "watcher.png"), full_page=True)
-            assert start.is_enabled()
+            # (enabled by the same redraw that said so, but its message may arrive later)
+            playwright.expect(start).to_be_enabled(timeout=60_000)
             start.click()
             mode("RUNNING", 120_000)
             # the controller's insides, from the page's own charts (viser's uPlot testpoints):
