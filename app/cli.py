@@ -15,7 +15,7 @@ from control_core import (CONTROLLER_KINDS, ConfigError, WorkspaceError, load_co
                           load_robot, make_controller)
 from control_core.config import bundled_name
 from control_core.metrics import summarize
-from control_core.trajectories import load_trajectory
+from control_core.trajectory_files import load_trajectory
 
 
 def _track(args: argparse.Namespace) -> int:

@@ -30,7 +30,7 @@ import numpy as np
 
 from control_core import CONTROLLER_KINDS, Robot
 from control_core.kinematics import backbone, disk_frames, tendon_paths, tip_position
-from control_core.trajectories import bundled_trajectories, read_trajectory_spec
+from control_core.trajectory_files import bundled_trajectories, read_trajectory_spec
 
 from .bus import Bus
 from .history import History

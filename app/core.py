@@ -31,8 +31,8 @@ from control_core import (CONTROLLER_KINDS, ConfigError, Controller, Observation
                           WorkspaceError, make_controller)
 from control_core.gains import ControllerParams
 from control_core.jog import Jog as JogOffset
-from control_core.trajectories import (Reference, Trajectory, bundled_trajectories,
-                                      check_workspace, load_trajectory)
+from control_core.trajectories import Reference, Trajectory, check_workspace
+from control_core.trajectory_files import bundled_trajectories, load_trajectory
 from drivers.base import SensorFrame
 
 from . import software_version

@@ -24,7 +24,7 @@ import numpy as np
 from app.headless import run_closed_loop
 from control_core import allocate, load_controller, load_robot, make_controller, model_terms
 from control_core.controllers import Observation
-from control_core.trajectories import load_trajectory
+from control_core.trajectory_files import load_trajectory
 from drivers.simulator import Simulator, load_plant
 
 

@@ -17,7 +17,8 @@ from .inverse_kinematics import (WorkspaceError, differential_ik, inverse_kinema
 from .kinematics import backbone, configuration, jacobian, jacobian_dot, tip_position, tip_position_3d
 from .reference import JointReference, OuterLoop
 from .robot import DahlCapstan, Limits, Robot, load_robot
-from .trajectories import Reference, Trajectory, check_workspace, load_trajectory
+from .trajectories import Reference, Trajectory, check_workspace
+from .trajectory_files import load_trajectory
 from .jog import Jog, apply_jog
 
 __all__ = [

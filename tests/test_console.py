@@ -101,7 +101,7 @@ def test_the_status_shows_the_run_time_of_a_running_state(page):
 
 
 def test_the_period_hint_gives_each_paths_own_lead_in(page):
-    from control_core.trajectories import read_trajectory_spec
+    from control_core.trajectory_files import read_trajectory_spec
     console, _ = page
     for name in ("circle", "compound"):  # each its own (the hint once said 3 s for both)
         assert f"{name} {read_trajectory_spec(name).lead_in:g} s" in console.period.hint

@@ -10,7 +10,8 @@ from control_core import (CONTROLLER_KINDS, Observation, load_controller, load_r
                           make_controller, model_terms, tip_position)
 from control_core.metrics import fermse, rmse
 from control_core.reference import OuterLoop, joint_reference
-from control_core.trajectories import Reference, load_trajectory
+from control_core.trajectories import Reference
+from control_core.trajectory_files import load_trajectory
 
 
 @pytest.fixture(scope="module")

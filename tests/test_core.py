@@ -19,7 +19,7 @@ from app.messages import (PROTOCOL, VERSION, EmergencyStop, Jog, Mode, ReleaseCo
                           SetLoad, Start, State, Status, Stop, TakeControl, decode, encode)
 from app.runlog import INTERNAL_COLUMNS, read_run
 from control_core import load_controller, load_robot
-from control_core.trajectories import load_trajectory
+from control_core.trajectory_files import load_trajectory
 from drivers.simulator import Simulator, load_plant
 
 START = Start(controller="AFSMC", trajectory="circle", period=6.0, cycles=1)

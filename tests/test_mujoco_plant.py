@@ -180,7 +180,7 @@ def test_a_20_s_afsmc_ra_run_completes_and_stays_in_the_workspace():
     from app.headless import run_closed_loop
     from control_core import load_controller, make_controller
     from control_core.inverse_kinematics import outside_workspace
-    from control_core.trajectories import load_trajectory
+    from control_core.trajectory_files import load_trajectory
 
     robot, params = load_robot("experiment"), load_controller("experiment")
     trajectory = load_trajectory("circle", robot, period=20.0, cycles=1)

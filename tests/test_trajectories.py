@@ -20,8 +20,8 @@ from control_core.jog import Jog, apply_jog
 from control_core.paths import Arc, Line, Path
 from control_core.robot import load_robot
 from control_core.smoothing import SmoothTrajectory, mean_abs_deviation
-from control_core.trajectories import (PathTrajectory, Reference, check_workspace,
-                                       load_trajectory)
+from control_core.trajectories import PathTrajectory, Reference, check_workspace
+from control_core.trajectory_files import load_trajectory
 
 MM = 1e-3
 
