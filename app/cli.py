@@ -20,9 +20,9 @@ from control_core.trajectory_files import load_trajectory
 
 def _track(args: argparse.Namespace) -> int:
     """Closed-loop runs on the simulator, one table row per controller (Table 2 layout)."""
-    from app.core import CoreSettings
-    from app.experiments import circle_center
-    from app.headless import run_closed_loop
+    from app.live.core import CoreSettings
+    from app.studies.experiments import circle_center
+    from app.loop.headless import run_closed_loop
     from drivers.plants import describe, load_any_plant, make_driver
     from drivers.simulator import PlantSpec
 
@@ -113,7 +113,7 @@ def _experiment(args: argparse.Namespace) -> int:
     """Run one or all of the paper's experiments and write their reports."""
     import time
 
-    from app.experiments import EXPERIMENTS, run_experiment
+    from app.studies.experiments import EXPERIMENTS, run_experiment
 
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     if args.name != "all" and args.name not in EXPERIMENTS:
@@ -133,7 +133,7 @@ def _experiment(args: argparse.Namespace) -> int:
 
 def _residual(args: argparse.Namespace) -> int:
     """Residual analysis of recorded runs against their declared model."""
-    from app.residual import analyse
+    from app.studies.residual import analyse
 
     if not 0.0 < args.alpha < 1.0:
         raise ValueError(f"--alpha must be in (0, 1), got {args.alpha}")
@@ -155,8 +155,8 @@ def _residual(args: argparse.Namespace) -> int:
 
 def _rerun(args: argparse.Namespace) -> int:
     """A recorded run as a Rerun recording."""
-    from app.rerun_sink import export_run
-    from app.runlog import read_run
+    from app.records.rerun_sink import export_run
+    from app.records.runlog import read_run
 
     run = read_run(args.run)
     if run.cut_short:
@@ -209,7 +209,7 @@ def _soft_plc(args: argparse.Namespace) -> int:
 def _robot(args: argparse.Namespace):
     """The arm: the replayed run's declared model, or ``--robot``."""
     if args.replay is not None:
-        from app.runlog import read_run
+        from app.records.runlog import read_run
         return read_run(args.replay).robot
     return load_robot(args.robot)
 
@@ -232,7 +232,7 @@ def structural_damping(robot, ratio: float) -> float:
 
 
 def _make_core(args: argparse.Namespace):
-    from app.core import ControlCore, CoreSettings, recorder_in
+    from app.live.core import ControlCore, CoreSettings, recorder_in
     from drivers.mujoco import MujocoSpec
     from drivers.plants import describe, load_any_plant, make_driver
 
@@ -246,7 +246,7 @@ def _make_core(args: argparse.Namespace):
                              "replay plays at its recorded one")
         params = replace(params, rate=args.rate)
     if args.replay is not None:  # open loop: the recorded frames, whatever is commanded
-        from app.runlog import read_run
+        from app.records.runlog import read_run
         from drivers.replay import Replay
 
         driver = Replay(read_run(args.replay), loop=True)  # whenever the page is opened
@@ -285,9 +285,9 @@ def _core(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from app.bus import ZenohBus
-    from app.core_process import serve
-    from app.realtime import freeze_heap, prioritise_this_thread, switch_threads_often
+    from app.wire.bus import ZenohBus
+    from app.live.core_process import serve
+    from app.live.realtime import freeze_heap, prioritise_this_thread, switch_threads_often
 
     core, driver = _make_core(args)
     stop = threading.Event()
@@ -312,7 +312,7 @@ def _core(args: argparse.Namespace) -> int:
 def _user_table(args: argparse.Namespace):
     """The core's accepted users and operators (--users, --operators), checked; None: no
     authentication (loopback on one machine)."""
-    from app.bus import UserTable, read_users
+    from app.wire.bus import UserTable, read_users
 
     if args.users is None:
         if args.operators:
@@ -332,7 +332,7 @@ def _user_table(args: argparse.Namespace):
 
 def _credentials(args: argparse.Namespace):
     """This console's user and password on the bus (--user, --password-file), or None."""
-    from app.bus import Credentials, read_password
+    from app.wire.bus import Credentials, read_password
 
     if (args.user is None) != (args.password_file is None):
         raise ValueError("--user and --password-file go together")
@@ -354,8 +354,8 @@ def _console(args: argparse.Namespace) -> int:
     import signal
     import subprocess
 
-    from app.bus import ZenohBus
-    from app.console import Console, run_console
+    from app.wire.bus import ZenohBus
+    from app.console.console import Console, run_console
 
     robot = _robot(args)
     credentials = _credentials(args)
@@ -505,7 +505,7 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduling", choices=("auto", "fifo", "normal"), default="auto",
                         help="the control loop thread's scheduling: auto takes SCHED_FIFO where "
                              "allowed (else nice -10, else none), fifo insists, normal leaves it "
-                             "(app/realtime.py)")
+                             "(app/live/realtime.py)")
     source = parser.add_mutually_exclusive_group()  # what the core drives
     source.add_argument("--replay", type=Path, default=None,
                         help="play back a recorded run (NAME.csv, tdcr-run/1) instead of the "
@@ -623,7 +623,7 @@ def build_parser() -> argparse.ArgumentParser:
                                "to rest as a real one does (drivers/rig/soft_plc.py)")
     soft_plc.set_defaults(func=_soft_plc)
 
-    from app.bus import DEFAULT_ENDPOINT
+    from app.wire.bus import DEFAULT_ENDPOINT
 
     core = commands.add_parser(
         "core", help="the control-core process (simulator or rig) on the Zenoh bus",

@@ -46,8 +46,8 @@ def main() -> None:
         sys.exit("needs Debian's chromium (apt-get install chromium)")
     from playwright.sync_api import sync_playwright
 
-    from app.bus import ZenohBus
-    from app.messages import Status, decode
+    from app.wire.bus import ZenohBus
+    from app.wire.messages import Status, decode
 
     port, bus = free_port(), f"tcp/127.0.0.1:{free_port()}"
     records = tempfile.mkdtemp(prefix="tdcr-bench-")

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from app.headless import run_closed_loop
+from app.loop.headless import run_closed_loop
 from control_core import allocate, load_controller, load_robot, make_controller, model_terms
 from control_core.controllers import Observation
 from control_core.trajectory_files import load_trajectory
@@ -86,8 +86,8 @@ def main() -> None:
 
 def start_times(robot, params) -> None:
     """Wall time of ``ControlCore.handle(Start)`` for the largest Start the core accepts."""
-    from app.core import ControlCore, CoreSettings
-    from app.messages import Start
+    from app.live.core import ControlCore, CoreSettings
+    from app.wire.messages import Start
 
     settings = CoreSettings()
     core = ControlCore(robot, params, driver_name="bench", settings=settings)

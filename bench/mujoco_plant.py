@@ -2,7 +2,7 @@
 
     python bench/mujoco_plant.py [--links 10 20] [--seconds 10] [--paced]
 
-The live loop is ``app.core_process.serve`` (the loop of `tdcr core --plant mujoco`): per cycle
+The live loop is ``app.live.core_process.serve`` (the loop of `tdcr core --plant mujoco`): per cycle
 the core's AFSMC-RA on the circle, the MuJoCo driver, the state published on a bus (an
 in-process MemoryBus here, so the figure is the loop's and not the network's). Unpaced, the
 cycles run back to back: the real-time factor is simulated over wall time, the headroom a paced
@@ -20,10 +20,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.bus import MemoryBus
-from app.core import ControlCore, CoreSettings
-from app.core_process import serve
-from app.messages import Start, TakeControl, encode
+from app.wire.bus import MemoryBus
+from app.live.core import ControlCore, CoreSettings
+from app.live.core_process import serve
+from app.wire.messages import Start, TakeControl, encode
 from control_core import load_controller, load_robot
 from drivers.mujoco import load_mujoco_plant
 from drivers.mujoco.driver import MujocoDriver

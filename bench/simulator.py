@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from app.headless import run_closed_loop
+from app.loop.headless import run_closed_loop
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from drivers.simulator import Simulator, load_plant
 
@@ -66,7 +66,7 @@ def main() -> None:
               f"real time; step by step {slow:6.1f}x (plant {share:.0%} of its wall time); "
               f"ratio {fast / slow:.1f}")
     if args.all:
-        from app.experiments import EXPERIMENTS, run_experiment
+        from app.studies.experiments import EXPERIMENTS, run_experiment
         with tempfile.TemporaryDirectory() as out:
             start = time.perf_counter()
             for name in EXPERIMENTS:

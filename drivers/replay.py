@@ -22,7 +22,7 @@ class EndOfRecording(RuntimeError):
 
 
 class Replay(Driver):
-    """Play back ``run`` (an ``app.runlog.RecordedRun``) at its own rate."""
+    """Play back ``run`` (an ``app.records.runlog.RecordedRun``) at its own rate."""
 
     def __init__(self, run, *, loop: bool = False) -> None:
         if len(run) < 2:

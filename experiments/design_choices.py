@@ -19,7 +19,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.headless import run_closed_loop
+from app.loop.headless import run_closed_loop
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.metrics import rmse
 from drivers.simulator import Simulator, load_plant
@@ -78,8 +78,8 @@ def chattering_residual() -> None:
     import tempfile
     from pathlib import Path
 
-    from app.experiments import RunSpec, execute, run_log_columns
-    from app.runlog import read_run, write_run
+    from app.studies.experiments import RunSpec, execute, run_log_columns
+    from app.records.runlog import read_run, write_run
     from control_core.residuals.attribution import RunData, attribute
     from control_core.residuals.model_residuals import declared_friction
 

@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.experiments import appendix_b, execute
+from app.studies.experiments import appendix_b, execute
 
 
 def main() -> None:

@@ -29,7 +29,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from app.long_runs import BURST_FACTOR, LongRun, long_run
+from app.studies.long_runs import BURST_FACTOR, LongRun, long_run
 from control_core.metrics import proportion_interval, seed_interval
 
 

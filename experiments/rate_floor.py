@@ -41,7 +41,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.headless import antagonistic, run_closed_loop
+from app.loop.allocators import antagonistic
+from app.loop.headless import run_closed_loop
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.controllers import ControlOutput, Observation, SlidingModeController
 from control_core.gains import ControllerParams

@@ -32,7 +32,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.headless import run_closed_loop
+from app.loop.headless import run_closed_loop
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.gains import ControllerParams
 from control_core.metrics import rmse, seed_interval

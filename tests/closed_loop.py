@@ -1,6 +1,6 @@
 """Closed-loop runs of the control core on the simulator, for the tests."""
 
-from app.headless import run_closed_loop as _run
+from app.loop.headless import run_closed_loop as _run
 from drivers.simulator import Simulator, load_plant
 
 

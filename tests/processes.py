@@ -1,5 +1,7 @@
 """Loopback ports and the processes the tests start (always stopped by PID)."""
 
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -25,6 +27,23 @@ def stop(process: subprocess.Popen) -> None:
         process.stdout.close()
 
 
+def children_of(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    return [int(line) for line in out.split()]
+
+
+def stop_with_children(process: subprocess.Popen) -> None:
+    """Kill ``process`` and the processes it started (a console's core), by PID: the children
+    are found while it still runs, so one that outlives it (re-parented) is still stopped."""
+    children = children_of(process.pid) if process.poll() is None else []
+    stop(process)
+    for pid in children:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:  # it ended with its console
+            pass
+
+
 def wait_for(condition, timeout=20.0, what="condition", process=None):
     """Poll ``condition`` until it holds: never a fixed sleep (LIBRARY-NOTES). With
     ``process``, fail as soon as it has exited (its output in the message), so ``timeout`` can be
@@ -47,7 +66,7 @@ def operator(bus, name: str = "test", key: str = "tdcr/command", *, token: bool 
     return a ``send(command)`` that publishes commands as that console's."""
     import msgspec
 
-    from app.messages import TakeControl, encode
+    from app.wire.messages import TakeControl, encode
 
     if token:
         bus.declare_alive(f"{key.rsplit('/', 1)[0]}/alive/console/{name}")

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.experiments import run_log_columns
-from app.headless import run_closed_loop
-from app.runlog import read_run, write_run
+from app.studies.experiments import run_log_columns
+from app.loop.headless import run_closed_loop
+from app.records.runlog import read_run, write_run
 from control_core import allocate, load_controller, load_robot, load_trajectory, make_controller
 from drivers.simulator import Simulator, load_plant
 

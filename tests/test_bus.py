@@ -11,9 +11,9 @@ import time
 
 import pytest
 
-from app.bus import MemoryBus, ZenohBus, _matches
-from app.messages import Mode, Start, Status, Stop, decode
-from app.runlog import read_run
+from app.wire.bus import MemoryBus, ZenohBus, _matches
+from app.wire.messages import Mode, Start, Status, Stop, decode
+from app.records.runlog import read_run
 from processes import free_endpoint, operator, start_core, stop, wait_for
 
 

@@ -68,7 +68,7 @@ def test_a_port_out_of_range_is_refused_by_the_parser(capsys, port):
 
 
 def test_rerun_into_a_missing_folder_says_so(capsys, tmp_path):
-    from app.experiments import run_experiment
+    from app.studies.experiments import run_experiment
     folder = run_experiment("appendix-b", tmp_path, progress=False, cycles=1)
     run = next((folder / "runs").glob("*.csv"))
     assert main(["rerun", str(run), "--out", str(tmp_path / "nodir" / "x.rrd")]) == 2

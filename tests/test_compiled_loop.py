@@ -1,4 +1,4 @@
-"""The compiled closed loop (app.compiled_loop) against the step-by-step loop it replaces.
+"""The compiled closed loop (app.loop.compiled_loop) against the step-by-step loop it replaces.
 
 The two run the same compiled arithmetic in the same order and draw the same noise, but the
 compiler may round one operation differently inside the larger function (the IK's Newton
@@ -12,7 +12,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.headless import Antagonistic, RunLog, run_closed_loop, single_tendon
+from app.loop.allocators import Antagonistic, single_tendon
+from app.loop.headless import RunLog, run_closed_loop
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.metrics import rmse
 from drivers.simulator import PlantDivergedError, Simulator, load_plant

@@ -5,9 +5,9 @@ import time
 import numpy as np
 import pytest
 
-from app.bus import MemoryBus
-from app.console import Console
-from app.messages import State, Status, encode, keys
+from app.wire.bus import MemoryBus
+from app.console.console import Console
+from app.wire.messages import State, Status, encode, keys
 from control_core import load_robot
 from control_core.kinematics import tip_position
 from processes import free_port
@@ -173,7 +173,7 @@ def test_without_a_simulators_truth_the_friction_plot_has_no_nan(page):
 
 
 def test_a_long_window_at_a_high_rate_sends_a_bounded_number_of_points(page):
-    from app.console import PLOT_POINTS
+    from app.console.console import PLOT_POINTS
     console, bus = page
     console.window.value = 60.0
     for k in range(3000):  # 3 s at 1 kHz
@@ -185,7 +185,7 @@ def test_a_long_window_at_a_high_rate_sends_a_bounded_number_of_points(page):
 
 
 def test_the_tendons_are_drawn_through_the_disks_coloured_by_tension(page):
-    from app.console import DISKS, SLACK, TAUT, TENSION_RED
+    from app.console.console import DISKS, SLACK, TAUT, TENSION_RED
     from control_core.kinematics import tendon_paths
 
     console, bus = page
@@ -206,7 +206,7 @@ def test_the_tendons_are_drawn_through_the_disks_coloured_by_tension(page):
 def test_a_plant_s_own_backbone_is_drawn_instead_of_the_cc_curve(page):
     """A state that carries the plant's disk frames (the MuJoCo plant) is drawn as they are:
     the arm through its disks and tip, as many disks as it has, the tendons through them."""
-    from app.console import SLACK
+    from app.console.console import SLACK
 
     console, bus = page
     poses = [(0.001 * k, -0.002 * k, 0.015 * k, 1.0, 0.0, 0.0, 0.0) for k in range(11)]
@@ -226,7 +226,7 @@ def test_a_plant_s_own_backbone_is_drawn_instead_of_the_cc_curve(page):
 def test_disk_quaternions_become_the_rotations_they_stand_for():
     import viser.transforms as tf
 
-    from app.console import _quaternions, _rotations
+    from app.console.console import _quaternions, _rotations
 
     rng = np.random.default_rng(1)
     wxyzs = rng.standard_normal((5, 4))

@@ -14,16 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from processes import free_port, stop, wait_for
+from processes import children_of, free_port, stop, stop_with_children, wait_for
 
 playwright = pytest.importorskip("playwright.sync_api")
 CHROMIUM = shutil.which("chromium")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium")
-
-
-def children_of(pid: int) -> list[int]:
-    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
-    return [int(line) for line in out.split()]
 
 
 def alive(pid: int) -> bool:
@@ -40,10 +35,7 @@ def console(tmp_path):
     try:
         yield process, f"http://127.0.0.1:{port}", tmp_path / "runs", bus
     finally:
-        # our core, found by its unique bus endpoint (even if it was re-parented)
-        subprocess.run(["pkill", "-9", "-f", f"app.cli core --listen {bus} "],
-                       capture_output=True)
-        stop(process)
+        stop_with_children(process)  # the console and the core it started
 
 
 SCREENSHOTS = Path(os.environ.get("TDCR_SCREENSHOTS", tempfile.gettempdir()))
@@ -92,8 +84,8 @@ def tip_speeds_after(bus: str, press, robot: str = "experiment"
     """Listen to the core's states on ``bus``, call ``press()`` (the E-stop), and return the
     tip's speed (m/s, from the encoders' q) over the RELAXED states before and from 2 s after
     the stop (5 s of them, waited for as events)."""
-    from app.bus import ZenohBus
-    from app.messages import Mode, State, decode
+    from app.wire.bus import ZenohBus
+    from app.wire.messages import Mode, State, decode
     from control_core import load_robot, tip_position
 
     arm, relaxed = load_robot(robot), []

@@ -2,8 +2,10 @@
 
 `tdcr console` with its own core on loopback; one websocket client completes viser's handshake
 and then never reads (a frozen tab: its TCP window fills), another reads as a page would. While
-a run goes on, the core keeps its rate, the reading client keeps getting updates, and the
-console's memory does not grow with what the frozen client has not taken.
+a run goes on, the reading client keeps getting updates, and the console's memory does not
+grow with what the frozen client has not taken. (The core is a process of its own, which the
+console's websockets cannot block; its rate under several browsers is bench/console_redraw.py's
+to measure.)
 """
 
 import base64
@@ -12,14 +14,13 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 import viser
-from processes import free_port, operator, stop, wait_for
+from processes import free_port, operator, stop_with_children, wait_for
 
-from app.bus import ZenohBus
-from app.messages import Mode, Start, State, Status, decode
+from app.wire.bus import ZenohBus
+from app.wire.messages import Mode, Start, State, Status, decode
 
 websockets_sync = pytest.importorskip("websockets.sync.client")
 from websockets.exceptions import ConnectionClosed  # noqa: E402 (viser's own dependency)
@@ -65,7 +66,7 @@ def test_a_frozen_client_neither_slows_the_core_nor_grows_the_console(tmp_path):
          "--plant", "ideal", "--record", str(tmp_path / "runs")],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     peer = frozen = None
-    received, reading = [0], threading.Event()
+    received, received_bytes, reading = [0], [0], threading.Event()
     try:
         peer = ZenohBus(connect=bus)
         states, statuses = [], []
@@ -82,8 +83,9 @@ def test_a_frozen_client_neither_slows_the_core_nor_grows_the_console(tmp_path):
                                          max_size=None) as page:
                 while not reading.is_set():
                     try:
-                        page.recv(timeout=0.5)
+                        message = page.recv(timeout=0.5)
                         received[0] += 1
+                        received_bytes[0] += len(message)
                     except TimeoutError:
                         pass
                     except ConnectionClosed:  # the console ended
@@ -95,12 +97,11 @@ def test_a_frozen_client_neither_slows_the_core_nor_grows_the_console(tmp_path):
         wait_for(lambda: states and states[-1].mode == Mode.RUNNING, timeout=300.0,
                  what="the run", process=console)
         # the measurement: 20 s of the run (events: the states' own clock)
-        late_before, memory_before = statuses[-1].late_cycles, resident_kib(console.pid)
-        start_t, count_before = states[-1].t, received[0]
+        memory_before = resident_kib(console.pid)
+        start_t, count_before, bytes_before = states[-1].t, received[0], received_bytes[0]
         wait_for(lambda: states[-1].t - start_t > 20.0, timeout=600.0,
                  what="20 s of the run", process=console)
-        missed = statuses[-1].late_cycles - late_before
-        pages = received[0] - count_before
+        pages, page_kib = received[0] - count_before, (received_bytes[0] - bytes_before) / 1024
         growth = resident_kib(console.pid) - memory_before
         waiting = len(frozen.recv(1 << 20, socket.MSG_PEEK | socket.MSG_DONTWAIT))
     finally:
@@ -109,14 +110,13 @@ def test_a_frozen_client_neither_slows_the_core_nor_grows_the_console(tmp_path):
             frozen.close()
         if peer is not None:
             peer.close()
-        subprocess.run(["pkill", "-9", "-f", f"app.cli core --listen {bus} "],
-                       capture_output=True)
-        stop(console)
-    print(f"missed {missed}, page messages {pages}, console growth {growth} KiB, "
+        stop_with_children(console)  # and the core it started
+    print(f"page messages {pages} ({page_kib:.0f} KiB), console growth {growth} KiB, "
           f"{waiting} bytes waiting")
     assert waiting > 0  # the server did send to the frozen client, which took none of it
-    # a safety bound for a busy machine, not the figure (bench/console_redraw.py gives that):
     # a console blocked on the frozen client would stop the page's updates altogether
-    assert missed < 0.05 * 20.0 * 60.0, missed
     assert pages > 20 * 5, pages  # the reading page kept getting redraws (10 Hz, coalesced)
-    assert growth < 200 * 1024, growth  # KiB: what the frozen client did not take is dropped
+    # The frozen client was sent what the page was (one stream to both): a console that kept
+    # it all would grow by about page_kib. Half of it leaves room for the allocator's noise.
+    assert page_kib > 4 * 1024, page_kib  # (else the bound below would say nothing)
+    assert growth < 0.5 * page_kib, (growth, page_kib)

@@ -1,4 +1,4 @@
-"""The control core's policy (app.core) in its process loop (app.core_process), on a MemoryBus.
+"""The control core's policy (app.live.core) in its process loop (app.live.core_process), on a MemoryBus.
 
 The loop runs unpaced (cycles back to back) against the simulator; a script sends commands
 when given cycles are published, as a console would.
@@ -12,12 +12,12 @@ import msgspec
 import numpy as np
 import pytest
 
-from app.bus import MemoryBus
-from app.core import ControlCore, CoreSettings, recorder_in
-from app.core_process import serve
-from app.messages import (PROTOCOL, VERSION, EmergencyStop, Jog, Mode, ReleaseControl, Reset,
+from app.wire.bus import MemoryBus
+from app.live.core import ControlCore, CoreSettings, recorder_in
+from app.live.core_process import serve
+from app.wire.messages import (PROTOCOL, VERSION, EmergencyStop, Jog, Mode, ReleaseControl, Reset,
                           SetLoad, Start, State, Status, Stop, TakeControl, decode, encode)
-from app.runlog import INTERNAL_COLUMNS, read_run
+from app.records.runlog import INTERNAL_COLUMNS, read_run
 from control_core import load_controller, load_robot
 from control_core.trajectory_files import load_trajectory
 from drivers.simulator import Simulator, load_plant
@@ -327,7 +327,7 @@ def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
     assert writer.written == 50 and writer.closed
     assert writer.ending == {"ended": "recording failed, run stopped: OSError: [Errno 28] No "
                                       "space left on device", "rows": 50, "late_cycles": 0,
-                             "lateness_ms": {"p50": 0.0, "p99": 0.0, "max": 0.0, "cycles": 0},
+                             "lateness_ms": {"p50": None, "p99": None, "max": None, "cycles": 0},
                              "load_changes": []}  # (unpaced: no deadlines to be late for)
     assert [s.seq for s in h.states] == list(range(1, 201))  # the loop kept its cycles
     assert np.all(commands(h.states) >= 0.0)
@@ -518,8 +518,8 @@ def test_the_driver_is_closed_even_when_the_core_fails_to_shut_down(tmp_path):
 WARM_UP_SCRIPT = """
 import sys, numpy as np
 from numba.core.registry import CPUDispatcher
-from app.core import ControlCore
-from app.messages import Start
+from app.live.core import ControlCore
+from app.wire.messages import Start
 from control_core import load_controller, load_robot
 from drivers.base import SensorFrame
 
@@ -665,7 +665,7 @@ def test_a_command_flood_costs_each_cycle_a_bounded_share_and_an_estop_goes_firs
     """10 000 Start/Stop pairs and a jog flood in one cycle: every cycle still runs and
     publishes, at most one Start is checked per cycle, what did not fit is dropped and said
     once with its count, and an emergency stop behind the flood is taken in the next cycle."""
-    from app.core_process import INBOX_LIMIT
+    from app.live.core_process import INBOX_LIMIT
 
     h = Harness(tmp_path)
     checked = []
@@ -841,18 +841,21 @@ def test_a_watching_consoles_flood_is_dropped_on_arrival_and_the_operator_still_
 
 
 class SlowPreparation:
-    """Wraps a core's ``prepare_start`` so that it takes ``seconds`` longer (a long path's
-    checks on a busy machine), and says when it is under way."""
+    """Wraps a core's ``prepare_start`` so that it does not return before ``release`` is set
+    (a long path's checks on a busy machine, made as long as the test needs: the test sets it
+    from the loop's own cycles, so no timing budget is assumed). ``begun`` says it is under way.
+    Should the preparation run on the loop's thread, the loop cannot reach the cycle that
+    releases it: the safety-net timeout then lets the test fail instead of hanging."""
 
-    def __init__(self, core, seconds):
-        self.prepare, self.seconds = core.prepare_start, seconds
-        self.begun = threading.Event()
+    def __init__(self, core):
+        self.prepare = core.prepare_start
+        self.begun, self.release = threading.Event(), threading.Event()
         core.prepare_start = self
 
-    def __call__(self, command):
+    def __call__(self, command, epoch):
         self.begun.set()
-        time.sleep(self.seconds)
-        return self.prepare(command)
+        self.release.wait(timeout=60.0)
+        return self.prepare(command, epoch)
 
 
 def paced(h, cycles):
@@ -862,27 +865,47 @@ def paced(h, cycles):
 
 def test_a_start_is_prepared_off_the_loops_thread_and_swapped_in_at_a_cycle(tmp_path):
     h = Harness(tmp_path)
-    slow = SlowPreparation(h.core, 0.4)  # 24 periods at 60 Hz
-    h.at(5, Start(trajectory="circle", period=6.0, cycles=1))
-    paced(h, 60)
+    slow = SlowPreparation(h.core)
+    h.at(5, Start(trajectory="circle", period=6.0, cycles=1)).at(20, slow.release.set)
+    paced(h, 40)
     assert slow.begun.is_set()
     assert h.modes() == [Mode.IDLE, Mode.APPROACH]
-    begun = h.first(Mode.APPROACH)
-    assert begun > 5 + 12  # the run began once prepared, the loop going on meanwhile ...
-    assert [s.seq for s in h.states] == list(range(1, 61))
-    assert h.core.late_cycles < 12  # ... not stalled for it (which would miss 24 periods)
+    assert h.first(Mode.APPROACH) > 20  # the loop went on while the Start was prepared
+    assert [s.seq for s in h.states] == list(range(1, 41))
 
 
 def test_an_emergency_stop_during_a_starts_preparation_refuses_it(tmp_path):
     h = Harness(tmp_path)
-    SlowPreparation(h.core, 0.3)
+    slow = SlowPreparation(h.core)
     start = Start(trajectory="circle", period=6.0, cycles=1)
-    h.at(5, start).at(6, start).at(8, EmergencyStop()).at(9, start)
-    paced(h, 50)
+    h.at(5, start).at(6, start).at(8, EmergencyStop()).at(9, start).at(10, slow.release.set)
+    paced(h, 30)
     assert h.modes() == [Mode.IDLE, Mode.RELAXED]
-    assert "start refused: another Start is being prepared" in h.messages()  # the second
-    assert "start refused: an emergency stop came after it" in h.messages()  # the first
-    assert "start refused in relaxed: reset first" in h.messages()  # the one after the stop
+    said = " | ".join(h.messages())
+    assert "start refused: another Start is being prepared" in said  # the second
+    assert "start refused: an emergency stop came after it" in said  # the first
+    assert "start refused in relaxed: reset first" in said  # the one after the stop
+
+
+@pytest.mark.parametrize("meanwhile", ["stop", "release", "console lost"])
+def test_a_start_being_prepared_is_cancelled_by_what_came_after_it(tmp_path, meanwhile):
+    """The operator's Stop, giving up control, or the loss of the console in control while a
+    Start is prepared: the run it asked for must not begin afterwards (in IDLE a Stop has
+    nothing to stop, and a release leaves the mode as it is: only the Start is left to undo)."""
+    h = Harness(tmp_path)
+    slow = SlowPreparation(h.core)
+    h.at(5, Start(trajectory="circle", period=6.0, cycles=1))
+    if meanwhile == "stop":
+        h.at(7, Stop())
+    elif meanwhile == "release":
+        h.at(7, ReleaseControl())
+    else:
+        h.at(7, lambda: h.console.close())  # its liveliness token goes with its session
+    h.at(12, slow.release.set)
+    paced(h, 30)
+    assert slow.begun.is_set()
+    assert h.modes() == [Mode.IDLE]
+    assert any(m.startswith("start cancelled:") for m in h.messages())
 
 
 def test_the_emergency_stop_has_a_key_of_its_own_that_takes_nothing_else(tmp_path):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.experiments import EXPERIMENTS, RunSpec, execute, run_experiment
-from app.runlog import read_run
+from app.studies.experiments import EXPERIMENTS, RunSpec, execute, run_experiment
+from app.records.runlog import read_run
 from control_core.metrics import seed_interval
 
 REQUIRED_KEYS = {"trajectory", "controller", "robot", "load_g", "period_s", "rmse_mm", "sd_mm",
@@ -182,7 +182,7 @@ def test_no_reference_rate_gives_the_table_without_its_column(tmp_path):
 
 
 def test_holm_adjusts_a_family_step_down():
-    from app.report import holm
+    from app.studies.report import holm
 
     # sorted 0.01, 0.02, 0.03, 0.2 -> 4 x 0.01, 3 x 0.02, 2 x 0.03 (kept monotone), 1 x 0.2
     assert holm([0.03, 0.01, 0.2, 0.02]) == pytest.approx([0.06, 0.04, 0.2, 0.06])

@@ -1,9 +1,9 @@
-"""The console's history ring (app.history): windows by time, across the wrap, cleared."""
+"""The console's history ring (app.console.history): windows by time, across the wrap, cleared."""
 
 import numpy as np
 import pytest
 
-from app.history import History
+from app.console.history import History
 
 
 def filled(capacity: int, rows: int, rate: float = 100.0) -> History:

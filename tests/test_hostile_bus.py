@@ -13,8 +13,8 @@ import time
 import msgspec
 import pytest
 
-from app.bus import ZenohBus
-from app.messages import (EmergencyStop, Jog, Mode, Start, State, Status, Stop, TakeControl,
+from app.wire.bus import ZenohBus
+from app.wire.messages import (EmergencyStop, Jog, Mode, Start, State, Status, Stop, TakeControl,
                           decode, encode)
 from processes import start_core, stop, wait_for
 

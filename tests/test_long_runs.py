@@ -1,4 +1,4 @@
-"""Ten-minute runs over seeds (app/long_runs.py, experiments/long_runs.py): the live core's
+"""Ten-minute runs over seeds (app/studies/long_runs.py, experiments/long_runs.py): the live core's
 default controller keeps its switching term bounded; the paper's Eq. (19) at 60 Hz does not.
 
 Each claim is over ten seeds (the random initial rule centres and the sensor noise): whether one
@@ -11,7 +11,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from app.long_runs import BURST_FACTOR, long_run
+from app.studies.long_runs import BURST_FACTOR, long_run
 from control_core import load_controller
 from control_core.metrics import proportion_interval, seed_interval
 
@@ -33,7 +33,7 @@ def pool():
 def live_defaults():
     """The controller and Fuzzy_s leakage `tdcr core` starts a run with when told nothing."""
     from app.cli import build_parser
-    from app.messages import Start
+    from app.wire.messages import Start
 
     args = build_parser().parse_args(["core"])
     return Start().controller, args.leakage

@@ -6,9 +6,9 @@ import subprocess
 
 import pytest
 
-from app.bus import MemoryBus, ZenohBus
-from app.console import Console
-from app.messages import State
+from app.wire.bus import MemoryBus, ZenohBus
+from app.console.console import Console
+from app.wire.messages import State
 from control_core import load_robot
 from processes import free_port
 

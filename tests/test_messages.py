@@ -1,11 +1,11 @@
-"""The bus protocol (app.messages): one definition, versioned, refusing what it cannot read."""
+"""The bus protocol (app.wire.messages): one definition, versioned, refusing what it cannot read."""
 
 import math
 
 import msgspec
 import pytest
 
-from app.messages import (VERSION, EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, State,
+from app.wire.messages import (VERSION, EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, State,
                           Status, Stop, decode, encode, keys)
 
 MESSAGES = [

@@ -4,7 +4,7 @@ run-log sidecar."""
 import numpy as np
 import pytest
 
-from app.runlog import read_run, write_run
+from app.records.runlog import read_run, write_run
 from control_core import load_robot, model_terms, tip_position
 from control_core.config import assets_dir
 from control_core.kinematics import point_jacobian, tip_point

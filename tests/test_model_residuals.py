@@ -31,9 +31,9 @@ import numpy as np
 import pytest
 from scipy.signal import savgol_coeffs
 
-from app.experiments import run_log_columns
-from app.headless import run_closed_loop
-from app.runlog import read_run, write_run
+from app.studies.experiments import run_log_columns
+from app.loop.headless import run_closed_loop
+from app.records.runlog import read_run, write_run
 from control_core import allocate, load_controller, load_robot, load_trajectory, make_controller
 from control_core.kinematics import point_jacobian, point_jacobian_dot, tip_point
 from control_core.residuals.model_residuals import (DEFAULT_WINDOW_S, declared_friction,

@@ -177,7 +177,7 @@ def test_a_20_s_afsmc_ra_run_completes_and_stays_in_the_workspace():
     (one lap of 20 s) on the MuJoCo arm, through the step-by-step loop, stays in the workspace
     with tensions in [0, T_max] and tracks to within a few mm (it is no claim about accuracy:
     that is the experiments' job)."""
-    from app.headless import run_closed_loop
+    from app.loop.headless import run_closed_loop
     from control_core import load_controller, make_controller
     from control_core.inverse_kinematics import outside_workspace
     from control_core.trajectory_files import load_trajectory
@@ -198,10 +198,10 @@ def test_a_20_s_afsmc_ra_run_completes_and_stays_in_the_workspace():
 def test_the_core_runs_on_the_mujoco_plant_and_publishes_its_shape(tmp_path):
     """`tdcr core --plant mujoco` (so `tdcr console --plant mujoco`): the MuJoCo driver with the
     command line's damping ratio, and states that carry the arm's own disk frames."""
-    from app.bus import MemoryBus
+    from app.wire.bus import MemoryBus
     from app.cli import _make_core, build_parser
-    from app.core_process import serve
-    from app.messages import Start, TakeControl, decode, encode
+    from app.live.core_process import serve
+    from app.wire.messages import Start, TakeControl, decode, encode
 
     argv = ["core", "--plant", "mujoco", "--damping-ratio", "0.5", "--record", str(tmp_path)]
     core, driver = _make_core(build_parser().parse_args(argv))
@@ -230,7 +230,7 @@ def test_the_core_runs_on_the_mujoco_plant_and_publishes_its_shape(tmp_path):
 
 
 def test_an_experiment_runs_on_the_mujoco_plant_and_a_single_tendon_run_is_slack():
-    from app.experiments import RunSpec, execute
+    from app.studies.experiments import RunSpec, execute
 
     result = execute(RunSpec(robot="experiment", plant="mujoco", controller="AFSMC",
                              trajectory="circle", period=6.0, cycles=1, allocation="single"))

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from app.bus import MemoryBus
+from app.wire.bus import MemoryBus
 from app.cli import _make_core, build_parser
-from app.core_process import serve
-from app.experiments import run_log_columns
-from app.headless import run_closed_loop
-from app.messages import EmergencyStop, Mode, Reset, Start, decode
-from app.runlog import read_run, write_run
+from app.live.core_process import serve
+from app.studies.experiments import run_log_columns
+from app.loop.headless import run_closed_loop
+from app.wire.messages import EmergencyStop, Mode, Reset, Start, decode
+from app.records.runlog import read_run, write_run
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from drivers.base import CommandError
 from drivers.replay import EndOfRecording, Replay

@@ -1,4 +1,4 @@
-"""A recorded run as a Rerun recording (app.rerun_sink, `tdcr rerun`)."""
+"""A recorded run as a Rerun recording (app.records.rerun_sink, `tdcr rerun`)."""
 
 import re
 from dataclasses import replace
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.experiments import run_log_columns
-from app.headless import run_closed_loop
-from app.runlog import read_run, write_run
+from app.studies.experiments import run_log_columns
+from app.loop.headless import run_closed_loop
+from app.records.runlog import read_run, write_run
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from drivers.simulator import Simulator, load_plant
 
@@ -60,7 +60,7 @@ def test_a_bad_run_is_refused_by_name(tmp_path, capsys):
 def test_a_live_stream_on_a_taken_port_is_refused_by_name():
     import socket
 
-    from app.rerun_sink import LiveStream
+    from app.records.rerun_sink import LiveStream
     from control_core import load_robot
 
     with socket.socket() as taken:
@@ -77,8 +77,8 @@ def test_every_entity_of_a_recording_is_in_a_view_and_rerun_verifies_it(recorded
     import shutil
     import subprocess
 
-    from app.rerun_sink import _INTERNAL_ENTITIES, VIEWS
-    from app.runlog import INTERNAL_COLUMNS
+    from app.records.rerun_sink import _INTERNAL_ENTITIES, VIEWS
+    from app.records.runlog import INTERNAL_COLUMNS
 
     assert set(_INTERNAL_ENTITIES) | {"true_x", "true_y"} == set(INTERNAL_COLUMNS)
     out = tmp_path / "run.rrd"
@@ -102,8 +102,8 @@ def test_a_live_stream_sends_every_state_field(tmp_path):
     """LiveStream's rows as the console's states carry them, written to a file sink here."""
     import rerun as rr
 
-    from app.messages import Mode, State
-    from app.rerun_sink import LiveStream
+    from app.wire.messages import Mode, State
+    from app.records.rerun_sink import LiveStream
 
     out = tmp_path / "live.rrd"
     stream = LiveStream(load_robot("experiment"), None, period=0.0, sink=rr.FileSink(str(out)))

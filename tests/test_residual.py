@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.residual import analyse
+from app.studies.residual import analyse
 from control_core import load_robot
 from control_core.residuals.attribution import EFFECT_IDS, RunData, attribute
 from residual_runs import recorded_run, reversal_run
@@ -221,8 +221,8 @@ def test_retrack_runs_at_the_recorded_rate_and_leakage(tmp_path, monkeypatch):
     """A console's run: its rate and Fuzzy_s leakage are in the sidecar, not the file's."""
     import control_core
     import drivers.simulator
-    from app.residual import retrack
-    from app.runlog import read_run
+    from app.studies.residual import retrack
+    from app.records.runlog import read_run
 
     run = recorded_run(tmp_path, "live", seed=1)
     sidecar = json.loads(run.path.with_suffix(".json").read_text())
@@ -271,7 +271,7 @@ def test_the_report_says_why_unexplained_and_that_retrack_had_nothing_to_do(tmp_
 
 
 def test_the_report_says_none_measured_and_infinite_in_words():
-    from app.residual import _fitted
+    from app.studies.residual import _fitted
 
     clean_delay = {"significant": False, "parameters": {"delay_s": 0.00825}}
     assert _fitted(clean_delay) == "none measured (not significant)"
@@ -287,8 +287,8 @@ def test_a_correction_that_makes_another_channel_worse_is_not_reported(tmp_path)
     compliance fits the kinematic channel, but its correction moves q in the force residual and
     the free runs, which it makes significantly worse: the pay-off rule names no effect and the
     report says what got worse."""
-    from app.residual import analyse
-    from app.runlog import write_run
+    from app.studies.residual import analyse
+    from app.records.runlog import write_run
     from control_core.residuals.model_residuals import kinematic_residual
 
     run = recorded_run(tmp_path, "clean", seed=9)

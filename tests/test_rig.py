@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.headless import run_closed_loop
+from app.loop.headless import run_closed_loop
 from control_core import (load_controller, load_robot, load_trajectory, make_controller,
                           model_terms)
 from control_core.config import ConfigError

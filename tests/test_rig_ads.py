@@ -16,8 +16,8 @@ pyads = pytest.importorskip("pyads")
 from pyads import constants  # noqa: E402
 from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable  # noqa: E402
 
-from app.bus import ZenohBus  # noqa: E402
-from app.messages import Mode, Reset, decode  # noqa: E402
+from app.wire.bus import ZenohBus  # noqa: E402
+from app.wire.messages import Mode, Reset, decode  # noqa: E402
 from drivers.rig import load_rig  # noqa: E402
 from drivers.rig.ads import AdsActuators  # noqa: E402
 from drivers.rig.transports import ActuatorCommand  # noqa: E402
@@ -247,8 +247,8 @@ def soft_plc(tmp_path):
 
 def test_a_run_through_the_soft_plc_tracks_and_a_killed_core_trips_its_watchdog(soft_plc,
                                                                                 tmp_path):
-    from app.messages import Start, State
-    from app.runlog import read_run
+    from app.wire.messages import Start, State
+    from app.records.runlog import read_run
     from control_core import load_robot, tip_position
 
     endpoint = free_endpoint()

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.runlog import (BASE_COLUMNS, MIN_COLUMNS, RunLogError, RunLogWriter, read_run,
+from app.records.runlog import (BASE_COLUMNS, MIN_COLUMNS, RunLogError, RunLogWriter, read_run,
                         write_run)
 from control_core.robot import DahlCapstan, Limits, Robot
 
@@ -232,7 +232,7 @@ def test_killed_process_keeps_rows_older_than_the_interval(tmp_path: Path) -> No
     script = (
         "import json, os, signal, sys, time\n"
         "sys.path.insert(0, sys.argv[1])\n"
-        "from app.runlog import RunLogWriter\n"
+        "from app.records.runlog import RunLogWriter\n"
         "w = RunLogWriter(sys.argv[2], json.loads(sys.argv[3]), flush_interval=0.05)\n"
         "for k in range(20):\n"
         "    w.write_row(k * 0.01, [1e-3 * k, 0], [0, 0], [1, 0, 2, 0.5], None, None, [1, 0, 2, 0.5])\n"

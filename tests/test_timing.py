@@ -1,11 +1,11 @@
-"""The loop's lateness histogram (app.timing): quantiles to within a bin, the maximum exact."""
+"""The loop's lateness histogram (app.live.timing): quantiles to within a bin, the maximum exact."""
 
 import math
 
 import numpy as np
 import pytest
 
-from app.timing import BIN, BINS, LatenessHistogram
+from app.live.timing import BIN, BINS, LatenessHistogram
 
 
 def test_quantiles_are_within_one_bin_and_the_maximum_is_exact():

@@ -18,7 +18,7 @@ ways:
 * **free run**: the declared model simulated open loop under the recorded tensions, its tip
   against the measured one (:func:`free_run`).
 
-:func:`residual_set` does all three for a :class:`~app.runlog.RecordedRun`-like object.
+:func:`residual_set` does all three for a :class:`~app.records.runlog.RecordedRun`-like object.
 
 Pure numerics (numpy / scipy and the compiled kernels of :mod:`control_core.physics`); no file
 I/O: arrays and a Robot in, arrays out. SI units throughout.
@@ -895,7 +895,7 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
 
 
 class RunLike(Protocol):
-    """What :func:`residual_set` reads (``app.runlog.RecordedRun`` has it all)."""
+    """What :func:`residual_set` reads (``app.records.runlog.RecordedRun`` has it all)."""
 
     t: Any
     q: Any

@@ -18,7 +18,7 @@ hold.
    (:class:`~drivers.base.CommandError`);
 2. write it (with the heartbeat the PLC's watchdog expects) at once: it acts from now on;
 3. wait for the next cycle start (absolute deadlines; a cycle more than a period late is
-   counted in ``late_cycles`` and the schedule restarts, as in ``app.core_process``);
+   counted in ``late_cycles`` and the schedule restarts, as in ``app.live.core_process``);
 4. read the actuators and the tracker and convert them (below); a bad value raises
    :class:`SensorError` naming the channel, a PLC fault :class:`PlcFault`;
 5. check that every tendon follows its commands: its measured tension must lie within

@@ -1,6 +1,6 @@
 """The simulator's per-cycle code, compiled: the integration over part of a cycle and the sensor
 models, defined once for ``Simulator.step`` and for the compiled closed loop
-(``app.compiled_loop``), so the two cannot drift apart.
+(``app.loop.compiled_loop``), so the two cannot drift apart.
 
 Noise enters as standard normal draws ``z`` taken from the simulator's generator in a fixed
 order per frame (the four tension cells, then the tracker's x and y when it samples), so a run

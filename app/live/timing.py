@@ -37,12 +37,23 @@ class LatenessHistogram:
         """The upper edge of the bin holding the ``q`` quantile (s; 0 before any cycle),
         never above the largest lateness seen; in the last bin (a stall) that maximum, an
         upper bound."""
-        if self.count == 0:
-            return 0.0
-        index = int(np.searchsorted(np.cumsum(self.counts), q * self.count))
-        return self.max if index >= BINS - 1 else min((index + 1) * BIN, self.max)
+        return self._quantiles((q,))[0]
 
     def summary_ms(self) -> tuple[float, float, float]:
-        """(p50, p99, max) in ms, rounded to the microsecond."""
-        return tuple(round(value * 1e3, 3) for value in
-                     (self.quantile(0.5), self.quantile(0.99), self.max))
+        """(p50, p99, max) in ms, rounded to the microsecond (every status carries it)."""
+        p50, p99 = self._quantiles((0.5, 0.99))
+        return tuple(round(value * 1e3, 3) for value in (p50, p99, self.max))
+
+    def _quantiles(self, qs: tuple[float, ...]) -> list[float]:
+        if self.count == 0:
+            return [0.0] * len(qs)
+        # no bin above the maximum's holds a count: summing only up to it keeps this a few
+        # microseconds on a loop whose cycles start well within 10 ms of their deadline
+        top = min(int(self.max / BIN), BINS - 1)
+        cumulative = np.cumsum(self.counts[:top + 1])
+        quantiles = []
+        for q in qs:
+            index = int(np.searchsorted(cumulative, q * self.count))
+            quantiles.append(self.max if index >= BINS - 1 else
+                             min((index + 1) * BIN, self.max))
+        return quantiles

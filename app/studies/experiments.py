@@ -3,77 +3,28 @@
 Each experiment is a list of runs (robot set, plant, controller, trajectory, period, load); each
 run is one closed loop at the controller's rate, scored on the simulator's *true* tip (the
 tracker's own noise is not a tracking error), recorded as a ``tdcr-run/1`` log, and summarised in
-the paper's table layout beside the paper's own numbers (``app/report.py``).
+the paper's table layout beside the paper's own numbers (``app/studies/report.py``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from app import software_version
-from app.headless import RunLog, antagonistic, run_closed_loop, single_tendon
-from app.runlog import INTERNAL_COLUMNS
+from app.loop.allocators import antagonistic, single_tendon
+from app.loop.headless import RunLog, run_closed_loop
+from app.records.runlog import INTERNAL_COLUMNS
+from app.studies.runs import (LOADS_G, MAX_RATE, PERIODS, REFERENCE_RATE, TRAJECTORIES,
+                              RunResult, RunSpec)
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.metrics import error_sd, fermse, rmse, shape_error, tracking_errors
 from control_core.paths import Arc
 from drivers.mujoco import MujocoSpec
 from drivers.plants import load_any_plant, make_driver
-
-PERIODS = {"D1": 20.0, "D2": 10.0, "D3": 6.0}  # Section 3.4
-LOADS_G = (50, 100)  # Tables 4 and 5
-TRAJECTORIES = ("circle", "compound")
-CYCLES = 2  # Section 3.1: "extended to include two cycles"; Appendix B keeps the same paths
-MAX_RATE = 1000.0  # Hz: the plant integrates in steps of at most 1 ms, one or more per cycle
-# Hz: every run again at this rate, the near-continuous reference beside the control rate's
-# figure (the paper's simulation states no rate; its rig ran at 60 Hz)
-REFERENCE_RATE = 1000.0
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    robot: str
-    plant: str
-    controller: str
-    trajectory: str
-    period: float = 20.0
-    cycles: int = CYCLES
-    load_g: float = 0.0
-    load_mode: str = "constant"  # "constant" (Table 4) or "pulley" (Table 5)
-    allocation: str = "antagonistic"  # or "single": no Eq. 12, tendon i alone (slack shown)
-    seed: int = 0
-    mu: float | None = None  # capstan coefficient of the plant (None: the robot file's)
-    rate: float | None = None  # Hz, the control rate (None: the controller file's)
-    reference: bool = False  # the near-continuous reference of a run (its own column)
-
-    @property
-    def name(self) -> str:
-        parts = [self.trajectory, self.controller.replace("+", "-"), f"T{self.period:g}s"]
-        if self.load_g:
-            parts.append(f"{self.load_g:g}g-{self.load_mode}")
-        if self.allocation != "antagonistic":
-            parts.append(f"{self.allocation}-tendon")
-        if self.mu is not None:
-            parts.append(f"mu{self.mu:g}")
-        if self.rate is not None:
-            parts.append(f"{self.rate:g}Hz")
-        if self.seed:
-            parts.append(f"seed{self.seed}")
-        return "_".join(parts)
-
-
-@dataclass
-class RunResult:
-    spec: RunSpec
-    log: RunLog
-    errors: np.ndarray  # m, |p_true - p_d| per cycle
-    metrics: dict[str, float | None]
-    slack_commands: int
-    sidecar: dict = field(default_factory=dict)
-
 
 def circle_center(trajectory: object) -> np.ndarray | None:
     """The centre of a path that is one full circle (so Eq. 22, SE, applies), else None."""
@@ -205,8 +156,8 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
     reported in a column of its own (None or 0: not; nor when it is ``rate``). ``plant``: every
     run on this plant (e.g. ``mujoco``) instead of the experiment's own; the report's folder is
     ``name-PLANT``."""
-    from app.report import write_report  # matplotlib is only needed here
-    from app.runlog import write_run
+    from app.studies.report import write_report  # matplotlib is only needed here
+    from app.records.runlog import write_run
 
     if name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)}, all)")

@@ -7,7 +7,7 @@ tensions, and of the controller's insides: F_d, the switching term (W_hat, or W 
 the friction estimate f_hat beside a simulator's true friction, and the sliding variable s, all
 over one time window the operator chooses. It sends the core its commands (start a trajectory,
 stop, jog, emergency stop, reset). It holds no control policy: every command is a message of
-``app.messages``, and what the core does with it comes back in its status.
+``app.wire.messages``, and what the core does with it comes back in its status.
 
 The page is served on 127.0.0.1 unless told otherwise. Scene and plots are redrawn at
 ``redraw_hz`` from the latest state; the states in between only feed the plots' history, and a
@@ -32,10 +32,11 @@ from control_core import CONTROLLER_KINDS, Robot
 from control_core.kinematics import backbone, disk_frames, tendon_paths, tip_position
 from control_core.trajectory_files import bundled_trajectories, read_trajectory_spec
 
-from .bus import Bus
-from .history import History
-from .messages import (Command, EmergencyStop, Jog, Mode, ProtocolError, ReleaseControl, Reset,
-                       SetLoad, Start, State, Status, Stop, TakeControl, decode, encode, keys)
+from app.wire.bus import Bus
+from app.console.history import History
+from app.wire.messages import (Command, EmergencyStop, Jog, Mode, ProtocolError, ReleaseControl,
+                               Reset, SetLoad, Start, State, Status, Stop, TakeControl, decode,
+                               encode, keys)
 
 WINDOW_S = 10.0  # s of history the plots show, until the operator picks another window
 MAX_WINDOW_S = 60.0  # s of history kept
@@ -63,7 +64,7 @@ class Console:
         self.id = uuid.uuid4().hex[:8]  # its name on the bus: its token, and in its commands
         self.rerun = None
         if rerun_port is not None:  # states streamed to a Rerun viewer as they arrive
-            from .rerun_sink import LiveStream
+            from app.records.rerun_sink import LiveStream
             self.rerun = LiveStream(robot, rerun_port)
         self.redraw_period = 1.0 / redraw_hz
         self._lock = threading.Lock()
@@ -531,9 +532,11 @@ def _status_markdown(status: Status | None, core_alive: bool,
     # and the plots shown are the last ones seen, and the page says so
     stale = (f"  \n**no state for {state_age:.1f} s**: the arm shown is the last one seen"
              if state_age is not None and state_age > STALE_AFTER else "")
+    figures = ("" if status.lateness_ms is None else
+               f" (start lateness p99 {status.lateness_ms[1]:.1f} ms, max "
+               f"{status.lateness_ms[2]:.1f} ms)")
     late = (f", {status.late_cycles} missed cycle{'s' if status.late_cycles > 1 else ''} "
-            f"since the core started (start lateness p99 {status.lateness_ms[1]:.1f} ms, max "
-            f"{status.lateness_ms[2]:.1f} ms)" if status.late_cycles else "")
+            f"since the core started{figures}" if status.late_cycles else "")
     recording = f"  \nrecording `{status.recording}`" if status.recording else ""
     if run_time is not None:  # the plots' time is the core's; the run's own clock is this
         recording += f"  \nrun time {run_time:.1f} s"

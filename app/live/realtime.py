@@ -6,8 +6,11 @@ its rate while browsers, a console and Rerun share the machine).
   slice among a busy machine's runnable tasks. The loop sleeps most of each period, so it takes
   little; the kernel's real-time throttling (95 % of each second by default) still leaves the
   rest of the machine time should a cycle ever overrun for good. Threads the process has already
-  started (the bus's) keep their ordinary policy: call this after the bus is open.
-* Otherwise a lower nice value where allowed, else nothing (said so).
+  started (the bus's) keep their ordinary policy, and ``SCHED_RESET_ON_FORK`` keeps the ones
+  started later (zenoh's callback threads, the Start preparer) ordinary too: a flood decoded on
+  a callback thread, or a Start being prepared, must not run at the loop's own priority.
+* Otherwise a lower nice value where allowed (reset for later threads the same way), else
+  nothing (said so).
 * a short interpreter switch interval, so that the loop gets the GIL soon while a Start is
   prepared on another thread;
 * ``gc.freeze()`` after the kernels have loaded: everything allocated so far moves to the
@@ -36,9 +39,10 @@ def prioritise_this_thread(policy: str = "auto") -> str:
     if policy not in ("auto", "fifo"):
         raise ValueError(f"scheduling policy must be auto, fifo or normal, got {policy[:32]!r}")
     fifo = getattr(os, "SCHED_FIFO", None)
+    reset_on_fork = getattr(os, "SCHED_RESET_ON_FORK", 0)  # (Linux) threads made later: ordinary
     if fifo is not None:
         try:
-            os.sched_setscheduler(0, fifo, os.sched_param(FIFO_PRIORITY))
+            os.sched_setscheduler(0, fifo | reset_on_fork, os.sched_param(FIFO_PRIORITY))
             return f"SCHED_FIFO priority {FIFO_PRIORITY} for the loop's thread"
         except OSError as error:
             if policy == "fifo":
@@ -47,6 +51,8 @@ def prioritise_this_thread(policy: str = "auto") -> str:
     elif policy == "fifo":
         raise OSError("SCHED_FIFO is not offered on this platform: use --scheduling auto")
     try:
+        if reset_on_fork:  # with SCHED_OTHER it resets a negative nice in threads made later
+            os.sched_setscheduler(0, os.SCHED_OTHER | reset_on_fork, os.sched_param(0))
         os.setpriority(os.PRIO_PROCESS, 0, -10)
         return "nice -10 (SCHED_FIFO not allowed)"
     except (OSError, AttributeError):

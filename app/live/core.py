@@ -1,7 +1,7 @@
 """The control core's policy: modes, references, safety and recording, one call per cycle.
 
-:class:`ControlCore` owns no thread, clock or socket. The process around it (``app.core_process``)
-calls, per control cycle and in this order:
+:class:`ControlCore` owns no thread, clock or socket. The process around it
+(``app.live.core_process``) calls, per control cycle and in this order:
 
 1. :meth:`ControlCore.handle` for each command that arrived since the last cycle;
 2. :meth:`ControlCore.cycle` with the driver's latest :class:`SensorFrame`: it picks the
@@ -35,12 +35,12 @@ from control_core.trajectories import Reference, Trajectory, check_workspace
 from control_core.trajectory_files import bundled_trajectories, load_trajectory
 from drivers.base import SensorFrame
 
-from . import software_version
-from .headless import antagonistic
-from .messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, SetLoad, Start,
-                       State, Status, Stop, TakeControl)
-from .runlog import LIVE_COLUMNS, RunLogWriter
-from .timing import LatenessHistogram
+from app import software_version
+from app.live.timing import LatenessHistogram
+from app.loop.allocators import antagonistic
+from app.records.runlog import LIVE_COLUMNS, RunLogWriter
+from app.wire.messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, SetLoad,
+                               Start, State, Status, Stop, TakeControl)
 
 RecorderFactory = Callable[[str, dict], RunLogWriter]
 
@@ -72,6 +72,7 @@ class PreparedStart:
     command: Start
     trajectory: Trajectory
     controller: Controller
+    epoch: int  # ``ControlCore.epoch`` when the Start was accepted for preparation
 
 
 class ControlCore:
@@ -119,6 +120,9 @@ class ControlCore:
         self.run_wall_start = math.nan  # ... at the run's first row
         self.runs_started = 0
         self.status_changed = True
+        # Counts what a Start being prepared must not outlive: a change of mode, of the console
+        # in control, or a Stop (the operator's "no" to the run it asked for, even in IDLE).
+        self.epoch = 0
 
     # -- commands ----------------------------------------------------------------------------
     def may_command(self, command: Command) -> bool:
@@ -161,7 +165,7 @@ class ControlCore:
             self._take_control(command.console)
         elif isinstance(command, ReleaseControl):
             if command.console and command.console == self.operator:
-                self.operator = None
+                self.operator, self.epoch = None, self.epoch + 1
                 if self.mode in (Mode.RUNNING, Mode.APPROACH):  # nobody would supervise it
                     self._hold(self._reference_point(),
                                f"console {_name(command.console)} released control: run "
@@ -192,6 +196,7 @@ class ControlCore:
             raise ValueError("Reset is the process's to apply: driver.reset(), then "
                              "reset_driver()")
         elif isinstance(command, Stop):
+            self.epoch += 1  # (cancels a Start still being prepared)
             if self.mode in (Mode.RUNNING, Mode.APPROACH):
                 self._hold(self._reference_point(), "stopped by the operator")
             else:
@@ -212,7 +217,7 @@ class ControlCore:
 
     def _start(self, command: Start) -> None:
         if self.start_refusal(command) is None:
-            self.begin(self.prepare_start(command))
+            self.begin(self.prepare_start(command, self.epoch))
 
     def start_refusal(self, command: Start) -> str | None:
         """Why the core cannot start a run now (an open-loop driver, its mode), said in the
@@ -228,10 +233,11 @@ class ControlCore:
             self._refuse(reason)
         return reason
 
-    def prepare_start(self, command: Start) -> PreparedStart | str:
+    def prepare_start(self, command: Start, epoch: int) -> PreparedStart | str:
         """What a Start costs milliseconds for (the trajectory, its checks, a fresh
         controller), from the core's fixed configuration only (robot, gains, settings), so the
         process may run it off the loop's thread; a reason (str) where the Start is refused.
+        ``epoch``: ``self.epoch`` when the loop accepted the Start (read on the loop's thread).
         ``begin`` then swaps it in at a cycle boundary."""
         if command.controller not in CONTROLLER_KINDS:
             return (f"unknown controller {_shown(command.controller)} "
@@ -252,13 +258,18 @@ class ControlCore:
             return f"start refused: {error}"
         controller = make_controller(command.controller, self.robot, self.params,
                                      seed=self.settings.seed)
-        return PreparedStart(command, trajectory, controller)
+        return PreparedStart(command, trajectory, controller, epoch)
 
     def begin(self, prepared: PreparedStart | str) -> None:
-        """Start the prepared run (or say why it was refused), if the mode still allows it:
-        the core may have stopped or faulted while the Start was being prepared."""
+        """Start the prepared run (or say why it was refused), if nothing it was accepted
+        under has changed: while it was being prepared the operator may have pressed Stop or
+        released control, the console in control may have gone, the core may have faulted."""
         if isinstance(prepared, str):
             self._refuse(prepared)
+            return
+        if prepared.epoch != self.epoch or prepared.command.console != self.operator:
+            self._refuse("start cancelled: a stop, a change of mode or of the console in "
+                         "control came while it was being prepared")
             return
         if self.start_refusal(prepared.command) is not None:
             return
@@ -297,6 +308,7 @@ class ControlCore:
             self._refuse(f"take control refused: console {_name(who)} has no liveliness token "
                          "on the bus")
         elif self.operator in (None, who):
+            self.epoch += self.operator != who
             self.operator = who
             self._refuse(f"console {_name(who)} in control")
         else:  # hand-over is explicit: the console in control releases it first
@@ -332,7 +344,7 @@ class ControlCore:
         under way stops and holds; another console's loss changes nothing."""
         if who != self.operator:
             return
-        self.operator = None
+        self.operator, self.epoch = None, self.epoch + 1
         if self.mode in (Mode.RUNNING, Mode.APPROACH):
             self._hold(self._reference_point(),
                        f"console {_name(who)}, in control, lost: run stopped, holding")
@@ -482,7 +494,7 @@ class ControlCore:
         return Status(mode=self.mode, robot=self.robot.name, driver=self.driver_name,
                       controller=self.controller_name, trajectory=self.trajectory_name,
                       rate_hz=1.0 / self.dt, late_cycles=self.late_cycles,
-                      lateness_ms=self.lateness.summary_ms(),
+                      lateness_ms=self.lateness.summary_ms() if self.lateness.count else None,
                       recording=str(self.recorder.csv_path) if self.recorder else "",
                       message=self.message, operator=self.operator or "")
 
@@ -560,7 +572,9 @@ class ControlCore:
         if self.recorder is not None:
             recorder, self.recorder = self.recorder, None
             try:  # what was written is on disk; the rest flushes now, and why it ended
-                p50, p99, latest = self.run_lateness.summary_ms()
+                # (none measured where the loop does not pace itself: null, not a zero)
+                p50, p99, latest = (self.run_lateness.summary_ms() if self.run_lateness.count
+                                    else (None, None, None))
                 recorder.close(ended=why, rows=recorder.rows_written,
                                late_cycles=self.late_cycles - self.late_at_run_start,
                                lateness_ms={"p50": p50, "p99": p99, "max": latest,
@@ -586,6 +600,7 @@ class ControlCore:
 
     def _set(self, mode: Mode, message: str) -> None:
         self.mode, self.message, self.status_changed = mode, _bounded(message), True
+        self.epoch += 1
 
     def _refuse(self, message: str) -> None:
         self.message, self.status_changed = _bounded(message), True

@@ -1,11 +1,11 @@
-"""The headless closed loop of ``app.headless``, compiled, for simulator runs.
+"""The headless closed loop of ``app.loop.headless``, compiled, for simulator runs.
 
 A simulated experiment spends most of its time in Python's per-cycle overhead: the arithmetic of
 one cycle (the sliding-mode law, 17 RK4 steps of the plant) takes about 30 us, the objects
 around it three times as much. This loop runs the cycles of a whole run in one compiled call.
 It calls the same compiled functions as the objects do (``_joint_reference`` of the outer loop,
 ``sliding_mode_law``, ``antagonistic_tensions``, the simulator's ``kernels``) in the step order
-of ``app.headless`` and takes the simulator's noise from its own generator in the same order,
+of ``app.loop.headless`` and takes the simulator's noise from its own generator in the same order,
 so its log equals the step-by-step loop's (``tests/test_compiled_loop.py``); afterwards the
 controller and the simulator are in the state the step-by-step loop leaves them in.
 
@@ -22,6 +22,7 @@ from collections import deque
 import numpy as np
 from numba import njit
 
+from app.loop.allocators import Antagonistic, single_tendon
 from control_core.allocation import antagonistic_tensions
 from control_core.controllers import SlidingModeController
 from control_core.inverse_kinematics import bend_limit
@@ -37,8 +38,6 @@ FINISHED, DIVERGED, FORCE_NOT_FINITE = 0, 1, 2
 
 def supported(controller: object, driver: object, allocator: object) -> str | None:
     """None if the compiled loop can run this combination, else the reason it cannot."""
-    from app.headless import Antagonistic, single_tendon
-
     # exact types, and no method replaced on the instance: the loop models these, nothing else
     if type(controller) is not SlidingModeController:
         return f"controller {type(controller).__name__} is not a SlidingModeController"
@@ -67,8 +66,6 @@ def run_compiled(controller: SlidingModeController, driver: Simulator, allocator
                  first_frame: object, log: dict[str, np.ndarray]) -> None:
     """Run ``len(positions)`` cycles from ``first_frame`` (the frame ``driver.reset`` gave),
     filling the arrays of ``log`` (the ``RunLog`` fields, preallocated)."""
-    from app.headless import Antagonistic
-
     robot, sensors, effects = controller.robot, driver.spec.sensors, driver.effects
     steps = len(positions)
     draws_per_cycle = (4 if sensors.tension_noise > 0.0 else 0) + (
@@ -123,7 +120,7 @@ def _run(positions, velocities, accelerations, dt, outer, outer_state, law_argum
          q, dq, tensions, tip, log_t, log_q, log_dq, log_tensions, log_tip, log_tip_desired,
          log_command, log_f_hat, log_switching, log_s, log_dynamic, log_force, log_true_tip,
          log_true_friction):
-    """The cycles of ``app.headless.run_closed_loop``; returns (status, time, command)."""
+    """The cycles of ``app.loop.headless.run_closed_loop``; returns (status, time, command)."""
     kp, L, H, R, bend_max, stroke = outer
     gains, model, friction, switching = law_arguments
     single, pretension, tension_max = allocation

@@ -6,16 +6,12 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from app import paper_numbers as paper
-from app.experiments import CYCLES, REFERENCE_RATE
+from app.studies import paper_numbers as paper
+from app.studies.runs import CYCLES, REFERENCE_RATE, RunResult
 from control_core.metrics import seed_interval, welch_one_tailed
-
-if TYPE_CHECKING:
-    from app.experiments import RunResult
 
 CONTROLLER_ORDER = ("SMC", "AFSMC", "AFSMC-RA", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC")
 ADAPTIVE = ("AFSMC", "AFSMC-RA")  # the paper's and the rate-aware one, each compared per path

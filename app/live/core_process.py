@@ -1,6 +1,6 @@
 """The control-core process: a :class:`ControlCore` against a driver at a fixed rate, on a bus.
 
-Per cycle, in this order (see ``app.core`` for what the core does inside):
+Per cycle, in this order (see ``app.live.core`` for what the core does inside):
 
 1. take what arrived: an emergency stop first, whatever else waits; then at most
    ``COMMANDS_PER_CYCLE`` commands and console liveliness events, oldest first - the rest wait
@@ -10,7 +10,7 @@ Per cycle, in this order (see ``app.core`` for what the core does inside):
    controller: milliseconds, more than a 1 kHz period) is prepared on a thread of its own, one
    Start at a time, and swapped in at the first cycle boundary after it is ready, unless an
    emergency stop came after it or the mode no longer allows it (``ControlCore.begin``). Commands
-   are decoded and checked by ``app.messages`` on arrival (a payload that is not a valid
+   are decoded and checked by ``app.wire.messages`` on arrival (a payload that is not a valid
    command is refused with a status message). A Reset resets the driver here; a rig's reset
    holds the arm for seconds, and an emergency stop arriving meanwhile ends it (the driver is
    then closed: no force);
@@ -35,6 +35,7 @@ import itertools
 import math
 import os
 import queue
+import re
 import threading
 import time
 from typing import Callable
@@ -45,10 +46,11 @@ import numpy as np
 
 from drivers.base import Driver, SensorFrame
 
-from .bus import Bus
-from .core import ControlCore
-from .messages import (EmergencyStop, Jog, ProtocolError, ReleaseControl, Reset, SetLoad, Start,
-                       Status, Stop, TakeControl, decode, encode, keys)
+from app.live.core import ControlCore
+from app.wire.bus import Bus
+from app.wire.messages import (CONSOLE_NAME, EmergencyStop, Jog, ProtocolError, ReleaseControl,
+                               Reset, SetLoad, Start, Status, Stop, TakeControl, decode, encode,
+                               keys)
 
 COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl, SetLoad)
 STATUS_PERIOD = 1.0  # s
@@ -96,11 +98,22 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     emergency = threading.Event()  # seen on arrival: it also ends a driver's long reset
 
     def on_command(key: str, payload: bytes) -> None:  # decoded once, here, on arrival
+        on_estop = key == names["estop"]
         try:
-            command = decode(payload, key=key, expect=(EmergencyStop,) if key == names["estop"]
+            command = decode(payload, key=key, expect=(EmergencyStop,) if on_estop
                              else COMMANDS)
         except ProtocolError as error:
+            if on_estop:  # the key means "stop" whatever came with it: fail safe, say what
+                command = EmergencyStop(console="(undecodable emergency stop)")
             deliver(("refused", key, error))
+            if not on_estop:
+                return
+        if key != names["command"] and not on_estop and not isinstance(command, EmergencyStop):
+            # A put on a wildcard (ARM/*, ARM/**) reaches these subscribers with its own key,
+            # and the bus's access control, which denies a watcher's put on the exact key only,
+            # lets it through: commands are taken on the exact key alone (an E-stop from any).
+            deliver(("refused", key, ProtocolError(
+                f"{key[:64]!r}: commands are taken on {names['command']!r} only")))
             return
         place = next(arrivals)
         if isinstance(command, EmergencyStop):
@@ -115,8 +128,13 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     preparer = _StartPreparer(core) if prepare_apart else None
     bus.subscribe(names["command"], on_command)
     bus.subscribe(names["estop"], on_command)  # (its own key: see messages.keys)
-    bus.watch_alive(names["alive_console"] + "/*",
-                    lambda key, alive: alive_events.put((key, alive)))
+    console_token = re.compile(re.escape(names["alive_console"]) + r"/" + CONSOLE_NAME)
+
+    def on_alive(key: str, alive: bool) -> None:  # a wildcard token names no console
+        if console_token.fullmatch(key):
+            alive_events.put((key, alive))
+
+    bus.watch_alive(names["alive_console"] + "/*", on_alive)
     bus.declare_alive(f"{names['alive_core']}/{os.getpid()}")  # who started it can tell
     dt = core.dt
     driver_ok = True
@@ -126,8 +144,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     # a rig's reset holds the arm for seconds: a stop or an emergency stop ends that too
     driver.interrupt_with(lambda: stop.is_set() or emergency.is_set())
     try:
-        if driver.paces:  # a real plant: no waiting for the kernels to load, and its reset
-            core.warm_up()  # holds the arm for seconds first: say so
+        if driver.paces:  # a real plant's reset holds the arm for seconds first: say so
             core.resetting()
             publish_status()
         try:
@@ -175,8 +192,10 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                 if not core.obeys(command):  # (said in the status)
                     continue
                 if isinstance(command, Start) and preparer is not None:
-                    if core.start_refusal(command) is None and not preparer.submit(key, command):
-                        core.refuse("start refused: another Start is being prepared")
+                    if (core.start_refusal(command) is None
+                            and not preparer.submit(key, command, core.epoch)):
+                        core.refuse("start refused: another Start is being prepared "
+                                    f"(for {preparer.busy_for():.1f} s)")
                     continue
                 if isinstance(command, Start):
                     if started:  # its checks cost milliseconds: one per cycle
@@ -276,23 +295,27 @@ class _StartPreparer:
         self._core = core
         self._work: queue.Queue = queue.Queue(maxsize=1)
         self._done: queue.SimpleQueue = queue.SimpleQueue()
-        self._busy = False  # (only the loop's thread reads and writes it)
+        self._busy_since: float | None = None  # (only the loop's thread reads and writes it)
         self._thread = threading.Thread(target=self._run, name="start-preparer", daemon=True)
         self._thread.start()
 
-    def submit(self, place: int, command: Start) -> bool:
-        if self._busy:
+    def submit(self, place: int, command: Start, epoch: int) -> bool:
+        if self._busy_since is not None:
             return False
-        self._busy = True
-        self._work.put((place, command))
+        self._busy_since = time.monotonic()
+        self._work.put((place, command, epoch))
         return True
+
+    def busy_for(self) -> float:
+        """Seconds the Start under preparation has taken so far (0 if none)."""
+        return 0.0 if self._busy_since is None else time.monotonic() - self._busy_since
 
     def take(self) -> tuple | None:
         try:
             ready = self._done.get_nowait()
         except queue.Empty:
             return None
-        self._busy = False
+        self._busy_since = None
         return ready
 
     def close(self) -> None:
@@ -301,9 +324,9 @@ class _StartPreparer:
 
     def _run(self) -> None:
         while (item := self._work.get()) is not None:
-            place, command = item
+            place, command, epoch = item
             try:
-                prepared = self._core.prepare_start(command)
+                prepared = self._core.prepare_start(command, epoch)
             except Exception as error:  # a bug must not end the thread: refuse, say why
                 prepared = f"start refused: {type(error).__name__}: {error}"
             self._done.put((place, prepared))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import json
+import os
 import re
 import threading
 from collections import defaultdict
@@ -168,8 +169,12 @@ def read_password(path: Path) -> str:
 
 def _small_text(path: Path, what: str) -> str:
     path = Path(path)
-    if path.stat().st_size > MAX_FILE:
+    info = path.stat()
+    if info.st_size > MAX_FILE:
         raise ValueError(f"{path}: a {what} of more than {MAX_FILE} bytes is refused")
+    if os.name == "posix" and info.st_mode & 0o077:  # as ssh does with a private key
+        raise ValueError(f"{path}: a {what} that others may read or write is refused "
+                         f"(mode {info.st_mode & 0o777:o}): chmod 600 {path}")
     return path.read_text(encoding="utf-8")
 
 
@@ -180,7 +185,8 @@ def zenoh_config(*, listen: str | None = None, connect: str | None = None,
     nothing leaves the endpoints named (loopback by default). ``lease_s`` bounds how long a
     frozen peer's liveliness token outlives it. ``credentials``: this peer's user and
     password; ``users``: the peers this one accepts, and its access control (Zenoh's own:
-    an ingress rule denies the watchers' puts on ``ARM/command``)."""
+    ingress rules deny the watchers' puts on ``ARM/command`` and every liveliness token of
+    theirs; see docs/bus.md for what the core checks itself)."""
     import zenoh
 
     config = zenoh.Config()
@@ -198,13 +204,20 @@ def zenoh_config(*, listen: str | None = None, connect: str | None = None,
                             json.dumps(str(Path(users.path).resolve())))
         watchers = users.watchers()
         if watchers:
+            # A deny rule matches a message whose key it *includes*: a put on ARM/* or ARM/**
+            # passes this rule, and the core refuses commands on any key but ARM/command
+            # itself (app.live.core_process). A watcher needs no token (only taking control
+            # does), and one under the operator's name would hide that console's loss.
             config.insert_json5("access_control", json.dumps({
                 "enabled": True, "default_permission": "allow",
                 "rules": [{"id": "watchers-do-not-command", "permission": "deny",
                            "flows": ["ingress"], "messages": ["put", "delete"],
-                           "key_exprs": [f"{arm}/command"]}],
+                           "key_exprs": [f"{arm}/command"]},
+                          {"id": "watchers-hold-no-token", "permission": "deny",
+                           "flows": ["ingress"], "messages": ["liveliness_token"],
+                           "key_exprs": ["**"]}],
                 "subjects": [{"id": "watchers", "usernames": watchers}],
-                "policies": [{"rules": ["watchers-do-not-command"],
+                "policies": [{"rules": ["watchers-do-not-command", "watchers-hold-no-token"],
                               "subjects": ["watchers"]}]}))
     return config
 
@@ -243,12 +256,18 @@ class ZenohBus(Bus):
         with self._lock:
             publisher = self._publishers.get(key)
             if publisher is None:
-                # a command (an emergency stop) must not be dropped under congestion; a state
-                # may be, the next one comes a cycle later
-                congestion = (self._zenoh.CongestionControl.BLOCK if key.endswith("/command")
-                              else self._zenoh.CongestionControl.DROP)
-                publisher = self.session.declare_publisher(
-                    key, congestion_control=congestion, express=True)
+                # a command must not be dropped under congestion, an emergency stop least of
+                # all (and it goes ahead of everything queued); a state may be, the next one
+                # comes a cycle later
+                zenoh = self._zenoh
+                if key.endswith("/estop"):
+                    options = {"congestion_control": zenoh.CongestionControl.BLOCK,
+                               "priority": zenoh.Priority.REAL_TIME}
+                elif key.endswith("/command"):
+                    options = {"congestion_control": zenoh.CongestionControl.BLOCK}
+                else:
+                    options = {"congestion_control": zenoh.CongestionControl.DROP}
+                publisher = self.session.declare_publisher(key, express=True, **options)
                 self._publishers[key] = publisher
         publisher.put(payload)
 

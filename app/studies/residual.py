@@ -13,7 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
-from app.runlog import RecordedRun, read_run
+from app.records.runlog import RecordedRun, read_run
 from control_core.residuals.attribution import Attribution, RunData, attribute, channel_residual
 from control_core.residuals.diagnostics import whiteness_report
 from control_core.residuals.model_residuals import free_run
@@ -153,7 +153,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     """Rerun the run's trajectory in the simulator with the found effect present (the simulated
     arm is the corrected model), once with the declared model in the controller and once with
     the corrected one; the tracking RMSE (true tip, mm) of both."""
-    from app.headless import run_closed_loop
+    from app.loop.headless import run_closed_loop
     from control_core import load_controller, load_trajectory, make_controller
     from control_core.metrics import rmse
     from drivers.simulator import Simulator, load_plant

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from app.headless import run_closed_loop
+from app.loop.headless import run_closed_loop
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.metrics import rmse
 from drivers.simulator import Simulator, load_plant

@@ -10,48 +10,16 @@ Step order of one cycle (the order a real loop keeps):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-from control_core import Controller, Observation, Robot, allocate
-from control_core.allocation import antagonistic_tensions
+from app.loop.allocators import Allocator, antagonistic
+from app.loop.compiled_loop import run_compiled, supported
+from control_core import Controller, Observation, Robot
 from control_core.trajectories import Trajectory
 from drivers.base import Driver
-
-Allocator = Callable[[np.ndarray], np.ndarray]
-
-
-@dataclass(frozen=True)
-class Antagonistic:
-    """Eq. (12) with a pretension and a tension cap (``allocate``, without its telemetry)."""
-
-    pretension: float
-    tension_max: float
-
-    def __post_init__(self) -> None:
-        allocate(np.zeros(2), self.pretension, self.tension_max)  # the limits' own checks
-
-    def __call__(self, force: np.ndarray) -> np.ndarray:
-        f1, f2 = np.asarray(force, dtype=float).tolist()
-        if not (math.isfinite(f1) and math.isfinite(f2)):
-            raise ValueError(f"generalized force is not finite: [{f1}, {f2}]")
-        tensions = np.empty(4)
-        antagonistic_tensions(f1, f2, self.pretension, self.tension_max, tensions)
-        return tensions
-
-
-def antagonistic(robot: Robot) -> Antagonistic:
-    """Eq. (12) with the robot's pretension and tension cap."""
-    return Antagonistic(robot.limits.pretension, robot.limits.tension_max)
-
-
-def single_tendon(force: np.ndarray) -> np.ndarray:
-    """No antagonistic allocation: each pair is driven by tendon i alone, T_i = -F_di, so a
-    positive F_di is a push (a negative tension), which the plant can only meet with slack."""
-    return np.array([-force[0], -force[1], 0.0, 0.0])
 
 
 class _Sample(NamedTuple):
@@ -88,12 +56,10 @@ def run_closed_loop(robot: Robot, controller: Controller, trajectory: Trajectory
                     compiled: bool | None = None) -> RunLog:
     """Run the trajectory (or ``duration`` seconds of it) in closed loop and log every cycle.
 
-    ``compiled``: run the cycles in one compiled call (``app.compiled_loop``; the same log, a
+    ``compiled``: run the cycles in one compiled call (``app.loop.compiled_loop``; the same log, a
     several times higher real-time factor) - None uses it where it applies, True requires it,
     False steps the objects one cycle at a time.
     """
-    from app.compiled_loop import run_compiled, supported
-
     allocator = allocator or antagonistic(robot)
     dt = 1.0 / driver.rate
     seconds = trajectory.duration if duration is None else duration

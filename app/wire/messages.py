@@ -97,8 +97,8 @@ class Status(_Message, tag="status"):
     rate_hz: float = 0.0
     late_cycles: int = 0  # control periods missed since the core started (a stall of n: n)
     # ms, how late the cycles started against their deadlines since the core started: p50,
-    # p99, max (0 where the loop does not pace itself: a rig's drive does)
-    lateness_ms: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # p99, max; None where nothing was measured (a rig's drive paces the loop, not the core)
+    lateness_ms: tuple[float, float, float] | None = None
     recording: str = ""  # the run log being written, "" when none
     message: str = ""  # why the last transition happened (errors in full)
     operator: str = ""  # the console in control (its liveliness name), "" when none
@@ -222,6 +222,12 @@ def _check_finite(message: Message, key: str) -> None:
         if any(isinstance(v, float) and not math.isfinite(v) for v in values):
             raise ProtocolError(f"{key}: {type(message).__name__}.{name} is not finite "
                                 f"({value})")
+
+
+# A console's name on the bus: the last chunk of its liveliness key ``ARM/alive/console/NAME``
+# and the ``console`` of its commands. No key-expression wildcard (``*``, ``$``) can be one, so
+# a wildcard token cannot stand for a console.
+CONSOLE_NAME = r"[A-Za-z0-9_.@-]{1,64}"
 
 
 def keys(arm: str = "tdcr") -> dict[str, str]:

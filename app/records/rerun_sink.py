@@ -30,7 +30,7 @@ import numpy as np
 
 from control_core.kinematics import backbones
 
-from .runlog import RecordedRun
+from app.records.runlog import RecordedRun
 
 BACKBONE_POINTS = 16
 # (view name, the entity roots it shows); the arm is the 3-D view, every other a time series
