@@ -108,6 +108,22 @@ def tip_speeds_after(bus: str, press, robot: str = "experiment"
     return speed[~after], speed[after]
 
 
+def choose(page, label: str, option: str) -> None:
+    """Pick ``option`` in the select ``label``. A redraw of the page (the status, 10 Hz plots)
+    may close the open dropdown before the click lands, the more so on a busy machine: open it
+    again until the choice is made (a safety net, not a budget)."""
+    deadline = time.monotonic() + 120.0
+    while True:
+        page.get_by_label(label, exact=True).click()
+        try:
+            page.get_by_role("option", name=option, exact=True).click(timeout=5_000)
+            break
+        except playwright.Error:
+            if time.monotonic() > deadline:
+                raise
+    playwright.expect(page.get_by_label(label, exact=True)).to_have_value(option)
+
+
 def _operate(process, url, runs, second_url, bus):
     with playwright.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=[
@@ -133,7 +149,8 @@ def _operate(process, url, runs, second_url, bus):
             assert watcher.get_by_role("button", name="Start").is_disabled()
             assert watcher.get_by_role("button", name="Take control").is_enabled()
             assert watcher.get_by_role("button", name="EMERGENCY STOP").is_enabled()
-            watcher.screenshot(path=str(SCREENSHOTS / "watcher.png"), full_page=True)
+            watcher.screenshot(path=str(SCREENSHOTS / "watcher.png"), full_page=True,
+                                  timeout=180_000)
             # (enabled by the same redraw that said so, but its message may arrive later)
             playwright.expect(start).to_be_enabled(timeout=60_000)
             start.click()
@@ -150,18 +167,17 @@ def _operate(process, url, runs, second_url, bus):
             # a 100 g load switched on (the paper's Fig. 9): W_hat grows to hold it
             switching = INSIDES[0]
             before = max(abs(v) for series in charts[switching][1:] for v in series)
-            page.get_by_label("Tip load", exact=True).click()
-            page.get_by_role("option", name="100 g").click()
+            choose(page, "Tip load", "100 g")
             page.get_by_role("button", name="Apply load").click()
             page.wait_for_function(GROWN, arg=[switching, 3.0 * before], timeout=120_000)
-            page.screenshot(path=str(SCREENSHOTS / "running.png"), full_page=True)
+            page.screenshot(path=str(SCREENSHOTS / "running.png"), full_page=True,
+                                  timeout=180_000)
             # the load off again, then the emergency stop (category 1, a ramp): the simulated
             # arm is at rest within 2 s (it has the live simulator's structural damping). With
             # the 100 g still hung on, the released arm falls under it at the ramp's end and
             # still swings at up to about 20 mm/s 2 s after the stop (the damping ratio falls as
             # 1 / sqrt(m) with the payload): that stop is not what this checks.
-            page.get_by_label("Tip load", exact=True).click()
-            page.get_by_role("option", name="0 g", exact=True).click()
+            choose(page, "Tip load", "0 g")
             page.get_by_role("button", name="Apply load").click()
             page.get_by_text(re.compile(r"load off from t = ")).first.wait_for(timeout=120_000)
             stopping, rest = tip_speeds_after(

@@ -76,6 +76,8 @@ def test_every_entity_of_a_recording_is_in_a_view_and_rerun_verifies_it(recorded
     view of the blueprint, and Rerun's own `rerun rrd verify` loads it."""
     import shutil
     import subprocess
+    import sys
+    from pathlib import Path
 
     from app.records.rerun_sink import _INTERNAL_ENTITIES, VIEWS
     from app.records.runlog import INTERNAL_COLUMNS
@@ -91,7 +93,8 @@ def test_every_entity_of_a_recording_is_in_a_view_and_rerun_verifies_it(recorded
                  "/sliding/s2", "/dq/1", "/arm/true_tip", "/error/true_tip_mm"):
         assert entities[name] == len(read_run(recorded)), name
     assert not any(e.startswith("/extra/") for e in entities)  # every column has its place
-    rerun = shutil.which("rerun")
+    # the interpreter's own scripts first: the venv may be used without being activated
+    rerun = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
     assert rerun is not None, "the rerun CLI comes with rerun-sdk"
     verified = subprocess.run([rerun, "rrd", "verify", str(out)], capture_output=True,
                               text=True, timeout=120)
