@@ -152,9 +152,12 @@ def check_retrack_keys(run: RecordedRun) -> None:
 def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     """Rerun the run's trajectory in the simulator with the found effect present (the simulated
     arm is the corrected model), once with the declared model in the controller and once with
-    the corrected one; the tracking RMSE (true tip, mm) of both."""
+    the corrected one (through ``control_core.corrections`` for a drive or sensor effect); the
+    tracking RMSE (true tip, mm) of both, their relative cut, and the RMSE of the declared arm
+    without the effect (``clean_rmse_mm``: what no correction of this effect can beat)."""
     from app.headless import run_closed_loop
     from control_core import load_controller, load_trajectory, make_controller
+    from control_core.corrections import corrected_controller, has_drive_effects
     from control_core.metrics import rmse
     from drivers.simulator import Simulator, load_plant
 
@@ -170,12 +173,21 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
                                  cycles=int(sidecar["cycles"]))
     spec = load_plant(sidecar.get("plant", plant))
     result = {}
-    for label, model in (("declared", declared), ("corrected", corrected)):
+    # declared / corrected: the arm with the effect, each model in the controller (the
+    # corrected one with the correction layer for the drive and sensor effects); clean: the
+    # declared arm and model, the error the trajectory has without the effect (a floor)
+    for label, model, arm in (("declared", declared, corrected),
+                              ("corrected", corrected, corrected),
+                              ("clean", declared, declared)):
         controller = make_controller(sidecar["controller"], model, params)
+        if label == "corrected":
+            controller = corrected_controller(controller, model)
         log = run_closed_loop(model, controller, trajectory,
-                              Simulator(corrected, spec, rate=params.rate),
+                              Simulator(arm, spec, rate=params.rate),
                               seed=int(sidecar.get("seed", 0)))
         result[f"{label}_rmse_mm"] = rmse(log.true_tip, log.tip_desired) * 1e3
+    result["cut"] = 1.0 - result["corrected_rmse_mm"] / result["declared_rmse_mm"]
+    result["correction_layer"] = has_drive_effects(corrected.effects)
     return result
 
 
@@ -326,9 +338,13 @@ def _markdown(report: dict) -> str:
         lines += ["", "Retrack: not run, as no effect was found (nothing to correct)."]
     if report.get("retrack"):
         r = report["retrack"]
+        layer = (" through the correction layer (control_core/corrections.py: encoders, "
+                 "tracker and delayed force corrected)" if r.get("correction_layer") else "")
         lines += ["", "Retrack in the simulator with the effect present: tracking RMSE "
                   f"{r['declared_rmse_mm']:.3f} mm with the declared model in the controller, "
-                  f"{r['corrected_rmse_mm']:.3f} mm with the corrected one."]
+                  f"{r['corrected_rmse_mm']:.3f} mm with the corrected one{layer} "
+                  f"({r['cut']:.0%} lower); {r['clean_rmse_mm']:.3f} mm on the arm without "
+                  "the effect (what no correction of it can beat)."]
     lines += ["", "![residual against its regressor](residual.png)", ""]
     return "\n".join(lines)
 

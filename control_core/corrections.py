@@ -1,0 +1,178 @@
+"""A correction layer that lets any :class:`Controller` use the drive and sensor effects of a
+model (``robot.effects``, e.g. found by ``tdcr residual`` and written to ``model.toml``).
+
+The dynamics effects (a tip payload, a backbone damping, a stiffness) enter the control law
+through the controller's own model. The drive and sensor effects do not: the law sees the
+encoders, the tracker and the force it commands as if they were ideal. :class:`CorrectedController`
+wraps a controller and undoes them around it, with the same physics as the simulator's effects
+of the same names (``drivers/simulator``) and the residual analysis's ``declared_q``:
+
+- ``tendon_compliance`` k: the motor-side encoder reads ``q + Q / (2 k)``; the reading is
+  corrected with the generalized force acting at that time (the command the wrapper issued,
+  acting ``actuation_delay`` after it was issued).
+- ``backlash`` b (force-sided): the encoder reads ``q + (b/2) sgn(Q_pair)``, the sign of the
+  latest non-zero acting Q of the pair; subtracted.
+- ``encoder_play`` b (set by the direction of motion): the encoder lags b/2 behind the motion;
+  ``(b/2) d`` is added, d the direction of the reading's latest motion (flipped once the reading
+  has come back a hysteresis from its extreme; causal, so during the travel b after a reversal,
+  where the reading stands still, the side is the old one).
+- ``tracker_latency`` l: a tracker sample shows the tip of ``l`` earlier; it is shifted to now
+  by the motion the (corrected) encoders saw in between, ``p(q(t)) - p(q(t - l))``, the encoder
+  path interpolated between cycles (the encoders have no latency).
+- ``actuation_delay`` d: the force commanded now acts at ``t + d``. The wrapper predicts the
+  state then (a Smith predictor): the declared model (M, C, N, damping, and the controller's
+  own friction estimate f_hat) integrated from the measured state over the commands still in
+  flight, and gives the controller that predicted state with the reference extrapolated to
+  ``t + d``, so the force it computes is the one needed when it acts.
+
+The wrapper is pure (no I/O, no threads; state reset by :meth:`reset`).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controllers import ControlOutput, Controller, Observation
+from .dynamics import model_terms
+from .kinematics import tip_position
+from .reference import TaskReference
+from .robot import ModelEffects, Robot
+
+DRIVE_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash", "tracker_latency",
+                 "encoder_play")
+PLAY_HYSTERESIS = 1e-6  # m, as control_core.residuals.model_residuals: two encoder counts
+PREDICTION_STEP = 1e-3  # s, the Smith predictor's integration step
+
+
+@dataclass(frozen=True)
+class _Reference:
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+
+
+def has_drive_effects(effects: ModelEffects) -> bool:
+    """Whether ``effects`` declares a drive or sensor effect the law alone does not use."""
+    return any(getattr(effects, name) for name in DRIVE_EFFECTS)
+
+
+class CorrectedController(Controller):
+    """``inner`` with its observations corrected and, under an actuation delay, its state
+    predicted to when its command acts (module docstring)."""
+
+    def __init__(self, inner: Controller, robot: Robot) -> None:
+        self.inner, self.robot, self.effects = inner, robot, robot.effects
+        self.name = f"{inner.name}+corrections"
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        self.inner.reset(seed)
+        self.t = 0.0
+        # commands issued: (time they act, generalized force); the force before any is zero
+        self.commands: deque[tuple[float, np.ndarray]] = deque([(-np.inf, np.zeros(2))])
+        self.backlash_side = 1.0
+        self.play_side, self.play_extreme = 1.0, None
+        self.q_history: deque[tuple[float, np.ndarray]] = deque()
+        self.f_hat = np.zeros(2)
+
+    # -- what acts, and what the encoders and tracker really saw -----------------------------
+    def _acting(self, t: float) -> np.ndarray:
+        """The generalized force acting at ``t``: the latest command whose delayed start <= t."""
+        force = self.commands[0][1]
+        for start, value in self.commands:
+            if start <= t + 1e-12:
+                force = value
+            else:
+                break
+        return force
+
+    def _encoders(self, q: np.ndarray) -> np.ndarray:
+        e = self.effects
+        out = np.array(q, dtype=float)
+        if e.encoder_play:
+            pair = int(e.encoder_play_pair) - 1
+            value = float(q[pair])
+            if self.play_extreme is None:
+                self.play_extreme = value
+            moved_on = value > self.play_extreme if self.play_side > 0 else \
+                value < self.play_extreme
+            if moved_on:
+                self.play_extreme = value
+            elif abs(value - self.play_extreme) > PLAY_HYSTERESIS:
+                self.play_side, self.play_extreme = -self.play_side, value
+            out[pair] += 0.5 * e.encoder_play * self.play_side
+        if e.tendon_compliance or e.backlash:
+            acting = self._acting(self.t)
+            if e.tendon_compliance:
+                out -= acting / (2.0 * e.tendon_compliance)
+            if e.backlash:
+                pair = int(e.backlash_pair) - 1
+                if acting[pair] != 0.0:
+                    self.backlash_side = float(np.sign(acting[pair]))
+                out[pair] -= 0.5 * e.backlash * self.backlash_side
+        return out
+
+    def _q_at(self, t: float) -> np.ndarray:
+        times = [s for s, _ in self.q_history]
+        values = np.array([v for _, v in self.q_history])
+        return np.array([np.interp(t, times, values[:, j]) for j in range(2)])
+
+    def _tracker(self, tip: np.ndarray | None, q: np.ndarray) -> np.ndarray | None:
+        latency = self.effects.tracker_latency
+        if tip is None or not np.all(np.isfinite(tip)) or not latency:
+            return tip
+        seen = self._q_at(self.t - latency)
+        return (np.asarray(tip, dtype=float) + tip_position(self.robot, q)
+                - tip_position(self.robot, seen))
+
+    # -- the Smith predictor ----------------------------------------------------------------
+    def _predict(self, q: np.ndarray, dq: np.ndarray, horizon: float) -> tuple[np.ndarray,
+                                                                                np.ndarray]:
+        """(q, dq) at ``t + horizon`` under the commands in flight, by the declared model with
+        the controller's friction estimate (semi-implicit Euler, ``PREDICTION_STEP``)."""
+        steps = max(int(np.ceil(horizon / PREDICTION_STEP - 1e-9)), 1)
+        h = horizon / steps
+        damping = self.effects.backbone_damping
+        q, dq = q.copy(), dq.copy()
+        for j in range(steps):
+            M, C, N = model_terms(self.robot, q, dq)
+            force = self._acting(self.t + j * h)
+            ddq = np.linalg.solve(M, force - C @ dq - N - damping * dq - self.f_hat)
+            dq = dq + h * ddq
+            q = q + h * dq
+        return q, dq
+
+    def step(self, observation: Observation, reference: TaskReference,
+             dt: float) -> ControlOutput:
+        q = self._encoders(observation.q)
+        self.q_history.append((self.t, q))
+        keep = self.t - self.effects.tracker_latency - 2.0 * dt
+        while len(self.q_history) > 2 and self.q_history[1][0] <= keep:
+            self.q_history.popleft()
+        tip = self._tracker(observation.tip, q)
+        dq = np.asarray(observation.dq, dtype=float)
+        delay = self.effects.actuation_delay
+        if delay > 0.0:
+            q_now = q
+            q, dq = self._predict(q, dq, delay)
+            if tip is not None and np.all(np.isfinite(tip)):
+                tip = tip + tip_position(self.robot, q) - tip_position(self.robot, q_now)
+            p, v, a = (np.asarray(x, dtype=float) for x in (reference.p, reference.v,
+                                                            reference.a))
+            reference = _Reference(p=p + delay * v + 0.5 * delay ** 2 * a, v=v + delay * a, a=a)
+        output = self.inner.step(Observation(q=q, dq=dq, tip=tip), reference, dt)
+        self.f_hat = np.asarray(output.f_hat, dtype=float)
+        self.commands.append((self.t + delay, np.asarray(output.force, dtype=float).copy()))
+        while len(self.commands) > 1 and self.commands[1][0] <= self.t - dt:
+            self.commands.popleft()
+        self.t += dt
+        return output
+
+
+def corrected_controller(inner: Controller, robot: Robot) -> Controller:
+    """``inner`` wrapped in :class:`CorrectedController` when ``robot`` declares a drive or
+    sensor effect, else ``inner`` itself (the dynamics effects are in its own model)."""
+    return CorrectedController(inner, robot) if has_drive_effects(robot.effects) else inner
