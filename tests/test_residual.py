@@ -242,7 +242,8 @@ def test_retrack_runs_at_the_recorded_rate_and_leakage(tmp_path, monkeypatch):
     monkeypatch.setattr(drivers.simulator, "Simulator", recording_simulator)
     monkeypatch.setattr(control_core, "make_controller", recording_make_controller)
     retrack(read_run(run.path), load_robot("experiment"))
-    assert rates == [120.0, 120.0] and leakages == [0.3, 0.3]  # declared and corrected reruns
+    # the declared and the corrected model on the arm with the effect, and the clean arm
+    assert rates == [120.0] * 3 and leakages == [0.3] * 3
 
 
 def test_retrack_without_its_sidecar_keys_fails_before_the_analysis(tmp_path, capsys):
