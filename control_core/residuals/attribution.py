@@ -74,6 +74,9 @@ class RunData:
     command: Array  # (n, 4), NaN where unknown
     robot: Robot
     dq: Array | None = None  # (n, 2) logged velocities: the declared friction's path in a row
+    # what the force residual of this run keeps between model changes (``force_residual``'s
+    # ``memo``); not an input: ``replace`` starts a new one
+    memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
 
 # the smallest parameter worth a model term, per effect (in the fitted variable x)
@@ -165,7 +168,7 @@ def channel_residual(robot: Robot, run: RunData, channel: str,
     if channel == "free":  # the tip of free runs restarted from the measured state (0.5 s)
         return windowed_free_run(robot, run.t, run.q, run.tensions, run.tip, dq=run.dq)
     return force_residual(robot, run.t, run.q, run.tensions, window_s=window_s,
-                          dq=run.dq).residual
+                          dq=run.dq, memo=run.memo).residual
 
 
 def actuation_residual(t: Array, tensions: Array, command: Array, delay: float) -> Array:

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Callable, Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -669,7 +669,8 @@ def kernel_average(t: ArrayLike, g: ArrayLike, window_s: float, polyorder: int =
 def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike, *,
                    window_s: float, polyorder: int = 3,
                    tension_timing: Literal["hold", "linear"] = "hold",
-                   dq: ArrayLike | None = None, substeps: int = SUBSTEPS) -> ForceResidual:
+                   dq: ArrayLike | None = None, substeps: int = SUBSTEPS,
+                   memo: dict | None = None) -> ForceResidual:
     """The generalized force the declared model cannot explain (Eq. 9), along a recorded run.
 
         r = Q - (M(q) ddq + C(q, dq) dq + N(q) + f),    Q_i = T_{i+2} - T_i,
@@ -722,6 +723,12 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
     ``tension_timing='linear'`` takes the tension linear between its samples instead (a rig
     whose load cells see a slow actuator rather than a held one).
 
+    ``memo``: a dict owned by one run (fixed ``t``, tensions and ``dq``; ``RunData.memo``) that
+    keeps the parts a model change often leaves as they were - the kernel, the derivatives of
+    the same corrected encoders, the rigid-body terms of the same arm, the friction of the same
+    declared friction - so that an attribution's hundreds of evaluations do not recompute them.
+    The results are the same with or without it.
+
     The smooth terms (C dq, N) are integrated against K as linear between the rows plus the
     interpolation's leading error -(h^2 / 12) g'' (without it the elastic term leaves
     ~k_e h^2 / 12 ddq, an apparent 1 % extra mass); f, which has kinks at reversals, as linear.
@@ -735,12 +742,27 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
     if tension_timing not in ("hold", "linear"):
         raise ValueError(f"tension_timing must be 'hold' or 'linear', got {tension_timing!r}")
     q = declared_q(robot, q, tensions)
-    q_s, dq_s, ddq_s = smooth_derivatives(t, q, window_s, polyorder)
-    kernel = _Kernel.build(t, window_s, polyorder)
-    inertial, coriolis, static = (np.empty((n, 2)) for _ in range(3))
-    for k in range(n):
-        M, C, N = model_terms(robot, q[k], dq_s[k])
-        inertial[k], coriolis[k], static[k] = M @ ddq_s[k], C @ dq_s[k], N
+    memo = {} if memo is None else memo
+    encoders = q.tobytes()
+
+    def remembered(key: tuple, compute: Callable[[], object]) -> object:
+        if key not in memo:
+            value = compute()
+            for array in value if isinstance(value, tuple) else (value,):
+                if isinstance(array, np.ndarray):
+                    array.setflags(write=False)  # shared by later calls: nobody may edit it
+            memo[key] = value
+        return memo[key]
+
+    q_s, dq_s, ddq_s = remembered(("derivatives", encoders, window_s, polyorder),
+                                  lambda: smooth_derivatives(t, q, window_s, polyorder))
+    kernel = remembered(("kernel", window_s, polyorder),
+                        lambda: _Kernel.build(t, window_s, polyorder))
+    arm = (robot.L, robot.H, robot.R, robot.m1, robot.m2, _effects(robot).tip_payload,
+           robot.E * robot.I, tuple(robot.gravity_xyz))
+    inertial, coriolis, static = remembered(
+        ("rigid", encoders, window_s, polyorder, arm),
+        lambda: _rigid_terms(robot, q, dq_s, ddq_s))
     generalized = tensions[:, 2:] - tensions[:, :2]
     delay = _effects(robot).actuation_delay
     if tension_timing == "linear":
@@ -752,13 +774,26 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
         measured = kernel.held(generalized)
     terms = {"inertial": inertial, "coriolis": kernel.smooth(coriolis),
              "static": kernel.smooth(static),
-             "friction": _friction_term(robot, kernel, t, q, dq, tensions, substeps, delay,
-                                        tension_timing),
+             "friction": remembered(
+                 ("friction", encoders, robot.friction, substeps, delay, tension_timing),
+                 lambda: _friction_term(robot, kernel, t, q, dq, tensions, substeps, delay,
+                                        tension_timing)),
              "damping": kernel.smooth(_effects(robot).backbone_damping * dq_s)}
     predicted = sum(terms.values())
     return ForceResidual(t=t, q_smooth=q_s, dq=dq_s, ddq=ddq_s, measured=measured,
                          predicted=predicted, residual=measured - predicted, terms=terms,
                          window_s=float(window_s))
+
+
+def _rigid_terms(robot: Robot, q: Array, dq_s: Array, ddq_s: Array) -> tuple[Array, Array,
+                                                                               Array]:
+    """M ddq, C dq and N (n, 2) at every row (Eq. 9's rigid-body terms)."""
+    n = q.shape[0]
+    inertial, coriolis, static = (np.empty((n, 2)) for _ in range(3))
+    for k in range(n):
+        M, C, N = model_terms(robot, q[k], dq_s[k])
+        inertial[k], coriolis[k], static[k] = M @ ddq_s[k], C @ dq_s[k], N
+    return inertial, coriolis, static
 
 
 def _friction_term(robot: Robot, kernel: "_Kernel", t: Array, q: Array, dq: ArrayLike | None,
