@@ -235,6 +235,8 @@ class CandidateResult:
     # per fold: the held-out masks (one per run) and the parameter fitted without them
     fold_fits: list[tuple[list[Array], float]] = field(default_factory=list, repr=False)
     build: Callable[[Robot, float], Robot] | None = field(default=None, repr=False)
+    candidate: Candidate | None = field(default=None, repr=False)  # what was fitted
+    x: float = math.nan  # its fitted variable, all data
 
     def held_out(self, runs: Sequence["RunData"],
                  residual: Callable[[Robot, "RunData"], Array]) -> list[Array]:
@@ -361,7 +363,7 @@ def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: 
                            score=float(1.0 - mse_after / mse_before) if mse_before > 0 else 0.0,
                            p_value=p_value, dm_statistic=statistic, held_out_after=after,
                            robot=candidate.build(runs[0].robot, x_all), fold_fits=fold_fits,
-                           build=candidate.build)
+                           build=candidate.build, candidate=candidate, x=x_all)
 
 
 @dataclass
