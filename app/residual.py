@@ -16,6 +16,7 @@ import numpy as np
 from app.runlog import RecordedRun, read_run
 from control_core.residuals.attribution import Attribution, RunData, attribute, channel_residual
 from control_core.residuals.diagnostics import whiteness_report
+from control_core.residuals.greedy import Search, greedy_search
 from control_core.residuals.model_residuals import free_run
 from control_core.robot import Robot
 from control_core.robot import load_robot as load_robot_file
@@ -55,17 +56,16 @@ def _free_run_error(robot: Robot, run: RunData) -> np.ndarray:
     return run.tip - simulated.tip
 
 
-def _residuals(attribution: Attribution | None, runs: Sequence[RunData]) -> dict[str, np.ndarray]:
-    """The three residuals of the declared model (``attribution`` None) or, held out, of the
-    corrected one: every row from the model fitted without that row's block."""
+def _residuals(search: Search | None, runs: Sequence[RunData]) -> dict[str, np.ndarray]:
+    """The residuals of the declared model (``search`` None) or, held out, of the corrected
+    one (every effect found): every row from the model fitted without that row's block."""
     kinds = {"kinematic": lambda r, d: channel_residual(r, d, "kinematic"),
              "force": lambda r, d: channel_residual(r, d, "force"),
              "free": _free_run_error,
              "window": lambda r, d: channel_residual(r, d, "free")}
-    chosen = None if attribution is None else attribution.chosen
-    if chosen is None:
+    if search is None:
         return {k: np.vstack([f(d.robot, d) for d in runs]) for k, f in kinds.items()}
-    return {k: np.vstack(chosen.held_out(runs, f)) for k, f in kinds.items()}
+    return {k: np.vstack(search.held_out(runs, f)) for k, f in kinds.items()}
 
 
 def _metrics(residuals: dict[str, np.ndarray]) -> dict[str, dict]:
@@ -201,16 +201,28 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     runs = [_run_data(r) for r in recorded]
     out.mkdir(parents=True, exist_ok=True)
     attribution = attribute(runs, alpha=alpha)
-    before, after = _residuals(None, runs), _residuals(attribution, runs)
+    search = greedy_search(runs, attribution, alpha=alpha)
+    before, after = _residuals(None, runs), _residuals(search, runs)
     before_metrics, after_metrics = _metrics(before), _metrics(after)
-    chosen = attribution.chosen
+    # the first effect's interval is the single-effect fit's (the jackknife over the blocks);
+    # a later step's parameters come from the joint refit
+    first = None if search is None else next(
+        (c for c in attribution.candidates if c.effect == search.steps[0].effect), None)
     report = {
         "cut_short": [r.cut_short for r in recorded if r.cut_short],
-        "effect": attribution.effect,
-        "significant": attribution.significant,
-        "parameters": {} if chosen is None else chosen.parameters,
-        "parameter_ci95": {} if chosen is None else {k: list(v) for k, v in
-                                                     chosen.interval.items()},
+        "effect": attribution.effect if search is None else search.steps[0].effect,
+        "effects": [] if search is None else list(search.effects),
+        "steps": [] if search is None else [
+            {"effect": s.effect, "channel": s.channel, "parameters": s.parameters,
+             "held_out_gain": s.score, "p_value": s.p_value} for s in search.steps],
+        "stopped": None if search is None else search.stopped,
+        "significant": search is not None,
+        "parameters": {} if search is None else {
+            k: v for s in search.steps for k, v in
+            (s.parameters.items() if len(search.steps) == 1 else
+             {f"{s.effect}.{key}": value for key, value in s.parameters.items()}.items())},
+        "parameter_ci95": {} if first is None or len(search.steps) > 1 else {
+            k: list(v) for k, v in first.interval.items()},
         "before": {k: v["value"] for k, v in before_metrics.items()},
         "after": {k: v["value"] for k, v in after_metrics.items()},
         "candidates": [{"effect": c.effect, "channel": c.channel, "score": c.score,
@@ -232,17 +244,18 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     report["after_ci95"] = {k: v["ci95"] for k, v in after_metrics.items()}
     report["diagnostics_before"] = _diagnostics(before, runs)
     report["diagnostics_after"] = _diagnostics(after, runs)
-    if chosen is not None:
+    if search is not None:
+        model = search.robots[0]
         limits = _bundled_limits(recorded[0])  # a run log declares no limits (CONVENTIONS.md)
         if limits is None:
-            write_model_file(chosen.robot, out / "model.toml")
+            write_model_file(model, out / "model.toml")
         else:
-            write_model_file(chosen.robot.replace(limits=limits), out / "model.toml",
+            write_model_file(model.replace(limits=limits), out / "model.toml",
                              limits_from=f"those of the bundled robot "
                                          f"{recorded[0].sidecar['name']!r}, the run's")
         report["model_file"] = "model.toml"
     if retrack_runs:
-        if chosen is None:
+        if search is None:
             report["retrack"] = None  # nothing to correct
         else:
             corrected = load_robot_file(out / "model.toml")
@@ -303,6 +316,15 @@ def _markdown(report: dict) -> str:
                        f"them apart ({first} is not significantly better)")
         lines += [f"Why: {'; '.join(why)}. No effect of the catalogue was added (candidates "
                   "below). docs/residual-analysis.md says when this is the right answer.", ""]
+    if len(report.get("steps", [])) > 1:
+        lines += ["Effects found, in order (greedy search with a joint refit; gain = held-out cut "
+                  "of the step's channel MSE against the model of the steps before it):", "",
+                  "| step | effect | channel | held-out gain | p | parameters |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {k + 1} | {step['effect']} | {step['channel']} | "
+                  f"{step['held_out_gain']:.3f} | {step['p_value']:.2e} | "
+                  f"{_params(step)} |" for k, step in enumerate(report["steps"])]
+        lines += ["", f"Search stopped: {report['stopped']}.", ""]
     for key, value in report["parameters"].items():
         ci = report["parameter_ci95"].get(key)
         lines.append(f"- {key} = {value:.6g}" + (f" (95 % interval {ci[0]:.6g} .. {ci[1]:.6g})"

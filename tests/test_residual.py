@@ -310,3 +310,23 @@ def test_a_correction_that_makes_another_channel_worse_is_not_reported(tmp_path)
     assert not (tmp_path / "analysis" / "model.toml").exists()
     text = (tmp_path / "analysis" / "report.md").read_text()
     assert "makes other channels significantly worse: " in text and "force (held-out" in text
+
+
+@pytest.mark.parametrize("effects, names", [
+    ({"tip_payload": 0.02, "tendon_compliance": 2e4}, ("tip_payload", "tendon_compliance")),
+    ({"backbone_damping": 30.0, "tracker_latency": 0.03}, ("tracker_latency",
+                                                           "backbone_damping")),
+], ids=["payload+compliance", "damping+latency"])
+def test_two_effects_are_both_named_in_order_with_their_gains(tmp_path, effects, names):
+    """The greedy search: both effects named (a payload alone fails nothing, but correcting the
+    compliance first makes the force residual the payload dominates worse, so the search starts
+    from the payload), each with its held-out gain; the model file has both."""
+    run = recorded_run(tmp_path, "pair", effects=effects, seed=3)
+    out = tmp_path / "analysis"
+    report = analyse([run.path], out)
+    assert report["effects"] == list(names), report["steps"]
+    assert all(step["held_out_gain"] >= 0.3 for step in report["steps"])
+    model = load_robot(out / "model.toml")
+    for name, value in effects.items():
+        assert getattr(model.effects, name) == pytest.approx(value, rel=0.1)
+    assert "Effects found, in order" in (out / "report.md").read_text()
