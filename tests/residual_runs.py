@@ -1,8 +1,18 @@
-"""Simulated runs with an undeclared effect, recorded as tdcr-run/1, for the residual tests."""
+"""Simulated runs with an undeclared effect, recorded as tdcr-run/1, for the residual tests.
+
+A run is simulated once per test process for each set of parameters and copied from that cache
+into the folder a caller asks for (so a test may edit its copy): the simulator is deterministic
+per seed, so the copy is the run the caller would have made.
+"""
 
 from __future__ import annotations
 
+import atexit
+import functools
+import json
 import math
+import shutil
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -15,6 +25,35 @@ from control_core import allocate, load_controller, load_robot, load_trajectory,
 from drivers.simulator import Simulator, load_plant
 
 
+_CACHE: dict[str, Path] = {}
+
+
+def _cache_folder() -> Path:
+    if "folder" not in _CACHE:
+        folder = Path(tempfile.mkdtemp(prefix="tdcr-residual-runs-"))
+        atexit.register(shutil.rmtree, folder, True)
+        _CACHE["folder"] = folder
+    return _CACHE["folder"]
+
+
+def _cached(record):
+    """``record(folder, name, **options)`` made once per distinct options, then copied."""
+    @functools.wraps(record)
+    def wrapper(folder: Path, name: str, **options):
+        key = json.dumps([record.__name__, options], sort_keys=True, default=repr)
+        if key not in _CACHE:
+            stem = f"run-{len(_CACHE)}"
+            record(_cache_folder(), stem, **options)
+            _CACHE[key] = _cache_folder() / stem
+        source = _CACHE[key]
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        for suffix in (".csv", ".json"):
+            shutil.copyfile(source.with_suffix(suffix), Path(folder) / f"{name}{suffix}")
+        return read_run(Path(folder) / f"{name}.csv")
+    return wrapper
+
+
+@_cached
 def recorded_run(folder: Path, name: str, *, effects: dict | None = None, ei_scale: float = 1.0,
                  seed: int = 0, period: float = 6.0, plant: str = "rig",
                  friction_mu: float | None = None, controller: str = "AFSMC"):
@@ -51,6 +90,7 @@ def reversal_program(t: float, seed: int) -> np.ndarray:
         + 1.0 * math.sin(2 * math.pi * 3.7 * t + phases[3])])
 
 
+@_cached
 def reversal_run(folder: Path, name: str, *, effects: dict | None = None, seed: int = 0,
                  duration: float = 6.0, plant: str = "rig", friction_mu: float | None = None,
                  friction_sigma: float | None = None, declared_mu: float | None = None):
