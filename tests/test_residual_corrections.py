@@ -123,3 +123,23 @@ def test_retrack_of_a_loaded_run_cuts_the_tracking_error(tmp_path):
     assert load_robot(out / "model.toml").effects.tip_payload == report["parameters"]["mass_kg"]
     text = (out / "report.md").read_text()
     assert f"{r['declared_rmse_mm']:.3f} mm" in text and f"{r['corrected_rmse_mm']:.3f} mm" in text
+
+
+def test_a_play_set_by_the_direction_of_motion_is_undone_while_the_reading_moves():
+    """The encoder follows q through a play operator of width b; the corrected reading is q
+    wherever the reading moves (it stands still for a travel b after each reversal, where the
+    causal correction keeps the old side)."""
+    robot = load_robot("experiment")
+    b, dt = 3e-4, 1 / 60
+    inner = Recorder()
+    wrapped = CorrectedController(inner, _with(robot, encoder_play=b, encoder_play_pair=1))
+    e, moving, errors = 0.0, [], []
+    for k in range(240):
+        q = 2e-3 * np.sin(2 * np.pi * k * dt / 2.0)
+        previous, e = e, min(max(e, q - b / 2), q + b / 2)
+        wrapped.step(Observation(q=np.array([e, 0.0]), dq=np.zeros(2)), _Ref(), dt)
+        if k > 0 and e != previous:
+            moving.append(abs(inner.seen[-1].q[0] - q))
+        errors.append(abs(inner.seen[-1].q[0] - q))
+    assert len(moving) > 150 and max(moving) < 1e-12
+    assert max(errors) <= b + 1e-12  # never more than the play, even while crossing it
