@@ -2,7 +2,7 @@
 
 Each case is a simulated run of AFSMC on the 6 s circle on the rig plant (sensor noise, 60 Hz)
 with one effect the declared model lacks (the controller is not told of it). The whole analysis
-runs on the run (``app.residual.analyse`` with ``retrack_runs=True``): it finds the effect,
+runs on the run (``app.studies.residual.analyse`` with ``retrack_runs=True``): it finds the effect,
 writes ``model.toml``, and reruns the trajectory in the simulator whose arm is the corrected
 model, once with the declared model in the controller ("before") and once with the corrected
 one ("after"; the drive and sensor effects through ``control_core/corrections.py``). Printed
@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from residual_runs import recorded_run  # noqa: E402  (the tests' run recorder)
 
-from app.residual import analyse  # noqa: E402
+from app.studies.residual import analyse  # noqa: E402
 from control_core.metrics import seed_interval  # noqa: E402
 
 # case: (recorder options, the effect the analysis should find)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.headless import run_closed_loop
+from app.loop.headless import run_closed_loop
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.controllers import ControlOutput, Controller, Observation
 from control_core.corrections import CorrectedController, corrected_controller

@@ -13,7 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
-from app.runlog import RecordedRun, read_run
+from app.records.runlog import RecordedRun, read_run
 from control_core.residuals.attribution import Attribution, RunData, attribute, channel_residual
 from control_core.residuals.diagnostics import whiteness_report
 from control_core.residuals.greedy import Search, greedy_search
@@ -155,7 +155,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     the corrected one (through ``control_core.corrections`` for a drive or sensor effect); the
     tracking RMSE (true tip, mm) of both, their relative cut, and the RMSE of the declared arm
     without the effect (``clean_rmse_mm``: what no correction of this effect can beat)."""
-    from app.headless import run_closed_loop
+    from app.loop.headless import run_closed_loop
     from control_core import load_controller, load_trajectory, make_controller
     from control_core.corrections import corrected_controller, has_drive_effects
     from control_core.metrics import rmse
