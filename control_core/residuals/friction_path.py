@@ -75,7 +75,7 @@ def row_slopes(t: Array, q: Array, dq: Array | None) -> Array:
 def hermite_path(t: Array, q: Array, slopes: Array, substeps: int) -> tuple[Array, Array]:
     """Times (n-1) m + 1 and positions ((n-1) m + 1, 2) of the cubic Hermite interpolant at m
     equal sub-steps per row (row k is fine index k m)."""
-    n, m = t.size, int(substeps)
+    m = int(substeps)
     s = np.arange(m) / m  # fraction of the row at each sub-step's start
     h = np.diff(t)
     h00 = 2 * s ** 3 - 3 * s ** 2 + 1
