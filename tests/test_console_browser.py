@@ -187,6 +187,9 @@ def _operate(process, url, runs, second_url, bus):
             mode("RELAXED", 60_000)
             page.get_by_role("button", name="Reset").click()
             mode("IDLE", 60_000)
+        except Exception:  # what the page said when it failed, for whoever reads the log
+            print("page text at the failure:\n" + page.inner_text("body")[:3000])
+            raise
         finally:
             browser.close()
     core = children_of(process.pid)

@@ -47,6 +47,7 @@ import numpy as np
 from drivers.base import Driver, SensorFrame
 
 from app.live.core import ControlCore
+from app.live.realtime import ordinary_scheduling
 from app.wire.bus import Bus
 from app.wire.messages import (CONSOLE_NAME, EmergencyStop, Jog, ProtocolError, ReleaseControl,
                                Reset, SetLoad, Start, Status, Stop, TakeControl, decode, encode,
@@ -323,6 +324,7 @@ class _StartPreparer:
         self._thread.join(timeout=5.0)
 
     def _run(self) -> None:
+        ordinary_scheduling()  # milliseconds of Python per Start: not at the loop's priority
         while (item := self._work.get()) is not None:
             place, command, epoch = item
             try:

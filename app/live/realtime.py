@@ -5,12 +5,13 @@ its rate while browsers, a console and Rerun share the machine).
   woken, ahead of every ordinary process, instead of waiting for the fair scheduler to give it a
   slice among a busy machine's runnable tasks. The loop sleeps most of each period, so it takes
   little; the kernel's real-time throttling (95 % of each second by default) still leaves the
-  rest of the machine time should a cycle ever overrun for good. Threads the process has already
-  started (the bus's) keep their ordinary policy, and ``SCHED_RESET_ON_FORK`` keeps the ones
-  started later (zenoh's callback threads, the Start preparer) ordinary too: a flood decoded on
-  a callback thread, or a Start being prepared, must not run at the loop's own priority.
-* Otherwise a lower nice value where allowed (reset for later threads the same way), else
-  nothing (said so).
+  rest of the machine time should a cycle ever overrun for good. Threads started afterwards
+  inherit it, and that is kept on purpose for zenoh's: its transmission and reception threads
+  (``tx-*``, ``rx-*``) start when a link comes up, and starved on a busy machine they let the
+  link's lease expire, so that the core would see the console in control as lost (and a console
+  the core). The one thread of ours that computes for milliseconds, the Start preparer, makes
+  itself ordinary (``ordinary_scheduling``).
+* Otherwise a lower nice value where allowed (inherited the same way), else nothing (said so).
 * a short interpreter switch interval, so that the loop gets the GIL soon while a Start is
   prepared on another thread;
 * ``gc.freeze()`` after the kernels have loaded: everything allocated so far moves to the
@@ -39,10 +40,9 @@ def prioritise_this_thread(policy: str = "auto") -> str:
     if policy not in ("auto", "fifo"):
         raise ValueError(f"scheduling policy must be auto, fifo or normal, got {policy[:32]!r}")
     fifo = getattr(os, "SCHED_FIFO", None)
-    reset_on_fork = getattr(os, "SCHED_RESET_ON_FORK", 0)  # (Linux) threads made later: ordinary
     if fifo is not None:
         try:
-            os.sched_setscheduler(0, fifo | reset_on_fork, os.sched_param(FIFO_PRIORITY))
+            os.sched_setscheduler(0, fifo, os.sched_param(FIFO_PRIORITY))
             return f"SCHED_FIFO priority {FIFO_PRIORITY} for the loop's thread"
         except OSError as error:
             if policy == "fifo":
@@ -51,12 +51,21 @@ def prioritise_this_thread(policy: str = "auto") -> str:
     elif policy == "fifo":
         raise OSError("SCHED_FIFO is not offered on this platform: use --scheduling auto")
     try:
-        if reset_on_fork:  # with SCHED_OTHER it resets a negative nice in threads made later
-            os.sched_setscheduler(0, os.SCHED_OTHER | reset_on_fork, os.sched_param(0))
         os.setpriority(os.PRIO_PROCESS, 0, -10)
         return "nice -10 (SCHED_FIFO not allowed)"
     except (OSError, AttributeError):
         return "ordinary scheduling (neither SCHED_FIFO nor a lower nice value is allowed)"
+
+
+def ordinary_scheduling() -> None:
+    """Give the calling thread the ordinary policy and nice 0 (a thread started by the loop's
+    inherits the loop's raised scheduling); where that is not allowed, leave it."""
+    try:
+        if hasattr(os, "sched_setscheduler"):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, 0, max(os.getpriority(os.PRIO_PROCESS, 0), 0))
+    except (OSError, AttributeError):  # (lowering one's own priority is always allowed on Linux)
+        pass
 
 
 def switch_threads_often(interval: float = 0.5e-3) -> None:
