@@ -4,6 +4,7 @@ a tendon that never pushes, its sensors, and closed-loop runs on it."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -287,3 +288,38 @@ def test_tdcr_track_runs_on_the_mujoco_plant(capsys):
                  "AFSMC-RA", "--period", "6", "--cycles", "1"]) == 0
     out = capsys.readouterr().out
     assert "MuJoCo (mujoco plant, 20 links" in out and "AFSMC-RA" in out.splitlines()[-1]
+
+
+class SplitStepped(MujocoDriver):
+    """The driver as it stepped before ``mj_step`` with ``nstep``: ``mj_step2``, ``mj_step1``
+    per substep, in Python (the loaded path still does exactly that)."""
+
+    _advance = MujocoDriver._advance_loaded
+
+
+@pytest.mark.parametrize("rate, frictionloss", [(60.0, 0.3), (1000.0, 0.3), (200.0, 0.0)])
+def test_the_batched_step_gives_the_split_step_s_trajectory_bit_for_bit(rate, frictionloss):
+    """The fast path changes the number of Python calls, not the physics: every reading of a
+    switching, friction-reversing command sequence is the per-substep loop's, exactly."""
+    robot = load_robot("experiment")
+    spec = replace(load_mujoco_plant("mujoco"), frictionloss=frictionloss)
+    fast, slow = MujocoDriver(robot, spec, rate=rate), SplitStepped(robot, spec, rate=rate)
+    assert fast.substeps > fast.window_steps or rate == 1000.0
+    frames = [(fast.reset(4), slow.reset(4))]
+    rng = np.random.default_rng(0)
+    for k in range(int(2.0 * rate) if rate < 500 else 400):
+        phase = (k // max(1, int(rate / 6))) % 2  # reverses a few times a second
+        command = np.array([6.0, 1.0, 0.5, 3.0]) if phase else np.array([0.5, 4.0, 7.0, 0.5])
+        command = command + rng.uniform(0.0, 0.5, 4)
+        frames.append((fast.step(command), slow.step(command)))
+    moved = 0
+    for a, b in frames:
+        for name in ("t", "q", "dq", "tensions", "tip", "true_friction", "true_tip"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert (x is None and y is None) or np.array_equal(x, y), name
+        assert a.backbone == pytest.approx(b.backbone, abs=1e-12)
+        moved += abs(a.true_friction[0]) > 0.1 if frictionloss else 0
+    assert np.array_equal(fast.data.qpos, slow.data.qpos)
+    assert np.abs(frames[-1][0].q).max() > 1e-3  # the arm moved
+    if frictionloss:
+        assert moved > 10  # and slid against friction, both ways

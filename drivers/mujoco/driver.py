@@ -66,6 +66,9 @@ class MujocoDriver(Driver):
         self.end_body = model.body(f"link{spec.links}").id
         self.centre_sites = np.array([model.site(f"c{k}").id for k in range(spec.links + 1)])
         self._frame_sites = np.array([*self.centre_sites.tolist(), self.tip_site])
+        self._frame_bodies = model.site_bodyid[self._frame_sites]
+        if np.any(model.site_quat[self._frame_sites] != [1.0, 0.0, 0.0, 0.0]):
+            raise AssertionError("a disk site is rotated in its body: disk_frames assumes not")
         self._friction_kind = mujoco.mjtConstraint.mjCNSTR_FRICTION_TENDON
         self.tension_max = robot.limits.tension_max
         self.q_limit = 5.0 * robot.limits.stroke  # beyond: the run cannot be trusted
@@ -84,6 +87,10 @@ class MujocoDriver(Driver):
         mujoco.mj_resetData(self.model, self.data)
         mujoco.mj_step1(self.model, self.data)  # kinematics of the straight arm
         self.rest_length = self.data.ten_length.copy()  # L0 of each tendon
+        n = self.data.nefc  # the constraint rows mj_step1 made: the same every step
+        self._tendon_friction_rows = bool(
+            n == 4 and np.all(self.data.efc_type[:n] == self._friction_kind)
+            and np.array_equal(self.data.efc_id[:n], np.arange(4)))
         self.t = 0.0
         self.applied = np.zeros(4)
         self.friction = np.zeros(2)
@@ -105,21 +112,19 @@ class MujocoDriver(Driver):
             i = int(np.argmax(command))
             raise CommandError(f"tension command T{i + 1} = {command[i]} N is above the "
                                f"actuators' range (0-{self.tension_max:g} N)")
-        mujoco, model, data = self._mj, self.model, self.data
+        mujoco, data = self._mj, self.data
         data.ctrl[:] = command
-        earlier = None
-        for j in range(self.substeps):
-            if j == self.substeps - self.window_steps:  # the encoder window_steps steps ago
-                earlier = self._encoder(self._true_q())
-            self._apply_load()
-            mujoco.mj_step2(model, data)
-            if j == self.substeps - 1:
-                self.friction = self._friction()  # of this step's constraint solve
-            mujoco.mj_step1(model, data)  # the new state's kinematics and tendon lengths
+        load = self.spec.load
+        if load.mass > 0.0 and self.t >= load.start:
+            earlier = self._advance_loaded()
+        else:
+            data.xfrc_applied[self.end_body] = 0.0
+            earlier = self._advance()
         self.t += self.dt
         self.applied = data.actuator_force.copy()
         q = self._true_q()
-        if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
+        # (a sum is finite only if every term is: one reduction instead of two)
+        if not (math.isfinite(data.qpos.sum() + data.qvel.sum())
                 and np.all(np.abs(q) <= self.q_limit)
                 and data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number == 0):
             self.diverged = f"the MuJoCo plant diverged at t = {self.t:.4f} s"
@@ -155,20 +160,13 @@ class MujocoDriver(Driver):
     def disk_frames(self) -> np.ndarray:
         """The disks' frames from the base to the arc end, then the tip's: (n + 2, 7) rows of
         [x, y, z, qw, qx, qy, qz] (m, unit quaternion), the arm as MuJoCo has it."""
-        data, sites = self.data, self._frame_sites
-        rows = np.empty((len(sites), 7))
-        rows[:, :3] = data.site_xpos[sites]
-        m = data.site_xmat[sites]  # row-major 3 x 3, one row per site
-        # the quaternion's components from the diagonal, their signs from the skew part
-        # (vectorised: one call per cycle rather than one per disk)
-        diagonal = np.stack([1 + m[:, 0] + m[:, 4] + m[:, 8], 1 + m[:, 0] - m[:, 4] - m[:, 8],
-                             1 - m[:, 0] + m[:, 4] - m[:, 8], 1 - m[:, 0] - m[:, 4] + m[:, 8]],
-                            axis=1)
-        rows[:, 3:] = 0.5 * np.sqrt(np.maximum(diagonal, 0.0))
-        rows[:, 4] = np.copysign(rows[:, 4], m[:, 7] - m[:, 5])
-        rows[:, 5] = np.copysign(rows[:, 5], m[:, 2] - m[:, 6])
-        rows[:, 6] = np.copysign(rows[:, 6], m[:, 3] - m[:, 1])
-        rows[:, 3:] /= np.linalg.norm(rows[:, 3:], axis=1, keepdims=True)
+        data = self.data
+        rows = np.empty((len(self._frame_sites), 7))
+        rows[:, :3] = data.site_xpos[self._frame_sites]
+        # a site has its body's orientation (none is rotated): MuJoCo's own body quaternions,
+        # with the sign that makes qw >= 0 (the same rotation), as mju_mat2Quat gives it
+        quats = data.xquat[self._frame_bodies]
+        rows[:, 3:] = quats * np.where(quats[:, :1] < 0.0, -1.0, 1.0)
         return rows
 
     # -- internals -------------------------------------------------------------------------
@@ -184,6 +182,51 @@ class MujocoDriver(Driver):
     def _encoder(self, q: np.ndarray) -> np.ndarray:
         resolution = self.spec.sensors.encoder_resolution
         return np.round(q / resolution) * resolution if resolution > 0.0 else q.copy()
+
+    def _advance(self) -> np.ndarray | None:
+        """The cycle's substeps without a load; returns the encoder ``window_steps`` steps
+        before the cycle's end (None without a window). The split stepping (``mj_step2`` ...
+        ``mj_step1``) is kept where a reading falls between two steps; between readings the
+        pairs ``mj_step1``, ``mj_step2`` are one ``mj_step`` (the same calls inside MuJoCo: the
+        same trajectory, bit for bit, tested) with ``nstep``, so a 60 Hz cycle is a handful of
+        calls instead of 68."""
+        substeps, window = self.substeps, self.window_steps
+        earlier = None
+        if window:
+            before = substeps - window  # substeps before the window's first reading
+            if before:
+                self._substeps(before)
+                self._mj.mj_step1(self.model, self.data)
+            earlier = self._encoder(self._true_q())
+            self._substeps(window)
+        else:
+            self._substeps(substeps)
+        self.friction = self._friction()  # of the last step's constraint solve
+        self._mj.mj_step1(self.model, self.data)  # the new state's kinematics, tendon lengths
+        return earlier
+
+    def _substeps(self, n: int) -> None:
+        """``n`` >= 1 steps from a state whose kinematics are current, ending before the last
+        step's closing ``mj_step1`` (so its constraint forces can still be read)."""
+        mujoco, model, data = self._mj, self.model, self.data
+        mujoco.mj_step2(model, data)
+        if n > 1:
+            mujoco.mj_step(model, data, n - 1)
+
+    def _advance_loaded(self) -> np.ndarray | None:
+        """The cycle's substeps with a tip load, which follows the tip: set before every step
+        from the kinematics of the step before (so one MuJoCo call cannot run several)."""
+        mujoco, model, data = self._mj, self.model, self.data
+        earlier = None
+        for j in range(self.substeps):
+            if j == self.substeps - self.window_steps:  # the encoder window_steps steps ago
+                earlier = self._encoder(self._true_q())
+            self._apply_load()
+            mujoco.mj_step2(model, data)
+            if j == self.substeps - 1:
+                self.friction = self._friction()  # of this step's constraint solve
+            mujoco.mj_step1(model, data)  # the new state's kinematics and tendon lengths
+        return earlier
 
     def _apply_load(self) -> None:
         """The tip load as a force at the tip site on the last link (xfrc_applied acts at the
@@ -207,9 +250,13 @@ class MujocoDriver(Driver):
         left of M ddq + ... + f = Q): tendon i's length moves with +dq_i, tendon i + 2's with
         -dq_i, and the constraint force acts on the arm, so f_i = F_{i+2} - F_i."""
         data = self.data
+        n = data.nefc
+        if n == 4 and self._tendon_friction_rows:  # the model's only constraints (no contacts,
+            force = data.efc_force  # limits or equalities): rows 0-3, tendons 1-4 in order
+            return np.array([force[2] - force[0], force[3] - force[1]])
         forces = np.zeros(4)
-        rows = data.efc_type[:data.nefc] == self._friction_kind
-        forces[data.efc_id[:data.nefc][rows]] = data.efc_force[:data.nefc][rows]
+        rows = data.efc_type[:n] == self._friction_kind
+        forces[data.efc_id[:n][rows]] = data.efc_force[:n][rows]
         return np.array([forces[2] - forces[0], forces[3] - forces[1]])
 
     def _tracker(self) -> np.ndarray | None:
