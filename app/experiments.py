@@ -17,6 +17,7 @@ import numpy as np
 from app import software_version
 from app.headless import RunLog, antagonistic, run_closed_loop, single_tendon
 from app.runlog import INTERNAL_COLUMNS
+from app.shape_columns import shape_columns
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from control_core.metrics import error_sd, fermse, rmse, shape_error, tracking_errors
 from control_core.paths import Arc
@@ -73,6 +74,7 @@ class RunResult:
     metrics: dict[str, float | None]
     slack_commands: int
     sidecar: dict = field(default_factory=dict)
+    shape: np.ndarray | None = None  # m, (rows, points, 3): the plant's own backbone, if any
 
 
 def circle_center(trajectory: object) -> np.ndarray | None:
@@ -101,6 +103,8 @@ def execute(spec: RunSpec) -> RunResult:
     trajectory = load_trajectory(spec.trajectory, robot, period=spec.period, cycles=spec.cycles)
     # a run without Eq. (12) shows the pushes it commands: every plant makes them slack
     driver = make_driver(robot, plant, params.rate, allow_push=spec.allocation == "single")
+    if hasattr(driver, "keep_shapes"):  # a plant with its own shape (MuJoCo): record it
+        driver.keep_shapes()
     allocator = single_tendon if spec.allocation == "single" else antagonistic(robot)
     log = run_closed_loop(robot, make_controller(spec.controller, robot, params), trajectory,
                           driver, allocator=allocator, seed=spec.seed)
@@ -127,8 +131,13 @@ def execute(spec: RunSpec) -> RunResult:
                "load_g": spec.load_g, "load_mode": spec.load_mode,
                "allocation": spec.allocation, "seed": spec.seed, "rate_hz": params.rate,
                "software": software_version()}
+    # the frames the log's rows saw: the reset's, then every step's but the last
+    shape = driver.kept_shapes()[:len(log.t)] if hasattr(driver, "kept_shapes") else None
+    if shape is not None:
+        sidecar["shape"] = (f"the plant's own backbone: {shape.shape[1] - 1} disks, then the "
+                            "tip (columns shape{k}_x/y/z, app/shape_columns.py)")
     return RunResult(spec=spec, log=log, errors=errors, metrics=metrics,
-                     slack_commands=driver.slack_count, sidecar=sidecar)
+                     slack_commands=driver.slack_count, sidecar=sidecar, shape=shape)
 
 
 def _tracker_rmse(log: RunLog) -> float:
@@ -239,7 +248,7 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
             iterator = tqdm(iterator, total=len(specs), desc=name, unit="run", leave=True)
         for result in iterator:
             write_run(folder / "runs" / result.spec.name, result.sidecar,
-                      run_log_columns(result.log))
+                      run_log_columns(result.log, result.shape))
             results.append(result)
     write_report(name, results, folder)
     return folder
@@ -263,8 +272,9 @@ def _executor(runs: int, jobs: int | None):
     return ProcessPoolExecutor(max_workers=jobs)
 
 
-def run_log_columns(log: RunLog) -> dict[str, np.ndarray]:
-    """The ``tdcr-run/1`` columns of a run, with the simulator's truth as extra columns."""
+def run_log_columns(log: RunLog, shape: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The ``tdcr-run/1`` columns of a run, with the simulator's truth as extra columns, and
+    ``shape`` (the plant's own backbone, app/shape_columns.py) where there is one."""
     columns = {"t": log.t, "q1": log.q[:, 0], "q2": log.q[:, 1], "dq1": log.dq[:, 0],
                "dq2": log.dq[:, 1]}
     for i in range(4):
@@ -276,4 +286,6 @@ def run_log_columns(log: RunLog) -> dict[str, np.ndarray]:
     internal = np.column_stack([log.true_tip, log.true_friction, log.f_hat, log.switching,
                                 log.s, log.force])
     columns.update(zip(INTERNAL_COLUMNS, internal.T))
+    if shape is not None:
+        columns.update(shape_columns(log.t, shape))
     return columns

@@ -77,7 +77,20 @@ class MujocoDriver(Driver):
         if self.window_steps > self.substeps:
             raise ValueError(f"velocity window {window} s is longer than the control cycle "
                              f"{self.dt} s")
+        self._kept_shapes: list[np.ndarray] | None = None
         self.reset(spec.seed)
+
+    def keep_shapes(self) -> None:
+        """From the next ``reset`` on, keep the points of every frame's backbone (disks, then
+        the tip; m) for a run log (``kept_shapes``). Off by default: a live core runs for hours."""
+        self._kept_shapes = []
+
+    def kept_shapes(self) -> np.ndarray:
+        """(frames, n + 2, 3): the backbone points of every frame since the last ``reset``
+        (the reset's first), as ``keep_shapes`` asked."""
+        if self._kept_shapes is None:
+            raise RuntimeError("keep_shapes() was not called: no shapes were kept")
+        return np.array(self._kept_shapes)
 
     # -- the Driver contract ---------------------------------------------------------------
     def reset(self, seed: int | None = None) -> SensorFrame:
@@ -97,6 +110,8 @@ class MujocoDriver(Driver):
         self.slack_count = 0
         self.next_tracker_sample = 0.0
         self.diverged: str | None = None
+        if self._kept_shapes is not None:
+            self._kept_shapes = []
         encoder = self._encoder(self._true_q())
         self.previous_encoder = encoder
         return self._frame(encoder, self._true_dq())
@@ -275,6 +290,9 @@ class MujocoDriver(Driver):
         tensions = np.empty(4)
         read_tensions(self.applied, noise, self.rng.standard_normal(4) if noise > 0.0
                       else np.zeros(4), tensions)
+        backbone = self.disk_frames()
+        if self._kept_shapes is not None:
+            self._kept_shapes.append(backbone[:, :3].copy())  # (not a view of the frame)
         return SensorFrame(t=self.t, q=encoder, dq=dq, tensions=tensions, tip=self._tracker(),
                            true_friction=self.friction.copy(), true_tip=self._true_tip(),
-                           backbone=self.disk_frames())
+                           backbone=backbone)
