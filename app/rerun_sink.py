@@ -5,8 +5,11 @@ Timeline ``time``: the run's ``t`` in integer nanoseconds (float durations round
 between ``set_time`` and ``send_columns``). Entities:
 
 * ``arm/backbone`` - the constant-curvature backbone of the encoders' q (the declared model's
-  kinematics), ``arm/tip`` the tracker's tip and ``arm/desired`` the reference, both drawn at
-  the backbone tip's height (the tracker gives x, y);
+  kinematics, labelled so), where the run has no shape of its own; ``arm/plant_backbone``
+  instead where it has (the MuJoCo plant: a run log's ``shape*`` columns,
+  ``app/shape_columns.py``, or a state's ``backbone``): the plant's own disks and tip, labelled
+  with the plant. ``arm/tip`` the tracker's tip and ``arm/desired`` the reference, both drawn
+  at the drawn backbone tip's height (the tracker gives x, y);
 * ``error/tip_mm`` - |tip - desired| where both exist;
 * ``q/1``, ``q/2`` (mm), ``dq/1``, ``dq/2`` (mm/s), ``tension/T1..T4`` and ``command/u1..u4``
   (N);
@@ -31,8 +34,12 @@ import numpy as np
 from control_core.kinematics import backbones
 
 from .runlog import RecordedRun
+from .shape_columns import split_shape
 
 BACKBONE_POINTS = 16
+CC_LABEL = "CC curve of q (the declared model)"
+# where the plant is not the CC curve of q: what the drawn shape is
+PLANT_LABEL = "the plant's own backbone (its disks and tip, not the CC curve)"
 # (view name, the entity roots it shows); the arm is the 3-D view, every other a time series
 VIEWS = (("arm", ("arm",)), ("tip error (mm)", ("error",)),
          ("tensions T and commands u (N)", ("tension", "command")), ("F_d (N)", ("force",)),
@@ -56,8 +63,12 @@ def export_run(run: RecordedRun, path: Path) -> Path:
 
     recording = rr.RecordingStream("tdcr", recording_id=run.path.stem)
     recording.set_sinks(rr.FileSink(str(path)), default_blueprint=_blueprint())
+    shape, extras = split_shape(run.extras, run.path)
+    plant = run.sidecar.get("plant")
+    label = (PLANT_LABEL if not isinstance(plant, str)
+             else f"{plant}: the plant's own backbone (its disks and tip, not the CC curve)")
     send_rows(recording, run.robot, run.t, run.q, run.tip, run.tip_desired, run.tensions,
-              run.command, run.extras, run.dq)
+              run.command, extras, run.dq, shape=shape, shape_label=label)
     recording.flush()
     recording.disconnect()
     return path
@@ -65,20 +76,33 @@ def export_run(run: RecordedRun, path: Path) -> Path:
 
 def send_rows(recording, robot, t: np.ndarray, q: np.ndarray, tip: np.ndarray,
               desired: np.ndarray, tensions: np.ndarray, command: np.ndarray,
-              extras: dict[str, np.ndarray] | None = None, dq: np.ndarray | None = None) -> None:
+              extras: dict[str, np.ndarray] | None = None, dq: np.ndarray | None = None, *,
+              shape: np.ndarray | None = None, shape_label: str = PLANT_LABEL) -> None:
     """Rows of a run (NaN where a value is missing) as columns, one ``send_columns`` per
-    entity."""
+    entity. ``shape`` (rows, points, 3; NaN in rows without one): the plant's own backbone,
+    drawn instead of the CC curve of q."""
     import rerun as rr
 
     nanoseconds = np.round(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
-    strips = backbones(robot, q, BACKBONE_POINTS)
-    height = strips[:, -1, 2]
 
     def send(entity, rows, archetype_columns):  # rows: the log rows the columns belong to
         recording.send_columns(entity, indexes=[rr.TimeColumn("time", duration=nanoseconds[rows])],
                                columns=archetype_columns)
 
-    send("arm/backbone", np.ones(len(t), dtype=bool), rr.LineStrips3D.columns(strips=list(strips)))
+    drawn = (np.zeros(len(t), dtype=bool) if shape is None
+             else np.all(np.isfinite(shape), axis=(1, 2)))
+    if drawn.any():  # the plant's own arm; a row between two kept shapes keeps the last one's
+        strips = shape[drawn]
+        send("arm/plant_backbone", drawn,
+             rr.LineStrips3D.columns(strips=list(strips), labels=[shape_label] * len(strips)))
+        # (rows before the first shape: the first one's)
+        last = np.maximum.accumulate(np.where(drawn, np.arange(len(t)), np.argmax(drawn)))
+        height = shape[last, -1, 2]
+    else:
+        strips = backbones(robot, q, BACKBONE_POINTS)
+        height = strips[:, -1, 2]
+        send("arm/backbone", np.ones(len(t), dtype=bool),
+             rr.LineStrips3D.columns(strips=list(strips), labels=[CC_LABEL] * len(strips)))
     extras = dict(extras or {})
     nan = np.full(len(t), np.nan)
     true_tip = np.column_stack([extras.pop("true_x", nan), extras.pop("true_y", nan)])
@@ -161,12 +185,20 @@ class LiveStream:
                             ("force", "F_d")):
             values = np.array([getattr(r, field) for r in rows])
             internals.update({f"{name}{k + 1}": values[:, k] for k in range(2)})
+        # the plant's own backbone (a state's disk frames' positions) where the states carry it
+        shape = None
+        if any(r.backbone is not None for r in rows):
+            points = max(len(r.backbone) for r in rows if r.backbone is not None)
+            shape = np.full((len(rows), points, 3), np.nan)
+            for k, r in enumerate(rows):
+                if r.backbone is not None and len(r.backbone) == points:
+                    shape[k] = np.array(r.backbone)[:, :3]
         send_rows(self.recording, self.robot, np.array([r.t for r in rows]),
                   np.array([r.q for r in rows]),
                   np.array([r.tip if r.tip is not None else nan2 for r in rows]),
                   np.array([r.tip_desired if r.tip_desired is not None else nan2 for r in rows]),
                   np.array([r.tensions for r in rows]), np.array([r.command for r in rows]),
-                  internals, np.array([r.dq for r in rows]))
+                  internals, np.array([r.dq for r in rows]), shape=shape)
 
     def close(self) -> None:
         self.flush(force=True)

@@ -119,3 +119,114 @@ def test_a_live_stream_sends_every_state_field(tmp_path):
                  "/sliding/s1", "/dq/2", "/tension/T1", "/command/u4", "/arm/desired"):
         assert entities[name] == 10, name
     assert entities["/arm/tip"] == 4
+
+
+def entity_columns(path, entity):
+    """The named entity's (temporal) chunks as {column: values}, in row order."""
+    found: dict[str, list] = {}
+    for chunk in rerun_chunk.RrdReader(str(path)).store().stream():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        for name in ("LineStrips3D:strips", "LineStrips3D:labels", "Points3D:positions"):
+            if name in batch.schema.names:
+                found.setdefault(name, []).extend(batch.column(name).to_pylist())
+    return found
+
+
+def first_strips(values):  # one strip per row: its points
+    return [np.array(row[0]) for row in values]
+
+
+@pytest.fixture(scope="module")
+def mujoco_run(tmp_path_factory):
+    """A short AFSMC-RA run on the MuJoCo plant, written as an experiment writes it."""
+    pytest.importorskip("mujoco")
+    from app.experiments import RunSpec, execute
+
+    result = execute(RunSpec(robot="experiment", plant="mujoco", controller="AFSMC-RA",
+                             trajectory="circle", period=3.0, cycles=1))
+    stem = tmp_path_factory.mktemp("mujoco") / "run"
+    write_run(stem, result.sidecar, run_log_columns(result.log, result.shape))
+    return stem.with_suffix(".csv"), result
+
+
+def test_a_mujoco_run_draws_mujoco_s_shape_not_the_cc_curve(mujoco_run, tmp_path):
+    """The run log keeps the plant's own backbone (old readers see extra columns), and the .rrd
+    draws that - labelled as the plant's - instead of the CC curve of q, which sags less."""
+    from control_core.kinematics import backbones
+
+    from app.shape_columns import split_shape
+
+    csv, result = mujoco_run
+    run = read_run(csv)
+    shape, rest = split_shape(run.extras, csv)
+    assert shape.shape == (len(run), result.shape.shape[1], 3) and "true_x" in rest
+    assert np.abs(shape - result.shape).max() <= 0.5e-7  # the 0.1 um rounding, no more
+    out = tmp_path / "run.rrd"
+    assert main(["rerun", str(csv), "--out", str(out)]) == 0
+    rows = entity_rows(out)
+    assert rows["/arm/plant_backbone"] == len(run) and "/arm/backbone" not in rows
+    drawn = entity_columns(out, "/arm/plant_backbone")
+    strips = first_strips(drawn["LineStrips3D:strips"])
+    assert len(strips) == len(run) and strips[0].shape == shape.shape[1:]
+    assert np.abs(np.array(strips) - shape).max() < 1e-6  # (float32 in Rerun)
+    assert all(len(row) == 1 and "mujoco" in row[0] and "not the CC curve" in row[0]
+               for row in drawn["LineStrips3D:labels"])  # (one label per row)
+    # it is MuJoCo's arm, not the CC curve of the same q: the CC tip is millimetres off (sag)
+    cc_tips = backbones(run.robot, run.q, 16)[:, -1, :]
+    assert np.median(np.linalg.norm(np.array(strips)[:, -1, :] - cc_tips, axis=1)) > 1e-3
+    # the tip points are drawn at MuJoCo's tip height
+    tips = np.array(entity_columns(out, "/arm/true_tip")["Points3D:positions"])[:, 0, :]
+    assert tips[:, 2] == pytest.approx(shape[:, -1, 2], abs=1e-6)
+
+
+def test_a_run_without_a_shape_still_draws_the_cc_curve_labelled(recorded, tmp_path):
+    out = tmp_path / "run.rrd"
+    assert main(["rerun", str(recorded), "--out", str(out)]) == 0
+    assert "/arm/plant_backbone" not in entity_rows(out)
+    labels = entity_columns(out, "/arm/backbone")["LineStrips3D:labels"]
+    assert len(labels) == len(read_run(recorded)) and set(map(tuple, labels)) == {
+        ("CC curve of q (the declared model)",)}
+
+
+def test_shape_columns_keep_at_most_60_rows_a_second_and_a_broken_set_is_refused():
+    from app.shape_columns import SHAPE_RATE, shape_columns, split_shape
+
+    for rate in (60.0, 1000.0):
+        t = np.arange(int(2 * rate)) / rate
+        shape = np.random.default_rng(0).normal(size=(len(t), 4, 3))
+        columns = shape_columns(t, shape)
+        kept = np.isfinite(columns["shape0_x"])
+        assert kept[0] and kept.sum() == min(len(t), int(2 * SHAPE_RATE))
+        back, _ = split_shape(columns, "here")
+        assert np.allclose(back[kept], shape[kept], atol=1e-7) and np.all(np.isnan(back[~kept]))
+    del columns["shape2_y"]
+    with pytest.raises(ValueError, match="here: column shape2_y is missing"):
+        split_shape(columns, "here")
+    columns = shape_columns(np.arange(3) / 60.0, shape[:3])  # every row kept
+    columns["shape1_z"] = columns["shape1_z"].copy()
+    columns["shape1_z"][1] = np.nan
+    with pytest.raises(ValueError, match="here: data row 2 has part of a shape"):
+        split_shape(columns, "here")
+
+
+def test_a_live_stream_draws_the_state_s_own_backbone(tmp_path):
+    import rerun as rr
+
+    from app.messages import Mode, State
+    from app.rerun_sink import LiveStream
+
+    out = tmp_path / "live.rrd"
+    stream = LiveStream(load_robot("experiment"), None, period=0.0, sink=rr.FileSink(str(out)))
+    poses = tuple((0.001 * k, -0.002 * k, 0.01 * k, 1.0, 0.0, 0.0, 0.0) for k in range(6))
+    for k in range(5):
+        stream.add(State(seq=k, t=k / 60, mode=Mode.RUNNING, q=(-1e-3, 0.0), backbone=poses,
+                         tip_desired=(0.01, 0.001)))
+    stream.close()
+    rows = entity_rows(out)
+    assert rows["/arm/plant_backbone"] == 5 and "/arm/backbone" not in rows
+    strips = first_strips(entity_columns(out, "/arm/plant_backbone")["LineStrips3D:strips"])
+    assert np.allclose(strips[-1], np.array(poses)[:, :3])
+    desired = np.array(entity_columns(out, "/arm/desired")["Points3D:positions"])[:, 0, :]
+    assert desired[:, 2] == pytest.approx(0.05)  # at the plant's tip height
