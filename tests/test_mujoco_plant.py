@@ -292,17 +292,38 @@ def test_tdcr_track_runs_on_the_mujoco_plant(capsys):
 
 class SplitStepped(MujocoDriver):
     """The driver as it stepped before ``mj_step`` with ``nstep``: ``mj_step2``, ``mj_step1``
-    per substep, in Python (the loaded path still does exactly that)."""
+    per substep, in Python (the loaded path still does that), and its load in numpy."""
 
-    _advance = MujocoDriver._advance_loaded
+    def _advance(self):
+        return self._advance_loaded()
+
+    def _apply_load(self) -> None:
+        load, data = self.spec.load, self.data
+        if load.mass <= 0.0 or self.t < load.start:
+            data.xfrc_applied[self.end_body] = 0.0
+            return
+        tip = data.site_xpos[self.tip_site]
+        g = np.asarray(self.robot.gravity_xyz)
+        if load.mode == "constant":
+            force = load.mass * g
+        else:
+            towards = np.asarray(load.pulley) - tip
+            force = load.mass * float(np.linalg.norm(g)) * towards / np.linalg.norm(towards)
+        data.xfrc_applied[self.end_body, :3] = force
+        data.xfrc_applied[self.end_body, 3:] = np.cross(tip - data.xipos[self.end_body], force)
 
 
-@pytest.mark.parametrize("rate, frictionloss", [(60.0, 0.3), (1000.0, 0.3), (200.0, 0.0)])
-def test_the_batched_step_gives_the_split_step_s_trajectory_bit_for_bit(rate, frictionloss):
+@pytest.mark.parametrize("rate, frictionloss, load", [
+    (60.0, 0.3, None), (1000.0, 0.3, None), (200.0, 0.0, None), (60.0, 0.3, "constant"),
+    (60.0, 0.3, "pulley")])
+def test_the_batched_step_gives_the_split_step_s_trajectory_bit_for_bit(rate, frictionloss,
+                                                                         load):
     """The fast path changes the number of Python calls, not the physics: every reading of a
     switching, friction-reversing command sequence is the per-substep loop's, exactly."""
     robot = load_robot("experiment")
     spec = replace(load_mujoco_plant("mujoco"), frictionloss=frictionloss)
+    if load is not None:
+        spec = spec.with_load(0.05, load)
     fast, slow = MujocoDriver(robot, spec, rate=rate), SplitStepped(robot, spec, rate=rate)
     assert fast.substeps > fast.window_steps or rate == 1000.0
     frames = [(fast.reset(4), slow.reset(4))]

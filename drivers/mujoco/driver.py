@@ -77,6 +77,7 @@ class MujocoDriver(Driver):
         if self.window_steps > self.substeps:
             raise ValueError(f"velocity window {window} s is longer than the control cycle "
                              f"{self.dt} s")
+        self._gravity_norm = float(np.linalg.norm(robot.gravity_xyz))
         self._kept_shapes: list[np.ndarray] | None = None
         self.reset(spec.seed)
 
@@ -245,20 +246,27 @@ class MujocoDriver(Driver):
 
     def _apply_load(self) -> None:
         """The tip load as a force at the tip site on the last link (xfrc_applied acts at the
-        body's centre of mass: the force's moment about it goes with it)."""
+        body's centre of mass: the force's moment about it goes with it). In Python floats:
+        the same products as numpy's for 3-vectors (tested bit for bit), at a tenth of the
+        cost, 34 times a 60 Hz cycle."""
         load, data = self.spec.load, self.data
         if load.mass <= 0.0 or self.t < load.start:
             data.xfrc_applied[self.end_body] = 0.0
             return
-        tip = data.site_xpos[self.tip_site]
-        g = np.asarray(self.robot.gravity_xyz)
+        tx, ty, tz = data.site_xpos[self.tip_site].tolist()
         if load.mode == "constant":
-            force = load.mass * g
+            gx, gy, gz = self.robot.gravity_xyz
+            fx, fy, fz = load.mass * gx, load.mass * gy, load.mass * gz
         else:  # a string from the tip over the pulley to the weight: m |g| towards the pulley
-            towards = np.asarray(load.pulley) - tip
-            force = load.mass * float(np.linalg.norm(g)) * towards / np.linalg.norm(towards)
-        data.xfrc_applied[self.end_body, :3] = force
-        data.xfrc_applied[self.end_body, 3:] = np.cross(tip - data.xipos[self.end_body], force)
+            px, py, pz = load.pulley
+            ux, uy, uz = px - tx, py - ty, pz - tz
+            pull = load.mass * self._gravity_norm
+            length = float(np.linalg.norm((ux, uy, uz)))
+            fx, fy, fz = pull * ux / length, pull * uy / length, pull * uz / length
+        cx, cy, cz = data.xipos[self.end_body].tolist()
+        rx, ry, rz = tx - cx, ty - cy, tz - cz
+        data.xfrc_applied[self.end_body] = (fx, fy, fz, ry * fz - rz * fy, rz * fx - rx * fz,
+                                            rx * fy - ry * fx)
 
     def _friction(self) -> np.ndarray:
         """MuJoCo's tendon friction loss as the CC model's f per pair (actuator space, on the
