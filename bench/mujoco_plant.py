@@ -1,6 +1,7 @@
 """Real-time factor of the MuJoCo plant under the live loop, at 60 Hz and 1 kHz.
 
     python bench/mujoco_plant.py [--links 10 20] [--seconds 10] [--paced]
+    python bench/mujoco_plant.py --experiment-runs    # CPU seconds of experiment runs
 
 The live loop is ``app.core_process.serve`` (the loop of `tdcr core --plant mujoco`): per cycle
 the core's AFSMC-RA on the circle, the MuJoCo driver, the state published on a bus (an
@@ -9,6 +10,10 @@ cycles run back to back: the real-time factor is simulated over wall time, the h
 loop has (>= 1 keeps real time); the plant's share of the wall time is beside it, and the same
 factor per CPU second the process got (on a shared machine the wall-time figure is the load's
 as much as the loop's). --paced also runs the loop at real time and counts the periods missed.
+
+--experiment-runs: the CPU seconds of one run of `tdcr experiment ... --plant mujoco` (AFSMC,
+one circle of 20 s and its lead-in; at 60 Hz and at 1 kHz, and at 60 Hz with 50 g on the
+pulley), the best of --repeats: what an experiment's time is made of.
 """
 
 from __future__ import annotations
@@ -69,13 +74,36 @@ def live_loop(links: int, rate: float, seconds: float, paced: bool) -> dict[str,
             "mode": core.status().mode.value, "substeps": float(driver.substeps)}
 
 
+def experiment_runs(repeats: int) -> None:
+    from app.experiments import RunSpec, execute
+
+    cases = {"60 Hz": {}, "1 kHz": {"rate": 1000.0},
+             "60 Hz, 50 g pulley": {"load_g": 50.0, "load_mode": "pulley"}}
+    for name, extra in cases.items():
+        spec = RunSpec(robot="experiment", plant="mujoco", controller="AFSMC",
+                       trajectory="circle", cycles=1, **extra)
+        execute(spec)  # the first run compiles and caches
+        best = np.inf
+        for _ in range(repeats):
+            cpu = time.process_time()
+            execute(spec)
+            best = min(best, time.process_time() - cpu)
+        print(f"experiment run on the MuJoCo plant, AFSMC, one circle ({name}): {best:.2f} s "
+              f"CPU (best of {repeats})", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--links", type=int, nargs="+", default=[10, 20])
     parser.add_argument("--seconds", type=float, default=10.0, help="simulated seconds a run")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--paced", action="store_true", help="also run paced, count late")
+    parser.add_argument("--experiment-runs", action="store_true",
+                        help="instead: the CPU seconds of experiment runs")
     args = parser.parse_args()
+    if args.experiment_runs:
+        experiment_runs(args.repeats)
+        return
     for links in args.links:
         for rate in (60.0, 1000.0):
             runs = [live_loop(links, rate, args.seconds, paced=False)
