@@ -80,6 +80,26 @@ def forces(run) -> dict[str, np.ndarray]:
             "bound": bound, "dq": fr.dq}
 
 
+def friction_by_speed(ramps: tuple[float, ...] = (2.0, 8.0, 32.0)) -> None:
+    """MuJoCo's friction loss of pair 1 while tendon 1's tension ramps up at each rate (N/s):
+    the faster the ramp, the faster the arm slides; the median over the ramp's 0.5 s."""
+    from control_core import load_robot
+    from drivers.mujoco.driver import MujocoDriver
+
+    driver = MujocoDriver(load_robot("experiment"), load_mujoco_plant("mujoco"), rate=60.0)
+    rows = []
+    for ramp in ramps:
+        driver.reset(0)
+        seen = []
+        for k in range(36):
+            driver.step(np.array([0.5 + ramp * k / 60.0, 0.5, 0.5, 0.5]))
+            seen.append((abs(driver.truth.dq[0]), abs(driver.truth.friction[0])))
+        speed, friction = np.median(np.array(seen[5:]), axis=0)
+        rows.append(f"{speed * 1e3:.1f} mm/s: {friction:.3f} N")
+    print("  MuJoCo's friction loss of a pair sliding steadily (tension ramps of "
+          f"{', '.join(f'{r:g}' for r in ramps)} N/s): " + "; ".join(rows))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", nargs=2, type=Path, metavar=("FIT", "HELD"),
@@ -149,6 +169,7 @@ def main(argv: list[str] | None = None) -> None:
         for lo, hi in zip(speeds[:-1], speeds[1:])
         if np.any(s := (np.abs(f["dq"]) >= lo) & (np.abs(f["dq"]) < hi))))
     print(f"  (the plant file's bound: {2 * load_mujoco_plant('mujoco').frictionloss:g} N a pair)")
+    friction_by_speed()
     regressors = {  # per pair i: the columns of a term of that shape
         "a sgn(dq_i) + c (Coulomb, tension-free)":
             lambda g, run, i: np.column_stack([np.sign(g["dq"][:, i]), np.ones(len(run))]),
