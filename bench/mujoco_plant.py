@@ -3,7 +3,7 @@
     python bench/mujoco_plant.py [--links 10 20] [--seconds 10] [--paced]
     python bench/mujoco_plant.py --experiment-runs    # CPU seconds of experiment runs
 
-The live loop is ``app.core_process.serve`` (the loop of `tdcr core --plant mujoco`): per cycle
+The live loop is ``app.live.core_process.serve`` (the loop of `tdcr core --plant mujoco`): per cycle
 the core's AFSMC-RA on the circle, the MuJoCo driver, the state published on a bus (an
 in-process MemoryBus here, so the figure is the loop's and not the network's). Unpaced, the
 cycles run back to back: the real-time factor is simulated over wall time, the headroom a paced
@@ -25,10 +25,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.bus import MemoryBus
-from app.core import ControlCore, CoreSettings
-from app.core_process import serve
-from app.messages import Start, TakeControl, encode
+from app.wire.bus import MemoryBus
+from app.live.core import ControlCore, CoreSettings
+from app.live.core_process import serve
+from app.wire.messages import Start, TakeControl, encode
 from control_core import load_controller, load_robot
 from drivers.mujoco import load_mujoco_plant
 from drivers.mujoco.driver import MujocoDriver
@@ -75,7 +75,7 @@ def live_loop(links: int, rate: float, seconds: float, paced: bool) -> dict[str,
 
 
 def experiment_runs(repeats: int) -> None:
-    from app.experiments import RunSpec, execute
+    from app.studies.experiments import RunSpec, execute
 
     cases = {"60 Hz": {}, "1 kHz": {"rate": 1000.0},
              "60 Hz, 50 g pulley": {"load_g": 50.0, "load_mode": "pulley"}}

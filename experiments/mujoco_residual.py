@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.runlog import read_run
+from app.records.runlog import read_run
 from control_core.residuals.model_residuals import (DEFAULT_WINDOW_S, force_residual,
                                                     kernel_average, kinematic_residual)
 from drivers.mujoco import load_mujoco_plant
@@ -37,8 +37,8 @@ SLIDING = 0.5e-3  # m/s: |dq| above this a pair slides (the circle's peak |dq| i
 
 def record(out: Path) -> tuple[Path, Path]:
     """AFSMC on the circle on the MuJoCo plant, seeds 0 (fit) and 1 (held out)."""
-    from app.experiments import RunSpec, execute, run_log_columns
-    from app.runlog import write_run
+    from app.studies.experiments import RunSpec, execute, run_log_columns
+    from app.records.runlog import write_run
 
     paths = []
     for seed in (0, 1):

@@ -1,4 +1,4 @@
-"""A recorded run as a Rerun recording (app.rerun_sink, `tdcr rerun`)."""
+"""A recorded run as a Rerun recording (app.records.rerun_sink, `tdcr rerun`)."""
 
 import re
 from dataclasses import replace
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.experiments import run_log_columns
-from app.headless import run_closed_loop
-from app.runlog import read_run, write_run
+from app.studies.experiments import run_log_columns
+from app.loop.headless import run_closed_loop
+from app.records.runlog import read_run, write_run
 from control_core import load_controller, load_robot, load_trajectory, make_controller
 from drivers.simulator import Simulator, load_plant
 
@@ -60,7 +60,7 @@ def test_a_bad_run_is_refused_by_name(tmp_path, capsys):
 def test_a_live_stream_on_a_taken_port_is_refused_by_name():
     import socket
 
-    from app.rerun_sink import LiveStream
+    from app.records.rerun_sink import LiveStream
     from control_core import load_robot
 
     with socket.socket() as taken:
@@ -77,8 +77,8 @@ def test_every_entity_of_a_recording_is_in_a_view_and_rerun_verifies_it(recorded
     import shutil
     import subprocess
 
-    from app.rerun_sink import _INTERNAL_ENTITIES, VIEWS
-    from app.runlog import INTERNAL_COLUMNS
+    from app.records.rerun_sink import _INTERNAL_ENTITIES, VIEWS
+    from app.records.runlog import INTERNAL_COLUMNS
 
     assert set(_INTERNAL_ENTITIES) | {"true_x", "true_y"} == set(INTERNAL_COLUMNS)
     out = tmp_path / "run.rrd"
@@ -102,8 +102,8 @@ def test_a_live_stream_sends_every_state_field(tmp_path):
     """LiveStream's rows as the console's states carry them, written to a file sink here."""
     import rerun as rr
 
-    from app.messages import Mode, State
-    from app.rerun_sink import LiveStream
+    from app.wire.messages import Mode, State
+    from app.records.rerun_sink import LiveStream
 
     out = tmp_path / "live.rrd"
     stream = LiveStream(load_robot("experiment"), None, period=0.0, sink=rr.FileSink(str(out)))
@@ -142,7 +142,7 @@ def first_strips(values):  # one strip per row: its points
 def mujoco_run(tmp_path_factory):
     """A short AFSMC-RA run on the MuJoCo plant, written as an experiment writes it."""
     pytest.importorskip("mujoco")
-    from app.experiments import RunSpec, execute
+    from app.studies.experiments import RunSpec, execute
 
     result = execute(RunSpec(robot="experiment", plant="mujoco", controller="AFSMC-RA",
                              trajectory="circle", period=3.0, cycles=1))
@@ -156,7 +156,7 @@ def test_a_mujoco_run_draws_mujoco_s_shape_not_the_cc_curve(mujoco_run, tmp_path
     draws that - labelled as the plant's - instead of the CC curve of q, which sags less."""
     from control_core.kinematics import backbones
 
-    from app.shape_columns import split_shape
+    from app.records.shape_columns import split_shape
 
     csv, result = mujoco_run
     run = read_run(csv)
@@ -191,7 +191,7 @@ def test_a_run_without_a_shape_still_draws_the_cc_curve_labelled(recorded, tmp_p
 
 
 def test_shape_columns_keep_at_most_60_rows_a_second_and_a_broken_set_is_refused():
-    from app.shape_columns import SHAPE_RATE, shape_columns, split_shape
+    from app.records.shape_columns import SHAPE_RATE, shape_columns, split_shape
 
     for rate in (60.0, 1000.0):
         t = np.arange(int(2 * rate)) / rate
@@ -214,8 +214,8 @@ def test_shape_columns_keep_at_most_60_rows_a_second_and_a_broken_set_is_refused
 def test_a_live_stream_draws_the_state_s_own_backbone(tmp_path):
     import rerun as rr
 
-    from app.messages import Mode, State
-    from app.rerun_sink import LiveStream
+    from app.wire.messages import Mode, State
+    from app.records.rerun_sink import LiveStream
 
     out = tmp_path / "live.rrd"
     stream = LiveStream(load_robot("experiment"), None, period=0.0, sink=rr.FileSink(str(out)))

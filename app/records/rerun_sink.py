@@ -7,7 +7,7 @@ between ``set_time`` and ``send_columns``). Entities:
 * ``arm/backbone`` - the constant-curvature backbone of the encoders' q (the declared model's
   kinematics, labelled so), where the run has no shape of its own; ``arm/plant_backbone``
   instead where it has (the MuJoCo plant: a run log's ``shape*`` columns,
-  ``app/shape_columns.py``, or a state's ``backbone``): the plant's own disks and tip, labelled
+  ``app/records/shape_columns.py``, or a state's ``backbone``): the plant's own disks and tip, labelled
   with the plant. ``arm/tip`` the tracker's tip and ``arm/desired`` the reference, both drawn
   at the drawn backbone tip's height (the tracker gives x, y);
 * ``error/tip_mm`` - |tip - desired| where both exist;
@@ -33,8 +33,8 @@ import numpy as np
 
 from control_core.kinematics import backbones
 
-from .runlog import RecordedRun
-from .shape_columns import split_shape
+from app.records.runlog import RecordedRun
+from app.records.shape_columns import split_shape
 
 BACKBONE_POINTS = 16
 CC_LABEL = "CC curve of q (the declared model)"
