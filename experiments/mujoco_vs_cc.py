@@ -23,7 +23,6 @@ for 5-40 links against the 80-link arm. Figures (PNG, matplotlib) beside the tab
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import numpy as np

@@ -3,7 +3,6 @@ a tendon that never pushes, its sensors, and closed-loop runs on it."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np

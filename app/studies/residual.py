@@ -154,12 +154,18 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     arm is the corrected model), once with the declared model in the controller and once with
     the corrected one (through ``control_core.corrections`` for a drive or sensor effect); the
     tracking RMSE (true tip, mm) of both, their relative cut, and the RMSE of the declared arm
-    without the effect (``clean_rmse_mm``: what no correction of this effect can beat)."""
+    without the effect (``clean_rmse_mm``: what no correction of this effect can beat).
+
+    A run on a plant the catalogue does not describe (MuJoCo's) is rerun on that plant itself:
+    its arm is what it is, the model in the controller is declared or corrected, and there is
+    no arm without the effect (``clean_rmse_mm`` None)."""
     from app.loop.headless import run_closed_loop
     from control_core import load_controller, load_trajectory, make_controller
     from control_core.corrections import corrected_controller, has_drive_effects
     from control_core.metrics import rmse
-    from drivers.simulator import Simulator, load_plant
+    from drivers.mujoco import MujocoSpec
+    from drivers.plants import load_any_plant, make_driver
+    from drivers.simulator import Simulator
 
     check_retrack_keys(run)
     sidecar = run.sidecar
@@ -171,19 +177,24 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     declared = run.robot.replace(limits=corrected.limits)
     trajectory = load_trajectory(sidecar["trajectory"], declared, period=sidecar["period_s"],
                                  cycles=int(sidecar["cycles"]))
-    spec = load_plant(sidecar.get("plant", plant))
-    result = {}
+    spec = load_any_plant(sidecar.get("plant", plant))
+    own_plant = isinstance(spec, MujocoSpec)
+
+    def plant_for(arm: Robot):
+        return (make_driver(run.robot, spec, params.rate) if own_plant
+                else Simulator(arm, spec, rate=params.rate))
+
+    result = {"clean_rmse_mm": None} if own_plant else {}
     # declared / corrected: the arm with the effect, each model in the controller (the
     # corrected one with the correction layer for the drive and sensor effects); clean: the
     # declared arm and model, the error the trajectory has without the effect (a floor)
     for label, model, arm in (("declared", declared, corrected),
                               ("corrected", corrected, corrected),
-                              ("clean", declared, declared)):
+                              ("clean", declared, declared))[:2 if own_plant else 3]:
         controller = make_controller(sidecar["controller"], model, params)
         if label == "corrected":
             controller = corrected_controller(controller, model)
-        log = run_closed_loop(model, controller, trajectory,
-                              Simulator(arm, spec, rate=params.rate),
+        log = run_closed_loop(model, controller, trajectory, plant_for(arm),
                               seed=int(sidecar.get("seed", 0)))
         result[f"{label}_rmse_mm"] = rmse(log.true_tip, log.tip_desired) * 1e3
     result["cut"] = 1.0 - result["corrected_rmse_mm"] / result["declared_rmse_mm"]
@@ -362,11 +373,15 @@ def _markdown(report: dict) -> str:
         r = report["retrack"]
         layer = (" through the correction layer (control_core/corrections.py: encoders, "
                  "tracker and delayed force corrected)" if r.get("correction_layer") else "")
-        lines += ["", "Retrack in the simulator with the effect present: tracking RMSE "
+        where = ("on the run's own plant" if r["clean_rmse_mm"] is None else
+                 "in the simulator with the effect present")
+        floor = ("" if r["clean_rmse_mm"] is None else
+                 f"; {r['clean_rmse_mm']:.3f} mm on the arm without the effect (what no "
+                 "correction of it can beat)")
+        lines += ["", f"Retrack {where}: tracking RMSE "
                   f"{r['declared_rmse_mm']:.3f} mm with the declared model in the controller, "
                   f"{r['corrected_rmse_mm']:.3f} mm with the corrected one{layer} "
-                  f"({r['cut']:.0%} lower); {r['clean_rmse_mm']:.3f} mm on the arm without "
-                  "the effect (what no correction of it can beat)."]
+                  f"({r['cut']:.0%} lower){floor}."]
     lines += ["", "![residual against its regressor](residual.png)", ""]
     return "\n".join(lines)
 
