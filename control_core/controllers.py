@@ -24,18 +24,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .laws import (DYNAMIC, ERROR, F_HAT, FORCE, STATIC, SURFACE, SWITCHING,
+from .laws import (DYNAMIC, ERROR, F_HAT, FORCE, STATIC, SURFACE, SWITCHING, rmrc_law,
                    sliding_mode_law)
 from .fuzzy import (FuzzyFriction, FuzzySwitching, GaussianSets, random_centers,
                     step_for_slope)
 from .gains import ControllerParams
-from .inverse_kinematics import differential_ik
-from .kinematics import tip_position
 from .rate_aware import switching_slope_bound
 from .reference import JointReference, OuterLoop, TaskReference
 from .robot import Robot
 
 _ZERO2 = np.zeros(2)
+_NAN2 = np.full(2, np.nan)  # no tracker sample
 
 
 @dataclass(frozen=True)
@@ -180,37 +179,42 @@ class RMRC(Controller):
     (clipped to the stroke), and a PD tendon servo at the control rate turns it into the force
     the amplifiers apply: F_d = k_s (q_c - q) + d_s (dq_c - dq). It uses no dynamic model; the
     tip loop supplies the integral action that holds q against the backbone's stiffness. When
-    the tracker gives no sample, p is the encoders' forward kinematics.
+    the tracker gives no sample, p is the encoders' forward kinematics. One cycle is one compiled
+    call (``laws.rmrc_law``), the one the compiled loop makes too.
     """
 
     name = "RMRC"
 
     def __init__(self, robot: Robot, params: ControllerParams) -> None:
         self.robot = robot
-        self.Kp = params.rmrc.Kp
+        self.Kp = np.asarray(params.rmrc.Kp, dtype=float)
         self.servo_kp, self.servo_kd = params.rmrc.servo_kp, params.rmrc.servo_kd
-        self.q_command: np.ndarray | None = None
+        # the constant arguments of ``rmrc_law`` (the compiled loop passes the same)
+        self.law_arguments = (self.Kp, (float(self.servo_kp), float(self.servo_kd)),
+                              (robot.L, robot.H, robot.R, robot.limits.stroke))
+        # row 0: q_c (NaN until the first cycle starts it at q), row 1: the last dq_c
+        self.command = np.full((2, 2), np.nan)
+
+    @property
+    def q_command(self) -> np.ndarray | None:
+        """The commanded tendon lengths q_c (m); None before the first cycle."""
+        return None if np.isnan(self.command[0, 0]) else self.command[0].copy()
 
     def reset(self, seed: int | None = None) -> None:
-        self.q_command = None
+        self.command[:] = np.nan
 
     def step(self, observation: Observation, reference: TaskReference,
              dt: float) -> ControlOutput:
         dt = _check_dt(dt)
-        q, dq = observation.q, observation.dq
-        if self.q_command is None:
-            self.q_command = q.copy()
-        tip = observation.tip
-        if tip is None or not np.all(np.isfinite(tip)):
-            tip = tip_position(self.robot, q)
+        tip = _NAN2 if observation.tip is None else np.asarray(observation.tip, dtype=float)
         p_d = np.asarray(reference.p, dtype=float)
-        dq_command = differential_ik(self.robot, q, np.asarray(reference.v) + self.Kp * (p_d - tip))
-        stroke = self.robot.limits.stroke
-        self.q_command = np.clip(self.q_command + dt * dq_command, -stroke, stroke)
-        error = q - self.q_command
-        force = -self.servo_kp * error + self.servo_kd * (dq_command - dq)
-        ref = JointReference(q=self.q_command.copy(), dq=dq_command, ddq=_ZERO2.copy(), p_r=p_d)
-        return ControlOutput(force=force, reference=ref, error=error, s=_ZERO2.copy())
+        out = np.empty((7, 2))
+        rmrc_law(observation.q, observation.dq, tip, p_d, np.asarray(reference.v, dtype=float),
+                 dt, *self.law_arguments, self.command, out)
+        ref = JointReference(q=self.command[0].copy(), dq=self.command[1].copy(),
+                             ddq=_ZERO2.copy(), p_r=p_d)
+        return ControlOutput(force=out[FORCE], reference=ref, error=out[ERROR],
+                             s=out[SURFACE])
 
 
 CONTROLLER_KINDS = ("SMC", "AFSMC", "AFSMC-RA", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC")

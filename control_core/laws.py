@@ -4,16 +4,19 @@ One function evaluates steps 2-6 of ``SlidingModeController.step`` for all four 
 AFSMC, SMC+Fuzzy_f, SMC+Fuzzy_s): the sliding variables, M, C, N at the measured state, the fuzzy
 outputs with the current parameters, F_d, and one projected Euler step of the adaptive laws.
 Compiled as a whole because at 60 Hz to 1 kHz a handful of 2-vectors costs more in Python call
-overhead than in arithmetic.
+overhead than in arithmetic. ``rmrc_law`` does the same for the RMRC baseline (Eq. 24).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
 
 from .dynamics import _model_terms
 from .fuzzy import _adapt_rows, _adapt_shared, _friction_basis, _normalized
+from .kinematics import jacobian_terms, point_profiles
 
 # rows of the output table
 FORCE, ERROR, SURFACE, F_HAT, SWITCHING, DYNAMIC, STATIC = range(7)
@@ -72,3 +75,41 @@ def sliding_mode_law(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.nd
         # Eq. (19), with the leakage and the projections (value, and slope for AFSMC-RA)
         _adapt_rows(theta_w, dt / phi * s, xi_s, bound_w, np.exp(-leakage * dt), initial_w,
                     step_w)
+
+
+@njit(cache=True)
+def rmrc_law(q: np.ndarray, dq: np.ndarray, tip: np.ndarray, p_d: np.ndarray, v_d: np.ndarray,
+             dt: float, Kp: np.ndarray, servo: tuple, geometry: tuple, command: np.ndarray,
+             out: np.ndarray) -> None:
+    """One cycle of RMRC (Eq. 24 and its tendon servo, ``controllers.RMRC``), compiled so that
+    the object and the compiled loops run the same arithmetic.
+
+    Fills ``out`` (7, 2) like ``sliding_mode_law`` (F_d, e = q - q_c; the sliding-mode rows are
+    zero) and advances ``command`` (2, 2): row 0 the commanded length q_c (NaN before the first
+    cycle, which starts it at the measured q), row 1 this cycle's dq_c. ``tip`` is NaN where the
+    tracker gave no sample: p is then the encoders' forward kinematics (Eq. 2).
+    servo = (k_s, d_s); geometry = (L, H, R, stroke).
+    """
+    servo_kp, servo_kd = servo
+    L, H, R, stroke = geometry
+    q1, q2 = q[0], q[1]
+    if not (math.isfinite(command[0, 0]) and math.isfinite(command[0, 1])):
+        command[0, 0], command[0, 1] = q1, q2
+    profiles = point_profiles(1.0, L, H, L, H, (q1 * q1 + q2 * q2) / (R * R))  # the tip
+    tx, ty = tip[0], tip[1]
+    if not (math.isfinite(tx) and math.isfinite(ty)):  # Eq. (2) from the encoders
+        tx, ty = -q1 / R * profiles[0], -q2 / R * profiles[0]
+    # Eq. (24): dq_c = J(q)^-1 (v_d + K_p (p_d - p)), by Cramer's rule
+    w1, w2 = v_d[0] + Kp[0] * (p_d[0] - tx), v_d[1] + Kp[1] * (p_d[1] - ty)
+    j11, j12, j21, j22, _, _ = jacobian_terms(profiles, R, q1, q2)
+    det = j11 * j22 - j12 * j21
+    dqc1, dqc2 = (j22 * w1 - j12 * w2) / det, (j11 * w2 - j21 * w1) / det
+    command[1, 0], command[1, 1] = dqc1, dqc2
+    for k in range(2):
+        rate = command[1, k]
+        command[0, k] = min(max(command[0, k] + dt * rate, -stroke), stroke)  # the stroke
+        e = q[k] - command[0, k]
+        out[FORCE, k] = -servo_kp * e + servo_kd * (rate - dq[k])  # the PD tendon servo
+        out[ERROR, k] = e
+        out[SURFACE, k] = out[F_HAT, k] = out[SWITCHING, k] = 0.0
+        out[DYNAMIC, k] = out[STATIC, k] = 0.0
