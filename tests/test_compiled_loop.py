@@ -64,7 +64,7 @@ def unquantised_rig():
                                         tracker_rate=20.0))
 
 
-@pytest.mark.parametrize("kind", ["AFSMC", "SMC", "SMC+Fuzzy_f", "SMC+Fuzzy_s"])
+@pytest.mark.parametrize("kind", ["AFSMC", "SMC", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC"])
 def test_noise_free_plant_logs_agree(robot, params, kind):
     runs = both_loops(robot, params, kind, load_plant("ideal"))
     assert_logs_agree(runs[False][0], runs[True][0])
@@ -90,6 +90,28 @@ def test_sensor_noise_loads_and_effects_agree(robot, params, case):
     assert compiled_driver.slack_count == step_driver.slack_count
     if case == "single-tendon":
         assert compiled_driver.slack_count > 0
+
+
+@pytest.mark.parametrize("case", ["noise", "pulley-load", "single-tendon", "1kHz"])
+def test_rmrc_agrees_with_noise_a_tracker_gap_and_loads(robot, params, case):
+    """RMRC between tracker samples uses the encoders' kinematics: both loops switch alike."""
+    plant, allocator, duration = unquantised_rig(), None, 3.0
+    if case == "pulley-load":
+        plant = plant.with_load(0.05, "pulley", start=1.003)
+    if case == "single-tendon":
+        allocator = single_tendon
+    if case == "1kHz":
+        params, duration = replace(params, rate=1000.0), 1.0
+    runs = both_loops(robot, params, "RMRC", plant, allocator=allocator, duration=duration)
+    (step_log, step_ctrl, step_sim), (compiled_log, compiled_ctrl, compiled_sim) = (
+        runs[False], runs[True])
+    assert_logs_agree(step_log, compiled_log)
+    assert np.isnan(compiled_log.tip[:, 0]).any() and not np.isnan(compiled_log.tip[:, 0]).all()
+    assert np.abs(compiled_log.force).max() > 0.1  # it does drive the arm
+    # the commanded length it integrates is left as the object's
+    np.testing.assert_allclose(compiled_ctrl.q_command, step_ctrl.q_command, atol=1e-12)
+    assert compiled_sim.slack_count == step_sim.slack_count
+    assert compiled_sim.rng.standard_normal() == step_sim.rng.standard_normal()
 
 
 def test_objects_are_left_as_the_step_by_step_loop_leaves_them(robot, params):
@@ -178,7 +200,7 @@ class Halved(Antagonistic):
 
 
 @pytest.mark.parametrize("case, reason", [
-    ("rmrc", "RMRC is not a SlidingModeController"),
+    ("patched-rmrc", "the controller's step is replaced"),
     ("delay", "actuation delay or a tracker latency"),
     ("latency", "actuation delay or a tracker latency"),
     ("allocator", "neither Antagonistic nor single_tendon"),
@@ -188,8 +210,6 @@ class Halved(Antagonistic):
 def test_what_it_cannot_run_is_refused_when_required_and_stepped_otherwise(robot, params, case,
                                                                             reason):
     kind, plant, allocator = "AFSMC", load_plant("ideal"), None
-    if case == "rmrc":
-        kind = "RMRC"
     if case == "delay":
         plant = plant.with_effects(actuation_delay=0.02)
     if case == "latency":
@@ -201,12 +221,16 @@ def test_what_it_cannot_run_is_refused_when_required_and_stepped_otherwise(robot
     trajectory = load_trajectory("circle", robot)
 
     def run(compiled):
+        controller = make_controller("RMRC" if case == "patched-rmrc" else kind, robot, params)
+        if case == "patched-rmrc":
+            plain_step = controller.step
+            controller.step = lambda *args: plain_step(*args)
         driver = Simulator(robot, plant, rate=params.rate)
         if case == "patched-driver":
             plain = driver.step
             driver.step = lambda tensions: plain(0.9 * np.asarray(tensions))
-        return run_closed_loop(robot, make_controller(kind, robot, params), trajectory,
-                               driver, duration=0.5, allocator=allocator, compiled=compiled)
+        return run_closed_loop(robot, controller, trajectory, driver, duration=0.5,
+                               allocator=allocator, compiled=compiled)
 
     with pytest.raises(ValueError, match=reason):
         run(True)

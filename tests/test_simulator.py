@@ -838,3 +838,52 @@ def test_a_load_switched_on_acts_from_the_next_step_like_one_there_from_the_star
     np.testing.assert_allclose(a.q, b.q, atol=1e-12)
     with pytest.raises(ValueError, match="mode constant or pulley"):
         switched.set_load(0.05, "string")
+
+
+@pytest.mark.parametrize("case", ["rig", "rig-1kHz", "effects-load", "slack-diverges"])
+def test_the_compiled_step_gives_the_python_steps_frames(robot, rig, case):
+    """``Simulator.step`` as one compiled call (``kernels.plant_cycle``) against the Python
+    steps it replaces, on the same commands: the same frames, draws and state."""
+    plant, rate, steps = rig, 60.0, 400
+    if case == "rig-1kHz":  # the 5 ms velocity window spans five cycles
+        rate, steps = 1000.0, 2000
+    if case == "effects-load":
+        plant = rig.with_effects(tendon_compliance=20e3, backlash=0.3e-3, backlash_pair=2,
+                                 tip_payload=0.01).with_load(0.05, "pulley", start=1.003)
+    sims = [Simulator(robot, plant, rate=rate) for _ in range(2)]
+    assert all(sim._compiled_step for sim in sims)
+    sims[0]._compiled_step = False  # the Python steps
+    commands = np.random.default_rng(4).uniform(-0.5, 3.0, size=(steps, 4))
+    if case == "slack-diverges":
+        commands[150:] = [0.0, 0.0, 1e6, 0.0]
+    frames = [[sim.reset(3)] for sim in sims]
+    errors = [None, None]
+    for command in commands:
+        for i, sim in enumerate(sims):
+            if errors[i] is None:
+                try:
+                    frames[i].append(sim.step(command))
+                except PlantDivergedError as error:
+                    errors[i] = str(error)
+    assert errors[0] == errors[1]
+    assert (errors[0] is None) == (case != "slack-diverges")
+    assert len(frames[0]) == len(frames[1])
+    for python, compiled in zip(*frames):
+        assert compiled.t == python.t
+        assert (compiled.tip is None) == (python.tip is None)
+        for name in ("q", "dq", "tensions", "tip", "true_friction", "true_tip"):
+            if getattr(python, name) is not None:
+                np.testing.assert_allclose(getattr(compiled, name), getattr(python, name),
+                                           rtol=0.0, atol=1e-12, err_msg=name)
+    assert sims[1].slack_count == sims[0].slack_count > 0
+    assert sims[1].rng.standard_normal() == sims[0].rng.standard_normal()
+    np.testing.assert_array_equal(sims[1].state, sims[0].state)
+    np.testing.assert_array_equal(sims[1].truth.tip, sims[0].truth.tip)
+    assert sims[1].next_tracker_sample == sims[0].next_tracker_sample
+
+
+def test_a_plant_the_compiled_step_does_not_model_steps_in_python(robot, rig):
+    for effects in ({"actuation_delay": 0.01}, {"tracker_latency": 0.01},
+                    {"encoder_play": 0.2e-3}):
+        sim = Simulator(robot, rig.with_effects(**effects), rate=60.0)
+        assert not sim._compiled_step and sim.compiled_step_refusal() is not None

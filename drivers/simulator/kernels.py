@@ -101,3 +101,78 @@ def tracker_due(t: float, next_sample: float, rate: float) -> tuple[bool, float]
     if t + 1e-9 < next_sample:
         return False, next_sample
     return True, next_sample + 1.0 / rate
+
+
+# the next frame as ``plant_cycle`` fills it: one (14,) array, sliced
+FRAME_Q, FRAME_DQ, FRAME_TENSIONS = slice(0, 2), slice(2, 4), slice(4, 8)
+FRAME_TIP, FRAME_FRICTION, FRAME_TRUE_TIP = slice(8, 10), slice(10, 12), slice(12, 14)
+FRAME_SIZE = 14
+
+
+@njit(cache=True)
+def plant_cycle(command: np.ndarray, dt: float, clock: np.ndarray, counters: np.ndarray,
+                physics: tuple, substeps: int, load_start: float, has_load: bool, sensors: tuple,
+                state: np.ndarray, applied: np.ndarray, backlash_sign: np.ndarray,
+                q_trace: np.ndarray, q_history: np.ndarray, tip_trace: np.ndarray,
+                table: np.ndarray, rows: np.ndarray, readings: np.ndarray, z: np.ndarray,
+                frame: np.ndarray) -> tuple[int, bool]:
+    """One ``Simulator.step`` without actuation delay, tracker latency or encoder play, for
+    the compiled loop and the simulator's own step alike: the command (pushes made slack) held
+    over the cycle, the load switched on where it starts, then the sensors.
+
+    clock = [t, next tracker sample] and counters = [slack count, draws taken] are advanced;
+    sensors = (compliance, backlash, backlash pair (0-based), encoder resolution, velocity
+    window in steps, tension noise, tracker noise, tracker rate); ``z`` holds this frame's
+    standard normal draws in the simulator's order (the four cells if the tensions are noisy,
+    then the tracker's x and y if it samples with noise). ``frame`` (14,) is filled with the
+    next frame (``FRAME_*`` slices): q, dq, the four tensions, the tip (NaN without a sample),
+    the true friction and the true tip. ``rows``, ``readings`` (2, 2) are scratch.
+    Returns (the integration step that failed, counted from the cycle's start, or -1; whether
+    the tracker sampled).
+    """
+    (compliance, backlash, pair, resolution, window_steps, tension_noise, tracker_noise,
+     tracker_rate) = sensors
+    h = physics[0]
+    for i in range(4):
+        if command[i] < 0.0:  # a tendon cannot push: a push is slack
+            counters[0] += 1
+        table[:, i] = max(command[i], 0.0)
+    t = clock[0]
+    start_step = load_start_step(t, load_start, h, substeps, has_load)
+    if start_step > 0:
+        failed = integrate_cycle(state, table, 0, start_step, False, physics, q_trace, tip_trace)
+        if failed >= 0:
+            return failed, False
+    if substeps > start_step:
+        failed = integrate_cycle(state, table, start_step, substeps, True, physics, q_trace,
+                                 tip_trace)
+        if failed >= 0:
+            return start_step + failed, False
+    applied[:] = table[substeps - 1]
+    clock[0] = t + dt
+    if window_steps:  # the reading window_steps integration steps ago
+        remember_steps(q_history, q_trace)
+        rows[0], rows[1] = state[:2], q_history[0]
+        read_encoders(rows, applied, compliance, backlash, pair, backlash_sign, resolution,
+                      readings)
+        for i in range(2):
+            frame[i] = readings[0, i]
+            frame[2 + i] = (readings[0, i] - readings[1, i]) / (window_steps * h)
+    else:
+        rows[0] = state[:2]
+        read_encoders(rows[:1], applied, compliance, backlash, pair, backlash_sign, resolution,
+                      readings[:1])
+        for i in range(2):
+            frame[i], frame[2 + i] = readings[0, i], state[2 + i]
+    used = 4 if tension_noise > 0.0 else 0
+    read_tensions(applied, tension_noise, z, frame[4:8])
+    due, clock[1] = tracker_due(clock[0], clock[1], tracker_rate)
+    for i in range(2):
+        frame[8 + i] = tip_trace[substeps - 1, i] if due else np.nan
+        frame[10 + i], frame[12 + i] = state[4 + i], tip_trace[substeps - 1, i]
+    if due and tracker_noise > 0.0:
+        frame[8] += tracker_noise * z[used]
+        frame[9] += tracker_noise * z[used + 1]
+        used += 2
+    counters[1] += used
+    return -1, due

@@ -21,9 +21,9 @@ from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
 from .config import EffectsSpec, PlantSpec
-from .kernels import (integrate_cycle, load_start_step, read_encoders, read_tensions,
-                      remember_steps,
-                      tracker_due)
+from .kernels import (FRAME_DQ, FRAME_FRICTION, FRAME_Q, FRAME_SIZE, FRAME_TENSIONS, FRAME_TIP,
+                      FRAME_TRUE_TIP, integrate_cycle, load_start_step, plant_cycle,
+                      read_encoders, read_tensions, remember_steps, tracker_due)
 
 
 def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
@@ -95,6 +95,9 @@ class Simulator(Driver):
         self._table = np.empty((self.substeps, 4))
         self._encoder_rows = np.empty((2, 2))
         self._no_draws = np.zeros(4)
+        # the compiled step's (kernels.plant_cycle) scratch, kept across cycles
+        self._draws, self._readings = np.zeros(6), np.empty((2, 2))
+        self._clock, self._counters = np.zeros(2), np.zeros(2, dtype=np.int64)
         self.reset(spec.seed)
 
     # -- the Driver contract ---------------------------------------------------------------
@@ -119,6 +122,8 @@ class Simulator(Driver):
         self.next_tracker_sample = 0.0
         self.slack_count = 0
         self.diverged: str | None = None
+        self._compiled_step = self.compiled_step_refusal() is None
+        self._sensors = self.sensor_arguments()
         self._record_tip(0.0, self._tip(self.state[:2]))
         encoder = self._read_encoders(self.state[:2])
         return self._frame(encoder, encoder)
@@ -139,6 +144,8 @@ class Simulator(Driver):
         if self.diverged is not None:
             raise PlantDivergedError(f"{self.diverged}; reset() before stepping again")
         command = check_command(tensions, allow_push=True)
+        if self._compiled_step:
+            return self._step_compiled(command)
         if command.min() < 0.0:
             self.slack_count += int(np.count_nonzero(command < 0.0))
             command = np.maximum(command, 0.0)  # a tendon cannot push: a push is slack
@@ -165,6 +172,55 @@ class Simulator(Driver):
         else:
             encoder = earlier = self._read_encoders(seen[-1])
         return self._frame(encoder, earlier)
+
+    def compiled_step_refusal(self) -> str | None:
+        """None if ``kernels.plant_cycle`` models this plant (then ``step`` is that one
+        compiled call), else the reason it does not."""
+        effects = self.effects
+        if effects.actuation_delay > 0.0 or effects.tracker_latency > 0.0:
+            return "the plant has an actuation delay or a tracker latency"
+        if effects.encoder_play > 0.0:  # its play operator runs in Python only
+            return "the plant has an encoder play"
+        return None
+
+    def sensor_arguments(self) -> tuple:
+        """``kernels.plant_cycle``'s sensors (the drive's effects on the encoders too)."""
+        sensors, effects = self.spec.sensors, self.effects
+        return (effects.tendon_compliance, effects.backlash, effects.backlash_pair - 1,
+                sensors.encoder_resolution, self.window_steps, sensors.tension_noise,
+                sensors.tracker_noise, sensors.tracker_rate)
+
+    def _step_compiled(self, command: np.ndarray) -> SensorFrame:
+        """``step`` as one compiled call (``kernels.plant_cycle``): the same arithmetic and
+        draws as the Python steps below, without their per-step arrays; the frame's arrays are
+        views of one new array (a caller may keep the frame)."""
+        sensors, z = self.spec.sensors, self._draws
+        if sensors.tension_noise > 0.0:  # the simulator's order: the cells, then the tracker
+            self.rng.standard_normal(out=z[:4])
+        if sensors.tracker_noise > 0.0 and tracker_due(self.t + self.dt, self.next_tracker_sample,
+                                                       sensors.tracker_rate)[0]:
+            used = 4 if sensors.tension_noise > 0.0 else 0
+            self.rng.standard_normal(out=z[used:used + 2])
+        clock, counters = self._clock, self._counters
+        clock[0], clock[1], counters[0] = self.t, self.next_tracker_sample, self.slack_count
+        frame = np.empty(FRAME_SIZE)
+        failed, due = plant_cycle(command, self.dt, clock, counters, self.physics, self.substeps,
+                                  self.spec.load.start, self.spec.load.mass > 0.0,
+                                  self._sensors, self.state, self.applied, self.backlash_sign,
+                                  self.q_trace, self.q_history, self.tip_trace, self._table,
+                                  self._encoder_rows, self._readings, z, frame)
+        self.slack_count = int(counters[0])
+        if failed >= 0:
+            self.raise_diverged(self.t + (failed + 1) * self.h, self._table[failed])
+        self.t, self.next_tracker_sample = float(clock[0]), float(clock[1])
+        tip = frame[FRAME_TRUE_TIP]
+        history = self.tip_history  # (no latency: the last two samples are all it keeps)
+        history.append((self.t, tip))
+        if len(history) > 2:
+            history.popleft()
+        return SensorFrame(t=self.t, q=frame[FRAME_Q], dq=frame[FRAME_DQ],
+                           tensions=frame[FRAME_TENSIONS], tip=frame[FRAME_TIP] if due else None,
+                           true_friction=frame[FRAME_FRICTION], true_tip=tip)
 
     def _played(self, trace: np.ndarray) -> np.ndarray:
         """q along this cycle's integration steps as the encoder shaft follows it: through the
