@@ -32,7 +32,7 @@ from control_core.reference import OuterLoop
 from drivers.simulator import Simulator
 from drivers.simulator.kernels import FRAME_SIZE, plant_cycle
 
-# status of ``_run``
+# status of ``_run_sliding`` and ``_run_rmrc``
 FINISHED, DIVERGED, FORCE_NOT_FINITE = 0, 1, 2
 
 
@@ -86,19 +86,10 @@ def allocation_arguments(allocator: object) -> tuple[bool, float, float]:
     return True, 0.0, 0.0
 
 
-def outer_arguments(controller: SlidingModeController) -> tuple[tuple, np.ndarray]:
-    """``sliding_cycle``'s outer-loop constants and its state [correction, last bend]."""
+def outer_arguments(controller: SlidingModeController) -> tuple:
+    """``sliding_cycle``'s outer-loop constants (its state is ``outer_loop.state``)."""
     robot, outer = controller.robot, controller.outer_loop
-    constants = (outer.kp, robot.L, robot.H, robot.R, bend_limit(robot), robot.limits.stroke)
-    return constants, np.array([*outer.correction.tolist(),
-                                -1.0 if outer._theta is None else outer._theta])
-
-
-def store_outer_state(controller: SlidingModeController, outer_state: np.ndarray) -> None:
-    """Leave the outer loop as the objects' step leaves it."""
-    outer = controller.outer_loop
-    outer.correction = outer_state[:2].copy()
-    outer._theta = None if outer_state[2] < 0.0 else float(outer_state[2])
+    return (outer.kp, robot.L, robot.H, robot.R, bend_limit(robot), robot.limits.stroke)
 
 
 def run_compiled(controller: SlidingModeController | RMRC, driver: Simulator,
@@ -131,11 +122,10 @@ def run_compiled(controller: SlidingModeController | RMRC, driver: Simulator,
             positions, velocities, driver.dt, controller.law_arguments, controller.command,
             allocation, plant, frame, logs)
     else:
-        outer, outer_state = outer_arguments(controller)
         status, failed_at, command = _run_sliding(
-            positions, velocities, accelerations, driver.dt, outer, outer_state,
-            controller.law_arguments, allocation, plant, frame, logs)
-        store_outer_state(controller, outer_state)
+            positions, velocities, accelerations, driver.dt, outer_arguments(controller),
+            controller.outer_loop.state, controller.law_arguments, allocation, plant, frame,
+            logs)
     # leave the simulator as the step-by-step loop leaves it
     driver.rng.bit_generator.state = generator_state
     driver.rng.standard_normal(int(counters[1]))

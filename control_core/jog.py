@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from numba import njit
 
 from .trajectories import Reference
 
@@ -39,18 +40,20 @@ class Jog:
     def __init__(self, max_offset_m: float, max_rate_m_s: float) -> None:
         self.max_offset_m = _finite_positive(max_offset_m, "max_offset_m", "m")
         self.max_rate_m_s = _finite_positive(max_rate_m_s, "max_rate_m_s", "m/s")
-        self._offset = np.zeros(2)
-        self._target = np.zeros(2)
+        # row 0: the offset applied now, row 1: the (clipped) target; one array, advanced in
+        # place by ``jog_step`` (which the live core's compiled cycle calls on it too)
+        self.state = np.zeros((2, 2))
+        self._velocity = np.zeros(2)
 
     @property
     def offset(self) -> np.ndarray:
         """The offset applied now (m)."""
-        return self._offset.copy()
+        return self.state[0].copy()
 
     @property
     def target(self) -> np.ndarray:
         """The (clipped) offset being moved to (m)."""
-        return self._target.copy()
+        return self.state[1].copy()
 
     def set_target(self, offset: Sequence[float] | np.ndarray) -> JogTarget:
         """Aim at ``offset`` [dx, dy] (m), clipped radially to the disc; the clip is reported."""
@@ -63,7 +66,7 @@ class Jog:
         norm = float(np.linalg.norm(requested))
         clipped = norm > self.max_offset_m
         target = requested * (self.max_offset_m / norm) if clipped else requested.copy()
-        self._target = target
+        self.state[1] = target
         return JogTarget(requested=requested, target=target.copy(), clipped=clipped)
 
     def step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -75,16 +78,23 @@ class Jog:
         dt = float(dt)
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"jog step dt must be a positive finite time in s, got {dt!r}")
-        previous = self._offset
-        gap = self._target - previous
-        distance = float(np.linalg.norm(gap))
-        reach = self.max_rate_m_s * dt
-        if distance <= reach:
-            self._offset = self._target.copy()
-        else:
-            self._offset = previous + gap * (reach / distance)
-        velocity = (self._offset - previous) / dt
-        return self._offset.copy(), velocity
+        jog_step(self.state, self.max_rate_m_s, dt, self._velocity)
+        return self.state[0].copy(), self._velocity.copy()
+
+
+@njit(cache=True)
+def jog_step(state: np.ndarray, max_rate: float, dt: float, velocity: np.ndarray) -> None:
+    """``Jog.step`` on its state (2, 2) [offset, target], in place; the mean velocity over the
+    step into ``velocity`` (2,)."""
+    x, y = state[0, 0], state[0, 1]
+    gx, gy = state[1, 0] - x, state[1, 1] - y
+    distance = math.sqrt(gx * gx + gy * gy)
+    reach = max_rate * dt
+    if distance <= reach:
+        state[0, 0], state[0, 1] = state[1, 0], state[1, 1]
+    else:
+        state[0, 0], state[0, 1] = x + gx * (reach / distance), y + gy * (reach / distance)
+    velocity[0], velocity[1] = (state[0, 0] - x) / dt, (state[0, 1] - y) / dt
 
 
 def apply_jog(reference: Reference, offset: np.ndarray, velocity: np.ndarray) -> Reference:

@@ -95,22 +95,40 @@ class OuterLoop:
         if not 0.0 <= kp < 1.0:
             raise ValueError(f"outer-loop gain k_p must be in [0, 1), got {kp}")
         self.robot, self.kp = robot, kp
-        self.correction = np.zeros(2)
-        self._theta: float | None = None  # last bend angle: warm start of the IK
+        # [correction x, y, last bend angle (-1: none yet; the IK's warm start)]: one array, so
+        # that a compiled cycle (``cycle.sliding_cycle``) advances the same state in place
+        self.state = np.array([0.0, 0.0, -1.0])
+
+    @property
+    def correction(self) -> np.ndarray:
+        """k_p (p_d - p) of the last tracker sample (m)."""
+        return self.state[:2].copy()
+
+    @correction.setter
+    def correction(self, value: np.ndarray) -> None:
+        self.state[:2] = value
+
+    @property
+    def _theta(self) -> float | None:
+        return None if self.state[2] < 0.0 else float(self.state[2])
+
+    @_theta.setter
+    def _theta(self, value: float | None) -> None:
+        self.state[2] = -1.0 if value is None else value
 
     def reset(self) -> None:
-        self.correction = np.zeros(2)
-        self._theta = None
+        self.state[:] = (0.0, 0.0, -1.0)
 
     def __call__(self, reference: TaskReference, tip: np.ndarray | None) -> JointReference:
         px, py = reference.p.tolist()
+        state = self.state
         if tip is not None:
             tx, ty = tip.tolist()
             if math.isfinite(tx) and math.isfinite(ty):  # else: hold the last correction
-                self.correction = np.array([self.kp * (px - tx), self.kp * (py - ty)])
-        cx, cy = self.correction.tolist()
+                state[0], state[1] = self.kp * (px - tx), self.kp * (py - ty)
+        cx, cy = state[:2].tolist()
         ref = joint_reference(self.robot, (px + cx, py + cy), reference.v, reference.a,
                               theta_start=self._theta)
         q1, q2 = ref.q.tolist()
-        self._theta = math.hypot(q1, q2) / self.robot.R
+        state[2] = math.hypot(q1, q2) / self.robot.R
         return ref
