@@ -37,6 +37,7 @@ from drivers.base import SensorFrame
 
 from . import software_version
 from .headless import antagonistic
+from .live_cycle import LiveCycle
 from .messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, SetLoad, Start,
                        State, Status, Stop, TakeControl)
 from .runlog import LIVE_COLUMNS, RunLogWriter
@@ -79,14 +80,18 @@ class ControlCore:
 
     def __init__(self, robot: Robot, params: ControllerParams, *, driver_name: str,
                  controller: str = Start().controller, settings: CoreSettings = CoreSettings(),
-                 recorder: RecorderFactory | None = None, open_loop: bool = False) -> None:
+                 recorder: RecorderFactory | None = None, open_loop: bool = False,
+                 compiled: bool = True) -> None:
         """``open_loop``: the driver ignores the tensions (a replay): nothing can be run, and
         the states show what the frames recorded (the desired tip, the command) instead of
-        running the controller."""
+        running the controller. ``compiled``: a cycle whose controller and allocation
+        ``app.live_cycle`` models is one compiled call (the same states as the objects');
+        False always runs the objects."""
         self.robot, self.params, self.settings = robot, params, settings
         self.driver_name, self.open_loop = driver_name, open_loop
         self.dt = 1.0 / params.rate
         self.allocator = antagonistic(robot)
+        self.live = LiveCycle(self.dt) if compiled else None
         self.recorder_factory = recorder
         self.mode = Mode.IDLE
         self.message = (f"{driver_name}: the recorded frames, open loop; it starts again at "
@@ -383,6 +388,9 @@ class ControlCore:
             output = spare.step(Observation(q=np.zeros(2), dq=np.zeros(2), tip=self.hold_point),
                                 self._reference(), self.dt)
             self.allocator(output.force)
+            if self.live is not None:  # and the compiled path's kernels, on another spare
+                self.live.warm_up(make_controller(kind, self.robot, self.params),
+                                  self.allocator, JogOffset(1.0, 1.0))
         for name in self.settings.trajectories:
             for smooth in (False, True):
                 self._checked_trajectory(name, self.settings.max_period, 1, smooth)
@@ -422,22 +430,27 @@ class ControlCore:
         tip = frame.tip
         if tip is not None and not all(math.isfinite(v) for v in tip):
             tip = None  # a lost tracker sample: the outer loop holds its last correction
-        reference, output = None, None
+        desired, output = None, None
         if self.mode == Mode.RELAXED and not self.open_loop:
             tensions = self._released()
         elif self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
             tensions = self._minimum_tensions()  # (a replay plays its frames whatever they are)
         else:
-            reference = self._reference()
             try:
-                output = self.controller.step(Observation(q=frame.q, dq=frame.dq, tip=tip),
-                                              reference, self.dt)
-                tensions = self.allocator(output.force)
+                live = self.live
+                if live is not None and live.supports(self.controller, self.allocator):
+                    # the same kernels on the same state, in one call (app.live_cycle)
+                    tensions, desired, output = live.cycle(self, frame.q, frame.dq, tip)
+                else:
+                    reference = self._reference()
+                    desired = reference.p
+                    output = self.controller.step(Observation(q=frame.q, dq=frame.dq, tip=tip),
+                                                  reference, self.dt)
+                    tensions = self.allocator(output.force)
             except (ValueError, ArithmeticError) as error:
                 self.fault(f"controller: {error}")
-                tensions, reference, output = self._minimum_tensions(), None, None
+                tensions, desired, output = self._minimum_tensions(), None, None
         self.last_tensions = np.asarray(tensions, dtype=float).copy()
-        desired = None if reference is None else reference.p
         shown_command = tensions
         if self.open_loop:  # what the replayed run tracked and commanded (NaN: not recorded)
             desired = frame.recorded_desired
@@ -467,11 +480,11 @@ class ControlCore:
                 # first row; the reference's clock is run_time
                 self.recorder.write_row(frame.t - self.run_started_at, frame.q, frame.dq,
                                         frame.tensions, tip,
-                                        reference.p, tensions,
+                                        desired, tensions,
                                         (*_internals(frame, output),
                                          self.wall - self.run_wall_start))
             except (OSError, ValueError) as error:  # a full disk must not stop the control
-                self._hold(reference.p,
+                self._hold(desired,
                            f"recording failed, run stopped: {type(error).__name__}: {error}")
                 return tensions, state
         self._advance()

@@ -6,6 +6,11 @@ correction without a tracker sample, the IK warm-started at the last bend) in fr
 ``laws.sliding_mode_law``, the very kernels the objects call, in their order. ``allocate_into``
 is the allocation of ``app.headless`` (Eq. 12's ``antagonistic_tensions``, or tendon i alone).
 RMRC's cycle is ``laws.rmrc_law`` itself.
+
+``live_sliding`` and ``live_rmrc`` are a live core's cycle (``app.core.ControlCore.cycle``) in
+one call each: the jog (``jog.jog_step``) on top of the mode's reference - a hold point, the
+smoothstep approach or a row of the trajectory sampled ahead - then the controller and the
+allocation, all into arrays the caller keeps from cycle to cycle (nothing allocated).
 """
 
 from __future__ import annotations
@@ -16,8 +21,12 @@ import numpy as np
 from numba import njit
 
 from .allocation import antagonistic_tensions
-from .laws import sliding_mode_law
+from .jog import jog_step
+from .laws import FORCE, rmrc_law, sliding_mode_law
 from .reference import _joint_reference
+
+# the base of a live cycle's reference (``live_reference``)
+HOLD_BASE, APPROACH_BASE, TABLE_BASE = 0, 1, 2
 
 
 @njit(cache=True)
@@ -58,3 +67,55 @@ def allocate_into(f1: float, f2: float, allocation: tuple, command: np.ndarray) 
     else:
         antagonistic_tensions(f1, f2, pretension, tension_max, command)
     return True
+
+
+@njit(cache=True)
+def live_reference(base: int, hold: np.ndarray, approach: np.ndarray, table: np.ndarray,
+                   row: int, jog: np.ndarray, jog_rate: float, dt: float,
+                   jog_velocity: np.ndarray, reference: np.ndarray) -> None:
+    """This cycle's reference [p, v, a] into ``reference`` (3, 2): the jog moved by one cycle
+    (``jog`` its [offset, target], in place), on top of the base - ``hold`` (2,) at rest, the
+    approach (``approach`` = [start x, y, delta x, y, duration, elapsed]: a smoothstep, zero
+    velocity at both ends) or ``table[row]`` (3, 2), the trajectory sampled at this cycle."""
+    jog_step(jog, jog_rate, dt, jog_velocity)
+    for k in range(2):
+        if base == HOLD_BASE:
+            p, v, a = hold[k], 0.0, 0.0
+        elif base == APPROACH_BASE:
+            T = approach[4]
+            tau = min(max(approach[5] / T, 0.0), 1.0)
+            delta = approach[2 + k]
+            p = approach[k] + delta * (3 * tau ** 2 - 2 * tau ** 3)
+            v = delta * (6 * tau - 6 * tau ** 2) / T
+            a = delta * (6 - 12 * tau) / T ** 2
+        else:
+            p, v, a = table[row, 0, k], table[row, 1, k], table[row, 2, k]
+        reference[0, k], reference[1, k], reference[2, k] = p + jog[0, k], v + jog_velocity[k], a
+
+
+@njit(cache=True)
+def live_sliding(q: np.ndarray, dq: np.ndarray, tip: np.ndarray, base: int, hold: np.ndarray,
+                 approach: np.ndarray, table: np.ndarray, row: int, jog: np.ndarray,
+                 jog_rate: float, dt: float, outer: tuple, outer_state: np.ndarray,
+                 law_arguments: tuple, allocation: tuple, scratch: np.ndarray,
+                 reference: np.ndarray, joint: np.ndarray, out: np.ndarray,
+                 command: np.ndarray) -> bool:
+    """A live cycle with a sliding-mode controller: ``live_reference``, ``sliding_cycle``,
+    ``allocate_into``; False where F_d is not finite. ``scratch`` (2,): the jog's velocity."""
+    live_reference(base, hold, approach, table, row, jog, jog_rate, dt, scratch, reference)
+    sliding_cycle(q, dq, tip, reference[0], reference[1], reference[2], dt, outer, outer_state,
+                  law_arguments, joint, out)
+    return allocate_into(out[FORCE, 0], out[FORCE, 1], allocation, command)
+
+
+@njit(cache=True)
+def live_rmrc(q: np.ndarray, dq: np.ndarray, tip: np.ndarray, base: int, hold: np.ndarray,
+              approach: np.ndarray, table: np.ndarray, row: int, jog: np.ndarray,
+              jog_rate: float, dt: float, law_arguments: tuple, rmrc_command: np.ndarray,
+              allocation: tuple, scratch: np.ndarray, reference: np.ndarray, out: np.ndarray,
+              command: np.ndarray) -> bool:
+    """A live cycle with RMRC: ``live_reference``, ``laws.rmrc_law``, ``allocate_into``."""
+    live_reference(base, hold, approach, table, row, jog, jog_rate, dt, scratch, reference)
+    Kp, servo, geometry = law_arguments
+    rmrc_law(q, dq, tip, reference[0], reference[1], dt, Kp, servo, geometry, rmrc_command, out)
+    return allocate_into(out[FORCE, 0], out[FORCE, 1], allocation, command)

@@ -36,7 +36,7 @@ def mine(command):
 class Harness:
     """A console on the bus: records what the core publishes, sends what the script says."""
 
-    def __init__(self, tmp_path, *, plant="ideal", driver=None):
+    def __init__(self, tmp_path, *, plant="ideal", driver=None, compiled=True):
         self.robot, self.params = load_robot("experiment"), load_controller("experiment")
         self.hub = MemoryBus.Hub()
         self.console = MemoryBus(self.hub)
@@ -50,8 +50,10 @@ class Harness:
         self.console.declare_alive(f"tdcr/alive/console/{CONSOLE}")
         self.folder = tmp_path / "runs"
         self.core = ControlCore(self.robot, self.params, driver_name="simulator",
-                                recorder=recorder_in(self.folder), settings=CoreSettings())
-        self.driver = driver or Simulator(self.robot, load_plant(plant), rate=self.params.rate)
+                                recorder=recorder_in(self.folder), settings=CoreSettings(),
+                                compiled=compiled)
+        plant = load_plant(plant) if isinstance(plant, str) else plant
+        self.driver = driver or Simulator(self.robot, plant, rate=self.params.rate)
 
     def at(self, seq, *actions):
         self.script.setdefault(seq, []).extend(actions)
@@ -130,6 +132,55 @@ def test_start_approaches_runs_records_and_holds_the_end(tmp_path):
     hold = h.states[-1]
     assert hold.mode == Mode.HOLD
     assert np.linalg.norm(np.subtract(hold.tip_desired, running[-1].tip_desired)) <= max_step(h)
+
+
+STATE_FIELDS = ("q", "dq", "tensions", "command", "tip", "tip_desired", "f_hat", "switching",
+                "s", "force", "true_friction")
+
+
+@pytest.mark.parametrize("controller", ["AFSMC", "SMC", "AFSMC-RA", "RMRC"])
+def test_the_compiled_cycle_gives_the_objects_states(tmp_path, controller):
+    """The live core's compiled cycle (app.live_cycle) against the objects' cycle, on the
+    rig's noise and 20 Hz tracker: an approach, a run with a jog and a stop into a hold."""
+    rig = load_plant("rig")
+    plant = replace(rig, sensors=replace(rig.sensors, encoder_resolution=0.0,
+                                         tracker_rate=20.0))
+    runs = {}
+    for compiled in (False, True):
+        h = Harness(tmp_path / str(compiled), plant=plant, compiled=compiled)
+        h.at(5, msgspec.structs.replace(START, controller=controller))
+        h.at(300, Jog(dx=3e-3, dy=-2e-3))
+        runs[compiled] = h.at(650, Stop()).run(720)
+    objects, kernel = runs[False], runs[True]
+    assert kernel.modes() == objects.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING,
+                                                 Mode.HOLD]
+    assert objects.core.live is None and kernel.core.live.trajectory is not None
+    assert len(kernel.states) == len(objects.states) == 720
+    for a, b in zip(objects.states, kernel.states):
+        assert (a.seq, a.mode, a.t) == (b.seq, b.mode, b.t)
+        for name in STATE_FIELDS:
+            expected, actual = getattr(a, name), getattr(b, name)
+            assert (expected is None) == (actual is None), name
+            if expected is not None:
+                np.testing.assert_allclose(actual, expected, rtol=0.0, atol=1e-9,
+                                           err_msg=f"{name} at cycle {a.seq}")
+    assert np.abs([s.force for s in kernel.states]).max() > 0.1
+    # and both leave the controller's and the jog's state alike
+    np.testing.assert_allclose(kernel.core.jog.offset, objects.core.jog.offset, atol=1e-15)
+    if controller != "RMRC":
+        np.testing.assert_allclose(kernel.core.controller.outer_loop.state,
+                                   objects.core.controller.outer_loop.state, atol=1e-12)
+        np.testing.assert_allclose(kernel.core.controller.law_arguments[3][1],
+                                   objects.core.controller.law_arguments[3][1], atol=1e-9)
+
+
+def test_a_controller_the_compiled_cycle_does_not_model_runs_the_objects(tmp_path):
+    h = Harness(tmp_path)
+    step = h.core.controller.step
+    calls = []
+    h.core.controller.step = lambda *args: calls.append(1) or step(*args)  # patched: objects
+    h.run(30)
+    assert len(calls) == 30 and h.core.live.trajectory is None
 
 
 def test_emergency_stop_ramps_down_and_keeps_what_was_recorded(tmp_path):
