@@ -4,10 +4,11 @@ A simulated experiment spends most of its time in Python's per-cycle overhead: t
 one cycle (the sliding-mode law, 17 RK4 steps of the plant) takes about 30 us, the objects
 around it three times as much. This loop runs the cycles of a whole run in one compiled call.
 It calls the same compiled functions as the objects do (``_joint_reference`` of the outer loop,
-``sliding_mode_law`` or ``rmrc_law``, ``antagonistic_tensions``, the simulator's ``kernels``) in the step order
-of ``app.headless`` and takes the simulator's noise from its own generator in the same order,
-so its log equals the step-by-step loop's (``tests/test_compiled_loop.py``); afterwards the
-controller and the simulator are in the state the step-by-step loop leaves them in.
+``sliding_mode_law`` or ``rmrc_law``, ``antagonistic_tensions``, the simulator's ``kernels``)
+in the step order of ``app.headless`` and takes the simulator's noise from its own generator in
+the same order, so its log equals the step-by-step loop's (``tests/test_compiled_loop.py``);
+afterwards the controller and the simulator are in the state the step-by-step loop leaves them
+in.
 
 It covers the sliding-mode controllers (SMC, AFSMC and the ablations: ``cycle.sliding_cycle``)
 and the RMRC baseline (``laws.rmrc_law``) with the antagonistic or the single-tendon allocation
@@ -18,7 +19,6 @@ else runs step by step.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 
 import numpy as np

@@ -423,12 +423,13 @@ class ControlCore:
         """The tensions for this cycle and the state to publish (the step order above)."""
         self.seq += 1
         self.t = frame.t
-        finite = all(math.isfinite(v) for v in (*frame.q, *frame.dq, *frame.tensions))
+        finite = all(map(math.isfinite, (*_floats(frame.q), *_floats(frame.dq),
+                                         *_floats(frame.tensions))))
         if not finite and self.mode not in (Mode.RELAXED, Mode.FAULT):
             self.fault(f"non-finite sensor value at t = {frame.t:.3f} s: q {list(frame.q)}, "
                        f"dq {list(frame.dq)}, tensions {list(frame.tensions)}")
         tip = frame.tip
-        if tip is not None and not all(math.isfinite(v) for v in tip):
+        if tip is not None and not all(map(math.isfinite, _floats(tip))):
             tip = None  # a lost tracker sample: the outer loop holds its last correction
         desired, output = None, None
         if self.mode == Mode.RELAXED and not self.open_loop:
@@ -458,8 +459,7 @@ class ControlCore:
                              else frame.recorded_command)
         state = State(
             seq=self.seq, t=frame.t, mode=self.mode, q=_pair(frame.q), dq=_pair(frame.dq),
-            tensions=tuple(float(v) for v in frame.tensions),
-            command=tuple(float(v) for v in shown_command),
+            tensions=tuple(_floats(frame.tensions)), command=tuple(_floats(shown_command)),
             tip=None if tip is None else _pair(tip),
             tip_desired=None if desired is None else _pair(desired),
             f_hat=_pair(output.f_hat) if output is not None else (0.0, 0.0),
@@ -618,6 +618,11 @@ class _Approach:
         return Reference(p=self.start + self.delta * (3 * tau ** 2 - 2 * tau ** 3),
                          v=self.delta * (6 * tau - 6 * tau ** 2) / T,
                          a=self.delta * (6 - 12 * tau) / T ** 2)
+
+
+def _floats(values: object) -> list[float]:
+    """Python floats of an array or a sequence (at 1 kHz, numpy's scalars cost: a list)."""
+    return np.asarray(values, dtype=float).tolist()
 
 
 def _pair(values: object) -> tuple[float, float]:
