@@ -9,6 +9,7 @@ the paper's table layout beside the paper's own numbers (``app/report.py``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -206,7 +207,6 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
     run on this plant (e.g. ``mujoco``) instead of the experiment's own; the report's folder is
     ``name-PLANT``."""
     from app.report import write_report  # matplotlib is only needed here
-    from app.runlog import write_run
 
     if name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)}, all)")
@@ -232,17 +232,27 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
     folder = Path(out) / (name if plant is None else f"{name}-{Path(str(plant)).stem}")
     (folder / "runs").mkdir(parents=True, exist_ok=True)
     results = []
+    # each run's log is written where it ran: its text (every number's repr, some 60 million
+    # at the 1 kHz column) costs more than its simulation, and one process alone wrote them
+    run = partial(execute_and_record, runs=folder / "runs")
     with _executor(len(specs), jobs) as pool:
-        iterator = pool.map(execute, specs) if pool is not None else map(execute, specs)
+        iterator = pool.map(run, specs) if pool is not None else map(run, specs)
         if progress:
             from tqdm import tqdm
             iterator = tqdm(iterator, total=len(specs), desc=name, unit="run", leave=True)
         for result in iterator:
-            write_run(folder / "runs" / result.spec.name, result.sidecar,
-                      run_log_columns(result.log))
             results.append(result)
     write_report(name, results, folder)
     return folder
+
+
+def execute_and_record(spec: RunSpec, runs: Path) -> RunResult:
+    """``execute``, then the run's log written into the folder ``runs``."""
+    from app.runlog import write_run
+
+    result = execute(spec)
+    write_run(runs / spec.name, result.sidecar, run_log_columns(result.log))
+    return result
 
 
 MAX_SEEDS = 1000
