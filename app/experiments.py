@@ -242,7 +242,7 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
             iterator = tqdm(iterator, total=len(specs), desc=name, unit="run", leave=True)
         for result in iterator:
             results.append(result)
-    write_report(name, results, folder)
+        write_report(name, results, folder, pool)
     return folder
 
 

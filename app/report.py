@@ -15,6 +15,8 @@ from app.experiments import CYCLES, REFERENCE_RATE
 from control_core.metrics import seed_interval, welch_one_tailed
 
 if TYPE_CHECKING:
+    from concurrent.futures import Executor
+
     from app.experiments import RunResult
 
 CONTROLLER_ORDER = ("SMC", "AFSMC", "AFSMC-RA", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC")
@@ -256,8 +258,11 @@ def _paper_test(name: str, condition: tuple) -> str | None:
     return None
 
 
-def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
-    """``report.md``, ``report.json`` and the figures of one experiment into ``folder``."""
+def write_report(name: str, results: list["RunResult"], folder: Path,
+                 pool: Executor | None = None) -> None:
+    """``report.md``, ``report.json`` and the figures of one experiment into ``folder``; with a
+    ``pool``, each condition's figures are drawn in one of its processes (matplotlib's text
+    layout costs about a second a figure, and an experiment has up to fifteen)."""
     main = [r for r in results if not r.spec.reference]
     conditions: dict[tuple, list] = defaultdict(list)
     references: dict[tuple, list] = defaultdict(list)
@@ -329,12 +334,15 @@ def write_report(name: str, results: list["RunResult"], folder: Path) -> None:
                     md.append(f"- {r.spec.trajectory}: {r.metrics['dynamic_term_N']:.3f} N "
                               f"(paper {_fmt(ref)} N)")
         md.append("")
-        figures += _figures([r for r in runs if r.spec.seed == 0], folder, f"{index}",
-                            _condition_title(condition))
+        drawing = ([r for r in runs if r.spec.seed == 0], folder, f"{index}",
+                   _condition_title(condition))
+        figures.append(pool.submit(_figures, *drawing) if pool is not None
+                       else _figures(*drawing))
     if name == "appendix-b":
         md += [f"Paper (Fig. 6): FERMSE of AFSMC, mean on two trajectories: tendon 1 "
                f"{paper.APPENDIX_B_FERMSE_N['tendon 1']} N, tendon 2 "
                f"{paper.APPENDIX_B_FERMSE_N['tendon 2']} N.", ""]
+    figures = [f for drawn in figures for f in (drawn if pool is None else drawn.result())]
     md += NOTES + ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
     (folder / "report.md").write_text("\n".join(md))
     report = {"experiment": name, "runs": [_run_entry(r) for r in results], "tests": tests,
