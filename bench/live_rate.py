@@ -46,7 +46,7 @@ def main() -> None:
                             stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     peer = None
     try:
-        deadline = time.monotonic() + 120.0
+        deadline = time.monotonic() + 600.0  # (a first run compiles the kernels)
         while True:  # the core binds its port once its kernels are loaded
             try:
                 peer = ZenohBus(connect=bus)
@@ -70,7 +70,7 @@ def main() -> None:
                                      f"{statuses[-1] if statuses else None}")
                 time.sleep(0.05)
 
-        wait_for(lambda s: True, "status")
+        wait_for(lambda s: True, "status", timeout=600.0)
         while not (statuses and statuses[-1].operator == console):
             peer.publish(names["command"], encode(TakeControl(console=console)))
             time.sleep(0.5)

@@ -5,6 +5,10 @@ pass through the optional actuation delay, are held (zero-order hold) and the pl
 integrated over dt in fixed steps of at most 1 ms; then the sensors are read: quantised encoders
 (with the compliance/backlash offsets of the drive, if enabled) and their velocity estimate, the
 tension sensors, and a tracker sample when its clock ticked (noise, latency).
+
+Where the plant has no actuation delay, tracker latency or encoder play, a step is one compiled
+call (``kernels.plant_cycle``, which the compiled closed loop calls too): at 1 kHz the Python
+steps cost more than the integration.
 """
 
 from __future__ import annotations
