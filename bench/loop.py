@@ -28,7 +28,7 @@ from app.core import ControlCore, recorder_in
 from app.headless import run_closed_loop
 from app.messages import Mode, Start, encode
 from control_core import load_controller, load_robot, make_controller
-from control_core.trajectories import load_trajectory
+from control_core.trajectory_files import load_trajectory
 from drivers.simulator import Simulator, load_plant
 
 
