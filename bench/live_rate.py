@@ -36,8 +36,8 @@ def main() -> None:
     parser.add_argument("--controller", default="AFSMC")
     parser.add_argument("--scheduling", choices=("auto", "fifo", "normal"), default="auto")
     args = parser.parse_args()
-    from app.bus import ZenohBus
-    from app.messages import Mode, Start, Status, TakeControl, decode, encode, keys
+    from app.wire.bus import ZenohBus
+    from app.wire.messages import Mode, Start, Status, TakeControl, decode, encode, keys
 
     names, bus = keys(), f"tcp/127.0.0.1:{free_port()}"
     core = subprocess.Popen([sys.executable, "-m", "app.cli", "core", "--listen", bus,

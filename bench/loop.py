@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.core import ControlCore, recorder_in
-from app.headless import run_closed_loop
-from app.messages import Mode, Start, encode
+from app.live.core import ControlCore, recorder_in
+from app.loop.headless import run_closed_loop
+from app.wire.messages import Mode, Start, encode
 from control_core import load_controller, load_robot, make_controller
 from control_core.trajectory_files import load_trajectory
 from drivers.simulator import Simulator, load_plant
@@ -46,8 +46,10 @@ def live_path(robot, params, controller: str, cycles: int, compiled: bool,
     if not compiled:
         driver._compiled_step = False  # the Python steps
     core.warm_up()
-    core.begin(core.prepare_start(Start(controller=controller, trajectory="circle",
-                                        period=6.0, cycles=20)))
+    core.operator = "bench"  # (the console in control, whose Start it is)
+    core.begin(core.prepare_start(Start(console="bench", controller=controller,
+                                        trajectory="circle", period=6.0, cycles=20),
+                                  core.epoch))
     frame = driver.reset()
     while core.mode != Mode.RUNNING:  # the approach, untimed
         tensions, _ = core.cycle(frame)

@@ -1,14 +1,16 @@
 """One control cycle of each controller on plain arrays, compiled: what the compiled closed loop
-(``app.compiled_loop``) and the live core's compiled path (``app.live_kernel``) run per cycle.
+(``app.loop.compiled_loop``) and the live core's compiled path (``app.live.live_cycle``) run
+per cycle.
 
 ``sliding_cycle`` is ``SlidingModeController.step``: the outer loop (Eq. 10, holding the last
 correction without a tracker sample, the IK warm-started at the last bend) in front of
 ``laws.sliding_mode_law``, the very kernels the objects call, in their order. ``allocate_into``
-is the allocation of ``app.headless`` (Eq. 12's ``antagonistic_tensions``, or tendon i alone).
+is the allocation of ``app.loop.allocators`` (Eq. 12's ``antagonistic_tensions``, or tendon i
+alone).
 RMRC's cycle is ``laws.rmrc_law`` itself.
 
-``live_sliding`` and ``live_rmrc`` are a live core's cycle (``app.core.ControlCore.cycle``) in
-one call each: the jog (``jog.jog_step``) on top of the mode's reference - a hold point, the
+``live_sliding`` and ``live_rmrc`` are a live core's cycle (``app.live.core.ControlCore.cycle``)
+in one call each: the jog (``jog.jog_step``) on top of the mode's reference - a hold point, the
 smoothstep approach or a row of the trajectory sampled ahead - then the controller and the
 allocation, all into arrays the caller keeps from cycle to cycle (nothing allocated).
 """

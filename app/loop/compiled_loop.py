@@ -1,11 +1,11 @@
-"""The headless closed loop of ``app.headless``, compiled, for simulator runs.
+"""The headless closed loop of ``app.loop.headless``, compiled, for simulator runs.
 
 A simulated experiment spends most of its time in Python's per-cycle overhead: the arithmetic of
 one cycle (the sliding-mode law, 17 RK4 steps of the plant) takes about 30 us, the objects
 around it three times as much. This loop runs the cycles of a whole run in one compiled call.
 It calls the same compiled functions as the objects do (``_joint_reference`` of the outer loop,
 ``sliding_mode_law`` or ``rmrc_law``, ``antagonistic_tensions``, the simulator's ``kernels``)
-in the step order of ``app.headless`` and takes the simulator's noise from its own generator in
+in the step order of ``app.loop.headless`` and takes the simulator's noise from its own generator in
 the same order, so its log equals the step-by-step loop's (``tests/test_compiled_loop.py``);
 afterwards the controller and the simulator are in the state the step-by-step loop leaves them
 in.
@@ -24,6 +24,7 @@ from collections import deque
 import numpy as np
 from numba import njit
 
+from app.loop.allocators import Antagonistic, single_tendon
 from control_core.controllers import RMRC, SlidingModeController
 from control_core.cycle import allocate_into, sliding_cycle
 from control_core.inverse_kinematics import bend_limit
@@ -59,8 +60,6 @@ def controller_supported(controller: object) -> str | None:
 def plant_supported(driver: object, allocator: object) -> str | None:
     """None for a simulator and an allocation ``kernels.plant_cycle`` and ``allocate_into``
     model, else the reason."""
-    from app.headless import Antagonistic, single_tendon
-
     if type(driver) is not Simulator:
         return f"driver {type(driver).__name__} is not the Simulator"
     if _patched(driver, "step", "reset"):
@@ -79,8 +78,6 @@ def _patched(instance: object, *methods: str) -> bool:
 
 def allocation_arguments(allocator: object) -> tuple[bool, float, float]:
     """``allocate_into``'s allocation for an ``Antagonistic`` or ``single_tendon``."""
-    from app.headless import Antagonistic
-
     if isinstance(allocator, Antagonistic):
         return False, allocator.pretension, allocator.tension_max
     return True, 0.0, 0.0
@@ -175,7 +172,7 @@ def _allocate_and_step(k, out, position, allocation, plant, frame, command, logs
 @njit(cache=True)
 def _run_sliding(positions, velocities, accelerations, dt, outer, outer_state, law_arguments,
                  allocation, plant, frame, logs):
-    """The cycles of ``app.headless.run_closed_loop`` with a sliding-mode controller; returns
+    """The cycles of ``app.loop.headless.run_closed_loop`` with a sliding-mode controller; returns
     (status, time, command)."""
     clock = plant[1]
     out = np.empty((7, 2))
@@ -196,7 +193,7 @@ def _run_sliding(positions, velocities, accelerations, dt, outer, outer_state, l
 @njit(cache=True)
 def _run_rmrc(positions, velocities, dt, law_arguments, rmrc_command, allocation, plant, frame,
               logs):
-    """The cycles of ``app.headless.run_closed_loop`` with RMRC (Eq. 24); returns (status,
+    """The cycles of ``app.loop.headless.run_closed_loop`` with RMRC (Eq. 24); returns (status,
     time, command)."""
     clock = plant[1]
     Kp, servo, geometry = law_arguments

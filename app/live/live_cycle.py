@@ -26,9 +26,9 @@ from control_core.laws import F_HAT, FORCE, SURFACE, SWITCHING
 from control_core.controllers import RMRC
 from control_core.trajectories import Trajectory
 
-from .compiled_loop import allocation_arguments, controller_supported, outer_arguments
-from .headless import Antagonistic
-from .messages import Mode
+from app.loop.allocators import Antagonistic
+from app.loop.compiled_loop import allocation_arguments, controller_supported, outer_arguments
+from app.wire.messages import Mode
 
 CHUNK = 100  # cycles of the trajectory sampled at once (about 40 us at 1 kHz: 0.4 us a cycle)
 _NO_TIP = np.full(2, np.nan)
