@@ -59,3 +59,4 @@ class RunResult:
     metrics: dict[str, float | None]
     slack_commands: int
     sidecar: dict = field(default_factory=dict)
+    shape: np.ndarray | None = None  # m, (rows, points, 3): the plant's own backbone, if any

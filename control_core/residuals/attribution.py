@@ -74,6 +74,9 @@ class RunData:
     command: Array  # (n, 4), NaN where unknown
     robot: Robot
     dq: Array | None = None  # (n, 2) logged velocities: the declared friction's path in a row
+    # what the force residual of this run keeps between model changes (``force_residual``'s
+    # ``memo``); not an input: ``replace`` starts a new one
+    memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
 
 # the smallest parameter worth a model term, per effect (in the fitted variable x)
@@ -165,7 +168,7 @@ def channel_residual(robot: Robot, run: RunData, channel: str,
     if channel == "free":  # the tip of free runs restarted from the measured state (0.5 s)
         return windowed_free_run(robot, run.t, run.q, run.tensions, run.tip, dq=run.dq)
     return force_residual(robot, run.t, run.q, run.tensions, window_s=window_s,
-                          dq=run.dq).residual
+                          dq=run.dq, memo=run.memo).residual
 
 
 def actuation_residual(t: Array, tensions: Array, command: Array, delay: float) -> Array:
@@ -232,6 +235,8 @@ class CandidateResult:
     # per fold: the held-out masks (one per run) and the parameter fitted without them
     fold_fits: list[tuple[list[Array], float]] = field(default_factory=list, repr=False)
     build: Callable[[Robot, float], Robot] | None = field(default=None, repr=False)
+    candidate: Candidate | None = field(default=None, repr=False)  # what was fitted
+    x: float = math.nan  # its fitted variable, all data
 
     def held_out(self, runs: Sequence["RunData"],
                  residual: Callable[[Robot, "RunData"], Array]) -> list[Array]:
@@ -358,7 +363,7 @@ def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: 
                            score=float(1.0 - mse_after / mse_before) if mse_before > 0 else 0.0,
                            p_value=p_value, dm_statistic=statistic, held_out_after=after,
                            robot=candidate.build(runs[0].robot, x_all), fold_fits=fold_fits,
-                           build=candidate.build)
+                           build=candidate.build, candidate=candidate, x=x_all)
 
 
 @dataclass
