@@ -36,6 +36,7 @@ from control_core.trajectory_files import bundled_trajectories, load_trajectory
 from drivers.base import SensorFrame
 
 from app import software_version
+from app.live.live_cycle import LiveCycle
 from app.live.timing import LatenessHistogram
 from app.loop.allocators import antagonistic
 from app.records.runlog import LIVE_COLUMNS, RunLogWriter
@@ -80,14 +81,18 @@ class ControlCore:
 
     def __init__(self, robot: Robot, params: ControllerParams, *, driver_name: str,
                  controller: str = Start().controller, settings: CoreSettings = CoreSettings(),
-                 recorder: RecorderFactory | None = None, open_loop: bool = False) -> None:
+                 recorder: RecorderFactory | None = None, open_loop: bool = False,
+                 compiled: bool = True) -> None:
         """``open_loop``: the driver ignores the tensions (a replay): nothing can be run, and
         the states show what the frames recorded (the desired tip, the command) instead of
-        running the controller."""
+        running the controller. ``compiled``: a cycle whose controller and allocation
+        ``app.live.live_cycle`` models is one compiled call (the same states as the objects');
+        False always runs the objects."""
         self.robot, self.params, self.settings = robot, params, settings
         self.driver_name, self.open_loop = driver_name, open_loop
         self.dt = 1.0 / params.rate
         self.allocator = antagonistic(robot)
+        self.live = LiveCycle(self.dt) if compiled else None
         self.recorder_factory = recorder
         self.mode = Mode.IDLE
         self.message = (f"{driver_name}: the recorded frames, open loop; it starts again at "
@@ -395,6 +400,9 @@ class ControlCore:
             output = spare.step(Observation(q=np.zeros(2), dq=np.zeros(2), tip=self.hold_point),
                                 self._reference(), self.dt)
             self.allocator(output.force)
+            if self.live is not None:  # and the compiled path's kernels, on another spare
+                self.live.warm_up(make_controller(kind, self.robot, self.params),
+                                  self.allocator, JogOffset(1.0, 1.0))
         for name in self.settings.trajectories:
             for smooth in (False, True):
                 self._checked_trajectory(name, self.settings.max_period, 1, smooth)
@@ -427,29 +435,35 @@ class ControlCore:
         """The tensions for this cycle and the state to publish (the step order above)."""
         self.seq += 1
         self.t = frame.t
-        finite = all(math.isfinite(v) for v in (*frame.q, *frame.dq, *frame.tensions))
+        finite = all(map(math.isfinite, (*_floats(frame.q), *_floats(frame.dq),
+                                         *_floats(frame.tensions))))
         if not finite and self.mode not in (Mode.RELAXED, Mode.FAULT):
             self.fault(f"non-finite sensor value at t = {frame.t:.3f} s: q {list(frame.q)}, "
                        f"dq {list(frame.dq)}, tensions {list(frame.tensions)}")
         tip = frame.tip
-        if tip is not None and not all(math.isfinite(v) for v in tip):
+        if tip is not None and not all(map(math.isfinite, _floats(tip))):
             tip = None  # a lost tracker sample: the outer loop holds its last correction
-        reference, output = None, None
+        desired, output = None, None
         if self.mode == Mode.RELAXED and not self.open_loop:
             tensions = self._released()
         elif self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
             tensions = self._minimum_tensions()  # (a replay plays its frames whatever they are)
         else:
-            reference = self._reference()
             try:
-                output = self.controller.step(Observation(q=frame.q, dq=frame.dq, tip=tip),
-                                              reference, self.dt)
-                tensions = self.allocator(output.force)
+                live = self.live
+                if live is not None and live.supports(self.controller, self.allocator):
+                    # the same kernels on the same state, in one call (app.live.live_cycle)
+                    tensions, desired, output = live.cycle(self, frame.q, frame.dq, tip)
+                else:
+                    reference = self._reference()
+                    desired = reference.p
+                    output = self.controller.step(Observation(q=frame.q, dq=frame.dq, tip=tip),
+                                                  reference, self.dt)
+                    tensions = self.allocator(output.force)
             except (ValueError, ArithmeticError) as error:
                 self.fault(f"controller: {error}")
-                tensions, reference, output = self._minimum_tensions(), None, None
+                tensions, desired, output = self._minimum_tensions(), None, None
         self.last_tensions = np.asarray(tensions, dtype=float).copy()
-        desired = None if reference is None else reference.p
         shown_command = tensions
         if self.open_loop:  # what the replayed run tracked and commanded (NaN: not recorded)
             desired = frame.recorded_desired
@@ -457,8 +471,7 @@ class ControlCore:
                              else frame.recorded_command)
         state = State(
             seq=self.seq, t=frame.t, mode=self.mode, q=_pair(frame.q), dq=_pair(frame.dq),
-            tensions=tuple(float(v) for v in frame.tensions),
-            command=tuple(float(v) for v in shown_command),
+            tensions=tuple(_floats(frame.tensions)), command=tuple(_floats(shown_command)),
             tip=None if tip is None else _pair(tip),
             tip_desired=None if desired is None else _pair(desired),
             f_hat=_pair(output.f_hat) if output is not None else (0.0, 0.0),
@@ -479,11 +492,11 @@ class ControlCore:
                 # first row; the reference's clock is run_time
                 self.recorder.write_row(frame.t - self.run_started_at, frame.q, frame.dq,
                                         frame.tensions, tip,
-                                        reference.p, tensions,
+                                        desired, tensions,
                                         (*_internals(frame, output),
                                          self.wall - self.run_wall_start))
             except (OSError, ValueError) as error:  # a full disk must not stop the control
-                self._hold(reference.p,
+                self._hold(desired,
                            f"recording failed, run stopped: {type(error).__name__}: {error}")
                 return tensions, state
         self._advance()
@@ -620,6 +633,11 @@ class _Approach:
         return Reference(p=self.start + self.delta * (3 * tau ** 2 - 2 * tau ** 3),
                          v=self.delta * (6 * tau - 6 * tau ** 2) / T,
                          a=self.delta * (6 - 12 * tau) / T ** 2)
+
+
+def _floats(values: object) -> list[float]:
+    """Python floats of an array or a sequence (at 1 kHz, numpy's scalars cost: a list)."""
+    return np.asarray(values, dtype=float).tolist()
 
 
 def _pair(values: object) -> tuple[float, float]:
