@@ -178,8 +178,15 @@ def _small_text(path: Path, what: str) -> str:
     return path.read_text(encoding="utf-8")
 
 
+# s: a peer not heard from for this long is gone (its liveliness tokens with it): a lost console
+# in control stops a run within it. 1 s lost consoles that were only starved: the browser test
+# saw its console "lost" at load averages of 5-9 on 2 cores (software-rendered pages, a second
+# console compiling its kernels), in three runs of four.
+LEASE_S = 3.0
+
+
 def zenoh_config(*, listen: str | None = None, connect: str | None = None,
-                 lease_s: float = 1.0, credentials: Credentials | None = None,
+                 lease_s: float = LEASE_S, credentials: Credentials | None = None,
                  users: UserTable | None = None, arm: str = "tdcr"):
     """A peer configuration on explicit endpoints only: no multicast or gossip scouting, so
     nothing leaves the endpoints named (loopback by default). ``lease_s`` bounds how long a
@@ -226,7 +233,7 @@ class ZenohBus(Bus):
     """Zenoh peer: ``listen`` on an endpoint (the control core) or ``connect`` to one."""
 
     def __init__(self, *, listen: str | None = None, connect: str | None = None,
-                 lease_s: float = 1.0, credentials: Credentials | None = None,
+                 lease_s: float = LEASE_S, credentials: Credentials | None = None,
                  users: UserTable | None = None, arm: str = "tdcr") -> None:
         import zenoh
 
