@@ -522,16 +522,27 @@ def made_worse(chosen: CandidateResult, runs: Sequence[RunData], alpha: float,
             if not both.any() or before[both].mean() >= FREE_SKILL * still[both].mean():
                 continue
         after = np.concatenate([_squared(a) for a in chosen.held_out(runs, residual)])
-        valid = np.isfinite(before) & np.isfinite(after)
-        ran_away = int(np.count_nonzero(np.isfinite(before) & ~np.isfinite(after)))
-        if not valid.any():
-            continue
-        _, p_value = diebold_mariano(after[valid], before[valid])
-        if p_value < threshold or ran_away > 0.05 * np.count_nonzero(np.isfinite(before)):
-            out.append({"channel": channel, "mse_before": float(before[valid].mean()),
-                        "mse_after": float(after[valid].mean()), "p_value": p_value,
-                        "ran_away": ran_away})
+        worse = worsened(channel, before, after, threshold)
+        if worse is not None:
+            out.append(worse)
     return out
+
+
+def worsened(channel: str, before: Array, after: Array, threshold: float) -> dict | None:
+    """What the pay-off rule reports of ``channel`` when its held-out squared residual
+    ``after`` a correction is significantly worse than ``before`` (a one-sided Diebold-Mariano
+    p below ``threshold``) or runs away (not finite) on more than 5 % of the samples; else
+    None."""
+    valid = np.isfinite(before) & np.isfinite(after)
+    ran_away = int(np.count_nonzero(np.isfinite(before) & ~np.isfinite(after)))
+    if not valid.any():
+        return None
+    _, p_value = diebold_mariano(after[valid], before[valid])
+    if p_value < threshold or ran_away > 0.05 * np.count_nonzero(np.isfinite(before)):
+        return {"channel": channel, "mse_before": float(before[valid].mean()),
+                "mse_after": float(after[valid].mean()), "p_value": p_value,
+                "ran_away": ran_away}
+    return None
 
 
 def _rival(chosen: CandidateResult | None, results: Sequence[CandidateResult],

@@ -24,7 +24,7 @@ from control_core.robot import Robot
 
 from .attribution import (MIN_SIZE, PAYOFF_CHANNELS, Attribution, Candidate, RunData, _blocks,
                           _catalogue, _fit, _squared, channel_residual, diebold_mariano,
-                          made_worse, sub_period_delay)
+                          made_worse, sub_period_delay, worsened)
 from .model_residuals import DEFAULT_WINDOW_S, window_persistence
 
 Array = np.ndarray
@@ -143,15 +143,9 @@ def _worse(channel: str, runs: Sequence[RunData], blocks: list[list[Array]],
         after = np.concatenate([_loss([channel_residual(r, run, other, window_s)
                                        for r, run in zip(robots, runs)], masks)
                                 for masks, robots in zip(blocks, after_robots)])
-        valid = np.isfinite(before) & np.isfinite(after)
-        ran_away = int(np.count_nonzero(np.isfinite(before) & ~np.isfinite(after)))
-        if not valid.any():
-            continue
-        _, p_value = diebold_mariano(after[valid], before[valid])
-        if p_value < threshold or ran_away > 0.05 * np.count_nonzero(np.isfinite(before)):
-            out.append({"channel": other, "mse_before": float(before[valid].mean()),
-                        "mse_after": float(after[valid].mean()), "p_value": p_value,
-                        "ran_away": ran_away})
+        worse = worsened(other, before, after, threshold)
+        if worse is not None:
+            out.append(worse)
     return out
 
 
