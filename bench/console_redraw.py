@@ -15,20 +15,14 @@ started is stopped by PID at the end.
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from live_figures import Window, free_port, stop_with_children
 
 
 def main() -> None:
@@ -47,7 +41,6 @@ def main() -> None:
     from playwright.sync_api import sync_playwright
 
     from app.wire.bus import ZenohBus
-    from app.wire.messages import Status, decode
 
     port, bus = free_port(), f"tcp/127.0.0.1:{free_port()}"
     records = tempfile.mkdtemp(prefix="tdcr-bench-")
@@ -80,36 +73,14 @@ def main() -> None:
             first.get_by_role("button", name="Start").click()
             first.get_by_text(re.compile(r"^RUNNING - ")).first.wait_for(timeout=120_000)
             peer = ZenohBus(connect=bus)
-            states, statuses = [0], []
-            peer.subscribe("tdcr/state", lambda key, payload: states.__setitem__(0, states[0] + 1))
-            peer.subscribe("tdcr/status", lambda key, payload: statuses.append(
-                decode(payload, expect=Status)))
-            time.sleep(2.0)  # the first statuses
-            start, states[0] = time.monotonic(), 0
-            missed_before = statuses[-1].late_cycles if statuses else 0
-            time.sleep(args.seconds)
-            elapsed = time.monotonic() - start
-            missed = statuses[-1].late_cycles - missed_before
-            load = os.getloadavg()
-            p50, p99, latest = statuses[-1].lateness_ms
+            figures = Window(peer).measure(args.seconds)
             print(f"{args.rate:g} Hz, {args.browsers} browsers{', Rerun' if args.rerun else ''}, "
-                  f"{elapsed:.0f} s, scheduling "
-                  f"{args.scheduling}: cycle start lateness since the core started p50 {p50:.3f} "
-                  f"ms, p99 {p99:.3f} ms, max {latest:.3f} ms; {states[0] / elapsed:.1f} states/s "
-                  f"received, {missed} control periods missed "
-                  f"({missed / (elapsed * statuses[-1].rate_hz) * 100:.3f} %); load average "
-                  f"{load[0]:.2f} / {load[1]:.2f} (1 / 5 min) on {os.cpu_count()} cores")
+                  f"scheduling {args.scheduling}, {figures}")
             browser.close()
     finally:
         if peer is not None:
             peer.close()
-        console.terminate()
-        try:
-            console.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            console.kill()
-        subprocess.run(["pkill", "-9", "-f", f"app.cli core --listen {bus} "],
-                       capture_output=True)
+        stop_with_children(console)  # and the core it started
 
 
 if __name__ == "__main__":

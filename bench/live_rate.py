@@ -15,18 +15,12 @@ started is stopped by PID at the end.
 from __future__ import annotations
 
 import argparse
-import os
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from live_figures import Window, free_port, stop_with_children
 
 
 def main() -> None:
@@ -37,7 +31,7 @@ def main() -> None:
     parser.add_argument("--scheduling", choices=("auto", "fifo", "normal"), default="auto")
     args = parser.parse_args()
     from app.wire.bus import ZenohBus
-    from app.wire.messages import Mode, Start, Status, TakeControl, decode, encode, keys
+    from app.wire.messages import Mode, Start, TakeControl, encode, keys
 
     names, bus = keys(), f"tcp/127.0.0.1:{free_port()}"
     core = subprocess.Popen([sys.executable, "-m", "app.cli", "core", "--listen", bus,
@@ -55,10 +49,8 @@ def main() -> None:
                 if time.monotonic() > deadline or core.poll() is not None:
                     raise
                 time.sleep(0.5)
-        states, statuses = [0], []
-        peer.subscribe(names["state"], lambda key, payload: states.__setitem__(0, states[0] + 1))
-        peer.subscribe(names["status"], lambda key, payload: statuses.append(
-            decode(payload, expect=Status)))
+        window = Window(peer, names["state"], names["status"])
+        statuses = window.statuses
         console = "bench"
         peer.declare_alive(f"{names['alive_console']}/{console}")
 
@@ -79,30 +71,13 @@ def main() -> None:
                                                     trajectory="circle", period=6.0,
                                                     cycles=20)))
         wait_for(lambda s: s.mode == Mode.RUNNING, "run")
-        time.sleep(2.0)  # the first statuses of the run
-        start, states[0] = time.monotonic(), 0
-        missed_before = statuses[-1].late_cycles
-        time.sleep(args.seconds)
-        elapsed = time.monotonic() - start
-        last = statuses[-1]
-        missed = last.late_cycles - missed_before
-        load = os.getloadavg()
-        p50, p99, latest = last.lateness_ms
-        print(f"tdcr core {args.rate:g} Hz, {args.controller}, {elapsed:.0f} s of a run, "
-              f"scheduling {args.scheduling}: {missed} control periods missed "
-              f"({missed / (elapsed * last.rate_hz) * 100:.3f} %), "
-              f"{states[0] / elapsed:.0f} states/s received; cycle start lateness since the "
-              f"core started p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {latest:.3f} ms; mode "
-              f"{last.mode.value}; load average {load[0]:.2f} / {load[1]:.2f} (1 / 5 min) on "
-              f"{os.cpu_count()} cores")
+        figures = window.measure(args.seconds)
+        print(f"tdcr core {args.rate:g} Hz, {args.controller}, scheduling {args.scheduling}, "
+              f"a run under way for {figures}")
     finally:
         if peer is not None:
             peer.close()
-        core.terminate()
-        try:
-            core.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            core.kill()
+        stop_with_children(core)
 
 
 if __name__ == "__main__":

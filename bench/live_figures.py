@@ -1,0 +1,70 @@
+"""What the live benchmarks share (``live_rate.py``, ``console_redraw.py``): a free loopback port,
+the measurement window on a core's bus, and stopping a process with the ones it started."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import time
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Window:
+    """Counts the core's states and keeps its statuses, from a peer on its bus."""
+
+    def __init__(self, peer, state_key: str = "tdcr/state",
+                 status_key: str = "tdcr/status") -> None:
+        from app.wire.messages import Status, decode
+
+        self.states, self.statuses = 0, []
+        peer.subscribe(state_key, lambda key, payload: self._count())
+        peer.subscribe(status_key, lambda key, payload: self.statuses.append(
+            decode(payload, expect=Status)))
+
+    def _count(self) -> None:
+        self.states += 1
+
+    def measure(self, seconds: float) -> str:
+        """Listen ``seconds`` (after 2 s for the first statuses); the figures, in words: states
+        received per second, control periods missed and their share, the core's cycle-start
+        lateness since it started, the machine's load."""
+        time.sleep(2.0)
+        start, self.states = time.monotonic(), 0
+        missed_before = self.statuses[-1].late_cycles if self.statuses else 0
+        time.sleep(seconds)
+        elapsed = time.monotonic() - start
+        last = self.statuses[-1]
+        missed = last.late_cycles - missed_before
+        lateness = ("not measured (the driver paces the loop)" if last.lateness_ms is None else
+                    "p50 {:.3f} ms, p99 {:.3f} ms, max {:.3f} ms".format(*last.lateness_ms))
+        load = os.getloadavg()
+        return (f"{elapsed:.0f} s: cycle start lateness since the core started {lateness}; "
+                f"{self.states / elapsed:.1f} states/s received, {missed} control periods missed "
+                f"({missed / (elapsed * last.rate_hz) * 100:.3f} %); mode {last.mode.value}; "
+                f"load average {load[0]:.2f} / {load[1]:.2f} (1 / 5 min) on {os.cpu_count()} "
+                "cores")
+
+
+def stop_with_children(process: subprocess.Popen) -> None:
+    """Stop ``process`` and what it started (a console's core), by PID: the children are found
+    while it still runs."""
+    out = subprocess.run(["pgrep", "-P", str(process.pid)], capture_output=True, text=True)
+    children = [int(pid) for pid in out.stdout.split()]
+    process.terminate()
+    try:
+        process.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+    for pid in children:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:  # it ended with its parent
+            pass
