@@ -10,9 +10,12 @@ alone).
 RMRC's cycle is ``laws.rmrc_law`` itself.
 
 ``live_sliding`` and ``live_rmrc`` are a live core's cycle (``app.live.core.ControlCore.cycle``)
-in one call each: the jog (``jog.jog_step``) on top of the mode's reference - a hold point, the
-smoothstep approach or a row of the trajectory sampled ahead - then the controller and the
-allocation, all into arrays the caller keeps from cycle to cycle (nothing allocated).
+in one call each: the check that the sensors are finite, the jog (``jog.jog_step``) on top of
+the mode's reference - a hold point, the smoothstep approach or a row of the trajectory sampled
+ahead - then the controller and the allocation, all into arrays the caller keeps from cycle to
+cycle (nothing allocated). Every argument is an object the caller keeps (this cycle's numbers
+are written into its arrays), so that it can bind the arguments and the compiled overload once
+and pass no new object per cycle.
 """
 
 from __future__ import annotations
@@ -95,29 +98,60 @@ def live_reference(base: int, hold: np.ndarray, approach: np.ndarray, table: np.
         reference[0, k], reference[1, k], reference[2, k] = p + jog[0, k], v + jog_velocity[k], a
 
 
-@njit(cache=True)
-def live_sliding(q: np.ndarray, dq: np.ndarray, tip: np.ndarray, base: int, hold: np.ndarray,
-                 approach: np.ndarray, table: np.ndarray, row: int, jog: np.ndarray,
-                 jog_rate: float, dt: float, outer: tuple, outer_state: np.ndarray,
-                 law_arguments: tuple, allocation: tuple, scratch: np.ndarray,
-                 reference: np.ndarray, joint: np.ndarray, out: np.ndarray,
-                 command: np.ndarray) -> bool:
-    """A live cycle with a sliding-mode controller: ``live_reference``, ``sliding_cycle``,
-    ``allocate_into``; False where F_d is not finite. ``scratch`` (2,): the jog's velocity."""
-    live_reference(base, hold, approach, table, row, jog, jog_rate, dt, scratch, reference)
-    sliding_cycle(q, dq, tip, reference[0], reference[1], reference[2], dt, outer, outer_state,
-                  law_arguments, joint, out)
-    return allocate_into(out[FORCE, 0], out[FORCE, 1], allocation, command)
+# what ``live_sliding`` and ``live_rmrc`` return
+LIVE_OK, SENSORS_NOT_FINITE, FORCE_NOT_FINITE = 0, 1, 2
+# ``sensors`` of a live cycle: q (2), dq (2), the measured tensions (4), the tip (2, NaN: no sample)
+SENSOR_Q, SENSOR_DQ, SENSOR_TENSIONS = slice(0, 2), slice(2, 4), slice(4, 8)
+SENSOR_TIP = slice(8, 10)
+SENSORS = 10
 
 
 @njit(cache=True)
-def live_rmrc(q: np.ndarray, dq: np.ndarray, tip: np.ndarray, base: int, hold: np.ndarray,
-              approach: np.ndarray, table: np.ndarray, row: int, jog: np.ndarray,
-              jog_rate: float, dt: float, law_arguments: tuple, rmrc_command: np.ndarray,
-              allocation: tuple, scratch: np.ndarray, reference: np.ndarray, out: np.ndarray,
-              command: np.ndarray) -> bool:
-    """A live cycle with RMRC: ``live_reference``, ``laws.rmrc_law``, ``allocate_into``."""
-    live_reference(base, hold, approach, table, row, jog, jog_rate, dt, scratch, reference)
+def sensors_finite(sensors: np.ndarray) -> bool:
+    """Whether q, dq and the measured tensions of ``sensors`` are finite (the tip may be NaN:
+    no sample)."""
+    for i in range(8):
+        if not math.isfinite(sensors[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def live_sliding(sensors: np.ndarray, where: np.ndarray, hold: np.ndarray,
+                 approach: np.ndarray, table: np.ndarray, jog: np.ndarray, jog_rate: float,
+                 dt: float, outer: tuple, outer_state: np.ndarray, law_arguments: tuple,
+                 allocation: tuple, scratch: np.ndarray, reference: np.ndarray,
+                 joint: np.ndarray, out: np.ndarray, command: np.ndarray) -> int:
+    """A live cycle with a sliding-mode controller: the sensors' check, ``live_reference``,
+    ``sliding_cycle``, ``allocate_into``. ``sensors`` as ``SENSORS``, ``where`` = [base, row];
+    ``scratch`` (2,): the jog's velocity. Returns ``LIVE_OK``, ``SENSORS_NOT_FINITE`` (nothing
+    stepped, nothing written) or ``FORCE_NOT_FINITE`` (F_d in ``command[:2]``)."""
+    if not sensors_finite(sensors):
+        return SENSORS_NOT_FINITE
+    live_reference(where[0], hold, approach, table, where[1], jog, jog_rate, dt, scratch,
+                   reference)
+    sliding_cycle(sensors[0:2], sensors[2:4], sensors[8:10], reference[0], reference[1],
+                  reference[2], dt, outer, outer_state, law_arguments, joint, out)
+    if allocate_into(out[FORCE, 0], out[FORCE, 1], allocation, command):
+        return LIVE_OK
+    return FORCE_NOT_FINITE
+
+
+@njit(cache=True)
+def live_rmrc(sensors: np.ndarray, where: np.ndarray, hold: np.ndarray, approach: np.ndarray,
+              table: np.ndarray, jog: np.ndarray, jog_rate: float, dt: float,
+              law_arguments: tuple, rmrc_command: np.ndarray, allocation: tuple,
+              scratch: np.ndarray, reference: np.ndarray, out: np.ndarray,
+              command: np.ndarray) -> int:
+    """A live cycle with RMRC: the sensors' check, ``live_reference``, ``laws.rmrc_law``,
+    ``allocate_into``; returns as ``live_sliding``."""
+    if not sensors_finite(sensors):
+        return SENSORS_NOT_FINITE
+    live_reference(where[0], hold, approach, table, where[1], jog, jog_rate, dt, scratch,
+                   reference)
     Kp, servo, geometry = law_arguments
-    rmrc_law(q, dq, tip, reference[0], reference[1], dt, Kp, servo, geometry, rmrc_command, out)
-    return allocate_into(out[FORCE, 0], out[FORCE, 1], allocation, command)
+    rmrc_law(sensors[0:2], sensors[2:4], sensors[8:10], reference[0], reference[1], dt, Kp,
+             servo, geometry, rmrc_command, out)
+    if allocate_into(out[FORCE, 0], out[FORCE, 1], allocation, command):
+        return LIVE_OK
+    return FORCE_NOT_FINITE

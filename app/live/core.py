@@ -29,8 +29,10 @@ import numpy as np
 
 from control_core import (CONTROLLER_KINDS, ConfigError, Controller, Observation, Robot,
                           WorkspaceError, make_controller)
+from control_core.cycle import FORCE_NOT_FINITE, LIVE_OK, SENSORS_NOT_FINITE
 from control_core.gains import ControllerParams
 from control_core.jog import Jog as JogOffset
+from control_core.laws import F_HAT, FORCE, SURFACE, SWITCHING
 from control_core.trajectories import Reference, Trajectory, check_workspace
 from control_core.trajectory_files import bundled_trajectories, load_trajectory
 from drivers.base import SensorFrame
@@ -435,55 +437,85 @@ class ControlCore:
         """The tensions for this cycle and the state to publish (the step order above)."""
         self.seq += 1
         self.t = frame.t
-        finite = all(map(math.isfinite, (*_floats(frame.q), *_floats(frame.dq),
-                                         *_floats(frame.tensions))))
-        if not finite and self.mode not in (Mode.RELAXED, Mode.FAULT):
-            self.fault(f"non-finite sensor value at t = {frame.t:.3f} s: q {list(frame.q)}, "
-                       f"dq {list(frame.dq)}, tensions {list(frame.tensions)}")
+        mode = self.mode
         tip = frame.tip
         if tip is not None and not all(map(math.isfinite, _floats(tip))):
             tip = None  # a lost tracker sample: the outer loop holds its last correction
         desired, output = None, None
-        if self.mode == Mode.RELAXED and not self.open_loop:
-            tensions = self._released()
-        elif self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
-            tensions = self._minimum_tensions()  # (a replay plays its frames whatever they are)
-        else:
+        shown = shown_desired = None  # the state's command and tip_desired, where known here
+        live = self.live
+        if (live is not None and mode is not _RELAXED and mode is not _FAULT
+                and not self.open_loop and live.supports(self.controller, self.allocator)):
+            # the objects' steps below, on the same state, in one call (app.live.live_cycle);
+            # the state is read off its arrays, a list each
+            reason = None
             try:
-                live = self.live
-                if live is not None and live.supports(self.controller, self.allocator):
-                    # the same kernels on the same state, in one call (app.live.live_cycle)
-                    tensions, desired, output = live.cycle(self, frame.q, frame.dq, tip)
-                else:
+                status = live.cycle(self, frame.q, frame.dq, frame.tensions, tip)
+            except (ValueError, ArithmeticError) as error:
+                status, reason = FORCE_NOT_FINITE, f"controller: {error}"
+            if status == LIVE_OK:
+                sensors, rows = live.sensors.tolist(), live.out.tolist()
+                q, dq, measured = (sensors[0], sensors[1]), (sensors[2], sensors[3]), sensors[4:8]
+                tensions, shown = live.command.copy(), live.command.tolist()
+                desired, output = live.reference[0], live.output
+                shown_desired = (*live.reference[0].tolist(),)
+                f_hat, switching = (*rows[F_HAT],), (*rows[SWITCHING],)
+                s, force = (*rows[SURFACE],), (*rows[FORCE],)
+            else:
+                q, dq, measured = _pair(frame.q), _pair(frame.dq), _floats(frame.tensions)
+                if status == SENSORS_NOT_FINITE:
+                    reason = self._not_finite(frame)
+                elif reason is None:
+                    reason = ("controller: generalized force is not finite: "
+                              f"{live.command[:2].tolist()}")
+                self.fault(reason)
+                tensions = self._minimum_tensions()
+                f_hat = switching = s = force = (0.0, 0.0)
+        else:
+            q, dq, measured = _pair(frame.q), _pair(frame.dq), _floats(frame.tensions)
+            if (not all(map(math.isfinite, (*q, *dq, *measured)))
+                    and self.mode not in (Mode.RELAXED, Mode.FAULT)):
+                self.fault(self._not_finite(frame))
+            if self.mode == Mode.RELAXED and not self.open_loop:
+                tensions = self._released()
+            elif self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
+                # (a replay plays its frames whatever they are)
+                tensions = self._minimum_tensions()
+            else:
+                try:
                     reference = self._reference()
                     desired = reference.p
                     output = self.controller.step(Observation(q=frame.q, dq=frame.dq, tip=tip),
                                                   reference, self.dt)
                     tensions = self.allocator(output.force)
-            except (ValueError, ArithmeticError) as error:
-                self.fault(f"controller: {error}")
-                tensions, desired, output = self._minimum_tensions(), None, None
+                except (ValueError, ArithmeticError) as error:
+                    self.fault(f"controller: {error}")
+                    tensions, desired, output = self._minimum_tensions(), None, None
+            if output is None:
+                f_hat = switching = s = force = (0.0, 0.0)
+            else:
+                f_hat, switching = _pair(output.f_hat), _pair(output.switching)
+                s, force = _pair(output.s), _pair(output.force)
         self.last_tensions = np.asarray(tensions, dtype=float).copy()
-        shown_command = tensions
         if self.open_loop:  # what the replayed run tracked and commanded (NaN: not recorded)
             desired = frame.recorded_desired
-            shown_command = (np.full(4, np.nan) if frame.recorded_command is None
-                             else frame.recorded_command)
+            shown = _floats(np.full(4, np.nan) if frame.recorded_command is None
+                            else frame.recorded_command)
+        elif shown is None:
+            shown = _floats(tensions)
+        if shown_desired is None and desired is not None:
+            shown_desired = _pair(desired)
+        mode = self.mode  # (a fault above changed it)
         state = State(
-            seq=self.seq, t=frame.t, mode=self.mode, q=_pair(frame.q), dq=_pair(frame.dq),
-            tensions=tuple(_floats(frame.tensions)), command=tuple(_floats(shown_command)),
-            tip=None if tip is None else _pair(tip),
-            tip_desired=None if desired is None else _pair(desired),
-            f_hat=_pair(output.f_hat) if output is not None else (0.0, 0.0),
-            switching=_pair(output.switching) if output is not None else (0.0, 0.0),
-            s=_pair(output.s) if output is not None else (0.0, 0.0),
-            run_time=self.run_time if self.mode == Mode.RUNNING else None,
-            force=_pair(output.force) if output is not None else (0.0, 0.0),
+            seq=self.seq, t=frame.t, mode=mode, q=q, dq=dq, tensions=(*measured,),
+            command=(*shown,), tip=None if tip is None else _pair(tip), tip_desired=shown_desired,
+            f_hat=f_hat, switching=switching, s=s,
+            run_time=self.run_time if mode is _RUNNING else None, force=force,
             true_friction=(None if frame.true_friction is None
                            else _pair(frame.true_friction)),
             backbone=(None if frame.backbone is None
                       else tuple(tuple(row) for row in frame.backbone.tolist())))
-        if self.recorder is not None and self.mode == Mode.RUNNING:
+        if self.recorder is not None and mode is _RUNNING:
             try:
                 if self.run_started_at is None:  # the run's first row: its clock starts
                     self.run_started_at, self.run_wall_start = frame.t, self.wall
@@ -501,6 +533,10 @@ class ControlCore:
                 return tensions, state
         self._advance()
         return tensions, state
+
+    def _not_finite(self, frame: SensorFrame) -> str:
+        return (f"non-finite sensor value at t = {frame.t:.3f} s: q {list(frame.q)}, "
+                f"dq {list(frame.dq)}, tensions {list(frame.tensions)}")
 
     def status(self) -> Status:
         self.status_changed = False
@@ -532,11 +568,12 @@ class ControlCore:
 
     def _advance(self) -> None:
         """Move the mode's clock by one cycle, and change mode where a phase ends."""
-        if self.mode == Mode.APPROACH:
+        mode = self.mode
+        if mode is _APPROACH:
             self.approach.elapsed += self.dt
             if self.approach.elapsed >= self.approach.duration:
                 self._begin_run()
-        elif self.mode == Mode.RUNNING:
+        elif mode is _RUNNING:
             self.run_time += self.dt
             if self.run_time >= self.trajectory.duration:
                 self._hold(self.trajectory.end_point + self.jog.offset,
@@ -662,6 +699,9 @@ def _internals(frame: SensorFrame, output) -> np.ndarray:
     return np.array([*truth, *output.f_hat, *output.switching, *output.s, *output.force])
 
 
+# the modes a cycle compares with, looked up once: on Python 3.11 an enum member's lookup
+# (``Mode.RUNNING``) costs about 0.2 us, and a cycle makes a dozen
+_APPROACH, _RUNNING, _RELAXED, _FAULT = Mode.APPROACH, Mode.RUNNING, Mode.RELAXED, Mode.FAULT
 STALL = 0.25  # s: a cycle this late is a stall of the core, said in the status
 MAX_LOAD_G = 200.0  # g: a switched load at most twice the paper's largest
 NAME_LIMIT = 64  # characters of a console's name a message repeats

@@ -39,7 +39,6 @@ import re
 import threading
 import time
 from typing import Callable
-from dataclasses import replace
 
 import msgspec
 import numpy as np
@@ -245,7 +244,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                     core.fault(f"driver: {type(error).__name__}: {error}")
                     driver_ok = _close(driver)
             if not driver_ok:  # keep the clock going on the last frame
-                frame = replace(frame, t=frame.t + dt)
+                frame = msgspec.structs.replace(frame, t=frame.t + dt)
             # 4. publish
             bus.publish(names["state"], encode(state))
             now = time.monotonic()

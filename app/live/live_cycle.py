@@ -1,5 +1,6 @@
-"""The live core's cycle as one compiled call: ``ControlCore.cycle``'s reference, controller and
-allocation (``control_core.cycle.live_sliding`` / ``live_rmrc``), where it models them.
+"""The live core's cycle as one compiled call: ``ControlCore.cycle``'s sensor check, reference,
+controller and allocation (``control_core.cycle.live_sliding`` / ``live_rmrc``), where it
+models them.
 
 The objects' path costs about 150 us a cycle in Python around some 10 us of arithmetic (the
 trajectory's ``sample`` alone is a vectorised evaluation of one point; the jog, the outer loop,
@@ -10,17 +11,27 @@ can take turns and give the same states (``tests/test_core.py``). The trajectory
 ``CHUNK`` cycles ahead, at the times the core's run clock will read (the same sums of dt), so a
 cycle reads a row; the chunk is sampled again when the clock does not read what it expected.
 
+Why the arguments are bound (``_Binding``): numba's dispatcher types every argument of every
+call, and a tuple of ~30 arrays and floats (the controller's ``law_arguments``) costs it
+microseconds each time - at 1 kHz, as much as the law's arithmetic. The kernel's arguments are
+all objects this path keeps, so they are gathered, typed and their compiled overload looked up
+once per controller, allocator, jog or controller reset (each of which replaces some of them),
+and a cycle writes its numbers into ``sensors`` and ``where`` and calls that overload with the
+one tuple. The overload is the one the dispatcher itself would pick for those types
+(``Dispatcher.compile``, which loads it from numba's cache like a call does).
+
 It covers the sliding-mode controllers and RMRC with Eq. (12)'s allocation
 (``compiled_loop.controller_supported``); anything else runs the objects.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import math
+from typing import Callable, NamedTuple
 
 import numpy as np
 
-from control_core.cycle import (APPROACH_BASE, HOLD_BASE, TABLE_BASE, live_rmrc,
+from control_core.cycle import (APPROACH_BASE, HOLD_BASE, SENSORS, TABLE_BASE, live_rmrc,
                                 live_sliding)
 from control_core.laws import F_HAT, FORCE, SURFACE, SWITCHING
 from control_core.controllers import RMRC
@@ -30,8 +41,8 @@ from app.loop.allocators import Antagonistic
 from app.loop.compiled_loop import allocation_arguments, controller_supported, outer_arguments
 from app.wire.messages import Mode
 
+_APPROACH, _RUNNING = Mode.APPROACH, Mode.RUNNING  # (an enum member's lookup costs, on 3.11)
 CHUNK = 100  # cycles of the trajectory sampled at once (about 40 us at 1 kHz: 0.4 us a cycle)
-_NO_TIP = np.full(2, np.nan)
 
 
 class LiveOutput(NamedTuple):
@@ -43,11 +54,22 @@ class LiveOutput(NamedTuple):
     s: np.ndarray
 
 
+class _Binding(NamedTuple):
+    """A kernel's arguments and its compiled overload for them, and what they were built from
+    (the binding holds while each is the very object it was)."""
+
+    sources: tuple
+    call: Callable[..., int]
+    arguments: tuple
+
+
 class LiveCycle:
     """The compiled path of one live core (its buffers, kept across cycles)."""
 
     def __init__(self, dt: float) -> None:
         self.dt = dt
+        # this cycle's inputs: the sensors (``control_core.cycle.SENSORS``), [base, row]
+        self.sensors, self.where = np.zeros(SENSORS), np.zeros(2, dtype=np.int64)
         self.hold, self.approach = np.zeros(2), np.zeros(6)
         self.table, self.times = np.zeros((CHUNK, 3, 2)), np.full(CHUNK, np.nan)
         self.row, self.trajectory = CHUNK, None  # the next row; the trajectory sampled
@@ -55,56 +77,75 @@ class LiveCycle:
         self.joint, self.out, self.command = np.zeros((3, 2)), np.zeros((7, 2)), np.zeros(4)
         self.output = LiveOutput(self.out[FORCE], self.out[F_HAT], self.out[SWITCHING],
                                  self.out[SURFACE])
-        self._constants: tuple[object, object, tuple, tuple] | None = None
+        self._binding: _Binding | None = None
 
     def supports(self, controller: object, allocator: object) -> bool:
         """Whether this path models the controller and the allocation (checked every cycle:
         either may be swapped or patched between two)."""
         return type(allocator) is Antagonistic and controller_supported(controller) is None
 
-    def cycle(self, core: object, q: np.ndarray, dq: np.ndarray,
-              tip: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, LiveOutput]:
-        """The tensions (a new array), the desired tip and the output of this cycle; raises
-        ValueError where F_d is not finite (the core faults)."""
-        mode, base, row = core.mode, HOLD_BASE, 0
-        if mode == Mode.APPROACH:
-            approach, base = core.approach, APPROACH_BASE
+    def cycle(self, core: object, q: np.ndarray, dq: np.ndarray, tensions: np.ndarray,
+              tip: np.ndarray | None) -> int:
+        """Run this cycle: ``control_core.cycle.LIVE_OK`` (the tensions in ``command``, the
+        desired tip in ``reference[0]``, the output in ``output``), ``SENSORS_NOT_FINITE``
+        (nothing stepped) or ``FORCE_NOT_FINITE`` (F_d in ``command[:2]``)."""
+        mode, where = core.mode, self.where
+        if mode is _APPROACH:
+            approach, where[0], where[1] = core.approach, APPROACH_BASE, 0
             self.approach[:2], self.approach[2:4] = approach.start, approach.delta
             self.approach[4], self.approach[5] = approach.duration, approach.elapsed
-        elif mode == Mode.RUNNING:
-            base, row = TABLE_BASE, self._row(core.trajectory, core.run_time)
+        elif mode is _RUNNING:
+            where[0], where[1] = TABLE_BASE, self._row(core.trajectory, core.run_time)
         else:
+            where[0], where[1] = HOLD_BASE, 0
             self.hold[:] = core.hold_point
-        if not self._call(core.controller, core.allocator, core.jog, base, row, q, dq,
-                          _NO_TIP if tip is None else tip):
-            raise ValueError(f"generalized force is not finite: {self.command[:2].tolist()}")
-        return self.command.copy(), self.reference[0], self.output
+        sensors = self.sensors
+        sensors[0:2], sensors[2:4], sensors[4:8] = q, dq, tensions
+        if tip is None:
+            sensors[8] = sensors[9] = math.nan  # no sample: the outer loop holds
+        else:
+            sensors[8:10] = tip
+        binding = self._bind(core.controller, core.allocator, core.jog)
+        return binding.call(*binding.arguments)
 
     def warm_up(self, controller: object, allocator: object, jog: object) -> None:
         """Load the kernels this path calls for ``controller`` (a spare: its state moves) before
         the loop starts: one cycle at rest."""
         if self.supports(controller, allocator):
-            self._call(controller, allocator, jog, HOLD_BASE, 0, np.zeros(2), np.zeros(2),
-                       _NO_TIP)
-            self._constants = None
+            self.sensors[:8], self.sensors[8:] = 0.0, math.nan
+            self.where[:] = HOLD_BASE, 0
+            binding = self._bind(controller, allocator, jog)
+            binding.call(*binding.arguments)
+            self._binding = None
 
-    def _call(self, controller: object, allocator: object, jog: object, base: int, row: int,
-              q: np.ndarray, dq: np.ndarray, tip: np.ndarray) -> bool:
-        constants = self._constants
-        if constants is None or constants[0] is not controller or constants[1] is not allocator:
-            outer = () if type(controller) is RMRC else outer_arguments(controller)
-            constants = self._constants = (controller, allocator, outer,
-                                           allocation_arguments(allocator))
-        if type(controller) is RMRC:
-            return live_rmrc(q, dq, tip, base, self.hold, self.approach, self.table, row,
-                             jog.state, jog.max_rate_m_s, self.dt, controller.law_arguments,
-                             controller.command, constants[3], self.scratch, self.reference,
-                             self.out, self.command)
-        return live_sliding(q, dq, tip, base, self.hold, self.approach, self.table, row,
-                            jog.state, jog.max_rate_m_s, self.dt, constants[2],
-                            controller.outer_loop.state, controller.law_arguments,
-                            constants[3], self.scratch, self.reference, self.joint, self.out,
-                            self.command)
+    def _bind(self, controller: object, allocator: object, jog: object) -> _Binding:
+        """The kernel's arguments for these objects, built again where any was replaced."""
+        rmrc = type(controller) is RMRC
+        state = controller.command if rmrc else controller.outer_loop.state
+        law_arguments, binding = controller.law_arguments, self._binding
+        if binding is not None:
+            bound = binding.sources
+            if (controller is bound[0] and allocator is bound[1] and jog is bound[2]
+                    and jog.state is bound[3] and law_arguments is bound[4]
+                    and state is bound[5]):
+                return binding
+        sources = (controller, allocator, jog, jog.state, law_arguments, state)
+        common = (self.sensors, self.where, self.hold, self.approach, self.table, jog.state,
+                  float(jog.max_rate_m_s), float(self.dt))
+        allocation = allocation_arguments(allocator)
+        if rmrc:
+            kernel = live_rmrc
+            arguments = (*common, law_arguments, state, allocation, self.scratch,
+                         self.reference, self.out, self.command)
+        else:
+            kernel = live_sliding
+            arguments = (*common, outer_arguments(controller), state, law_arguments,
+                         allocation, self.scratch, self.reference, self.joint, self.out,
+                         self.command)
+        # the overload a call with these arguments dispatches to (compiled or loaded once)
+        call = kernel.compile(tuple(kernel.typeof_pyval(a) for a in arguments))
+        self._binding = _Binding(sources, call, arguments)
+        return self._binding
 
     def _row(self, trajectory: Trajectory, run_time: float) -> int:
         """The table's row sampled at ``run_time``, sampling the next chunk where needed."""

@@ -73,7 +73,7 @@ def plant_supported(driver: object, allocator: object) -> str | None:
 
 
 def _patched(instance: object, *methods: str) -> bool:
-    return any(name in vars(instance) for name in methods)
+    return not vars(instance).keys().isdisjoint(methods)  # (the live core asks every cycle)
 
 
 def allocation_arguments(allocator: object) -> tuple[bool, float, float]:

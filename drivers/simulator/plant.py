@@ -101,6 +101,10 @@ class Simulator(Driver):
         self._no_draws = np.zeros(4)
         # the compiled step's (kernels.plant_cycle) scratch, kept across cycles
         self._draws, self._readings = np.zeros(6), np.empty((2, 2))
+        # its views: the cells', the tracker's after the cells' or alone (made once: a slice
+        # is an object a cycle would make)
+        self._cell_draws = self._draws[:4]
+        self._tracker_draws = (self._draws[0:2], self._draws[4:6])
         self._clock, self._counters = np.zeros(2), np.zeros(2, dtype=np.int64)
         self.reset(spec.seed)
 
@@ -200,11 +204,10 @@ class Simulator(Driver):
         views of one new array (a caller may keep the frame)."""
         sensors, z = self.spec.sensors, self._draws
         if sensors.tension_noise > 0.0:  # the simulator's order: the cells, then the tracker
-            self.rng.standard_normal(out=z[:4])
+            self.rng.standard_normal(out=self._cell_draws)
         if sensors.tracker_noise > 0.0 and tracker_due(self.t + self.dt, self.next_tracker_sample,
                                                        sensors.tracker_rate)[0]:
-            used = 4 if sensors.tension_noise > 0.0 else 0
-            self.rng.standard_normal(out=z[used:used + 2])
+            self.rng.standard_normal(out=self._tracker_draws[sensors.tension_noise > 0.0])
         clock, counters = self._clock, self._counters
         clock[0], clock[1], counters[0] = self.t, self.next_tracker_sample, self.slack_count
         frame = np.empty(FRAME_SIZE)
