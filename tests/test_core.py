@@ -249,13 +249,16 @@ class FlakySimulator(Simulator):
         super().close()
 
 
+@pytest.mark.parametrize("compiled", [True, False])  # (the compiled cycle checks in its kernel)
 @pytest.mark.parametrize("failure, reason", [("nan", "non-finite sensor value"),
                                              ("raise", "driver: ConnectionError: amplifier")])
-def test_sensor_and_driver_failures_fault_safely_and_reset_recovers(tmp_path, failure, reason):
+def test_sensor_and_driver_failures_fault_safely_and_reset_recovers(tmp_path, failure, reason,
+                                                                    compiled):
     robot, params = load_robot("experiment"), load_controller("experiment")
     driver = FlakySimulator(robot, load_plant("ideal"), rate=params.rate, bad_at=150,
                             failure=failure)
-    h = Harness(tmp_path, driver=driver).at(5, START).at(260, Reset()).run(320)
+    h = Harness(tmp_path, driver=driver, compiled=compiled)
+    h.at(5, START).at(260, Reset()).run(320)
     assert h.modes()[:4] == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.FAULT]
     faulted = [s for s in h.states if s.mode == Mode.FAULT]
     np.testing.assert_array_equal(commands(faulted), robot.limits.pretension)
