@@ -32,9 +32,14 @@ class Window:
         self.states += 1
 
     def measure(self, seconds: float) -> str:
-        """Listen ``seconds`` (after 2 s for the first statuses); the figures, in words: states
-        received per second, control periods missed and their share, the core's cycle-start
-        lateness since it started, the machine's load."""
+        """Listen ``seconds`` (after 2 s for the first statuses); the figures, in words."""
+        return self.figures(seconds)["words"]
+
+    def figures(self, seconds: float) -> dict:
+        """Listen ``seconds`` (after 2 s for the first statuses): states received per second,
+        control periods missed and their share, the core's cycle-start lateness since it
+        started (ms: p50, p99, max; None where the driver paces the loop), the machine's load,
+        and all of them in words (``words``)."""
         time.sleep(2.0)
         start, self.states = time.monotonic(), 0
         missed_before = self.statuses[-1].late_cycles if self.statuses else 0
@@ -45,11 +50,14 @@ class Window:
         lateness = ("not measured (the driver paces the loop)" if last.lateness_ms is None else
                     "p50 {:.3f} ms, p99 {:.3f} ms, max {:.3f} ms".format(*last.lateness_ms))
         load = os.getloadavg()
-        return (f"{elapsed:.0f} s: cycle start lateness since the core started {lateness}; "
-                f"{self.states / elapsed:.1f} states/s received, {missed} control periods missed "
-                f"({missed / (elapsed * last.rate_hz) * 100:.3f} %); mode {last.mode.value}; "
-                f"load average {load[0]:.2f} / {load[1]:.2f} (1 / 5 min) on {os.cpu_count()} "
-                "cores")
+        share = missed / (elapsed * last.rate_hz)
+        words = (f"{elapsed:.0f} s: cycle start lateness since the core started {lateness}; "
+                 f"{self.states / elapsed:.1f} states/s received, {missed} control periods "
+                 f"missed ({share * 100:.3f} %); mode {last.mode.value}; load average "
+                 f"{load[0]:.2f} / {load[1]:.2f} (1 / 5 min) on {os.cpu_count()} cores")
+        return {"seconds": elapsed, "states_per_s": self.states / elapsed, "missed": missed,
+                "share": share, "lateness_ms": last.lateness_ms, "mode": last.mode.value,
+                "load": load, "words": words}
 
 
 def stop_with_children(process: subprocess.Popen) -> None:
