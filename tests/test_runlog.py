@@ -555,3 +555,23 @@ def test_a_log_cut_short_or_never_closed_says_so_when_read(tmp_path):
     write_run(tmp_path / "foreign", robot.sidecar(), columns)  # another tool's log: no claim
     assert read_run(tmp_path / "foreign.csv").cut_short is None
     assert main(["rerun", str(tmp_path / "killed.csv"), "--out", str(tmp_path / "k.rrd")]) == 0
+
+
+def test_the_writers_one_row_rules_accept_exactly_the_rows_the_block_check_accepts():
+    """``write_row`` checks a row with ``_RowRules`` (plain Python: the block check costs ~250 us
+    a row at 1 kHz) and asks the block check only for a refusal's words: the two must agree on
+    every row, whichever rule it breaks."""
+    from app.records.runlog import LIVE_COLUMNS, _first_problem, _RowRules
+
+    columns = BASE_COLUMNS + LIVE_COLUMNS
+    rules, rng = _RowRules(columns), np.random.default_rng(7)
+    accepted = refused = 0
+    for _ in range(4000):
+        row = rng.uniform(0.0, 2.0, len(columns))
+        for j in rng.choice(len(columns), size=rng.integers(0, 3), replace=False):
+            row[j] = rng.choice([np.nan, np.inf, -np.inf, -1.0, 0.0, -0.0])
+        t_before = rng.choice([None, 0.5, 1.0, row[0], np.nextafter(row[0], -1.0)])
+        expected = _first_problem(row[None, :], columns, t_before) is None
+        assert rules.accepts(row.tolist(), t_before) == expected, (row, t_before)
+        accepted, refused = accepted + expected, refused + (not expected)
+    assert accepted > 500 and refused > 500  # both sides of every rule were tried

@@ -321,6 +321,34 @@ def _first_problem(values: np.ndarray, columns: Sequence[str],
     return row, name, reason
 
 
+class _RowRules:
+    """``_first_problem``'s rules for a single row, as plain Python on its list of floats: a
+    row it accepts is one ``_first_problem`` finds nothing in (``tests/test_runlog.py``)."""
+
+    def __init__(self, columns: Sequence[str]) -> None:
+        index = {name: j for j, name in enumerate(columns)}
+        self.t = index["t"]
+        self.required = [j for j, name in enumerate(columns) if name in REQUIRED_COLUMNS]
+        self.tensions = [j for j, name in enumerate(columns) if name in TENSION_COLUMNS]
+        self.pairs = [(index[a], index[b]) for a, b in PAIRED_COLUMNS
+                      if a in index and b in index]
+
+    def accepts(self, row: list[float], t_before: float | None) -> bool:
+        if any(map(math.isinf, row)):
+            return False
+        for j in self.required:
+            if row[j] != row[j]:  # NaN: an empty field
+                return False
+        for j in self.tensions:
+            if row[j] < 0.0:
+                return False
+        for a, b in self.pairs:
+            if (row[a] != row[a]) != (row[b] != row[b]):
+                return False
+        t = row[self.t]
+        return t >= 0.0 and (t_before is None or t > t_before)
+
+
 def _format_rows(values: np.ndarray) -> str:
     """CSV text of a block of rows, NaN as an empty field, each number as its ``repr``."""
     if values.shape[0] == 0:
@@ -415,6 +443,7 @@ class RunLogWriter:
         self.flush_interval = flush_interval
         self.rows_written = 0
         self._t_last: float | None = None
+        self._rules = _RowRules(self.columns)
         self._sink = _Sink(handle, fsync)
         self._sink.pending.append(",".join(self.columns) + "\n")
         self._sink.flush()
@@ -446,7 +475,10 @@ class RunLogWriter:
                  _vector(command, 4, "command", self.csv_path, row_number),
                  _vector(extras, len(self.extra_columns), "extras", self.csv_path, row_number)]
         values = np.concatenate(parts)[None, :]
-        problem = _first_problem(values, self.columns, self._t_last)
+        # the rules for one row, in Python (at 1 kHz the block check costs ~250 us a row); the
+        # block check names what a refused row breaks
+        problem = (None if self._rules.accepts(values[0].tolist(), self._t_last)
+                   else _first_problem(values, self.columns, self._t_last))
         if problem is not None:
             _, name, reason = problem
             raise RunLogError(self.csv_path, f"row {row_number}, column {name}", reason,
