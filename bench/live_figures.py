@@ -60,6 +60,46 @@ class Window:
                 "load": load, "words": words}
 
 
+def cpu_steal() -> tuple[int, int]:
+    """(steal, total) jiffies of the whole machine so far (/proc/stat): the share of time the
+    hypervisor ran something else on these CPUs, which no scheduling inside can win back."""
+    with open("/proc/stat") as f:
+        fields = [int(x) for x in f.readline().split()[1:]]
+    return fields[7], sum(fields[:8])
+
+
+def threads_of(pid: int) -> dict[int, tuple[str, str, int]]:
+    """The threads of process ``pid``: {thread id: (name, scheduling policy, CPU ticks used)}
+    (/proc: a thread's comm, its stat's policy and utime + stime)."""
+    policies = {0: "other", 1: "fifo", 2: "rr", 3: "batch", 5: "idle"}
+    found = {}
+    for task in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{task}/comm") as f:
+                name = f.read().strip()
+            with open(f"/proc/{pid}/task/{task}/stat") as f:
+                stat = f.read().rsplit(")", 1)[1].split()
+        except OSError:  # it ended meanwhile
+            continue
+        # after the comm: state is field 3; utime 14, stime 15, policy 41 (1-based, proc(5))
+        found[int(task)] = (name, policies.get(int(stat[38]), stat[38]),
+                            int(stat[11]) + int(stat[12]))
+    return found
+
+
+def thread_census(before: dict, after: dict, seconds: float) -> str:
+    """The CPU share of each named group of a process's threads over ``seconds``, with their
+    scheduling policies, in words (e.g. the loop, zenoh's tx/rx threads)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    groups: dict[tuple[str, str], float] = {}
+    for tid, (name, policy, used) in after.items():
+        group = (name.rstrip("0123456789").rstrip("-") or name, policy)
+        start = before.get(tid, (name, policy, 0))[2]
+        groups[group] = groups.get(group, 0.0) + (used - start) / tick / seconds
+    return ", ".join(f"{name} ({policy}) {share * 100:.1f} %" for (name, policy), share in
+                     sorted(groups.items(), key=lambda item: -item[1]) if share > 0.0005)
+
+
 def stop_with_children(process: subprocess.Popen) -> None:
     """Stop ``process`` and what it started (a console's core), by PID: the children are found
     while it still runs."""

@@ -32,7 +32,8 @@ import tempfile
 import time
 from contextlib import ExitStack
 
-from live_figures import Window, free_port, stop_with_children
+from live_figures import (Window, cpu_steal, free_port, stop_with_children, thread_census,
+                          threads_of)
 
 HOG = "while True: pass"  # one CPU's worth of ordinary-priority work
 
@@ -98,10 +99,21 @@ def measure_rate(args: argparse.Namespace, rate: float, stack: ExitStack) -> dic
         stack.callback(stop_with_children, hog)
     if args.hogs:
         attached.append(f"{args.hogs} CPU hog{'s' if args.hogs > 1 else ''}")
+    if args.zenoh_fifo:  # the experiment: the core's zenoh threads at the loop's priority
+        for tid, (thread, _, _) in threads_of(core.pid).items():
+            if thread.startswith(("tx-", "rx-")):
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(10))
+        attached.append("the core's zenoh tx/rx threads SCHED_FIFO")
+    threads, steal, start = threads_of(core.pid), cpu_steal(), time.monotonic()
     figures = window.figures(args.seconds)
+    elapsed = time.monotonic() - start
+    stolen = [b - a for a, b in zip(steal, cpu_steal())]
     figures["attached"] = ", ".join(attached) or "nothing else"
+    figures["steal"] = stolen[0] / max(stolen[1], 1)
+    figures["threads"] = thread_census(threads, threads_of(core.pid), elapsed)
     print(f"tdcr core {rate:g} Hz, {args.controller}, scheduling {args.scheduling}, with "
-          f"{figures['attached']}, a run under way for {figures['words']}", flush=True)
+          f"{figures['attached']}, a run under way for {figures['words']}; CPU steal "
+          f"{figures['steal'] * 100:.2f} %; the core's threads: {figures['threads']}", flush=True)
     return figures
 
 
@@ -146,6 +158,9 @@ def main() -> None:
                         help="open a headless chromium page of the console")
     parser.add_argument("--hogs", type=int, default=0,
                         help="CPU-bound processes at ordinary priority during the measurement")
+    parser.add_argument("--zenoh-fifo", action="store_true",
+                        help="an experiment: give the core's zenoh tx/rx threads SCHED_FIFO "
+                             "(as root) once the run is under way")
     args = parser.parse_args()
     if (args.rerun or args.browser) and not args.console:
         parser.error("--rerun and --browser need --console")

@@ -6,8 +6,10 @@ circle: the median and p99 per cycle of ``ControlCore.cycle`` (reference, jog, c
 allocation, the state to publish), of ``Simulator.step``, of both (the cycle of the loop
 contract, steps 2-3), and of encoding the state (step 4's share before the bus). The objects'
 path is ``ControlCore(compiled=False)`` on a simulator stepped in Python; the compiled one is
-the default. Then the compiled headless loop (``run_closed_loop``) per cycle, and the machine's
-load average: on a shared machine, read the ratios.
+the default. Then ``ControlCore.cycle`` again with the run recorded (a row of the run log a
+cycle, as a console's runs are; ``--record`` records every row above instead), the compiled
+headless loop (``run_closed_loop``) per cycle, and the machine's load average: on a shared
+machine, read the ratios.
 
     python bench/loop.py [--rate 1000] [--cycles 20000] [--controller AFSMC] [--record]
 """
@@ -101,6 +103,15 @@ def main() -> None:
             row[path] = percentiles(np.concatenate([times[name] for times in runs]))
         print(f"{label:<44}{row['objects'][0]:16.1f}{row['objects'][1]:8.1f}"
               f"{row['compiled'][0]:18.1f}{row['compiled'][1]:8.1f}"
+              f"{row['objects'][0] / row['compiled'][0]:6.1f}x")
+    if not args.record:  # a console's runs are recorded: a CSV row a cycle, on top
+        with tempfile.TemporaryDirectory(prefix="tdcr-bench-") as folder:
+            recorded = {path: live_path(robot, params, args.controller, args.cycles,
+                                        path == "compiled", Path(folder) / path)
+                        for path in ("objects", "compiled")}
+        row = {path: percentiles(times["core"]) for path, times in recorded.items()}
+        print(f"{'ControlCore.cycle, the run recorded':<44}{row['objects'][0]:16.1f}"
+              f"{row['objects'][1]:8.1f}{row['compiled'][0]:18.1f}{row['compiled'][1]:8.1f}"
               f"{row['objects'][0] / row['compiled'][0]:6.1f}x")
     trajectory = load_trajectory("circle", robot)
     walls = []
