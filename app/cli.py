@@ -287,7 +287,8 @@ def _core(args: argparse.Namespace) -> int:
 
     from app.wire.bus import ZenohBus
     from app.live.core_process import serve
-    from app.live.realtime import freeze_heap, prioritise_this_thread, switch_threads_often
+    from app.live.realtime import (follow_bus_threads, freeze_heap, prioritise_this_thread,
+                                   switch_threads_often)
 
     core, driver = _make_core(args)
     stop = threading.Event()
@@ -300,12 +301,19 @@ def _core(args: argparse.Namespace) -> int:
     core.warm_up()  # the compiled kernels load now, not in the first cycles or the first Start
     # after the bus's threads have started (they keep the ordinary policy)
     scheduling = prioritise_this_thread(args.scheduling)
+    bus_threads = follow_bus_threads()  # zenoh's tx/rx threads at the loop's priority
+    if bus_threads is not None:
+        scheduling += ", and for zenoh's tx/rx threads"
     switch_threads_often()
     freeze_heap()
     print(f"control core: {core.robot.name} on {core.driver_name}, {1 / core.dt:g} Hz, bus "
           f"{args.listen}, run logs in {args.record}; {scheduling}", flush=True)
-    serve(core, driver, bus, arm=args.arm, stop=stop,
-          report=lambda status: print(f"{status.mode.value}: {status.message}", flush=True))
+    try:
+        serve(core, driver, bus, arm=args.arm, stop=stop,
+              report=lambda status: print(f"{status.mode.value}: {status.message}", flush=True))
+    finally:
+        if bus_threads is not None:
+            bus_threads.close()
     return 0
 
 

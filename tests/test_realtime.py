@@ -1,6 +1,6 @@
 """The loop thread's scheduling (``app.live.realtime``): raised for the loop's thread; threads it
-starts inherit it (zenoh's link threads, on purpose) unless they make themselves ordinary, as
-the Start preparer does."""
+starts inherit it unless they make themselves ordinary, as the Start preparer does; zenoh's
+tx/rx threads, which zenoh starts from threads of its own, are raised to it by name."""
 
 import os
 import subprocess
@@ -40,3 +40,47 @@ def test_a_thread_of_the_loop_inherits_its_scheduling_unless_it_makes_itself_ord
         assert int(inheriting[1]) == -10, out
     else:
         pytest.skip(f"this machine allows neither SCHED_FIFO nor a lower nice: {out}")
+
+
+BUS_PROBE = """
+import os, threading, time
+from app.live import realtime
+from app.live.realtime import BusThreads, prioritise_this_thread
+
+def named(name, ready, done):  # a thread the OS knows by ``name`` (as zenoh names its own)
+    with open(f"/proc/self/task/{threading.get_native_id()}/comm", "w") as f:
+        f.write(name)
+    ready.put(threading.get_native_id())
+    done.wait()
+
+import queue
+ready, done = queue.SimpleQueue(), threading.Event()
+def start(name):
+    threading.Thread(target=named, args=(name, ready, done), daemon=True).start()
+    return ready.get()
+
+# all started before the loop's thread is raised (a thread it starts later inherits its policy)
+before = {name: start(name) for name in ("tx-0", "rx-1", "other-2")}
+later = start("waiting-3")
+got = prioritise_this_thread("fifo")
+follower = BusThreads(10, period=0.05)
+with open(f"/proc/self/task/{later}/comm", "w") as f:  # a link that comes up afterwards
+    f.write("rx-2")
+time.sleep(0.5)
+policy = {name: os.sched_getscheduler(tid) for name, tid in (*before.items(), ("later", later))}
+follower.close()
+print(policy["tx-0"], policy["rx-1"], policy["other-2"], policy["later"], follower.raised)
+done.set()
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="Linux scheduling only")
+def test_zenohs_tx_and_rx_threads_follow_the_loop_to_sched_fifo_and_no_others():
+    result = subprocess.run([sys.executable, "-c", BUS_PROBE], text=True, capture_output=True,
+                            timeout=60)
+    if "SCHED_FIFO for the control loop was refused" in result.stderr:
+        pytest.skip("this machine does not allow SCHED_FIFO")
+    assert result.returncode == 0, result.stderr
+    tx, rx, other, later, raised = map(int, result.stdout.split())
+    assert (tx, rx, later) == (os.SCHED_FIFO,) * 3 and other == os.SCHED_OTHER, result.stdout
+    assert raised == 3

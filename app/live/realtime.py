@@ -5,12 +5,19 @@ its rate while browsers, a console and Rerun share the machine).
   woken, ahead of every ordinary process, instead of waiting for the fair scheduler to give it a
   slice among a busy machine's runnable tasks. The loop sleeps most of each period, so it takes
   little; the kernel's real-time throttling (95 % of each second by default) still leaves the
-  rest of the machine time should a cycle ever overrun for good. Threads started afterwards
-  inherit it, and that is kept on purpose for zenoh's: its transmission and reception threads
-  (``tx-*``, ``rx-*``) start when a link comes up, and starved on a busy machine they let the
-  link's lease expire, so that the core would see the console in control as lost (and a console
-  the core). The one thread of ours that computes for milliseconds, the Start preparer, makes
-  itself ordinary (``ordinary_scheduling``).
+  rest of the machine time should a cycle ever overrun for good. Threads the loop's thread
+  starts afterwards inherit it; the one of ours that computes for milliseconds, the Start
+  preparer, makes itself ordinary (``ordinary_scheduling``).
+* zenoh's transmission and reception threads (``tx-*``, ``rx-*``) at the loop's priority
+  (``BusThreads``). They start when a link comes up, from zenoh's own runtime threads, so they
+  do not inherit the loop's policy (``bench/live_rate.py`` lists them: SCHED_OTHER). The loop's
+  ``put`` of each state hands it to the ``tx`` thread; an ordinary ``tx`` thread preempted on a
+  busy machine held the loop up with it: at 1 kHz with a console, Rerun and a browser page at a
+  load of 8-10, 1.1 % and 0.8 % of the periods missed, and 0.11 % with both at SCHED_FIFO
+  (``bench/live_rate.py --zenoh-fifo``, docs/live-timing.md). Starved, they also let a link's
+  lease expire (the core would see the console in control as lost), and ``rx`` carries the
+  emergency stop. Their Python work per message is bounded (a decode, a queue put; a flood is
+  dropped at the inbox), and the kernel's throttling still leaves the machine 5 %.
 * Otherwise a lower nice value where allowed (inherited the same way), else nothing (said so).
 * a short interpreter switch interval, so that the loop gets the GIL soon while a Start is
   prepared on another thread;
@@ -27,6 +34,7 @@ from __future__ import annotations
 import gc
 import os
 import sys
+import threading
 
 FIFO_PRIORITY = 10  # of 1..99: above every ordinary task, below the kernel's own RT threads
 
@@ -79,3 +87,72 @@ def freeze_heap() -> None:
     """Move every object allocated so far out of the collector's way (``gc.freeze``)."""
     gc.collect()
     gc.freeze()
+
+
+BUS_THREADS = ("tx-", "rx-")  # zenoh's transmission and reception threads, by name
+FOLLOW_PERIOD = 1.0  # s between two looks for new bus threads (a link comes up: new ones)
+
+
+class BusThreads:
+    """Gives this process's zenoh ``tx-*`` / ``rx-*`` threads SCHED_FIFO at the loop's priority,
+    now and, on a thread of its own (ordinary scheduling), every ``FOLLOW_PERIOD`` s for those a
+    new link starts, until :meth:`close`. ``raised`` counts the threads raised so far."""
+
+    def __init__(self, priority: int = FIFO_PRIORITY, period: float = FOLLOW_PERIOD) -> None:
+        self.priority, self.raised = priority, 0
+        self._done: set[int] = set()
+        self._stop = threading.Event()
+        self.raise_new()
+        self._thread = threading.Thread(target=self._follow, args=(period,),
+                                        name="bus-thread-priority", daemon=True)
+        self._thread.start()
+
+    def raise_new(self) -> int:
+        """Raise the bus threads not raised yet; how many it raised now."""
+        count = 0
+        for tid in bus_threads():
+            if tid in self._done:
+                continue
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.priority))
+            except OSError:  # it ended meanwhile (or it is not allowed: then none is)
+                continue
+            self._done.add(tid)
+            count += 1
+        self.raised += count
+        return count
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def _follow(self, period: float) -> None:
+        ordinary_scheduling()  # (started by the loop's thread: it would inherit the loop's)
+        while not self._stop.wait(period):
+            self.raise_new()
+
+
+def bus_threads() -> list[int]:
+    """The ids of this process's threads whose names are zenoh's ``tx-*`` and ``rx-*``."""
+    found = []
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:  # not Linux
+        return found
+    for task in tasks:
+        try:
+            with open(f"/proc/self/task/{task}/comm") as f:
+                name = f.read().strip()
+        except OSError:  # it ended meanwhile
+            continue
+        if name.startswith(BUS_THREADS):
+            found.append(int(task))
+    return found
+
+
+def follow_bus_threads() -> BusThreads | None:
+    """``BusThreads`` at the calling thread's priority where it runs SCHED_FIFO, else None (an
+    ordinary loop has no priority to share)."""
+    if not hasattr(os, "sched_getscheduler") or os.sched_getscheduler(0) != os.SCHED_FIFO:
+        return None
+    return BusThreads(os.sched_getparam(0).sched_priority)
