@@ -17,6 +17,7 @@ machine, read the ratios.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import platform
 import tempfile
@@ -58,6 +59,16 @@ def live_path(robot, params, controller: str, cycles: int, compiled: bool,
         frame = driver.step(tensions)
     clock = time.perf_counter_ns
     times = {name: np.empty(cycles, dtype=np.int64) for name in ("core", "driver", "encode")}
+    collections: list[int] = []  # ns, each garbage collection during the timed cycles
+
+    def collected(phase: str, info: dict) -> None:
+        if phase == "start":
+            collected.started = clock()
+        else:
+            collections.append(clock() - collected.started)
+
+    gc.freeze()  # as tdcr core does after its warm-up (app.live.realtime.freeze_heap)
+    gc.callbacks.append(collected)
     for k in range(cycles):
         start = clock()
         tensions, state = core.cycle(frame)
@@ -67,8 +78,11 @@ def live_path(robot, params, controller: str, cycles: int, compiled: bool,
         encode(state)
         times["core"][k], times["driver"][k] = middle - start, end - middle
         times["encode"][k] = clock() - end
+    gc.callbacks.remove(collected)
+    gc.unfreeze()
     assert core.mode == Mode.RUNNING, core.message
     times["cycle"] = times["core"] + times["driver"]
+    times["gc"] = np.array(collections, dtype=np.int64)
     return times
 
 
@@ -113,6 +127,10 @@ def main() -> None:
         print(f"{'ControlCore.cycle, the run recorded':<44}{row['objects'][0]:16.1f}"
               f"{row['objects'][1]:8.1f}{row['compiled'][0]:18.1f}{row['compiled'][1]:8.1f}"
               f"{row['objects'][0] / row['compiled'][0]:6.1f}x")
+        pauses = recorded["compiled"]["gc"] / 1e3
+        print(f"garbage collections over the {args.cycles} recorded compiled cycles (heap "
+              f"frozen as tdcr core freezes it): {len(pauses)}"
+              + (f", the longest {pauses.max():.0f} us" if len(pauses) else ""))
     trajectory = load_trajectory("circle", robot)
     walls = []
     for _ in range(3):
