@@ -609,6 +609,32 @@ def test_nothing_compiles_on_the_loop_after_the_warm_up():
     assert result.stdout.strip() == "[]"
 
 
+@pytest.mark.parametrize("controller", ["AFSMC", "RMRC"])
+def test_after_the_warm_up_a_run_binds_its_kernel_without_typing_its_arguments(monkeypatch,
+                                                                                controller):
+    """A Start swaps the controller and its run's first row resets it, so the compiled cycle
+    binds its kernel again (app.live.live_cycle): numba's typeof of the arguments takes about a
+    millisecond, more than a 1 kHz period, so the warm-up must have typed them already."""
+    from control_core import cycle
+
+    robot, params = load_robot("experiment"), replace(load_controller("experiment"), rate=1000.0)
+    core = ControlCore(robot, params, driver_name="simulator")
+    core.warm_up()
+    typed = []
+    for kernel in (cycle.live_sliding, cycle.live_rmrc):
+        monkeypatch.setattr(kernel, "typeof_pyval", lambda value: typed.append(value))
+    core.operator = CONSOLE
+    core.begin(core.prepare_start(mine(Start(controller=controller, trajectory="circle",
+                                             period=6.0, cycles=1)), core.epoch))
+    driver = Simulator(robot, load_plant("ideal"), rate=params.rate)
+    frame, modes = driver.reset(), set()
+    for _ in range(1500):  # the approach, then the run
+        tensions, state = core.cycle(frame)
+        frame, _ = driver.step(tensions), modes.add(state.mode)
+    assert Mode.RUNNING in modes and core.live.trajectory is not None
+    assert typed == []
+
+
 def test_the_core_process_reports_each_change_of_mode_or_message_once(tmp_path):
     h = Harness(tmp_path).at(5, EmergencyStop()).at(10, Reset())
     said = []

@@ -14,11 +14,13 @@ cycle reads a row; the chunk is sampled again when the clock does not read what 
 Why the arguments are bound (``_Binding``): numba's dispatcher types every argument of every
 call, and a tuple of ~30 arrays and floats (the controller's ``law_arguments``) costs it
 microseconds each time - at 1 kHz, as much as the law's arithmetic. The kernel's arguments are
-all objects this path keeps, so they are gathered, typed and their compiled overload looked up
-once per controller, allocator, jog or controller reset (each of which replaces some of them),
-and a cycle writes its numbers into ``sensors`` and ``where`` and calls that overload with the
-one tuple. The overload is the one the dispatcher itself would pick for those types
-(``Dispatcher.compile``, which loads it from numba's cache like a call does).
+all objects this path keeps, so they are gathered and their compiled overload looked up once
+per controller, allocator, jog or controller reset (each of which replaces some of them), and a
+cycle writes its numbers into ``sensors`` and ``where`` and calls that overload with the one
+tuple. The overload is the one the dispatcher itself would pick for those types
+(``Dispatcher.compile``, which loads it from numba's cache like a call does); the types are
+worked out at the warm-up, and a reset's new arguments of the same types find it again by
+``_type_key`` (tens of microseconds, not numba's millisecond of typing).
 
 It covers the sliding-mode controllers and RMRC with Eq. (12)'s allocation
 (``compiled_loop.controller_supported``); anything else runs the objects.
@@ -78,6 +80,7 @@ class LiveCycle:
         self.output = LiveOutput(self.out[FORCE], self.out[F_HAT], self.out[SWITCHING],
                                  self.out[SURFACE])
         self._binding: _Binding | None = None
+        self._calls: dict[tuple, Callable[..., int]] = {}  # overloads by the arguments' types
 
     def supports(self, controller: object, allocator: object) -> bool:
         """Whether this path models the controller and the allocation (checked every cycle:
@@ -142,8 +145,15 @@ class LiveCycle:
             arguments = (*common, outer_arguments(controller), state, law_arguments,
                          allocation, self.scratch, self.reference, self.joint, self.out,
                          self.command)
-        # the overload a call with these arguments dispatches to (compiled or loaded once)
-        call = kernel.compile(tuple(kernel.typeof_pyval(a) for a in arguments))
+        # the overload a call with these arguments dispatches to (compiled or loaded once). A
+        # controller's reset makes new arguments of the same types: numba's typeof of them
+        # takes ~0.8 ms (its tuples are typed in Python), so the overload is kept by what
+        # decides their types (``_type_key``), which takes microseconds.
+        key = (kernel, _type_key(arguments))
+        call = self._calls.get(key)
+        if call is None:
+            call = self._calls[key] = kernel.compile(tuple(kernel.typeof_pyval(a)
+                                                           for a in arguments))
         self._binding = _Binding(sources, call, arguments)
         return self._binding
 
@@ -161,3 +171,23 @@ class LiveCycle:
             self.trajectory, row = trajectory, 0
         self.row = row + 1
         return row
+
+
+def _type_key(value: object) -> object:
+    """What numba's type of ``value`` as an argument depends on, for the kinds of values a live
+    kernel takes (arrays, tuples, bools, ints, floats): equal keys, equal types. Anything else
+    is keyed by its numba type itself (slow, but exact)."""
+    kind = type(value)
+    if kind is np.ndarray:
+        flags = value.flags
+        return (kind, value.dtype.str, value.ndim, flags.c_contiguous, flags.f_contiguous,
+                flags.writeable, flags.aligned)
+    if kind is tuple:
+        return (kind, *map(_type_key, value))
+    if kind is float or kind is bool:
+        return kind
+    if kind is int:  # numba types an int by its range
+        return (kind, -2 ** 63 <= value < 2 ** 63)
+    from numba import typeof
+
+    return (kind, typeof(value))
