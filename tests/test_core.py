@@ -268,6 +268,34 @@ def test_sensor_and_driver_failures_fault_safely_and_reset_recovers(tmp_path, fa
     assert len(read_run(log)) == sum(s.mode == Mode.RUNNING for s in h.states)
 
 
+def test_several_refusals_in_one_cycle_are_each_said_once(tmp_path):
+    """Three commands refused in the same cycle: three statuses, each reason once, in order
+    (the status used to say only the cycle's last)."""
+    h = Harness(tmp_path)
+    h.at(5, Stop(), Reset(), Jog(dx=float("1e3")))
+    h.run(12)
+    said = h.messages()
+    stop, reset = "stop: nothing is running (idle)", "reset refused in idle"
+    assert said.count(stop) == 1
+    assert sum(m.startswith(reset) for m in said) == 1
+    jog = [k for k, m in enumerate(said) if m.startswith("jog")]
+    assert len(jog) == 1
+    assert said.index(stop) < next(k for k, m in enumerate(said) if m.startswith(reset)) < jog[0]
+
+
+def test_a_burst_of_messages_in_one_cycle_is_said_up_to_a_bound_and_then_counted(tmp_path):
+    from app.live.core import SAID_PER_STATUS
+
+    core = Harness(tmp_path).core
+    for k in range(SAID_PER_STATUS + 6):
+        core.refuse(f"refusal {k}")
+    statuses = core.statuses()
+    assert [s.message for s in statuses[:-1]] == [f"refusal {k}" for k in range(SAID_PER_STATUS)]
+    assert statuses[-1].message == (f"6 more messages in the same cycle, not shown; the last: "
+                                    f"refusal {SAID_PER_STATUS + 5}")
+    assert [s.message for s in core.statuses()] == [f"refusal {SAID_PER_STATUS + 5}"]  # (1 Hz)
+
+
 @pytest.mark.parametrize("payload, reason", [
     (b"not msgpack", f"command refused: tdcr/command: not a {PROTOCOL}/{VERSION} message"),
     (encode(State()), "a State message is not expected here"),

@@ -25,6 +25,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Callable
 
+import msgspec
 import numpy as np
 
 from control_core import (CONTROLLER_KINDS, ConfigError, Controller, Observation, Robot,
@@ -125,6 +126,8 @@ class ControlCore:
         self.run_wall_start = math.nan  # ... at the run's first row
         self.runs_started = 0
         self.status_changed = True
+        self.unsaid: list[str] = []  # messages set since the last statuses, in order
+        self.unsaid_cut = 0  # ... and those beyond SAID_PER_STATUS
         # Counts what a Start being prepared must not outlive: a change of mode, of the console
         # in control, or a Stop (the operator's "no" to the run it asked for, even in IDLE).
         self.epoch = 0
@@ -364,8 +367,7 @@ class ControlCore:
 
     def resetting(self) -> None:
         """The process is about to reset the driver (a rig first holds the arm for seconds)."""
-        self.message = f"resetting {self.driver_name}: the arm is held straight first"
-        self.status_changed = True
+        self._say(f"resetting {self.driver_name}: the arm is held straight first")
 
     def reset_driver(self) -> None:
         """The process has reset the driver (the straight arm): back to IDLE from any mode."""
@@ -502,7 +504,20 @@ class ControlCore:
         self._advance()
         return tensions, state
 
+    def statuses(self) -> list[Status]:
+        """A status for each message said since the last ones (several refusals in one cycle
+        are each said, once, at most ``SAID_PER_STATUS`` of them and then their count), or the
+        current status where nothing was said (the periodic one)."""
+        said, cut = self.unsaid, self.unsaid_cut
+        self.unsaid, self.unsaid_cut = [], 0
+        now = self.status()
+        if cut:
+            said.append(f"{cut} more message{'s' if cut > 1 else ''} in the same cycle, not "
+                        f"shown; the last: {self.message}")
+        return [msgspec.structs.replace(now, message=m) for m in said] or [now]
+
     def status(self) -> Status:
+        """The core's status now, its message the last one said."""
         self.status_changed = False
         return Status(mode=self.mode, robot=self.robot.name, driver=self.driver_name,
                       controller=self.controller_name, trajectory=self.trajectory_name,
@@ -612,11 +627,19 @@ class ControlCore:
         return floor + remaining * np.maximum(self.release_from - floor, 0.0)
 
     def _set(self, mode: Mode, message: str) -> None:
-        self.mode, self.message, self.status_changed = mode, _bounded(message), True
+        self.mode = mode
         self.epoch += 1
+        self._say(message)
 
     def _refuse(self, message: str) -> None:
+        self._say(message)
+
+    def _say(self, message: str) -> None:
         self.message, self.status_changed = _bounded(message), True
+        if len(self.unsaid) < SAID_PER_STATUS:
+            self.unsaid.append(self.message)
+        else:
+            self.unsaid_cut += 1
 
 
 class _Approach:
@@ -668,6 +691,9 @@ NAME_LIMIT = 64  # characters of a console's name a message repeats
 
 
 MESSAGE_LIMIT = 1000  # characters of a status message (a driver's error text may be long)
+# messages said in one cycle's statuses, at most: a cycle takes at most COMMANDS_PER_CYCLE (16)
+# commands, and a refused flood is said in one counted message, so more is a rare burst
+SAID_PER_STATUS = 24
 
 
 def _name(who: str) -> str:

@@ -17,7 +17,8 @@ Per cycle, in this order (see ``app.live.core`` for what the core does inside):
 2. ``core.cycle(frame)``: the tensions and the state of this cycle;
 3. ``driver.step(tensions)``: apply them and read the next frame; a driver error is a FAULT, the
    driver is closed (which leaves the plant without tension) and no longer stepped until a Reset;
-4. publish the state, and the status when it changed (and at 1 Hz);
+4. publish the state, and the status when it changed (and at 1 Hz): one status for each
+   message said since the last (several refusals in one cycle are each said once);
 5. sleep to the next deadline. Deadlines are absolute (start + k dt), so the rate does not
    drift; a cycle that starts more than one period late counts every period it missed, a stall
    of the core (``STALL``) is said as such, and the schedule restarts from now, rather than
@@ -91,11 +92,11 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
 
     def publish_status() -> None:
         nonlocal last_said
-        status = core.status()
-        bus.publish(names["status"], encode(status))
-        if report is not None and (status.mode, status.message) != last_said:
-            last_said = (status.mode, status.message)
-            report(status)
+        for status in core.statuses():  # each message said since the last, once
+            bus.publish(names["status"], encode(status))
+            if report is not None and (status.mode, status.message) != last_said:
+                last_said = (status.mode, status.message)
+                report(status)
     emergency = threading.Event()  # seen on arrival: it also ends a driver's long reset
 
     def on_command(key: str, payload: bytes) -> None:  # decoded once, here, on arrival
