@@ -101,6 +101,7 @@ def tip_speeds_after(bus: str, press, robot: str = "experiment"
                  timeout=300.0, what="5 s of states after the emergency stop")
     finally:
         peer.close()
+    relaxed = relaxed[:]  # once: a callback under way at the close may still append
     t = np.array([r[0] for r in relaxed])
     tips = np.array([tip_position(arm, q) for _, q in relaxed])
     speed = np.linalg.norm(np.diff(tips, axis=0), axis=1) / np.diff(t)
@@ -148,11 +149,13 @@ def _operate(process, url, runs, second_url, bus):
                 timeout=120_000)
             assert watcher.get_by_role("button", name="Start").is_disabled()
             assert watcher.get_by_role("button", name="Take control").is_enabled()
+            assert watcher.get_by_role("button", name="Release control").is_disabled()
             assert watcher.get_by_role("button", name="EMERGENCY STOP").is_enabled()
             watcher.screenshot(path=str(SCREENSHOTS / "watcher.png"), full_page=True,
                                   timeout=180_000)
             # (enabled by the same redraw that said so, but its message may arrive later)
             playwright.expect(start).to_be_enabled(timeout=60_000)
+            assert page.get_by_role("button", name="Release control").is_enabled()
             start.click()
             mode("RUNNING", 120_000)
             # the controller's insides, from the page's own charts (viser's uPlot testpoints):

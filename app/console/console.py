@@ -181,7 +181,7 @@ class Console:
         self._controls = (self.controller, self.trajectory, self.period, self.cycles,
                           self.smooth, start,
                           stop, self.jog, jog, reset, self.load_grams, self.load_mode,
-                          apply_load)
+                          apply_load, release)
         self._in_control: bool | None = None
         self._set_controls(False)
         seconds = {"x": {"time": False}}  # t is seconds of the run, not a clock time
