@@ -227,6 +227,19 @@ def test_the_core_runs_on_the_mujoco_plant_and_publishes_its_shape(tmp_path):
     shape = np.array(states[-1].backbone)
     assert shape.shape == (driver.spec.links + 2, 7)
     assert shape[-1, :2] == pytest.approx(states[-1].tip, abs=2e-3)  # the tracker saw it
+    # the core's own run log records that arm too, as an experiment's does on this plant
+    from app.records.runlog import read_run
+    from app.records.shape_columns import split_shape
+
+    running = [s for s in states if s.mode.value == "running"]
+    assert len(running) > 10
+    (log,) = tmp_path.glob("*.csv")
+    run = read_run(log)
+    recorded, _ = split_shape(run.extras, log)
+    assert recorded is not None and recorded.shape == (len(run.t), driver.spec.links + 2, 3)
+    assert run.sidecar["shape"].startswith(f"the plant's own backbone: {driver.spec.links + 1}")
+    assert not np.isnan(recorded).any()  # at 60 Hz every row carries it (SHAPE_RATE)
+    assert recorded[-1] == pytest.approx(np.array(states[-1].backbone)[:, :3], abs=1e-7)
 
 
 def test_an_experiment_runs_on_the_mujoco_plant_and_a_single_tendon_run_is_slack():

@@ -214,6 +214,21 @@ def test_shape_columns_keep_at_most_60_rows_a_second_and_a_broken_set_is_refused
         split_shape(columns, "here")
 
 
+def test_a_live_recorder_s_shape_rows_are_the_whole_log_s_columns():
+    """``ShapeRows`` (the live core's, one row at a time) thins and rounds as ``shape_columns``
+    (an experiment's, the whole log) does, at 60 Hz and at 1 kHz."""
+    from app.records.shape_columns import ShapeRows, shape_columns
+
+    for rate in (60.0, 1000.0):
+        t = np.cumsum(np.full(int(3 * rate), 1.0 / rate)) - 1.0 / rate  # (a run clock's sums)
+        shape = np.random.default_rng(1).normal(size=(len(t), 5, 3))
+        whole = shape_columns(t, shape)
+        rows = ShapeRows(5)
+        live = np.array([rows.row(tk, np.c_[sk, np.ones((5, 4))]) for tk, sk in zip(t, shape)])
+        assert rows.names == tuple(whole)
+        np.testing.assert_array_equal(live, np.column_stack(list(whole.values())))
+
+
 def test_a_live_stream_draws_the_state_s_own_backbone(tmp_path):
     import rerun as rr
 

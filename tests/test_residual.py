@@ -330,3 +330,21 @@ def test_two_effects_are_both_named_in_order_with_their_gains(tmp_path, effects,
     for name, value in effects.items():
         assert getattr(model.effects, name) == pytest.approx(value, rel=0.1)
     assert "Effects found, in order" in (out / "report.md").read_text()
+
+
+def test_retrack_tells_whether_a_correction_enters_the_controller_at_all():
+    """A friction level changes nothing AFSMC computes with (it learns friction with Fuzzy_f):
+    retrack must say so rather than report a 0 % cut as if it were a measurement; a payload
+    and a stiffness error enter its model terms."""
+    from app.studies.residual import _same_constants
+    from control_core import load_controller, make_controller
+
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    friction = robot.replace(friction=replace(robot.friction, mu=0.2 * robot.friction.mu))
+    payload = robot.replace(effects=replace(robot.effects, tip_payload=0.05))
+    stiffer = robot.replace(E=1.15 * robot.E)
+    for kind in ("AFSMC", "AFSMC-RA", "SMC"):
+        declared = make_controller(kind, robot, params)
+        assert _same_constants(declared, make_controller(kind, friction, params))
+        assert not _same_constants(declared, make_controller(kind, payload, params))
+        assert not _same_constants(declared, make_controller(kind, stiffer, params))

@@ -41,10 +41,12 @@ from app.live.live_cycle import LiveCycle
 from app.live.timing import LatenessHistogram
 from app.loop.allocators import antagonistic
 from app.records.runlog import LIVE_COLUMNS, RunLogWriter
+from app.records.shape_columns import ShapeRows, shape_sidecar
 from app.wire.messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, SetLoad,
                                Start, State, Status, Stop, TakeControl)
 
-RecorderFactory = Callable[[str, dict], RunLogWriter]
+# (name, sidecar, extra columns): a run's log writer
+RecorderFactory = Callable[[str, dict, tuple[str, ...]], RunLogWriter]
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,8 @@ class ControlCore:
         self.run_started_at: float | None = None
         self.approach: _Approach | None = None
         self.recorder: RunLogWriter | None = None
+        self.shape_rows: ShapeRows | None = None  # the run's plant has its own arm (MuJoCo's)
+        self.backbone_points: int | None = None  # ... of the last frame's, if it had one
         self.seq = 0
         self.t = 0.0
         self.late_cycles = 0
@@ -437,6 +441,7 @@ class ControlCore:
         """The tensions for this cycle and the state to publish (the step order above)."""
         self.seq += 1
         self.t = frame.t
+        self.backbone_points = None if frame.backbone is None else len(frame.backbone)
         finite = all(map(math.isfinite, (*_floats(frame.q), *_floats(frame.dq),
                                          *_floats(frame.tensions))))
         if not finite and self.mode not in (Mode.RELAXED, Mode.FAULT):
@@ -492,11 +497,14 @@ class ControlCore:
                     self.late_at_run_start = self.late_cycles
                 # the sensors' own time (a rig's clock, late cycles included), from the run's
                 # first row; the reference's clock is run_time
-                self.recorder.write_row(frame.t - self.run_started_at, frame.q, frame.dq,
-                                        frame.tensions, tip,
-                                        desired, tensions,
-                                        (*_internals(frame, output),
-                                         self.wall - self.run_wall_start))
+                t = frame.t - self.run_started_at
+                extras = (*_internals(frame, output), self.wall - self.run_wall_start)
+                if self.shape_rows is not None:  # (a frame without one: an empty row)
+                    extras = (*extras, *(self.shape_rows.row(t, frame.backbone)
+                                         if frame.backbone is not None
+                                         else np.full(len(self.shape_rows.names), np.nan)))
+                self.recorder.write_row(t, frame.q, frame.dq, frame.tensions, tip,
+                                        desired, tensions, extras)
             except (OSError, ValueError) as error:  # a full disk must not stop the control
                 self._hold(desired,
                            f"recording failed, run stopped: {type(error).__name__}: {error}")
@@ -579,8 +587,14 @@ class ControlCore:
                        "switched_load_at_start": self.switched_load}
             self.load_changes = []
             self.run_lateness = LatenessHistogram()
+            points = self.backbone_points
+            self.shape_rows = None if points is None else ShapeRows(points)
+            if points is not None:  # as an experiment's log on this plant says it
+                sidecar["shape"] = shape_sidecar(points)
             try:
-                self.recorder = self.recorder_factory(name, sidecar)
+                self.recorder = self.recorder_factory(
+                    name, sidecar, LIVE_COLUMNS + (() if points is None else
+                                                   self.shape_rows.names))
             except (OSError, ValueError) as error:  # no run without its record
                 self._hold(self.approach.sample(self.approach.duration).p + self.jog.offset,
                            f"run not started: cannot record it: {type(error).__name__}: "
@@ -673,7 +687,8 @@ def recorder_in(folder: Path) -> RecorderFactory:
     columns an experiment's logs have too (``INTERNAL_COLUMNS``) and the wall clock
     (``LIVE_COLUMNS``)."""
     folder.mkdir(parents=True, exist_ok=True)
-    return lambda name, sidecar: RunLogWriter(folder / name, sidecar, LIVE_COLUMNS)
+    return lambda name, sidecar, columns=LIVE_COLUMNS: RunLogWriter(folder / name, sidecar,
+                                                                     columns)
 
 
 def _internals(frame: SensorFrame, output) -> np.ndarray:

@@ -62,3 +62,33 @@ def split_shape(extras: dict[str, np.ndarray], source: str | Path
         raise ValueError(f"{source}: data row {partial[0] + 1} has part of a shape (its shape "
                          "columns are all given or all empty)")
     return shape, rest
+
+
+def shape_sidecar(points: int) -> str:
+    """What a log's sidecar says of its shape columns (key ``shape``)."""
+    return (f"the plant's own backbone: {points - 1} disks, then the tip (columns "
+            "shape{k}_x/y/z, app/records/shape_columns.py)")
+
+
+def shape_column_names(points: int) -> tuple[str, ...]:
+    """The columns of a shape of ``points`` points, in ``shape_columns``' order."""
+    return tuple(f"shape{k}_{axis}" for k in range(points) for axis in "xyz")
+
+
+class ShapeRows:
+    """A live recorder's shape columns, one row at a time, thinned as ``shape_columns`` thins
+    a whole log: a row carries the shape only where ``t`` reaches the next 1 / SHAPE_RATE
+    tick, the others are empty."""
+
+    def __init__(self, points: int) -> None:
+        self.names = shape_column_names(points)
+        self._empty = np.full(3 * points, np.nan)
+        self._tick: float | None = None
+
+    def row(self, t: float, shape: np.ndarray) -> np.ndarray:
+        """The columns of this row; ``shape`` (points, 3 or more): the points' positions first."""
+        tick = np.floor(t * SHAPE_RATE + 1e-6)
+        if tick == self._tick:
+            return self._empty
+        self._tick = tick
+        return np.round(np.asarray(shape, dtype=float)[:, :3], DECIMALS).ravel()

@@ -19,7 +19,7 @@ from app import software_version
 from app.loop.allocators import antagonistic, single_tendon
 from app.loop.headless import RunLog, run_closed_loop
 from app.records.runlog import INTERNAL_COLUMNS
-from app.records.shape_columns import shape_columns
+from app.records.shape_columns import shape_columns, shape_sidecar
 from app.studies.runs import (LOADS_G, MAX_RATE, PERIODS, REFERENCE_RATE, TRAJECTORIES,
                               RunResult, RunSpec)
 from control_core import load_controller, load_robot, load_trajectory, make_controller
@@ -85,8 +85,7 @@ def execute(spec: RunSpec) -> RunResult:
     # the frames the log's rows saw: the reset's, then every step's but the last
     shape = driver.kept_shapes()[:len(log.t)] if hasattr(driver, "kept_shapes") else None
     if shape is not None:
-        sidecar["shape"] = (f"the plant's own backbone: {shape.shape[1] - 1} disks, then the "
-                            "tip (columns shape{k}_x/y/z, app/records/shape_columns.py)")
+        sidecar["shape"] = shape_sidecar(shape.shape[1])
     return RunResult(spec=spec, log=log, errors=errors, metrics=metrics,
                      slack_commands=driver.slack_count, sidecar=sidecar, shape=shape)
 

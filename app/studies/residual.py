@@ -158,7 +158,8 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
 
     A run on a plant the catalogue does not describe (MuJoCo's) is rerun on that plant itself:
     its arm is what it is, the model in the controller is declared or corrected, and there is
-    no arm without the effect (``clean_rmse_mm`` None)."""
+    no arm without the effect (``clean_rmse_mm`` None). ``in_controller`` says whether the
+    correction enters the controller at all (False: the two reruns are the same run)."""
     from app.loop.headless import run_closed_loop
     from control_core import load_controller, load_trajectory, make_controller
     from control_core.corrections import corrected_controller, has_drive_effects
@@ -188,10 +189,16 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     # declared / corrected: the arm with the effect, each model in the controller (the
     # corrected one with the correction layer for the drive and sensor effects); clean: the
     # declared arm and model, the error the trajectory has without the effect (a floor)
-    for label, model, arm in (("declared", declared, corrected),
-                              ("corrected", corrected, corrected),
-                              ("clean", declared, declared))[:2 if own_plant else 3]:
-        controller = make_controller(sidecar["controller"], model, params)
+    runs = (("declared", declared, corrected), ("corrected", corrected, corrected),
+            ("clean", declared, declared))[:2 if own_plant else 3]
+    controllers = {label: make_controller(sidecar["controller"], model, params)
+                   for label, model, _ in runs}
+    # whether the correction enters the controller at all: a friction level, say, does not
+    # where the controller learns friction (Fuzzy_f) and holds no friction model
+    result["in_controller"] = has_drive_effects(corrected.effects) or not _same_constants(
+        controllers["declared"], controllers["corrected"])
+    for label, model, arm in runs:
+        controller = controllers[label]
         if label == "corrected":
             controller = corrected_controller(controller, model)
         log = run_closed_loop(model, controller, trajectory, plant_for(arm),
@@ -200,6 +207,29 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     result["cut"] = 1.0 - result["corrected_rmse_mm"] / result["declared_rmse_mm"]
     result["correction_layer"] = has_drive_effects(corrected.effects)
     return result
+
+
+def _same_constants(a: object, b: object) -> bool:
+    """Whether two controllers compute with the same constants: those of their compiled cycle
+    (``law_arguments``, and the outer loop's), every array equal. A controller the compiled
+    cycle does not model is taken to differ (the question is then not answered here)."""
+    from app.loop.compiled_loop import controller_supported, outer_arguments
+    from control_core.controllers import RMRC
+
+    if controller_supported(a) is not None or controller_supported(b) is not None:
+        return False
+
+    def constants(controller: object) -> tuple:
+        return (controller.law_arguments,
+                () if type(controller) is RMRC else outer_arguments(controller))
+
+    def equal(x: object, y: object) -> bool:
+        if isinstance(x, tuple) or isinstance(y, tuple):
+            return (isinstance(x, tuple) and isinstance(y, tuple) and len(x) == len(y)
+                    and all(map(equal, x, y)))
+        return np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+
+    return equal(constants(a), constants(b))
 
 
 def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
@@ -378,10 +408,16 @@ def _markdown(report: dict) -> str:
         floor = ("" if r["clean_rmse_mm"] is None else
                  f"; {r['clean_rmse_mm']:.3f} mm on the arm without the effect (what no "
                  "correction of it can beat)")
+        change = (f"{r['cut']:.0%} lower" if r["cut"] >= 0 else f"{-r['cut']:.0%} higher")
         lines += ["", f"Retrack {where}: tracking RMSE "
                   f"{r['declared_rmse_mm']:.3f} mm with the declared model in the controller, "
                   f"{r['corrected_rmse_mm']:.3f} mm with the corrected one{layer} "
-                  f"({r['cut']:.0%} lower){floor}."]
+                  f"({change}){floor}."]
+        if r.get("in_controller") is False:
+            lines.append("The correction does not enter this controller: it computes with "
+                         "the same constants under either model (e.g. a friction level, where "
+                         "the controller learns friction with Fuzzy_f and holds no friction "
+                         "model), so tracking cannot change with it.")
     lines += ["", "![residual against its regressor](residual.png)", ""]
     return "\n".join(lines)
 
