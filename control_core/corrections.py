@@ -1,9 +1,9 @@
-"""A correction layer that lets any :class:`Controller` use the drive and sensor effects of a
-model (``robot.effects``, e.g. found by ``tdcr residual`` and written to ``model.toml``).
+"""A correction layer that lets any :class:`Controller` use the drive, sensor and shape effects
+of a model (``robot.effects``, e.g. found by ``tdcr residual`` and written to ``model.toml``).
 
 The dynamics effects (a tip payload, a backbone damping, a stiffness) enter the control law
-through the controller's own model. The drive and sensor effects do not: the law sees the
-encoders, the tracker and the force it commands as if they were ideal. :class:`CorrectedController`
+through the controller's own model. The others do not: the law sees the encoders, the tracker
+and the force it commands as if they were ideal, and the arm as the CC arc. :class:`CorrectedController`
 wraps a controller and undoes them around it, with the same physics as the simulator's effects
 of the same names (``drivers/simulator``) and the residual analysis's ``declared_q``:
 
@@ -24,6 +24,12 @@ of the same names (``drivers/simulator``) and the residual analysis's ``declared
   own friction estimate f_hat) integrated from the measured state over the commands still in
   flight, and gives the controller that predicted state with the reference extrapolated to
   ``t + d``, so the force it computes is the one needed when it acts.
+- ``tip_offset`` d (x, y): the arm's tip sits d from the CC arc's end at the same q. The law's
+  model is the arc, so it works in the arc's frame: the tracker sample and the reference are
+  both moved by -d, and the outer loop's IK then asks for the q whose arc ends at p - d, where
+  the arm's tip is p (without it a proportional outer loop leaves d / (1 + k_p) of it). This
+  takes the tracker as the truth; were the offset the tracker's registration instead, the
+  tracker sample alone would need moving (the data cannot tell them apart).
 
 The wrapper is pure (no I/O, no threads; state reset by :meth:`reset`).
 """
@@ -41,8 +47,8 @@ from .kinematics import tip_position
 from .reference import TaskReference
 from .robot import ModelEffects, Robot
 
-DRIVE_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash", "tracker_latency",
-                 "encoder_play")
+LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash", "tracker_latency",
+                 "encoder_play", "tip_offset_x", "tip_offset_y")
 PLAY_HYSTERESIS = 1e-6  # m, as control_core.residuals.model_residuals: two encoder counts
 PREDICTION_STEP = 1e-3  # s, the Smith predictor's integration step
 
@@ -54,9 +60,9 @@ class _Reference:
     a: np.ndarray
 
 
-def has_drive_effects(effects: ModelEffects) -> bool:
-    """Whether ``effects`` declares a drive or sensor effect the law alone does not use."""
-    return any(getattr(effects, name) for name in DRIVE_EFFECTS)
+def needs_correction_layer(effects: ModelEffects) -> bool:
+    """Whether ``effects`` declares an effect the law alone does not use (drive, sensor, shape)."""
+    return any(getattr(effects, name) for name in LAYER_EFFECTS)
 
 
 class CorrectedController(Controller):
@@ -65,6 +71,8 @@ class CorrectedController(Controller):
 
     def __init__(self, inner: Controller, robot: Robot) -> None:
         self.inner, self.robot, self.effects = inner, robot, robot.effects
+        offset = (robot.effects.tip_offset_x, robot.effects.tip_offset_y)
+        self.tip_offset = np.array(offset) if any(offset) else None
         self.name = f"{inner.name}+corrections"
         self.reset()
 
@@ -153,6 +161,11 @@ class CorrectedController(Controller):
         while len(self.q_history) > 2 and self.q_history[1][0] <= keep:
             self.q_history.popleft()
         tip = self._tracker(observation.tip, q)
+        if self.tip_offset is not None:  # into the arc's frame: the tip and the reference
+            if tip is not None:
+                tip = np.asarray(tip, dtype=float) - self.tip_offset
+            reference = _Reference(p=np.asarray(reference.p, dtype=float) - self.tip_offset,
+                                   v=reference.v, a=reference.a)
         dq = np.asarray(observation.dq, dtype=float)
         delay = self.effects.actuation_delay
         if delay > 0.0:
@@ -174,5 +187,5 @@ class CorrectedController(Controller):
 
 def corrected_controller(inner: Controller, robot: Robot) -> Controller:
     """``inner`` wrapped in :class:`CorrectedController` when ``robot`` declares a drive or
-    sensor effect, else ``inner`` itself (the dynamics effects are in its own model)."""
-    return CorrectedController(inner, robot) if has_drive_effects(robot.effects) else inner
+    sensor or shape effect, else ``inner`` itself (the dynamics effects are in its own model)."""
+    return CorrectedController(inner, robot) if needs_correction_layer(robot.effects) else inner

@@ -54,6 +54,10 @@ class ModelEffects:
     tracker_latency: float = 0.0  # s
     encoder_play: float = 0.0  # m, a play set by the direction of motion (see the simulator's)
     encoder_play_pair: int = 1
+    # m, base frame: the arm's tip sits this far from the CC model's tip at the same q (a
+    # shape the constant-curvature arc lacks, e.g. sag under gravity); see the simulator's
+    tip_offset_x: float = 0.0
+    tip_offset_y: float = 0.0
 
     def nonzero(self) -> dict[str, float]:
         """The declared effects, by name (a pair only with its play)."""
@@ -141,6 +145,8 @@ MODEL_EFFECTS_SCHEMA = {
     "tracker_latency": Field("time", lo=0.0, hi=1.0, default=0.0),
     "encoder_play": Field("length", lo=0.0, hi=0.01, default=0.0),
     "encoder_play_pair": Field(kind="int", lo=1, hi=2, default=1),
+    "tip_offset_x": Field("length", lo=-0.05, hi=0.05, default=0.0),
+    "tip_offset_y": Field("length", lo=-0.05, hi=0.05, default=0.0),
 }
 FRICTION_SCHEMA = {
     "model": Field(kind="str", choices=("dahl_capstan",)),

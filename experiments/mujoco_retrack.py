@@ -41,7 +41,7 @@ def _answer(report: dict) -> str:
     return " + ".join(report["effects"]) or report["effect"]
 
 
-def _interval(values: list[float], fmt: str = "{:.3f}") -> str:
+def _interval(values: list[float], fmt: str = "{:.4g}") -> str:
     if len(values) < 2:
         return f"n = {len(values)}"
     s = seed_interval(values)

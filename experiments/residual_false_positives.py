@@ -48,6 +48,8 @@ CASES = {
     "stiffness_error": ({"ei_scale": 1.05}, {"stiffness_error": ("EI_scale", 1.05)}),
     "friction-up": ({"friction_mu": 0.3}, {"friction_error": ("mu_scale", 3.0)}),
     "friction-down": ({"friction_mu": 0.05}, {"friction_error": ("mu_scale", 0.5)}),
+    "tip_offset": ({"effects": {"tip_offset_x": 6e-4, "tip_offset_y": -8e-4}},
+                   {"tip_offset": ("offset_y_m", -8e-4)}),
     "payload+compliance": ({"effects": {"tip_payload": 0.02, "tendon_compliance": 2e4}},
                            {"tip_payload": ("mass_kg", 0.02),
                             "tendon_compliance": ("stiffness_N_per_m", 2e4)}),
@@ -56,6 +58,11 @@ CASES = {
                          "tracker_latency": ("latency_s", 0.03)}),
     "backlash+stiffness": ({"effects": {"backlash": 3e-4}, "ei_scale": 1.15},
                            {"backlash": ("play_m", 3e-4), "stiffness_error": ("EI_scale", 1.15)}),
+    # MuJoCo's residual in kind (docs/mujoco.md): a lower friction level and a sagging tip
+    "friction-down+tip_offset": ({"friction_mu": 0.05,
+                                  "effects": {"tip_offset_x": 0.0, "tip_offset_y": -2e-3}},
+                                 {"friction_error": ("mu_scale", 0.5),
+                                  "tip_offset": ("offset_y_m", -2e-3)}),
 }
 
 

@@ -42,6 +42,11 @@ CASES = [
     ("stiffness-0p9", {}, 0.9, "stiffness_error", "EI_scale", 0.9, 0.02),
     ("encoder-play-1mm", {"encoder_play": 1e-3}, 1.0, "encoder_play", "play_m", 1e-3,
      0.15 * 1e-3),
+    # the tip a constant vector off the CC arc's end (a shape the arc lacks): both components
+    ("tip-offset-y", {"tip_offset_x": 6e-4, "tip_offset_y": -8e-4}, 1.0, "tip_offset",
+     "offset_y_m", -8e-4, 0.1 * 8e-4),
+    ("tip-offset-x", {"tip_offset_x": 6e-4, "tip_offset_y": -8e-4}, 1.0, "tip_offset",
+     "offset_x_m", 6e-4, 0.1 * 6e-4),
 ]
 
 
@@ -53,7 +58,7 @@ def run_data(run):
 def test_the_catalogue_has_the_issue_ids():
     assert set(EFFECT_IDS) == {"actuation_delay", "tendon_compliance", "backlash", "tip_payload",
                                "backbone_damping", "tracker_latency", "stiffness_error",
-                               "friction_error", "encoder_play"}
+                               "friction_error", "encoder_play", "tip_offset"}
 
 
 @pytest.mark.parametrize("case, effects, ei_scale, effect, parameter, value, tolerance", CASES,

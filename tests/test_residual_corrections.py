@@ -77,14 +77,37 @@ def test_a_late_tracker_sample_is_shifted_by_the_encoders_motion():
                                atol=1e-9)
 
 
+def test_a_tip_offset_moves_the_tracker_sample_and_the_reference_into_the_arc_s_frame():
+    robot = load_robot("experiment")
+    offset = np.array([1e-3, -2e-3])
+    seen = []
+
+    class Shown(Recorder):
+        def step(self, observation, reference, dt):
+            seen.append(np.asarray(reference.p, dtype=float))
+            return super().step(observation, reference, dt)
+
+    inner = Shown()
+    wrapped = CorrectedController(inner, _with(robot, tip_offset_x=offset[0],
+                                               tip_offset_y=offset[1]))
+    tip, target = np.array([0.01, -0.02]), _Ref()
+    target.p = np.array([0.012, -0.018])
+    wrapped.step(Observation(q=np.zeros(2), dq=np.zeros(2), tip=tip), target, 1 / 60)
+    np.testing.assert_allclose(inner.seen[-1].tip, tip - offset, atol=1e-15)
+    np.testing.assert_allclose(seen[-1], target.p - offset, atol=1e-15)
+    wrapped.step(Observation(q=np.zeros(2), dq=np.zeros(2), tip=None), target, 1 / 60)
+    assert inner.seen[-1].tip is None  # no sample stays no sample
+
+
 def test_no_drive_effect_leaves_the_controller_as_it_is():
     robot = load_robot("experiment")
     inner = Recorder()
     assert corrected_controller(inner, _with(robot, tip_payload=0.05)) is inner
 
 
-@pytest.mark.parametrize("effects", [{"actuation_delay": 0.02}, {"tendon_compliance": 2e4}],
-                         ids=["delay-20ms", "compliance-20N/mm"])
+@pytest.mark.parametrize("effects", [{"actuation_delay": 0.02}, {"tendon_compliance": 2e4},
+                                     {"tip_offset_x": 1e-3, "tip_offset_y": -2.5e-3}],
+                         ids=["delay-20ms", "compliance-20N/mm", "tip-offset"])
 def test_the_controller_that_uses_a_drive_effect_tracks_better(effects):
     """On the arm with the effect, the controller wrapped with it removes most of the tracking
     error the effect adds: at least 70 % of the excess over the arm without the effect (the

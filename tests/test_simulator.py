@@ -477,6 +477,26 @@ def test_tracker_latency_reports_the_tip_latency_earlier(robot, ideal):
     assert lagged > 10
 
 
+def test_a_tip_offset_moves_the_arm_s_tip_off_the_arc_and_nothing_else(robot, ideal):
+    """The tip sits d from the CC arc's end of the true q (true tip and tracker alike); q, the
+    encoders and the dynamics are those of the arm without it."""
+    from control_core import tip_position
+
+    d = (1e-3, -2.5e-3)
+    commands = [np.array([4.0, 0.0, 0.0, 1.0])] * 30
+    plain, plain_truth = run(Simulator(robot, ideal, RATE), commands)
+    sim = Simulator(robot, ideal.with_effects(tip_offset_x=d[0], tip_offset_y=d[1]), RATE)
+    assert sim.compiled_step_refusal() == "the plant has a tip offset"
+    frames, truths = run(sim, commands)
+    assert sum(frame.tip is not None for frame in frames) >= 10
+    for frame, truth, before, before_truth in zip(frames, truths, plain, plain_truth):
+        np.testing.assert_array_equal(frame.q, before.q)
+        np.testing.assert_allclose(truth.tip, tip_position(robot, truth.q) + d, atol=1e-12)
+        np.testing.assert_allclose(truth.tip - before_truth.tip, d, atol=1e-12)
+        if frame.tip is not None:
+            np.testing.assert_allclose(frame.tip, truth.tip, atol=1e-12)  # (ideal: no noise)
+
+
 def test_tracker_without_latency_is_the_true_tip(robot, ideal):
     frames, truths = run(Simulator(robot, ideal, RATE), [[4.0, 0.0, 0.0, 1.0]] * 20)
     for frame, tr in zip(frames, truths):
@@ -752,6 +772,10 @@ def test_enabled_effect_is_read_in_si(tmp_path):
     assert spec.effects.backlash == pytest.approx(0.3e-3) and spec.effects.backlash_pair == 1
     assert spec.effects.actuation_delay == pytest.approx(0.020)
     assert spec.effects.tracker_latency == 0.0
+    text = RIG_TOML.replace('[effects.tip_offset]\nenabled = false',
+                            '[effects.tip_offset]\nenabled = true')
+    spec = load_plant(write(tmp_path, text))
+    assert (spec.effects.tip_offset_x, spec.effects.tip_offset_y) == (0.0, pytest.approx(-2e-3))
 
 
 def test_unknown_effect_table_is_rejected(tmp_path):

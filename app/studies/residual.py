@@ -162,7 +162,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     correction enters the controller at all (False: the two reruns are the same run)."""
     from app.loop.headless import run_closed_loop
     from control_core import load_controller, load_trajectory, make_controller
-    from control_core.corrections import corrected_controller, has_drive_effects
+    from control_core.corrections import corrected_controller, needs_correction_layer
     from control_core.metrics import rmse
     from drivers.mujoco import MujocoSpec
     from drivers.plants import load_any_plant, make_driver
@@ -195,7 +195,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
                    for label, model, _ in runs}
     # whether the correction enters the controller at all: a friction level, say, does not
     # where the controller learns friction (Fuzzy_f) and holds no friction model
-    result["in_controller"] = has_drive_effects(corrected.effects) or not _same_constants(
+    result["in_controller"] = needs_correction_layer(corrected.effects) or not _same_constants(
         controllers["declared"], controllers["corrected"])
     for label, model, arm in runs:
         controller = controllers[label]
@@ -205,7 +205,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
                               seed=int(sidecar.get("seed", 0)))
         result[f"{label}_rmse_mm"] = rmse(log.true_tip, log.tip_desired) * 1e3
     result["cut"] = 1.0 - result["corrected_rmse_mm"] / result["declared_rmse_mm"]
-    result["correction_layer"] = has_drive_effects(corrected.effects)
+    result["correction_layer"] = needs_correction_layer(corrected.effects)
     return result
 
 

@@ -83,7 +83,10 @@ class RunData:
 MIN_SIZE = {"actuation_delay": 2e-3, "tendon_compliance": 1.0 / 2e5, "backlash": 2e-5,
             "tip_payload": 2e-3, "backbone_damping": 0.5, "tracker_latency": 2e-3,
             "stiffness_error": 0.02, "friction_error": 0.1,  # 10 % of mu, 26 % of sigma
-            "encoder_play": 2e-5}
+            "encoder_play": 2e-5,
+            # a tip offset below an optical tracker's own stated accuracy (NDI Polaris:
+            # 0.25 mm RMS) is the tracker's calibration as much as the arm's shape
+            "tip_offset": 0.25e-3}
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,10 @@ class Candidate:
     size: Callable[[float], float] = lambda x: x  # x -> its distance from "no effect"
     pin_low: bool = False  # the lower bound is unphysical too (a scale far below 1)
     pin_high: bool = True  # the upper bound is a physical limit (not a variant's range)
+    # a vector x: the names of its components (reported each, bounds apply to each)
+    components: tuple[str, ...] = ()
+    # the least-squares x in closed form, (runs, masks) -> x, where the channel is linear in x
+    solve: Callable[[Sequence["RunData"], Sequence[Array]], Array] | None = None
 
 
 def _scaled_friction(robot: Robot, **scales: float) -> Robot:
@@ -128,7 +135,58 @@ def _catalogue(pair: int = 1) -> list[Candidate]:
                   lambda r, x: _with_effects(r, encoder_play=x, encoder_play_pair=pair)),
         Candidate("stiffness_error", "EI_scale", "force", (0.5, 2.0),
                   lambda r, x: r.replace(E=r.E * x), size=lambda x: abs(x - 1.0), pin_low=True),
+        tip_offset(),
     ] + friction_candidates()
+
+
+def tip_offset() -> Candidate:
+    """``tip_offset``: the tracked tip sits a constant vector d (base frame) from the model's
+    tip at the same encoders. Physically a shape the constant-curvature arc cannot take (a
+    backbone that sags most near its base under gravity and the end effector's weight), or a
+    tracker registration that is off by d: encoders and tracker give the same data for both,
+    so the name is the measurement's, not a cause's. The kinematic residual is e(d) = e(0) - d
+    exactly (every predicted tip moves by d), so its least-squares d is the mean of e(0)."""
+    def build(r: Robot, x: Array) -> Robot:
+        e = r.effects
+        return _with_effects(r, tip_offset_x=e.tip_offset_x + float(x[0]),
+                             tip_offset_y=e.tip_offset_y + float(x[1]))
+
+    def solve(runs: Sequence[RunData], masks: Sequence[Array]) -> Array:
+        total, count = np.zeros(2), 0
+        for run, mask in zip(runs, masks):
+            e = channel_residual(run.robot, run, "kinematic")[mask]
+            e = e[np.isfinite(e).all(axis=1)]
+            total, count = total + e.sum(axis=0), count + len(e)
+        return total / max(count, 1)
+
+    return Candidate("tip_offset", "offset_m", "kinematic", (-0.02, 0.02), build,
+                     size=lambda x: float(np.hypot(x[0], x[1])), pin_high=False,
+                     components=("offset_x_m", "offset_y_m"), solve=solve)
+
+
+def reported(candidate: Candidate, x: Array | float, low: Array | float | None = None,
+             high: Array | float | None = None) -> tuple[dict[str, float], dict]:
+    """The parameters of ``candidate`` at ``x`` in SI, by name (a vector's by component), and
+    their intervals where ``low`` / ``high`` (of x) are given."""
+    names = candidate.components or (candidate.parameter,)
+    values = np.atleast_1d(np.asarray(x, dtype=float))
+    parameters = {name: candidate.to_si(float(v)) for name, v in zip(names, values)}
+    if low is None:
+        return parameters, {}
+    lows, highs = np.atleast_1d(low), np.atleast_1d(high)
+    interval = {name: tuple(sorted((candidate.to_si(float(a)), candidate.to_si(float(b)))))
+                for name, a, b in zip(names, lows, highs)}
+    return parameters, interval
+
+
+def pinned_at_bound(candidate: Candidate, x: Array | float) -> bool:
+    """A fit pinned at a physical bound is the catalogue forced onto a residual it does not
+    fit (any component, for a vector)."""
+    lo_x, hi_x = candidate.bounds
+    margin = 1e-3 * (hi_x - lo_x)
+    values = np.atleast_1d(np.asarray(x, dtype=float))
+    return bool((candidate.pin_high and np.any(values >= hi_x - margin))
+                or (candidate.pin_low and np.any(values <= lo_x + margin)))
 
 
 def sub_period_delay(period: float) -> Candidate:
@@ -236,7 +294,7 @@ class CandidateResult:
     fold_fits: list[tuple[list[Array], float]] = field(default_factory=list, repr=False)
     build: Callable[[Robot, float], Robot] | None = field(default=None, repr=False)
     candidate: Candidate | None = field(default=None, repr=False)  # what was fitted
-    x: float = math.nan  # its fitted variable, all data
+    x: float | Array = math.nan  # its fitted variable, all data (a vector: components)
 
     def held_out(self, runs: Sequence["RunData"],
                  residual: Callable[[Robot, "RunData"], Array]) -> list[Array]:
@@ -251,7 +309,10 @@ class CandidateResult:
 
 def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
          window_s: float) -> float:
-    """The x minimising the channel's MSE over the masked rows: a coarse grid, then Brent."""
+    """The x minimising the channel's MSE over the masked rows: a coarse grid, then Brent
+    (or the candidate's closed form)."""
+    if candidate.solve is not None:
+        return candidate.solve(runs, masks)
     def loss(x: float) -> float:
         total, count = 0.0, 0
         for run, mask in zip(runs, masks):
@@ -340,23 +401,18 @@ def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: 
     statistic, p_value = diebold_mariano(loss_before[valid], loss_after[valid])
     x_all = _fit(candidate, runs, [np.ones(r.t.size, bool) for r in runs], window_s)
     k = len(fold_estimates)
-    spread = math.sqrt((k - 1) / k * sum((x - np.mean(fold_estimates)) ** 2
-                                         for x in fold_estimates))  # delete-a-block jackknife
-    lo, hi = max(x_all - 1.96 * spread, candidate.bounds[0]), x_all + 1.96 * spread
-    bounds_si = sorted((candidate.to_si(lo), candidate.to_si(hi)))
-    parameters = {candidate.parameter: candidate.to_si(x_all)}
-    interval = {candidate.parameter: (bounds_si[0], bounds_si[1])}
+    estimates = np.array(fold_estimates, dtype=float)  # (k,), or (k, components)
+    spread = np.sqrt((k - 1) / k * ((estimates - estimates.mean(axis=0)) ** 2).sum(axis=0))
+    # (delete-a-block jackknife)
+    lo = np.maximum(x_all - 1.96 * spread, candidate.bounds[0])
+    parameters, interval = reported(candidate, x_all, lo, x_all + 1.96 * spread)
     if candidate.effect == "backlash":
         parameters["pair"] = float(candidate.build(runs[0].robot, x_all).effects.backlash_pair)
     if candidate.effect == "encoder_play":
         parameters["pair"] = float(
             candidate.build(runs[0].robot, x_all).effects.encoder_play_pair)
     size = candidate.size(x_all)
-    lo_x, hi_x = candidate.bounds
-    margin = 1e-3 * (hi_x - lo_x)
-    # a fit pinned at a physical bound is the catalogue forced onto a residual it does not fit
-    pinned = ((candidate.pin_high and x_all >= hi_x - margin)
-              or (candidate.pin_low and x_all <= lo_x + margin))
+    pinned = pinned_at_bound(candidate, x_all)
     return CandidateResult(effect=candidate.effect, channel=candidate.channel,
                            large_enough=size >= MIN_SIZE[candidate.effect], pinned=pinned,
                            parameters=parameters, interval=interval,

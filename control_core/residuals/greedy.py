@@ -24,7 +24,7 @@ from control_core.robot import Robot
 
 from .attribution import (MIN_SIZE, PAYOFF_CHANNELS, Attribution, Candidate, RunData, _blocks,
                           _catalogue, _fit, _squared, channel_residual, diebold_mariano,
-                          made_worse, sub_period_delay, worsened)
+                          made_worse, pinned_at_bound, reported, sub_period_delay, worsened)
 from .model_residuals import DEFAULT_WINDOW_S, window_persistence
 
 Array = np.ndarray
@@ -41,7 +41,7 @@ class Step:
     score: float  # held-out cut of its channel's MSE against the model before this step
     p_value: float
     candidate: Candidate = field(repr=False)
-    x: float = field(repr=False)  # the fitted variable, all data (after the joint refit)
+    x: float | Array = field(repr=False)  # the fitted variable, all data (joint refit)
     fold_x: list[float] = field(default_factory=list, repr=False)  # per block, without it
 
 
@@ -165,7 +165,7 @@ def _refit(steps: list[Step], runs: Sequence[RunData], blocks: list[list[Array]]
 
 def _parameters(step: Step, robot: Robot) -> dict[str, float]:
     c = step.candidate
-    out = {c.parameter: c.to_si(step.x)}
+    out = reported(c, step.x)[0]
     if c.effect in ("backlash", "encoder_play"):
         out["pair"] = float(getattr(c.build(robot, step.x).effects, f"{c.effect}_pair"))
     return out
@@ -222,10 +222,7 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
         current = [_with_all(r.robot, [(s.candidate, s.x) for s in steps]) for r in runs]
         x = _fit(candidate, _on(runs, current), [np.ones(r.t.size, bool) for r in runs],
                  window_s)
-        lo, hi = candidate.bounds
-        margin = 1e-3 * (hi - lo)
-        pinned = ((candidate.pin_high and x >= hi - margin)
-                  or (candidate.pin_low and x <= lo + margin))
+        pinned = pinned_at_bound(candidate, x)
         qualifies = (p_value < alpha / len(asked) and score >= min_score and not pinned
                      and candidate.size(x) >= MIN_SIZE[candidate.effect])
         if not qualifies:

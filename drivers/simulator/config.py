@@ -55,6 +55,11 @@ class EffectsSpec:
         encoder follows q through a play operator of width b, e = min(max(e_prev, q - b/2),
         q + b/2) at every integration step, so it lags q by b/2 behind the motion and stands
         still for a travel b after each reversal; the dynamics are unchanged.
+    tip_offset_x, tip_offset_y (m, base frame): the arm's tip sits this far from the end of
+        the CC arc of its q (a shape one arc cannot take, e.g. a backbone that sags most at
+        its base under gravity); the true tip and the tracker both show it, the dynamics are
+        the CC model's. A tracker whose registration is off by the same vector gives the same
+        encoder and tracker data (only the true tip differs).
     """
 
     actuation_delay: float = 0.0
@@ -66,6 +71,8 @@ class EffectsSpec:
     tracker_latency: float = 0.0
     encoder_play: float = 0.0
     encoder_play_pair: int = 1
+    tip_offset_x: float = 0.0
+    tip_offset_y: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -122,6 +129,8 @@ EFFECT_SCHEMAS = {
     "tracker_latency": {"latency": Field("time", lo=0.0, hi=1.0)},
     "encoder_play": {"play": Field("length", lo=0.0, hi=0.01),
                      "pair": Field(kind="int", lo=1, hi=2, default=1)},
+    "tip_offset": {"x": Field("length", lo=-0.05, hi=0.05, default=0.0),
+                   "y": Field("length", lo=-0.05, hi=0.05, default=0.0)},
 }
 
 
@@ -173,6 +182,8 @@ def _read_effects(data: dict, source: str) -> EffectsSpec:
             values["backbone_damping"] = read["damping"]
         elif name == "encoder_play":
             values["encoder_play"], values["encoder_play_pair"] = read["play"], read["pair"]
+        elif name == "tip_offset":
+            values["tip_offset_x"], values["tip_offset_y"] = read["x"], read["y"]
         else:
             values["tracker_latency"] = read["latency"]
     return EffectsSpec(**values)

@@ -50,7 +50,9 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
         tracker_latency=plant.tracker_latency + declared.tracker_latency,
         encoder_play=plant.encoder_play or declared.encoder_play,
         encoder_play_pair=(plant.encoder_play_pair if plant.encoder_play
-                           else declared.encoder_play_pair))
+                           else declared.encoder_play_pair),
+        tip_offset_x=plant.tip_offset_x + declared.tip_offset_x,
+        tip_offset_y=plant.tip_offset_y + declared.tip_offset_y)
 
 
 class PlantDivergedError(RuntimeError):
@@ -185,6 +187,8 @@ class Simulator(Driver):
             return "the plant has an actuation delay or a tracker latency"
         if effects.encoder_play > 0.0:  # its play operator runs in Python only
             return "the plant has an encoder play"
+        if effects.tip_offset_x or effects.tip_offset_y:  # (added to the tip in Python)
+            return "the plant has a tip offset"
         return None
 
     def sensor_arguments(self) -> tuple:
@@ -310,7 +314,11 @@ class Simulator(Driver):
         return np.array(position[:2])
 
     def _record_tip(self, t: float, tip: np.ndarray) -> None:
-        latency = self.effects.tracker_latency
+        """Keep the true tip at ``t`` (the CC arc's end of the true q, plus the tip offset), as
+        long as the tracker's latency needs it."""
+        latency, effects = self.effects.tracker_latency, self.effects
+        if effects.tip_offset_x or effects.tip_offset_y:
+            tip = tip + (effects.tip_offset_x, effects.tip_offset_y)
         self.tip_history.append((t, tip))
         while len(self.tip_history) > 2 and self.tip_history[1][0] <= t - latency - self.dt:
             self.tip_history.popleft()
