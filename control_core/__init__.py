@@ -9,7 +9,8 @@ no globals; deterministic for a given seed.
 from .allocation import Allocation, allocate, generalized_force
 from .config import ConfigError
 from .controllers import (CONTROLLER_KINDS, ControlOutput, Controller, Observation, RMRC,
-                          SlidingModeController, make_controller)
+                          SlidingModeController)
+from .corrections import make_controller
 from .dynamics import forward_dynamics, kinetic_energy, model_terms, potential_energy
 from .gains import ControllerParams, load_controller
 from .inverse_kinematics import (WorkspaceError, differential_ik, inverse_kinematics,

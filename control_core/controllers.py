@@ -220,10 +220,12 @@ class RMRC(Controller):
 CONTROLLER_KINDS = ("SMC", "AFSMC", "AFSMC-RA", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC")
 
 
-def make_controller(kind: str, robot: Robot, params: ControllerParams,
-                    seed: int | None = None) -> Controller:
-    """A controller by name: the paper's SMC, AFSMC, SMC+Fuzzy_f, SMC+Fuzzy_s or RMRC, or
-    AFSMC-RA (AFSMC with W_hat's slope bounded by the control rate, ``rate_aware``)."""
+def law_controller(kind: str, robot: Robot, params: ControllerParams,
+                   seed: int | None = None) -> Controller:
+    """A control law by name: the paper's SMC, AFSMC, SMC+Fuzzy_f, SMC+Fuzzy_s or RMRC, or
+    AFSMC-RA (AFSMC with W_hat's slope bounded by the control rate, ``rate_aware``). Its model
+    is ``robot``'s dynamics alone; ``control_core.make_controller`` also corrects the drive,
+    sensor and shape effects the robot declares (``control_core.corrections``)."""
     fuzzy = {"SMC": (False, False), "AFSMC": (True, True), "AFSMC-RA": (True, True),
              "SMC+Fuzzy_f": (True, False), "SMC+Fuzzy_s": (False, True)}
     if kind == "RMRC":

@@ -41,10 +41,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import ControlOutput, Controller, Observation
+from .controllers import ControlOutput, Controller, Observation, law_controller
 from .dynamics import model_terms
 from .kinematics import tip_position
 from .reference import TaskReference
+from .gains import ControllerParams
 from .robot import ModelEffects, Robot
 
 LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash", "tracker_latency",
@@ -186,6 +187,18 @@ class CorrectedController(Controller):
 
 
 def corrected_controller(inner: Controller, robot: Robot) -> Controller:
-    """``inner`` wrapped in :class:`CorrectedController` when ``robot`` declares a drive or
-    sensor or shape effect, else ``inner`` itself (the dynamics effects are in its own model)."""
-    return CorrectedController(inner, robot) if needs_correction_layer(robot.effects) else inner
+    """``inner`` wrapped in :class:`CorrectedController` when ``robot`` declares a drive,
+    sensor or shape effect, else ``inner`` itself (the dynamics effects are in its own model;
+    a controller already wrapped is not wrapped again)."""
+    if isinstance(inner, CorrectedController) or not needs_correction_layer(robot.effects):
+        return inner
+    return CorrectedController(inner, robot)
+
+
+def make_controller(kind: str, robot: Robot, params: ControllerParams,
+                    seed: int | None = None) -> Controller:
+    """The controller ``kind`` (``controllers.law_controller``) with all of ``robot``'s model in
+    it: its dynamics in the law, its drive, sensor and shape effects through the correction
+    layer. So a ``model.toml`` that ``tdcr residual`` wrote is used whole wherever a robot file
+    is (``tdcr track``, ``tdcr core``, ``tdcr experiment``)."""
+    return corrected_controller(law_controller(kind, robot, params, seed=seed), robot)

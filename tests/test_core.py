@@ -389,7 +389,7 @@ class UnclosableWriter(FailingWriter):
 
 def test_a_run_log_that_cannot_be_closed_is_said_in_the_status(tmp_path):
     h = Harness(tmp_path)
-    h.core.recorder_factory = lambda name, sidecar: UnclosableWriter(rows=10**6)
+    h.core.recorder_factory = lambda name, sidecar, columns: UnclosableWriter(rows=10**6)
     h.at(5, START).at(300, Stop()).run(320)
     assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
     assert any(m == "stopped by the operator; closing the run log failed: [Errno 28] No space "
@@ -399,7 +399,7 @@ def test_a_run_log_that_cannot_be_closed_is_said_in_the_status(tmp_path):
 def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
     h = Harness(tmp_path)
     writer = FailingWriter(rows=50)
-    h.core.recorder_factory = lambda name, sidecar: writer
+    h.core.recorder_factory = lambda name, sidecar, columns: writer
     h.at(5, START).run(200)
     assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
     assert any("recording failed, run stopped: OSError" in m for m in h.messages())
@@ -423,7 +423,7 @@ def test_a_jog_during_a_run_carries_into_the_hold_without_a_jump(tmp_path):
 
 
 def test_a_run_log_that_cannot_be_opened_means_no_run(tmp_path):
-    def refuse(name, sidecar):
+    def refuse(name, sidecar, columns):
         raise PermissionError(13, "Permission denied", str(tmp_path / name))
     h = Harness(tmp_path)
     h.core.recorder_factory = refuse

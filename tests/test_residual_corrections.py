@@ -99,6 +99,21 @@ def test_a_tip_offset_moves_the_tracker_sample_and_the_reference_into_the_arc_s_
     assert inner.seen[-1].tip is None  # no sample stays no sample
 
 
+def test_a_model_s_drive_and_shape_effects_are_used_wherever_a_robot_file_is():
+    """``make_controller`` (what tdcr track, core and experiment call) puts a model.toml's
+    drive, sensor and shape effects into the controller through the correction layer; a
+    controller is wrapped once."""
+    from control_core.controllers import SlidingModeController
+
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    model = _with(robot, tip_offset_y=-2e-3, tendon_compliance=2e4)
+    controller = make_controller("AFSMC", model, params)
+    assert isinstance(controller, CorrectedController)
+    assert type(controller.inner) is SlidingModeController
+    assert corrected_controller(controller, model) is controller
+    assert type(make_controller("AFSMC", robot, params)) is SlidingModeController
+
+
 def test_no_drive_effect_leaves_the_controller_as_it_is():
     robot = load_robot("experiment")
     inner = Recorder()

@@ -162,7 +162,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     correction enters the controller at all (False: the two reruns are the same run)."""
     from app.loop.headless import run_closed_loop
     from control_core import load_controller, load_trajectory, make_controller
-    from control_core.corrections import corrected_controller, needs_correction_layer
+    from control_core.corrections import needs_correction_layer
     from control_core.metrics import rmse
     from drivers.mujoco import MujocoSpec
     from drivers.plants import load_any_plant, make_driver
@@ -198,9 +198,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     result["in_controller"] = needs_correction_layer(corrected.effects) or not _same_constants(
         controllers["declared"], controllers["corrected"])
     for label, model, arm in runs:
-        controller = controllers[label]
-        if label == "corrected":
-            controller = corrected_controller(controller, model)
+        controller = controllers[label]  # (the corrected model's with its correction layer)
         log = run_closed_loop(model, controller, trajectory, plant_for(arm),
                               seed=int(sidecar.get("seed", 0)))
         result[f"{label}_rmse_mm"] = rmse(log.true_tip, log.tip_desired) * 1e3
