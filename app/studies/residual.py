@@ -399,8 +399,9 @@ def _markdown(report: dict) -> str:
         lines += ["", "Retrack: not run, as no effect was found (nothing to correct)."]
     if report.get("retrack"):
         r = report["retrack"]
-        layer = (" through the correction layer (control_core/corrections.py: encoders, "
-                 "tracker and delayed force corrected)" if r.get("correction_layer") else "")
+        layer = (" through the correction layer (control_core/corrections.py: the model's "
+                 "drive, sensor and shape effects undone around the law)"
+                 if r.get("correction_layer") else "")
         where = ("on the run's own plant" if r["clean_rmse_mm"] is None else
                  "in the simulator with the effect present")
         floor = ("" if r["clean_rmse_mm"] is None else
