@@ -158,10 +158,11 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
 
     A run on a plant the catalogue does not describe (MuJoCo's) is rerun on that plant itself:
     its arm is what it is, the model in the controller is declared or corrected, and there is
-    no arm without the effect (``clean_rmse_mm`` None)."""
+    no arm without the effect (``clean_rmse_mm`` None). ``in_controller`` says whether the
+    correction enters the controller at all (False: the two reruns are the same run)."""
     from app.loop.headless import run_closed_loop
     from control_core import load_controller, load_trajectory, make_controller
-    from control_core.corrections import corrected_controller, has_drive_effects
+    from control_core.corrections import needs_correction_layer
     from control_core.metrics import rmse
     from drivers.mujoco import MujocoSpec
     from drivers.plants import load_any_plant, make_driver
@@ -188,18 +189,45 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     # declared / corrected: the arm with the effect, each model in the controller (the
     # corrected one with the correction layer for the drive and sensor effects); clean: the
     # declared arm and model, the error the trajectory has without the effect (a floor)
-    for label, model, arm in (("declared", declared, corrected),
-                              ("corrected", corrected, corrected),
-                              ("clean", declared, declared))[:2 if own_plant else 3]:
-        controller = make_controller(sidecar["controller"], model, params)
-        if label == "corrected":
-            controller = corrected_controller(controller, model)
+    runs = (("declared", declared, corrected), ("corrected", corrected, corrected),
+            ("clean", declared, declared))[:2 if own_plant else 3]
+    controllers = {label: make_controller(sidecar["controller"], model, params)
+                   for label, model, _ in runs}
+    # whether the correction enters the controller at all: a friction level, say, does not
+    # where the controller learns friction (Fuzzy_f) and holds no friction model
+    result["in_controller"] = needs_correction_layer(corrected.effects) or not _same_constants(
+        controllers["declared"], controllers["corrected"])
+    for label, model, arm in runs:
+        controller = controllers[label]  # (the corrected model's with its correction layer)
         log = run_closed_loop(model, controller, trajectory, plant_for(arm),
                               seed=int(sidecar.get("seed", 0)))
         result[f"{label}_rmse_mm"] = rmse(log.true_tip, log.tip_desired) * 1e3
     result["cut"] = 1.0 - result["corrected_rmse_mm"] / result["declared_rmse_mm"]
-    result["correction_layer"] = has_drive_effects(corrected.effects)
+    result["correction_layer"] = needs_correction_layer(corrected.effects)
     return result
+
+
+def _same_constants(a: object, b: object) -> bool:
+    """Whether two controllers compute with the same constants: those of their compiled cycle
+    (``law_arguments``, and the outer loop's), every array equal. A controller the compiled
+    cycle does not model is taken to differ (the question is then not answered here)."""
+    from app.loop.compiled_loop import controller_supported, outer_arguments
+    from control_core.controllers import RMRC
+
+    if controller_supported(a) is not None or controller_supported(b) is not None:
+        return False
+
+    def constants(controller: object) -> tuple:
+        return (controller.law_arguments,
+                () if type(controller) is RMRC else outer_arguments(controller))
+
+    def equal(x: object, y: object) -> bool:
+        if isinstance(x, tuple) or isinstance(y, tuple):
+            return (isinstance(x, tuple) and isinstance(y, tuple) and len(x) == len(y)
+                    and all(map(equal, x, y)))
+        return np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+
+    return equal(constants(a), constants(b))
 
 
 def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
@@ -371,17 +399,24 @@ def _markdown(report: dict) -> str:
         lines += ["", "Retrack: not run, as no effect was found (nothing to correct)."]
     if report.get("retrack"):
         r = report["retrack"]
-        layer = (" through the correction layer (control_core/corrections.py: encoders, "
-                 "tracker and delayed force corrected)" if r.get("correction_layer") else "")
+        layer = (" through the correction layer (control_core/corrections.py: the model's "
+                 "drive, sensor and shape effects undone around the law)"
+                 if r.get("correction_layer") else "")
         where = ("on the run's own plant" if r["clean_rmse_mm"] is None else
                  "in the simulator with the effect present")
         floor = ("" if r["clean_rmse_mm"] is None else
                  f"; {r['clean_rmse_mm']:.3f} mm on the arm without the effect (what no "
                  "correction of it can beat)")
+        change = (f"{r['cut']:.0%} lower" if r["cut"] >= 0 else f"{-r['cut']:.0%} higher")
         lines += ["", f"Retrack {where}: tracking RMSE "
                   f"{r['declared_rmse_mm']:.3f} mm with the declared model in the controller, "
                   f"{r['corrected_rmse_mm']:.3f} mm with the corrected one{layer} "
-                  f"({r['cut']:.0%} lower){floor}."]
+                  f"({change}){floor}."]
+        if r.get("in_controller") is False:
+            lines.append("The correction does not enter this controller: it computes with "
+                         "the same constants under either model (e.g. a friction level, where "
+                         "the controller learns friction with Fuzzy_f and holds no friction "
+                         "model), so tracking cannot change with it.")
     lines += ["", "![residual against its regressor](residual.png)", ""]
     return "\n".join(lines)
 
