@@ -14,7 +14,7 @@ stopped by PID after each rate.
 
     python bench/live_rate.py [--rates 60,1000] [--seconds 60] [--controller AFSMC]
                               [--scheduling auto|fifo|normal] [--console] [--rerun]
-                              [--browser] [--hogs N]
+                              [--browser] [--hogs N] [--records DIR]
 
 The figure docs quote (README, "The loop's timing"): ``--rates 60,1000 --seconds 180 --console
 --rerun --browser`` on an otherwise idle machine, and again with ``--hogs 2``.
@@ -45,7 +45,7 @@ def measure_rate(args: argparse.Namespace, rate: float, stack: ExitStack) -> dic
     from app.wire.messages import Mode, Start, TakeControl, encode, keys
 
     names, bus = keys(), f"tcp/127.0.0.1:{free_port()}"
-    records = tempfile.mkdtemp(prefix="tdcr-bench-")
+    records = tempfile.mkdtemp(prefix="tdcr-bench-", dir=args.records)
     core = subprocess.Popen([sys.executable, "-m", "app.cli", "core", "--listen", bus,
                              "--rate", repr(rate), "--scheduling", args.scheduling,
                              "--record", records],
@@ -158,6 +158,9 @@ def main() -> None:
                         help="open a headless chromium page of the console")
     parser.add_argument("--hogs", type=int, default=0,
                         help="CPU-bound processes at ordinary priority during the measurement")
+    parser.add_argument("--records", default=None,
+                        help="the folder the run logs go in (default: the system's temporary "
+                             "one; /dev/shm: a run log that never waits for a disk)")
     parser.add_argument("--zenoh-fifo", action="store_true",
                         help="an experiment: give the core's zenoh tx/rx threads SCHED_FIFO "
                              "(as root) once the run is under way")
