@@ -575,3 +575,45 @@ def test_the_writers_one_row_rules_accept_exactly_the_rows_the_block_check_accep
         assert rules.accepts(row.tolist(), t_before) == expected, (row, t_before)
         accepted, refused = accepted + expected, refused + (not expected)
     assert accepted > 500 and refused > 500  # both sides of every rule were tried
+
+
+class _StuckDisk:
+    """The writer's file, whose next write waits until ``release`` is set (a disk under another
+    job's writeback); ``started`` says a write is waiting."""
+
+    def __init__(self, raw) -> None:
+        import threading
+
+        self.raw, self.started, self.release = raw, threading.Event(), threading.Event()
+
+    def write(self, data):
+        self.started.set()
+        assert self.release.wait(timeout=60.0), "the test never released the write"
+        return self.raw.write(data)
+
+    def __getattr__(self, name):  # closed, fileno, close: the file's own
+        return getattr(self.raw, name)
+
+
+def test_a_row_is_taken_while_a_flush_waits_for_the_disk(tmp_path: Path) -> None:
+    """The control loop writes a row a cycle; a flush on the flusher thread that waits for the
+    disk must not hold it up (it did: both took one lock, the write inside it), and the rows
+    still reach the file whole and in order."""
+    import threading
+
+    writer = RunLogWriter(tmp_path / "stuck", sidecar(), flush_interval=0.05)
+    _write_rows(writer, 5)
+    disk = writer._sink.handle = _StuckDisk(writer._sink.handle)
+    flusher = threading.Thread(target=writer.flush)
+    flusher.start()
+    assert disk.started.wait(timeout=60.0)  # the flush waits for the disk, its lock held
+    rows = threading.Thread(target=_write_rows, args=(writer, 20, 0.05))
+    rows.start()  # overdue too: each row would flush now, were no write under way
+    rows.join(timeout=60.0)
+    assert not rows.is_alive() and not disk.release.is_set()  # taken while the write waited
+    disk.release.set()
+    flusher.join(timeout=60.0)
+    writer.close()
+    run = read_run(tmp_path / "stuck.csv")
+    expected = [k * 0.01 for k in range(5)] + [0.05 + k * 0.01 for k in range(20)]
+    np.testing.assert_array_equal(run.t, expected)  # (as _write_rows makes them)

@@ -364,31 +364,47 @@ def _format_rows(values: np.ndarray) -> str:
 
 
 class _Sink:
-    """Rows waiting to be written, and the file they go to; shared with the flusher thread."""
+    """Rows waiting to be written, and the file they go to; shared with the flusher thread.
+
+    Two locks: ``lock`` guards the list of rows only (a row's append takes it for a moment),
+    ``write_lock`` the file (held while rows are written). A write may wait for the disk (tens
+    of ms under another job's writeback); with one lock for both, the control loop's next row
+    waited with it. ``flush`` takes the waiting rows and writes them with ``write_lock`` held,
+    so writes keep their order and the file only ever ends at a row boundary."""
 
     def __init__(self, handle: io.FileIO, fsync: bool) -> None:
         self.handle, self.fsync = handle, fsync
         self.lock = threading.Lock()
+        self.write_lock = threading.Lock()
         self.pending: list[str] = []
         self.last_flush = time.monotonic()
 
-    def flush(self) -> None:
-        with self.lock:
-            self._flush_locked()
-
-    def _flush_locked(self) -> None:
-        if self.pending and not self.handle.closed:
-            # one write of whole lines: the file only ever ends at a row boundary
-            data = "".join(self.pending).encode("utf-8")
-            view = memoryview(data)
-            while view:  # a raw write may be partial
-                written = self.handle.write(view)
-                view = view[written:]
-            # cleared only once written: a failed write (disk full) keeps the rows for a retry
-            self.pending.clear()
-            if self.fsync:
-                os.fsync(self.handle.fileno())
-        self.last_flush = time.monotonic()
+    def flush(self, *, wait: bool = True) -> bool:
+        """Write the waiting rows; False (nothing done) where ``wait`` is False and a write is
+        under way on another thread."""
+        if not self.write_lock.acquire(blocking=wait):
+            return False
+        try:
+            with self.lock:
+                rows, self.pending = self.pending, []
+                self.last_flush = time.monotonic()
+            if rows and not self.handle.closed:
+                try:
+                    # one write of whole lines: the file only ever ends at a row boundary
+                    view = memoryview("".join(rows).encode("utf-8"))
+                    while view:  # a raw write may be partial
+                        written = self.handle.write(view)
+                        view = view[written:]
+                except BaseException:
+                    # a failed write (disk full) keeps the rows for a retry, ahead of newer ones
+                    with self.lock:
+                        self.pending[:0] = rows
+                    raise
+                if self.fsync:
+                    os.fsync(self.handle.fileno())
+        finally:
+            self.write_lock.release()
+        return True
 
 
 def _flusher(sink_ref: "weakref.ref[_Sink]", stop: threading.Event, period: float) -> None:
@@ -487,9 +503,9 @@ class RunLogWriter:
         sink = self._sink
         with sink.lock:
             sink.pending.append(line)
-            # the thread covers idle periods; this covers a loop that starves it
-            if time.monotonic() - sink.last_flush >= self.flush_interval:
-                sink._flush_locked()
+            overdue = time.monotonic() - sink.last_flush >= self.flush_interval
+        if overdue:  # the thread covers idle periods; this, a loop that starves it (unless
+            sink.flush(wait=False)  # the thread is writing right now)
         self._t_last = float(values[0, 0])
         self.rows_written = row_number
 
@@ -508,8 +524,8 @@ class RunLogWriter:
             raise ValueError(f"{self.json_path}: the sidecar has {', '.join(taken)} already; "
                              "closing adds keys, it does not change them")
         self._stop.set()
-        with self._sink.lock:
-            self._sink._flush_locked()
+        self._sink.flush()  # (after a write under way on the flusher thread)
+        with self._sink.write_lock:
             self._sink.handle.close()
         if self._thread is not threading.current_thread():
             self._thread.join(timeout=1.0)
