@@ -117,6 +117,57 @@ def test_writer_round_trip_is_bit_exact(tmp_path: Path) -> None:
     np.testing.assert_array_equal(robot.gravity, [0.0, -9.8, 0.0])
 
 
+def hostile(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Floats whose text is easy to get wrong: random bit patterns (every exponent, subnormals),
+    magnitudes around repr's switches to an exponent (1e-4, 1e16), numbers whose digits hold
+    '0.0000' (10.00001), the extremes, negative zero, NaN."""
+    raw = rng.integers(0, 2 ** 64, n, dtype=np.uint64, endpoint=False).view(np.float64)
+    near = rng.choice([-1.0, 1.0], n) * 10.0 ** rng.uniform(-8.0, 20.0, n)
+    shortened = np.array([float(f"{v:.{k}g}") for v, k in zip(near, rng.integers(1, 18, n))])
+    edges = np.array([0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1e-5, 1.5e-5, 1e-4,
+                      1e-6, 1e-7, 1e-10, 1e15, 1e16, 1e22, 10.00001, -100.0000123, 1.0,
+                      9999999999999998.0, 1.7976931348623157e308, -1.7976931348623157e308])
+    edges = np.concatenate([edges, np.nextafter(edges, np.inf), np.nextafter(edges, -np.inf)])
+    # NaN bit patterns stay (empty fields); infinity is refused before any text is written
+    values = np.concatenate([raw, near, shortened, edges, [np.nan]])
+    return values[~np.isinf(values)]
+
+
+def test_every_number_is_written_as_its_repr_byte_for_byte(tmp_path: Path) -> None:
+    """The writer's text is repr's, field for field, NaN as an empty field (whatever it does to
+    be fast): compared with a CSV built here with repr alone."""
+    rng = np.random.default_rng(7)
+    values = hostile(rng, 30_000)
+    rng.shuffle(values)
+    n = values.size // 3
+    cols = {"t": np.arange(n) * 1e-3, **{name: np.zeros(n) for name in BASE_COLUMNS[1:]}}
+    extras = ("a", "b", "c")  # extra columns: any number, or empty
+    cols.update({name: values[k * n:(k + 1) * n] for k, name in enumerate(extras)})
+    csv_path, _ = write_run(tmp_path / "hostile", sidecar(), cols)
+    names = list(BASE_COLUMNS + extras)
+    want = [",".join(names)] + [
+        ",".join("" if np.isnan(v) else repr(v) for v in row)
+        for row in np.column_stack([cols[name] for name in names]).tolist()]
+    got = csv_path.read_text().split("\n")
+    assert got[-1] == "" and len(got) - 1 == len(want)
+    for k, (line, expected) in enumerate(zip(got, want)):
+        assert line == expected, f"line {k + 1}"
+
+
+def test_the_fast_number_text_checks_itself_and_falls_back_to_repr(tmp_path: Path,
+                                                                    monkeypatch) -> None:
+    from app.records import runlog
+
+    assert runlog._fast_ok()  # with the tested msgspec the fast text is the one written
+    cols = columns(500, seed=3)
+    fast = write_run(tmp_path / "fast", sidecar(), cols)[0].read_text()
+    # a layout rewrite that breaks is caught by the probe, and repr writes instead
+    monkeypatch.setattr(runlog, "_NEGATIVE_EXPONENT", __import__("re").compile(rb"e-(\d)"))
+    assert not runlog._fast_ok()
+    monkeypatch.setattr(runlog, "_FAST_OK", False)
+    assert write_run(tmp_path / "repr", sidecar(), cols)[0].read_text() == fast
+
+
 def test_robot_name_defaults_to_stem_and_friction_may_be_null(tmp_path: Path) -> None:
     declared = {**ROBOT.sidecar(), "friction": None, "gravity": [0.0, 0.0, -9.81]}
     write_run(tmp_path / "sim_circle", declared, columns(12))

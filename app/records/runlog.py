@@ -321,8 +321,9 @@ def _first_problem(values: np.ndarray, columns: Sequence[str],
     return row, name, reason
 
 
-def _format_rows(values: np.ndarray) -> str:
-    """CSV text of a block of rows, NaN as an empty field, each number as its ``repr``."""
+def _repr_rows(values: np.ndarray) -> str:
+    """CSV text of a block of rows, NaN as an empty field, each number as its ``repr``: the
+    definition :func:`_format_rows` must meet byte for byte (and its fallback)."""
     if values.shape[0] == 0:
         return ""
     line = ",".join(["%r"] * values.shape[1]) + "\n"
@@ -330,6 +331,70 @@ def _format_rows(values: np.ndarray) -> str:
     text = "".join([line % tuple(row) for row in values.tolist()])
     # column 0 (t) is never NaN, so every NaN follows a comma; the lookahead lets runs of them match
     return re.sub(r",nan(?=[,\n])", ",", text)
+
+
+# msgspec's JSON encoder writes a float64 with Ryu: the same shortest round-trip digits as
+# repr (the closest to the value among the shortest), about ten times faster, in another layout:
+# fixed down to 1e-5 where repr has an exponent below 1e-4 (0.000012 against 1.2e-05), and
+# exponents without sign or padding (1e-7, 1e16 against 1e-07, 1e+16). The three rewrites below
+# give repr's layout; _FAST_OK checks them against repr once per process on hostile values.
+_E5 = re.compile(rb"0\.0000([1-9])(\d*)")  # fixed 1e-5 .. 1e-4 (not inside 10.00001)
+_NEGATIVE_EXPONENT = re.compile(rb"e-(\d)(?!\d)")  # 1e-7 -> 1e-07 (1e-10 is repr's already)
+_POSITIVE_EXPONENT = re.compile(rb"e(\d)")  # 1e16 -> 1e+16 (never below 16, so 2+ digits)
+
+
+def _e5(match: re.Match[bytes]) -> bytes:
+    if match.string[match.start() - 1] not in b",[-":  # a digit: 10.00001, not 1e-5's range
+        return match.group(0)
+    digit, rest = match.groups()
+    return digit + (b"." + rest if rest else b"") + b"e-05"
+
+
+def _fast_rows(values: np.ndarray) -> str:
+    import msgspec
+
+    data = msgspec.json.encode(values.tolist())  # [[a,b],[c,null]]: NaN is null
+    data = _E5.sub(_e5, data)
+    data = _NEGATIVE_EXPONENT.sub(rb"e-0\1", data)
+    data = _POSITIVE_EXPONENT.sub(rb"e+\1", data)
+    data = data[2:-2].replace(b"],[", b"\n").replace(b"null", b"")
+    return data.decode("ascii") + "\n"
+
+
+def _probe_values() -> np.ndarray:
+    """Values whose text is easy to get wrong: every layout boundary of repr, its neighbours,
+    subnormals, the extremes, negative zero, NaN; one row each, after a valid t."""
+    edges = [0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1.7976931348623157e308,
+             -1.7976931348623157e308, 1e-5, 1e-4, 1.5e-5, 9.999999999999999e-05, 1e-6, 1e-7,
+             1.2345e-7, 1e-10, 1e-100, 1e16, 1e15, 9999999999999998.0, 1.2345678901234568e16,
+             1e22, 1e100, 10.00001, 100.0000123, 0.1, 0.30000000000000004, 1.0, 123.0,
+             2.0 ** 53, 2.0 ** 53 + 2, 1 / 3, np.nan]
+    probe = np.array(edges + [-v for v in edges[7:-1]] + [np.nextafter(v, np.inf)
+                      for v in edges[7:-1]] + [np.nextafter(v, -np.inf) for v in edges[7:-1]])
+    return np.column_stack([np.arange(probe.size, dtype=float), probe, probe[::-1]])
+
+
+def _fast_ok() -> bool:
+    try:
+        probe = _probe_values()
+        return _fast_rows(probe) == _repr_rows(probe)
+    except Exception:  # msgspec missing or changed: repr, slower but the definition
+        return False
+
+
+_FAST_OK: bool | None = None  # decided on first use
+
+
+def _format_rows(values: np.ndarray) -> str:
+    """CSV text of a block of rows, NaN as an empty field, each number as its ``repr``
+    (byte for byte :func:`_repr_rows`, faster). ``values`` holds no infinity (the checks
+    before writing refuse it) and column 0 no NaN."""
+    global _FAST_OK
+    if values.shape[0] == 0:
+        return ""
+    if _FAST_OK is None:
+        _FAST_OK = _fast_ok()
+    return _fast_rows(values) if _FAST_OK else _repr_rows(values)
 
 
 # ----------------------------------------------------------------------------------- writer
