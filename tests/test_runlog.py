@@ -161,8 +161,10 @@ def test_the_fast_number_text_checks_itself_and_falls_back_to_repr(tmp_path: Pat
     assert runlog._fast_ok()  # with the tested msgspec the fast text is the one written
     cols = columns(500, seed=3)
     fast = write_run(tmp_path / "fast", sidecar(), cols)[0].read_text()
-    # a layout rewrite that breaks is caught by the probe, and repr writes instead
-    monkeypatch.setattr(runlog, "_NEGATIVE_EXPONENT", __import__("re").compile(rb"e-(\d)"))
+    # a layout rewrite that breaks (1e-07 written 1e-7) is caught by the probe, and repr writes
+    from app.records import repr_text
+    rewrite = repr_text.rows_text
+    monkeypatch.setattr(repr_text, "rows_text", lambda text: rewrite(text).replace(b"e-0", b"e-"))
     assert not runlog._fast_ok()
     monkeypatch.setattr(runlog, "_FAST_OK", False)
     assert write_run(tmp_path / "repr", sidecar(), cols)[0].read_text() == fast

@@ -334,31 +334,17 @@ def _repr_rows(values: np.ndarray) -> str:
 
 
 # msgspec's JSON encoder writes a float64 with Ryu: the same shortest round-trip digits as
-# repr (the closest to the value among the shortest), about ten times faster, in another layout:
-# fixed down to 1e-5 where repr has an exponent below 1e-4 (0.000012 against 1.2e-05), and
-# exponents without sign or padding (1e-7, 1e16 against 1e-07, 1e+16). The three rewrites below
-# give repr's layout; _FAST_OK checks them against repr once per process on hostile values.
-_E5 = re.compile(rb"0\.0000([1-9])(\d*)")  # fixed 1e-5 .. 1e-4 (not inside 10.00001)
-_NEGATIVE_EXPONENT = re.compile(rb"e-(\d)(?!\d)")  # 1e-7 -> 1e-07 (1e-10 is repr's already)
-_POSITIVE_EXPONENT = re.compile(rb"e(\d)")  # 1e16 -> 1e+16 (never below 16, so 2+ digits)
-
-
-def _e5(match: re.Match[bytes]) -> bytes:
-    if match.string[match.start() - 1] not in b",[-":  # a digit: 10.00001, not 1e-5's range
-        return match.group(0)
-    digit, rest = match.groups()
-    return digit + (b"." + rest if rest else b"") + b"e-05"
+# repr (the closest to the value among the shortest), several times faster, in another layout
+# that one compiled pass turns into repr's (app/records/repr_text.py); _fast_ok checks the
+# result against repr once per process on hostile values.
 
 
 def _fast_rows(values: np.ndarray) -> str:
     import msgspec
 
-    data = msgspec.json.encode(values.tolist())  # [[a,b],[c,null]]: NaN is null
-    data = _E5.sub(_e5, data)
-    data = _NEGATIVE_EXPONENT.sub(rb"e-0\1", data)
-    data = _POSITIVE_EXPONENT.sub(rb"e+\1", data)
-    data = data[2:-2].replace(b"],[", b"\n").replace(b"null", b"")
-    return data.decode("ascii") + "\n"
+    from app.records.repr_text import rows_text
+
+    return rows_text(msgspec.json.encode(values.tolist())).decode("ascii")
 
 
 def _probe_values() -> np.ndarray:
