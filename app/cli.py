@@ -113,7 +113,7 @@ def _experiment(args: argparse.Namespace) -> int:
     """Run one or all of the paper's experiments and write their reports."""
     import time
 
-    from app.studies.experiments import EXPERIMENTS, run_experiment
+    from app.studies.experiments import EXPERIMENTS, run_experiments
 
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     if args.name != "all" and args.name not in EXPERIMENTS:
@@ -122,10 +122,11 @@ def _experiment(args: argparse.Namespace) -> int:
     if args.cycles is not None and args.cycles < 1:
         raise ValueError(f"--cycles must be >= 1, got {args.cycles}")
     start = time.perf_counter()
-    for name in names:
-        folder = run_experiment(name, args.out, progress=not args.quiet, cycles=args.cycles,
-                                rate=args.rate, seeds=args.seeds, jobs=args.jobs,
-                                reference_rate=args.reference_rate, plant=args.plant)
+    # one pool for all of them: it starts once, and no core waits at an experiment's end
+    folders = run_experiments(names, args.out, progress=not args.quiet, cycles=args.cycles,
+                              rate=args.rate, seeds=args.seeds, jobs=args.jobs,
+                              reference_rate=args.reference_rate, plant=args.plant)
+    for name, folder in zip(names, folders):
         print(f"{name}: {folder / 'report.md'}")
     print(f"wall time {time.perf_counter() - start:.1f} s")
     return 0

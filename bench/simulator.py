@@ -66,11 +66,10 @@ def main() -> None:
               f"real time; step by step {slow:6.1f}x (plant {share:.0%} of its wall time); "
               f"ratio {fast / slow:.1f}")
     if args.all:
-        from app.studies.experiments import EXPERIMENTS, run_experiment
+        from app.studies.experiments import EXPERIMENTS, run_experiments
         with tempfile.TemporaryDirectory() as out:
             start = time.perf_counter()
-            for name in EXPERIMENTS:
-                run_experiment(name, Path(out), progress=False)
+            run_experiments(list(EXPERIMENTS), Path(out), progress=False)  # as the CLI does
             print(f"tdcr experiment all: {time.perf_counter() - start:.1f} s wall time")
 
 

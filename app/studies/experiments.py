@@ -165,8 +165,68 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
     reported in a column of its own (None or 0: not; nor when it is ``rate``). ``plant``: every
     run on this plant (e.g. ``mujoco``) instead of the experiment's own; the report's folder is
     ``name-PLANT``."""
+    return run_experiments([name], out, progress=progress, cycles=cycles, rate=rate,
+                           seeds=seeds, jobs=jobs, reference_rate=reference_rate,
+                           plant=plant)[0]
+
+
+def run_experiments(names: list[str], out: Path, *, progress: bool = True,
+                    cycles: int | None = None, rate: float | None = None, seeds: int = 1,
+                    jobs: int | None = None,
+                    reference_rate: float | None = REFERENCE_RATE,
+                    plant: str | None = None) -> list[Path]:
+    """:func:`run_experiment` for each of ``names`` (same options), on one process pool: every
+    run of every experiment is queued at once, and an experiment's report (its figures drawn
+    in the pool) is written as soon as its runs are done, while the later experiments' runs go
+    on; so the pool starts once and no core waits at an experiment's end. Returns the folders,
+    in the order of ``names``."""
+    import threading
+
     from app.studies.report import write_report  # matplotlib is only needed here
 
+    plans = [(name, *_plan(name, out, cycles=cycles, rate=rate, seeds=seeds,
+                           reference_rate=reference_rate, plant=plant)) for name in names]
+    with _executor(sum(len(specs) for _, _, specs in plans), jobs) as pool:
+        if pool is None:  # a few runs: here, one after the other
+            for name, folder, specs in plans:
+                write_report(name, _collect(name, map(partial(
+                    execute_and_record, runs=folder / "runs"), specs), len(specs), progress),
+                    folder)
+            return [folder for _, folder, _ in plans]
+        # each run's log is written where it ran: its text (every number, some 60 million at
+        # the 1 kHz column) costs more than its simulation, and one process alone wrote them
+        queued = [[pool.submit(execute_and_record, spec, folder / "runs") for spec in specs]
+                  for _, folder, specs in plans]
+        reports: list[threading.Thread] = []
+        failed: list[BaseException] = []
+
+        def report(name: str, results: list[RunResult], folder: Path) -> None:
+            try:
+                write_report(name, results, folder, pool)
+            except BaseException as exc:  # raised again below, in the caller's thread
+                failed.append(exc)
+
+        try:
+            for (name, folder, specs), futures in zip(plans, queued):
+                results = _collect(name, (f.result() for f in futures), len(specs), progress)
+                # its figures are queued behind the runs still to come: the cores stay busy
+                reports.append(threading.Thread(target=report, args=(name, results, folder),
+                                                name=f"report {name}"))
+                reports[-1].start()
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)  # a failed run: the rest is not run
+            raise
+        finally:
+            for thread in reports:
+                thread.join()
+        if failed:
+            raise failed[0]
+    return [folder for _, folder, _ in plans]
+
+
+def _plan(name: str, out: Path, *, cycles: int | None, rate: float | None, seeds: int,
+          reference_rate: float | None, plant: str | None) -> tuple[Path, list[RunSpec]]:
+    """The folder and the runs of experiment ``name`` with run_experiment's options."""
     if name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)}, all)")
     specs = EXPERIMENTS[name]()
@@ -190,27 +250,25 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
             specs += [replace(spec, rate=reference_rate, reference=True) for spec in specs]
     folder = Path(out) / (name if plant is None else f"{name}-{Path(str(plant)).stem}")
     (folder / "runs").mkdir(parents=True, exist_ok=True)
-    results = []
-    # each run's log is written where it ran: its text (every number's repr, some 60 million
-    # at the 1 kHz column) costs more than its simulation, and one process alone wrote them
-    run = partial(execute_and_record, runs=folder / "runs")
-    with _executor(len(specs), jobs) as pool:
-        iterator = pool.map(run, specs) if pool is not None else map(run, specs)
-        if progress:
-            from tqdm import tqdm
-            iterator = tqdm(iterator, total=len(specs), desc=name, unit="run", leave=True)
-        for result in iterator:
-            results.append(result)
-        write_report(name, results, folder, pool)
-    return folder
+    return folder, specs
+
+
+def _collect(name: str, results, total: int, progress: bool) -> list[RunResult]:
+    if progress:
+        from tqdm import tqdm
+        results = tqdm(results, total=total, desc=name, unit="run", leave=True)
+    return list(results)
 
 
 def execute_and_record(spec: RunSpec, runs: Path) -> RunResult:
-    """``execute``, then the run's log written into the folder ``runs``."""
+    """``execute``, then the run's log written into the folder ``runs``. A reference run comes
+    back without its log (the report reads its metrics only; the log is on disk)."""
     from app.records.runlog import write_run
 
     result = execute(spec)
     write_run(runs / spec.name, result.sidecar, run_log_columns(result.log, result.shape))
+    if spec.reference:  # not sent back through the pool: some 10 MB a run at 1 kHz
+        result = replace(result, log=None, shape=None)
     return result
 
 

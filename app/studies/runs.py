@@ -54,7 +54,7 @@ class RunSpec:
 @dataclass
 class RunResult:
     spec: RunSpec
-    log: RunLog
+    log: RunLog | None  # None for a reference run sent back from a pool (its log is on disk)
     errors: np.ndarray  # m, |p_true - p_d| per cycle
     metrics: dict[str, float | None]
     slack_commands: int
