@@ -374,7 +374,7 @@ def _figures(runs: list["RunResult"], folder: Path, tag: str, title: str) -> lis
 
     def save(fig, stem: str) -> None:
         fig.suptitle(f"{stem.replace('_', ' ')}: {title}", fontsize=9)
-        fig.tight_layout()
+        _place(fig)
         path = f"{stem}_{tag}.png"
         fig.savefig(folder / path, dpi=110)
         plt.close(fig)
@@ -424,3 +424,20 @@ def _figures(runs: list["RunResult"], folder: Path, tag: str, title: str) -> lis
             row[2].legend(fontsize=7)
         save(fig, "afsmc_terms")
     return names
+
+
+# Margins and gaps of a figure's grid of axes, in inches: room for the suptitle, an axes'
+# title, its tick labels and axis labels. Fixed rather than fig.tight_layout(), which measured
+# every text of the figure once more before the drawing did (a third of a figure's time).
+MARGIN_IN = {"left": 0.75, "right": 0.2, "bottom": 0.5, "top": 0.7}
+GAP_IN = {"wspace": 0.8, "hspace": 0.8}
+
+
+def _place(fig) -> None:
+    width, height = fig.get_size_inches()
+    rows, cols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
+    axes_w = (width - MARGIN_IN["left"] - MARGIN_IN["right"] - (cols - 1) * GAP_IN["wspace"]) / cols
+    axes_h = (height - MARGIN_IN["top"] - MARGIN_IN["bottom"] - (rows - 1) * GAP_IN["hspace"]) / rows
+    fig.subplots_adjust(left=MARGIN_IN["left"] / width, right=1 - MARGIN_IN["right"] / width,
+                        bottom=MARGIN_IN["bottom"] / height, top=1 - MARGIN_IN["top"] / height,
+                        wspace=GAP_IN["wspace"] / axes_w, hspace=GAP_IN["hspace"] / axes_h)
