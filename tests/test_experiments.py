@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.studies.experiments import EXPERIMENTS, RunSpec, execute, run_experiment
+from app.studies.experiments import (EXPERIMENTS, RunSpec, execute, run_experiment,
+                                     run_experiments)
 from app.records.runlog import read_run
 from control_core.metrics import seed_interval
 
@@ -179,6 +180,22 @@ def test_no_reference_rate_gives_the_table_without_its_column(tmp_path):
     assert not any(r["reference"] for r in report["runs"])
     text = (folder / "report.md").read_text()
     assert "RMSE at" not in text and "--reference-rate 0" in text
+
+
+def test_experiments_on_one_pool_write_what_each_writes_alone(free_space, tmp_path):
+    """tdcr experiment all queues every experiment's runs on one pool and writes each report
+    while the next experiment runs: the same reports and logs as one experiment at a time."""
+    alone, _ = free_space
+    folders = run_experiments(["appendix-b", "free-space"], tmp_path, progress=False, cycles=1,
+                              jobs=2)
+    assert folders == [tmp_path / "appendix-b", tmp_path / "free-space"]
+    assert (folders[0] / "report.md").is_file()
+    for name in ("report.md", "report.json"):
+        assert (folders[1] / name).read_text() == (alone / name).read_text()
+    logs = sorted(p.name for p in (alone / "runs").iterdir())
+    assert logs == sorted(p.name for p in (folders[1] / "runs").iterdir()) and logs
+    for log in logs:
+        assert (folders[1] / "runs" / log).read_bytes() == (alone / "runs" / log).read_bytes()
 
 
 def test_holm_adjusts_a_family_step_down():
