@@ -23,7 +23,8 @@ OPEN, CLOSE, NEWLINE, LETTER_E, LETTER_N, PLUS = (ord("["), ord("]"), ord("\n"),
 @njit(cache=True, nogil=True)
 def _rewrite(src: np.ndarray, out: np.ndarray) -> int:  # pragma: no cover - compiled
     """Write the CSV text of ``src`` (``[[a,b],[c,null]]``) into ``out``; returns its length.
-    ``out`` holds at least ``len(src) + 2 * (number of 'e' in src) + 1`` bytes."""
+    ``out`` holds at least ``len(src) + 2 * (number of 'e' in src) + 1`` bytes. One pass: each
+    byte is read and written once."""
     n = src.size - 2  # without the closing "]]"
     i, k = 2, 0  # past the opening "[["
     while i < n:
@@ -32,60 +33,52 @@ def _rewrite(src: np.ndarray, out: np.ndarray) -> int:  # pragma: no cover - com
             out[k] = COMMA
             k += 1
             i += 1
-            continue
-        if c == CLOSE:  # "],[": the next row
+        elif c == CLOSE:  # "],[": the next row
             out[k] = NEWLINE
             k += 1
             i += 3
-            continue
-        if c == LETTER_N:  # null: NaN, an empty field
+        elif c == LETTER_N:  # null: NaN, an empty field
             i += 4
-            continue
-        # a number: up to the next "," or "]"
-        end = i
-        while end < n and src[end] != COMMA and src[end] != CLOSE:
-            end += 1
-        j = i
-        if src[j] == MINUS:
-            out[k] = MINUS
-            k += 1
-            j += 1
-        if (end - j >= 7 and src[j] == ZERO and src[j + 1] == DOT and src[j + 2] == ZERO
-                and src[j + 3] == ZERO and src[j + 4] == ZERO and src[j + 5] == ZERO):
-            # 0.0000D... (1e-5 <= |x| < 1e-4): D[.DDD]e-05
-            out[k] = src[j + 6]
-            k += 1
-            if end - j > 7:
-                out[k] = DOT
+        else:  # a number, up to the next "," or "]"
+            if c == MINUS:
+                out[k] = MINUS
                 k += 1
-                for m in range(j + 7, end):
-                    out[k] = src[m]
+                i += 1
+            if (src[i] == ZERO and src[i + 1] == DOT and src[i + 2] == ZERO and i + 6 < n
+                    and src[i + 3] == ZERO and src[i + 4] == ZERO and src[i + 5] == ZERO):
+                # 0.0000D... (1e-5 <= |x| < 1e-4; never 0.0000 alone): D[.DDD]e-05
+                out[k] = src[i + 6]
+                k += 1
+                i += 7
+                if ZERO <= src[i] <= NINE:
+                    out[k] = DOT
                     k += 1
-            for b in (LETTER_E, MINUS, ZERO, ZERO + 5):
-                out[k] = b
-                k += 1
-        else:
-            while j < end and src[j] != LETTER_E:
-                out[k] = src[j]
-                k += 1
-                j += 1
-            if j < end:  # the exponent: a sign always, two digits at least
+                    while ZERO <= src[i] <= NINE:
+                        out[k] = src[i]
+                        k += 1
+                        i += 1
                 out[k] = LETTER_E
+                out[k + 1] = MINUS
+                out[k + 2] = ZERO
+                out[k + 3] = ZERO + 5
+                k += 4
+                continue
+            c = src[i]
+            while c != COMMA and c != CLOSE:
+                out[k] = c
                 k += 1
-                j += 1
-                if src[j] == MINUS:
-                    out[k] = MINUS
-                    j += 1
-                else:
-                    out[k] = PLUS
-                k += 1
-                if end - j == 1:
-                    out[k] = ZERO
+                i += 1
+                if c == LETTER_E:  # the exponent: a sign always, two digits at least
+                    if src[i] == MINUS:
+                        out[k] = MINUS
+                        i += 1
+                    else:
+                        out[k] = PLUS
                     k += 1
-                for m in range(j, end):
-                    out[k] = src[m]
-                    k += 1
-        i = end
+                    if not ZERO <= src[i + 1] <= NINE:
+                        out[k] = ZERO
+                        k += 1
+                c = src[i]
     out[k] = NEWLINE
     return k + 1
 
