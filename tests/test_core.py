@@ -268,6 +268,34 @@ def test_sensor_and_driver_failures_fault_safely_and_reset_recovers(tmp_path, fa
     assert len(read_run(log)) == sum(s.mode == Mode.RUNNING for s in h.states)
 
 
+def test_several_refusals_in_one_cycle_are_each_said_once(tmp_path):
+    """Three commands refused in the same cycle: three statuses, each reason once, in order
+    (the status used to say only the cycle's last)."""
+    h = Harness(tmp_path)
+    h.at(5, Stop(), Reset(), Jog(dx=float("1e3")))
+    h.run(12)
+    said = h.messages()
+    stop, reset = "stop: nothing is running (idle)", "reset refused in idle"
+    assert said.count(stop) == 1
+    assert sum(m.startswith(reset) for m in said) == 1
+    jog = [k for k, m in enumerate(said) if m.startswith("jog")]
+    assert len(jog) == 1
+    assert said.index(stop) < next(k for k, m in enumerate(said) if m.startswith(reset)) < jog[0]
+
+
+def test_a_burst_of_messages_in_one_cycle_is_said_up_to_a_bound_and_then_counted(tmp_path):
+    from app.live.core import SAID_PER_STATUS
+
+    core = Harness(tmp_path).core
+    for k in range(SAID_PER_STATUS + 6):
+        core.refuse(f"refusal {k}")
+    statuses = core.statuses()
+    assert [s.message for s in statuses[:-1]] == [f"refusal {k}" for k in range(SAID_PER_STATUS)]
+    assert statuses[-1].message == (f"6 more messages in the same cycle, not shown; the last: "
+                                    f"refusal {SAID_PER_STATUS + 5}")
+    assert [s.message for s in core.statuses()] == [f"refusal {SAID_PER_STATUS + 5}"]  # (1 Hz)
+
+
 @pytest.mark.parametrize("payload, reason", [
     (b"not msgpack", f"command refused: tdcr/command: not a {PROTOCOL}/{VERSION} message"),
     (encode(State()), "a State message is not expected here"),
@@ -361,7 +389,7 @@ class UnclosableWriter(FailingWriter):
 
 def test_a_run_log_that_cannot_be_closed_is_said_in_the_status(tmp_path):
     h = Harness(tmp_path)
-    h.core.recorder_factory = lambda name, sidecar: UnclosableWriter(rows=10**6)
+    h.core.recorder_factory = lambda name, sidecar, columns: UnclosableWriter(rows=10**6)
     h.at(5, START).at(300, Stop()).run(320)
     assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
     assert any(m == "stopped by the operator; closing the run log failed: [Errno 28] No space "
@@ -371,7 +399,7 @@ def test_a_run_log_that_cannot_be_closed_is_said_in_the_status(tmp_path):
 def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
     h = Harness(tmp_path)
     writer = FailingWriter(rows=50)
-    h.core.recorder_factory = lambda name, sidecar: writer
+    h.core.recorder_factory = lambda name, sidecar, columns: writer
     h.at(5, START).run(200)
     assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
     assert any("recording failed, run stopped: OSError" in m for m in h.messages())
@@ -395,7 +423,7 @@ def test_a_jog_during_a_run_carries_into_the_hold_without_a_jump(tmp_path):
 
 
 def test_a_run_log_that_cannot_be_opened_means_no_run(tmp_path):
-    def refuse(name, sidecar):
+    def refuse(name, sidecar, columns):
         raise PermissionError(13, "Permission denied", str(tmp_path / name))
     h = Harness(tmp_path)
     h.core.recorder_factory = refuse

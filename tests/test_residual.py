@@ -42,6 +42,11 @@ CASES = [
     ("stiffness-0p9", {}, 0.9, "stiffness_error", "EI_scale", 0.9, 0.02),
     ("encoder-play-1mm", {"encoder_play": 1e-3}, 1.0, "encoder_play", "play_m", 1e-3,
      0.15 * 1e-3),
+    # the tip a constant vector off the CC arc's end (a shape the arc lacks): both components
+    ("tip-offset-y", {"tip_offset_x": 6e-4, "tip_offset_y": -8e-4}, 1.0, "tip_offset",
+     "offset_y_m", -8e-4, 0.1 * 8e-4),
+    ("tip-offset-x", {"tip_offset_x": 6e-4, "tip_offset_y": -8e-4}, 1.0, "tip_offset",
+     "offset_x_m", 6e-4, 0.1 * 6e-4),
 ]
 
 
@@ -53,7 +58,7 @@ def run_data(run):
 def test_the_catalogue_has_the_issue_ids():
     assert set(EFFECT_IDS) == {"actuation_delay", "tendon_compliance", "backlash", "tip_payload",
                                "backbone_damping", "tracker_latency", "stiffness_error",
-                               "friction_error", "encoder_play"}
+                               "friction_error", "encoder_play", "tip_offset"}
 
 
 @pytest.mark.parametrize("case, effects, ei_scale, effect, parameter, value, tolerance", CASES,
@@ -330,3 +335,21 @@ def test_two_effects_are_both_named_in_order_with_their_gains(tmp_path, effects,
     for name, value in effects.items():
         assert getattr(model.effects, name) == pytest.approx(value, rel=0.1)
     assert "Effects found, in order" in (out / "report.md").read_text()
+
+
+def test_retrack_tells_whether_a_correction_enters_the_controller_at_all():
+    """A friction level changes nothing AFSMC computes with (it learns friction with Fuzzy_f):
+    retrack must say so rather than report a 0 % cut as if it were a measurement; a payload
+    and a stiffness error enter its model terms."""
+    from app.studies.residual import _same_constants
+    from control_core import load_controller, make_controller
+
+    robot, params = load_robot("experiment"), load_controller("experiment")
+    friction = robot.replace(friction=replace(robot.friction, mu=0.2 * robot.friction.mu))
+    payload = robot.replace(effects=replace(robot.effects, tip_payload=0.05))
+    stiffer = robot.replace(E=1.15 * robot.E)
+    for kind in ("AFSMC", "AFSMC-RA", "SMC"):
+        declared = make_controller(kind, robot, params)
+        assert _same_constants(declared, make_controller(kind, friction, params))
+        assert not _same_constants(declared, make_controller(kind, payload, params))
+        assert not _same_constants(declared, make_controller(kind, stiffer, params))

@@ -25,6 +25,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Callable
 
+import msgspec
 import numpy as np
 
 from control_core import (CONTROLLER_KINDS, ConfigError, Controller, Observation, Robot,
@@ -40,10 +41,12 @@ from app.live.live_cycle import LiveCycle
 from app.live.timing import LatenessHistogram
 from app.loop.allocators import antagonistic
 from app.records.runlog import LIVE_COLUMNS, RunLogWriter
+from app.records.shape_columns import ShapeRows, shape_sidecar
 from app.wire.messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, SetLoad,
                                Start, State, Status, Stop, TakeControl)
 
-RecorderFactory = Callable[[str, dict], RunLogWriter]
+# (name, sidecar, extra columns): a run's log writer
+RecorderFactory = Callable[[str, dict, tuple[str, ...]], RunLogWriter]
 
 
 @dataclass(frozen=True)
@@ -109,6 +112,8 @@ class ControlCore:
         self.run_started_at: float | None = None
         self.approach: _Approach | None = None
         self.recorder: RunLogWriter | None = None
+        self.shape_rows: ShapeRows | None = None  # the run's plant has its own arm (MuJoCo's)
+        self.backbone_points: int | None = None  # ... of the last frame's, if it had one
         self.seq = 0
         self.t = 0.0
         self.late_cycles = 0
@@ -125,6 +130,8 @@ class ControlCore:
         self.run_wall_start = math.nan  # ... at the run's first row
         self.runs_started = 0
         self.status_changed = True
+        self.unsaid: list[str] = []  # messages set since the last statuses, in order
+        self.unsaid_cut = 0  # ... and those beyond SAID_PER_STATUS
         # Counts what a Start being prepared must not outlive: a change of mode, of the console
         # in control, or a Stop (the operator's "no" to the run it asked for, even in IDLE).
         self.epoch = 0
@@ -364,8 +371,7 @@ class ControlCore:
 
     def resetting(self) -> None:
         """The process is about to reset the driver (a rig first holds the arm for seconds)."""
-        self.message = f"resetting {self.driver_name}: the arm is held straight first"
-        self.status_changed = True
+        self._say(f"resetting {self.driver_name}: the arm is held straight first")
 
     def reset_driver(self) -> None:
         """The process has reset the driver (the straight arm): back to IDLE from any mode."""
@@ -435,6 +441,7 @@ class ControlCore:
         """The tensions for this cycle and the state to publish (the step order above)."""
         self.seq += 1
         self.t = frame.t
+        self.backbone_points = None if frame.backbone is None else len(frame.backbone)
         finite = all(map(math.isfinite, (*_floats(frame.q), *_floats(frame.dq),
                                          *_floats(frame.tensions))))
         if not finite and self.mode not in (Mode.RELAXED, Mode.FAULT):
@@ -490,11 +497,14 @@ class ControlCore:
                     self.late_at_run_start = self.late_cycles
                 # the sensors' own time (a rig's clock, late cycles included), from the run's
                 # first row; the reference's clock is run_time
-                self.recorder.write_row(frame.t - self.run_started_at, frame.q, frame.dq,
-                                        frame.tensions, tip,
-                                        desired, tensions,
-                                        (*_internals(frame, output),
-                                         self.wall - self.run_wall_start))
+                t = frame.t - self.run_started_at
+                extras = (*_internals(frame, output), self.wall - self.run_wall_start)
+                if self.shape_rows is not None:  # (a frame without one: an empty row)
+                    extras = (*extras, *(self.shape_rows.row(t, frame.backbone)
+                                         if frame.backbone is not None
+                                         else np.full(len(self.shape_rows.names), np.nan)))
+                self.recorder.write_row(t, frame.q, frame.dq, frame.tensions, tip,
+                                        desired, tensions, extras)
             except (OSError, ValueError) as error:  # a full disk must not stop the control
                 self._hold(desired,
                            f"recording failed, run stopped: {type(error).__name__}: {error}")
@@ -502,7 +512,20 @@ class ControlCore:
         self._advance()
         return tensions, state
 
+    def statuses(self) -> list[Status]:
+        """A status for each message said since the last ones (several refusals in one cycle
+        are each said, once, at most ``SAID_PER_STATUS`` of them and then their count), or the
+        current status where nothing was said (the periodic one)."""
+        said, cut = self.unsaid, self.unsaid_cut
+        self.unsaid, self.unsaid_cut = [], 0
+        now = self.status()
+        if cut:
+            said.append(f"{cut} more message{'s' if cut > 1 else ''} in the same cycle, not "
+                        f"shown; the last: {self.message}")
+        return [msgspec.structs.replace(now, message=m) for m in said] or [now]
+
     def status(self) -> Status:
+        """The core's status now, its message the last one said."""
         self.status_changed = False
         return Status(mode=self.mode, robot=self.robot.name, driver=self.driver_name,
                       controller=self.controller_name, trajectory=self.trajectory_name,
@@ -564,8 +587,14 @@ class ControlCore:
                        "switched_load_at_start": self.switched_load}
             self.load_changes = []
             self.run_lateness = LatenessHistogram()
+            points = self.backbone_points
+            self.shape_rows = None if points is None else ShapeRows(points)
+            if points is not None:  # as an experiment's log on this plant says it
+                sidecar["shape"] = shape_sidecar(points)
             try:
-                self.recorder = self.recorder_factory(name, sidecar)
+                self.recorder = self.recorder_factory(
+                    name, sidecar, LIVE_COLUMNS + (() if points is None else
+                                                   self.shape_rows.names))
             except (OSError, ValueError) as error:  # no run without its record
                 self._hold(self.approach.sample(self.approach.duration).p + self.jog.offset,
                            f"run not started: cannot record it: {type(error).__name__}: "
@@ -612,11 +641,19 @@ class ControlCore:
         return floor + remaining * np.maximum(self.release_from - floor, 0.0)
 
     def _set(self, mode: Mode, message: str) -> None:
-        self.mode, self.message, self.status_changed = mode, _bounded(message), True
+        self.mode = mode
         self.epoch += 1
+        self._say(message)
 
     def _refuse(self, message: str) -> None:
+        self._say(message)
+
+    def _say(self, message: str) -> None:
         self.message, self.status_changed = _bounded(message), True
+        if len(self.unsaid) < SAID_PER_STATUS:
+            self.unsaid.append(self.message)
+        else:
+            self.unsaid_cut += 1
 
 
 class _Approach:
@@ -650,7 +687,8 @@ def recorder_in(folder: Path) -> RecorderFactory:
     columns an experiment's logs have too (``INTERNAL_COLUMNS``) and the wall clock
     (``LIVE_COLUMNS``)."""
     folder.mkdir(parents=True, exist_ok=True)
-    return lambda name, sidecar: RunLogWriter(folder / name, sidecar, LIVE_COLUMNS)
+    return lambda name, sidecar, columns=LIVE_COLUMNS: RunLogWriter(folder / name, sidecar,
+                                                                     columns)
 
 
 def _internals(frame: SensorFrame, output) -> np.ndarray:
@@ -668,6 +706,9 @@ NAME_LIMIT = 64  # characters of a console's name a message repeats
 
 
 MESSAGE_LIMIT = 1000  # characters of a status message (a driver's error text may be long)
+# messages said in one cycle's statuses, at most: a cycle takes at most COMMANDS_PER_CYCLE (16)
+# commands, and a refused flood is said in one counted message, so more is a rare burst
+SAID_PER_STATUS = 24
 
 
 def _name(who: str) -> str:
