@@ -14,6 +14,8 @@ The ratio of the two is the figure to compare across machines.
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import statistics
 import tempfile
 import time
@@ -68,9 +70,18 @@ def main() -> None:
     if args.all:
         from app.studies.experiments import EXPERIMENTS, run_experiments
         with tempfile.TemporaryDirectory() as out:
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), _cpu_seconds()
             run_experiments(list(EXPERIMENTS), Path(out), progress=False)  # as the CLI does
-            print(f"tdcr experiment all: {time.perf_counter() - start:.1f} s wall time")
+            # the pool's workers are waited for when it shuts down: their time is the children's
+            print(f"tdcr experiment all: {time.perf_counter() - start:.1f} s wall time, "
+                  f"{_cpu_seconds() - cpu:.1f} s CPU (this process and its pool), load average "
+                  f"{os.getloadavg()[0]:.2f}")
+
+
+def _cpu_seconds() -> float:
+    own, children = (resource.getrusage(who) for who in (resource.RUSAGE_SELF,
+                                                          resource.RUSAGE_CHILDREN))
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 if __name__ == "__main__":
