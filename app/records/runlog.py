@@ -17,7 +17,9 @@ reject. Rules beyond the letter of CONVENTIONS.md (decided here, and enforced bo
 * ``t`` is time since the run's start: ``>= 0`` and strictly increasing;
 * after ``yd`` a file either stops or continues with all of ``u1..u4``; extra columns (numeric, an
   empty field meaning NaN) may follow only after ``u4``;
-* numbers are written with ``repr`` (the shortest text that round-trips a float64 exactly).
+* numbers are written with ``repr`` (the shortest text that round-trips a float64 exactly):
+  byte for byte its text, made faster from msgspec's (``_format_rows``, checked against
+  ``repr`` once per process, which writes instead should the two ever differ).
 
 Errors name the file, the row (1-based data row: the first row after the header is row 1, which is
 line 2 of the file) or the key, and the reason, as ``"<file>: <where>: <reason>"``.
