@@ -198,6 +198,27 @@ def test_experiments_on_one_pool_write_what_each_writes_alone(free_space, tmp_pa
         assert (folders[1] / "runs" / log).read_bytes() == (alone / "runs" / log).read_bytes()
 
 
+def test_a_run_that_fails_on_the_pool_stops_them_all_with_its_error(tmp_path, monkeypatch):
+    import multiprocessing
+
+    from app.studies import experiments
+
+    if multiprocessing.get_start_method() != "fork":
+        pytest.skip("the pool's workers inherit the patched execute only when forked")
+    execute = experiments.execute
+
+    def failing(spec):
+        if spec.plant == "rig":  # free-space's runs, not appendix-b's
+            raise RuntimeError(f"{spec.name} failed")
+        return execute(spec)
+
+    monkeypatch.setattr(experiments, "execute", failing)
+    with pytest.raises(RuntimeError, match="failed"):
+        run_experiments(["appendix-b", "free-space"], tmp_path, progress=False, cycles=1,
+                        jobs=2, reference_rate=None)
+    assert not (tmp_path / "free-space" / "report.md").exists()
+
+
 def test_holm_adjusts_a_family_step_down():
     from app.studies.report import holm
 

@@ -206,8 +206,10 @@ def run_experiments(names: list[str], out: Path, *, progress: bool = True,
                 failed.append(exc)
 
         try:
-            for (name, folder, specs), futures in zip(plans, queued):
-                results = _collect(name, (f.result() for f in futures), len(specs), progress)
+            for index, (name, folder, specs) in enumerate(plans):
+                results = _collect(name, (f.result() for f in queued[index]), len(specs),
+                                   progress)
+                queued[index] = []  # the results live as long as their report, no longer
                 # its figures are queued behind the runs still to come: the cores stay busy
                 reports.append(threading.Thread(target=report, args=(name, results, folder),
                                                 name=f"report {name}"))
