@@ -2,10 +2,10 @@
 
     python experiments/mujoco_residual.py [--runs FIT.csv HELD.csv] [--out DIR]
 
-`tdcr residual` answers `unexplained` on a MuJoCo run: its catalogue has no term for either part
-of the residual. This script says how large each part is and how much of it a term of that
-shape would explain on a held-out run (fitted on the first run, scored on the second; nothing
-here enters the catalogue). Without ``--runs`` it records AFSMC on the circle, seeds 0 and 1, on
+What `tdcr residual` answers on a MuJoCo run, and how much its correction improves tracking, is
+``experiments/mujoco_retrack.py``'s. This script looks at the residual itself: how large each
+part is and how much of it a term of a given shape would explain on a held-out run (fitted on
+the first run, scored on the second; nothing here enters the catalogue). Without ``--runs`` it records AFSMC on the circle, seeds 0 and 1, on
 the MuJoCo plant (as `tdcr experiment free-space --plant mujoco` does; about 30 s).
 
 - Kinematic residual, ``e = p_tracker - p_CC(q)`` (the declared model's Eq. 2 at the encoders):
