@@ -384,8 +384,11 @@ def _figures(runs: list["RunResult"], folder: Path, tag: str, title: str) -> lis
                              squeeze=False)
     for ax, trajectory in zip(axes[0], trajectories):
         selected = [r for r in runs if r.spec.trajectory == trajectory]
+        # a wide grey line under the runs, not a dashed one: the second cycle's dashes,
+        # drawn over the first's, filled its gaps wherever a lap's length in pixels happened
+        # not to be a whole number of dashes (and the line looked solid black)
         ax.plot(selected[0].log.tip_desired[:, 0] * 1e3, selected[0].log.tip_desired[:, 1] * 1e3,
-                "k--", lw=1, label="desired")
+                color="0.6", lw=2.4, label="desired", zorder=1.5)
         for r in selected:
             ax.plot(r.log.true_tip[:, 0] * 1e3, r.log.true_tip[:, 1] * 1e3, lw=0.9,
                     label=r.spec.controller)
