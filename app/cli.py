@@ -221,20 +221,9 @@ def _robot(args: argparse.Namespace):
 DAMPING_RATIO = 0.25
 
 
-def structural_damping(robot, ratio: float) -> float:
-    """c = 2 zeta sqrt(k m) (N s/m in tendon space) for the first bending mode: the stiffest N
-    and the lightest mass over the stroke (``control_core.rate_aware``)."""
-    import math
-
-    from control_core.rate_aware import lightest_mass, stiffest_static
-
-    return 2.0 * ratio * math.sqrt(stiffest_static(robot) * lightest_mass(robot))
-
-
 def _make_core(args: argparse.Namespace):
     from app.live.core import ControlCore, CoreSettings, recorder_in
-    from drivers.mujoco import MujocoSpec
-    from drivers.plants import describe, load_any_plant, make_driver
+    from drivers.plants import live_plant, make_driver
 
     robot = _robot(args)
     params = load_controller(_controller_set(args))
@@ -245,6 +234,7 @@ def _make_core(args: argparse.Namespace):
             raise ValueError("--rate is for the simulator: a rig file sets its own rate, and a "
                              "replay plays at its recorded one")
         params = replace(params, rate=args.rate)
+    world: dict = {}  # what a run's log says of a simulated world (a rig's is its driver name)
     if args.replay is not None:  # open loop: the recorded frames, whatever is commanded
         from app.records.runlog import read_run
         from drivers.replay import Replay
@@ -259,18 +249,13 @@ def _make_core(args: argparse.Namespace):
         driver, name = open_rig(rig, robot), f"rig {rig.name} (ADS {rig.ads.ip_address})"
         params = replace(params, rate=rig.rate)
     else:
-        plant = load_any_plant(args.plant)
-        if isinstance(plant, MujocoSpec):  # MuJoCo's own joint damping, of this ratio
-            plant = replace(plant, damping_ratio=args.damping_ratio)
-            name = describe(plant)
-        else:
-            damping = structural_damping(robot, args.damping_ratio)
-            plant = plant.with_effects(backbone_damping=plant.effects.backbone_damping + damping)
-            name = (f"simulator ({plant.name} plant, structural damping {damping:.1f} N s/m, "
-                    "undeclared)")
+        plant, name = live_plant(robot, args.plant, args.damping_ratio)
         driver = make_driver(robot, plant, params.rate)
+        # what a retrack of the core's runs needs to rerun them in the same world
+        world = {"plant": str(args.plant), "plant_damping_ratio": args.damping_ratio}
     core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
-                       recorder=recorder_in(args.record), open_loop=args.replay is not None)
+                       recorder=recorder_in(args.record), open_loop=args.replay is not None,
+                       world=world)
     core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
     if args.rig is not None and robot.limits.pretension < driver.rig.scaling.taut_tension:
         print(f"note: the robot's pretension ({robot.limits.pretension:g} N) is below the rig's "

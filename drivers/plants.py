@@ -6,7 +6,9 @@ A plant file with a ``[mujoco]`` table is the MuJoCo arm (``drivers.mujoco``, th
 
 from __future__ import annotations
 
+import math
 import os
+from dataclasses import replace
 
 from control_core import Robot
 
@@ -41,3 +43,27 @@ def describe(plant: AnyPlant) -> str:
         return (f"MuJoCo ({plant.name} plant, {plant.links} links, damping ratio "
                 f"{plant.damping_ratio:g}, tendon friction loss {plant.frictionloss:g} N)")
     return f"simulator ({plant.name} plant)"
+
+
+def structural_damping(robot: Robot, ratio: float) -> float:
+    """c = 2 zeta sqrt(k m) (N s/m in tendon space) for the first bending mode: the stiffest N
+    and the lightest mass over the stroke (``control_core.rate_aware``)."""
+    from control_core.rate_aware import lightest_mass, stiffest_static
+
+    return 2.0 * ratio * math.sqrt(stiffest_static(robot) * lightest_mass(robot))
+
+
+def live_plant(robot: Robot, name_or_path: str | os.PathLike[str],
+               damping_ratio: float) -> tuple[AnyPlant, str]:
+    """The plant ``tdcr core`` runs (and a retrack of its runs reruns): the plant file with the
+    backbone's structural damping of ``damping_ratio`` on its first bending mode, MuJoCo's
+    joint damping or, on the simulator, a backbone damping added to its effects (undeclared:
+    the controllers are not told of it); and its description for the run's driver field."""
+    plant = load_any_plant(name_or_path)
+    if isinstance(plant, MujocoSpec):
+        plant = replace(plant, damping_ratio=damping_ratio)
+        return plant, describe(plant)
+    damping = structural_damping(robot, damping_ratio)
+    plant = plant.with_effects(backbone_damping=plant.effects.backbone_damping + damping)
+    return plant, (f"simulator ({plant.name} plant, structural damping {damping:.1f} N s/m, "
+                   "undeclared)")

@@ -937,20 +937,31 @@ class SlowPreparation:
         return self.prepare(command, epoch)
 
 
-def paced(h, cycles):
-    serve(h.core, h.driver, MemoryBus(h.hub), max_cycles=cycles, pace=True)
+def paced_until(h, done, *, after: int = 0, safety_net: int = 60 * 120):
+    """Run paced until ``done()`` holds at a state from cycle ``after`` on (an event, not a
+    budget: a busy machine only makes it later), or the safety net's cycles have run."""
+    stop = threading.Event()
+
+    def check(key, payload):
+        if decode(payload).seq >= after and done():
+            stop.set()
+    h.console.subscribe("tdcr/state", check)
+    serve(h.core, h.driver, MemoryBus(h.hub), stop=stop, max_cycles=safety_net, pace=True)
+    assert stop.is_set(), "the safety net ran out"
     return h
 
 
 def test_a_start_is_prepared_off_the_loops_thread_and_swapped_in_at_a_cycle(tmp_path):
+    """The run begins at a cycle after the release, however long the rest of the preparation
+    takes on a busy machine: the loop runs until the approach is seen (a safety net of 2 min)."""
     h = Harness(tmp_path)
     slow = SlowPreparation(h.core)
     h.at(5, Start(trajectory="circle", period=6.0, cycles=1)).at(20, slow.release.set)
-    paced(h, 40)
+    paced_until(h, lambda: h.states[-1].mode == Mode.APPROACH)
     assert slow.begun.is_set()
     assert h.modes() == [Mode.IDLE, Mode.APPROACH]
     assert h.first(Mode.APPROACH) > 20  # the loop went on while the Start was prepared
-    assert [s.seq for s in h.states] == list(range(1, 41))
+    assert [s.seq for s in h.states] == list(range(1, len(h.states) + 1))
 
 
 def test_an_emergency_stop_during_a_starts_preparation_refuses_it(tmp_path):
@@ -958,7 +969,8 @@ def test_an_emergency_stop_during_a_starts_preparation_refuses_it(tmp_path):
     slow = SlowPreparation(h.core)
     start = Start(trajectory="circle", period=6.0, cycles=1)
     h.at(5, start).at(6, start).at(8, EmergencyStop()).at(9, start).at(10, slow.release.set)
-    paced(h, 30)
+    paced_until(h, lambda: any("an emergency stop came after it" in m for m in h.messages()),
+                after=10)
     assert h.modes() == [Mode.IDLE, Mode.RELAXED]
     said = " | ".join(h.messages())
     assert "start refused: another Start is being prepared" in said  # the second
@@ -981,7 +993,8 @@ def test_a_start_being_prepared_is_cancelled_by_what_came_after_it(tmp_path, mea
     else:
         h.at(7, lambda: h.console.close())  # its liveliness token goes with its session
     h.at(12, slow.release.set)
-    paced(h, 30)
+    paced_until(h, lambda: any(m.startswith("start cancelled:") for m in h.messages()),
+                after=12)
     assert slow.begun.is_set()
     assert h.modes() == [Mode.IDLE]
     assert any(m.startswith("start cancelled:") for m in h.messages())

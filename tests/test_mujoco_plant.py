@@ -238,6 +238,8 @@ def test_the_core_runs_on_the_mujoco_plant_and_publishes_its_shape(tmp_path):
     recorded, _ = split_shape(run.extras, log)
     assert recorded is not None and recorded.shape == (len(run.t), driver.spec.links + 2, 3)
     assert run.sidecar["shape"].startswith(f"the plant's own backbone: {driver.spec.links + 1}")
+    # and the world it ran in, so that a retrack reruns it there (drivers.plants.live_plant)
+    assert (run.sidecar["plant"], run.sidecar["plant_damping_ratio"]) == ("mujoco", 0.5)
     assert not np.isnan(recorded).any()  # at 60 Hz every row carries it (SHAPE_RATE)
     assert recorded[-1] == pytest.approx(np.array(states[-1].backbone)[:, :3], abs=1e-7)
 

@@ -251,6 +251,30 @@ def test_retrack_runs_at_the_recorded_rate_and_leakage(tmp_path, monkeypatch):
     assert rates == [120.0] * 3 and leakages == [0.3] * 3
 
 
+def test_retrack_of_a_live_core_s_run_reruns_it_in_the_core_s_world(tmp_path, monkeypatch):
+    """A live core's simulated world has a structural damping the plant file has not (its
+    --damping-ratio): the run's sidecar says so, and the retrack's arm has the same damping."""
+    import drivers.simulator
+    from app.studies.residual import retrack
+    from app.records.runlog import read_run
+    from drivers.plants import structural_damping
+
+    run = recorded_run(tmp_path, "live-world", seed=1)
+    sidecar = json.loads(run.path.with_suffix(".json").read_text())
+    sidecar.update(plant="rig", plant_damping_ratio=0.5)
+    run.path.with_suffix(".json").write_text(json.dumps(sidecar))
+    dampings, simulator = [], drivers.simulator.Simulator
+
+    def recording_simulator(robot, spec, rate):
+        dampings.append(spec.effects.backbone_damping)
+        return simulator(robot, spec, rate=rate)
+
+    monkeypatch.setattr(drivers.simulator, "Simulator", recording_simulator)
+    robot = load_robot("experiment")
+    retrack(read_run(run.path), robot)
+    assert dampings == [pytest.approx(structural_damping(robot, 0.5))] * 3
+
+
 def test_retrack_without_its_sidecar_keys_fails_before_the_analysis(tmp_path, capsys):
     run = recorded_run(tmp_path, "no-trajectory", seed=2)
     sidecar = json.loads(run.path.with_suffix(".json").read_text())

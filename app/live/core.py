@@ -85,14 +85,16 @@ class ControlCore:
     def __init__(self, robot: Robot, params: ControllerParams, *, driver_name: str,
                  controller: str = Start().controller, settings: CoreSettings = CoreSettings(),
                  recorder: RecorderFactory | None = None, open_loop: bool = False,
-                 compiled: bool = True) -> None:
+                 compiled: bool = True, world: dict | None = None) -> None:
         """``open_loop``: the driver ignores the tensions (a replay): nothing can be run, and
         the states show what the frames recorded (the desired tip, the command) instead of
         running the controller. ``compiled``: a cycle whose controller and allocation
         ``app.live.live_cycle`` models is one compiled call (the same states as the objects');
-        False always runs the objects."""
+        False always runs the objects. ``world``: further keys of every run's sidecar, what the
+        process knows of a simulated world (its plant and damping: what a retrack reruns)."""
         self.robot, self.params, self.settings = robot, params, settings
         self.driver_name, self.open_loop = driver_name, open_loop
+        self.world = dict(world or {})
         self.dt = 1.0 / params.rate
         self.allocator = antagonistic(robot)
         self.live = LiveCycle(self.dt) if compiled else None
@@ -580,7 +582,7 @@ class ControlCore:
                        "trajectory": self.trajectory_name, "smooth": request.smooth,
                        "period_s": request.period,
                        "cycles": request.cycles, "rate_hz": 1.0 / self.dt,
-                       "driver": self.driver_name, "seed": self.settings.seed,
+                       "driver": self.driver_name, **self.world, "seed": self.settings.seed,
                        "started": datetime.now().astimezone().isoformat(timespec="seconds"),
                        "software": software_version(),
                        # a tip load switched on from a console (undeclared: not in the model)

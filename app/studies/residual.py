@@ -165,7 +165,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     from control_core.corrections import needs_correction_layer
     from control_core.metrics import rmse
     from drivers.mujoco import MujocoSpec
-    from drivers.plants import load_any_plant, make_driver
+    from drivers.plants import live_plant, load_any_plant, make_driver
     from drivers.simulator import Simulator
 
     check_retrack_keys(run)
@@ -178,7 +178,10 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     declared = run.robot.replace(limits=corrected.limits)
     trajectory = load_trajectory(sidecar["trajectory"], declared, period=sidecar["period_s"],
                                  cycles=int(sidecar["cycles"]))
-    spec = load_any_plant(sidecar.get("plant", plant))
+    if "plant_damping_ratio" in sidecar:  # a live core's run: its plant with its damping
+        spec, _ = live_plant(declared, sidecar["plant"], float(sidecar["plant_damping_ratio"]))
+    else:
+        spec = load_any_plant(sidecar.get("plant", plant))
     own_plant = isinstance(spec, MujocoSpec)
 
     def plant_for(arm: Robot):
