@@ -14,6 +14,8 @@ The ratio of the two is the figure to compare across machines.
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import statistics
 import tempfile
 import time
@@ -66,12 +68,20 @@ def main() -> None:
               f"real time; step by step {slow:6.1f}x (plant {share:.0%} of its wall time); "
               f"ratio {fast / slow:.1f}")
     if args.all:
-        from app.studies.experiments import EXPERIMENTS, run_experiment
+        from app.studies.experiments import EXPERIMENTS, run_experiments
         with tempfile.TemporaryDirectory() as out:
-            start = time.perf_counter()
-            for name in EXPERIMENTS:
-                run_experiment(name, Path(out), progress=False)
-            print(f"tdcr experiment all: {time.perf_counter() - start:.1f} s wall time")
+            start, cpu = time.perf_counter(), _cpu_seconds()
+            run_experiments(list(EXPERIMENTS), Path(out), progress=False)  # as the CLI does
+            # the pool's workers are waited for when it shuts down: their time is the children's
+            print(f"tdcr experiment all: {time.perf_counter() - start:.1f} s wall time, "
+                  f"{_cpu_seconds() - cpu:.1f} s CPU (this process and its pool), load average "
+                  f"{os.getloadavg()[0]:.2f}")
+
+
+def _cpu_seconds() -> float:
+    own, children = (resource.getrusage(who) for who in (resource.RUSAGE_SELF,
+                                                          resource.RUSAGE_CHILDREN))
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 if __name__ == "__main__":

@@ -17,7 +17,9 @@ reject. Rules beyond the letter of CONVENTIONS.md (decided here, and enforced bo
 * ``t`` is time since the run's start: ``>= 0`` and strictly increasing;
 * after ``yd`` a file either stops or continues with all of ``u1..u4``; extra columns (numeric, an
   empty field meaning NaN) may follow only after ``u4``;
-* numbers are written with ``repr`` (the shortest text that round-trips a float64 exactly).
+* numbers are written with ``repr`` (the shortest text that round-trips a float64 exactly):
+  byte for byte its text, made faster from msgspec's (``_format_rows``, checked against
+  ``repr`` once per process, which writes instead should the two ever differ).
 
 Errors name the file, the row (1-based data row: the first row after the header is row 1, which is
 line 2 of the file) or the key, and the reason, as ``"<file>: <where>: <reason>"``.
@@ -349,8 +351,9 @@ class _RowRules:
         return t >= 0.0 and (t_before is None or t > t_before)
 
 
-def _format_rows(values: np.ndarray) -> str:
-    """CSV text of a block of rows, NaN as an empty field, each number as its ``repr``."""
+def _repr_rows(values: np.ndarray) -> str:
+    """CSV text of a block of rows, NaN as an empty field, each number as its ``repr``: the
+    definition :func:`_format_rows` must meet byte for byte (and its fallback)."""
     if values.shape[0] == 0:
         return ""
     line = ",".join(["%r"] * values.shape[1]) + "\n"
@@ -358,6 +361,56 @@ def _format_rows(values: np.ndarray) -> str:
     text = "".join([line % tuple(row) for row in values.tolist()])
     # column 0 (t) is never NaN, so every NaN follows a comma; the lookahead lets runs of them match
     return re.sub(r",nan(?=[,\n])", ",", text)
+
+
+# msgspec's JSON encoder writes a float64 with Ryu: the same shortest round-trip digits as
+# repr (the closest to the value among the shortest), several times faster, in another layout
+# that one compiled pass turns into repr's (app/records/repr_text.py); _fast_ok checks the
+# result against repr once per process on hostile values.
+
+
+def _fast_rows(values: np.ndarray) -> str:
+    import msgspec
+
+    from app.records.repr_text import rows_text
+
+    return rows_text(msgspec.json.encode(values.tolist())).decode("ascii")
+
+
+def _probe_values() -> np.ndarray:
+    """Values whose text is easy to get wrong: every layout boundary of repr, its neighbours,
+    subnormals, the extremes, negative zero, NaN; one row each, after a valid t."""
+    edges = [0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1.7976931348623157e308,
+             -1.7976931348623157e308, 1e-5, 1e-4, 1.5e-5, 9.999999999999999e-05, 1e-6, 1e-7,
+             1.2345e-7, 1e-10, 1e-100, 1e16, 1e15, 9999999999999998.0, 1.2345678901234568e16,
+             1e22, 1e100, 10.00001, 100.0000123, 0.1, 0.30000000000000004, 1.0, 123.0,
+             2.0 ** 53, 2.0 ** 53 + 2, 1 / 3, np.nan]
+    probe = np.array(edges + [-v for v in edges[7:-1]] + [np.nextafter(v, np.inf)
+                      for v in edges[7:-1]] + [np.nextafter(v, -np.inf) for v in edges[7:-1]])
+    return np.column_stack([np.arange(probe.size, dtype=float), probe, probe[::-1]])
+
+
+def _fast_ok() -> bool:
+    try:
+        probe = _probe_values()
+        return _fast_rows(probe) == _repr_rows(probe)
+    except Exception:  # msgspec missing or changed: repr, slower but the definition
+        return False
+
+
+_FAST_OK: bool | None = None  # decided on first use
+
+
+def _format_rows(values: np.ndarray) -> str:
+    """CSV text of a block of rows, NaN as an empty field, each number as its ``repr``
+    (byte for byte :func:`_repr_rows`, faster). ``values`` holds no infinity (the checks
+    before writing refuse it) and column 0 no NaN."""
+    global _FAST_OK
+    if values.shape[0] == 0:
+        return ""
+    if _FAST_OK is None:
+        _FAST_OK = _fast_ok()
+    return _fast_rows(values) if _FAST_OK else _repr_rows(values)
 
 
 # ----------------------------------------------------------------------------------- writer
