@@ -989,7 +989,9 @@ def test_a_start_is_prepared_off_the_loops_thread_and_swapped_in_at_a_cycle(tmp_
     paced_until(h, lambda: h.states[-1].mode == Mode.APPROACH)
     assert slow.begun.is_set()
     assert h.modes() == [Mode.IDLE, Mode.APPROACH]
-    assert h.first(Mode.APPROACH) > 20  # the loop went on while the Start was prepared
+    # the loop went on while the Start was prepared: the run begins after the cycle that
+    # released it (``first`` is an index: state k is cycle k + 1)
+    assert h.states[h.first(Mode.APPROACH)].seq > 20
     assert [s.seq for s in h.states] == list(range(1, len(h.states) + 1))
 
 
