@@ -127,7 +127,9 @@ def hostile(rng: np.random.Generator, n: int) -> np.ndarray:
     edges = np.array([0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1e-5, 1.5e-5, 1e-4,
                       1e-6, 1e-7, 1e-10, 1e15, 1e16, 1e22, 10.00001, -100.0000123, 1.0,
                       9999999999999998.0, 1.7976931348623157e308, -1.7976931348623157e308])
-    edges = np.concatenate([edges, np.nextafter(edges, np.inf), np.nextafter(edges, -np.inf)])
+    with np.errstate(over="ignore"):  # (the largest float's next is infinity: dropped below)
+        edges = np.concatenate([edges, np.nextafter(edges, np.inf),
+                                np.nextafter(edges, -np.inf)])
     # NaN bit patterns stay (empty fields); infinity is refused before any text is written
     values = np.concatenate([raw, near, shortened, edges, [np.nan]])
     return values[~np.isinf(values)]
