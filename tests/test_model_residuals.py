@@ -17,8 +17,9 @@ Measured levels (experiment robot, 60 Hz, window 0.1 s), which the bounds below 
 * backbone damping 5 N s/m: recovered as 4.99 N s/m (4.74 against the unfiltered dq).
 
 Declared in the model (robot.effects), each of these effects drops out again: to the clean levels
-for the payload, damping, compliance and backlash; to 11 mN (force) for a 20 ms actuation delay,
-whose switch the plant quantises to its 1 ms step; to 0.1 mm (tip) for a 30 ms tracker latency,
+for the payload, damping, compliance and backlash, and for a 20 ms actuation delay declared as the
+plant's drive realises it (20.588 ms: it switches at its 0.98 ms steps); to 0.1 mm (tip) for a
+30 ms tracker latency,
 which the plant resolves to its 1 ms step at tip speeds up to 0.5 m/s.
 """
 
@@ -441,6 +442,26 @@ def test_free_run_takes_uneven_rows(robot):
     assert np.abs(uneven.q[-1]).max() > 5e-4
 
 
+def test_a_delayed_switch_acts_at_its_own_instant_in_the_free_run(robot):
+    """A delay off the integration grid (0.2 and 0.5 ms past a 60 Hz period, 12 ms) switches
+    where it falls within a 1 ms step: the free run agrees with one on a 10 us grid as closely
+    as for a delay on the grid (measured 0.037 mm RMS of the tip, all four). Switching at the
+    next 1 ms step instead gave 0.063-0.091 mm, and a free run that did not move when the delay
+    changed by 0.1 ms."""
+    t = np.arange(120) * DT
+    tensions = np.array([allocate(program(s), 1.0, 30.0).tensions for s in t])
+
+    def tip(delay, step=1e-3):
+        return free_run(robot, t, tensions, np.zeros(2), delay=delay, initial=tensions[0],
+                        step=step).tip
+
+    on_grid = rms(tip(DT) - tip(DT, 1e-5))
+    for delay in (DT + 2e-4, DT + 5e-4, 0.012):
+        assert rms(tip(delay) - tip(delay, 1e-5)) < 1.2 * on_grid, delay
+    assert rms(tip(DT + 2e-4) - tip(DT + 3e-4)) > 0.2 * on_grid  # continuous in the delay
+
+
+
 # ------------------------------------------------------------- effects the model declares
 
 
@@ -449,10 +470,21 @@ DECLARED = {  # effect, the summary key it shows in, bound on it when declared (
     "backbone_damping": (5.0, "force_rmse_N", 8e-3),  # 3.6 mN
     "tendon_compliance": (2e4, "tip_rmse_mm", 1e-9),  # 1e-15 mm
     "backlash": (3e-4, "tip_rmse_mm", 1e-9),  # 1e-15 mm
-    "actuation_delay": (0.02, "sim_rmse_mm", 1e-6),  # 3e-13 mm (undeclared 0.47 mm); the
-    # force residual 10.7 mN (undeclared 70 mN): the plant switches at its 1 ms steps
+    "actuation_delay": (0.02, "sim_rmse_mm", 1e-6),  # declared as the plant's drive realises
+    # it (drive_delay, 20.588 ms): 3.5e-13 mm (undeclared 0.47 mm), force 2.6 mN (undeclared
+    # 70 mN; declared as 20 ms: 0.071 mm, 10 mN)
     "tracker_latency": (0.03, "tip_rmse_mm", 0.2),  # 0.105 mm: the plant's 1 ms latency
 }
+
+
+def drive_delay(delay: float, spec) -> float:
+    """The delay the simulated drive gives a command: it updates the tension at its integration
+    steps (ceil(cycle / spec.step) per 60 Hz cycle, aligned with the cycles), the first at or
+    after t_j + delay; a real drive has an update period of its own. 20 ms -> 21 steps of
+    0.980 ms, 20.588 ms. The free run switches at the delay's own instant, so a model that is
+    to replay this plant declares the delay the tendon sees."""
+    h = DT / math.ceil(DT / spec.step - 1e-9)
+    return math.ceil(delay / h - 1e-9) * h
 
 
 @pytest.mark.parametrize("effect", list(DECLARED))
@@ -460,7 +492,8 @@ def test_a_declared_effect_leaves_no_residual(robot, ideal, effect):
     value, key, bound = DECLARED[effect]
     run = open_loop(robot, ideal.with_effects(**{effect: value}))
     undeclared = residual_set(run).summary
-    run.robot = robot.replace(effects=ModelEffects(**{effect: value}))
+    declared_value = drive_delay(value, ideal) if effect == "actuation_delay" else value
+    run.robot = robot.replace(effects=ModelEffects(**{effect: declared_value}))
     declared = residual_set(run).summary
     assert declared[key] < bound, (effect, declared)
     assert undeclared[key] > 5.0 * bound, (effect, undeclared)

@@ -60,7 +60,7 @@ Array = NDArray[np.float64]
 DEFAULT_WINDOW_S = 0.1  # s: 7 samples at 60 Hz; ddq (and the force residual) -3 dB at 6.2 Hz
 UNIFORM_TOLERANCE = 0.01  # sampling is uniform when max |dt - median dt| < 1 % of the median
 V_LIMIT = 10.0  # m/s, a free run faster than this has run away (the simulator's own limit)
-SWITCH_SLACK = 0.05  # of a step: a delayed switch this far past a step's start acts from it
+SWITCH_TIE_S = 1e-10  # s: a delayed switch this close to a sample is at the sample (rounding)
 
 
 # ---------------------------------------------------------------------------------- checks
@@ -495,6 +495,10 @@ class ForceResidual:
     residual: Array
     terms: dict[str, Array] = field(default_factory=dict)
     window_s: float = DEFAULT_WINDOW_S
+    # (n,) bool: rows whose differentiator window is centred on them; at the run's ends it is
+    # shifted inward, and the one-sided ddq weights there have 4.5, 15 and 32 times the noise
+    # gain (sum c^2) of a centred row's (7 samples, cubic)
+    centred: Array | None = None
 
 
 def _peano_nodes(t: Array, lo: NDArray[np.intp], c: Array) -> Array:
@@ -540,16 +544,31 @@ def _kernel_weights(t: Array, lo: NDArray[np.intp], nodes: Array) -> tuple[Array
     return hold, linear
 
 
+def switch_times(t: Array, delay: float) -> Array:
+    """The instants t_j + delay at which the commands of the rows reach the tendons, each within
+    ``SWITCH_TIE_S`` of a row time set to that row time: a delay of a whole number of log periods
+    switches exactly at a sample, whichever way the sum t_j + delay rounds (rounding, not
+    physics, would otherwise decide per row which command that sample shows)."""
+    starts = t + delay
+    if delay <= 0.0:
+        return starts
+    k = np.clip(np.searchsorted(t, starts), 1, t.size - 1)
+    nearest = np.where(np.abs(t[k] - starts) <= np.abs(t[k - 1] - starts), t[k], t[k - 1])
+    return np.where(np.abs(nearest - starts) <= SWITCH_TIE_S, nearest, starts)
+
+
 def _tension_timeline(t: Array, tensions: Array, delay: float) -> tuple[Array, Array]:
     """The tensions acting over the run, from the measured ones, as pieces (starts, values).
 
     The command u_j acts from t_j + delay to t_{j+1} + delay (CONVENTIONS.md's hold, shifted by a
     declared actuation delay); the tension measured at t_k is the one acting just before t_k,
-    so u_j is read from the first row with t_k > t_j + delay. Before t_0 + delay the tension
-    measured at t_0 acts. With no delay this is "row j+1's tension over (t_j, t_{j+1}]".
+    so u_j is read from the first row with t_k > t_j + delay (a switch at a sample's own time,
+    :func:`switch_times`, is after it). Before t_0 + delay the tension measured at t_0 acts.
+    With no delay this is "row j+1's tension over (t_j, t_{j+1}]".
     """
-    source = np.minimum(np.searchsorted(t, t + delay, side="right"), t.size - 1)
-    return (np.concatenate(([-np.inf], t + delay)),
+    starts = switch_times(t, delay)
+    source = np.minimum(np.searchsorted(t, starts, side="right"), t.size - 1)
+    return (np.concatenate(([-np.inf], starts)),
             np.concatenate([tensions[:1], tensions[source]]))
 
 
@@ -780,9 +799,11 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
                                         tension_timing)),
              "damping": kernel.smooth(_effects(robot).backbone_damping * dq_s)}
     predicted = sum(terms.values())
+    samples = kernel.nodes.shape[1]
     return ForceResidual(t=t, q_smooth=q_s, dq=dq_s, ddq=ddq_s, measured=measured,
                          predicted=predicted, residual=measured - predicted, terms=terms,
-                         window_s=float(window_s))
+                         window_s=float(window_s),
+                         centred=kernel.lo == np.arange(n) - samples // 2)
 
 
 def _rigid_terms(robot: Robot, q: Array, dq_s: Array, ddq_s: Array) -> tuple[Array, Array,
@@ -840,11 +861,13 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
     any last row; :func:`residual_set` does this.
 
     ``delay`` shifts the hold: row k then acts from t_k + delay to t_{k+1} + delay, and
-    ``initial`` (default zero tension) before t_0 + delay, switching at the first integration
-    step that starts at or after the switch time, as the simulator's actuation delay does, or
-    at the step it falls within ``SWITCH_SLACK`` (5 %) of a step after the start of (a fitted
-    delay a few microseconds past a step's start, e.g. 16.672 ms for one 60 Hz period, then
-    switches where the plant did, not a whole step late).
+    ``initial`` (default zero tension) before t_0 + delay. A switch acts at its own instant: an
+    integration step it falls within is driven by the step's mean tension (the impulse over the
+    step exact), so the free run is continuous in the delay. (It used to switch at the first
+    step starting at or after the switch, the simulator's drive's rule: that moved a fitted
+    delay 0.2 ms past one 60 Hz period a whole 0.98 ms step, and the correction failed the
+    pay-off rule's free-run check; a rig's drive has an update period of its own, which the
+    delay's value then includes.)
 
     ``friction0`` is the Dahl state at t_0 (default zero). Raises ValueError naming the row and
     time if the state becomes non-finite or leaves |q_i| <= ``q_limit`` (default 5x the robot's
@@ -879,7 +902,7 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
     before = np.zeros(4) if initial is None else _rows(
         np.reshape(np.asarray(initial, dtype=float), (1, -1)), "initial", 1, 4,
         nonnegative=True)[0]
-    starts = np.concatenate(([-np.inf], t + delay))
+    starts = np.concatenate(([-np.inf], switch_times(t, delay)))
     acting = np.vstack([before, table])
     limit = 5.0 * robot.limits.stroke if q_limit is None else float(q_limit)
     effects = _effects(robot)
@@ -902,12 +925,9 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
         m = int(substeps[k])
         h = float(gaps[k]) / m
         if delay > 0.0:
-            # the piece started at or before the step (the simulator's rule), or within
-            # SWITCH_SLACK of a step after its start: a fitted delay a few microseconds past a
-            # step's start must not hold the old tension a whole step
-            piece = np.searchsorted(starts, t[k] + (np.arange(m) + SWITCH_SLACK) * h,
-                                    side="right") - 1
-            held = acting[piece]
+            edges = t[k] + np.arange(m + 1) * h
+            edges[-1] = t[k + 1]
+            held = _step_means(starts, acting, edges)
         else:
             held = np.repeat(table[k:k + 1], m, axis=0)
         failed = physics.integrate(state, held, h, robot.R, robot.L, robot.H, elastic, gx, gy,
@@ -924,6 +944,21 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
                 f"(tensions {table[k]} N)")
         q_out[k + 1], dq_out[k + 1], f_out[k + 1] = state[0:2], state[2:4], state[4:6]
     return FreeRun(t=t, q=q_out, tip=_tips(robot, q_out), dq=dq_out, friction=f_out)
+
+
+def _step_means(starts: Array, values: Array, edges: Array) -> Array:
+    """The mean over each integration step [edges[i], edges[i + 1]] of the piecewise-constant
+    tension ``values[p]`` from ``starts[p]`` to ``starts[p + 1]`` (``starts`` increasing, -inf
+    first): a delayed switch acts at its own instant, wherever it falls within a step (its
+    impulse over the step exact), not at the integrator's next step."""
+    first = np.searchsorted(starts, edges[:-1], side="right") - 1  # the piece at a step's start
+    last = np.searchsorted(starts, edges[1:], side="left") - 1  # ... just before its end
+    out = values[first].astype(float, copy=True)
+    for i in np.flatnonzero(last > first):
+        a, b = edges[i], edges[i + 1]
+        cuts = np.concatenate(([a], starts[first[i] + 1:last[i] + 1], [b]))
+        out[i] = np.diff(cuts) @ values[first[i]:last[i] + 1] / (b - a)
+    return out
 
 
 # ---------------------------------------------------------------------------- residual set
