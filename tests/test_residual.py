@@ -70,13 +70,19 @@ def test_undeclared_effect_is_named_and_recovered(tmp_path, case, effects, ei_sc
     assert result.chosen.score > 0.5  # held-out MSE of its channel more than halved
 
 
-@pytest.mark.parametrize("delay, seed, tolerance", [(1 / RATE, 3, 1e-3), (0.012, 7, 0.2 * 0.012)],
-                         ids=["one-period", "fractional-12ms"])
+@pytest.mark.parametrize("delay, seed, tolerance", [
+    (1 / RATE, 103, 1e-3), (1 / RATE, 106, 1e-3), (0.012, 106, 0.2 * 0.012)],
+    ids=["one-period-103", "one-period-106", "fractional-12ms-106"])
 def test_a_delay_is_resolved_below_the_log_period(tmp_path, delay, seed, tolerance):
-    """An actuation delay of exactly one log period (measured 16.672 ms) and one below a period
-    (the actuation channel cannot see it; the force channel's kernel places the switching
-    instants continuously; measured 12.8 ms): named with a delay within tolerance and an
-    interval of non-zero width, and their corrections pass the pay-off rule."""
+    """An actuation delay of exactly one log period (the step's first delay, 16.667 ms, not a
+    fit a little past it) and one below a period (the actuation channel cannot see it; the
+    force channel's kernel places the switching instants continuously; measured 12.78 ms, the
+    plant's drive switching at its 0.98 ms steps makes it 12.745 ms): named with a delay within
+    tolerance (1 ms; 20 %) and an interval of non-zero width, and their corrections pass the pay-off rule. The
+    seeds are those of residual_false_positives.py's seeds 3 and 6, which were unexplained: a
+    free run that switched at its own 1 ms steps moved a fit 0.2 ms past the period a whole
+    step (the one-period case), and three one-sided rows at a run's end carried the loss
+    differential's variance (the 12 ms case)."""
     run = recorded_run(tmp_path, f"delay-{delay}", effects={"actuation_delay": delay}, seed=seed)
     result = attribute([run_data(run)])
     assert result.effect == "actuation_delay", [(c.effect, c.score, c.p_value)
@@ -85,6 +91,24 @@ def test_a_delay_is_resolved_below_the_log_period(tmp_path, delay, seed, toleran
     lo, hi = result.chosen.interval["delay_s"]
     assert hi - lo > 0.0 and lo <= result.chosen.parameters["delay_s"] <= hi
     assert not result.worse
+
+
+def test_the_force_channel_judges_a_correction_only_where_it_has_skill(tmp_path):
+    """The pay-off rule's force check leaves out the held-out blocks where the declared model
+    predicts the generalized force worse than zero does: the last block of the 20 ms delay run
+    above (seed 3), where the loop oscillates with tensions alternating between 0 and 30 N
+    every cycle (measured: residual 16 N RMS against 13 N measured there). Every block of a
+    clean run, and the other blocks of the delayed one, are judged."""
+    from control_core.residuals.attribution import _blocks, force_skill
+
+    delayed = run_data(recorded_run(tmp_path, "delay", effects={"actuation_delay": 0.02},
+                                    ei_scale=1.0, seed=3))
+    clean = run_data(recorded_run(tmp_path, "clean", seed=3))
+    for data, judged_blocks in ((delayed, [True] * 4 + [False]), (clean, [True] * 5)):
+        blocks = _blocks([data], 5)
+        judged = force_skill([data.robot], [data], blocks)[0]
+        assert [bool(judged[masks[0]].all()) for masks in blocks] == judged_blocks
+        assert [bool(judged[masks[0]].any()) for masks in blocks] == judged_blocks
 
 
 @pytest.mark.parametrize("case, friction_mu, scale, tolerance", [

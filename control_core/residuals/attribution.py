@@ -44,6 +44,17 @@ not fit. An effect so chosen is still not named unless its correction pays off (
 rule, :func:`made_worse`): no other channel, nor the free run over 0.5 s windows restarted from
 the measured state, significantly worse on held-out data; otherwise ``unexplained``, with what
 got worse in ``Attribution.worse``.
+
+The force channel is scored on the rows whose differentiator window is centred (not the first
+and last three at 60 Hz, whose one-sided ddq weights have 4.5-32 times the noise gain).
+
+The actuation delay: the actuation channel's staircase gives the step, the delays over which
+the samples show the same commands (exact edges, to 1e-12 s); within it the force channel
+places the switches continuously (:func:`_refine_delay`). A delay of a whole number of periods
+is the step's first delay, where the switches fall on the samples and the measured tensions
+already carry the delay: it is kept unless a phase past it is significantly better, and its
+interval is the likelihood-ratio one of the force channel (:func:`_delay_interval`), which a
+jackknife of fold fits at the edge cannot give.
 """
 
 from __future__ import annotations
@@ -57,8 +68,8 @@ from scipy import optimize, stats
 
 from control_core.robot import Robot
 
-from .model_residuals import (DEFAULT_WINDOW_S, force_residual, kinematic_residual,
-                              window_persistence, windowed_free_run)
+from .model_residuals import (DEFAULT_WINDOW_S, SWITCH_TIE_S, force_residual,
+                              kinematic_residual, window_persistence, windowed_free_run)
 
 Array = np.ndarray
 
@@ -167,8 +178,15 @@ def channel_residual(robot: Robot, run: RunData, channel: str,
         return actuation_residual(run.t, run.tensions, run.command, robot.effects.actuation_delay)
     if channel == "free":  # the tip of free runs restarted from the measured state (0.5 s)
         return windowed_free_run(robot, run.t, run.q, run.tensions, run.tip, dq=run.dq)
-    return force_residual(robot, run.t, run.q, run.tensions, window_s=window_s,
-                          dq=run.dq, memo=run.memo).residual
+    force = force_residual(robot, run.t, run.q, run.tensions, window_s=window_s, dq=run.dq,
+                           memo=run.memo)
+    # scored on the rows with a centred differentiator window: at the run's ends the one-sided
+    # ddq weights have up to 32 times a centred row's noise gain, and a few such rows (a
+    # tension swing misplaced by an unmodelled delay at the end of a run) can carry most of a
+    # loss differential and of its variance, which a test of its mean then cannot see past
+    residual = force.residual.copy()
+    residual[~force.centred] = np.nan
+    return residual
 
 
 def actuation_residual(t: Array, tensions: Array, command: Array, delay: float) -> Array:
@@ -177,7 +195,10 @@ def actuation_residual(t: Array, tensions: Array, command: Array, delay: float) 
     measured at t_k is the one acting just before t_k."""
     measured = tensions[:, 2:] - tensions[:, :2]
     commanded = command[:, 2:] - command[:, :2]
-    acting = np.searchsorted(t, t - delay, side="left") - 1  # last command issued before t - delay
+    # the last command that reached the tendon before t_k; one reaching it at t_k itself (within
+    # SWITCH_TIE_S, as :func:`.model_residuals.switch_times` places it) is not yet seen
+    acting = np.searchsorted(t, t - delay - (SWITCH_TIE_S if delay > 0.0 else 0.0),
+                             side="left") - 1
     residual = np.full_like(measured, np.nan)
     ok = acting >= 0
     residual[ok] = measured[ok] - commanded[acting[ok]]
@@ -249,9 +270,9 @@ class CandidateResult:
         return out
 
 
-def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
-         window_s: float) -> float:
-    """The x minimising the channel's MSE over the masked rows: a coarse grid, then Brent."""
+def _channel_loss(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
+                  window_s: float) -> Callable[[float], float]:
+    """x -> the channel's MSE over the masked rows with the effect at x."""
     def loss(x: float) -> float:
         total, count = 0.0, 0
         for run, mask in zip(runs, masks):
@@ -260,22 +281,37 @@ def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
             squared = squared[np.isfinite(squared)]
             total, count = total + float(squared.sum()), count + squared.size
         return total / max(count, 1)
+    return loss
 
+
+def _delay_step(loss: Callable[[float], float], lo: float, hi: float
+                ) -> tuple[float, float, bool]:
+    """The actuation channel's loss is a staircase in the delay (steps where a sample starts to
+    show the next older command, at whole cycles of the log): its lowest step, (first delay,
+    last delay, whether it beats no delay), gives the delay at the log's resolution ..."""
+    grid = np.linspace(lo, hi, 201)
+    values = np.array([loss(x) for x in grid])
+    best = np.flatnonzero(values <= values.min() * (1 + 1e-9) + 1e-300)
+    run_start = best[0]
+    run_end = run_start
+    while run_end + 1 < grid.size and run_end + 1 in best:
+        run_end += 1
+    if values[run_start] >= values[0] * (1.0 - 1e-9):
+        return float(grid[run_start]), float(grid[run_end]), False
+    first, last = _step_edges(loss, grid, run_start, run_end, values[run_start])
+    return first, last, True
+
+
+def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
+         window_s: float) -> float:
+    """The x minimising the channel's MSE over the masked rows: a coarse grid, then Brent."""
+    loss = _channel_loss(candidate, runs, masks, window_s)
     lo, hi = candidate.bounds
     if candidate.channel == "actuation":
-        # the loss is a staircase in the delay (steps at whole cycles of the log): its lowest
-        # step brackets the delay at the log's resolution ...
-        grid = np.linspace(lo, hi, 201)
-        values = np.array([loss(x) for x in grid])
-        best = np.flatnonzero(values <= values.min() * (1 + 1e-9) + 1e-300)
-        run_start = best[0]
-        run_end = run_start
-        while run_end + 1 < grid.size and run_end + 1 in best:
-            run_end += 1
-        if values[run_start] >= values[0] * (1.0 - 1e-9):
-            return float(0.5 * (grid[run_start] + grid[run_end]))  # no step beats none
-        return _refine_delay(runs, masks, window_s, float(grid[run_start]),
-                             float(grid[run_end]), candidate.build)
+        first, last, beats_none = _delay_step(loss, lo, hi)
+        if not beats_none:
+            return 0.5 * (first + last)
+        return _refine_delay(runs, masks, window_s, first, last, candidate.build)
     grid = np.linspace(lo, hi, 13)
     values = [loss(x) for x in grid]
     best = int(np.argmin(values))
@@ -288,15 +324,31 @@ def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
     return float(grid[best])
 
 
-def _refine_delay(runs: Sequence[RunData], masks: Sequence[Array], window_s: float,
-                  first: float, last: float, build: Callable[[Robot, float], Robot]) -> float:
-    """... and the force residual resolves it within the step: the measured motion answers to
-    the tension timeline's switching instants t_j + delay, which the kernel integral of
-    :func:`force_residual` places continuously (a fractional-delay fit). The minimum of the
-    force channel's MSE over the step, widened by half a log period each side (a delay of a
-    whole number of periods sits on a step's edge)."""
-    h = float(np.median(np.diff(runs[0].t)))
+def _step_edges(loss: Callable[[float], float], grid: Array, run_start: int, run_end: int,
+                level: float) -> tuple[float, float]:
+    """The first and last delay of the staircase's lowest step (grid[run_start .. run_end]),
+    to 1e-12 s by bisection between the grid points around it: the delays over which the
+    commands the samples show are those of the step."""
+    def on_step(x: float) -> bool:
+        return loss(x) <= level * (1 + 1e-9) + 1e-300
 
+    def bisect(inside: float, outside: float) -> float:
+        while abs(outside - inside) > 1e-12:
+            middle = 0.5 * (inside + outside)
+            if on_step(middle):
+                inside = middle
+            else:
+                outside = middle
+        return inside
+
+    first = grid[run_start] if run_start == 0 else bisect(grid[run_start], grid[run_start - 1])
+    last = grid[run_end] if run_end + 1 == grid.size else bisect(grid[run_end],
+                                                                 grid[run_end + 1])
+    return float(first), float(last)
+
+
+def _force_loss(runs: Sequence[RunData], masks: Sequence[Array], window_s: float,
+                build: Callable[[Robot, float], Robot]) -> Callable[[float], float]:
     def force_loss(x: float) -> float:
         total, count = 0.0, 0
         for run, mask in zip(runs, masks):
@@ -305,15 +357,108 @@ def _refine_delay(runs: Sequence[RunData], masks: Sequence[Array], window_s: flo
             squared = squared[np.isfinite(squared)]
             total, count = total + float(squared.sum()), count + squared.size
         return total / max(count, 1)
+    return force_loss
 
-    a, b = max(first - 0.5 * h, 0.0), last + 0.5 * h
-    grid = np.linspace(a, b, 9)
+
+def _refine_delay(runs: Sequence[RunData], masks: Sequence[Array], window_s: float,
+                  first: float, last: float, build: Callable[[Robot, float], Robot]) -> float:
+    """... and the force residual resolves it within the step: the measured motion answers to
+    the tension timeline's switching instants t_j + delay, which the kernel integral of
+    :func:`force_residual` places continuously (a fractional-delay fit). The minimum of the
+    force channel's MSE over the step [first, last], on which that timeline is continuous (at
+    its ends the samples start to show another command, and it jumps by a cycle). A delay of a
+    whole number of periods is the step's first delay itself (switches at the samples: the
+    tensions measured already carry the delay, and no other channel changes): that end is
+    evaluated as it is, not approached by the minimiser from inside."""
+    force_loss = _force_loss(runs, masks, window_s, build)
+    grid = np.linspace(first, last, 9)
     values = [force_loss(x) for x in grid]
     k = int(np.argmin(values))
     left, right = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
     result = optimize.minimize_scalar(force_loss, bounds=(left, right), method="bounded",
                                       options={"xatol": 1e-5})
-    return float(result.x) if result.fun <= values[k] else float(grid[k])
+    x, at_x = (float(result.x), float(result.fun)) if result.fun < values[k] else (
+        float(grid[k]), float(values[k]))
+    if x == first or not at_x > 0.0:
+        return x
+    # the step's first delay is the nested model without a phase (the switches at the samples):
+    # kept unless the phase fitted is significantly better on the rows fitted (one-sided
+    # Diebold-Mariano at EDGE_LEVEL, the test of the whole module). A phase within the noise
+    # of it would leave every other channel a little worse than the tensions as measured do.
+    def rows(d: float) -> Array:
+        return np.concatenate([_squared(channel_residual(build(run.robot, d), run, "force",
+                                                         window_s))[mask]
+                               for run, mask in zip(runs, masks)])
+
+    at_edge, at_phase = rows(first), rows(x)
+    valid = np.isfinite(at_edge) & np.isfinite(at_phase)
+    return x if diebold_mariano(at_edge[valid], at_phase[valid])[1] < EDGE_LEVEL else first
+
+
+EDGE_LEVEL = 0.05  # a fitted phase replaces a whole number of periods when this significant
+
+
+def _effective_rows(residual: Array) -> float:
+    """The rows of an (n, 2) residual (NaN rows left out) divided by its integrated
+    autocorrelation time (Bartlett weights, the lags of :func:`diebold_mariano`), the mean of
+    its two columns': the number of independent rows it is worth."""
+    rows = residual[np.all(np.isfinite(residual), axis=1)]
+    n = rows.shape[0]
+    lags = int(math.floor(4.0 * (n / 100.0) ** (2.0 / 9.0)))
+    times = []
+    for column in rows.T:
+        centred = column - column.mean()
+        variance = float(centred @ centred)
+        if not variance > 0.0:
+            continue
+        tau = 1.0 + 2.0 * sum((1.0 - lag / (lags + 1.0)) * float(centred[lag:] @ centred[:-lag])
+                              / variance for lag in range(1, lags + 1))
+        times.append(max(tau, 1.0))
+    return n / float(np.mean(times)) if times else float(n)
+
+
+def _delay_interval(runs: Sequence[RunData], window_s: float, build: Callable[[Robot, float],
+                    Robot], x: float, first: float, last: float,
+                    chi2: float = 3.841) -> tuple[float, float]:
+    """The delays of the step [first, last] around the fit ``x`` within the 95 % likelihood
+    ratio bound of the force channel (Gaussian residuals of unknown variance, ``n_eff`` rows:
+    ``n_eff log(MSE(d) / MSE(x)) <= 3.84``, n_eff from :func:`_effective_rows`). Where the fit is
+    an end of the step (a whole number of periods, where the loss jumps) the folds' fits do
+    not spread, and a jackknife would give a zero width: this gives what the data allows on
+    the step's side of it."""
+    def mse(d: float) -> float:
+        loss = np.concatenate([_squared(channel_residual(build(r.robot, d), r, "force",
+                                                         window_s)) for r in runs])
+        return float(np.mean(loss[np.isfinite(loss)]))
+
+    at_fit = mse(x)
+    n_eff = sum(_effective_rows(channel_residual(build(r.robot, x), r, "force", window_s))
+                for r in runs)
+
+    def allowed(d: float) -> bool:
+        return n_eff * math.log(mse(d) / at_fit) <= chi2
+
+    def reach(end: float) -> float:
+        inside, step = x, 1e-6 * math.copysign(1.0, end - x)
+        while True:  # widen by doubling, then bisect the first refusal
+            trial = x + step
+            if (trial - end) * math.copysign(1.0, end - x) >= 0.0:
+                if allowed(end):
+                    return end
+                outside = end
+                break
+            if not allowed(trial):
+                outside = trial
+                break
+            inside, step = trial, 2.0 * step
+        for _ in range(6):
+            middle = 0.5 * (inside + outside)
+            inside, outside = (middle, outside) if allowed(middle) else (inside, middle)
+        return inside
+
+    low = x if x <= first else reach(first)
+    high = x if x >= last else reach(last)
+    return low, high
 
 
 def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: int = 5,
@@ -343,6 +488,12 @@ def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: 
     spread = math.sqrt((k - 1) / k * sum((x - np.mean(fold_estimates)) ** 2
                                          for x in fold_estimates))  # delete-a-block jackknife
     lo, hi = max(x_all - 1.96 * spread, candidate.bounds[0]), x_all + 1.96 * spread
+    if candidate.channel == "actuation":  # a delay of a cycle or more: within its step
+        everything = [np.ones(r.t.size, bool) for r in runs]
+        first, last, beats_none = _delay_step(
+            _channel_loss(candidate, runs, everything, window_s), *candidate.bounds)
+        if beats_none:
+            lo, hi = _delay_interval(runs, window_s, candidate.build, x_all, first, last)
     bounds_si = sorted((candidate.to_si(lo), candidate.to_si(hi)))
     parameters = {candidate.parameter: candidate.to_si(x_all)}
     interval = {candidate.parameter: (bounds_si[0], bounds_si[1])}
@@ -505,6 +656,8 @@ def made_worse(chosen: CandidateResult, runs: Sequence[RunData], alpha: float,
     nothing about the correction). Worse: the one-sided
     Diebold-Mariano test of E[loss_after - loss_before] > 0 below alpha / (channels checked),
     or a free-run window that runs away under the correction but not under the declared model.
+    The force channel judges the held-out blocks in which the declared model predicts the force
+    better than zero does (:func:`force_skill`).
     Returns one dict per worse channel (``channel``, ``mse_before``, ``mse_after``, ``p_value``,
     ``ran_away``)."""
     channels = [c for c in PAYOFF_CHANNELS
@@ -521,10 +674,39 @@ def made_worse(chosen: CandidateResult, runs: Sequence[RunData], alpha: float,
             both = np.isfinite(before) & np.isfinite(still)
             if not both.any() or before[both].mean() >= FREE_SKILL * still[both].mean():
                 continue
+        if channel == "force":  # nor do the blocks where the force channel has none
+            before = np.where(np.concatenate(force_skill(
+                [r.robot for r in runs], runs, [m for m, _ in chosen.fold_fits], window_s)),
+                before, np.nan)
         after = np.concatenate([_squared(a) for a in chosen.held_out(runs, residual)])
         worse = worsened(channel, before, after, threshold)
         if worse is not None:
             out.append(worse)
+    return out
+
+
+def force_skill(robots: Sequence[Robot], runs: Sequence[RunData], blocks: list[list[Array]],
+                window_s: float = DEFAULT_WINDOW_S) -> list[Array]:
+    """Per run, the rows of the held-out blocks in which the force channel of ``robots`` (one
+    per run) has skill: its residual's mean square below the mean square of the measured
+    generalized force it is to explain, i.e. the model predicts the force better than zero
+    does. Where it does not (a loop oscillating under a long delay, tensions alternating
+    between 0 and their limit every cycle: a motion far beyond the ddq differentiator's 6 Hz,
+    which the 60 Hz encoders alias; measured: residual 16 N RMS against 13 N measured in the
+    last block of a 20 ms run; 0.41 N over the first four, 0.06 N with the delay), the channel says nothing about a
+    correction, as a free run without skill does not."""
+    out = []
+    for i, (robot, run) in enumerate(zip(robots, runs)):
+        force = force_residual(robot, run.t, run.q, run.tensions, window_s=window_s,
+                               dq=run.dq, memo=run.memo)
+        residual = channel_residual(robot, run, "force", window_s)
+        judged = np.zeros(run.t.size, bool)
+        for masks in blocks:
+            rows = masks[i] & np.all(np.isfinite(residual), axis=1)
+            if rows.any() and (np.mean(_squared(residual[rows]))
+                               < np.mean(_squared(force.measured[rows]))):
+                judged |= masks[i]
+        out.append(judged)
     return out
 
 

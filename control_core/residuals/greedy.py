@@ -24,7 +24,7 @@ from control_core.robot import Robot
 
 from .attribution import (MIN_SIZE, PAYOFF_CHANNELS, Attribution, Candidate, RunData, _blocks,
                           _catalogue, _fit, _squared, channel_residual, diebold_mariano,
-                          made_worse, sub_period_delay, worsened)
+                          force_skill, made_worse, sub_period_delay, worsened)
 from .model_residuals import DEFAULT_WINDOW_S, window_persistence
 
 Array = np.ndarray
@@ -140,6 +140,12 @@ def _worse(channel: str, runs: Sequence[RunData], blocks: list[list[Array]],
             both = np.isfinite(before) & np.isfinite(still)
             if not both.any() or before[both].mean() >= FREE_SKILL * still[both].mean():
                 continue
+        if other == "force":  # nor do the blocks where the force channel has none
+            judged = np.concatenate([np.concatenate([
+                skill[m] for skill, m in zip(force_skill(robots, runs, [masks], window_s),
+                                             masks)])
+                for masks, robots in zip(blocks, before_robots)])
+            before = np.where(judged, before, np.nan)
         after = np.concatenate([_loss([channel_residual(r, run, other, window_s)
                                        for r, run in zip(robots, runs)], masks)
                                 for masks, robots in zip(blocks, after_robots)])
