@@ -374,7 +374,7 @@ def _figures(runs: list["RunResult"], folder: Path, tag: str, title: str) -> lis
 
     def save(fig, stem: str) -> None:
         fig.suptitle(f"{stem.replace('_', ' ')}: {title}", fontsize=9)
-        fig.tight_layout()
+        _place(fig)
         path = f"{stem}_{tag}.png"
         fig.savefig(folder / path, dpi=110)
         plt.close(fig)
@@ -384,8 +384,11 @@ def _figures(runs: list["RunResult"], folder: Path, tag: str, title: str) -> lis
                              squeeze=False)
     for ax, trajectory in zip(axes[0], trajectories):
         selected = [r for r in runs if r.spec.trajectory == trajectory]
+        # a wide grey line under the runs, not a dashed one: the second cycle's dashes,
+        # drawn over the first's, filled its gaps wherever a lap's length in pixels happened
+        # not to be a whole number of dashes (and the line looked solid black)
         ax.plot(selected[0].log.tip_desired[:, 0] * 1e3, selected[0].log.tip_desired[:, 1] * 1e3,
-                "k--", lw=1, label="desired")
+                color="0.6", lw=2.4, label="desired", zorder=1.5)
         for r in selected:
             ax.plot(r.log.true_tip[:, 0] * 1e3, r.log.true_tip[:, 1] * 1e3, lw=0.9,
                     label=r.spec.controller)
@@ -424,3 +427,20 @@ def _figures(runs: list["RunResult"], folder: Path, tag: str, title: str) -> lis
             row[2].legend(fontsize=7)
         save(fig, "afsmc_terms")
     return names
+
+
+# Margins and gaps of a figure's grid of axes, in inches: room for the suptitle, an axes'
+# title, its tick labels and axis labels. Fixed rather than fig.tight_layout(), which measured
+# every text of the figure once more before the drawing did (a third of a figure's time).
+MARGIN_IN = {"left": 0.75, "right": 0.2, "bottom": 0.5, "top": 0.7}
+GAP_IN = {"wspace": 0.8, "hspace": 0.8}
+
+
+def _place(fig) -> None:
+    width, height = fig.get_size_inches()
+    rows, cols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
+    axes_w = (width - MARGIN_IN["left"] - MARGIN_IN["right"] - (cols - 1) * GAP_IN["wspace"]) / cols
+    axes_h = (height - MARGIN_IN["top"] - MARGIN_IN["bottom"] - (rows - 1) * GAP_IN["hspace"]) / rows
+    fig.subplots_adjust(left=MARGIN_IN["left"] / width, right=1 - MARGIN_IN["right"] / width,
+                        bottom=MARGIN_IN["bottom"] / height, top=1 - MARGIN_IN["top"] / height,
+                        wspace=GAP_IN["wspace"] / axes_w, hspace=GAP_IN["hspace"] / axes_h)
