@@ -6,7 +6,7 @@ ordinary priority (``--hogs N``: other processes loading the machine).
 
 For each rate it starts ``tdcr core`` on a free loopback port, the console and the page if
 asked, joins the core's bus as a console of its own (its liveliness token, take control, start
-``--controller`` on the circle for 20 periods) and for ``--seconds`` listens: the states
+``--controller`` on the circle for 20 periods that outlast the window) and for ``--seconds`` listens: the states
 received per second, the control periods the core missed (``Status.late_cycles``) over that
 time and their share, and the core's cycle-start lateness (p50 / p99 / max, since the core
 started), with the machine's load average. Then a table of the rates. Everything it started is
@@ -91,8 +91,11 @@ def measure_rate(args: argparse.Namespace, rate: float, stack: ExitStack) -> dic
         peer.publish(names["command"], encode(TakeControl(console=name)))
         time.sleep(0.5)
         wait_for(lambda s: True, "status")
+    # 20 periods (a Start's most) that outlast the window: a run is under way, and recorded,
+    # from its first second to its last (a 6 s period at least)
+    period = max(6.0, (args.seconds + 15.0) / 20)
     peer.publish(names["command"], encode(Start(console=name, controller=args.controller,
-                                                trajectory="circle", period=6.0, cycles=20)))
+                                                trajectory="circle", period=period, cycles=20)))
     wait_for(lambda s: s.mode == Mode.RUNNING, "run")
     for _ in range(args.hogs):
         hog = subprocess.Popen([sys.executable, "-c", HOG])
