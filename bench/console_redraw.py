@@ -20,9 +20,8 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 
-from live_figures import Window, free_port, stop_with_children
+from live_figures import CHROMIUM_ARGS, Window, console_page, free_port, stop_with_children
 
 
 def main() -> None:
@@ -52,19 +51,8 @@ def main() -> None:
     peer = None
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=chromium, args=[
-                "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
-            pages = [browser.new_page() for _ in range(args.browsers)]
-            for page in pages:
-                deadline = time.monotonic() + 300.0
-                while True:
-                    try:
-                        page.goto(f"http://127.0.0.1:{port}", timeout=5000)
-                        break
-                    except Exception:
-                        if time.monotonic() > deadline:
-                            raise
-                        time.sleep(0.5)
+            browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+            pages = [console_page(browser, port) for _ in range(args.browsers)]
             first = pages[0]
             first.get_by_text(re.compile(r"^IDLE - ")).first.wait_for(timeout=300_000)
             first.get_by_role("button", name="Take control").click()

@@ -116,3 +116,21 @@ def stop_with_children(process: subprocess.Popen) -> None:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:  # it ended with its parent
             pass
+
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+
+
+def console_page(browser, port: int, wait_s: float = 300.0):
+    """A new page of the console served on ``port``, once it serves (a console starts its
+    server after its kernels load: a first run compiles them)."""
+    page = browser.new_page()
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            page.goto(f"http://127.0.0.1:{port}", timeout=5000)
+            return page
+        except Exception:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.5)

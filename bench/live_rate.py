@@ -32,8 +32,8 @@ import tempfile
 import time
 from contextlib import ExitStack
 
-from live_figures import (Window, cpu_steal, free_port, stop_with_children, thread_census,
-                          threads_of)
+from live_figures import (CHROMIUM_ARGS, Window, console_page, cpu_steal, free_port,
+                          stop_with_children, thread_census, threads_of)
 
 HOG = "while True: pass"  # one CPU's worth of ordinary-priority work
 
@@ -128,19 +128,9 @@ def open_page(port: int, stack: ExitStack) -> str:
     from playwright.sync_api import sync_playwright
 
     playwright = stack.enter_context(sync_playwright())
-    browser = playwright.chromium.launch(executable_path=chromium, args=[
-        "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+    browser = playwright.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
     stack.callback(browser.close)
-    page = browser.new_page()
-    deadline = time.monotonic() + 300.0
-    while True:
-        try:
-            page.goto(f"http://127.0.0.1:{port}", timeout=5000)
-            break
-        except Exception:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.5)
+    page = console_page(browser, port)
     page.get_by_text(re.compile(r"^(IDLE|HOLD|APPROACH|RUNNING) - ")).first.wait_for(
         timeout=300_000)
     return "a browser page of it"
