@@ -113,7 +113,11 @@ def test_the_tracker_series_hides_again_and_a_reset_clears_the_tracked_tip(page)
     desired = tip_position(ROBOT, q)
     for state in states(q, desired, [desired + [1e-3, 0.0], None]):
         bus.publish(NAMES["state"], encode(state))
-    until(lambda: console.tip.visible and console.trail.visible, "the tracked tip")
+    # the whole redraw seen: the marker, the trail and the tracked series shown (a redraw sets
+    # the series after the marker: waiting on the marker alone left the series of the redraw
+    # before, hidden, and the check below passed on it before the reset was drawn)
+    until(lambda: console.tip.visible and console.trail.visible
+          and console.error_plot.series[1].get("show", True) is not False, "the tracked tip")
     for state in states(q, desired, [None, None], t0=-1.0):  # t falls back: the core was reset
         bus.publish(NAMES["state"], encode(state))
     until(lambda: console.error_plot.series[1].get("show", True) is False, "the hidden series")
