@@ -11,6 +11,7 @@ import os
 from dataclasses import replace
 
 from control_core import Robot
+from control_core.rate_aware import lightest_mass, stiffest_static
 
 from .base import Driver
 from .mujoco.config import MujocoSpec, is_mujoco_plant, load_mujoco_plant
@@ -48,8 +49,6 @@ def describe(plant: AnyPlant) -> str:
 def structural_damping(robot: Robot, ratio: float) -> float:
     """c = 2 zeta sqrt(k m) (N s/m in tendon space) for the first bending mode: the stiffest N
     and the lightest mass over the stroke (``control_core.rate_aware``)."""
-    from control_core.rate_aware import lightest_mass, stiffest_static
-
     return 2.0 * ratio * math.sqrt(stiffest_static(robot) * lightest_mass(robot))
 
 

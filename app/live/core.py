@@ -533,10 +533,8 @@ class ControlCore:
                 # first row; the reference's clock is run_time
                 t = frame.t - self.run_started_at
                 extras = (*_internals(frame, output), self.wall - self.run_wall_start)
-                if self.shape_rows is not None:  # (a frame without one: an empty row)
-                    extras = (*extras, *(self.shape_rows.row(t, frame.backbone)
-                                         if frame.backbone is not None
-                                         else np.full(len(self.shape_rows.names), np.nan)))
+                if self.shape_rows is not None:
+                    extras = (*extras, *self.shape_rows.row(t, frame.backbone))
                 self.recorder.write_row(t, frame.q, frame.dq, frame.tensions, tip,
                                         desired, tensions, extras)
             except (OSError, ValueError) as error:  # a full disk must not stop the control

@@ -85,10 +85,11 @@ class ShapeRows:
         self._empty = np.full(3 * points, np.nan)
         self._tick: float | None = None
 
-    def row(self, t: float, shape: np.ndarray) -> np.ndarray:
-        """The columns of this row; ``shape`` (points, 3 or more): the points' positions first."""
+    def row(self, t: float, shape: np.ndarray | None) -> np.ndarray:
+        """The columns of this row; ``shape`` (points, 3 or more): the points' positions first
+        (None: a frame without one, an empty row)."""
         tick = np.floor(t * SHAPE_RATE + 1e-6)
-        if tick == self._tick:
+        if shape is None or tick == self._tick:
             return self._empty
         self._tick = tick
         return np.round(np.asarray(shape, dtype=float)[:, :3], DECIMALS).ravel()

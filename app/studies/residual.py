@@ -188,6 +188,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
         return (make_driver(run.robot, spec, params.rate) if own_plant
                 else Simulator(arm, spec, rate=params.rate))
 
+    layer = needs_correction_layer(corrected.effects)
     result = {"clean_rmse_mm": None} if own_plant else {}
     # declared / corrected: the arm with the effect, each model in the controller (the
     # corrected one with the correction layer for the drive and sensor effects); clean: the
@@ -198,15 +199,15 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
                    for label, model, _ in runs}
     # whether the correction enters the controller at all: a friction level, say, does not
     # where the controller learns friction (Fuzzy_f) and holds no friction model
-    result["in_controller"] = needs_correction_layer(corrected.effects) or not _same_constants(
-        controllers["declared"], controllers["corrected"])
+    result["in_controller"] = layer or not _same_constants(controllers["declared"],
+                                                           controllers["corrected"])
     for label, model, arm in runs:
         controller = controllers[label]  # (the corrected model's with its correction layer)
         log = run_closed_loop(model, controller, trajectory, plant_for(arm),
                               seed=int(sidecar.get("seed", 0)))
         result[f"{label}_rmse_mm"] = rmse(log.true_tip, log.tip_desired) * 1e3
     result["cut"] = 1.0 - result["corrected_rmse_mm"] / result["declared_rmse_mm"]
-    result["correction_layer"] = needs_correction_layer(corrected.effects)
+    result["correction_layer"] = layer
     return result
 
 

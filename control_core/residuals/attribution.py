@@ -175,13 +175,18 @@ def tip_offset() -> Candidate:
                      components=("offset_x_m", "offset_y_m"), solve=solve)
 
 
-def reported(candidate: Candidate, x: Array | float, low: Array | float | None = None,
+def reported(candidate: Candidate, x: Array | float, robot: Robot,
+             low: Array | float | None = None,
              high: Array | float | None = None) -> tuple[dict[str, float], dict]:
-    """The parameters of ``candidate`` at ``x`` in SI, by name (a vector's by component), and
-    their intervals where ``low`` / ``high`` (of x) are given."""
+    """The parameters of ``candidate`` at ``x`` in SI, by name (a vector's by component; a
+    play's pair as ``pair``, the one ``build`` gives on ``robot``), and their intervals where
+    ``low`` / ``high`` (of x) are given."""
     names = candidate.components or (candidate.parameter,)
     values = np.atleast_1d(np.asarray(x, dtype=float))
     parameters = {name: candidate.to_si(float(v)) for name, v in zip(names, values)}
+    pair = f"{candidate.effect}_pair"
+    if hasattr(robot.effects, pair):  # (backlash, encoder_play)
+        parameters["pair"] = float(getattr(candidate.build(robot, x).effects, pair))
     if low is None:
         return parameters, {}
     lows, highs = np.atleast_1d(low), np.atleast_1d(high)
@@ -328,14 +333,15 @@ class CandidateResult:
         return out
 
 
-def _channel_loss(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
+def _channel_loss(build: Callable[[Robot, float], Robot], channel: str,
+                  runs: Sequence[RunData], masks: Sequence[Array],
                   window_s: float) -> Callable[[float], float]:
-    """x -> the channel's MSE over the masked rows with the effect at x."""
+    """x -> ``channel``'s MSE over the masked rows with the effect ``build`` makes at x."""
     def loss(x: float) -> float:
         total, count = 0.0, 0
         for run, mask in zip(runs, masks):
-            squared = _squared(channel_residual(candidate.build(run.robot, x), run,
-                                                candidate.channel, window_s))[mask]
+            squared = _squared(channel_residual(build(run.robot, x), run, channel,
+                                                window_s))[mask]
             squared = squared[np.isfinite(squared)]
             total, count = total + float(squared.sum()), count + squared.size
         return total / max(count, 1)
@@ -366,7 +372,7 @@ def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
     (or the candidate's closed form)."""
     if candidate.solve is not None:
         return candidate.solve(runs, masks)
-    loss = _channel_loss(candidate, runs, masks, window_s)
+    loss = _channel_loss(candidate.build, candidate.channel, runs, masks, window_s)
     lo, hi = candidate.bounds
     if candidate.channel == "actuation":
         first, last, beats_none = _delay_step(loss, lo, hi)
@@ -408,19 +414,6 @@ def _step_edges(loss: Callable[[float], float], grid: Array, run_start: int, run
     return float(first), float(last)
 
 
-def _force_loss(runs: Sequence[RunData], masks: Sequence[Array], window_s: float,
-                build: Callable[[Robot, float], Robot]) -> Callable[[float], float]:
-    def force_loss(x: float) -> float:
-        total, count = 0.0, 0
-        for run, mask in zip(runs, masks):
-            squared = _squared(channel_residual(build(run.robot, x), run, "force",
-                                                window_s))[mask]
-            squared = squared[np.isfinite(squared)]
-            total, count = total + float(squared.sum()), count + squared.size
-        return total / max(count, 1)
-    return force_loss
-
-
 def _refine_delay(runs: Sequence[RunData], masks: Sequence[Array], window_s: float,
                   first: float, last: float, build: Callable[[Robot, float], Robot]) -> float:
     """... and the force residual resolves it within the step: the measured motion answers to
@@ -431,7 +424,7 @@ def _refine_delay(runs: Sequence[RunData], masks: Sequence[Array], window_s: flo
     whole number of periods is the step's first delay itself (switches at the samples: the
     tensions measured already carry the delay, and no other channel changes): that end is
     evaluated as it is, not approached by the minimiser from inside."""
-    force_loss = _force_loss(runs, masks, window_s, build)
+    force_loss = _channel_loss(build, "force", runs, masks, window_s)
     grid = np.linspace(first, last, 9)
     values = [force_loss(x) for x in grid]
     k = int(np.argmin(values))
@@ -554,15 +547,11 @@ def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: 
     if candidate.channel == "actuation":  # a delay of a cycle or more: within its step
         everything = [np.ones(r.t.size, bool) for r in runs]
         first, last, beats_none = _delay_step(
-            _channel_loss(candidate, runs, everything, window_s), *candidate.bounds)
+            _channel_loss(candidate.build, candidate.channel, runs, everything, window_s),
+            *candidate.bounds)
         if beats_none:
             lo, hi = _delay_interval(runs, window_s, candidate.build, x_all, first, last)
-    parameters, interval = reported(candidate, x_all, lo, hi)
-    if candidate.effect == "backlash":
-        parameters["pair"] = float(candidate.build(runs[0].robot, x_all).effects.backlash_pair)
-    if candidate.effect == "encoder_play":
-        parameters["pair"] = float(
-            candidate.build(runs[0].robot, x_all).effects.encoder_play_pair)
+    parameters, interval = reported(candidate, x_all, runs[0].robot, lo, hi)
     size = candidate.size(x_all)
     pinned = pinned_at_bound(candidate, x_all)
     return CandidateResult(effect=candidate.effect, channel=candidate.channel,

@@ -170,14 +170,6 @@ def _refit(steps: list[Step], runs: Sequence[RunData], blocks: list[list[Array]]
             step.fold_x[f] = _fit(step.candidate, base_f, [~m for m in masks], window_s)
 
 
-def _parameters(step: Step, robot: Robot) -> dict[str, float]:
-    c = step.candidate
-    out = reported(c, step.x)[0]
-    if c.effect in ("backlash", "encoder_play"):
-        out["pair"] = float(getattr(c.build(robot, step.x).effects, f"{c.effect}_pair"))
-    return out
-
-
 def _has_command(runs: Sequence[RunData]) -> bool:
     return all(np.isfinite(r.command).all(axis=1).mean() > 0.9 for r in runs)
 
@@ -249,7 +241,7 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
                           fold_x=list(fold_x)))
         _refit(steps, runs, blocks, window_s)
     for step in steps:
-        step.parameters = _parameters(step, runs[0].robot)
+        step.parameters = reported(step.candidate, step.x, runs[0].robot)[0]
     fold_robots = [[_with_all(r.robot, [(s.candidate, s.fold_x[f]) for s in steps])
                     for r in runs] for f in range(len(blocks))]
     return Search(steps=steps, robots=[_with_all(r.robot, [(s.candidate, s.x) for s in steps])
