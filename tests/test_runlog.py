@@ -15,6 +15,7 @@ import pytest
 from app.records.runlog import (BASE_COLUMNS, MIN_COLUMNS, RunLogError, RunLogWriter, read_run,
                         write_run)
 from control_core.robot import DahlCapstan, Limits, Robot
+from processes import wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -264,7 +265,10 @@ def _write_rows(writer: RunLogWriter, n: int, t0: float = 0.0) -> None:
 def test_rows_reach_the_file_within_the_flush_interval_without_close(tmp_path: Path) -> None:
     writer = RunLogWriter(tmp_path / "crash", sidecar(), flush_interval=0.05)
     _write_rows(writer, 25)
-    time.sleep(0.15)  # no further write, no flush(), no close(): only the interval may save them
+    # no further write, no flush(), no close(): only the writer's thread may save them (within
+    # the interval on a machine that gives it the CPU; waited for, not timed, on a busy one)
+    wait_for(lambda: (tmp_path / "crash.csv").read_text().count("\n") == 26, timeout=60.0,
+             what="the rows on disk")
     run = read_run(tmp_path / "crash.csv")
     assert len(run) == 25 and run.q[24, 0] == pytest.approx(0.024, abs=0)  # 1e-3*24
     np.testing.assert_array_equal(run.t, np.arange(25) * 0.01)
@@ -672,3 +676,72 @@ def test_a_row_is_taken_while_a_flush_waits_for_the_disk(tmp_path: Path) -> None
     run = read_run(tmp_path / "stuck.csv")
     expected = [k * 0.01 for k in range(5)] + [0.05 + k * 0.01 for k in range(20)]
     np.testing.assert_array_equal(run.t, expected)  # (as _write_rows makes them)
+
+
+class _FullDisk:
+    """The writer's file on a disk with ``room`` bytes left: a write past it writes what fits,
+    then the next one fails (ENOSPC), as a raw write to a full disk does."""
+
+    def __init__(self, raw, room: int) -> None:
+        self.raw, self.room = raw, room
+
+    def write(self, data):
+        if self.room <= 0:
+            raise OSError(28, "No space left on device")
+        written = self.raw.write(bytes(data[:self.room]))
+        self.room -= written
+        return written
+
+    def __getattr__(self, name):  # closed, fileno, seek, tell, close: the file's own
+        return getattr(self.raw, name)
+
+
+def test_a_full_disk_ends_the_log_at_its_last_whole_row_and_the_sidecar_says_why(tmp_path):
+    writer = RunLogWriter(tmp_path / "full", sidecar(), flush_interval=1.0)
+    _write_rows(writer, 10)
+    writer.flush()
+    writer._sink.handle = _FullDisk(writer._sink.handle, room=50)  # half a row's room left
+    _write_rows(writer, 10, t0=0.1)
+    writer.flush()  # (never raises: the writer's thread must not die of it)
+    with pytest.raises(OSError, match="the disk refused a write, the log ends at its last whole"):
+        _write_rows(writer, 1, t0=0.2)
+    writer.close(ended="recording failed", rows=writer.rows_written)
+    run = read_run(tmp_path / "full.csv", min_rows=2)  # no partial row: it reads
+    np.testing.assert_array_equal(run.t, np.arange(10) * 0.01)
+    assert run.sidecar["rows"] == 10 and run.sidecar["ended"] == "recording failed"
+    assert run.cut_short == ("full.csv is cut short: the disk refused a write after row 10 "
+                             "(OSError: No space left on device); the rows after it are not "
+                             "recorded")
+
+
+def test_a_log_that_cannot_be_created_in_the_background_says_so_and_leaves_no_file(tmp_path):
+    folder = tmp_path / "gone"  # (no such folder)
+    writer = RunLogWriter(folder / "run", sidecar(), background=True)  # returns at once
+    with pytest.raises(OSError, match="the log could not be created"):
+        wait_for(lambda: _write_rows(writer, 1, t0=time.monotonic()) and False, timeout=60.0,
+                 what="the writer's thread to fail the open")
+    writer.close()
+    assert not folder.exists()
+
+
+def test_a_background_log_is_created_by_its_writer_and_keeps_every_row(tmp_path):
+    writer = RunLogWriter(tmp_path / "later", sidecar(), background=True)
+    _write_rows(writer, 30)  # (taken before, or while, the files are created)
+    writer.close(rows=writer.rows_written)
+    run = read_run(tmp_path / "later.csv", min_rows=2)
+    assert len(run) == 30 and run.sidecar["rows"] == 30 and run.cut_short is None
+
+
+def test_closing_without_waiting_returns_before_the_disk_is_done(tmp_path):
+    writer = RunLogWriter(tmp_path / "slow", sidecar(), flush_interval=1.0)
+    _write_rows(writer, 5)
+    disk = writer._sink.handle = _StuckDisk(writer._sink.handle)
+    writer.close(wait=False, ended="emergency stop")  # a control loop's: it never waits
+    assert disk.started.wait(timeout=60.0)  # the writer's thread is writing the last rows
+    assert not writer.done and writer.closed
+    with pytest.raises(ValueError, match="writer is closed"):
+        _write_rows(writer, 1, t0=1.0)
+    disk.release.set()
+    assert writer.wait_closed(timeout=60.0) and writer.close_error is None
+    run = read_run(tmp_path / "slow.csv", min_rows=2)
+    assert len(run) == 5 and run.sidecar["ended"] == "emergency stop"

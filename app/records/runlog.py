@@ -28,6 +28,7 @@ line 2 of the file) or the key, and the reason, as ``"<file>: <where>: <reason>"
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import math
@@ -81,6 +82,7 @@ ROBOT_KEYS: tuple[str, ...] = ("L", "H", "R", "m1", "m2", "E", "I")
 FRICTION_KEYS: tuple[str, ...] = ("model", "mu", "sigma", "alpha")
 
 FLUSH_INTERVAL = 1.0  # s, the longest a written row may stay in the writer's buffer
+PENDING_LIMIT = 60_000  # rows waiting for the disk, at most (1 min at 1 kHz); beyond, it stops
 
 # One decimal number per line, or an empty line: what a field may hold (no nan/inf, no "1_0").
 _NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
@@ -417,71 +419,162 @@ def _format_rows(values: np.ndarray) -> str:
 
 
 class _Sink:
-    """Rows waiting to be written, and the file they go to; shared with the flusher thread.
+    """Rows waiting to be written, the file they go to, and the log's ending; shared with the
+    writer's thread, which alone touches the disk once the header is written.
 
     Two locks: ``lock`` guards the list of rows only (a row's append takes it for a moment),
-    ``write_lock`` the file (held while rows are written). A write may wait for the disk (tens
-    of ms under another job's writeback); with one lock for both, the control loop's next row
-    waited with it. ``flush`` takes the waiting rows and writes them with ``write_lock`` held,
-    so writes keep their order and the file only ever ends at a row boundary."""
+    ``write_lock`` the file (held while rows are written). The file only ever ends at a row
+    boundary: a write the disk refuses part-way (full, a file-size limit) is truncated back to
+    the last whole row, and the log stops there (``error``): later rows are not written, and
+    the writer's thread goes on to close the log and say in its sidecar why it was cut short."""
 
-    def __init__(self, handle: io.FileIO, fsync: bool) -> None:
-        self.handle, self.fsync = handle, fsync
+    def __init__(self, csv_path: Path, json_path: Path, sidecar: dict[str, Any], *,
+                 fsync: bool) -> None:
+        self.handle: io.FileIO | None = None  # (until ``open``)
+        self.fsync = fsync
+        self.csv_path, self.json_path, self.sidecar = csv_path, json_path, sidecar
         self.lock = threading.Lock()
         self.write_lock = threading.Lock()
         self.pending: list[str] = []
-        self.last_flush = time.monotonic()
+        self.size = 0  # bytes on disk, at a row boundary
+        self.lines = 0  # lines on disk (the header's included)
+        self.error: OSError | None = None  # the write the disk refused; nothing written after
+        self.ending: dict[str, Any] | None = None  # close()'s keys, once it was called
+        self.closing_error: OSError | None = None  # closing failed (the sidecar's rewrite)
+        self.closed = threading.Event()  # the file and the sidecar are final
+
+    def open(self, text: str, header: str, overwrite: bool) -> None:
+        """Create the files: the sidecar ``text``, then the CSV's ``header``; where either
+        cannot be written, neither file is left, and the error is raised."""
+        if not overwrite:
+            for path in (self.csv_path, self.json_path):
+                if path.exists():
+                    raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
+        handle = open(self.csv_path, "wb" if overwrite else "xb", buffering=0)
+        try:
+            _write_atomic(self.json_path, text)
+            with self.write_lock:
+                self.handle = handle
+                self._write([header])
+            if self.error is not None:
+                raise self.error
+        except BaseException:  # no run log without its header and sidecar: neither is left
+            handle.close()
+            self.csv_path.unlink(missing_ok=True)
+            self.json_path.unlink(missing_ok=True)
+            raise
 
     def flush(self, *, wait: bool = True) -> bool:
         """Write the waiting rows; False (nothing done) where ``wait`` is False and a write is
-        under way on another thread."""
+        under way on another thread. A refused write is kept in ``error``, never raised."""
         if not self.write_lock.acquire(blocking=wait):
             return False
         try:
             with self.lock:
                 rows, self.pending = self.pending, []
-                self.last_flush = time.monotonic()
-            if rows and not self.handle.closed:
-                try:
-                    # one write of whole lines: the file only ever ends at a row boundary
-                    view = memoryview("".join(rows).encode("utf-8"))
-                    while view:  # a raw write may be partial
-                        written = self.handle.write(view)
-                        view = view[written:]
-                except BaseException:
-                    # a failed write (disk full) keeps the rows for a retry, ahead of newer ones
-                    with self.lock:
-                        self.pending[:0] = rows
-                    raise
-                if self.fsync:
-                    os.fsync(self.handle.fileno())
+            if (rows and self.handle is not None and not self.handle.closed
+                    and self.error is None):
+                self._write(rows)
         finally:
             self.write_lock.release()
         return True
 
+    def _write(self, rows: list[str]) -> None:
+        view = memoryview("".join(rows).encode("utf-8"))  # whole lines only
+        try:
+            while view:  # a raw write may be partial
+                view = view[self.handle.write(view):]
+            if self.fsync:
+                os.fsync(self.handle.fileno())
+        except OSError as error:
+            self.error = error
+            try:  # back to the last whole row: the reader reads what was written
+                os.ftruncate(self.handle.fileno(), self.size)
+                self.handle.seek(self.size)
+            except OSError:  # (the bytes past it are then a partial row the reader names)
+                pass
+            return
+        self.size = self.handle.tell()
+        self.lines += len(rows)
 
-def _flusher(sink_ref: "weakref.ref[_Sink]", stop: threading.Event, period: float) -> None:
+    def finish(self) -> None:
+        """The last rows, the file closed, the sidecar rewritten with ``ending`` (and, for a log
+        the disk cut short, how many rows it kept and why): on the writer's thread."""
+        try:
+            if self.handle is None:  # never opened (``error`` says why): nothing to finish
+                return
+            self.flush()
+            with self.write_lock:
+                self.handle.close()
+            ending = dict(self.ending or {})
+            if self.error is not None:
+                ending["rows"] = max(self.lines - 1, 0)
+                why = self.error.strerror or str(self.error)
+                ending["cut_short"] = (f"the disk refused a write after row {ending['rows']} "
+                                       f"({type(self.error).__name__}: {why}); the rows after "
+                                       "it are not recorded")
+            if ending:
+                self.sidecar.update(ending)
+                _rewrite_sidecar(self.json_path, _sidecar_text(self.sidecar, self.json_path))
+        except OSError as error:
+            self.closing_error = error
+        finally:
+            self.closed.set()
+
+
+def _writer(sink_ref: "weakref.ref[_Sink]", stop: threading.Event, period: float,
+            opening: tuple | None) -> None:
     # holds the sink only weakly, so a writer dropped without close() can still be collected
+    if opening is not None:  # (``background``: the files are this thread's to create)
+        sink = sink_ref()
+        try:
+            sink.open(*opening)
+        except OSError as error:
+            sink.error = error
+        del sink
     while not stop.wait(period):
         sink = sink_ref()
         if sink is None:
             return
         sink.flush()
         del sink
+    sink = sink_ref()
+    if sink is not None:
+        sink.finish()
+
+
+def _rewrite_sidecar(path: Path, text: str) -> None:
+    """The sidecar rewritten atomically; where the disk has no room for the new file, in
+    place (the old one's blocks are kept; a crash mid-write could then leave it partial)."""
+    try:
+        _write_atomic(path, text)
+    except OSError as error:
+        if error.errno not in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+            raise
+        with open(path, "r+", encoding="utf-8", newline="\n") as handle:
+            handle.write(text)
+            handle.truncate()
+            handle.flush()
+            os.fsync(handle.fileno())
 
 
 class RunLogWriter:
     """Record a run row by row into ``stem.csv`` + ``stem.json`` (a context manager).
 
     The sidecar (``"format": "tdcr-run/1"`` plus the caller's keys, which must declare ``robot``,
-    ``gravity`` and ``friction``) and the CSV header are on disk when the constructor returns.
+    ``gravity`` and ``friction``) and the CSV header are on disk when the constructor returns;
+    if either cannot be written, neither file is left. ``background=True`` (a control loop):
+    the constructor only validates, and the writer's thread creates the files; should that
+    fail, ``write_row`` raises its error.
 
-    Flush guarantee: every row passed to :meth:`write_row` is handed to the operating system within
-    ``flush_interval`` seconds of wall time (default 1 s) by a background thread, even if no further
-    row is written, and at once by :meth:`flush` and :meth:`close` (also on leaving the ``with``
-    block through an exception). So if the process dies (exception, ``kill -9``) no data already
-    recorded is lost except at most the last ``flush_interval`` of rows, and the file ends at a row
-    boundary. Surviving an OS crash or power loss needs ``fsync=True`` (an ``fsync`` per flush).
+    ``write_row`` never touches the disk: a thread of the writer's own hands every row to the
+    operating system within ``flush_interval`` seconds of wall time (default 1 s), and at once
+    on :meth:`flush` and :meth:`close`. So a control loop that records never waits for the
+    disk, and if the process dies (exception, ``kill -9``) no data already recorded is lost
+    except at most the last ``flush_interval`` of rows. The file ends at a row boundary, also
+    when the disk fills: the log then stops at the last whole row, ``write_row`` raises, and the
+    sidecar says the log was cut short and why (``RecordedRun.cut_short``). Surviving an OS
+    crash or power loss needs ``fsync=True`` (an ``fsync`` per flush).
 
     An existing ``stem.csv`` / ``stem.json`` is never overwritten unless ``overwrite=True``: a rig
     recording cannot be made again.
@@ -489,7 +582,7 @@ class RunLogWriter:
 
     def __init__(self, stem: str | os.PathLike[str], sidecar: Mapping[str, Any],
                  extra_columns: Sequence[str] = (), *, flush_interval: float = FLUSH_INTERVAL,
-                 fsync: bool = False, overwrite: bool = False) -> None:
+                 fsync: bool = False, overwrite: bool = False, background: bool = False) -> None:
         self.csv_path, self.json_path = _paths(stem)
         if not (0.0 < flush_interval <= FLUSH_INTERVAL):
             raise ValueError(f"flush_interval must be in (0, {FLUSH_INTERVAL}] s, "
@@ -498,29 +591,21 @@ class RunLogWriter:
             extra_columns, BASE_COLUMNS, self.csv_path)
         self.extra_columns = self.columns[len(BASE_COLUMNS):]
         text = _sidecar_text(sidecar, self.json_path)  # validate before anything touches the disk
-        self._sidecar = dict(sidecar)
-        if not overwrite:
-            for path in (self.csv_path, self.json_path):
-                if path.exists():
-                    raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
-        handle = open(self.csv_path, "wb" if overwrite else "xb", buffering=0)
-        try:
-            _write_atomic(self.json_path, text)
-        except BaseException:
-            handle.close()
-            raise
+        sink = _Sink(self.csv_path, self.json_path, dict(sidecar), fsync=fsync)
+        opening = (text, ",".join(self.columns) + "\n", overwrite)
+        if not background:
+            sink.open(*opening)
         self.flush_interval = flush_interval
         self.rows_written = 0
         self._t_last: float | None = None
         self._rules = _RowRules(self.columns)
-        self._sink = _Sink(handle, fsync)
-        self._sink.pending.append(",".join(self.columns) + "\n")
-        self._sink.flush()
+        self._sink = sink
         self._stop = threading.Event()
         # wake twice per interval so no row waits longer than the interval
         self._thread = threading.Thread(
-            target=_flusher, args=(weakref.ref(self._sink), self._stop, flush_interval / 2),
-            name=f"runlog-flush {self.csv_path.name}", daemon=True)
+            target=_writer, args=(weakref.ref(self._sink), self._stop, flush_interval / 2,
+                                  opening if background else None),
+            name=f"runlog-writer {self.csv_path.name}", daemon=True)
         self._thread.start()
 
     def write_row(self, t: float, q: ArrayLike, dq: ArrayLike, tensions: ArrayLike,
@@ -530,10 +615,17 @@ class RunLogWriter:
         NaN (written as empty fields); ``extras`` follow ``extra_columns``.
 
         Raises :class:`RunLogError` (a ValueError) naming the row and column for a row the reader
-        would reject; the refused row is not written.
+        would reject; the refused row is not written. Raises OSError once the disk refused a
+        write (the log ends at the row before it) or ``PENDING_LIMIT`` rows wait for it.
         """
-        if self._sink.handle.closed:
+        sink = self._sink
+        if sink.ending is not None:
             raise ValueError(f"{self.csv_path}: writer is closed")
+        if sink.error is not None:
+            what = ("the disk refused a write, the log ends at its last whole row"
+                    if sink.handle is not None else "the log could not be created")
+            raise OSError(sink.error.errno, f"{self.csv_path}: {what} "
+                          f"({sink.error.strerror or sink.error})")
         row_number = self.rows_written + 1
         parts = [_vector(t, 1, "t", self.csv_path, row_number),
                  _vector(q, 2, "q", self.csv_path, row_number),
@@ -553,42 +645,64 @@ class RunLogWriter:
             raise RunLogError(self.csv_path, f"row {row_number}, column {name}", reason,
                               row=row_number, column=name)
         line = _format_rows(values)
-        sink = self._sink
         with sink.lock:
             sink.pending.append(line)
-            overdue = time.monotonic() - sink.last_flush >= self.flush_interval
-        if overdue:  # the thread covers idle periods; this, a loop that starves it (unless
-            sink.flush(wait=False)  # the thread is writing right now)
+            waiting = len(sink.pending)
         self._t_last = float(values[0, 0])
         self.rows_written = row_number
+        if waiting > PENDING_LIMIT:
+            raise OSError(errno.EIO, f"{self.csv_path}: the writer is {waiting} rows behind "
+                          "(the disk does not keep up)")
 
     def flush(self) -> None:
-        """Hand every row written so far to the operating system now."""
+        """Hand every row written so far to the operating system now (after the header: with
+        ``background``, the files may not be there yet)."""
         self._sink.flush()
 
-    def close(self, **ending: Any) -> None:
-        """Flush and close; idempotent. Keys given (why the run ended, say) are added to the
-        sidecar, which is rewritten atomically after the last row is on disk; a key it has
-        already (the declared model, say) is refused, before anything is closed."""
-        if getattr(self, "_sink", None) is None or self._sink.handle.closed:
+    def close(self, *, wait: bool = True, **ending: Any) -> None:
+        """Stop taking rows, then flush, close and rewrite the sidecar with the keys given (why
+        the run ended, say) on the writer's thread; idempotent. A key the sidecar has already
+        (the declared model, say) is refused, before anything is closed. ``wait=False`` returns
+        at once (a control loop: ``done`` says when it is over, ``close_error`` how it went);
+        ``wait=True`` waits, and raises the OSError closing met."""
+        sink = getattr(self, "_sink", None)
+        if sink is None:
             return
-        taken = sorted(set(ending) & (set(self._sidecar) | {"format"}))
-        if taken:
-            raise ValueError(f"{self.json_path}: the sidecar has {', '.join(taken)} already; "
-                             "closing adds keys, it does not change them")
-        self._stop.set()
-        self._sink.flush()  # (after a write under way on the flusher thread)
-        with self._sink.write_lock:
-            self._sink.handle.close()
-        if self._thread is not threading.current_thread():
-            self._thread.join(timeout=1.0)
-        if ending:
-            self._sidecar.update(ending)
-            _write_atomic(self.json_path, _sidecar_text(self._sidecar, self.json_path))
+        if sink.ending is None:
+            taken = sorted(set(ending) & (set(sink.sidecar) | {"format"}))
+            if taken:
+                raise ValueError(f"{self.json_path}: the sidecar has {', '.join(taken)} "
+                                 "already; closing adds keys, it does not change them")
+            sink.ending = ending
+            self._stop.set()
+        if wait:
+            sink.closed.wait()
+            if sink.closing_error is not None:
+                raise sink.closing_error
+
+    def wait_closed(self, timeout: float | None = None) -> bool:
+        """Wait for a ``close(wait=False)`` to be over; whether it is."""
+        return self._sink.closed.wait(timeout)
+
+    @property
+    def done(self) -> bool:
+        """The log is closed and its sidecar final."""
+        return self._sink.closed.is_set()
+
+    @property
+    def close_error(self) -> OSError | None:
+        """What closing met (None: the sidecar is written), once ``done``."""
+        return self._sink.closing_error
+
+    @property
+    def cut_short(self) -> str | None:
+        """Why the disk ended this log early, or None."""
+        return self._sink.sidecar.get("cut_short") if self.done else (
+            None if self._sink.error is None else str(self._sink.error))
 
     @property
     def closed(self) -> bool:
-        return self._sink.handle.closed
+        return self._sink.ending is not None
 
     def __enter__(self) -> "RunLogWriter":
         return self
@@ -706,6 +820,9 @@ class RecordedRun:
         ``rows``, or a recorder's sidecar without ``rows`` (the log was never closed: the
         process was killed, or lost power, while the run was on)."""
         written = self.sidecar.get("rows")
+        why = self.sidecar.get("cut_short")
+        if isinstance(why, str):  # the recorder stopped it early, and said why
+            return f"{self.path.name} is cut short: {why[:300]}"
         if isinstance(written, int) and not isinstance(written, bool):
             if len(self) < written:
                 return (f"{self.path.name} is cut short: {len(self)} of the {written} rows its "
