@@ -273,33 +273,39 @@ def _core(args: argparse.Namespace) -> int:
 
     from app.wire.bus import ZenohBus
     from app.live.core_process import serve
+    from app.live.terminal import lines_off_the_terminal
     from app.live.realtime import (follow_bus_threads, freeze_heap, prioritise_this_thread,
                                    switch_threads_often)
 
+    if hasattr(signal, "SIGXFSZ"):  # a file-size limit fails the run log's write, not the core
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     core, driver = _make_core(args)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):  # stop between cycles, never inside one
         signal.signal(sig, lambda *_: stop.set())
-    if args.parent_pid is not None:  # started by `tdcr console`: never outlive it
-        threading.Thread(target=_stop_when_orphaned, args=(args.parent_pid, stop),
-                         daemon=True).start()
-    bus = ZenohBus(listen=args.listen, users=_user_table(args), arm=args.arm)
-    core.warm_up()  # the compiled kernels load now, not in the first cycles or the first Start
-    # after the bus's threads have started (they keep the ordinary policy)
-    scheduling = prioritise_this_thread(args.scheduling)
-    bus_threads = follow_bus_threads()  # zenoh's tx/rx threads at the loop's priority
-    if bus_threads is not None:
-        scheduling += ", and for zenoh's tx/rx threads"
-    switch_threads_often()
-    freeze_heap()
-    print(f"control core: {core.robot.name} on {core.driver_name}, {1 / core.dt:g} Hz, bus "
-          f"{args.listen}, run logs in {args.record}; {scheduling}", flush=True)
-    try:
-        serve(core, driver, bus, arm=args.arm, stop=stop,
-              report=lambda status: print(f"{status.mode.value}: {status.message}", flush=True))
-    finally:
-        if bus_threads is not None:
-            bus_threads.close()
+    # the loop never waits for the terminal (a Ctrl-S, a pipe nobody reads)
+    with lines_off_the_terminal() as terminal:
+        bus_threads = None
+        try:
+            if args.parent_pid is not None:  # started by `tdcr console`: never outlive it
+                threading.Thread(target=_stop_when_orphaned, args=(args.parent_pid, stop),
+                                 daemon=True).start()
+            bus = ZenohBus(listen=args.listen, users=_user_table(args), arm=args.arm)
+            core.warm_up()  # the compiled kernels load now, not in the first cycles or a Start
+            # after the bus's threads have started (they keep the ordinary policy)
+            scheduling = prioritise_this_thread(args.scheduling)
+            bus_threads = follow_bus_threads()  # zenoh's tx/rx threads at the loop's priority
+            if bus_threads is not None:
+                scheduling += ", and for zenoh's tx/rx threads"
+            switch_threads_often()
+            freeze_heap()
+            terminal.say(f"control core: {core.robot.name} on {core.driver_name}, "
+                         f"{1 / core.dt:g} Hz, bus {args.listen}, run logs in {args.record}; "
+                         f"{scheduling}")
+            serve(core, driver, bus, arm=args.arm, stop=stop, report=terminal.report)
+        finally:
+            if bus_threads is not None:
+                bus_threads.close()
     return 0
 
 
@@ -350,6 +356,7 @@ def _console(args: argparse.Namespace) -> int:
 
     from app.wire.bus import ZenohBus
     from app.console.console import Console, run_console
+    from app.live.terminal import lines_off_the_terminal
 
     robot = _robot(args)
     credentials = _credentials(args)
@@ -402,7 +409,8 @@ def _console(args: argparse.Namespace) -> int:
         print(f"console: {console.url} (Ctrl-C to stop)", flush=True)
         if console.rerun is not None:
             print(f"rerun: `rerun --connect {console.rerun.url}`", flush=True)
-        run_console(console, stop)
+        with lines_off_the_terminal():  # the page's threads never wait for the terminal
+            run_console(console, stop)
     finally:
         if child is not None:  # stop our core by its PID, and wait for it
             child.terminate()

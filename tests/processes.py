@@ -76,12 +76,15 @@ def operator(bus, name: str = "test", key: str = "tdcr/command", *, token: bool 
     return send
 
 
-def start_core(folder, *options: str) -> tuple[subprocess.Popen, str]:
+def start_core(folder, *options: str, stdout=subprocess.PIPE,
+               preexec_fn=None) -> tuple[subprocess.Popen, str]:
     """``tdcr core`` on the ideal plant on a free loopback endpoint, recording into
-    ``folder/runs``, with further ``options``; the caller stops it by PID (``stop``)."""
+    ``folder/runs``, with further ``options``; its output to ``stdout`` (a pipe by default: the
+    caller reads it, or not); the caller stops it by PID (``stop``)."""
     endpoint = free_endpoint()
     process = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "core", "--listen", endpoint, "--plant", "ideal",
          "--record", str(folder / "runs"), *options],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        stdout=stdout, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+        preexec_fn=preexec_fn)
     return process, endpoint

@@ -7,7 +7,7 @@ import pytest
 
 from app.wire.bus import MemoryBus
 from app.console.console import Console
-from app.wire.messages import State, Status, encode, keys
+from app.wire.messages import Mode, State, Status, encode, keys
 from control_core import load_robot
 from control_core.kinematics import tip_position
 from processes import free_port
@@ -91,6 +91,14 @@ def test_the_status_says_when_no_state_has_come_for_a_while(page):
     assert "the arm shown is the last one seen" in text()
     bus.publish(NAMES["state"], encode(State(seq=1, t=1 / 60)))
     until(lambda: "no state for" not in text(), "the notice gone with a new state")
+
+
+def test_every_console_says_the_cores_own_stall(page):
+    console, bus = page
+    bus.publish(NAMES["status"], encode(Status(mode=Mode.HOLD, operator="op", stall=(2.97, 41.5),
+                                               message="holding")))
+    until(lambda: "stalled for 2.97 s" in console.status_text.content, "the stall")
+    assert "at t = 41.5 s (the core's own, not a console's)" in console.status_text.content
 
 
 def test_the_status_shows_the_run_time_of_a_running_state(page):

@@ -4,16 +4,18 @@ The loop runs unpaced (cycles back to back) against the simulator; a script send
 when given cycles are published, as a console would.
 """
 
+import shutil
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import msgspec
 import numpy as np
 import pytest
 
 from app.wire.bus import MemoryBus
-from app.live.core import ControlCore, CoreSettings, recorder_in
+from app.live.core import ControlCore, CoreSettings, RunFolder, recorder_in
 from app.live.core_process import serve
 from app.wire.messages import (PROTOCOL, VERSION, EmergencyStop, Jog, Mode, ReleaseControl, Reset,
                           SetLoad, Start, State, Status, Stop, TakeControl, decode, encode)
@@ -367,7 +369,7 @@ class FailingWriter:
     """A run log whose disk fills after ``rows`` rows."""
 
     def __init__(self, rows):
-        self.rows, self.written, self.closed, self.csv_path = rows, 0, False, "full/run.csv"
+        self.rows, self.written, self.closed, self.csv_path = rows, 0, False, Path("full/run.csv")
         self.ending = {}
 
     @property
@@ -379,15 +381,16 @@ class FailingWriter:
             raise OSError(28, "No space left on device")
         self.written += 1
 
-    def close(self, **ending):
+    def close(self, *, wait=True, **ending):
         self.closed, self.ending = True, ending
+
+    done, close_error, cut_short = True, None, None  # (closed at once)
 
 
 class UnclosableWriter(FailingWriter):
     """A run log whose closing fails (the sidecar's rewrite on a full disk)."""
 
-    def close(self, **ending):
-        raise OSError(28, "No space left on device")
+    close_error = OSError(28, "No space left on device")
 
 
 def test_a_run_log_that_cannot_be_closed_is_said_in_the_status(tmp_path):
@@ -395,8 +398,10 @@ def test_a_run_log_that_cannot_be_closed_is_said_in_the_status(tmp_path):
     h.core.recorder_factory = lambda name, sidecar, columns: UnclosableWriter(rows=10**6)
     h.at(5, START).at(300, Stop()).run(320)
     assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
-    assert any(m == "stopped by the operator; closing the run log failed: [Errno 28] No space "
-                    "left on device" for m in h.messages())
+    messages = h.messages()
+    assert "stopped by the operator" in messages  # (the loop does not wait for the closing)
+    assert any(m.startswith("closing the run log run.csv failed: OSError: [Errno 28] No space "
+                            "left on device") for m in messages), messages
 
 
 def test_a_failing_run_log_stops_the_run_and_the_loop_goes_on(tmp_path):
@@ -1038,3 +1043,22 @@ def test_the_emergency_stop_has_a_key_of_its_own_that_takes_nothing_else(tmp_pat
     h.at(8, lambda: h.console.publish("tdcr/estop", encode(mine(EmergencyStop())))).run(12)
     assert h.modes() == [Mode.IDLE, Mode.RELAXED]
     assert any("tdcr/estop: a Start message is not expected here" in m for m in h.messages())
+
+
+def test_a_record_folder_that_refuses_files_refuses_the_start_before_the_approach(tmp_path):
+    h = Harness(tmp_path)
+    shutil.rmtree(h.folder)  # (gone after the core started: any file in it is refused)
+    h.at(5, START).run(60)
+    assert h.modes() == [Mode.IDLE]  # no approach to a run that could not be recorded
+    assert any(m.startswith(f"start refused: cannot write run logs in {h.folder}: ")
+               for m in h.messages()), h.messages()
+
+
+def test_a_record_folder_without_room_for_the_run_refuses_the_start(tmp_path, monkeypatch):
+    h = Harness(tmp_path)
+    free = shutil.disk_usage(h.folder).free
+    monkeypatch.setattr(RunFolder, "BYTES_PER_FIELD", free)  # (each field as large as the disk)
+    h.at(5, START).run(60)
+    assert h.modes() == [Mode.IDLE]
+    assert any(m.startswith(f"start refused: the record folder {h.folder} has ") and
+               "this run's log needs about" in m for m in h.messages()), h.messages()

@@ -14,8 +14,8 @@ import msgspec
 import pytest
 
 from app.wire.bus import ZenohBus
-from app.wire.messages import (EmergencyStop, Jog, Mode, Start, State, Status, Stop, TakeControl,
-                          decode, encode)
+from app.wire.messages import (VERSION, EmergencyStop, Jog, Mode, Start, State, Status, Stop,
+                               TakeControl, decode, encode)
 from processes import start_core, stop, wait_for
 
 RATE = 60.0
@@ -30,8 +30,8 @@ def hostile_payloads(count: int, console: str) -> list[bytes]:
         b"\x91" * 3000 + b"\xc0",  # nested 3000 deep
         msgspec.msgpack.encode({"type": "start", "version": 99}),
         msgspec.msgpack.encode([1, 2, {"a": None}]),
-        msgspec.msgpack.encode({"type": "jog", "version": 3, "dx": math.nan, "dy": 0.0}),
-        msgspec.msgpack.encode({"type": "start", "version": 3, "trajectory": "x" * 200_000}),
+        msgspec.msgpack.encode({"type": "jog", "version": VERSION, "dx": math.nan, "dy": 0.0}),
+        msgspec.msgpack.encode({"type": "start", "version": VERSION, "trajectory": "x" * 200_000}),
         mine(Start(trajectory="../../etc/passwd")),
         mine(Start(controller="y" * 60_000)),
         mine(Start(trajectory="circle", period=1e300, cycles=10**9)),

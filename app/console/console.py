@@ -537,12 +537,16 @@ def _status_markdown(status: Status | None, core_alive: bool,
                f"{status.lateness_ms[2]:.1f} ms)")
     late = (f", {status.late_cycles} missed cycle{'s' if status.late_cycles > 1 else ''} "
             f"since the core started{figures}" if status.late_cycles else "")
+    # the core's own stall, said by every console whatever it missed while the links were down
+    stall = (f"  \n**the control core stalled for {status.stall[0]:.2f} s** at t = "
+             f"{status.stall[1]:.1f} s (the core's own, not a console's)"
+             if status.stall is not None else "")
     recording = f"  \nrecording `{status.recording}`" if status.recording else ""
     if run_time is not None:  # the plots' time is the core's; the run's own clock is this
         recording += f"  \nrun time {run_time:.1f} s"
     return (f"**{status.mode.value.upper()}** - {status.robot} on {status.driver}, "
             f"{status.controller} at {status.rate_hz:g} Hz{late}  \n{status.message}"
-            f"{recording}{stale}")
+            f"{stall}{recording}{stale}")
 
 
 def run_console(console: Console, stop: threading.Event | None = None) -> None:

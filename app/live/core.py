@@ -19,6 +19,8 @@ every second and is closed on every way out of a run)."""
 from __future__ import annotations
 
 import math
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass
 from datetime import datetime
@@ -42,8 +44,9 @@ from app import software_version
 from app.live.live_cycle import LiveCycle
 from app.live.timing import LatenessHistogram
 from app.loop.allocators import antagonistic
-from app.records.runlog import LIVE_COLUMNS, RunLogWriter
-from app.records.shape_columns import ShapeRows, shape_sidecar
+from app.records.runlog import BASE_COLUMNS, LIVE_COLUMNS, RunLogWriter
+from app.records.shape_columns import ShapeRows, shape_column_names, shape_sidecar
+from app.wire.bus import LEASE_S
 from app.wire.messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, SetLoad,
                                Start, State, Status, Stop, TakeControl)
 
@@ -116,6 +119,7 @@ class ControlCore:
         self.run_started_at: float | None = None
         self.approach: _Approach | None = None
         self.recorder: RunLogWriter | None = None
+        self.closing: list[RunLogWriter] = []  # run logs whose writers are closing them
         self.shape_rows: ShapeRows | None = None  # the run's plant has its own arm (MuJoCo's)
         self.backbone_points: int | None = None  # ... of the last frame's, if it had one
         self.seq = 0
@@ -123,6 +127,9 @@ class ControlCore:
         self.late_cycles = 0
         self.operator: str | None = None  # the console in control (its liveliness name)
         self.consoles_alive: set[str] = set()  # the consoles whose tokens are on the bus
+        self.relink_until = -math.inf  # wall time until which a lost token is not judged
+        self.lost_while_relinking: set[str] = set()  # ... those lost meanwhile
+        self.stall: tuple[float, float] | None = None  # the last stall: seconds, at core t
         self.load_changes: list[dict] = []  # the tip load switched during the run under way
         self.switched_load: dict | None = None  # the load a console switched on, if any
         self.last_tensions = self._minimum_tensions()  # the last cycle's command
@@ -149,12 +156,18 @@ class ControlCore:
                 or operator is None or command.console == operator)
 
     def console_seen(self, who: str, alive: bool) -> None:
-        """A console's liveliness token came or went."""
+        """A console's liveliness token came or went. Within ``RELINK`` of a stall of the core
+        a loss is not judged yet: the core's own links lapsed while it stood still, and the
+        console's token comes back as they are made again (``clock`` judges it after)."""
         if alive:
             self.consoles_alive.add(who)
+            self.lost_while_relinking.discard(who)
         else:
             self.consoles_alive.discard(who)
-            self.console_lost(who)
+            if self.wall < self.relink_until:
+                self.lost_while_relinking.add(who)
+            else:
+                self.console_lost(who)
 
     def obeys(self, command: Command) -> bool:
         """Whether ``command`` comes from the console in control (an emergency stop, and taking
@@ -272,6 +285,13 @@ class ControlCore:
                                                   command.cycles, command.smooth)
         except (ConfigError, WorkspaceError, FileNotFoundError, ValueError) as error:
             return f"start refused: {error}"
+        problem = getattr(self.recorder_factory, "problem", None)
+        if problem is not None:  # a run that cannot be recorded does not start, nor approach
+            why = problem(int(trajectory.duration / self.dt) + 1,
+                          len(BASE_COLUMNS) + len(LIVE_COLUMNS)
+                          + len(shape_column_names(self.backbone_points or 0)))
+            if why is not None:
+                return f"start refused: {why}"
         controller = make_controller(command.controller, self.robot, self.params,
                                      seed=self.settings.seed)
         return PreparedStart(command, trajectory, controller, epoch)
@@ -417,19 +437,34 @@ class ControlCore:
             for smooth in (False, True):
                 self._checked_trajectory(name, self.settings.max_period, 1, smooth)
 
-    def shutdown(self) -> None:
-        """The process is ending: close the run log (every recorded row stays)."""
+    def shutdown(self, timeout: float = 10.0) -> None:
+        """The process is ending: close the run log (every recorded row stays), and wait for
+        the logs still closing (``timeout`` s at most for each)."""
         self._end_run("control core stopped")
+        for recorder in self.closing:
+            recorder.wait_closed(timeout)
+        self._closed_logs()
 
-    def late(self, missed: int = 1, lateness: float | None = None) -> None:
-        """A cycle started ``lateness`` s late, ``missed`` periods (the process's clock says
-        so): each missed period counts; a stall of the core longer than ``STALL`` is said, as
-        the core's own (not a lost console, not the driver)."""
+    def late(self, missed: int = 1) -> None:
+        """A cycle started ``missed`` periods late (the process's clock says so): each missed
+        period counts (a long one is also a stall: ``stalled``)."""
         self.late_cycles += max(int(missed), 1)
-        if lateness is not None and lateness > STALL:
-            self._refuse(f"the control core stalled for {lateness:.2f} s ({missed} cycles "
-                         f"missed; {self.late_cycles} in all)")
         self.status_changed = True
+
+    def stalled(self, seconds: float) -> None:
+        """The process stood still for ``seconds`` between two cycle starts (longer than
+        ``STALL``; called by the loop before this cycle's liveliness events): said as the core's
+        own, to every console (``Status.stall``); a run under way that long without control
+        (over ``RUN_STALL``) stops and holds, its operator stays in control; and for ``RELINK``
+        a console's lost token is not yet judged lost (``console_seen``)."""
+        self.stall = (round(seconds, 3), self.t)
+        self.relink_until = self.wall + RELINK
+        said = (f"the control core stalled for {seconds:.2f} s ({int(seconds / self.dt)} "
+                "cycles missed; the core's own, not a console's)")
+        if seconds > RUN_STALL and self.mode in (Mode.RUNNING, Mode.APPROACH):
+            self._hold(self._reference_point(), f"{said}: run stopped, holding")
+        else:
+            self._say(said)
 
     def clock(self, wall: float, lateness: float = math.nan) -> None:
         """This cycle's start on the process's monotonic clock and how late it started
@@ -437,6 +472,12 @@ class ControlCore:
         column and the lateness figures of the status and of the run log's sidecar."""
         self.wall = wall
         self.lateness.add(lateness)
+        if self.closing:
+            self._closed_logs()
+        if self.lost_while_relinking and wall >= self.relink_until:
+            for who in sorted(self.lost_while_relinking):  # not back: lost after all
+                self.console_lost(who)
+            self.lost_while_relinking.clear()
         if self.recorder is not None:
             self.run_lateness.add(lateness)
 
@@ -568,7 +609,7 @@ class ControlCore:
                       rate_hz=1.0 / self.dt, late_cycles=self.late_cycles,
                       lateness_ms=self.lateness.summary_ms() if self.lateness.count else None,
                       recording=str(self.recorder.csv_path) if self.recorder else "",
-                      message=self.message, operator=self.operator or "")
+                      message=self.message, operator=self.operator or "", stall=self.stall)
 
     # -- internals -------------------------------------------------------------------------
     def _base(self) -> Reference:
@@ -646,23 +687,34 @@ class ControlCore:
         self._set(Mode.HOLD, why + note)
 
     def _end_run(self, why: str) -> str:
-        """Close the run log, if a run is on; what to add to the status message (a failure)."""
-        note = ""
+        """Close the run log, if a run is on, on its writer's thread (the loop never waits for
+        the disk: ``_closed_logs`` says later how it went); what to add to the status message
+        (nothing today: kept for the callers' messages)."""
         if self.recorder is not None:
             recorder, self.recorder = self.recorder, None
-            try:  # what was written is on disk; the rest flushes now, and why it ended
-                # (none measured where the loop does not pace itself: null, not a zero)
-                p50, p99, latest = (self.run_lateness.summary_ms() if self.run_lateness.count
-                                    else (None, None, None))
-                recorder.close(ended=why, rows=recorder.rows_written,
-                               late_cycles=self.late_cycles - self.late_at_run_start,
-                               lateness_ms={"p50": p50, "p99": p99, "max": latest,
-                                            "cycles": self.run_lateness.count},
-                               load_changes=self.load_changes)
-            except OSError as error:  # e.g. the disk that failed a row: say so, keep going
-                note = f"; closing the run log failed: {error}"
+            # (none measured where the loop does not pace itself: null, not a zero)
+            p50, p99, latest = (self.run_lateness.summary_ms() if self.run_lateness.count
+                                else (None, None, None))
+            recorder.close(wait=False, ended=why, rows=recorder.rows_written,
+                           late_cycles=self.late_cycles - self.late_at_run_start,
+                           lateness_ms={"p50": p50, "p99": p99, "max": latest,
+                                        "cycles": self.run_lateness.count},
+                           load_changes=self.load_changes)
+            self.closing.append(recorder)
         self.approach = None
-        return note
+        return ""
+
+    def _closed_logs(self) -> None:
+        """Say how the run logs closed since the last cycle went, where it went wrong."""
+        for recorder in [r for r in self.closing if r.done]:
+            self.closing.remove(recorder)
+            name = recorder.csv_path.name
+            if recorder.close_error is not None:
+                error = recorder.close_error
+                self._say(f"closing the run log {name} failed: {type(error).__name__}: "
+                          f"{error}; its rows are on disk, its sidecar lacks how it ended")
+            elif recorder.cut_short:
+                self._say(f"the run log {name} is cut short: {recorder.cut_short}")
 
     def _minimum_tensions(self) -> np.ndarray:
         return np.full(4, self.robot.limits.pretension)
@@ -719,13 +771,43 @@ def _pair(values: object) -> tuple[float, float]:
     return (a, b)
 
 
-def recorder_in(folder: Path) -> RecorderFactory:
-    """Run logs written to ``folder`` as ``NAME.csv`` / ``NAME.json`` (tdcr-run/1), with the
+class RunFolder:
+    """Where a live core's run logs go: ``NAME.csv`` / ``NAME.json`` (tdcr-run/1), with the
     columns an experiment's logs have too (``INTERNAL_COLUMNS``) and the wall clock
-    (``LIVE_COLUMNS``)."""
-    folder.mkdir(parents=True, exist_ok=True)
-    return lambda name, sidecar, columns=LIVE_COLUMNS: RunLogWriter(folder / name, sidecar,
-                                                                     columns)
+    (``LIVE_COLUMNS``). Called by ``ControlCore`` as its recorder factory."""
+
+    BYTES_PER_FIELD = 22  # a float's shortest repr and its comma, at most about
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+
+    def __call__(self, name: str, sidecar: dict,
+                 columns: tuple[str, ...] = LIVE_COLUMNS) -> RunLogWriter:
+        return RunLogWriter(self.folder / name, sidecar, columns, background=True)
+
+    def problem(self, rows: int, fields: int) -> str | None:
+        """Why a log of ``rows`` rows of ``fields`` fields cannot be written here, or None:
+        the folder refuses a file, or has less room than the log needs. Called by
+        ``ControlCore.prepare_start`` before the approach, off the loop's thread."""
+        try:
+            with tempfile.TemporaryFile(dir=self.folder, prefix=".tdcr-probe-") as probe:
+                probe.write(b"\n")
+                probe.flush()
+            free = shutil.disk_usage(self.folder).free
+        except OSError as error:
+            return (f"cannot write run logs in {self.folder}: {type(error).__name__}: "
+                    f"{error.strerror or error}")
+        needed = rows * fields * self.BYTES_PER_FIELD
+        if free < needed:
+            return (f"the record folder {self.folder} has {free / 1e6:.1f} MB free; this run's "
+                    f"log needs about {needed / 1e6:.1f} MB")
+        return None
+
+
+def recorder_in(folder: Path) -> RunFolder:
+    """The run logs written to ``folder`` (``RunFolder``)."""
+    return RunFolder(folder)
 
 
 def _internals(frame: SensorFrame, output) -> np.ndarray:
@@ -741,6 +823,10 @@ def _internals(frame: SensorFrame, output) -> np.ndarray:
 # (``Mode.RUNNING``) costs about 0.2 us, and a cycle makes a dozen
 _APPROACH, _RUNNING, _RELAXED, _FAULT = Mode.APPROACH, Mode.RUNNING, Mode.RELAXED, Mode.FAULT
 STALL = 0.25  # s: a cycle this late is a stall of the core, said in the status
+RUN_STALL = 1.0  # s: a run that went this long without control stops (the operator holds)
+# s: after a stall, how long the core waits for its links to be made again before it judges
+# a console's lost token: the lease (a link lapses after it) and zenoh's reconnection attempts
+RELINK = 2 * LEASE_S + 1.0
 MAX_LOAD_G = 200.0  # g: a switched load at most twice the paper's largest
 NAME_LIMIT = 64  # characters of a console's name a message repeats
 

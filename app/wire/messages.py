@@ -1,6 +1,6 @@
 """The bus protocol between the control core and its consoles: every message, defined once.
 
-Protocol ``tdcr-bus/3``. Messages are msgpack-encoded msgspec structs, tagged by type, and
+Protocol ``tdcr-bus/4``. Messages are msgpack-encoded msgspec structs, tagged by type, and
 carry the protocol version; a peer refuses a message of another version or of an unknown type
 with :class:`ProtocolError` (naming the key, the type and the version) rather than guessing.
 Units are SI and frames those of CONVENTIONS.md.
@@ -33,9 +33,10 @@ from typing import Union
 import msgspec
 
 PROTOCOL = "tdcr-bus"
-VERSION = 3  # 2: State.force and State.true_friction; commands name their console; control
+VERSION = 4  # 2: State.force and State.true_friction; commands name their console; control
 # 3: State.backbone (optional: a plant whose arm is not the CC curve of q, e.g. MuJoCo);
 # Status.lateness_ms; the emergency stop on a key of its own (ARM/estop)
+# 4: Status.stall (the core's last stall, said to every console)
 
 Pair = tuple[float, float]
 Quad = tuple[float, float, float, float]
@@ -102,6 +103,9 @@ class Status(_Message, tag="status"):
     recording: str = ""  # the run log being written, "" when none
     message: str = ""  # why the last transition happened (errors in full)
     operator: str = ""  # the console in control (its liveliness name), "" when none
+    # the core's last stall (longer than a quarter second): its seconds, and the core's t just
+    # after it; None if it never stalled. Every console says it, whatever it missed meanwhile.
+    stall: tuple[float, float] | None = None
 
 
 # -- consoles -> core ------------------------------------------------------------------------
