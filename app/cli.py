@@ -7,15 +7,15 @@ import os
 import re
 import sys
 import threading
-from dataclasses import replace
 from pathlib import Path
 
 
 from control_core import (CONTROLLER_KINDS, ConfigError, WorkspaceError, load_controller,
                           load_robot, make_controller)
-from control_core.config import bundled_name
 from control_core.metrics import summarize
 from control_core.trajectory_files import load_trajectory
+
+from app.live.setup import DAMPING_RATIO
 
 
 def _track(args: argparse.Namespace) -> int:
@@ -61,18 +61,10 @@ def _track(args: argparse.Namespace) -> int:
 
 
 def _controller_set(args: argparse.Namespace) -> str:
-    """``--controller-set``, else the bundled set named as the bundled robot (a replay's: the
-    experiment set); a robot file of one's own needs its set named."""
-    if args.controller_set is not None:
-        return args.controller_set
-    if getattr(args, "replay", None) is not None:
-        return "experiment"
-    name = bundled_name(args.robot, "robots")
-    if name is None:
-        raise ValueError(f"--controller-set is required with a robot file of your own "
-                         f"({args.robot}): without it, the controller set is the bundled one "
-                         "named as a bundled robot (experiment, simulation)")
-    return name
+    """The controller set ``args`` name (``setup.controller_set_for``)."""
+    from app.live.setup import controller_set_for
+
+    return controller_set_for(args.robot, args.controller_set, getattr(args, "replay", None))
 
 
 def _port(text: str) -> int:
@@ -215,53 +207,18 @@ def _robot(args: argparse.Namespace):
     return load_robot(args.robot)
 
 
-# A real backbone in its sheath rings down in well under a second; the paper's model has no
-# damping, so the live simulator adds one (the paper gives no value: this is the project's
-# choice, not a measurement). 0.25 of critical on the first bending mode decays with a time
-# constant 1 / (zeta omega) of about 0.1 s on the experiment robot.
-DAMPING_RATIO = 0.25
-
-
 def _make_core(args: argparse.Namespace):
-    from app.live.core import ControlCore, CoreSettings, recorder_in
-    from drivers.plants import live_plant, make_driver
+    """The core and driver of ``tdcr core``'s options (or of its ``--config``)."""
+    from app.live.core_process import build_core
+    from app.live.setup import CoreConfig
 
-    robot = _robot(args)
-    params = load_controller(_controller_set(args))
-    # a leakage of Eq. (19) only if asked for (see --leakage)
-    params = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=args.leakage))
-    if args.rate is not None:  # the simulator's loop (a rig's rate is its file's, a replay's its own)
-        if args.rig is not None or args.replay is not None:
-            raise ValueError("--rate is for the simulator: a rig file sets its own rate, and a "
-                             "replay plays at its recorded one")
-        params = replace(params, rate=args.rate)
-    world: dict = {}  # what a run's log says of a simulated world (a rig's is its driver name)
-    if args.replay is not None:  # open loop: the recorded frames, whatever is commanded
-        from app.records.runlog import read_run
-        from drivers.replay import Replay
-
-        driver = Replay(read_run(args.replay), loop=True)  # whenever the page is opened
-        name = f"replay of {args.replay.name}"
-        params = replace(params, rate=driver.rate)
-    elif args.rig is not None:  # the real arm: the rig file sets the loop's rate
-        from drivers.rig import load_rig, open_rig
-
-        rig = load_rig(args.rig)
-        driver, name = open_rig(rig, robot), f"rig {rig.name} (ADS {rig.ads.ip_address})"
-        params = replace(params, rate=rig.rate)
-    else:
-        plant, name = live_plant(robot, args.plant, args.damping_ratio)
-        driver = make_driver(robot, plant, params.rate)
-        # what a retrack of the core's runs needs to rerun them in the same world
-        world = {"plant": str(args.plant), "plant_damping_ratio": args.damping_ratio}
-    core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
-                       recorder=recorder_in(args.record), open_loop=args.replay is not None,
-                       world=world)
-    core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
-    if args.rig is not None and robot.limits.pretension < driver.rig.scaling.taut_tension:
-        print(f"note: the robot's pretension ({robot.limits.pretension:g} N) is below the rig's "
-              f"taut_tension ({driver.rig.scaling.taut_tension:g} N): a slack drive does not "
-              "follow its tendon, so q steps when a pair switches (docs/hardware.md)",
+    config = (CoreConfig.from_json(args.config) if getattr(args, "config", None)
+              else CoreConfig.from_args(args))
+    core, driver = build_core(config)
+    if config.rig is not None and core.robot.limits.pretension < driver.rig.scaling.taut_tension:
+        print(f"note: the robot's pretension ({core.robot.limits.pretension:g} N) is below the "
+              f"rig's taut_tension ({driver.rig.scaling.taut_tension:g} N): a slack drive does "
+              "not follow its tendon, so q steps when a pair switches (docs/hardware.md)",
               flush=True)
     return core, driver
 
@@ -280,6 +237,7 @@ def _core(args: argparse.Namespace) -> int:
     if hasattr(signal, "SIGXFSZ"):  # a file-size limit fails the run log's write, not the core
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     core, driver = _make_core(args)
+    config = core.config
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):  # stop between cycles, never inside one
         signal.signal(sig, lambda *_: stop.set())
@@ -290,44 +248,45 @@ def _core(args: argparse.Namespace) -> int:
             if args.parent_pid is not None:  # started by `tdcr console`: never outlive it
                 threading.Thread(target=_stop_when_orphaned, args=(args.parent_pid, stop),
                                  daemon=True).start()
-            bus = ZenohBus(listen=args.listen, users=_user_table(args), arm=args.arm)
+            bus = ZenohBus(listen=config.listen, users=_user_table(config), arm=config.arm)
             core.warm_up()  # the compiled kernels load now, not in the first cycles or a Start
             # after the bus's threads have started (they keep the ordinary policy)
-            scheduling = prioritise_this_thread(args.scheduling)
+            scheduling = prioritise_this_thread(config.scheduling)
             bus_threads = follow_bus_threads()  # zenoh's tx/rx threads at the loop's priority
             if bus_threads is not None:
                 scheduling += ", and for zenoh's tx/rx threads"
             switch_threads_often()
             freeze_heap()
             terminal.say(f"control core: {core.robot.name} on {core.driver_name}, "
-                         f"{1 / core.dt:g} Hz, bus {args.listen}, run logs in {args.record}; "
+                         f"{1 / core.dt:g} Hz, bus {config.listen}, run logs in {config.record}; "
                          f"{scheduling}")
-            serve(core, driver, bus, arm=args.arm, stop=stop, report=terminal.report)
+            serve(core, driver, bus, arm=config.arm, stop=stop, report=terminal.report)
         finally:
             if bus_threads is not None:
                 bus_threads.close()
     return 0
 
 
-def _user_table(args: argparse.Namespace):
-    """The core's accepted users and operators (--users, --operators), checked; None: no
-    authentication (loopback on one machine)."""
+def _user_table(options):
+    """The core's accepted users and operators (``options.users``, ``.operators``: the command
+    line's or a ``CoreConfig``'s), checked; None: no authentication (loopback on one machine)."""
     from app.wire.bus import UserTable, read_users
 
-    if args.users is None:
-        if args.operators:
+    if options.users is None:
+        if options.operators:
             raise ValueError("--operators needs --users (the file of users and passwords)")
         return None
-    users = set(read_users(args.users))
-    operators = frozenset(name for name in (args.operators or "").split(",") if name)
+    path = Path(options.users)
+    users = set(read_users(path))
+    operators = frozenset(name for name in (options.operators or "").split(",") if name)
     unknown = sorted(operators - users)
     if unknown:
         raise ValueError(f"--operators: {', '.join(u[:64] for u in unknown[:5])} not in "
-                         f"{args.users}")
+                         f"{path}")
     if not operators:
         raise ValueError("--users needs --operators: the users who may command the arm "
                          "(comma-separated; the others only watch)")
-    return UserTable(args.users, operators)
+    return UserTable(path, operators)
 
 
 def _credentials(args: argparse.Namespace):
@@ -356,12 +315,14 @@ def _console(args: argparse.Namespace) -> int:
 
     from app.wire.bus import ZenohBus
     from app.console.console import Console, run_console
+    from app.live.setup import CoreConfig
     from app.live.terminal import lines_off_the_terminal
 
     robot = _robot(args)
     credentials = _credentials(args)
     if not args.no_core:
-        _controller_set(args)  # a mistake the core would make is said here, before it starts
+        config = CoreConfig.from_args(args)  # the core's whole set-up, handed to it as one
+        config.controller_set_name()  # a mistake the core would make is said here, before it starts
         if _user_table(args) is not None and credentials is None:
             raise ValueError("with --users this console needs --user and --password-file to "
                              "join its own core")
@@ -381,22 +342,8 @@ def _console(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
     if not args.no_core:
-        command = [sys.executable, "-m", "app.cli", "core", "--listen", args.bus,
-                   "--damping-ratio", repr(args.damping_ratio),
-                   *(["--rate", repr(args.rate)] if args.rate is not None else []),
-                   "--robot", args.robot, "--plant", args.plant, "--record", str(args.record),
-                   "--arm", args.arm, "--leakage", repr(args.leakage),
-                   "--scheduling", args.scheduling,
-                   "--parent-pid", str(os.getpid())]
-        if args.controller_set:
-            command += ["--controller-set", args.controller_set]
-        if args.replay is not None:
-            command += ["--replay", str(args.replay)]
-        if args.rig is not None:
-            command += ["--rig", str(args.rig)]
-        if args.users is not None:
-            command += ["--users", str(args.users), "--operators", args.operators or ""]
-        child = subprocess.Popen(command)
+        child = subprocess.Popen([sys.executable, "-m", "app.cli", "core",
+                                  "--config", config.to_json(), "--parent-pid", str(os.getpid())])
     try:
         console = Console(robot, ZenohBus(connect=args.bus, credentials=credentials),
                           host=args.host, port=args.port, arm=args.arm,
@@ -634,6 +581,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "bus (loopback by default).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     _add_core_options(core)
+    core.add_argument("--config", default=None, metavar="JSON",
+                      help="the whole set-up as one CoreConfig (app/live/setup.py), as `tdcr "
+                           "console` hands it to the core it starts, instead of the options")
     core.add_argument("--listen", default=DEFAULT_ENDPOINT, help="Zenoh endpoint to listen on")
     core.add_argument("--parent-pid", type=int, default=None,
                       help="stop when this process (the one that started the core) ends")

@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import msgspec
 import numpy as np
@@ -51,6 +51,9 @@ from app.wire.messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl
                                Start, State, Status, Stop, TakeControl)
 
 # (name, sidecar, extra columns): a run's log writer
+if TYPE_CHECKING:  # (app.live.setup builds cores: it imports this module)
+    from app.live.setup import CoreConfig
+
 RecorderFactory = Callable[[str, dict, tuple[str, ...]], RunLogWriter]
 
 
@@ -90,16 +93,20 @@ class ControlCore:
     def __init__(self, robot: Robot, params: ControllerParams, *, driver_name: str,
                  controller: str = Start().controller, settings: CoreSettings = CoreSettings(),
                  recorder: RecorderFactory | None = None, open_loop: bool = False,
-                 compiled: bool = True, world: dict | None = None) -> None:
+                 compiled: bool = True, world: dict | None = None,
+                 config: "CoreConfig | None" = None) -> None:
         """``open_loop``: the driver ignores the tensions (a replay): nothing can be run, and
         the states show what the frames recorded (the desired tip, the command) instead of
         running the controller. ``compiled``: a cycle whose controller and allocation
         ``app.live.live_cycle`` models is one compiled call (the same states as the objects');
         False always runs the objects. ``world``: further keys of every run's sidecar, what the
-        process knows of a simulated world (its plant and damping: what a retrack reruns)."""
+        process knows of a simulated world (its plant and damping: what a retrack reruns).
+        ``config``: how the process set the core up (``app.live.setup``), kept in every run's
+        sidecar."""
         self.robot, self.params, self.settings = robot, params, settings
         self.driver_name, self.open_loop = driver_name, open_loop
         self.world = dict(world or {})
+        self.config = config
         self.dt = 1.0 / params.rate
         self.allocator = antagonistic(robot)
         self.live = LiveCycle(self.dt) if compiled else None
@@ -663,6 +670,8 @@ class ControlCore:
                        "software": software_version(),
                        # a tip load switched on from a console (undeclared: not in the model)
                        "switched_load_at_start": self.switched_load}
+            if self.config is not None:  # how the process set the core up, read back whole
+                sidecar["config"] = self.config.to_builtins()
             self.load_changes = []
             self.run_lateness = LatenessHistogram()
             points = self.backbone_points

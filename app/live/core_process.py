@@ -39,14 +39,19 @@ import queue
 import re
 import threading
 import time
+from dataclasses import replace
+from pathlib import Path
 from typing import Callable
 
 import msgspec
 import numpy as np
 
+from control_core import load_controller, load_robot
 from drivers.base import Driver, SensorFrame
 
-from app.live.core import STALL, ControlCore
+from app.live.core import STALL, ControlCore, CoreSettings, RunFolder
+from app.live.setup import CoreConfig
+from app.records.runlog import read_run
 from app.live.realtime import ordinary_scheduling
 from app.wire.bus import Bus
 from app.wire.messages import (CONSOLE_NAME, EmergencyStop, Jog, ProtocolError, ReleaseControl,
@@ -57,6 +62,52 @@ COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl,
 STATUS_PERIOD = 1.0  # s
 COMMANDS_PER_CYCLE = 16  # inbox items handled per cycle, at most (one Start among them)
 INBOX_LIMIT = 256  # items waiting, at most: beyond, an arrival is dropped and counted
+
+
+def build_core(config: CoreConfig):
+    """The control core and its driver that ``config`` describes: ``(ControlCore, Driver)``."""
+    if config.rate is not None and (config.rig is not None or config.replay is not None):
+        raise ValueError("--rate is for the simulator: a rig file sets its own rate, and a "
+                         "replay plays at its recorded one")
+    robot = (read_run(Path(config.replay)).robot if config.replay is not None
+             else load_robot(config.robot))
+    params = load_controller(config.controller_set_name())
+    # a leakage of Eq. (19) only if asked for (see --leakage)
+    params = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=config.leakage))
+    if config.rate is not None:
+        params = replace(params, rate=config.rate)
+    driver, name, params = _driver(config, robot, params)
+    simulated = config.replay is None and config.rig is None
+    # what a retrack of the core's runs reads to rerun them in the same world
+    world = ({"plant": config.plant, "plant_damping_ratio": config.damping_ratio}
+             if simulated else {})
+    core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
+                       recorder=RunFolder(Path(config.record)),
+                       open_loop=config.replay is not None, world=world, config=config)
+    core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
+    return core, driver
+
+
+def _driver(config: CoreConfig, robot, params) -> tuple[Driver, str, object]:
+    """What the core drives, its name for the status, and the controller set at its rate (a
+    rig's rate is its file's, a replay's its recording's)."""
+    if config.replay is not None:  # open loop: the recorded frames, whatever is commanded
+        from app.records.runlog import read_run
+        from drivers.replay import Replay
+
+        driver = Replay(read_run(Path(config.replay)), loop=True)  # whenever the page opens
+        return driver, f"replay of {Path(config.replay).name}", replace(params,
+                                                                     rate=driver.rate)
+    if config.rig is not None:  # the real arm: the rig file sets the loop's rate
+        from drivers.rig import load_rig, open_rig
+
+        rig = load_rig(config.rig)
+        return (open_rig(rig, robot), f"rig {rig.name} (ADS {rig.ads.ip_address})",
+                replace(params, rate=rig.rate))
+    from drivers.plants import live_plant, make_driver
+
+    plant, name = live_plant(robot, config.plant, config.damping_ratio)
+    return make_driver(robot, plant, params.rate), name, params
 
 
 def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
