@@ -91,6 +91,12 @@ class Driver(abc.ABC):
     def close(self) -> None:
         """Leave the plant safe; the default has nothing to release."""
 
+    def stated_noise(self) -> tuple[float, float] | None:
+        """The sensors' stated RMS noise: the tracker's (m per axis) and a load cell's (N);
+        None where not stated. Read once by the process that builds the core (the console's
+        live model health draws its noise band from it)."""
+        return None
+
     def interrupt_with(self, should_stop: Callable[[], bool]) -> None:
         """Let a long ``reset`` (a rig holds the arm for seconds) end early, with an error, once
         ``should_stop()`` is true; the default resets at once and needs none."""

@@ -76,3 +76,9 @@ def test_tdcr_core_refuses_a_bad_config_in_one_line(capsys):
     err = capsys.readouterr().err
     assert err.startswith("tdcr: error: core config: Expected `str`, got `int` - at `$.plant`")
     assert len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("plant, noise", [("rig", (0.15e-3, 0.05)), ("ideal", (0.0, 0.0))])
+def test_the_status_states_the_sensors_noise_of_the_plant_file(tmp_path, plant, noise):
+    core, driver = build_core(CoreConfig(plant=plant, record=str(tmp_path)))
+    assert core.status().sensor_noise == pytest.approx(noise)  # (assets/plants/PLANT.toml)

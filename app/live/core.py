@@ -137,6 +137,7 @@ class ControlCore:
         self.relink_until = -math.inf  # wall time until which a lost token is not judged
         self.lost_while_relinking: set[str] = set()  # ... those lost meanwhile
         self.stall: tuple[float, float] | None = None  # the last stall: seconds, at core t
+        self.sensor_noise: tuple[float, float] | None = None  # the driver's (Status)
         self.load_changes: list[dict] = []  # the tip load switched during the run under way
         self.switched_load: dict | None = None  # the load a console switched on, if any
         self.last_tensions = self._minimum_tensions()  # the last cycle's command
@@ -616,7 +617,8 @@ class ControlCore:
                       rate_hz=1.0 / self.dt, late_cycles=self.late_cycles,
                       lateness_ms=self.lateness.summary_ms() if self.lateness.count else None,
                       recording=str(self.recorder.csv_path) if self.recorder else "",
-                      message=self.message, operator=self.operator or "", stall=self.stall)
+                      message=self.message, operator=self.operator or "", stall=self.stall,
+                      sensor_noise=self.sensor_noise)
 
     # -- internals -------------------------------------------------------------------------
     def _base(self) -> Reference:

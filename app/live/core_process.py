@@ -85,6 +85,7 @@ def build_core(config: CoreConfig):
                        recorder=RunFolder(Path(config.record)),
                        open_loop=config.replay is not None, world=world, config=config)
     core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
+    core.sensor_noise = driver.stated_noise()
     return core, driver
 
 

@@ -36,7 +36,7 @@ PROTOCOL = "tdcr-bus"
 VERSION = 4  # 2: State.force and State.true_friction; commands name their console; control
 # 3: State.backbone (optional: a plant whose arm is not the CC curve of q, e.g. MuJoCo);
 # Status.lateness_ms; the emergency stop on a key of its own (ARM/estop)
-# 4: Status.stall (the core's last stall, said to every console)
+# 4: Status.stall (the core's last stall, said to every console), Status.sensor_noise
 
 Pair = tuple[float, float]
 Quad = tuple[float, float, float, float]
@@ -106,6 +106,9 @@ class Status(_Message, tag="status"):
     # the core's last stall (longer than a quarter second): its seconds, and the core's t just
     # after it; None if it never stalled. Every console says it, whatever it missed meanwhile.
     stall: tuple[float, float] | None = None
+    # the sensors' stated RMS noise: the tracker's (m per axis), a load cell's (N); None where
+    # the driver states none (the live model health's noise band)
+    sensor_noise: tuple[float, float] | None = None
 
 
 # -- consoles -> core ------------------------------------------------------------------------

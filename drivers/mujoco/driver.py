@@ -94,6 +94,11 @@ class MujocoDriver(Driver):
         return np.array(self._kept_shapes)
 
     # -- the Driver contract ---------------------------------------------------------------
+
+    def stated_noise(self) -> tuple[float, float]:
+        """The plant file's sensor noise (``[sensors]``): the tracker's, a load cell's."""
+        return (self.spec.sensors.tracker_noise, self.spec.sensors.tension_noise)
+
     def reset(self, seed: int | None = None) -> SensorFrame:
         mujoco = self._mj
         seed = self.spec.seed if seed is None else seed

@@ -111,6 +111,11 @@ class Simulator(Driver):
         self.reset(spec.seed)
 
     # -- the Driver contract ---------------------------------------------------------------
+
+    def stated_noise(self) -> tuple[float, float]:
+        """The plant file's sensor noise (``[sensors]``): the tracker's, a load cell's."""
+        return (self.spec.sensors.tracker_noise, self.spec.sensors.tension_noise)
+
     def reset(self, seed: int | None = None) -> SensorFrame:
         seed = self.spec.seed if seed is None else seed
         self.rng = np.random.default_rng(seed)
