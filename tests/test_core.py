@@ -4,6 +4,7 @@ The loop runs unpaced (cycles back to back) against the simulator; a script send
 when given cycles are published, as a console would.
 """
 
+import math
 import shutil
 import threading
 import time
@@ -18,7 +19,8 @@ from app.wire.bus import MemoryBus
 from app.live.core import ControlCore, CoreSettings, RunFolder, recorder_in
 from app.live.core_process import serve
 from app.wire.messages import (PROTOCOL, VERSION, EmergencyStop, Jog, Mode, ReleaseControl, Reset,
-                          SetLoad, Start, State, Status, Stop, TakeControl, decode, encode)
+                          SetLoad, Start, State, Status, Stop, TakeControl, UseModel, decode,
+                          encode)
 from app.records.runlog import INTERNAL_COLUMNS, read_run
 from control_core import load_controller, load_robot
 from control_core.trajectory_files import load_trajectory
@@ -1062,3 +1064,42 @@ def test_a_record_folder_without_room_for_the_run_refuses_the_start(tmp_path, mo
     assert h.modes() == [Mode.IDLE]
     assert any(m.startswith(f"start refused: the record folder {h.folder} has ") and
                "this run's log needs about" in m for m in h.messages()), h.messages()
+
+
+CORRECTED = UseModel(name="experiment-corrected", E=60e9,
+                     effects={"tip_offset_y": -2.9e-3, "tip_payload": 0.01})
+
+
+def test_a_corrected_model_is_used_by_the_next_run_and_recorded_as_its_declared_one(tmp_path):
+    h = Harness(tmp_path).at(3, CORRECTED).at(5, START).run(700)
+    assert h.modes() == [Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD]
+    said = [m for m in h.messages() if m.startswith("model experiment-corrected in force")]
+    assert said and "tip_offset_y -0.0029" in said[0] and "tip_payload 0.01" in said[0]
+    assert h.statuses[-1].model == "experiment-corrected"
+    (log,) = h.folder.glob("*.csv")
+    run = read_run(log)
+    assert run.sidecar["model"] == "experiment-corrected" and run.robot.E == 60e9
+    assert run.robot.effects.tip_offset_y == -2.9e-3 and run.robot.effects.tip_payload == 0.01
+    assert (run.robot.L, run.robot.R) == (h.robot.L, h.robot.R)  # the core's own geometry...
+    assert h.core.model.limits == h.robot.limits  # ... and limits
+
+
+def test_the_declared_model_comes_back_and_a_bad_model_is_refused_naming_the_key(tmp_path):
+    h = Harness(tmp_path)
+    h.at(3, CORRECTED).at(4, UseModel(name="")).at(5, UseModel(name="x", effects={"sag": 1.0}))
+    h.at(6, UseModel(name="x", effects={"tip_payload": 5.0})).at(7, START)
+    h.at(60, UseModel(name="y", effects={"tip_payload": 0.01})).run(70)
+    messages = h.messages()
+    assert "the declared model is in force for the next run" in messages
+    assert any(m.startswith("model refused: ") and "model_effects.sag: unknown key" in m
+               for m in messages), messages
+    assert any(m.startswith("model refused: ") and "model_effects.tip_payload" in m
+               for m in messages), messages
+    assert any(m.startswith("model refused: not in ") and m.endswith(": stop first")
+               for m in messages), messages  # (mid-run)
+    assert h.statuses[-1].model == ""
+
+
+def test_a_model_with_a_non_finite_value_is_refused_on_arrival(tmp_path):
+    h = Harness(tmp_path).at(3, UseModel(name="x", effects={"tip_payload": math.nan})).run(10)
+    assert any("UseModel.effects is not finite" in m for m in h.messages()), h.messages()

@@ -22,7 +22,7 @@ import math
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
@@ -33,9 +33,11 @@ import numpy as np
 from control_core import (CONTROLLER_KINDS, ConfigError, Controller, Observation, Robot,
                           WorkspaceError, make_controller)
 from control_core.cycle import FORCE_NOT_FINITE, LIVE_OK, SENSORS_NOT_FINITE
+from control_core.config import read_section
 from control_core.gains import ControllerParams
 from control_core.jog import Jog as JogOffset
 from control_core.laws import F_HAT, FORCE, SURFACE, SWITCHING
+from control_core.robot import FRICTION_SCHEMA, MODEL_EFFECTS_SCHEMA, ROBOT_SCHEMA, ModelEffects
 from control_core.trajectories import Reference, Trajectory, check_workspace
 from control_core.trajectory_files import bundled_trajectories, load_trajectory
 from drivers.base import SensorFrame
@@ -48,7 +50,7 @@ from app.records.runlog import BASE_COLUMNS, LIVE_COLUMNS, RunLogWriter
 from app.records.shape_columns import ShapeRows, shape_column_names, shape_sidecar
 from app.wire.bus import LEASE_S
 from app.wire.messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, SetLoad,
-                               Start, State, Status, Stop, TakeControl)
+                               Start, State, Status, Stop, TakeControl, UseModel)
 
 # (name, sidecar, extra columns): a run's log writer
 if TYPE_CHECKING:  # (app.live.setup builds cores: it imports this module)
@@ -104,6 +106,7 @@ class ControlCore:
         ``config``: how the process set the core up (``app.live.setup``), kept in every run's
         sidecar."""
         self.robot, self.params, self.settings = robot, params, settings
+        self.model, self.model_name = robot, ""  # the controllers' model (UseModel), its name
         self.driver_name, self.open_loop = driver_name, open_loop
         self.world = dict(world or {})
         self.config = config
@@ -251,6 +254,33 @@ class ControlCore:
                     if accepted.clipped else ""))
         elif isinstance(command, Start):
             self._start(command)
+        elif isinstance(command, UseModel):
+            self.use_model(command)
+
+    def use_model(self, command: UseModel) -> None:
+        """The model the next runs' controllers use (``UseModel``): the declared robot with the
+        command's modulus, friction and effects, checked against the robot file's ranges; the
+        geometry and the limits stay the core's. In IDLE or HOLD only (not mid-run)."""
+        if self.open_loop or self.mode not in (Mode.IDLE, Mode.HOLD):
+            where = "a replay plays its recorded frames" if self.open_loop else \
+                f"not in {self.mode.value}: stop first"
+            self._refuse(f"model refused: {where}")
+            return
+        if not command.name:
+            self.model, self.model_name = self.robot, ""
+            self.epoch += 1  # (a Start being prepared with the other model is cancelled)
+            self._refuse("the declared model is in force for the next run")
+            return
+        try:
+            model = corrected_model(self.robot, command)
+        except (ConfigError, ValueError) as error:
+            self._refuse(f"model refused: {error}")
+            return
+        self.model, self.model_name = model, _name(command.name)
+        self.epoch += 1
+        effects = ", ".join(f"{k} {v:g}" for k, v in model.effects.nonzero().items())
+        self._refuse(f"model {self.model_name} in force for the next run "
+                     f"({effects or 'no effects'}; E {model.E:.4g} Pa)")
 
     def _start(self, command: Start) -> None:
         if self.start_refusal(command) is None:
@@ -300,7 +330,7 @@ class ControlCore:
                           + len(shape_column_names(self.backbone_points or 0)))
             if why is not None:
                 return f"start refused: {why}"
-        controller = make_controller(command.controller, self.robot, self.params,
+        controller = make_controller(command.controller, self.model, self.params,
                                      seed=self.settings.seed)
         return PreparedStart(command, trajectory, controller, epoch)
 
@@ -618,7 +648,7 @@ class ControlCore:
                       lateness_ms=self.lateness.summary_ms() if self.lateness.count else None,
                       recording=str(self.recorder.csv_path) if self.recorder else "",
                       message=self.message, operator=self.operator or "", stall=self.stall,
-                      sensor_noise=self.sensor_noise)
+                      sensor_noise=self.sensor_noise, model=self.model_name)
 
     # -- internals -------------------------------------------------------------------------
     def _base(self) -> Reference:
@@ -661,7 +691,9 @@ class ControlCore:
             name = (f"{time.strftime('%Y%m%d-%H%M%S')}-{self.runs_started:03d}_"
                     f"{self.trajectory_name}_{self.controller_name}").replace("+", "-")
             request = self.run_request
-            sidecar = {**self.robot.sidecar(), "name": self.robot.name,
+            # the model the controller used is the run's declared one (CONVENTIONS.md)
+            sidecar = {**self.model.sidecar(), "name": self.model.name,
+                       "model": self.model_name or "declared",
                        "controller": self.controller_name, "controller_set": self.params.name,
                        "fuzzy_s_leakage": self.params.fuzzy_s.leakage,
                        "trajectory": self.trajectory_name, "smooth": request.smooth,
@@ -819,6 +851,27 @@ class RunFolder:
 def recorder_in(folder: Path) -> RunFolder:
     """The run logs written to ``folder`` (``RunFolder``)."""
     return RunFolder(folder)
+
+
+def corrected_model(robot: Robot, command: UseModel) -> Robot:
+    """``robot`` with ``command``'s modulus, capstan coefficient and effects, each checked
+    against the robot file's range (``control_core.robot``'s schemas)."""
+    source = f"model {_name(command.name)}"
+    effects = {key: int(value) if MODEL_EFFECTS_SCHEMA.get(key) is not None
+               and MODEL_EFFECTS_SCHEMA[key].kind == "int" and float(value).is_integer()
+               else value for key, value in command.effects.items()}
+    values = read_section(effects, MODEL_EFFECTS_SCHEMA, source=source, section="model_effects")
+    changes: dict = {"effects": ModelEffects(**values), "name": _name(command.name)}
+    if command.E is not None:
+        changes["E"] = read_section({"E": command.E}, {"E": ROBOT_SCHEMA["E"]}, source=source,
+                                    section="robot")["E"]
+    if command.friction_mu is not None:
+        if robot.friction is None:
+            raise ValueError("the declared model has no friction to rescale")
+        mu = read_section({"mu": command.friction_mu}, {"mu": FRICTION_SCHEMA["mu"]},
+                          source=source, section="friction")["mu"]
+        changes["friction"] = replace(robot.friction, mu=mu)
+    return robot.replace(**changes)
 
 
 def _internals(frame: SensorFrame, output) -> np.ndarray:

@@ -55,10 +55,11 @@ from app.records.runlog import read_run
 from app.live.realtime import ordinary_scheduling
 from app.wire.bus import Bus
 from app.wire.messages import (CONSOLE_NAME, EmergencyStop, Jog, ProtocolError, ReleaseControl,
-                               Reset, SetLoad, Start, Status, Stop, TakeControl, decode, encode,
-                               keys)
+                               Reset, SetLoad, Start, Status, Stop, TakeControl, UseModel,
+                               decode, encode, keys)
 
-COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl, SetLoad)
+COMMANDS = (Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl, SetLoad,
+            UseModel)
 STATUS_PERIOD = 1.0  # s
 COMMANDS_PER_CYCLE = 16  # inbox items handled per cycle, at most (one Start among them)
 INBOX_LIMIT = 256  # items waiting, at most: beyond, an arrival is dropped and counted

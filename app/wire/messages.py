@@ -36,7 +36,8 @@ PROTOCOL = "tdcr-bus"
 VERSION = 4  # 2: State.force and State.true_friction; commands name their console; control
 # 3: State.backbone (optional: a plant whose arm is not the CC curve of q, e.g. MuJoCo);
 # Status.lateness_ms; the emergency stop on a key of its own (ARM/estop)
-# 4: Status.stall (the core's last stall, said to every console), Status.sensor_noise
+# 4: Status.stall (the core's last stall, said to every console), Status.sensor_noise;
+# UseModel and Status.model
 
 Pair = tuple[float, float]
 Quad = tuple[float, float, float, float]
@@ -109,6 +110,7 @@ class Status(_Message, tag="status"):
     # the sensors' stated RMS noise: the tracker's (m per axis), a load cell's (N); None where
     # the driver states none (the live model health's noise band)
     sensor_noise: tuple[float, float] | None = None
+    model: str = ""  # the corrected model the next run uses (UseModel), "" the declared one
 
 
 # -- consoles -> core ------------------------------------------------------------------------
@@ -164,13 +166,26 @@ class SetLoad(_Command, tag="load"):
     mode: str = "constant"
 
 
+class UseModel(_Command, tag="model"):
+    """Run the next runs with a corrected model: what ``tdcr residual`` wrote (model.toml), the
+    declared robot's backbone modulus and capstan friction and its ``[model_effects]``; the
+    core keeps its own geometry and limits. ``name`` says which model; "" goes back to the
+    declared one. Taken in IDLE or HOLD, from the console in control."""
+
+    name: str = ""
+    E: float | None = None  # Pa (None: the declared)
+    friction_mu: float | None = None  # the capstan coefficient (None: the declared)
+    effects: dict[str, float] = msgspec.field(default_factory=dict)  # [model_effects] keys
+
+
 class Reset(_Command, tag="reset"):
     """From RELAXED or FAULT back to IDLE, holding the straight arm."""
 
 
-Command = Union[Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl, SetLoad]
+Command = Union[Start, Stop, Jog, EmergencyStop, Reset, TakeControl, ReleaseControl, SetLoad,
+                UseModel]
 Message = Union[State, Status, Start, Stop, Jog, EmergencyStop, Reset, TakeControl,
-                ReleaseControl, SetLoad]
+                ReleaseControl, SetLoad, UseModel]
 
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)
@@ -207,7 +222,7 @@ def decode(payload: bytes, *, key: str = "?", expect: type | tuple[type, ...] = 
                             f"{PROTOCOL}/{VERSION}")
     if not isinstance(message, expect):
         raise ProtocolError(f"{key}: a {type(message).__name__} message is not expected here")
-    if isinstance(message, (Start, Jog, SetLoad)):  # a State may report a NaN; a command not
+    if isinstance(message, (Start, Jog, SetLoad, UseModel)):  # a State may report a NaN
         _check_finite(message, key)
     return message
 
@@ -225,7 +240,8 @@ def _check_finite(message: Message, key: str) -> None:
     """A command with a NaN or an infinity is refused here, before any policy sees it."""
     for name in message.__struct_fields__:
         value = getattr(message, name)
-        values = value if isinstance(value, tuple) else (value,)
+        values = (value if isinstance(value, tuple) else tuple(value.values())
+                  if isinstance(value, dict) else (value,))
         if any(isinstance(v, float) and not math.isfinite(v) for v in values):
             raise ProtocolError(f"{key}: {type(message).__name__}.{name} is not finite "
                                 f"({value})")
