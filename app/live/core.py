@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass, replace
 from datetime import datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import msgspec
 import numpy as np
@@ -521,107 +521,116 @@ class ControlCore:
 
     # -- one cycle -------------------------------------------------------------------------
     def cycle(self, frame: SensorFrame) -> tuple[np.ndarray, State]:
-        """The tensions for this cycle and the state to publish (the step order above)."""
+        """The tensions for this cycle and the state to publish (the step order above): the
+        controller's step (compiled where ``app.live.live_cycle`` models it, else the
+        objects'), the state, the run log's row, the mode's clock."""
         self.seq += 1
         self.t = frame.t
         self.backbone_points = None if frame.backbone is None else len(frame.backbone)
-        mode = self.mode
         tip = frame.tip
         if tip is not None and not all(map(math.isfinite, _floats(tip))):
             tip = None  # a lost tracker sample: the outer loop holds its last correction
-        desired, output = None, None
-        shown = shown_desired = None  # the state's command and tip_desired, where known here
-        live = self.live
-        if (live is not None and mode is not _RELAXED and mode is not _FAULT
-                and not self.open_loop and live.supports(self.controller, self.allocator)):
-            # the objects' steps below, on the same state, in one call (app.live.live_cycle);
-            # the state is read off its arrays, a list each
-            reason = None
-            try:
-                status = live.cycle(self, frame.q, frame.dq, frame.tensions, tip)
-            except (ValueError, ArithmeticError) as error:
-                status, reason = FORCE_NOT_FINITE, f"controller: {error}"
-            if status == LIVE_OK:
-                sensors, rows = live.sensors.tolist(), live.out.tolist()
-                q, dq, measured = (sensors[0], sensors[1]), (sensors[2], sensors[3]), sensors[4:8]
-                tensions, shown = live.command.copy(), live.command.tolist()
-                desired, output = live.reference[0], live.output
-                shown_desired = (*live.reference[0].tolist(),)
-                f_hat, switching = (*rows[F_HAT],), (*rows[SWITCHING],)
-                s, force = (*rows[SURFACE],), (*rows[FORCE],)
-            else:
-                q, dq, measured = _pair(frame.q), _pair(frame.dq), _floats(frame.tensions)
-                if status == SENSORS_NOT_FINITE:
-                    reason = self._not_finite(frame)
-                elif reason is None:
-                    reason = ("controller: generalized force is not finite: "
-                              f"{live.command[:2].tolist()}")
-                self.fault(reason)
-                tensions = self._minimum_tensions()
-                f_hat = switching = s = force = (0.0, 0.0)
-        else:
-            q, dq, measured = _pair(frame.q), _pair(frame.dq), _floats(frame.tensions)
-            if (not all(map(math.isfinite, (*q, *dq, *measured)))
-                    and self.mode not in (Mode.RELAXED, Mode.FAULT)):
-                self.fault(self._not_finite(frame))
-            if self.mode == Mode.RELAXED and not self.open_loop:
-                tensions = self._released()
-            elif self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
-                # (a replay plays its frames whatever they are)
-                tensions = self._minimum_tensions()
-            else:
-                try:
-                    reference = self._reference()
-                    desired = reference.p
-                    output = self.controller.step(Observation(q=frame.q, dq=frame.dq, tip=tip),
-                                                  reference, self.dt)
-                    tensions = self.allocator(output.force)
-                except (ValueError, ArithmeticError) as error:
-                    self.fault(f"controller: {error}")
-                    tensions, desired, output = self._minimum_tensions(), None, None
-            if output is None:
-                f_hat = switching = s = force = (0.0, 0.0)
-            else:
-                f_hat, switching = _pair(output.f_hat), _pair(output.switching)
-                s, force = _pair(output.s), _pair(output.force)
-        self.last_tensions = np.asarray(tensions, dtype=float).copy()
+        live, mode = self.live, self.mode
+        step = (self._compiled_step(frame, tip)
+                if (live is not None and mode is not _RELAXED and mode is not _FAULT
+                    and not self.open_loop and live.supports(self.controller, self.allocator))
+                else self._objects_step(frame, tip))
+        self.last_tensions = np.asarray(step.tensions, dtype=float).copy()
         if self.open_loop:  # what the replayed run tracked and commanded (NaN: not recorded)
-            desired = frame.recorded_desired
-            shown = _floats(np.full(4, np.nan) if frame.recorded_command is None
-                            else frame.recorded_command)
-        elif shown is None:
-            shown = _floats(tensions)
-        if shown_desired is None and desired is not None:
-            shown_desired = _pair(desired)
-        mode = self.mode  # (a fault above changed it)
-        state = State(
-            seq=self.seq, t=frame.t, mode=mode, q=q, dq=dq, tensions=(*measured,),
-            command=(*shown,), tip=None if tip is None else _pair(tip), tip_desired=shown_desired,
+            step = step._replace(desired=frame.recorded_desired, shown=_floats(
+                np.full(4, np.nan) if frame.recorded_command is None
+                else frame.recorded_command))
+        state = self._state(frame, tip, step)
+        if self.recorder is not None and state.mode is _RUNNING and not self._record(frame, tip,
+                                                                                    step):
+            return step.tensions, state
+        self._advance()
+        return step.tensions, state
+
+    def _compiled_step(self, frame: SensorFrame, tip) -> "_Step":
+        """The objects' steps on the same state, in one call (``app.live.live_cycle``); the
+        state is read off its arrays, a list each. A failure is a FAULT at the pretension."""
+        live, reason = self.live, None
+        try:
+            status = live.cycle(self, frame.q, frame.dq, frame.tensions, tip)
+        except (ValueError, ArithmeticError) as error:
+            status, reason = FORCE_NOT_FINITE, f"controller: {error}"
+        if status == LIVE_OK:
+            sensors, rows = live.sensors.tolist(), live.out.tolist()
+            return _Step(live.command.copy(), (sensors[0], sensors[1]), (sensors[2], sensors[3]),
+                         sensors[4:8], live.command.tolist(), live.reference[0], live.output,
+                         ((*rows[F_HAT],), (*rows[SWITCHING],), (*rows[SURFACE],),
+                          (*rows[FORCE],)))
+        if status == SENSORS_NOT_FINITE:
+            reason = self._not_finite(frame)
+        elif reason is None:
+            reason = f"controller: generalized force is not finite: {live.command[:2].tolist()}"
+        self.fault(reason)
+        return _Step(self._minimum_tensions(), _pair(frame.q), _pair(frame.dq),
+                     _floats(frame.tensions), None, None, None, _NO_INSIDES)
+
+    def _objects_step(self, frame: SensorFrame, tip) -> "_Step":
+        """The controller object's step and the allocation; the emergency stop's ramp in
+        RELAXED, the pretension in FAULT and on a replay (which plays its frames whatever)."""
+        q, dq, measured = _pair(frame.q), _pair(frame.dq), _floats(frame.tensions)
+        if (not all(map(math.isfinite, (*q, *dq, *measured)))
+                and self.mode not in (Mode.RELAXED, Mode.FAULT)):
+            self.fault(self._not_finite(frame))
+        desired = output = None
+        if self.mode == Mode.RELAXED and not self.open_loop:
+            tensions = self._released()
+        elif self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
+            tensions = self._minimum_tensions()
+        else:
+            try:
+                reference = self._reference()
+                desired = reference.p
+                output = self.controller.step(Observation(q=frame.q, dq=frame.dq, tip=tip),
+                                              reference, self.dt)
+                tensions = self.allocator(output.force)
+            except (ValueError, ArithmeticError) as error:
+                self.fault(f"controller: {error}")
+                tensions, desired, output = self._minimum_tensions(), None, None
+        insides = _NO_INSIDES if output is None else (
+            _pair(output.f_hat), _pair(output.switching), _pair(output.s), _pair(output.force))
+        return _Step(tensions, q, dq, measured, None, desired, output, insides)
+
+    def _state(self, frame: SensorFrame, tip, step: "_Step") -> State:
+        mode = self.mode  # (a fault in the step changed it)
+        shown = _floats(step.tensions) if step.shown is None else step.shown
+        f_hat, switching, s, force = step.insides
+        return State(
+            seq=self.seq, t=frame.t, mode=mode, q=step.q, dq=step.dq,
+            tensions=(*step.measured,), command=(*shown,),
+            tip=None if tip is None else _pair(tip),
+            tip_desired=None if step.desired is None else _pair(step.desired),
             f_hat=f_hat, switching=switching, s=s,
             run_time=self.run_time if mode is _RUNNING else None, force=force,
             true_friction=(None if frame.true_friction is None
                            else _pair(frame.true_friction)),
             backbone=(None if frame.backbone is None
                       else tuple(tuple(row) for row in frame.backbone.tolist())))
-        if self.recorder is not None and mode is _RUNNING:
-            try:
-                if self.run_started_at is None:  # the run's first row: its clock starts
-                    self.run_started_at, self.run_wall_start = frame.t, self.wall
-                    self.late_at_run_start = self.late_cycles
-                # the sensors' own time (a rig's clock, late cycles included), from the run's
-                # first row; the reference's clock is run_time
-                t = frame.t - self.run_started_at
-                extras = (*_internals(frame, output), self.wall - self.run_wall_start)
-                if self.shape_rows is not None:
-                    extras = (*extras, *self.shape_rows.row(t, frame.backbone))
-                self.recorder.write_row(t, frame.q, frame.dq, frame.tensions, tip,
-                                        desired, tensions, extras)
-            except (OSError, ValueError) as error:  # a full disk must not stop the control
-                self._hold(desired,
-                           f"recording failed, run stopped: {type(error).__name__}: {error}")
-                return tensions, state
-        self._advance()
-        return tensions, state
+
+    def _record(self, frame: SensorFrame, tip, step: "_Step") -> bool:
+        """The run log's row of this cycle; False where it could not be taken (the run then
+        stops and holds: a full disk must not stop the control)."""
+        try:
+            if self.run_started_at is None:  # the run's first row: its clock starts
+                self.run_started_at, self.run_wall_start = frame.t, self.wall
+                self.late_at_run_start = self.late_cycles
+            # the sensors' own time (a rig's clock, late cycles included), from the run's first
+            # row; the reference's clock is run_time
+            t = frame.t - self.run_started_at
+            extras = (*_internals(frame, step.output), self.wall - self.run_wall_start)
+            if self.shape_rows is not None:
+                extras = (*extras, *self.shape_rows.row(t, frame.backbone))
+            self.recorder.write_row(t, frame.q, frame.dq, frame.tensions, tip, step.desired,
+                                    step.tensions, extras)
+            return True
+        except (OSError, ValueError) as error:
+            self._hold(step.desired,
+                       f"recording failed, run stopped: {type(error).__name__}: {error}")
+            return False
 
     def _not_finite(self, frame: SensorFrame) -> str:
         return (f"non-finite sensor value at t = {frame.t:.3f} s: q {list(frame.q)}, "
@@ -786,6 +795,22 @@ class ControlCore:
             self.unsaid.append(self.message)
         else:
             self.unsaid_cut += 1
+
+
+class _Step(NamedTuple):
+    """One cycle's step, as ``ControlCore.cycle`` publishes and records it."""
+
+    tensions: np.ndarray  # N, the command
+    q: tuple  # the state's sensors, as published
+    dq: tuple
+    measured: list
+    shown: list | None  # the state's command where the step has it as a list already
+    desired: np.ndarray | None  # m, the reference's tip (None: no controller ran)
+    output: object  # the controller's ControlOutput (None: none ran)
+    insides: tuple  # f_hat, the switching term, s, F_d: a pair each
+
+
+_NO_INSIDES = ((0.0, 0.0),) * 4
 
 
 class _Approach:
