@@ -197,10 +197,13 @@ class ControlCore:
         return True
 
     def handle(self, command: Command) -> None:
-        """Apply a console's command; one that cannot be applied now is refused with a
-        message in the status, and the mode is kept."""
-        if not self.obeys(command):
-            return
+        """Apply a console's command if it ``obeys`` it (``apply``)."""
+        if self.obeys(command):
+            self.apply(command)
+
+    def apply(self, command: Command) -> None:
+        """Apply a command the core obeys (the caller checked ``obeys``, once); one that cannot
+        be applied now is refused with a message in the status, and the mode is kept."""
         if isinstance(command, TakeControl):
             self._take_control(command.console)
         elif isinstance(command, ReleaseControl):

@@ -141,7 +141,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
             inbox.take_liveliness()
             if inbox.emergency.is_set():  # 1. an emergency stop before anything else
                 inbox.emergency.clear()
-                core.handle(EmergencyStop(console="(first in line)"))
+                core.apply(EmergencyStop(console="(first in line)"))
             if preparer is not None:  # a Start prepared meanwhile: now, at a cycle boundary
                 inbox.begin_prepared(preparer.take())
             loop.dispatch(inbox, preparer)
@@ -321,7 +321,7 @@ class _Loop:
                     core.refuse("start refused: another Start came in the same cycle")
                 else:
                     started = True
-                    core.handle(command)
+                    core.apply(command)
             elif isinstance(command, SetLoad):
                 self.set_load(command)
             elif isinstance(command, Reset):
@@ -330,7 +330,7 @@ class _Loop:
                 elif core.accepts_reset():
                     self.reset()
             elif not isinstance(command, EmergencyStop):  # (taken first, in serve)
-                core.handle(command)
+                core.apply(command)
 
     def set_load(self, command: SetLoad) -> None:
         """The driver's, if it has one to switch."""
