@@ -1,0 +1,54 @@
+"""The console's "Analyse run": tdcr residual in a process of its own, its answer or its error."""
+
+import os
+
+from app.console.analysis import AnalysisJob, recorded_runs
+from processes import wait_for
+from residual_runs import recorded_run
+
+SAFETY_NET = 600.0  # s: an analysis on a busy 2-core machine; not a budget
+
+
+def finished(job: AnalysisJob):
+    wait_for(lambda: not job.snapshot().running, timeout=SAFETY_NET, what="the analysis")
+    return job.snapshot()
+
+
+def test_a_run_is_analysed_in_a_process_of_its_own_and_its_answer_read(tmp_path):
+    run = recorded_run(tmp_path / "runs", "payload", effects={"tip_payload": 0.05}, seed=0)
+    assert recorded_runs(tmp_path / "runs") == [run.path]
+    job = AnalysisJob(run.path, tmp_path / "analysis")
+    job.start()
+    try:
+        done = finished(job)
+    finally:
+        job.stop()
+    assert done.error is None, done.error
+    assert done.report["effect"] == "tip_payload"
+    assert (tmp_path / "analysis" / "model.toml").exists()
+
+
+def test_a_file_that_is_no_run_log_gives_its_one_line_error(tmp_path):
+    bad = tmp_path / "runs" / "notes.csv"
+    bad.parent.mkdir()
+    bad.write_text("this is not a run log\n")
+    bad.with_suffix(".json").write_text("{}")
+    job = AnalysisJob(bad, tmp_path / "analysis")
+    job.start()
+    try:
+        done = finished(job)
+    finally:
+        job.stop()
+    assert done.report is None and done.error and "notes" in done.error, done
+    assert len(done.error) <= 500 and "Traceback" not in done.error
+
+
+def test_the_analysis_runs_below_the_operators_priority(tmp_path):
+    run = recorded_run(tmp_path / "runs", "clean", seed=0)
+    job = AnalysisJob(run.path, tmp_path / "analysis")
+    job.start()
+    try:
+        nice = os.getpriority(os.PRIO_PROCESS, job._process.pid)
+        assert nice >= os.getpriority(os.PRIO_PROCESS, 0) + 10
+    finally:
+        job.stop()
