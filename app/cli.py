@@ -96,6 +96,15 @@ def _control_rate(text: str) -> float:
     return value
 
 
+def _station_name(text: str) -> str:
+    from app.wire.messages import CONSOLE_NAME
+
+    if not re.fullmatch(CONSOLE_NAME, text):
+        raise argparse.ArgumentTypeError(f"a station name is 1-64 letters, digits and _ . @ -, "
+                                         f"got {text[:80]!r}")
+    return text
+
+
 def _non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
@@ -270,6 +279,7 @@ def _core(args: argparse.Namespace) -> int:
     """The control-core process: the loop against the simulator, on the Zenoh bus."""
     import signal
     import threading
+    import time
 
     from app.wire.bus import ZenohBus
     from app.live.core_process import serve
@@ -284,7 +294,10 @@ def _core(args: argparse.Namespace) -> int:
         threading.Thread(target=_stop_when_orphaned, args=(args.parent_pid, stop),
                          daemon=True).start()
     bus = ZenohBus(listen=args.listen, users=_user_table(args), arm=args.arm)
-    core.warm_up()  # the compiled kernels load now, not in the first cycles or the first Start
+    print(f"control core: {KERNELS}...", flush=True)
+    began = time.monotonic()
+    warm_up(core, driver, args)
+    print(f"control core: kernels ready in {time.monotonic() - began:.1f} s", flush=True)
     # after the bus's threads have started (they keep the ordinary policy)
     scheduling = prioritise_this_thread(args.scheduling)
     bus_threads = follow_bus_threads()  # zenoh's tx/rx threads at the loop's priority
@@ -301,6 +314,19 @@ def _core(args: argparse.Namespace) -> int:
         if bus_threads is not None:
             bus_threads.close()
     return 0
+
+
+def warm_up(core, driver, args: argparse.Namespace) -> None:
+    """Load (or on a first start compile) everything the loop uses, before its first cycle:
+    the core's kernels, its Start's checks and its run log's writer (``ControlCore.warm_up``),
+    and the simulator's compiled step (a reset and a step at the pretension; the loop resets
+    it again). A rig or a replay is not stepped here: that is the loop's to do."""
+    import numpy as np
+
+    core.warm_up()
+    if args.rig is None and args.replay is None:
+        driver.reset()
+        driver.step(np.full(4, core.robot.limits.pretension))
 
 
 def _user_table(args: argparse.Namespace):
@@ -393,9 +419,12 @@ def _console(args: argparse.Namespace) -> int:
     try:
         console = Console(robot, ZenohBus(connect=args.bus, credentials=credentials),
                           host=args.host, port=args.port, arm=args.arm,
-                          rerun_port=args.rerun_port)
+                          rerun_port=args.rerun_port, name=args.name)
+        print(f"console: station {console.id}", flush=True)
         if child is not None:
+            console.starting = STARTING  # said in the page until the core is on the bus
             _wait_for_core(console, child, args.bus, stop)
+            console.starting = None
         if console.port != args.port:  # viser takes the next free port: say it plainly
             print(f"console: port {args.port} is taken (another console?); this one is on "
                   f"port {console.port}", file=sys.stderr, flush=True)
@@ -415,6 +444,12 @@ def _console(args: argparse.Namespace) -> int:
 
 
 CORE_START_TIMEOUT = 180.0  # s: the first start compiles the kernels
+# what a console and its core say while the core loads its kernels (compiled, on a 2-core
+# machine, in about 20 s on the first start after an install; loaded from numba's cache in a
+# few seconds afterwards)
+KERNELS = ("loading the control kernels (the first start after an install compiles them: "
+           "about 20 s)")
+STARTING = f"the control core is starting: {KERNELS}"
 SHUTDOWN_LIMIT = 15.0  # s a console may take to stop once told to, before it is ended
 
 
@@ -515,8 +550,17 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
                              "delays that (docs/reproduction.md item 8)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, whose error is the one line that matters and where to read more
+    (argparse prints the whole usage first: seven lines for ``tdcr core``)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n(`{self.prog} --help` lists the "
+                     "options)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tdcr", description=__doc__)
+    parser = _Parser(prog="tdcr", description=__doc__)  # (its subcommands' parsers are too)
     commands = parser.add_subparsers(dest="command", required=True)
     track = commands.add_parser(
         "track", help="track a trajectory on the simulator (headless)",
@@ -649,6 +693,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="connect to a running core instead of starting one")
     console.add_argument("--rerun-port", type=_port, default=None,
                          help="also stream the states to a Rerun viewer on this port")
+    console.add_argument("--name", type=_station_name, default=None,
+                         help="this operator station's name on the bus and in every page "
+                              "(default: user@host, with -2, -3... if that one is taken)")
     console.set_defaults(func=_console)
     return parser
 

@@ -1038,3 +1038,71 @@ def test_the_emergency_stop_has_a_key_of_its_own_that_takes_nothing_else(tmp_pat
     h.at(8, lambda: h.console.publish("tdcr/estop", encode(mine(EmergencyStop())))).run(12)
     assert h.modes() == [Mode.IDLE, Mode.RELAXED]
     assert any("tdcr/estop: a Start message is not expected here" in m for m in h.messages())
+
+
+def test_the_load_stays_through_an_emergency_stop_and_a_reset_takes_it_off(tmp_path):
+    """What an operator expects (README, "What survives a Reset"): a weight hung on the tip is
+    still there after an emergency stop (said so), a Reset brings the world back to how the
+    core started it (no load: the next run starts as the first did), the status says the
+    load in force throughout, and the same load asked for again is no change to record."""
+    h = Harness(tmp_path)
+    h.at(5, Start(trajectory="circle", period=6.0, cycles=1)).at(100, SetLoad(grams=50.0))
+    h.at(102, SetLoad(grams=50.0)).at(150, EmergencyStop()).at(250, Reset())
+    h.at(260, Start(trajectory="circle", period=6.0, cycles=1)).run(400)
+    said = h.messages()
+    assert "load: 50 g (constant) is on already" in said
+    estop = next(m for m in said if m.startswith("emergency stop"))
+    assert "the 50 g (constant) tip load stays on (Reset takes it off)" in estop
+    assert any(m.startswith("reset done: holding the straight arm; the 50 g (constant) tip "
+                            "load taken off") for m in said)
+    assert h.driver.spec.load.mass == 0.0  # off the simulator too
+    by_mode = {}
+    for status in h.statuses:
+        by_mode.setdefault(status.mode, []).append(status.load)
+    assert all(load.grams == 50.0 and load.mode == "constant" for load in by_mode[Mode.RELAXED])
+    assert by_mode[Mode.APPROACH][-1].grams == 0.0  # the second run's approach: none on
+    first, second = sorted(h.folder.glob("*.csv"))
+    assert len(read_run(first).sidecar["load_changes"]) == 1  # (50 -> 50 is no change)
+    assert read_run(second).sidecar["switched_load_at_start"] is None
+
+
+def test_a_driver_without_a_load_says_so_in_its_status(tmp_path):
+    h = Harness(tmp_path, driver=_NoLoad(Simulator(load_robot("experiment"), load_plant("ideal"),
+                                                   rate=60.0))).run(5)
+    assert h.statuses and all(status.load is None for status in h.statuses)
+
+
+def test_a_status_says_how_old_its_message_is(tmp_path):
+    """The status line's message is aged from when it was said (the process's clock, given
+    to the core each cycle), so a console shows it for what it is, not as news."""
+    core = Harness(tmp_path).core
+    core.clock(100.0)
+    assert core.status().message_age == 0.0  # said before the loop: aged from its first cycle
+    core.clock(130.0)
+    assert core.status().message_age == pytest.approx(30.0)
+    core.refuse("something new")
+    assert core.status().message_age == 0.0
+    core.clock(131.5)
+    assert core.status().message_age == pytest.approx(1.5)
+
+
+def test_nothing_is_compiled_or_loaded_on_first_use_inside_the_loop(tmp_path):
+    """The core as `tdcr core` warms it up, then a session of every command (a run, a load
+    switched on and off through the pulley, an emergency stop, a Reset, a second run with
+    another controller and a smoothed path, a Stop): no numba function is used for the first
+    time (compiled, or loaded from the cache) once the loop's first cycle has begun. Its first
+    row's text (app/records/repr_text) was: 0.4 s, 24 missed cycles, in a cold start's first
+    run. In a fresh interpreter: the suite's own has every kernel loaded already."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).with_name("first_use.py")
+    done = subprocess.run([sys.executable, str(script), str(tmp_path), "rig"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    found = json.loads(done.stdout.splitlines()[-1])
+    assert found["modes"] == ["idle", "approach", "running", "relaxed", "idle", "approach",
+                              "running", "hold"]  # every path the session was to take
+    assert found["first_uses"] == []

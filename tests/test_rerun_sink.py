@@ -248,3 +248,39 @@ def test_a_live_stream_draws_the_state_s_own_backbone(tmp_path):
     assert np.allclose(strips[-1], np.array(poses)[:, :3])
     desired = np.array(entity_columns(out, "/arm/desired")["Points3D:positions"])[:, 0, :]
     assert desired[:, 2] == pytest.approx(0.05)  # at the plant's tip height
+
+
+def test_the_load_switches_of_a_run_are_events_on_its_timeline(recorded, tmp_path):
+    """A run's tip-load switches (its sidecar's) are on the timeline: a text event at each, and
+    the load in force stepping at each; both in a view of the blueprint."""
+    import json
+
+    from app.records.rerun_sink import EVENTS, VIEWS
+
+    stem = tmp_path / "loaded"
+    stem.with_suffix(".csv").write_text(recorded.read_text())
+    sidecar = json.loads(recorded.with_suffix(".json").read_text())
+    sidecar.update({"switched_load_at_start": {"grams": 50.0, "mode": "constant"},
+                    "load_changes": [{"t": 0.5, "grams": 100.0, "mode": "pulley"},
+                                     {"t": 1.25, "grams": 0.0, "mode": "constant"}]})
+    stem.with_suffix(".json").write_text(json.dumps(sidecar))
+    out = tmp_path / "loaded.rrd"
+    assert main(["rerun", str(stem.with_suffix(".csv")), "--out", str(out)]) == 0
+    rows = entity_rows(out)
+    assert rows["/events/load"] == 3  # on from the start, switched, off
+    assert rows["/load/grams"] == 3
+    grams, texts = [], []
+    for chunk in rerun_chunk.RrdReader(str(out)).store().stream():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == "/load/grams" and not chunk.is_static:
+            grams += [v[0] for v in batch.column("Scalars:scalars").to_pylist()]
+        if chunk.entity_path == "/events/load" and not chunk.is_static:
+            texts += [v[0] for v in batch.column("TextLog:text").to_pylist()]
+    assert grams == [50.0, 100.0, 0.0]
+    assert texts[0] == "tip load 50 g (constant) on from the start"
+    assert texts[1:] == ["tip load 100 g (pulley) on", "tip load off"]
+    roots = {root for _, view_roots in VIEWS for root in view_roots}
+    assert "load" in roots and EVENTS[1] == "events"
+    plain = tmp_path / "plain.rrd"  # a run without a switch: no load entities at all
+    assert main(["rerun", str(recorded), "--out", str(plain)]) == 0
+    assert not {"/events/load", "/load/grams"} & set(entity_rows(plain))

@@ -44,8 +44,8 @@ from app.live.timing import LatenessHistogram
 from app.loop.allocators import antagonistic
 from app.records.runlog import LIVE_COLUMNS, RunLogWriter
 from app.records.shape_columns import ShapeRows, shape_sidecar
-from app.wire.messages import (Command, EmergencyStop, Jog, Mode, ReleaseControl, Reset, SetLoad,
-                               Start, State, Status, Stop, TakeControl)
+from app.wire.messages import (Command, EmergencyStop, Jog, Load, Mode, ReleaseControl, Reset,
+                               SetLoad, Start, State, Status, Stop, TakeControl)
 
 # (name, sidecar, extra columns): a run's log writer
 RecorderFactory = Callable[[str, dict, tuple[str, ...]], RunLogWriter]
@@ -125,6 +125,8 @@ class ControlCore:
         self.consoles_alive: set[str] = set()  # the consoles whose tokens are on the bus
         self.load_changes: list[dict] = []  # the tip load switched during the run under way
         self.switched_load: dict | None = None  # the load a console switched on, if any
+        self.load_switchable = False  # whether the driver has a load to switch (the process's)
+        self.software = software_version()  # (once: it reads the installed metadata)
         self.last_tensions = self._minimum_tensions()  # the last cycle's command
         self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
         self.late_at_run_start = 0  # late_cycles when the run under way began
@@ -134,6 +136,7 @@ class ControlCore:
         self.run_wall_start = math.nan  # ... at the run's first row
         self.runs_started = 0
         self.status_changed = True
+        self.said_wall = math.nan  # ``wall`` when the message was said (NaN: before the loop)
         self.unsaid: list[str] = []  # messages set since the last statuses, in order
         self.unsaid_cut = 0  # ... and those beyond SAID_PER_STATUS
         # Counts what a Start being prepared must not outlive: a change of mode, of the console
@@ -207,7 +210,7 @@ class ControlCore:
                                      f"emergency stop (category 1): controller off, tensions "
                                      f"ramp from the last command to the pretension, "
                                      f"{pretension:g} N, over {ramp:g} s, then stay there"
-                                     f"{slack}") + note)
+                                     f"{slack}") + self._load_note() + note)
         elif isinstance(command, Reset):  # the process resets the driver, then reset_driver()
             raise ValueError("Reset is the process's to apply: driver.reset(), then "
                              "reset_driver()")
@@ -345,12 +348,16 @@ class ControlCore:
         if not 0.0 <= command.grams <= MAX_LOAD_G:
             self._refuse(f"load refused: {command.grams:g} g is outside 0-{MAX_LOAD_G:g} g")
             return False
+        asked = {"grams": command.grams, "mode": command.mode} if command.grams else None
+        if asked == self.switched_load:  # no change: nothing to switch, nothing to record
+            self._refuse(f"load: {'no load' if asked is None else _load_text(asked)} is on "
+                         "already")
+            return False
         change = {"t": 0.0 if self.run_started_at is None else self.t - self.run_started_at,
                   "grams": command.grams, "mode": command.mode}
         if self.recorder is not None:
             self.load_changes.append(change)
-        self.switched_load = ({"grams": command.grams, "mode": command.mode} if command.grams
-                              else None)
+        self.switched_load = asked
         self._refuse(f"load {command.grams:g} g ({command.mode}) on from t = {self.t:.2f} s"
                      if command.grams else f"load off from t = {self.t:.2f} s")
         return True
@@ -385,7 +392,25 @@ class ControlCore:
         self.jog = JogOffset(self.settings.jog_offset, self.settings.jog_rate)
         done = (f"{self.driver_name} from its first frame" if self.open_loop
                 else "holding the straight arm")
+        if self.switched_load is not None:  # the process has taken it off the driver
+            done += f"; the {_load_text(self.switched_load)} tip load taken off"
+            self.switched_load = None
         self._set(Mode.IDLE, f"reset done: {done}{note}")
+
+    def removes_load_on_reset(self) -> bool:
+        """Whether the process takes the tip load off the driver with a Reset (after
+        ``driver.reset()``, before ``reset_driver``). A Reset brings the simulated world back
+        to how the core started it, straight arm and no load, so that the next run starts as
+        the first did; an emergency stop keeps the load, as a weight hung on a real tip stays
+        there (README, "What survives a Reset")."""
+        return self.switched_load is not None and self.load_switchable
+
+    def _load_note(self) -> str:
+        """What a message adds while a switched load is on (the E-stop's ramp lowers the arm
+        under it)."""
+        if self.switched_load is None:
+            return ""
+        return f"; the {_load_text(self.switched_load)} tip load stays on (Reset takes it off)"
 
     def _checked_trajectory(self, name: str, period: float, cycles: int,
                             smooth: bool = False) -> Trajectory:
@@ -416,6 +441,23 @@ class ControlCore:
         for name in self.settings.trajectories:
             for smooth in (False, True):
                 self._checked_trajectory(name, self.settings.max_period, 1, smooth)
+        self._warm_recorder()
+
+    def _warm_recorder(self) -> None:
+        """A run log's first rows, written and closed in a folder of its own: the writer's
+        text is decided and compiled on first use (``runlog._format_rows``: a probe against
+        ``repr``, then ``app.records.repr_text``; 0.4 s on a cold cache, which a run's first
+        row paid inside the loop)."""
+        import tempfile
+
+        columns = LIVE_COLUMNS
+        with tempfile.TemporaryDirectory(prefix="tdcr-warm-up-") as folder:
+            with RunLogWriter(Path(folder) / "warm-up", self._run_sidecar(Start()),
+                              columns) as writer:
+                for k in range(2):
+                    writer.write_row(k * self.dt, np.zeros(2), np.zeros(2), np.ones(4),
+                                     None if k else np.zeros(2), np.zeros(2), np.ones(4),
+                                     np.r_[np.full(4, np.nan), np.zeros(len(columns) - 4)])
 
     def shutdown(self) -> None:
         """The process is ending: close the run log (every recorded row stays)."""
@@ -436,6 +478,8 @@ class ControlCore:
         against its deadline (s; NaN where the loop does not pace it): the run log's ``t_wall``
         column and the lateness figures of the status and of the run log's sidecar."""
         self.wall = wall
+        if self.said_wall != self.said_wall:  # said before the first cycle: aged from it
+            self.said_wall = wall
         self.lateness.add(lateness)
         if self.recorder is not None:
             self.run_lateness.add(lateness)
@@ -563,12 +607,16 @@ class ControlCore:
     def status(self) -> Status:
         """The core's status now, its message the last one said."""
         self.status_changed = False
+        age = self.wall - self.said_wall  # (NaN before the loop's first cycle: 0)
+        load = (None if not self.load_switchable else
+                Load(**self.switched_load) if self.switched_load else Load())
         return Status(mode=self.mode, robot=self.robot.name, driver=self.driver_name,
                       controller=self.controller_name, trajectory=self.trajectory_name,
                       rate_hz=1.0 / self.dt, late_cycles=self.late_cycles,
                       lateness_ms=self.lateness.summary_ms() if self.lateness.count else None,
                       recording=str(self.recorder.csv_path) if self.recorder else "",
-                      message=self.message, operator=self.operator or "")
+                      message=self.message, operator=self.operator or "",
+                      message_age=age if age > 0.0 else 0.0, load=load)
 
     # -- internals -------------------------------------------------------------------------
     def _base(self) -> Reference:
@@ -610,18 +658,7 @@ class ControlCore:
             self.runs_started += 1
             name = (f"{time.strftime('%Y%m%d-%H%M%S')}-{self.runs_started:03d}_"
                     f"{self.trajectory_name}_{self.controller_name}").replace("+", "-")
-            request = self.run_request
-            sidecar = {**self.robot.sidecar(), "name": self.robot.name,
-                       "controller": self.controller_name, "controller_set": self.params.name,
-                       "fuzzy_s_leakage": self.params.fuzzy_s.leakage,
-                       "trajectory": self.trajectory_name, "smooth": request.smooth,
-                       "period_s": request.period,
-                       "cycles": request.cycles, "rate_hz": 1.0 / self.dt,
-                       "driver": self.driver_name, **self.world, "seed": self.settings.seed,
-                       "started": datetime.now().astimezone().isoformat(timespec="seconds"),
-                       "software": software_version(),
-                       # a tip load switched on from a console (undeclared: not in the model)
-                       "switched_load_at_start": self.switched_load}
+            sidecar = self._run_sidecar(self.run_request)
             self.load_changes = []
             self.run_lateness = LatenessHistogram()
             points = self.backbone_points
@@ -639,6 +676,20 @@ class ControlCore:
                 return
         self._set(Mode.RUNNING, f"running {self.trajectory_name} with {self.controller_name} "
                                 f"for {self.trajectory.duration:.1f} s")
+
+    def _run_sidecar(self, request: Start) -> dict:
+        """The sidecar of a run log that ``request`` starts now."""
+        return {**self.robot.sidecar(), "name": self.robot.name,
+                "controller": self.controller_name, "controller_set": self.params.name,
+                "fuzzy_s_leakage": self.params.fuzzy_s.leakage,
+                "trajectory": self.trajectory_name, "smooth": request.smooth,
+                "period_s": request.period,
+                "cycles": request.cycles, "rate_hz": 1.0 / self.dt,
+                "driver": self.driver_name, **self.world, "seed": self.settings.seed,
+                "started": datetime.now().astimezone().isoformat(timespec="seconds"),
+                "software": self.software,
+                # a tip load switched on from a console (undeclared: not in the model)
+                "switched_load_at_start": self.switched_load}
 
     def _hold(self, point: np.ndarray, why: str) -> None:
         note = self._end_run(why)
@@ -687,6 +738,7 @@ class ControlCore:
 
     def _say(self, message: str) -> None:
         self.message, self.status_changed = _bounded(message), True
+        self.said_wall = self.wall
         if len(self.unsaid) < SAID_PER_STATUS:
             self.unsaid.append(self.message)
         else:
@@ -749,6 +801,10 @@ MESSAGE_LIMIT = 1000  # characters of a status message (a driver's error text ma
 # messages said in one cycle's statuses, at most: a cycle takes at most COMMANDS_PER_CYCLE (16)
 # commands, and a refused flood is said in one counted message, so more is a rare burst
 SAID_PER_STATUS = 24
+
+
+def _load_text(load: dict | None) -> str:
+    return "no load" if load is None else f"{load['grams']:g} g ({load['mode']})"
 
 
 def _name(who: str) -> str:

@@ -144,6 +144,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     late_seen = 0
     # a rig's reset holds the arm for seconds: a stop or an emergency stop ends that too
     driver.interrupt_with(lambda: stop.is_set() or emergency.is_set())
+    core.load_switchable = hasattr(driver, "set_load")  # (the status says the load in force)
     try:
         if driver.paces:  # a real plant's reset holds the arm for seconds first: say so
             core.resetting()
@@ -219,6 +220,8 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
                         publish_status()
                         try:
                             frame, driver_ok = driver.reset(), True
+                            if core.removes_load_on_reset():  # (ControlCore says why)
+                                driver.set_load(0.0, "constant")
                             late_seen = driver.late_cycles
                             core.reset_driver()
                         except Exception as error:  # any driver failure: stay safe, say why

@@ -16,7 +16,10 @@ between ``set_time`` and ``send_columns``). Entities:
 * the controller's insides (``runlog.INTERNAL_COLUMNS``): ``force/F_d1..2`` (N),
   ``switching/W_hat1..2`` (N), ``friction/f_hat1..2`` beside ``friction/true1..2`` (N, a
   simulator's truth), ``sliding/s1..2`` (mm/s), and ``arm/true_tip`` with
-  ``error/true_tip_mm`` (a simulator's tip); any other extra column under ``extra/NAME``.
+  ``error/true_tip_mm`` (a simulator's tip); any other extra column under ``extra/NAME``;
+* the tip load a console switched during the run (the sidecar's ``switched_load_at_start`` and
+  ``load_changes``): an event at each switch on ``events/load`` (a text log) and the load in
+  force over the run, ``load/grams`` (a step at each switch).
 
 One blueprint (``VIEWS``) puts every entity in a view, for recorded and live runs alike.
 
@@ -46,7 +49,8 @@ VIEWS = (("arm", ("arm",)), ("tip error (mm)", ("error",)),
          ("switching term W_hat (N)", ("switching",)),
          ("friction: f_hat and the truth (N)", ("friction",)),
          ("sliding variable s (mm/s)", ("sliding",)), ("q (mm), dq (mm/s)", ("q", "dq")),
-         ("other columns", ("extra",)))
+         ("tip load switched from a console (g)", ("load",)), ("other columns", ("extra",)))
+EVENTS = ("events", "events")  # (view name, entity root): the text log of the load switches
 # an internal column's entity and the factor to its unit there
 _INTERNAL_ENTITIES = {
     **{f"f_hat{k}": (f"friction/f_hat{k}", 1.0) for k in (1, 2)},
@@ -69,6 +73,7 @@ def export_run(run: RecordedRun, path: Path) -> Path:
              else f"{plant}: the plant's own backbone (its disks and tip, not the CC curve)")
     send_rows(recording, run.robot, run.t, run.q, run.tip, run.tip_desired, run.tensions,
               run.command, extras, run.dq, shape=shape, shape_label=label)
+    send_load_switches(recording, run.sidecar)
     recording.flush()
     recording.disconnect()
     return path
@@ -130,6 +135,33 @@ def send_rows(recording, robot, t: np.ndarray, q: np.ndarray, tip: np.ndarray,
             send(entity, finite, rr.Scalars.columns(scalars=values[finite]))
 
 
+def send_load_switches(recording, sidecar: dict) -> None:
+    """The tip load switches of a run's sidecar, on the timeline: a text event at each (and at
+    the start where a load was on already) on ``events/load``, and ``load/grams``, the load in
+    force, stepping at each. A run with no switch and no load at its start has neither."""
+    import rerun as rr
+
+    at_start = sidecar.get("switched_load_at_start")
+    changes = [c for c in sidecar.get("load_changes") or () if isinstance(c, dict)]
+    if at_start is None and not changes:
+        return
+    times, grams, texts = [0.0], [0.0 if at_start is None else float(at_start["grams"])], []
+    if at_start is not None:
+        texts.append(f"tip load {at_start['grams']:g} g ({at_start['mode']}) on from the start")
+    for change in changes:
+        times.append(float(change["t"]))
+        grams.append(float(change["grams"]))
+        texts.append(f"tip load {change['grams']:g} g ({change['mode']}) on" if change["grams"]
+                     else "tip load off")
+    nanoseconds = np.round(np.array(times) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+    recording.send_columns("load/grams", indexes=[rr.TimeColumn("time", duration=nanoseconds)],
+                           columns=rr.Scalars.columns(scalars=np.array(grams)))
+    event_times = nanoseconds if at_start is not None else nanoseconds[1:]
+    recording.send_columns("events/load",
+                           indexes=[rr.TimeColumn("time", duration=event_times)],
+                           columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts)))
+
+
 def _blueprint():
     import rerun.blueprint as rrb
 
@@ -137,8 +169,11 @@ def _blueprint():
     plots = [rrb.TimeSeriesView(name=name, origin="/",
                                 contents=[f"+ /{root}/**" for root in roots])
              for name, roots in series]
+    events_name, events_root = EVENTS
     return rrb.Blueprint(rrb.Horizontal(
-        rrb.Spatial3DView(origin="arm", name=arm_name),
+        rrb.Vertical(rrb.Spatial3DView(origin="arm", name=arm_name),
+                     rrb.TextLogView(origin=events_root, name=events_name),
+                     row_shares=[4, 1]),
         rrb.Grid(*plots), column_shares=[2, 3]))
 
 

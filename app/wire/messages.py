@@ -1,6 +1,6 @@
 """The bus protocol between the control core and its consoles: every message, defined once.
 
-Protocol ``tdcr-bus/3``. Messages are msgpack-encoded msgspec structs, tagged by type, and
+Protocol ``tdcr-bus/4``. Messages are msgpack-encoded msgspec structs, tagged by type, and
 carry the protocol version; a peer refuses a message of another version or of an unknown type
 with :class:`ProtocolError` (naming the key, the type and the version) rather than guessing.
 Units are SI and frames those of CONVENTIONS.md.
@@ -33,9 +33,11 @@ from typing import Union
 import msgspec
 
 PROTOCOL = "tdcr-bus"
-VERSION = 3  # 2: State.force and State.true_friction; commands name their console; control
+VERSION = 4  # 2: State.force and State.true_friction; commands name their console; control
 # 3: State.backbone (optional: a plant whose arm is not the CC curve of q, e.g. MuJoCo);
 # Status.lateness_ms; the emergency stop on a key of its own (ARM/estop)
+# 4: Status.load (the tip load in force) and Status.message_age (a new field is refused by a
+# tdcr-bus/3 peer, whose structs forbid unknown fields: hence the bump)
 
 Pair = tuple[float, float]
 Quad = tuple[float, float, float, float]
@@ -86,6 +88,13 @@ class State(_Message, tag="state"):
     backbone: tuple[Pose, ...] | None = None
 
 
+class Load(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A simulator's tip load in force (``SetLoad``'s): ``grams`` (0: none) and how it hangs."""
+
+    grams: float = 0.0
+    mode: str = "constant"
+
+
 class Status(_Message, tag="status"):
     """The core's configuration and health."""
 
@@ -102,6 +111,9 @@ class Status(_Message, tag="status"):
     recording: str = ""  # the run log being written, "" when none
     message: str = ""  # why the last transition happened (errors in full)
     operator: str = ""  # the console in control (its liveliness name), "" when none
+    # s between the message being said and this status (a console ages it from there on)
+    message_age: float = 0.0
+    load: Load | None = None  # the tip load in force; None: the driver has none to switch
 
 
 # -- consoles -> core ------------------------------------------------------------------------
