@@ -444,11 +444,11 @@ def _console(args: argparse.Namespace) -> int:
 
 
 CORE_START_TIMEOUT = 180.0  # s: the first start compiles the kernels
-# what a console and its core say while the core loads its kernels (compiled, on a 2-core
-# machine, in about 20 s on the first start after an install; loaded from numba's cache in a
-# few seconds afterwards)
+# what a console and its core say while the core loads its kernels (compiled on the first
+# start after an install: 74 s at a load average of 17 on 2 cores, `python
+# bench/cold_start.py`; loaded from numba's cache in seconds afterwards)
 KERNELS = ("loading the control kernels (the first start after an install compiles them: "
-           "about 20 s)")
+           "a minute or two)")
 STARTING = f"the control core is starting: {KERNELS}"
 SHUTDOWN_LIMIT = 15.0  # s a console may take to stop once told to, before it is ended
 

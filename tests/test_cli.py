@@ -3,6 +3,7 @@
 import pytest
 
 from app.cli import main
+from control_core import CONTROLLER_KINDS
 
 
 def test_track_prints_a_table_row(capsys):
@@ -143,3 +144,62 @@ def test_two_sigterms_a_few_ms_apart_stop_the_console_and_its_core_cleanly(tmp_p
         subprocess.run(["pkill", "-9", "-f", f"app.cli core --listen {bus} "],
                        capture_output=True)
         stop(process)
+
+
+def test_a_bad_option_is_one_line_without_the_usage(capsys):
+    """`tdcr core --rate 5000` printed seven lines of usage before the one that matters."""
+    with pytest.raises(SystemExit) as exit_:
+        main(["core", "--rate", "5000"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2
+    assert err.splitlines() == ["tdcr core: error: argument --rate: must be a rate in [1, 1000] "
+                                "Hz, got 5000", "(`tdcr core --help` lists the options)"]
+
+
+def test_a_station_name_with_characters_a_bus_key_cannot_have_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        main(["console", "--name", "bench 3/*"])
+    assert "a station name is 1-64 letters, digits and _ . @ -" in capsys.readouterr().err
+
+
+def test_the_readme_says_how_many_rows_tdcr_track_prints(capsys):
+    """One row per default controller; the README's line for `tdcr track` says how many."""
+    from pathlib import Path
+
+    from app.cli import build_parser
+
+    defaults = build_parser().parse_args(["track"]).controllers
+    assert main(["track", "--period", "6", "--cycles", "1"]) == 0
+    rows = [line.split()[0] for line in capsys.readouterr().out.splitlines()
+            if line.split() and line.split()[0] in CONTROLLER_NAMES]
+    assert rows == defaults
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    said = readme[readme.index("tdcr track                           #"):]
+    said = said[:said.index("tdcr experiment all")]
+    words = {1: "one row", 2: "two rows", 3: "three rows", 4: "four rows"}
+    assert words[len(defaults)] in said and all(name in said for name in defaults)
+
+
+CONTROLLER_NAMES = CONTROLLER_KINDS
+
+
+def test_the_core_says_what_it_does_while_its_kernels_load(tmp_path):
+    """A cold start said nothing for ~20 s: the core's first line says it is loading (or on
+    the first start after an install compiling) its kernels, before it takes that time."""
+    import subprocess
+    import sys
+
+    from processes import free_port, stop
+
+    core = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "core", "--listen",
+         f"tcp/127.0.0.1:{free_port()}", "--plant", "ideal", "--record", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = [core.stdout.readline() for _ in range(3)]
+    finally:
+        stop(core)
+    assert lines[0].startswith("control core: loading the control kernels (the first start "
+                               "after an install compiles them: a minute or two)..."), lines
+    assert lines[1].startswith("control core: kernels ready in "), lines
+    assert lines[2].startswith("control core: experiment on "), lines

@@ -1,5 +1,6 @@
 """The console's page from what arrives on the bus (no browser: the viser handles' data)."""
 
+import re
 import time
 
 import numpy as np
@@ -7,7 +8,7 @@ import pytest
 
 from app.wire.bus import MemoryBus
 from app.console.console import Console
-from app.wire.messages import State, Status, encode, keys
+from app.wire.messages import Load, Mode, State, Status, encode, keys
 from control_core import load_robot
 from control_core.kinematics import tip_position
 from processes import free_port
@@ -238,3 +239,142 @@ def test_disk_quaternions_become_the_rotations_they_stand_for():
     expected = np.array([tf.SO3(w).as_matrix() for w in wxyzs])
     np.testing.assert_allclose(_rotations(wxyzs), expected, atol=1e-12)
     np.testing.assert_allclose(_rotations(_quaternions(expected)), expected, atol=1e-12)
+
+
+def enabled(console) -> dict[str, bool]:
+    """Which of the page's controls an operator can press."""
+    controls = {"take": console.take_button, "release": console.release_button,
+                "start": console.start_button, "stop": console.stop_button,
+                "jog": console.jog_button, "reset": console.reset_button,
+                "load": console.apply_load, "controller": console.controller}
+    return {name: not control.disabled for name, control in controls.items()}
+
+
+@pytest.mark.parametrize("mode, allowed", [
+    (Mode.IDLE, {"start", "jog"}), (Mode.HOLD, {"start", "jog"}),
+    (Mode.APPROACH, {"stop", "jog"}), (Mode.RUNNING, {"stop", "jog"}),
+    (Mode.RELAXED, {"reset"}), (Mode.FAULT, {"reset"})])
+def test_in_control_only_what_the_mode_takes_is_enabled(page, mode, allowed):
+    """What the core would refuse in a mode is disabled (the core's own rules,
+    app.live.core); Apply load only where the driver has a load to switch."""
+    console, bus = page
+    bus.publish(NAMES["status"], encode(Status(mode=mode, operator=console.id, load=Load())))
+    expected = {name: name in allowed | {"release", "load"} for name in enabled(console)}
+    expected["controller"] = "start" in allowed  # a Start's settings go with it
+    until(lambda: enabled(console) == expected, f"the controls of {mode.value}")
+    bus.publish(NAMES["status"], encode(Status(mode=mode, operator=console.id, load=None)))
+    until(lambda: not enabled(console)["load"], "no load to apply on a rig")
+
+
+def test_a_watcher_and_a_console_without_a_core_have_their_controls_off(page):
+    console, bus = page
+    bus.publish(NAMES["status"], encode(Status(mode=Mode.IDLE, operator="alice@ws1",
+                                               load=Load())))
+    until(lambda: "station `alice@ws1` is in control" in console.control_text.content,
+          "who is in control")
+    assert f"this station: `{console.id}`" in console.control_text.content
+    assert enabled(console) == {"take": True, **{k: False for k in enabled(console) if k != "take"}}
+    bus.publish(NAMES["status"], encode(Status(mode=Mode.IDLE, operator=console.id)))
+    until(lambda: console.control_text.content.startswith("**you are in control**"),
+          "this station in control")
+    lonely = Console(ROBOT, MemoryBus(), port=free_port())  # no core on its bus
+    try:
+        lonely.starting = "the control core is starting: loading the control kernels"
+        until(lambda: "loading the control kernels" in lonely.status_text.content,
+              "what the core is doing")
+        assert "the controls are off until it is on the bus" in lonely.status_text.content
+        assert not any(enabled(lonely).values())  # Take control too
+        lonely.starting = None
+        until(lambda: "not connected" in lonely.status_text.content, "no core")
+    finally:
+        lonely.close()
+
+
+def test_a_station_is_named_user_at_host_and_a_taken_name_is_refused():
+    import getpass
+    import socket
+
+    bus = MemoryBus()
+    first = Console(ROBOT, bus, port=free_port())
+    try:
+        assert first.id == f"{getpass.getuser()}@{socket.gethostname()}"[:60]
+        second = Console(ROBOT, MemoryBus(bus.hub), port=free_port())  # same user, same host
+        try:
+            assert second.id == first.id + "-2"
+        finally:
+            second.close()
+        MemoryBus(bus.hub).declare_alive(NAMES["alive_console"] + "/bench-3")
+        with pytest.raises(ValueError, match="a console named 'bench-3' is on the bus already"):
+            Console(ROBOT, MemoryBus(bus.hub), port=free_port(), name="bench-3")
+        with pytest.raises(ValueError, match="a station name is 1-64 letters"):
+            Console(ROBOT, MemoryBus(bus.hub), port=free_port(), name="bench 3*")
+    finally:
+        first.close()
+
+
+def test_the_message_is_time_stamped_and_ages(page):
+    """A new viewer is not greeted by an old refusal as if it were news."""
+    console, bus = page
+    bus.publish(NAMES["status"], encode(Status(message="reset refused in idle",
+                                               message_age=2.0)))
+    until(lambda: "reset refused in idle" in console.status_text.content, "the message")
+    stamp = time.strftime("%H:%M:%S", time.localtime(time.time() - 2.0))
+    assert re.search(r"\d\d:\d\d:\d\d, \d s ago: reset refused in idle",
+                     console.status_text.content), console.status_text.content
+    assert stamp[:5] in console.status_text.content
+    bus.publish(NAMES["status"], encode(Status(message="reset refused in idle",
+                                               message_age=600.0)))
+    until(lambda: "*last message, " in console.status_text.content, "the message aged")
+    assert "(10 min ago): reset refused in idle*" in console.status_text.content
+
+
+def test_the_load_in_force_is_shown_in_the_page_and_the_status(page):
+    console, bus = page
+    bus.publish(NAMES["status"], encode(Status(load=Load(grams=50.0, mode="pulley"))))
+    until(lambda: console.load_text.content == "in force: **50 g (pulley)**", "the load")
+    assert "tip load: **50 g (pulley)**" in console.status_text.content
+    bus.publish(NAMES["status"], encode(Status(load=Load())))
+    until(lambda: console.load_text.content == "in force: **no load**", "no load")
+
+
+def test_plots_show_their_latest_values_against_the_run_s_time(page):
+    """A legend that reads "--" until hovered says nothing: each plot's latest values are in
+    the line below it, and while a run is on its x axis is the run's time."""
+    console, bus = page
+    for k in range(30):
+        bus.publish(NAMES["state"], encode(State(
+            seq=k, t=100.0 + k / 60, tip_desired=(0.0, 0.0), run_time=k / 60 - 0.25,
+            tensions=(1.0, 2.5, 3.0, 4.0), force=(0.5, -0.25))))
+    until(lambda: "T2 2.5" in console.tension_latest.content, "the latest tensions")
+    assert console.tension_latest.content == ("run time 0.2 s: T1 1, T2 2.5, T3 3, T4 4 N")
+    assert console.force_latest.content.endswith("F_d1 0.5, F_d2 -0.25 N")
+    t = console.tension_plot.data[0]
+    assert t[0] == pytest.approx(-0.25) and t[-1] == pytest.approx(29 / 60 - 0.25)
+    for plot in (console.error_plot, console.tension_plot, console.force_plot,
+                 console.switching_plot, console.friction_plot, console.sliding_plot):
+        assert plot.legend == {"live": False}  # (its values: "--" until hovered)
+        assert plot.padding[0] > 0  # room above the top y label (it was clipped)
+    bus.publish(NAMES["state"], encode(State(seq=40, t=101.0, tip_desired=(0.0, 0.0))))
+    until(lambda: "since the core started" in console.tension_latest.content, "the core's t")
+
+
+def test_the_simulators_friction_is_not_drawn_in_f_hats_colours(page):
+    from app.console.console import _friction_series
+
+    series = _friction_series(True)
+    estimates = {s["stroke"] for s in series if s["label"].startswith("f_hat")}
+    truths = {s["stroke"] for s in series if s["label"].startswith("true f")}
+    assert len(estimates) == len(truths) == 2 and not estimates & truths
+
+
+def test_the_first_camera_looks_across_the_arm_not_along_it(page):
+    """Seen along its axis the straight arm was a stub inside its disks: the initial camera
+    looks at the arm's middle from well off its axis, far enough back to frame it."""
+    console, _ = page
+    camera = console.server.initial_camera
+    view = np.asarray(camera.look_at) - np.asarray(camera.position)
+    length = ROBOT.L + ROBOT.H
+    off_axis = np.degrees(np.arccos(abs(view[2]) / np.linalg.norm(view)))
+    assert off_axis > 45.0
+    assert np.linalg.norm(view) > 2.0 * length
+    assert view[1] < 0.0 and abs(view[0]) > 0.3 * np.linalg.norm(view)  # above, aside: 3/4

@@ -30,7 +30,7 @@ def console(tmp_path):
     port, bus = free_port(), f"tcp/127.0.0.1:{free_port()}"
     process = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "console", "--port", str(port), "--bus", bus,
-         "--plant", "ideal", "--record", str(tmp_path / "runs")],
+         "--plant", "ideal", "--record", str(tmp_path / "runs"), "--name", "station-a"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         yield process, f"http://127.0.0.1:{port}", tmp_path / "runs", bus
@@ -57,7 +57,8 @@ def test_operator_starts_a_run_and_stops_it_from_the_page(console):
     second_port = free_port()
     second = subprocess.Popen(  # a further console on the running core (no core of its own)
         [sys.executable, "-m", "app.cli", "console", "--no-core", "--port", str(second_port),
-         "--bus", bus], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+         "--bus", bus, "--name", "station-b"], stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT)
     second_url = f"http://127.0.0.1:{second_port}"
     try:
         _operate(process, url, runs, second_url, bus)
@@ -130,7 +131,7 @@ def _operate(process, url, runs, second_url, bus):
         browser = p.chromium.launch(executable_path=CHROMIUM, args=[
             "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
         try:
-            page = browser.new_page()
+            page = browser.new_page(viewport={"width": 1400, "height": 1500})  # a laptop's
             opened(page, url)
             # the status line starts with the mode in capitals (case-sensitive: the page also
             # says "WebGL is running in software mode")
@@ -140,13 +141,26 @@ def _operate(process, url, runs, second_url, bus):
             mode("IDLE", 300_000)
             start = page.get_by_role("button", name="Start")
             assert start.is_disabled()  # no console in control yet
-            page.get_by_role("button", name="Take control").click()
-            page.get_by_text("this console is in control").wait_for(timeout=60_000)
+            # the core's message, time-stamped on this machine's clock and aged
+            page.get_by_text(re.compile(r"^\d\d:\d\d:\d\d, \d+ s ago: started")).wait_for(
+                timeout=60_000)
+            page.get_by_text("this station: station-a").first.wait_for(timeout=60_000)
+            page.get_by_role("button", name="Take control").click(timeout=300_000)
+            page.get_by_text("you are in control").wait_for(timeout=60_000)
+            # in IDLE only what IDLE takes: Start, Jog; not Stop, not Reset
+            playwright.expect(start).to_be_enabled(timeout=60_000)
+            assert page.get_by_role("button", name="Stop").is_disabled()
+            assert page.get_by_role("button", name="Reset").is_disabled()
+            assert page.get_by_role("button", name="Jog to offset").is_enabled()
+            assert page.get_by_role("button", name="Take control").is_disabled()
+            page.get_by_text("in force: no load").wait_for(timeout=60_000)
             # a second console on the same core, in a second browser: it watches
             watcher = browser.new_page()
             opened(watcher, second_url)
-            watcher.get_by_text(re.compile(r"^console \w+ is in control")).first.wait_for(
+            watcher.get_by_text(re.compile(r"^station station-a is in control")).first.wait_for(
                 timeout=120_000)
+            watcher.get_by_text(re.compile(r"this station: station-b")).first.wait_for(
+                timeout=60_000)
             assert watcher.get_by_role("button", name="Start").is_disabled()
             assert watcher.get_by_role("button", name="Take control").is_enabled()
             assert watcher.get_by_role("button", name="Release control").is_disabled()
@@ -156,8 +170,13 @@ def _operate(process, url, runs, second_url, bus):
             # (enabled by the same redraw that said so, but its message may arrive later)
             playwright.expect(start).to_be_enabled(timeout=60_000)
             assert page.get_by_role("button", name="Release control").is_enabled()
-            start.click()
+            start.click(timeout=300_000)
             mode("RUNNING", 120_000)
+            playwright.expect(page.get_by_role("button", name="Stop")).to_be_enabled(
+                timeout=60_000)
+            assert start.is_disabled()  # (a Start is refused while running)
+            # each plot's latest values below it, against the run's own time
+            page.get_by_text(re.compile(r"^run time \d+\.\d s: T1 ")).wait_for(timeout=60_000)
             # the controller's insides, from the page's own charts (viser's uPlot testpoints):
             # every plot has data over the same window, and the adaptive terms move
             page.wait_for_function(PLOTTED, arg=[INSIDES, 120], timeout=120_000)
@@ -171,7 +190,8 @@ def _operate(process, url, runs, second_url, bus):
             switching = INSIDES[0]
             before = max(abs(v) for series in charts[switching][1:] for v in series)
             choose(page, "Tip load", "100 g")
-            page.get_by_role("button", name="Apply load").click()
+            page.get_by_role("button", name="Apply load").click(timeout=300_000)
+            page.get_by_text("in force: 100 g (constant)").wait_for(timeout=60_000)
             page.wait_for_function(GROWN, arg=[switching, 3.0 * before], timeout=120_000)
             page.screenshot(path=str(SCREENSHOTS / "running.png"), full_page=True,
                                   timeout=180_000)
@@ -181,14 +201,20 @@ def _operate(process, url, runs, second_url, bus):
             # still swings at up to about 20 mm/s 2 s after the stop (the damping ratio falls as
             # 1 / sqrt(m) with the payload): that stop is not what this checks.
             choose(page, "Tip load", "0 g")
-            page.get_by_role("button", name="Apply load").click()
+            page.get_by_role("button", name="Apply load").click(timeout=300_000)
             page.get_by_text(re.compile(r"load off from t = ")).first.wait_for(timeout=120_000)
+            page.get_by_text("in force: no load").wait_for(timeout=60_000)
             stopping, rest = tip_speeds_after(
                 bus, page.get_by_role("button", name="EMERGENCY STOP").click)
             assert stopping.max() > 5e-3  # it was moving (the check below can fail)
             assert rest.size > 60 and rest.max() < 1e-3, rest.max()
             mode("RELAXED", 60_000)
-            page.get_by_role("button", name="Reset").click()
+            reset = page.get_by_role("button", name="Reset")
+            playwright.expect(reset).to_be_enabled(timeout=60_000)  # after the E-stop only
+            assert start.is_disabled() and page.get_by_role("button", name="Stop").is_disabled()
+            assert page.get_by_role("button", name="Jog to offset").is_disabled()
+            page.screenshot(path=str(SCREENSHOTS / "relaxed.png"), timeout=180_000)
+            reset.click(timeout=300_000)
             mode("IDLE", 60_000)
         except Exception:  # what the page said when it failed, for whoever reads the log
             print("page text at the failure:\n" + page.inner_text("body")[:3000])

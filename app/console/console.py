@@ -20,10 +20,12 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import getpass
+import re
+import socket
 import sys
 import threading
 import time
-import uuid
 
 import msgspec
 import numpy as np
@@ -34,9 +36,9 @@ from control_core.trajectory_files import bundled_trajectories, read_trajectory_
 
 from app.wire.bus import Bus
 from app.console.history import History
-from app.wire.messages import (Command, EmergencyStop, Jog, Mode, ProtocolError, ReleaseControl,
-                               Reset, SetLoad, Start, State, Status, Stop, TakeControl, decode,
-                               encode, keys)
+from app.wire.messages import (CONSOLE_NAME, Command, EmergencyStop, Jog, Load, Mode,
+                               ProtocolError, ReleaseControl, Reset, SetLoad, Start, State,
+                               Status, Stop, TakeControl, decode, encode, keys)
 
 WINDOW_S = 10.0  # s of history the plots show, until the operator picks another window
 MAX_WINDOW_S = 60.0  # s of history kept
@@ -46,22 +48,43 @@ TIME, TRACKED, MODEL = 0, 1, 2
 TENSIONS, FORCE, SWITCHING, F_HAT, TRUE_F, SURFACE = (slice(3, 7), slice(7, 9), slice(9, 11),
                                                       slice(11, 13), slice(13, 15),
                                                       slice(15, 17))
+# the initial camera and the point it looks at, in arm lengths (L + H): the arm's middle seen
+# from 3.5 lengths away (the side panels cover much of the page), 70 degrees off its axis from
+# the tip's side, between the x-z and y-z bending planes (35 degrees above x-z, from -x: the
+# base on the left of the view, the tip on its right)
+CAMERA_AT = np.array([0.0, 0.0, 0.5])
+CAMERA_FROM = CAMERA_AT + 3.5 * np.array([-np.sin(np.radians(70.0)) * np.cos(np.radians(35.0)),
+                                          np.sin(np.radians(70.0)) * np.sin(np.radians(35.0)),
+                                          np.cos(np.radians(70.0))])
 DISKS = 12  # spacer disks drawn (a drawing choice: the model has none)
 TENSION_RED = 15.0  # N: a tendon at this tension or more is drawn red
 SLACK, TAUT = np.array([170.0, 170.0, 170.0]), np.array([220.0, 40.0, 40.0])
 STALE_AFTER = 0.5  # s without a state from a live core: the page says the arm shown is old
 ERROR_TITLE = "tracking error (mm)"
 TRAJECTORIES = bundled_trajectories()
+MESSAGE_FRESH = 30.0  # s: an older status message is shown as an earlier one
+PADDING = (14, 24, 0, 0)  # px about a plot (top, right, bottom, left): room for the top y label
+ASPECT = 2.4  # a plot's width over its height
+INSIDES_WIDTH = 440  # px of the insides' panel: four plots in view on a laptop's screen
+# the modes in which the core takes each command (app.live.core): the rest are disabled
+STARTS_IN = (Mode.IDLE, Mode.HOLD)
+STOPS_IN = (Mode.RUNNING, Mode.APPROACH)
+JOGS_IN = (Mode.IDLE, Mode.APPROACH, Mode.RUNNING, Mode.HOLD)
+RESETS_IN = (Mode.RELAXED, Mode.FAULT)
 
 
 class Console:
     def __init__(self, robot: Robot, bus: Bus, *, host: str = "127.0.0.1", port: int = 8080,
-                 arm: str = "tdcr", redraw_hz: float = 20.0, rerun_port: int | None = None
-                 ) -> None:
+                 arm: str = "tdcr", redraw_hz: float = 20.0, rerun_port: int | None = None,
+                 name: str | None = None) -> None:
+        """``name``: this operator station's, on the bus (its token, its commands) and in every
+        page; None: user@host, or user@host-2, -3... where a console of that name is on the
+        bus already. A ``name`` taken on the bus is refused (ValueError)."""
         import viser
 
         self.robot, self.bus, self.names = robot, bus, keys(arm)
-        self.id = uuid.uuid4().hex[:8]  # its name on the bus: its token, and in its commands
+        self.id = station_name(bus, self.names["alive_console"], name)
+        self.starting: str | None = None  # what the page says until a core is on the bus
         self.rerun = None
         if rerun_port is not None:  # states streamed to a Rerun viewer as they arrive
             from app.records.rerun_sink import LiveStream
@@ -72,6 +95,8 @@ class Console:
         self._state_arrived = 0.0  # monotonic time of the latest state
         self._last_tip: tuple[float, float] | None = None  # the latest tracker sample
         self._status: Status | None = None
+        self._said_at = 0.0  # when the status's message was said (time.time())
+        self._latest_shown = 0.0  # monotonic time the latest values were last written
         # the columns of every state (TIME ... SURFACE), MAX_WINDOW_S of them at up to 1 kHz
         self._history = History(int(MAX_WINDOW_S * 1000), SURFACE.stop)
         self._trail: collections.deque[np.ndarray] = collections.deque(
@@ -100,12 +125,14 @@ class Console:
         scene = self.server.scene
         scene.set_up_direction("+y")  # CONVENTIONS.md: gravity along -y
         length = self.robot.L + self.robot.H
-        # a floor below the workspace, and a camera that frames the arm from the side and above
+        # a floor below the workspace, and a three-quarter view of the arm: from its side (the
+        # backbone along z shows its whole length, not a stub inside the disks as seen along
+        # it), above and between the x-z and y-z bending planes
         scene.add_grid("/grid", width=2 * length, height=2 * length, plane="xz",
                        cell_size=0.01, section_size=0.05, position=(0.0, -0.6 * length, 0.0))
         camera = self.server.initial_camera
-        camera.position = (0.45 * length, 0.55 * length, 2.3 * length)
-        camera.look_at = (0.0, 0.0, 0.75 * length)
+        camera.position = CAMERA_FROM * length
+        camera.look_at = CAMERA_AT * length
         camera.up = (0.0, 1.0, 0.0)
         # the backbone, its spacer disks, and the four tendons through them, coloured by their
         # measured tension (grey: slack, red: TENSION_RED N or more)
@@ -136,11 +163,39 @@ class Console:
 
     def _build_gui(self) -> None:
         gui = self.server.gui
+        gui.configure_theme(control_width="large")  # the plots need the width
+        # on top of every tab: the status, who is in control, and the emergency stop
         self.status_text = gui.add_markdown("**waiting for the control core...**")
+        self.control_text = gui.add_markdown(_control_markdown("", self.id))
+        estop = gui.add_button("EMERGENCY STOP", color="red")
+        self._build_controls()
+        self._build_main_plots()
+        # the insides in a panel of their own, docked on the left, all in view at once (in the
+        # control panel they were below its fold); the operator may move it
+        panel = gui.add_panel()
+        self._insides = panel.add_tab("Controller insides")
+        with self._insides:
+            self._build_insides()
+        panel.dock_left()
+        panel.set_width(INSIDES_WIDTH)
+        # what each control needs to be enabled (the emergency stop: always, from every
+        # console): in control, and a mode in which the core takes it
+        starts = (self.controller, self.trajectory, self.period, self.cycles, self.smooth,
+                  self.start_button)
+        self._needs: tuple = (
+            *((control, "start") for control in starts), (self.stop_button, "stop"),
+            (self.jog, "jog"), (self.jog_button, "jog"), (self.reset_button, "reset"),
+            (self.load_grams, "load"), (self.load_mode, "load"), (self.apply_load, "load"),
+            (self.release_button, "release"), (self.take_button, "take"))
+        self._disabled: list[bool | None] = [None] * len(self._needs)
+        self._set_controls(None, None)
+        estop.on_click(lambda _: self.send(EmergencyStop()))
+
+    def _build_controls(self) -> None:
+        gui = self.server.gui
         with gui.add_folder("Control"):
-            self.control_text = gui.add_markdown("no console is in control")
-            take = gui.add_button("Take control")
-            release = gui.add_button("Release control")
+            take = self.take_button = gui.add_button("Take control")
+            release = self.release_button = gui.add_button("Release control")
         with gui.add_folder("Run"):
             self.controller = gui.add_dropdown("Controller", CONTROLLER_KINDS,
                                                initial_value=Start().controller)
@@ -156,15 +211,14 @@ class Console:
             self.smooth = gui.add_checkbox(
                 "Smooth", False, hint="the jerk-limited variant: the path through an FIR "
                                       "smoother, no jumps of velocity at its corners (Sec. 3.5)")
-            start = gui.add_button("Start", icon=None)
-            stop = gui.add_button("Stop")
-            self.start_button, self.stop_button = start, stop
+            start = self.start_button = gui.add_button("Start", icon=None)
+            stop = self.stop_button = gui.add_button("Stop")
         with gui.add_folder("Jog"):
             self.jog = gui.add_vector2("Offset (mm)", (0.0, 0.0), min=(-10.0, -10.0),
                                        max=(10.0, 10.0), step=0.5)
-            jog = gui.add_button("Jog to offset")
-            self.jog_button = jog
+            jog = self.jog_button = gui.add_button("Jog to offset")
         with gui.add_folder("Simulator load"):  # the paper's Figs. 9-10, switched live
+            self.load_text = gui.add_markdown(_load_markdown(None))
             self.load_grams = gui.add_dropdown("Tip load", ("0 g", "50 g", "100 g"),
                                                initial_value="0 g",
                                                hint="the simulator's only; the controller is "
@@ -172,53 +226,11 @@ class Console:
             self.load_mode = gui.add_dropdown("Hung", ("constant", "pulley"),
                                               initial_value="constant",
                                               hint="from the tip, or sideways through a pulley")
-            apply_load = gui.add_button("Apply load")
-        with gui.add_folder("Safety"):
-            estop = gui.add_button("EMERGENCY STOP", color="red")
-            reset = gui.add_button("Reset")
-            self.reset_button = reset
-        # what only the console in control may use (the emergency stop: every console)
-        self._controls = (self.controller, self.trajectory, self.period, self.cycles,
-                          self.smooth, start,
-                          stop, self.jog, jog, reset, self.load_grams, self.load_mode,
-                          apply_load, release)
-        self._in_control: bool | None = None
-        self._set_controls(False)
-        seconds = {"x": {"time": False}}  # t is seconds of the run, not a clock time
-        # the tracked tip's error is the true one; the model's tip from the encoders' q (Eq. 2)
-        # is shown beside it, so a rig without a tracker has an error plot too, and the gap
-        # between the two is what the kinematic model misses
-        self._tracker_shown = False
-        self.error_plot = gui.add_uplot(
-            data=(np.zeros(1), np.zeros(1), np.zeros(1)), series=_error_series_config(False),
-            title=ERROR_TITLE, aspect=2.0, scales=seconds)
-        self.tension_plot = gui.add_uplot(
-            data=(np.zeros(1),) + tuple(np.zeros(1) for _ in range(4)),
-            series=({"label": "t (s)"}, {"label": "T1", "stroke": "red"},
-                    {"label": "T2", "stroke": "green"}, {"label": "T3", "stroke": "blue"},
-                    {"label": "T4", "stroke": "orange"}),
-            title="tensions (N)", aspect=2.0, scales=seconds)
-        with gui.add_folder("Controller insides") as self._insides:
-            self.window = gui.add_slider(
-                "Plot window (s)", min=2.0, max=MAX_WINDOW_S, step=1.0, initial_value=WINDOW_S,
-                hint="the time every plot shows, up to the latest state")
-            self.force_plot = gui.add_uplot(
-                data=(np.zeros(1), np.zeros(1), np.zeros(1)),
-                series=_pair_series("F_d"), title="F_d (N), the force before Eq. 12",
-                aspect=2.0, scales=seconds)
-            self.switching_plot = gui.add_uplot(
-                data=(np.zeros(1), np.zeros(1), np.zeros(1)),
-                series=_pair_series("W"), title="switching term W_hat, SMC: W sgn(s) (N)",
-                aspect=2.0, scales=seconds)
-            self._truth_shown = False
-            self.friction_plot = gui.add_uplot(
-                data=(np.zeros(1),) * 3, series=_friction_series(False),
-                title="friction estimate f_hat (N)", aspect=2.0, scales=seconds)
-            self.sliding_plot = gui.add_uplot(
-                data=(np.zeros(1), np.zeros(1), np.zeros(1)),
-                series=_pair_series("s"), title="sliding variable s (mm/s)", aspect=2.0,
-                scales=seconds)
-
+            apply_load = self.apply_load = gui.add_button("Apply load")
+        with gui.add_folder("After a stop"):
+            reset = self.reset_button = gui.add_button(
+                "Reset", hint="after an emergency stop or a fault: back to the straight arm, "
+                              "the tip load off")
         start.on_click(lambda _: self.send(Start(
             controller=self.controller.value, trajectory=self.trajectory.value,
             period=float(self.period.value), cycles=int(self.cycles.value),
@@ -226,12 +238,50 @@ class Console:
         stop.on_click(lambda _: self.send(Stop()))
         jog.on_click(lambda _: self.send(Jog(dx=self.jog.value[0] * 1e-3,
                                              dy=self.jog.value[1] * 1e-3)))
-        estop.on_click(lambda _: self.send(EmergencyStop()))
         reset.on_click(lambda _: self.send(Reset()))
         apply_load.on_click(lambda _: self.send(SetLoad(
             grams=float(self.load_grams.value.split()[0]), mode=self.load_mode.value)))
         take.on_click(lambda _: self.send(TakeControl()))
         release.on_click(lambda _: self.send(ReleaseControl()))
+
+    def _plot(self, series: tuple[dict, ...], title: str):
+        """A live plot of ``len(series) - 1`` curves against time, its legend the curves' names
+        (the latest values are in its last line: a live legend reads "--" until hovered)."""
+        return self.server.gui.add_uplot(
+            data=(np.zeros(1),) * len(series), series=series, title=title, aspect=ASPECT,
+            scales={"x": {"time": False}},  # t is seconds, not a clock time
+            axes=({}, {"size": 44}), legend={"live": False}, padding=PADDING)
+
+    def _build_main_plots(self) -> None:
+        gui = self.server.gui
+        self.window = gui.add_slider(
+            "Plot window (s)", min=2.0, max=MAX_WINDOW_S, step=1.0, initial_value=WINDOW_S,
+            hint="the time every plot shows (these and the controller's insides), up to the "
+                 "latest state")
+        # the tracked tip's error is the true one; the model's tip from the encoders' q (Eq. 2)
+        # is shown beside it, so a rig without a tracker has an error plot too, and the gap
+        # between the two is what the kinematic model misses
+        self._tracker_shown = False
+        self.error_plot = self._plot(_error_series_config(False), ERROR_TITLE)
+        self.error_latest = gui.add_markdown("")
+        self.tension_plot = self._plot(
+            ({"label": "t (s)"}, {"label": "T1", "stroke": "red"},
+             {"label": "T2", "stroke": "green"}, {"label": "T3", "stroke": "blue"},
+             {"label": "T4", "stroke": "orange"}), "tensions (N)")
+        self.tension_latest = gui.add_markdown("")
+
+    def _build_insides(self) -> None:
+        gui = self.server.gui
+        self.force_plot = self._plot(_pair_series("F_d"), "F_d (N), the force before Eq. 12")
+        self.force_latest = gui.add_markdown("")
+        self.switching_plot = self._plot(_pair_series("W"),
+                                         "switching term W_hat, SMC: W sgn(s) (N)")
+        self.switching_latest = gui.add_markdown("")
+        self._truth_shown = False
+        self.friction_plot = self._plot(_friction_series(False), "friction estimate f_hat (N)")
+        self.friction_latest = gui.add_markdown("")
+        self.sliding_plot = self._plot(_pair_series("s"), "sliding variable s (mm/s)")
+        self.sliding_latest = gui.add_markdown("")
 
     # -- bus ---------------------------------------------------------------------------------
     def send(self, command: Command) -> None:
@@ -239,14 +289,23 @@ class Console:
         key = self.names["estop" if isinstance(command, EmergencyStop) else "command"]
         self.bus.publish(key, encode(msgspec.structs.replace(command, console=self.id)))
 
-    def _set_controls(self, in_control: bool) -> None:
-        """Enable what only the console in control may use, or disable it (only on a change:
-        every assignment is a message to every browser)."""
-        if in_control == self._in_control:
-            return
-        self._in_control = in_control
-        for control in self._controls:
-            control.disabled = not in_control
+    def _set_controls(self, status: Status | None, alive: bool) -> None:
+        """Enable what this console may use now, disable the rest (only on a change: every
+        assignment is a message to every browser): nothing while no core is on the bus; Take
+        control while this console is not in control (another's is asked to hand over, in the
+        status); the rest while in control, each in the modes the core takes it in."""
+        live = status is not None and alive
+        mine = live and status.operator == self.id
+        mode = status.mode if live else None
+        allowed = {"take": live and not mine, "release": mine,
+                   "start": mine and mode in STARTS_IN, "stop": mine and mode in STOPS_IN,
+                   "jog": mine and mode in JOGS_IN, "reset": mine and mode in RESETS_IN,
+                   "load": mine and status.load is not None}
+        for k, (control, need) in enumerate(self._needs):
+            disabled = not allowed[need]
+            if self._disabled[k] != disabled:
+                self._disabled[k] = disabled
+                control.disabled = disabled
 
     def _on_state(self, key: str, payload: bytes) -> None:
         try:
@@ -285,6 +344,8 @@ class Console:
         except ProtocolError as error:
             status = Status(mode=Mode.FAULT, message=f"console: {error}")
         with self._lock:
+            # on this machine's clock (the core's age of it, less the bus's milliseconds)
+            self._said_at = time.time() - status.message_age
             self._status = status
 
     def _on_core_alive(self, key: str, alive: bool) -> None:
@@ -316,12 +377,18 @@ class Console:
             history = self._history.window(float(self.window.value))
             trail = np.array(self._trail) if self._trail else None
         run_time = None if state is None else state.run_time
-        self.status_text.content = _status_markdown(status, alive, state_age, run_time)
+        said = None if status is None else self._said_at
+        text = _status_markdown(status, alive, state_age, run_time, said, self.starting)
+        if text != self.status_text.content:
+            self.status_text.content = text
         operator = status.operator if status is not None and alive else ""
-        self._set_controls(operator == self.id)
+        self._set_controls(status, alive)
         control = _control_markdown(operator, self.id)
         if control != self.control_text.content:
             self.control_text.content = control
+        load = _load_markdown(status.load if status is not None and alive else None)
+        if load != self.load_text.content:
+            self.load_text.content = load
         if self.rerun is not None:
             self.rerun.flush()
         if state is None:
@@ -360,7 +427,13 @@ class Console:
         stride = max(1, -(-len(history) // PLOT_POINTS))  # every n-th row of the window
         if errors is not None:
             errors = tuple(column[::stride] for column in errors)
-        history = history[::stride]
+        history = history[::stride].copy()
+        # the x axis: the run's own time while a run is on (its rows before the run start
+        # below 0), else the core's (s since it started)
+        offset = 0.0 if run_time is None else state.t - run_time
+        history[:, TIME] -= offset
+        if errors is not None:
+            errors = (errors[0] - offset, *errors[1:])
         tensions = history[np.all(np.isfinite(history[:, TENSIONS]), axis=1)]
         truth = bool(np.all(np.isfinite(history[:, TRUE_F])))  # a simulator says its friction
         # no reference in the window (RELAXED, FAULT): the last window stays, and says so
@@ -388,6 +461,35 @@ class Console:
                     title=("friction: f_hat and the simulator's (dashed) (N)" if truth
                            else "friction estimate f_hat (N)"))
             self.friction_plot.data = friction
+            now = time.monotonic()
+            if now - self._latest_shown >= LATEST_PERIOD:
+                self._latest_shown = now
+                self._show_latest(history, errors, tracked, run_time, truth)
+
+    def _show_latest(self, history: np.ndarray, errors, tracked: bool,
+                     run_time: float | None, truth: bool) -> None:
+        """Each plot's latest values, in the line below it."""
+        when = (f"run time {history[-1, TIME]:.1f} s" if run_time is not None
+                else f"t {history[-1, TIME]:.1f} s since the core started")
+        latest = history[-1]
+        if errors is None:
+            error = f"{when}: no reference"
+        else:
+            names = ("tracker", "model tip") if tracked else ("model tip",)
+            values = [errors[1][-1], errors[2][-1]] if tracked else [errors[2][-1]]
+            error = _latest(when, names, values, "mm")
+        lines = ((self.error_latest, error),
+                 (self.tension_latest, _latest(when, ("T1", "T2", "T3", "T4"),
+                                               latest[TENSIONS], "N")),
+                 (self.force_latest, _latest(when, ("F_d1", "F_d2"), latest[FORCE], "N")),
+                 (self.switching_latest, _latest(when, ("W1", "W2"), latest[SWITCHING], "N")),
+                 (self.sliding_latest, _latest(when, ("s1", "s2"), latest[SURFACE], "mm/s")),
+                 (self.friction_latest, _latest(
+                     when, ("f_hat1", "f_hat2") + (("true f1", "true f2") if truth else ()),
+                     latest[F_HAT.start:TRUE_F.stop if truth else F_HAT.stop], "N")))
+        for handle, text in lines:
+            if handle.content != text:
+                handle.content = text
 
     def _tendon_segments(self, q: np.ndarray, tensions: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray]:
@@ -407,7 +509,8 @@ class Console:
         new chart fits it to its data."""
         gui = self.server.gui
         keep = {"title": plot.title if title is None else title, "aspect": plot.aspect,
-                "scales": plot.scales, "order": plot.order}
+                "scales": plot.scales, "order": plot.order, "axes": plot.axes,
+                "legend": plot.legend, "padding": plot.padding}
         plot.remove()
         with folder if folder is not None else contextlib.nullcontext():
             return gui.add_uplot(data=data, series=series, **keep)
@@ -471,6 +574,14 @@ def _quaternions(rotations: np.ndarray) -> np.ndarray:
 
 
 _PAIR_COLOURS = ("red", "green")
+_TRUTH_COLOURS = ("darkorange", "royalblue")  # the simulator's friction: not f_hat's colours
+LATEST_PERIOD = 0.25  # s between two writes of the plots' latest values
+
+
+def _latest(when: str, names: tuple[str, ...], values, unit: str) -> str:
+    """A plot's latest values, as the line below it says them."""
+    shown = ", ".join(f"{name} {value:.3g}" for name, value in zip(names, values))
+    return f"{when}: {shown} {unit}"
 
 
 def _pair_series(name: str) -> tuple[dict, ...]:
@@ -482,8 +593,8 @@ def _friction_series(truth: bool) -> tuple[dict, ...]:
     estimate = _pair_series("f_hat")
     if not truth:
         return estimate
-    return estimate + tuple({"label": f"true f{k + 1}", "stroke": colour, "dash": (6.0, 4.0)}
-                            for k, colour in enumerate(_PAIR_COLOURS))
+    return estimate + tuple({"label": f"true f{k + 1} (dashed)", "stroke": colour,
+                             "dash": (6.0, 4.0)} for k, colour in enumerate(_TRUTH_COLOURS))
 
 
 def _error_series_config(tracked: bool) -> tuple[dict, ...]:
@@ -515,17 +626,50 @@ def _error_data(history: np.ndarray) -> tuple[tuple[np.ndarray, ...] | None, boo
 
 def _control_markdown(operator: str, me: str) -> str:
     if operator == me:
-        return "**this console is in control**"
+        return f"**you are in control** (this station: `{me}`)"
     if operator:
-        return (f"console `{operator}` is in control: this one watches (its controls are off; "
-                "the emergency stop works from every console)")
-    return "no console is in control: take control to run the arm"
+        return (f"**station `{operator}` is in control**: you watch (this station: `{me}`; "
+                "its controls are off, the emergency stop works from every station)")
+    return f"no station is in control: take control to run the arm (this station: `{me}`)"
+
+
+def _load_markdown(load: Load | None) -> str:
+    if load is None:
+        return "in force: none to switch (the simulator's only)"
+    if load.grams == 0.0:
+        return "in force: **no load**"
+    return f"in force: **{load.grams:g} g ({load.mode})**"
+
+
+def _age(seconds: float) -> str:
+    if seconds < 60.0:
+        return f"{seconds:.0f} s ago"
+    if seconds < 3600.0:
+        return f"{seconds / 60.0:.0f} min ago"
+    return f"{seconds / 3600.0:.1f} h ago"
+
+
+def _message_markdown(message: str, said_at: float | None) -> str:
+    """The core's last message, time-stamped (this machine's clock) and aged: one older than
+    ``MESSAGE_FRESH`` is shown as an earlier one, so a new viewer is not greeted by it as if
+    it were news."""
+    if said_at is None:
+        return message
+    age = max(time.time() - said_at, 0.0)
+    stamp = time.strftime("%H:%M:%S", time.localtime(said_at))
+    if age <= MESSAGE_FRESH:
+        return f"{stamp}, {_age(age)}: {message}"
+    return f"*last message, {stamp} ({_age(age)}): {message}*"
 
 
 def _status_markdown(status: Status | None, core_alive: bool,
-                     state_age: float | None = None, run_time: float | None = None) -> str:
+                     state_age: float | None = None, run_time: float | None = None,
+                     said_at: float | None = None, starting: str | None = None) -> str:
     if not core_alive:
-        return "**control core: not connected** (commands are not delivered)"
+        if starting is not None:
+            return f"**{starting}**  \nthe controls are off until it is on the bus"
+        return ("**control core: not connected** (commands are not delivered; the controls "
+                "are off)")
     if status is None:
         return "**control core connected**, waiting for its status"
     # a core that publishes no state (a rig's reset holding the arm, a stalled loop): the arm
@@ -537,12 +681,37 @@ def _status_markdown(status: Status | None, core_alive: bool,
                f"{status.lateness_ms[2]:.1f} ms)")
     late = (f", {status.late_cycles} missed cycle{'s' if status.late_cycles > 1 else ''} "
             f"since the core started{figures}" if status.late_cycles else "")
+    load = ("" if status.load is None else
+            f"  \ntip load: {_load_markdown(status.load)[len('in force: '):]}")
     recording = f"  \nrecording `{status.recording}`" if status.recording else ""
     if run_time is not None:  # the plots' time is the core's; the run's own clock is this
         recording += f"  \nrun time {run_time:.1f} s"
     return (f"**{status.mode.value.upper()}** - {status.robot} on {status.driver}, "
-            f"{status.controller} at {status.rate_hz:g} Hz{late}  \n{status.message}"
-            f"{recording}{stale}")
+            f"{status.controller} at {status.rate_hz:g} Hz{late}{load}  \n"
+            f"{_message_markdown(status.message, said_at)}{recording}{stale}")
+
+
+def station_name(bus: Bus, tokens: str, name: str | None) -> str:
+    """This console's name on the bus: ``name``, refused if a console of that name holds a
+    token under ``tokens`` already; None: user@host (characters a name cannot have as "_"),
+    with -2, -3... until one is free. (Two consoles starting at the same instant may still
+    pick the same one: the bus has no atomic claim of a name.)"""
+    taken = {key.rsplit("/", 1)[-1] for key in bus.alive_now(tokens + "/*")}
+    if name is not None:
+        if not re.fullmatch(CONSOLE_NAME, name):
+            raise ValueError(f"a station name is 1-64 letters, digits and _ . @ -, got "
+                             f"{name[:80]!r}")
+        if name in taken:
+            raise ValueError(f"a console named {name!r} is on the bus already: give this one "
+                             "another --name")
+        return name
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):  # no name for this uid (a container): the host says enough
+        user = "operator"
+    base = re.sub(r"[^A-Za-z0-9_.@-]", "_", f"{user}@{socket.gethostname()}")[:60]
+    candidates = [base] + [f"{base}-{k}" for k in range(2, 100)]
+    return next(c for c in candidates if c not in taken)
 
 
 def run_console(console: Console, stop: threading.Event | None = None) -> None:

@@ -47,6 +47,11 @@ class Bus(abc.ABC):
         including those that exist already."""
 
     @abc.abstractmethod
+    def alive_now(self, key: str) -> set[str]:
+        """The keys of the tokens under ``key`` now (a console asks it once, at its start, for
+        the names taken)."""
+
+    @abc.abstractmethod
     def close(self) -> None:
         """Withdraw the tokens and subscriptions; the bus is unusable afterwards."""
 
@@ -85,6 +90,10 @@ class MemoryBus(Bus):
             existing = [token for token in self.hub.tokens if _matches(key, token)]
         for token in existing:
             callback(token, True)
+
+    def alive_now(self, key: str) -> set[str]:
+        with self.hub.lock:
+            return {token for token in self.hub.tokens if _matches(key, token)}
 
     def close(self) -> None:
         for key in self._tokens:
@@ -183,6 +192,7 @@ def _small_text(path: Path, what: str) -> str:
 # saw its console "lost" at load averages of 5-9 on 2 cores (software-rendered pages, a second
 # console compiling its kernels), in three runs of four.
 LEASE_S = 3.0
+ALIVE_QUERY_S = 2.0  # s a liveliness query waits for the peers' answers, at most
 
 
 def zenoh_config(*, listen: str | None = None, connect: str | None = None,
@@ -293,6 +303,11 @@ class ZenohBus(Bus):
             callback(str(sample.key_expr), sample.kind == put)
         self._handles.append(
             self.session.liveliness().declare_subscriber(key, on_sample, history=True))
+
+    def alive_now(self, key: str) -> set[str]:
+        # a liveliness query: answered by the peers connected now, within ALIVE_QUERY_S
+        replies = self.session.liveliness().get(key, timeout=ALIVE_QUERY_S)
+        return {str(reply.ok.key_expr) for reply in replies if reply.ok is not None}
 
     def close(self) -> None:
         for handle in reversed(self._handles):
