@@ -378,3 +378,13 @@ def test_the_first_camera_looks_across_the_arm_not_along_it(page):
     assert off_axis > 45.0
     assert np.linalg.norm(view) > 2.0 * length
     assert view[1] < 0.0 and abs(view[0]) > 0.3 * np.linalg.norm(view)  # above, aside: 3/4
+
+
+def test_the_y_labels_have_room_for_a_signed_decimal(page):
+    """uPlot's default 50 px cut the sign off "-0.025" (the switching term at rest)."""
+    from app.console.console import Y_LABELS
+
+    console, _ = page
+    for plot in (console.error_plot, console.tension_plot, console.force_plot,
+                 console.switching_plot, console.friction_plot, console.sliding_plot):
+        assert plot.axes[1]["size"] == Y_LABELS > 50

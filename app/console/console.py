@@ -49,11 +49,11 @@ TENSIONS, FORCE, SWITCHING, F_HAT, TRUE_F, SURFACE = (slice(3, 7), slice(7, 9), 
                                                       slice(11, 13), slice(13, 15),
                                                       slice(15, 17))
 # the initial camera and the point it looks at, in arm lengths (L + H): the arm's middle seen
-# from 3.5 lengths away (the side panels cover much of the page), 70 degrees off its axis from
+# from 3 lengths away (the view between the two side panels), 70 degrees off its axis from
 # the tip's side, between the x-z and y-z bending planes (35 degrees above x-z, from -x: the
 # base on the left of the view, the tip on its right)
 CAMERA_AT = np.array([0.0, 0.0, 0.5])
-CAMERA_FROM = CAMERA_AT + 3.5 * np.array([-np.sin(np.radians(70.0)) * np.cos(np.radians(35.0)),
+CAMERA_FROM = CAMERA_AT + 3.0 * np.array([-np.sin(np.radians(70.0)) * np.cos(np.radians(35.0)),
                                           np.sin(np.radians(70.0)) * np.sin(np.radians(35.0)),
                                           np.cos(np.radians(70.0))])
 DISKS = 12  # spacer disks drawn (a drawing choice: the model has none)
@@ -64,6 +64,7 @@ ERROR_TITLE = "tracking error (mm)"
 TRAJECTORIES = bundled_trajectories()
 MESSAGE_FRESH = 30.0  # s: an older status message is shown as an earlier one
 PADDING = (14, 24, 0, 0)  # px about a plot (top, right, bottom, left): room for the top y label
+Y_LABELS = 62  # px of the y axis: "-0.025" whole (uPlot's 50 cut its sign)
 ASPECT = 2.4  # a plot's width over its height
 INSIDES_WIDTH = 440  # px of the insides' panel: four plots in view on a laptop's screen
 # the modes in which the core takes each command (app.live.core): the rest are disabled
@@ -163,7 +164,10 @@ class Console:
 
     def _build_gui(self) -> None:
         gui = self.server.gui
-        gui.configure_theme(control_width="large")  # the plots need the width
+        # a fixed side panel (the plots need the width), the 3-D view between it and the
+        # insides: nothing floats over the arm
+        gui.configure_theme(control_width="large")
+        gui.main_panel.dock_right()  # (after configure_theme, which resets the placement)
         # on top of every tab: the status, who is in control, and the emergency stop
         self.status_text = gui.add_markdown("**waiting for the control core...**")
         self.control_text = gui.add_markdown(_control_markdown("", self.id))
@@ -250,7 +254,7 @@ class Console:
         return self.server.gui.add_uplot(
             data=(np.zeros(1),) * len(series), series=series, title=title, aspect=ASPECT,
             scales={"x": {"time": False}},  # t is seconds, not a clock time
-            axes=({}, {"size": 44}), legend={"live": False}, padding=PADDING)
+            axes=({}, {"size": Y_LABELS}), legend={"live": False}, padding=PADDING)
 
     def _build_main_plots(self) -> None:
         gui = self.server.gui
