@@ -319,7 +319,7 @@ def test_the_message_is_time_stamped_and_ages(page):
                                                message_age=2.0)))
     until(lambda: "reset refused in idle" in console.status_text.content, "the message")
     stamp = time.strftime("%H:%M:%S", time.localtime(time.time() - 2.0))
-    assert re.search(r"\d\d:\d\d:\d\d, \d s ago: reset refused in idle",
+    assert re.search(r"\d\d:\d\d:\d\d: reset refused in idle",
                      console.status_text.content), console.status_text.content
     assert stamp[:5] in console.status_text.content
     bus.publish(NAMES["status"], encode(Status(message="reset refused in idle",

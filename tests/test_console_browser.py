@@ -115,12 +115,18 @@ def choose(page, label: str, option: str) -> None:
     may close the open dropdown before the click lands, the more so on a busy machine: open it
     again until the choice is made (a safety net, not a budget)."""
     deadline = time.monotonic() + 120.0
+    select = page.get_by_label(label, exact=True)
     while True:
-        page.get_by_label(label, exact=True).click()
+        select.click()
         try:
             page.get_by_role("option", name=option, exact=True).click(timeout=5_000)
             break
         except playwright.Error:
+            # a click may land and its acknowledgement still come late (a software-rendered
+            # page on a busy machine): then the choice is made, and opening the dropdown
+            # again would only repeat it
+            if select.input_value(timeout=60_000) == option:
+                break
             if time.monotonic() > deadline:
                 raise
     playwright.expect(page.get_by_label(label, exact=True)).to_have_value(option)
@@ -131,7 +137,7 @@ def _operate(process, url, runs, second_url, bus):
         browser = p.chromium.launch(executable_path=CHROMIUM, args=[
             "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 1500})  # a laptop's
+            page = browser.new_page()
             opened(page, url)
             # the status line starts with the mode in capitals (case-sensitive: the page also
             # says "WebGL is running in software mode")
@@ -142,14 +148,14 @@ def _operate(process, url, runs, second_url, bus):
             start = page.get_by_role("button", name="Start")
             assert start.is_disabled()  # no console in control yet
             # the core's message, time-stamped on this machine's clock and aged
-            page.get_by_text(re.compile(r"^\d\d:\d\d:\d\d, \d+ s ago: started")).wait_for(
+            page.get_by_text(re.compile(r"\d\d:\d\d:\d\d: started")).first.wait_for(
                 timeout=60_000)
             page.get_by_text("this station: station-a").first.wait_for(timeout=60_000)
             page.get_by_role("button", name="Take control").click(timeout=300_000)
             page.get_by_text("you are in control").wait_for(timeout=60_000)
             # in IDLE only what IDLE takes: Start, Jog; not Stop, not Reset
             playwright.expect(start).to_be_enabled(timeout=60_000)
-            assert page.get_by_role("button", name="Stop").is_disabled()
+            assert page.get_by_role("button", name="Stop", exact=True).is_disabled()
             assert page.get_by_role("button", name="Reset").is_disabled()
             assert page.get_by_role("button", name="Jog to offset").is_enabled()
             assert page.get_by_role("button", name="Take control").is_disabled()
@@ -172,7 +178,7 @@ def _operate(process, url, runs, second_url, bus):
             assert page.get_by_role("button", name="Release control").is_enabled()
             start.click(timeout=300_000)
             mode("RUNNING", 120_000)
-            playwright.expect(page.get_by_role("button", name="Stop")).to_be_enabled(
+            playwright.expect(page.get_by_role("button", name="Stop", exact=True)).to_be_enabled(
                 timeout=60_000)
             assert start.is_disabled()  # (a Start is refused while running)
             # each plot's latest values below it, against the run's own time
@@ -211,7 +217,7 @@ def _operate(process, url, runs, second_url, bus):
             mode("RELAXED", 60_000)
             reset = page.get_by_role("button", name="Reset")
             playwright.expect(reset).to_be_enabled(timeout=60_000)  # after the E-stop only
-            assert start.is_disabled() and page.get_by_role("button", name="Stop").is_disabled()
+            assert start.is_disabled() and page.get_by_role("button", name="Stop", exact=True).is_disabled()
             assert page.get_by_role("button", name="Jog to offset").is_disabled()
             page.screenshot(path=str(SCREENSHOTS / "relaxed.png"), timeout=180_000)
             reset.click(timeout=300_000)

@@ -579,7 +579,8 @@ def _quaternions(rotations: np.ndarray) -> np.ndarray:
 
 _PAIR_COLOURS = ("red", "green")
 _TRUTH_COLOURS = ("darkorange", "royalblue")  # the simulator's friction: not f_hat's colours
-LATEST_PERIOD = 0.25  # s between two writes of the plots' latest values
+LATEST_PERIOD = 1.0  # s between two writes of the plots' latest values (each one a message to
+# every browser, which a software-rendered page on a busy machine pays for)
 
 
 def _latest(when: str, names: tuple[str, ...], values, unit: str) -> str:
@@ -646,8 +647,9 @@ def _load_markdown(load: Load | None) -> str:
 
 
 def _age(seconds: float) -> str:
+    """Coarse, so that the status line changes seldom (every change is a message)."""
     if seconds < 60.0:
-        return f"{seconds:.0f} s ago"
+        return "under a minute ago"
     if seconds < 3600.0:
         return f"{seconds / 60.0:.0f} min ago"
     return f"{seconds / 3600.0:.1f} h ago"
@@ -662,7 +664,7 @@ def _message_markdown(message: str, said_at: float | None) -> str:
     age = max(time.time() - said_at, 0.0)
     stamp = time.strftime("%H:%M:%S", time.localtime(said_at))
     if age <= MESSAGE_FRESH:
-        return f"{stamp}, {_age(age)}: {message}"
+        return f"{stamp}: {message}"
     return f"*last message, {stamp} ({_age(age)}): {message}*"
 
 
