@@ -114,12 +114,12 @@ def choose(page, label: str, option: str) -> None:
     """Pick ``option`` in the select ``label``. A redraw of the page (the status, 10 Hz plots)
     may close the open dropdown before the click lands, the more so on a busy machine: open it
     again until the choice is made (a safety net, not a budget)."""
-    deadline = time.monotonic() + 120.0
+    deadline = time.monotonic() + 300.0
     select = page.get_by_label(label, exact=True)
     while True:
-        select.click()
-        try:
-            page.get_by_role("option", name=option, exact=True).click(timeout=5_000)
+        select.click(timeout=300_000)
+        try:  # (a busy machine's page may take seconds to render the frames "stable" needs)
+            page.get_by_role("option", name=option, exact=True).click(timeout=30_000)
             break
         except playwright.Error:
             # a click may land and its acknowledgement still come late (a software-rendered
