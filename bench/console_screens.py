@@ -51,6 +51,11 @@ def main() -> int:
                         timeout=300_000)
                     time.sleep(args.run_seconds)
                     shot(page, args.out / "running.png")
+                    page.get_by_role("button", name="EMERGENCY STOP").click(timeout=300_000)
+                    page.get_by_text(re.compile(r"^RELAXED - ")).first.wait_for(
+                        timeout=300_000)
+                    time.sleep(args.run_seconds)  # the window full of RELAXED's zeros
+                    shot(page, args.out / "relaxed.png")
                 finally:
                     browser.close()
         finally:

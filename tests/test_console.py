@@ -388,3 +388,15 @@ def test_the_y_labels_have_room_for_a_signed_decimal(page):
     for plot in (console.error_plot, console.tension_plot, console.force_plot,
                  console.switching_plot, console.friction_plot, console.sliding_plot):
         assert plot.axes[1]["size"] == Y_LABELS > 50
+
+
+def test_a_flat_plot_keeps_a_y_range_of_its_own(page):
+    """A controller off (RELAXED) plots zeros: uPlot's own range for flat data was a single
+    "0" tick (or 0-100 N); each plot keeps at least a span of its own, soft (data beyond it
+    widen it)."""
+    console, _ = page
+    for plot in (console.error_plot, console.tension_plot, console.force_plot,
+                 console.switching_plot, console.friction_plot, console.sliding_plot):
+        limits = plot.scales["y"]["range"]
+        assert limits["min"]["soft"] < limits["max"]["soft"]
+        assert limits["min"]["mode"] == limits["max"]["mode"] == 1  # (kept while data fit)

@@ -248,12 +248,18 @@ class Console:
         take.on_click(lambda _: self.send(TakeControl()))
         release.on_click(lambda _: self.send(ReleaseControl()))
 
-    def _plot(self, series: tuple[dict, ...], title: str):
+    def _plot(self, series: tuple[dict, ...], title: str, span: tuple[float, float]):
         """A live plot of ``len(series) - 1`` curves against time, its legend the curves' names
-        (the latest values are in its last line: a live legend reads "--" until hovered)."""
+        (the latest values are in the line below it: a live legend reads "--" until hovered).
+        ``span``: the y range it shows at least (uPlot's own for flat data, a controller off
+        in RELAXED, was a single "0" tick or 0-100)."""
+        low, high = span
+        y_range = {"min": {"pad": 0.1, "soft": low, "mode": 1},
+                   "max": {"pad": 0.1, "soft": high, "mode": 1}}
         return self.server.gui.add_uplot(
             data=(np.zeros(1),) * len(series), series=series, title=title, aspect=ASPECT,
-            scales={"x": {"time": False}},  # t is seconds, not a clock time
+            scales={"x": {"time": False},  # t is seconds, not a clock time
+                    "y": {"range": y_range}},
             axes=({}, {"size": Y_LABELS}), legend={"live": False}, padding=PADDING)
 
     def _build_main_plots(self) -> None:
@@ -266,25 +272,29 @@ class Console:
         # is shown beside it, so a rig without a tracker has an error plot too, and the gap
         # between the two is what the kinematic model misses
         self._tracker_shown = False
-        self.error_plot = self._plot(_error_series_config(False), ERROR_TITLE)
+        self.error_plot = self._plot(_error_series_config(False), ERROR_TITLE, (0.0, 0.5))
         self.error_latest = gui.add_markdown("")
         self.tension_plot = self._plot(
             ({"label": "t (s)"}, {"label": "T1", "stroke": "red"},
              {"label": "T2", "stroke": "green"}, {"label": "T3", "stroke": "blue"},
-             {"label": "T4", "stroke": "orange"}), "tensions (N)")
+             {"label": "T4", "stroke": "orange"}), "tensions (N)", (0.0, 1.0))
         self.tension_latest = gui.add_markdown("")
 
     def _build_insides(self) -> None:
         gui = self.server.gui
-        self.force_plot = self._plot(_pair_series("F_d"), "F_d (N), the force before Eq. 12")
+        self.force_plot = self._plot(_pair_series("F_d"), "F_d (N), the force before Eq. 12",
+                                     (-0.05, 0.05))
         self.force_latest = gui.add_markdown("")
         self.switching_plot = self._plot(_pair_series("W"),
-                                         "switching term W_hat, SMC: W sgn(s) (N)")
+                                         "switching term W_hat, SMC: W sgn(s) (N)",
+                                         (-0.05, 0.05))
         self.switching_latest = gui.add_markdown("")
         self._truth_shown = False
-        self.friction_plot = self._plot(_friction_series(False), "friction estimate f_hat (N)")
+        self.friction_plot = self._plot(_friction_series(False), "friction estimate f_hat (N)",
+                                        (-0.05, 0.05))
         self.friction_latest = gui.add_markdown("")
-        self.sliding_plot = self._plot(_pair_series("s"), "sliding variable s (mm/s)")
+        self.sliding_plot = self._plot(_pair_series("s"), "sliding variable s (mm/s)",
+                                       (-0.5, 0.5))
         self.sliding_latest = gui.add_markdown("")
 
     # -- bus ---------------------------------------------------------------------------------
