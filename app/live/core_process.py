@@ -134,6 +134,7 @@ def serve(core: ControlCore, driver: Driver, bus: Bus, *, arm: str = "tdcr",
     pacer = _Pacer(core, pace, stop, inbox.emergency)
     # a rig's reset holds the arm for seconds: a stop or an emergency stop ends that too
     driver.interrupt_with(lambda: stop.is_set() or inbox.emergency.is_set())
+    core.load_switchable = hasattr(driver, "set_load")  # (the status says the load in force)
     try:
         loop.first_reset()
         while not stop.is_set() and (max_cycles is None or loop.cycles < max_cycles):
@@ -347,6 +348,8 @@ class _Loop:
         self.reset_since_last = True
         try:
             self.frame, self.driver_ok = driver.reset(), True
+            if core.removes_load_on_reset():  # (ControlCore says why)
+                driver.set_load(0.0, "constant")
             self.late_seen = driver.late_cycles
             core.reset_driver()
         except Exception as error:  # any driver failure: stay safe, say why

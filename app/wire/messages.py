@@ -36,8 +36,9 @@ PROTOCOL = "tdcr-bus"
 VERSION = 4  # 2: State.force and State.true_friction; commands name their console; control
 # 3: State.backbone (optional: a plant whose arm is not the CC curve of q, e.g. MuJoCo);
 # Status.lateness_ms; the emergency stop on a key of its own (ARM/estop)
-# 4: Status.stall (the core's last stall, said to every console), Status.sensor_noise;
-# UseModel and Status.model
+# 4: Status.load (the tip load in force), Status.message_age, Status.stall (the core's last
+# stall, said to every console), Status.sensor_noise, Status.model; UseModel (a new field is
+# refused by a tdcr-bus/3 peer, whose structs forbid unknown fields: hence the bump)
 
 Pair = tuple[float, float]
 Quad = tuple[float, float, float, float]
@@ -88,6 +89,13 @@ class State(_Message, tag="state"):
     backbone: tuple[Pose, ...] | None = None
 
 
+class Load(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A simulator's tip load in force (``SetLoad``'s): ``grams`` (0: none) and how it hangs."""
+
+    grams: float = 0.0
+    mode: str = "constant"
+
+
 class Status(_Message, tag="status"):
     """The core's configuration and health."""
 
@@ -104,6 +112,9 @@ class Status(_Message, tag="status"):
     recording: str = ""  # the run log being written, "" when none
     message: str = ""  # why the last transition happened (errors in full)
     operator: str = ""  # the console in control (its liveliness name), "" when none
+    # s between the message being said and this status (a console ages it from there on)
+    message_age: float = 0.0
+    load: Load | None = None  # the tip load in force; None: the driver has none to switch
     # the core's last stall (longer than a quarter second): its seconds, and the core's t just
     # after it; None if it never stalled. Every console says it, whatever it missed meanwhile.
     stall: tuple[float, float] | None = None
