@@ -1,9 +1,9 @@
-"""The live model health (app/console/health.py) on simulated runs of the rig plant, whose
-sensors' noise is the plant file's: the last 10 s of each run, seeds 0-2 (the first three)."""
+"""The live model health (control_core/residuals/health.py) on simulated runs of the rig
+plant, whose sensors' noise is the plant file's: the last 10 s of each run, seeds 0-2 (the first three)."""
 
 import pytest
 
-from app.console.health import SensorNoise, assess
+from control_core.residuals.health import SensorNoise, assess
 from residual_runs import recorded_run
 
 RIG_NOISE = SensorNoise(tracker=0.15e-3, tension=0.05)  # assets/plants/rig.toml

@@ -50,6 +50,26 @@ def test_every_column_is_on_the_time_line_with_its_rows(recorded, tmp_path, caps
     assert rows["/friction/f_hat1"] == n and rows["/friction/true2"] == n
 
 
+def test_a_recording_carries_the_model_health_and_its_bands_where_the_noise_is_stated(
+        recorded, tmp_path):
+    import json
+    import shutil
+
+    stated = tmp_path / "stated.csv"
+    shutil.copyfile(recorded, stated)
+    sidecar = json.loads(recorded.with_suffix(".json").read_text())
+    sidecar["sensor_noise"] = [0.15e-3, 0.05]  # the rig plant's (a live core writes it)
+    stated.with_suffix(".json").write_text(json.dumps(sidecar))
+    for run_path, banded in ((recorded, False), (stated, True)):
+        out = tmp_path / f"{run_path.stem}.rrd"
+        assert main(["rerun", str(run_path), "--out", str(out)]) == 0
+        rows, run = entity_rows(out), read_run(run_path)
+        tracked = int(np.all(np.isfinite(run.tip), axis=1).sum())
+        assert rows["/health/kinematic_mm"] == tracked and rows["/health/force_N"] > 0
+        assert ("/health/kinematic_band_mm" in rows) == banded
+        assert ("/health/force_band_N" in rows) == banded
+
+
 def test_a_bad_run_is_refused_by_name(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("t,q1\n0,0\n")

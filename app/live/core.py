@@ -783,7 +783,10 @@ class ControlCore:
                    "started": datetime.now().astimezone().isoformat(timespec="seconds"),
                    "software": self.software,
                    # a tip load switched on from a console (undeclared: not in the model)
-                   "switched_load_at_start": self.switched_load}
+                   "switched_load_at_start": self.switched_load,
+                   # the sensors' stated noise (the model health's noise band), if stated
+                   "sensor_noise": None if self.sensor_noise is None else
+                   [float(v) for v in self.sensor_noise]}
         if self.config is not None:  # how the process set the core up, read back whole
             sidecar["config"] = self.config.to_builtins()
         return sidecar

@@ -21,6 +21,11 @@ between ``set_time`` and ``send_columns``). Entities:
   ``load_changes``): an event at each switch on ``events/load`` (a text log) and the load in
   force over the run, ``load/grams`` (a step at each switch).
 
+* the declared model's health (``control_core/residuals/health.py``): ``health/kinematic_mm`` (the norm of
+  the kinematic residual) and ``health/force_N`` (of the force residual), each beside the band
+  the sensors' stated noise alone gives (``health/kinematic_band_mm``, ``health/force_band_N``)
+  where the run states it (the sidecar's ``sensor_noise``).
+
 One blueprint (``VIEWS``) puts every entity in a view, for recorded and live runs alike.
 
 The whole run goes in with ``send_columns`` (one call per entity), not row by row.
@@ -35,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from control_core.kinematics import backbones
+from control_core.residuals.health import Health, SensorNoise, assess
 
 from app.records.runlog import RecordedRun
 from app.records.shape_columns import split_shape
@@ -49,7 +55,9 @@ VIEWS = (("arm", ("arm",)), ("tip error (mm)", ("error",)),
          ("switching term W_hat (N)", ("switching",)),
          ("friction: f_hat and the truth (N)", ("friction",)),
          ("sliding variable s (mm/s)", ("sliding",)), ("q (mm), dq (mm/s)", ("q", "dq")),
-         ("tip load switched from a console (g)", ("load",)), ("other columns", ("extra",)))
+         ("tip load switched from a console (g)", ("load",)),
+         ("model health: residuals and their noise bands", ("health",)),
+         ("other columns", ("extra",)))
 EVENTS = ("events", "events")  # (view name, entity root): the text log of the load switches
 # an internal column's entity and the factor to its unit there
 _INTERNAL_ENTITIES = {
@@ -74,6 +82,8 @@ def export_run(run: RecordedRun, path: Path) -> Path:
     send_rows(recording, run.robot, run.t, run.q, run.tip, run.tip_desired, run.tensions,
               run.command, extras, run.dq, shape=shape, shape_label=label)
     send_load_switches(recording, run.sidecar)
+    send_health(recording, assess(run.robot, run.t, run.q, run.tensions, run.tip,
+                                  stated_noise(run.sidecar)))
     recording.flush()
     recording.disconnect()
     return path
@@ -133,6 +143,38 @@ def send_rows(recording, robot, t: np.ndarray, q: np.ndarray, tip: np.ndarray,
         finite = np.isfinite(values)
         if finite.any():
             send(entity, finite, rr.Scalars.columns(scalars=values[finite]))
+
+
+def stated_noise(sidecar: dict) -> SensorNoise | None:
+    """The sensors' stated noise a live core's run log keeps (``sensor_noise``), or None."""
+    noise = sidecar.get("sensor_noise")
+    if not (isinstance(noise, list) and len(noise) == 2
+            and all(isinstance(v, (int, float)) for v in noise)):
+        return None
+    return SensorNoise(tracker=float(noise[0]), tension=float(noise[1]))
+
+
+def send_health(recording, health: Health, after: float = -np.inf) -> None:
+    """The health's residual series (their rows after ``after`` s) and their noise bands."""
+    import rerun as rr
+
+    for name, channel, scale in (("kinematic", health.kinematic, 1e3),
+                                 ("force", health.force, 1.0)):
+        if channel is None:
+            continue
+        unit = "mm" if name == "kinematic" else "N"
+        rows = channel.t > after
+        if not rows.any():
+            continue
+        nanoseconds = (np.round(channel.t[rows] * 1e9).astype(np.int64)
+                       .astype("timedelta64[ns]"))
+        index = [rr.TimeColumn("time", duration=nanoseconds)]
+        recording.send_columns(f"health/{name}_{unit}", indexes=index,
+                               columns=rr.Scalars.columns(scalars=channel.norm[rows] * scale))
+        if channel.band is not None:
+            recording.send_columns(f"health/{name}_band_{unit}", indexes=index,
+                                   columns=rr.Scalars.columns(
+                                       scalars=np.full(rows.sum(), channel.band * scale)))
 
 
 def send_load_switches(recording, sidecar: dict) -> None:
@@ -197,6 +239,7 @@ class LiveStream:
         self.recording.set_sinks(sink, default_blueprint=_blueprint())
         self.url = None if port is None else f"rerun+http://127.0.0.1:{port}/proxy"
         self._rows: list = []
+        self._health_sent = -np.inf  # s: the newest health row sent
         self._lock = threading.Lock()
 
     def add(self, state) -> None:
@@ -234,6 +277,16 @@ class LiveStream:
                   np.array([r.tip_desired if r.tip_desired is not None else nan2 for r in rows]),
                   np.array([r.tensions for r in rows]), np.array([r.command for r in rows]),
                   internals, np.array([r.dq for r in rows]), shape=shape)
+
+    def add_health(self, health: Health) -> None:
+        """The console's model health (its thread's): the rows newer than those sent."""
+        newest = max((c.t[-1] for c in (health.kinematic, health.force)
+                      if c is not None and len(c.t)), default=None)
+        if newest is None:
+            return
+        with self._lock:
+            after, self._health_sent = self._health_sent, max(self._health_sent, newest)
+        send_health(self.recording, health, after)
 
     def close(self) -> None:
         self.flush(force=True)

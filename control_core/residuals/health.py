@@ -1,8 +1,8 @@
 """The declared model's health while the arm runs: its residuals over the last seconds of
 states, each against what the sensors' stated noise alone would give, and a one-line verdict.
 
-Called by the console (a few times a second at most, on its own thread), never by the control
-loop. Two channels, as ``control_core.residuals.model_residuals`` defines them:
+Called by the console (every few seconds, on a thread of its own) and by a run's Rerun export,
+never by the control loop. Two channels, as ``control_core.residuals.model_residuals`` defines them:
 
 * **kinematic** (Eq. 2): ``e_k = p_k - p(q_k)``, the tracked tip minus the declared model's tip at
   the encoders. With only noise, each axis of ``e`` is the tracker's noise (stated RMS
@@ -29,9 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from control_core.residuals.model_residuals import (DEFAULT_WINDOW_S, force_residual,
-                                                    kinematic_residual)
-from control_core.robot import Robot
+from ..robot import Robot
+from .model_residuals import DEFAULT_WINDOW_S, force_residual, kinematic_residual
 
 ALPHA = 1e-3  # a false "beyond noise" once in a thousand windows of a consistent model
 MIN_ROWS = 30  # rows a channel needs before it is judged
@@ -54,6 +53,8 @@ class ChannelHealth:
     band: float | None  # the RMS noise alone gives (None: no stated noise)
     p_value: float | None  # of the chi-square against the band
     rows: int
+    t: np.ndarray  # s, the rows' times (for a plot)
+    norm: np.ndarray  # the residual's norm at each (m or N)
 
     @property
     def beyond(self) -> bool | None:
@@ -78,31 +79,32 @@ def assess(robot: Robot, t: np.ndarray, q: np.ndarray, tensions: np.ndarray,
     ``tensions`` (n, 4) and ``tip`` (n, 2, NaN where the tracker gave no sample)."""
     t, q = np.asarray(t, float), np.asarray(q, float)
     tensions, tip = np.asarray(tensions, float), np.asarray(tip, float)
-    kinematic = _kinematic(robot, q, tip, noise)
+    kinematic = _kinematic(robot, t, q, tip, noise)
     force = _force(robot, t, q, tensions, noise, window_s)
     return Health(kinematic, force, verdict(kinematic, force))
 
 
-def _kinematic(robot: Robot, q, tip, noise) -> ChannelHealth | None:
+def _kinematic(robot: Robot, t, q, tip, noise) -> ChannelHealth | None:
     tracked = np.all(np.isfinite(tip), axis=1)
     if tracked.sum() < MIN_ROWS:
         return None
     e = kinematic_residual(robot, q[tracked], tip[tracked])
     band = None if noise is None or noise.tracker <= 0.0 else math.sqrt(2.0) * noise.tracker
-    return _channel(e, band, len(e))
+    return _channel(t[tracked], e, band, len(e))
 
 
 def _force(robot: Robot, t, q, tensions, noise, window_s: float) -> ChannelHealth | None:
     if t.size < MIN_ROWS or t[-1] - t[0] < 4 * window_s:
         return None
     residual = force_residual(robot, t, q, tensions, window_s=window_s)
-    r = residual.residual[residual.centred]
+    r, rows = residual.residual[residual.centred], t[residual.centred]
     band = None if noise is None or noise.tension <= 0.0 else 2.0 * noise.tension  # sqrt(2)^2
     independent = max(1, int((t[-1] - t[0]) / window_s))
-    return _channel(r, band, min(len(r), independent))
+    return _channel(rows, r, band, min(len(r), independent))
 
 
-def _channel(residual: np.ndarray, band: float | None, samples: int) -> ChannelHealth:
+def _channel(t: np.ndarray, residual: np.ndarray, band: float | None,
+             samples: int) -> ChannelHealth:
     """``band``: the RMS of the residual's norm under noise alone (two axes of sigma each)."""
     square = float(np.mean(np.sum(residual ** 2, axis=1)))
     p_value = None
@@ -111,7 +113,8 @@ def _channel(residual: np.ndarray, band: float | None, samples: int) -> ChannelH
         p_value = float(chi2.sf(samples * square / sigma_squared, 2 * samples))
     mean = residual.mean(axis=0)
     return ChannelHealth(rms=math.sqrt(square), mean=(float(mean[0]), float(mean[1])),
-                         band=band, p_value=p_value, rows=len(residual))
+                         band=band, p_value=p_value, rows=len(residual), t=t,
+                         norm=np.linalg.norm(residual, axis=1))
 
 
 def verdict(kinematic: ChannelHealth | None, force: ChannelHealth | None) -> str:
