@@ -373,7 +373,7 @@ def _console(args: argparse.Namespace) -> int:
     try:
         console = Console(robot, ZenohBus(connect=args.bus, credentials=credentials),
                           host=args.host, port=args.port, arm=args.arm,
-                          rerun_port=args.rerun_port, name=args.name)
+                          rerun_port=args.rerun_port, name=args.name, record=args.record)
         print(f"console: station {console.id}", flush=True)
         if child is not None:
             console.starting = STARTING  # said in the page until the core is on the bus

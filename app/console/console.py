@@ -26,6 +26,7 @@ import socket
 import sys
 import threading
 import time
+from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -36,6 +37,7 @@ from control_core.trajectory_files import bundled_trajectories, read_trajectory_
 
 from app.wire.bus import Bus
 from app.console.history import History
+from app.console.model_panel import ModelPanel
 from app.wire.messages import (CONSOLE_NAME, Command, EmergencyStop, Jog, Load, Mode,
                                ProtocolError, ReleaseControl, Reset, SetLoad, Start, State,
                                Status, Stop, TakeControl, decode, encode, keys)
@@ -77,7 +79,7 @@ RESETS_IN = (Mode.RELAXED, Mode.FAULT)
 class Console:
     def __init__(self, robot: Robot, bus: Bus, *, host: str = "127.0.0.1", port: int = 8080,
                  arm: str = "tdcr", redraw_hz: float = 20.0, rerun_port: int | None = None,
-                 name: str | None = None) -> None:
+                 name: str | None = None, record: Path | str = "runs") -> None:
         """``name``: this operator station's, on the bus (its token, its commands) and in every
         page; None: user@host, or user@host-2, -3... where a console of that name is on the
         bus already. A ``name`` taken on the bus is refused (ValueError)."""
@@ -111,6 +113,7 @@ class Console:
         bus.subscribe(self.names["state"], self._on_state)
         bus.subscribe(self.names["status"], self._on_status)
         self.cores_alive: set[str] = set()  # the liveliness keys of the cores seen
+        self.model_panel = ModelPanel(self, self._model_tab, Path(record))
         bus.watch_alive(self.names["alive_core"] + "/*", self._on_core_alive)
         bus.declare_alive(f"{self.names['alive_console']}/{self.id}")
         self._thread = threading.Thread(target=self._redraw_loop, name="console redraw",
@@ -180,6 +183,8 @@ class Console:
         self._insides = panel.add_tab("Controller insides")
         with self._insides:
             self._build_insides()
+        # the model's health, "Analyse run" and "Use corrected model" (app/console/model_panel)
+        self._model_tab = panel.add_tab("Model")
         panel.dock_left()
         panel.set_width(INSIDES_WIDTH)
         # what each control needs to be enabled (the emergency stop: always, from every
@@ -339,6 +344,7 @@ class Console:
             self._history.append((state.t, *self._errors(state), *state.tensions,
                                   *state.force, *state.switching, *state.f_hat, *truth,
                                   *(1e3 * np.array(state.s))))
+        self.model_panel.add_state(state)
         if self.rerun is not None:
             self.rerun.add(state)
 
@@ -361,6 +367,7 @@ class Console:
             # on this machine's clock (the core's age of it, less the bus's milliseconds)
             self._said_at = time.time() - status.message_age
             self._status = status
+        self.model_panel.add_status(status)
 
     def _on_core_alive(self, key: str, alive: bool) -> None:
         with self._lock:
@@ -532,6 +539,7 @@ class Console:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
+        self.model_panel.close()
         self.bus.close()  # no more states: then the Rerun stream can end
         try:
             if self.rerun is not None:
