@@ -256,6 +256,11 @@ def _answer_markdown(report: dict, out: Path) -> str:
         summary = (out / "report.md").read_text().splitlines()[:REPORT_LINES]
     except OSError:
         summary = []
+    # its words (the plain summary first), not its tables and figure links: report.md has them
+    for k, line in enumerate(summary):
+        if line.startswith(("|", "![")):
+            summary = summary[:k] + [f"... the whole report: `{out / 'report.md'}`"]
+            break
     # the report's headings a level under the tab's own text
     summary = [re.sub(r"^(#{1,3}) ", lambda m: "#" * (len(m.group(1)) + 3) + " ", line)
                for line in summary]
