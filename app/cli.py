@@ -230,6 +230,8 @@ def _make_core(args: argparse.Namespace):
     params = load_controller(_controller_set(args))
     # a leakage of Eq. (19) only if asked for (see --leakage)
     params = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=args.leakage))
+    if args.no_outer_integral:  # AFSMC-RA's Eq. (10) as printed (control_core/outer_integral.py)
+        params = replace(params, outer_integral=replace(params.outer_integral, enabled=False))
     if args.rate is not None:  # the simulator's loop (a rig's rate is its file's, a replay's its own)
         if args.rig is not None or args.replay is not None:
             raise ValueError("--rate is for the simulator: a rig file sets its own rate, and a "
@@ -257,7 +259,8 @@ def _make_core(args: argparse.Namespace):
     core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
                        recorder=recorder_in(args.record), open_loop=args.replay is not None,
                        world=world)
-    core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
+    core.message += (f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s; AFSMC-RA's outer-loop "
+                     f"integral {'on' if params.outer_integral.enabled else 'off'})")
     if args.rig is not None and robot.limits.pretension < driver.rig.scaling.taut_tension:
         print(f"note: the robot's pretension ({robot.limits.pretension:g} N) is below the rig's "
               f"taut_tension ({driver.rig.scaling.taut_tension:g} N): a slack drive does not "
@@ -379,6 +382,7 @@ def _console(args: argparse.Namespace) -> int:
                    *(["--rate", repr(args.rate)] if args.rate is not None else []),
                    "--robot", args.robot, "--plant", args.plant, "--record", str(args.record),
                    "--arm", args.arm, "--leakage", repr(args.leakage),
+                   *(["--no-outer-integral"] if args.no_outer_integral else []),
                    "--scheduling", args.scheduling,
                    "--parent-pid", str(os.getpid())]
         if args.controller_set:
@@ -513,6 +517,10 @@ def _add_core_options(parser: argparse.ArgumentParser) -> None:
                              "default controller, AFSMC-RA, needs none; the paper's AFSMC bursts "
                              "within minutes at 60 Hz on the experiment robot, and 0.3 only "
                              "delays that (docs/reproduction.md item 8)")
+    parser.add_argument("--no-outer-integral", action="store_true",
+                        help="AFSMC-RA without its outer-loop integral: Eq. (10) as printed, "
+                             "proportional, which leaves d / (1 + k_p) of a steady model error "
+                             "d (control_core/outer_integral.py)")
 
 
 def build_parser() -> argparse.ArgumentParser:

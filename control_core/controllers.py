@@ -7,7 +7,8 @@ state and integrates it once per call with the real cycle time ``dt``.
 
 Step order of :class:`SlidingModeController.step` (fixed; the tests rely on it):
 
-1. Outer loop, Eq. (10): p_r = p_d + k_p (p_d - p); q_d, dq_d, ddq_d from p_r (``reference``).
+1. Outer loop, Eq. (10): p_r = p_d + k_p (p_d - p); q_d, dq_d, ddq_d from p_r (``reference``);
+   AFSMC-RA adds the bounded integral z and then advances it (``outer_integral``).
 2. e = q - q_d, s = gamma e + de, dq_r = dq_d - gamma e, ddq_r = ddq_d - gamma de.
 3. M, C, N at the measured (q, dq) (``model_terms``).
 4. f_hat = theta_f^T xi(q, dq) and W_hat = theta_W^T xi(s) with the *current* parameters.
@@ -29,6 +30,7 @@ from .laws import (DYNAMIC, ERROR, F_HAT, FORCE, STATIC, SURFACE, SWITCHING, rmr
 from .fuzzy import (FuzzyFriction, FuzzySwitching, GaussianSets, random_centers,
                     step_for_slope)
 from .gains import ControllerParams
+from .outer_integral import integral_gain
 from .rate_aware import switching_slope_bound
 from .reference import JointReference, OuterLoop, TaskReference
 from .robot import Robot
@@ -106,7 +108,12 @@ class SlidingModeController(Controller):
         unit = GaussianSets.uniform(-1.0, 1.0, 2)
         self._no_friction = FuzzyFriction(unit, unit, gamma=np.ones(2), initial=np.zeros((2, 16)))
         self._no_switching = FuzzySwitching(unit, phi=np.ones(2), initial=np.zeros((2, 2)))
-        self.outer_loop = OuterLoop(robot, params.outer_kp)
+        # AFSMC-RA: Eq. (10) with the bounded integral of control_core.outer_integral
+        oi = params.outer_integral
+        integral = rate_aware and oi.enabled
+        self.outer_loop = OuterLoop(robot, params.outer_kp,
+                                    integral_gain(params) if integral else 0.0,
+                                    oi.bound if integral else 0.0)
         self._use_friction, self._use_switching = friction, switching
         # AFSMC-RA: W_hat's slope bounded by the control rate (control_core.rate_aware)
         self.slope_bound = switching_slope_bound(robot, params) if rate_aware else math.inf
@@ -157,7 +164,7 @@ class SlidingModeController(Controller):
     def step(self, observation: Observation, reference: TaskReference,
              dt: float) -> ControlOutput:
         dt = _check_dt(dt)
-        joint = self.outer_loop(reference, observation.tip)  # Eq. (10), step 1
+        joint = self.outer_loop(reference, observation.tip, dt)  # Eq. (10), step 1
         return self.control_law(observation, joint, dt)
 
     def control_law(self, observation: Observation, ref: JointReference,
@@ -223,7 +230,8 @@ CONTROLLER_KINDS = ("SMC", "AFSMC", "AFSMC-RA", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "R
 def law_controller(kind: str, robot: Robot, params: ControllerParams,
                    seed: int | None = None) -> Controller:
     """A control law by name: the paper's SMC, AFSMC, SMC+Fuzzy_f, SMC+Fuzzy_s or RMRC, or
-    AFSMC-RA (AFSMC with W_hat's slope bounded by the control rate, ``rate_aware``). Its model
+    AFSMC-RA (AFSMC with W_hat's slope bounded by the control rate, ``rate_aware``, and the
+    bounded integral in Eq. (10), ``outer_integral``, unless ``params`` turn it off). Its model
     is ``robot``'s dynamics alone; ``control_core.make_controller`` also corrects the drive,
     sensor and shape effects the robot declares (``control_core.corrections``)."""
     fuzzy = {"SMC": (False, False), "AFSMC": (True, True), "AFSMC-RA": (True, True),

@@ -28,7 +28,8 @@ from numba import njit
 from .allocation import antagonistic_tensions
 from .jog import jog_step
 from .laws import FORCE, rmrc_law, sliding_mode_law
-from .reference import _joint_reference
+from .inverse_kinematics import CLAMPED
+from .reference import _joint_reference, integrate_offset
 
 # the base of a live cycle's reference (``live_reference``)
 HOLD_BASE, APPROACH_BASE, TABLE_BASE = 0, 1, 2
@@ -41,18 +42,24 @@ def sliding_cycle(q: np.ndarray, dq: np.ndarray, tip: np.ndarray, p: np.ndarray,
                   out: np.ndarray) -> None:
     """Steps 1-6 of ``SlidingModeController.step`` into ``out`` (7, 2) (``laws`` rows).
 
-    outer = (k_p, L, H, R, bend limit, stroke); outer_state = [correction x, y, last bend
-    (-1: none yet)], advanced; ``tip`` NaN where the tracker gave no sample; ``joint`` (3, 2)
-    receives q_d, dq_d, ddq_d.
+    outer = (k_p, L, H, R, bend limit, stroke, k_i, bound of z); outer_state = [correction x,
+    y, last bend (-1: none yet), z x, y], advanced (``reference.OuterLoop``); ``tip`` NaN where
+    the tracker gave no sample; ``joint`` (3, 2) receives q_d, dq_d, ddq_d.
     """
-    kp, L, H, R, bend_max, stroke = outer
+    kp, L, H, R, bend_max, stroke, ki, bound = outer
     px, py = p[0], p[1]
-    if math.isfinite(tip[0]) and math.isfinite(tip[1]):  # else: hold the last correction
+    sample = math.isfinite(tip[0]) and math.isfinite(tip[1])
+    if sample:  # else: hold the last correction
         outer_state[0], outer_state[1] = kp * (px - tip[0]), kp * (py - tip[1])
-    (joint[0, 0], joint[0, 1], joint[1, 0], joint[1, 1], joint[2, 0], joint[2, 1], _, _, _,
-     _) = _joint_reference(px + outer_state[0], py + outer_state[1], v[0], v[1], a[0], a[1],
-                           L, H, R, bend_max, stroke, outer_state[2])  # Eq. (10), q_d = IK(p_r)
+    tx, ty = px + outer_state[0], py + outer_state[1]
+    if ki > 0.0:  # AFSMC-RA's integral (control_core.outer_integral)
+        tx, ty = tx + outer_state[3], ty + outer_state[4]
+    (joint[0, 0], joint[0, 1], joint[1, 0], joint[1, 1], joint[2, 0], joint[2, 1], _, _, status,
+     _) = _joint_reference(tx, ty, v[0], v[1], a[0], a[1], L, H, R, bend_max, stroke,
+                           outer_state[2])  # Eq. (10), q_d = IK(p_r)
     outer_state[2] = math.hypot(joint[0, 0], joint[0, 1]) / R
+    if ki > 0.0 and sample and status != CLAMPED:  # anti-windup: frozen otherwise
+        integrate_offset(outer_state, px - tip[0], py - tip[1], ki * dt, bound)
     gains, model, friction, switching = law_arguments
     sliding_mode_law(q, dq, joint[0], joint[1], joint[2], dt, gains, model, friction, switching,
                      out)

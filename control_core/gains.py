@@ -45,6 +45,15 @@ class RateAwareParams:
 
 
 @dataclass(frozen=True)
+class OuterIntegralParams:
+    """AFSMC-RA's outer-loop integral (``control_core.outer_integral``): Eq. (10) + z."""
+
+    enabled: bool = True  # False: AFSMC-RA's outer loop is Eq. (10) as printed
+    separation: float = 10.0  # the integral's time constant over the inner loop's 1/gamma
+    bound: float = 0.01  # m, |z| <= bound: how far the loop may move the reference itself
+
+
+@dataclass(frozen=True)
 class RmrcParams:
     Kp: np.ndarray  # 1/s, Eq. (24)
     servo_kp: float  # N/m, tendon position servo
@@ -66,6 +75,7 @@ class ControllerParams:
     fuzzy_s: FuzzySwitchingParams
     rmrc: RmrcParams
     rate_aware: RateAwareParams = RateAwareParams()
+    outer_integral: OuterIntegralParams = OuterIntegralParams()
 
     @property
     def period(self) -> float:
@@ -120,6 +130,14 @@ RATE_AWARE_SCHEMA = {
     "initial_shape": Field(kind="str", choices=("random", "sign"), default="sign",
                            doc="AFSMC-RA's start of W_hat"),
 }
+OUTER_INTEGRAL_SCHEMA = {
+    "enabled": Field(kind="bool", default=True,
+                     doc="AFSMC-RA's integral in Eq. (10) (false: the proportional loop)"),
+    "separation": Field(lo=1.0, lo_open=True, hi=1e3, default=10.0,
+                        doc="the integral's time constant (1 + k_p) / k_i over 1 / gamma"),
+    "bound": Field("length", lo=0.0, lo_open=True, hi=0.1, default=0.01,
+                   doc="the largest |z|, the reference's move by the integral"),
+}
 RMRC_SCHEMA = {
     "Kp": _pair("per_second", lo=0.0, hi=1e3),
     "servo_kp": positive("stiffness", hi=1e7),
@@ -140,13 +158,16 @@ def load_controller(name_or_path: str | os.PathLike[str] = "experiment") -> Cont
     source = str(path)
     data = read_toml(path)
     sections = ("controller", "fuzzy_f", "fuzzy_s", "rmrc")
-    check_sections(data, allowed=(*sections, "rate_aware"), required=sections, source=source)
+    check_sections(data, allowed=(*sections, "rate_aware", "outer_integral"), required=sections,
+                   source=source)
     main = read_section(data["controller"], CONTROLLER_SCHEMA, source=source, section="controller")
     ff = read_section(data["fuzzy_f"], FUZZY_F_SCHEMA, source=source, section="fuzzy_f")
     fs = read_section(data["fuzzy_s"], FUZZY_S_SCHEMA, source=source, section="fuzzy_s")
     rm = read_section(data["rmrc"], RMRC_SCHEMA, source=source, section="rmrc")
     ra = read_section(data.get("rate_aware", {}), RATE_AWARE_SCHEMA, source=source,
                       section="rate_aware")
+    oi = read_section(data.get("outer_integral", {}), OUTER_INTEGRAL_SCHEMA, source=source,
+                      section="outer_integral")
     for values, section, keys in ((ff, "fuzzy_f", ("length_range", "velocity_range")),
                                   (fs, "fuzzy_s", ("surface_range",))):
         for key in keys:
@@ -161,4 +182,4 @@ def load_controller(name_or_path: str | os.PathLike[str] = "experiment") -> Cont
         outer_kp=main["outer_kp"], **vectors,
         fuzzy_f=FuzzyFrictionParams(**ff), fuzzy_s=FuzzySwitchingParams(**fs),
         rmrc=RmrcParams(Kp=np.array(rm["Kp"]), servo_kp=rm["servo_kp"], servo_kd=rm["servo_kd"]),
-        rate_aware=RateAwareParams(**ra))
+        rate_aware=RateAwareParams(**ra), outer_integral=OuterIntegralParams(**oi))

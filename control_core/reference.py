@@ -88,16 +88,34 @@ def _rates(q1: float, q2: float, v1: float, v2: float, a1: float, a2: float, R: 
     return dq1, dq2, (j22 * b1 - j12 * b2) / det, (j11 * b2 - j21 * b1) / det
 
 
-class OuterLoop:
-    """Eq. (10) with a hold of the last correction while the tracker gives no sample."""
+@njit(cache=True)
+def integrate_offset(state: np.ndarray, ex: float, ey: float, ki_dt: float,
+                     bound: float) -> None:
+    """z += k_i dt (p_d - p), projected onto |z| <= bound (``outer_integral``); z is
+    ``state[3:5]`` of an outer loop's state."""
+    zx, zy = state[3] + ki_dt * ex, state[4] + ki_dt * ey
+    norm = math.hypot(zx, zy)
+    if norm > bound:
+        zx, zy = zx * (bound / norm), zy * (bound / norm)
+    state[3], state[4] = zx, zy
 
-    def __init__(self, robot: Robot, kp: float) -> None:
+
+class OuterLoop:
+    """Eq. (10) with a hold of the last correction while the tracker gives no sample; with
+    ``ki`` > 0, AFSMC-RA's integral z beside it (``control_core.outer_integral``), frozen while
+    no sample arrives or the IK clamps p_r, and bounded by ``bound``."""
+
+    def __init__(self, robot: Robot, kp: float, ki: float = 0.0, bound: float = 0.0) -> None:
         if not 0.0 <= kp < 1.0:
             raise ValueError(f"outer-loop gain k_p must be in [0, 1), got {kp}")
-        self.robot, self.kp = robot, kp
-        # [correction x, y, last bend angle (-1: none yet; the IK's warm start)]: one array, so
-        # that a compiled cycle (``cycle.sliding_cycle``) advances the same state in place
-        self.state = np.array([0.0, 0.0, -1.0])
+        if not (math.isfinite(ki) and ki >= 0.0 and math.isfinite(bound) and bound >= 0.0):
+            raise ValueError(f"outer-loop integral gain and bound must be finite and >= 0, got "
+                             f"{ki}, {bound}")
+        self.robot, self.kp, self.ki, self.bound = robot, kp, float(ki), float(bound)
+        # [correction x, y, last bend angle (-1: none yet; the IK's warm start), integral z x,
+        # y]: one array, so that a compiled cycle (``cycle.sliding_cycle``) advances the same
+        # state in place
+        self.state = np.array([0.0, 0.0, -1.0, 0.0, 0.0])
 
     @property
     def correction(self) -> np.ndarray:
@@ -109,6 +127,11 @@ class OuterLoop:
         self.state[:2] = value
 
     @property
+    def integral(self) -> np.ndarray:
+        """z (m), the integral's estimate of minus the model's steady tip error; 0 when off."""
+        return self.state[3:5].copy()
+
+    @property
     def _theta(self) -> float | None:
         return None if self.state[2] < 0.0 else float(self.state[2])
 
@@ -117,18 +140,28 @@ class OuterLoop:
         self.state[2] = -1.0 if value is None else value
 
     def reset(self) -> None:
-        self.state[:] = (0.0, 0.0, -1.0)
+        self.state[:] = (0.0, 0.0, -1.0, 0.0, 0.0)
 
-    def __call__(self, reference: TaskReference, tip: np.ndarray | None) -> JointReference:
+    def __call__(self, reference: TaskReference, tip: np.ndarray | None,
+                 dt: float = 0.0) -> JointReference:
+        """q_d, dq_d, ddq_d of this cycle; ``dt`` (s) advances the integral (0: it stays)."""
         px, py = reference.p.tolist()
         state = self.state
+        sample = False
         if tip is not None:
             tx, ty = tip.tolist()
             if math.isfinite(tx) and math.isfinite(ty):  # else: hold the last correction
                 state[0], state[1] = self.kp * (px - tx), self.kp * (py - ty)
+                sample = True
         cx, cy = state[:2].tolist()
-        ref = joint_reference(self.robot, (px + cx, py + cy), reference.v, reference.a,
+        target = (px + cx, py + cy)
+        if self.ki > 0.0:
+            zx, zy = state[3:5].tolist()
+            target = (px + cx + zx, py + cy + zy)
+        ref = joint_reference(self.robot, target, reference.v, reference.a,
                               theta_start=self._theta)
         q1, q2 = ref.q.tolist()
         state[2] = math.hypot(q1, q2) / self.robot.R
+        if self.ki > 0.0 and sample and not ref.clamped:  # anti-windup: frozen otherwise
+            integrate_offset(state, px - tx, py - ty, self.ki * dt, self.bound)
         return ref

@@ -86,7 +86,8 @@ def allocation_arguments(allocator: object) -> tuple[bool, float, float]:
 def outer_arguments(controller: SlidingModeController) -> tuple:
     """``sliding_cycle``'s outer-loop constants (its state is ``outer_loop.state``)."""
     robot, outer = controller.robot, controller.outer_loop
-    return (outer.kp, robot.L, robot.H, robot.R, bend_limit(robot), robot.limits.stroke)
+    return (outer.kp, robot.L, robot.H, robot.R, bend_limit(robot), robot.limits.stroke,
+            outer.ki, outer.bound)
 
 
 def run_compiled(controller: SlidingModeController | RMRC, driver: Simulator,

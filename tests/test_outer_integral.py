@@ -1,0 +1,179 @@
+"""AFSMC-RA's outer-loop integral (control_core/outer_integral.py): its margin, its bound, that it
+removes a steady tip offset, and that turned off it is Eq. (10) as before, bit for bit."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.loop.headless import run_closed_loop
+from control_core import load_controller, load_robot, load_trajectory, make_controller
+from control_core.outer_integral import (delay_margin, gain_limit, integral_gain, loop_matrix,
+                                         spectral_radius)
+from control_core.reference import JointReference, OuterLoop, joint_reference
+from control_core.trajectories import Reference
+from drivers.simulator import Simulator, load_plant
+
+REF = Reference(p=np.array([0.03, 0.02]), v=np.zeros(2), a=np.zeros(2))
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot("experiment")
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_controller("experiment")
+
+
+def with_integral(params, **values):
+    return replace(params, outer_integral=replace(params.outer_integral, **values))
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3])
+def test_the_loop_matrix_is_the_model_s_recursion(delay):
+    """x_k+1 = a x_k + (1 - a) r_k, r_k = -k_p p_seen + z_k, z_k+1 = z_k - k_i dt p_seen,
+    p_seen = x_{k - delay}: iterated by hand against the matrix's powers."""
+    kp, ki, gamma, dt = 0.5, 7.0, 20.0, 1 / 60
+    a = math.exp(-gamma * dt)
+    rng = np.random.default_rng(0)
+    history = list(rng.normal(size=delay + 1))  # x_{k - delay} .. x_k
+    z = float(rng.normal())
+    state = np.array([history[-1], z, *reversed(history[:-1])])
+    A = loop_matrix(kp, ki, gamma, dt, delay)
+    for _ in range(50):
+        seen = history[-1 - delay]
+        x = a * history[-1] + (1 - a) * (-kp * seen + z)
+        z = z - ki * dt * seen
+        history.append(x)
+        state = A @ state
+        assert state[0] == pytest.approx(x, abs=1e-12) and state[1] == pytest.approx(z, abs=1e-12)
+
+
+@pytest.mark.parametrize("kp", [0.0, 0.5, 0.9])
+@pytest.mark.parametrize("gamma", [5.0, 20.0, 100.0])
+@pytest.mark.parametrize("rate", [30.0, 60.0, 250.0])
+def test_the_gain_limit_is_where_the_model_turns_unstable(kp, gamma, rate):
+    dt = 1 / rate
+    limit = gain_limit(kp, dt)
+    assert spectral_radius(kp, 0.98 * limit, gamma, dt) < 1.0
+    assert spectral_radius(kp, 1.02 * limit, gamma, dt) > 1.0
+
+
+def test_the_bundled_gain_has_its_stated_margins_at_60_hz(params):
+    dt = 1 / params.rate
+    ki = integral_gain(params)
+    assert ki == pytest.approx((1 + params.outer_kp) * 20.0 / 10.0)  # k_i = 3 1/s
+    assert gain_limit(params.outer_kp, dt) / ki == pytest.approx(30.0)
+    assert spectral_radius(params.outer_kp, ki, 20.0, dt) < 1.0
+    margin = delay_margin(params.outer_kp, ki, 20.0, dt)
+    assert spectral_radius(params.outer_kp, ki, 20.0, dt, margin) < 1.0
+    assert spectral_radius(params.outer_kp, ki, 20.0, dt, margin + 1) >= 1.0
+    assert margin >= 10  # 1/6 s of tracker latency and unmodelled inner-loop lag, at least
+
+
+def test_the_integral_is_bounded_frozen_without_a_sample_and_when_clamped(robot):
+    bound = 2e-3
+    loop = OuterLoop(robot, kp=0.5, ki=3.0, bound=bound)
+    tip = REF.p + np.array([0.02, -0.01])  # far more error than the bound allows for
+    norms = []
+    for _ in range(400):
+        loop(REF, tip, 1 / 60)
+        norms.append(np.linalg.norm(loop.integral))
+    assert max(norms) <= bound * (1 + 1e-12)
+    assert norms[-1] == pytest.approx(bound)  # reached, not only bounded
+    direction = loop.integral / np.linalg.norm(loop.integral)
+    np.testing.assert_allclose(direction, -(tip - REF.p) / np.linalg.norm(tip - REF.p))
+    held = loop.integral
+    loop(REF, None, 1 / 60)
+    loop(REF, np.array([np.nan, np.nan]), 1 / 60)
+    np.testing.assert_array_equal(loop.integral, held)
+    # a target beyond reach: the IK clamps p_r, the integral does not wind up
+    fresh = OuterLoop(robot, kp=0.5, ki=3.0, bound=0.05)
+    far = Reference(p=np.array([0.118, 0.0]), v=np.zeros(2), a=np.zeros(2))
+    out = fresh(far, np.array([0.09, 0.0]), 1 / 60)
+    assert out.clamped
+    np.testing.assert_array_equal(fresh.integral, 0.0)
+    # the integral enters p_r: p_r = p_d + k_p (p_d - p) + z
+    loop.state[3:5] = (1e-3, -2e-3)
+    out = loop(REF, tip, 1 / 60)
+    np.testing.assert_allclose(out.p_r, REF.p + 0.5 * (REF.p - tip) + [1e-3, -2e-3],
+                               atol=1e-15)
+
+
+def tip_offset_run(robot, params, offset, *, enabled, seed=3):
+    controller = make_controller("AFSMC-RA", robot, with_integral(params, enabled=enabled))
+    plant = load_plant("rig").with_effects(tip_offset_x=offset[0], tip_offset_y=offset[1])
+    trajectory = load_trajectory("circle", robot, cycles=2)
+    log = run_closed_loop(robot, controller, trajectory, Simulator(robot, plant, rate=60.0),
+                          seed=seed)
+    second = log.t >= trajectory.duration - 20.0  # the second pass of the circle
+    mean_error = np.mean(log.true_tip[second] - log.tip_desired[second], axis=0)
+    return mean_error, controller.outer_loop.integral
+
+
+def test_a_steady_tip_offset_is_removed_online(robot, params):
+    """The arm's tip 3 mm off the CC arc (the rig plant's tip_offset: the true tip and the
+    tracker both show it): Eq. (10) alone leaves d / (1 + k_p) of it, the integral removes it
+    and holds -d."""
+    offset = np.array([0.8e-3, -3.0e-3])
+    without, _ = tip_offset_run(robot, params, offset, enabled=False)
+    with_it, z = tip_offset_run(robot, params, offset, enabled=True)
+    np.testing.assert_allclose(without, offset / (1 + params.outer_kp), atol=0.25e-3)
+    assert np.linalg.norm(with_it) < 0.1 * np.linalg.norm(without)
+    np.testing.assert_allclose(z, -offset, atol=0.25e-3)
+
+
+def test_a_bound_below_the_offset_holds_and_leaves_the_rest(robot, params):
+    offset = np.array([0.0, -3.0e-3])
+    mean_error, z = tip_offset_run(robot, with_integral(params, bound=1e-3), offset,
+                                   enabled=True)
+    assert np.linalg.norm(z) == pytest.approx(1e-3, rel=1e-9)
+    # the loop takes 1 mm of the 3; Eq. (10) leaves (3 - 1) / (1 + k_p) of the rest
+    np.testing.assert_allclose(mean_error, (offset + [0.0, 1e-3]) / (1 + params.outer_kp),
+                               atol=0.25e-3)
+
+
+class PrintedOuterLoop(OuterLoop):
+    """Eq. (10) as the proportional loop computed it before the integral existed (a copy of
+    that ``__call__``), stepped by the objects' path (the compiled loop refuses a subclass)."""
+
+    def __call__(self, reference, tip, dt=0.0) -> JointReference:
+        px, py = reference.p.tolist()
+        state = self.state
+        if tip is not None:
+            tx, ty = tip.tolist()
+            if math.isfinite(tx) and math.isfinite(ty):
+                state[0], state[1] = self.kp * (px - tx), self.kp * (py - ty)
+        cx, cy = state[:2].tolist()
+        ref = joint_reference(self.robot, (px + cx, py + cy), reference.v, reference.a,
+                              theta_start=self._theta)
+        q1, q2 = ref.q.tolist()
+        state[2] = math.hypot(q1, q2) / self.robot.R
+        return ref
+
+
+@pytest.mark.parametrize("plant", ["rig", "ideal"])
+def test_turned_off_afsmc_ra_is_the_proportional_loop_bit_for_bit(robot, params, plant):
+    off = with_integral(params, enabled=False)
+    trajectory = load_trajectory("compound", robot, cycles=1)
+    logs = []
+    for printed in (False, True):
+        controller = make_controller("AFSMC-RA", robot, off)
+        assert controller.outer_loop.ki == 0.0
+        if printed:
+            controller.outer_loop = PrintedOuterLoop(robot, off.outer_kp)
+        driver = Simulator(robot, load_plant(plant), rate=60.0)
+        logs.append(run_closed_loop(robot, controller, trajectory, driver, seed=5,
+                                    compiled=False))
+        np.testing.assert_array_equal(controller.outer_loop.integral, 0.0)
+    for name in ("q", "tensions", "command", "true_tip", "f_hat", "switching", "force"):
+        np.testing.assert_array_equal(getattr(logs[0], name), getattr(logs[1], name))
+
+
+def test_only_afsmc_ra_has_the_integral(robot, params):
+    assert make_controller("AFSMC-RA", robot, params).outer_loop.ki == integral_gain(params)
+    for kind in ("SMC", "AFSMC", "SMC+Fuzzy_f", "SMC+Fuzzy_s"):
+        assert make_controller(kind, robot, params).outer_loop.ki == 0.0
