@@ -177,3 +177,28 @@ def test_only_afsmc_ra_has_the_integral(robot, params):
     assert make_controller("AFSMC-RA", robot, params).outer_loop.ki == integral_gain(params)
     for kind in ("SMC", "AFSMC", "SMC+Fuzzy_f", "SMC+Fuzzy_s"):
         assert make_controller(kind, robot, params).outer_loop.ki == 0.0
+
+
+@pytest.mark.parametrize("controller", ["AFSMC-RA", "AFSMC"])
+def test_the_live_core_publishes_the_integral(tmp_path, controller):
+    """What the console's "Controller insides" plots: State.integral, the core's z each cycle."""
+    import msgspec
+
+    from app.wire.messages import Mode
+    from test_core import START, Harness
+
+    plant = load_plant("rig").with_effects(tip_offset_y=-3e-3)
+    h = Harness(tmp_path, plant=plant).at(5, msgspec.structs.replace(START,
+                                                                     controller=controller))
+    h.run(700)
+    running = np.array([s.integral for s in h.states if s.mode == Mode.RUNNING])
+    assert len(running) > 500
+    if controller == "AFSMC":
+        np.testing.assert_array_equal(running, 0.0)
+        return
+    np.testing.assert_allclose(h.states[-1].integral, h.core.controller.outer_loop.integral)
+    # along the offset z holds -d; across it, the 6 s circle's (73 mm/s) lag, which turns with
+    # the path, is in it too
+    assert running[-1][1] == pytest.approx(3e-3, abs=0.4e-3)
+    assert np.all(np.linalg.norm(running, axis=1) <= load_controller(
+        "experiment").outer_integral.bound + 1e-12)

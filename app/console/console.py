@@ -41,11 +41,13 @@ from app.wire.messages import (Command, EmergencyStop, Jog, Mode, ProtocolError,
 WINDOW_S = 10.0  # s of history the plots show, until the operator picks another window
 MAX_WINDOW_S = 60.0  # s of history kept
 PLOT_POINTS = 600  # points a plot sends at most per redraw
-# the history's columns: t, tracked and model error (mm), T1..T4, F_d, W, f_hat, true f, s (mm/s)
+# the history's columns: t, tracked and model error (mm), T1..T4, F_d, W, f_hat, true f, s (mm/s),
+# AFSMC-RA's outer-loop integral z (mm)
 TIME, TRACKED, MODEL = 0, 1, 2
 TENSIONS, FORCE, SWITCHING, F_HAT, TRUE_F, SURFACE = (slice(3, 7), slice(7, 9), slice(9, 11),
                                                       slice(11, 13), slice(13, 15),
                                                       slice(15, 17))
+INTEGRAL = slice(17, 19)
 DISKS = 12  # spacer disks drawn (a drawing choice: the model has none)
 TENSION_RED = 15.0  # N: a tendon at this tension or more is drawn red
 SLACK, TAUT = np.array([170.0, 170.0, 170.0]), np.array([220.0, 40.0, 40.0])
@@ -73,7 +75,7 @@ class Console:
         self._last_tip: tuple[float, float] | None = None  # the latest tracker sample
         self._status: Status | None = None
         # the columns of every state (TIME ... SURFACE), MAX_WINDOW_S of them at up to 1 kHz
-        self._history = History(int(MAX_WINDOW_S * 1000), SURFACE.stop)
+        self._history = History(int(MAX_WINDOW_S * 1000), INTEGRAL.stop)
         self._trail: collections.deque[np.ndarray] = collections.deque(
             maxlen=int(WINDOW_S * 60))  # the tracked tip's last samples
         self._stop = threading.Event()
@@ -218,6 +220,12 @@ class Console:
                 data=(np.zeros(1), np.zeros(1), np.zeros(1)),
                 series=_pair_series("s"), title="sliding variable s (mm/s)", aspect=2.0,
                 scales=seconds)
+            self.integral_plot = gui.add_uplot(
+                data=(np.zeros(1), np.zeros(1), np.zeros(1)),
+                series=({"label": "t (s)"}, {"label": "z x", "stroke": _PAIR_COLOURS[0]},
+                        {"label": "z y", "stroke": _PAIR_COLOURS[1]}),
+                title="outer-loop integral z (mm), AFSMC-RA's model-error estimate",
+                aspect=2.0, scales=seconds)
 
         start.on_click(lambda _: self.send(Start(
             controller=self.controller.value, trajectory=self.trajectory.value,
@@ -265,7 +273,7 @@ class Console:
             truth = (np.nan, np.nan) if state.true_friction is None else state.true_friction
             self._history.append((state.t, *self._errors(state), *state.tensions,
                                   *state.force, *state.switching, *state.f_hat, *truth,
-                                  *(1e3 * np.array(state.s))))
+                                  *(1e3 * np.array(state.s)), *(1e3 * np.array(state.integral))))
         if self.rerun is not None:
             self.rerun.add(state)
 
@@ -380,6 +388,7 @@ class Console:
             self.force_plot.data = (t, *history[:, FORCE].T)
             self.switching_plot.data = (t, *history[:, SWITCHING].T)
             self.sliding_plot.data = (t, *history[:, SURFACE].T)
+            self.integral_plot.data = (t, *history[:, INTEGRAL].T)
             friction = (t, *history[:, F_HAT.start:TRUE_F.stop if truth else F_HAT.stop].T)
             if truth != self._truth_shown:  # no NaN may reach uPlot: no truth, no series
                 self._truth_shown = truth

@@ -522,6 +522,7 @@ class ControlCore:
             run_time=self.run_time if mode is _RUNNING else None, force=force,
             true_friction=(None if frame.true_friction is None
                            else _pair(frame.true_friction)),
+            integral=_integral(self.controller),
             backbone=(None if frame.backbone is None
                       else tuple(tuple(row) for row in frame.backbone.tolist())))
         if self.recorder is not None and mode is _RUNNING:
@@ -712,6 +713,12 @@ class _Approach:
 def _floats(values: object) -> list[float]:
     """Python floats of an array or a sequence (at 1 kHz, numpy's scalars cost: a list)."""
     return np.asarray(values, dtype=float).tolist()
+
+
+def _integral(controller: object) -> tuple[float, float]:
+    """AFSMC-RA's outer-loop integral z (m) after this cycle; (0, 0) for the other controllers."""
+    outer = getattr(controller, "outer_loop", None)
+    return (0.0, 0.0) if outer is None else (float(outer.state[3]), float(outer.state[4]))
 
 
 def _pair(values: object) -> tuple[float, float]:

@@ -1,6 +1,6 @@
 """The bus protocol between the control core and its consoles: every message, defined once.
 
-Protocol ``tdcr-bus/3``. Messages are msgpack-encoded msgspec structs, tagged by type, and
+Protocol ``tdcr-bus/4``. Messages are msgpack-encoded msgspec structs, tagged by type, and
 carry the protocol version; a peer refuses a message of another version or of an unknown type
 with :class:`ProtocolError` (naming the key, the type and the version) rather than guessing.
 Units are SI and frames those of CONVENTIONS.md.
@@ -33,9 +33,10 @@ from typing import Union
 import msgspec
 
 PROTOCOL = "tdcr-bus"
-VERSION = 3  # 2: State.force and State.true_friction; commands name their console; control
+VERSION = 4  # 2: State.force and State.true_friction; commands name their console; control
 # 3: State.backbone (optional: a plant whose arm is not the CC curve of q, e.g. MuJoCo);
 # Status.lateness_ms; the emergency stop on a key of its own (ARM/estop)
+# 4: State.integral (AFSMC-RA's outer-loop integral z, control_core/outer_integral.py)
 
 Pair = tuple[float, float]
 Quad = tuple[float, float, float, float]
@@ -81,6 +82,7 @@ class State(_Message, tag="state"):
     run_time: float | None = None  # s into the running trajectory
     force: Pair = (0.0, 0.0)  # N, the controller's F_d (Q, Eq. 9) before Eq. (12); 0 when none
     true_friction: Pair | None = None  # N, a simulator's own friction per pair (None: unknown)
+    integral: Pair = (0.0, 0.0)  # m, AFSMC-RA's outer-loop integral z (0: none, or off)
     # the plant's own arm, where it is not the CC curve of q (the MuJoCo plant): the frames of
     # its spacer disks from the base to the arc end, then the tip's; None: draw the CC curve
     backbone: tuple[Pose, ...] | None = None
