@@ -125,7 +125,8 @@ def _experiment(args: argparse.Namespace) -> int:
     # one pool for all of them: it starts once, and no core waits at an experiment's end
     folders = run_experiments(names, args.out, progress=not args.quiet, cycles=args.cycles,
                               rate=args.rate, seeds=args.seeds, jobs=args.jobs,
-                              reference_rate=args.reference_rate, plant=args.plant)
+                              reference_rate=args.reference_rate, plant=args.plant,
+                              cluster=args.cluster)
     for name, folder in zip(names, folders):
         print(f"{name}: {folder / 'report.md'}")
     print(f"wall time {time.perf_counter() - start:.1f} s")
@@ -574,6 +575,11 @@ def build_parser() -> argparse.ArgumentParser:
                                  "instead of each experiment's own (ideal or rig)")
     experiment.add_argument("--jobs", type=int, default=None, metavar="N",
                             help="runs at once in separate processes (default: one per core)")
+    experiment.add_argument("--cluster", default=None, metavar="ADDRESS",
+                            help="run the runs on the Dask distributed scheduler at ADDRESS "
+                                 "(tcp://HOST:8786; pip install -e '.[cluster]'; the workers "
+                                 "need this package installed): the same reports as the local "
+                                 "pool, the logs and figures written here")
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")
     experiment.set_defaults(func=_experiment)
 

@@ -198,6 +198,24 @@ def test_experiments_on_one_pool_write_what_each_writes_alone(free_space, tmp_pa
         assert (folders[1] / "runs" / log).read_bytes() == (alone / "runs" / log).read_bytes()
 
 
+def test_a_cluster_writes_what_the_local_pool_writes(free_space, tmp_path):
+    """tdcr experiment --cluster ADDRESS: the runs on a Dask distributed cluster (here a
+    LocalCluster of two worker processes on 127.0.0.1), the same report.json, report.md and
+    run logs, bit for bit, as the local pool's."""
+    distributed = pytest.importorskip("distributed")
+    alone, _ = free_space
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        folder = run_experiment("free-space", tmp_path, progress=False, cycles=1,
+                                cluster=cluster.scheduler_address)
+    for name in ("report.json", "report.md"):
+        assert (folder / name).read_text() == (alone / name).read_text()
+    logs = sorted(p.name for p in (alone / "runs").iterdir())
+    assert logs == sorted(p.name for p in (folder / "runs").iterdir()) and logs
+    for log in logs:
+        assert (folder / "runs" / log).read_bytes() == (alone / "runs" / log).read_bytes()
+
+
 def test_a_run_that_fails_on_the_pool_stops_them_all_with_its_error(tmp_path, monkeypatch):
     import multiprocessing
 

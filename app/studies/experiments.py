@@ -155,7 +155,7 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
                    cycles: int | None = None, rate: float | None = None, seeds: int = 1,
                    jobs: int | None = None,
                    reference_rate: float | None = REFERENCE_RATE,
-                   plant: str | None = None) -> Path:
+                   plant: str | None = None, cluster: str | None = None) -> Path:
     """Run every run of experiment ``name`` and write ``out/name/``; returns that folder.
     ``cycles`` and ``rate`` (Hz) override the paper's two cycles and the controller file's
     rate for every run. ``seeds``: every run with seeds 0..seeds-1 (the random initial rule
@@ -163,17 +163,18 @@ def run_experiment(name: str, out: Path, *, progress: bool = True,
     that every table gives its seed spread. ``reference_rate``: every run also at this rate,
     reported in a column of its own (None or 0: not; nor when it is ``rate``). ``plant``: every
     run on this plant (e.g. ``mujoco``) instead of the experiment's own; the report's folder is
-    ``name-PLANT``."""
+    ``name-PLANT``. ``cluster``: the address of a Dask ``distributed`` scheduler whose workers
+    run the runs instead of a local pool (the same reports; ``ClusterPool``)."""
     return run_experiments([name], out, progress=progress, cycles=cycles, rate=rate,
                            seeds=seeds, jobs=jobs, reference_rate=reference_rate,
-                           plant=plant)[0]
+                           plant=plant, cluster=cluster)[0]
 
 
 def run_experiments(names: list[str], out: Path, *, progress: bool = True,
                     cycles: int | None = None, rate: float | None = None, seeds: int = 1,
                     jobs: int | None = None,
                     reference_rate: float | None = REFERENCE_RATE,
-                    plant: str | None = None) -> list[Path]:
+                    plant: str | None = None, cluster: str | None = None) -> list[Path]:
     """:func:`run_experiment` for each of ``names`` (same options), on one process pool: every
     run of every experiment is queued at once, and an experiment's report (its figures drawn
     in the pool) is written as soon as its runs are done, while the later experiments' runs go
@@ -185,7 +186,8 @@ def run_experiments(names: list[str], out: Path, *, progress: bool = True,
 
     plans = [(name, *_plan(name, out, cycles=cycles, rate=rate, seeds=seeds,
                            reference_rate=reference_rate, plant=plant)) for name in names]
-    with _executor(sum(len(specs) for _, _, specs in plans), jobs) as pool:
+    runs = sum(len(specs) for _, _, specs in plans)
+    with (_executor(runs, jobs) if cluster is None else ClusterPool(cluster)) as pool:
         if pool is None:  # a few runs: here, one after the other
             for name, folder, specs in plans:
                 write_report(name, _collect(name, map(partial(
@@ -194,14 +196,15 @@ def run_experiments(names: list[str], out: Path, *, progress: bool = True,
             return [folder for _, folder, _ in plans]
         # each run's log is written where it ran: its text (every number, some 60 million at
         # the 1 kHz column) costs more than its simulation, and one process alone wrote them
-        queued = [[pool.submit(execute_and_record, spec, folder / "runs") for spec in specs]
+        queued = [[pool.submit_run(spec, folder / "runs") if cluster else
+                   pool.submit(execute_and_record, spec, folder / "runs") for spec in specs]
                   for _, folder, specs in plans]
         reports: list[threading.Thread] = []
         failed: list[BaseException] = []
 
         def report(name: str, results: list[RunResult], folder: Path) -> None:
-            try:
-                write_report(name, results, folder, pool)
+            try:  # a cluster's workers may not see this machine's folders: figures here
+                write_report(name, results, folder, None if cluster else pool)
             except BaseException as exc:  # raised again below, in the caller's thread
                 failed.append(exc)
 
@@ -289,6 +292,53 @@ def _executor(runs: int, jobs: int | None):
     if jobs == 1 or runs < 4 * jobs:
         return contextlib.nullcontext(None)
     return ProcessPoolExecutor(max_workers=jobs)
+
+
+class ClusterPool:
+    """The runs on a Dask ``distributed`` cluster (``tdcr experiment --cluster ADDRESS``): each
+    run is ``execute`` on a worker (the same seeded, deterministic function the local pool
+    runs, so the same results), and its log is written here, where the report is, since a
+    worker on another machine does not see this folder. Its futures are ``distributed``'s:
+    ``result()`` and ``cancel()``, as the local pool's."""
+
+    def __init__(self, address: str) -> None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise RuntimeError("--cluster needs Dask's distributed: pip install -e "
+                               "'.[cluster]'") from None
+        self.client = Client(address, set_as_default=False)
+        self.futures: list = []
+
+    def __enter__(self) -> "ClusterPool":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.client.close()
+
+    def submit_run(self, spec: RunSpec, runs: Path) -> "_Recorded":
+        future = self.client.submit(execute, spec, pure=False)
+        self.futures.append(future)
+        return _Recorded(future, runs)
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        if cancel_futures:
+            self.client.cancel(self.futures)
+
+
+class _Recorded:
+    """A cluster run's future whose result is recorded here, as ``execute_and_record`` does."""
+
+    def __init__(self, future: object, runs: Path) -> None:
+        self.future, self.runs = future, runs
+
+    def result(self) -> RunResult:
+        from app.records.runlog import write_run
+
+        result = self.future.result()
+        write_run(self.runs / result.spec.name, result.sidecar,
+                  run_log_columns(result.log, result.shape))
+        return replace(result, log=None, shape=None) if result.spec.reference else result
 
 
 def run_log_columns(log: RunLog, shape: np.ndarray | None = None) -> dict[str, np.ndarray]:
