@@ -139,7 +139,7 @@ def insides(k: int, t0: float = 0.0, truth=(0.05, -0.05)) -> State:
     """A state whose controller terms move with k."""
     return State(seq=k, t=t0 + k / 60, q=(-1e-3, 0.0), tip_desired=(0.01, 0.0),
                  force=(-1.0 - k, 0.5), switching=(0.1 * k, -0.1), f_hat=(0.01 * k, 0.02),
-                 s=(1e-3 * k, -2e-3), true_friction=truth)
+                 s=(1e-3 * k, -2e-3), true_friction=truth, integral=(1e-5 * k, -3e-3))
 
 
 def test_the_controllers_insides_are_plotted_over_the_chosen_window(page):
@@ -147,9 +147,12 @@ def test_the_controllers_insides_are_plotted_over_the_chosen_window(page):
     for k in range(120):  # 2 s at 60 Hz
         bus.publish(NAMES["state"], encode(insides(k)))
     # (every plot: the redraw thread sets them one after another)
-    insides_plots = (console.force_plot, console.switching_plot, console.sliding_plot)
+    insides_plots = (console.force_plot, console.switching_plot, console.sliding_plot,
+                     console.integral_plot)
     until(lambda: all(len(plot.data[0]) == 120 for plot in
                       (*insides_plots, console.friction_plot)), "two seconds of states")
+    t, z1, z2 = console.integral_plot.data  # AFSMC-RA's outer-loop integral, in mm
+    assert z1 == pytest.approx([0.01 * k for k in range(120)]) and set(z2) == {-3.0}
     t, w1, w2 = console.switching_plot.data
     assert w1 == pytest.approx([0.1 * k for k in range(120)]) and set(w2) == {-0.1}
     assert console.force_plot.data[1] == pytest.approx([-1.0 - k for k in range(120)])
