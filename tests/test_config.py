@@ -106,7 +106,7 @@ def test_syntax_error_and_unknown_set(tmp_path):
     path.write_text("[robot\nL = 1")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_robot(path)
-    with pytest.raises(FileNotFoundError, match="bundled: experiment, simulation"):
+    with pytest.raises(FileNotFoundError, match="bundled: experiment, long-arm, simulation"):
         load_robot("no-such-robot")
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_robot(tmp_path / "missing.toml")
