@@ -202,3 +202,18 @@ def test_the_live_core_publishes_the_integral(tmp_path, controller):
     assert running[-1][1] == pytest.approx(3e-3, abs=0.4e-3)
     assert np.all(np.linalg.norm(running, axis=1) <= load_controller(
         "experiment").outer_integral.bound + 1e-12)
+
+
+@pytest.mark.parametrize("flag", [False, True])
+def test_the_core_s_switch_turns_the_integral_off(tmp_path, flag):
+    from app.cli import _make_core, build_parser
+
+    arguments = ["core", "--plant", "ideal", "--record", str(tmp_path)]
+    core, driver = _make_core(build_parser().parse_args(
+        arguments + (["--no-outer-integral"] if flag else [])))
+    try:
+        assert core.controller.name == "AFSMC-RA"
+        assert (core.controller.outer_loop.ki == 0.0) == flag
+        assert ("integral off" in core.message) == flag
+    finally:
+        driver.close()
