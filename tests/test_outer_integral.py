@@ -103,15 +103,32 @@ def test_the_integral_is_bounded_frozen_without_a_sample_and_when_clamped(robot)
                                atol=1e-15)
 
 
+class RecordingOuterLoop(OuterLoop):
+    """The outer loop as it is, with z recorded after every cycle (stepped by the objects'
+    path: the compiled loop refuses a subclass)."""
+
+    def __call__(self, reference, tip, dt=0.0) -> JointReference:
+        out = super().__call__(reference, tip, dt)
+        self.seen.append(self.integral)
+        return out
+
+
 def tip_offset_run(robot, params, offset, *, enabled, seed=3):
+    """Two circles on the rig plant with the arm's tip ``offset`` off the CC arc: the mean
+    error (true tip - reference) and the mean z over the second pass. Seeds: 3 here, 5 below,
+    fixed; the tolerances are several times the spread seen over seeds 0-9."""
     controller = make_controller("AFSMC-RA", robot, with_integral(params, enabled=enabled))
+    loop = controller.outer_loop
+    controller.outer_loop = RecordingOuterLoop(robot, loop.kp, loop.ki, loop.bound)
+    controller.outer_loop.seen = []
     plant = load_plant("rig").with_effects(tip_offset_x=offset[0], tip_offset_y=offset[1])
     trajectory = load_trajectory("circle", robot, cycles=2)
     log = run_closed_loop(robot, controller, trajectory, Simulator(robot, plant, rate=60.0),
                           seed=seed)
     second = log.t >= trajectory.duration - 20.0  # the second pass of the circle
     mean_error = np.mean(log.true_tip[second] - log.tip_desired[second], axis=0)
-    return mean_error, controller.outer_loop.integral
+    z = np.array(controller.outer_loop.seen)
+    return mean_error, np.mean(z[second], axis=0), np.linalg.norm(z, axis=1).max()
 
 
 def test_a_steady_tip_offset_is_removed_online(robot, params):
@@ -119,21 +136,22 @@ def test_a_steady_tip_offset_is_removed_online(robot, params):
     tracker both show it): Eq. (10) alone leaves d / (1 + k_p) of it, the integral removes it
     and holds -d."""
     offset = np.array([0.8e-3, -3.0e-3])
-    without, _ = tip_offset_run(robot, params, offset, enabled=False)
-    with_it, z = tip_offset_run(robot, params, offset, enabled=True)
-    np.testing.assert_allclose(without, offset / (1 + params.outer_kp), atol=0.25e-3)
-    assert np.linalg.norm(with_it) < 0.1 * np.linalg.norm(without)
-    np.testing.assert_allclose(z, -offset, atol=0.25e-3)
+    without, _, _ = tip_offset_run(robot, params, offset, enabled=False)
+    with_it, z, _ = tip_offset_run(robot, params, offset, enabled=True)
+    np.testing.assert_allclose(without, offset / (1 + params.outer_kp), atol=0.05e-3)
+    assert np.linalg.norm(with_it) < 0.05 * np.linalg.norm(without)
+    np.testing.assert_allclose(z, -offset, atol=0.1e-3)  # over seeds 0-9: within 0.025 mm
 
 
 def test_a_bound_below_the_offset_holds_and_leaves_the_rest(robot, params):
     offset = np.array([0.0, -3.0e-3])
-    mean_error, z = tip_offset_run(robot, with_integral(params, bound=1e-3), offset,
-                                   enabled=True)
-    assert np.linalg.norm(z) == pytest.approx(1e-3, rel=1e-9)
+    mean_error, z, largest = tip_offset_run(robot, with_integral(params, bound=1e-3), offset,
+                                            enabled=True)
+    assert largest <= 1e-3 * (1 + 1e-12)  # every cycle
+    assert np.linalg.norm(z) > 0.98e-3  # and at the bound along the second pass
     # the loop takes 1 mm of the 3; Eq. (10) leaves (3 - 1) / (1 + k_p) of the rest
     np.testing.assert_allclose(mean_error, (offset + [0.0, 1e-3]) / (1 + params.outer_kp),
-                               atol=0.25e-3)
+                               atol=0.05e-3)
 
 
 class PrintedOuterLoop(OuterLoop):
