@@ -10,7 +10,8 @@ extension here is the integral term, with a bound:
     p_r = p_d + k_p (p_d - p) + z                                        (Eq. 10 + z)
     z_k+1 = Proj_|z| <= B ( z_k + k_i dt (p_d - p_k) )
 
-z is the online estimate of -d (it moves the IK's target by the model's error); it is updated
+z is the online estimate of -d (of minus any steady error the tracker sees: it moves the IK's
+target by it); it is updated
 once per tracker sample, after the cycle used it (the step order of the adaptive laws), and
 frozen (anti-windup) while no sample arrives or while the IK pulls p_r onto the workspace's
 boundary (the arm cannot follow there, so the error is not the model's). The projection onto
