@@ -82,3 +82,14 @@ def test_tdcr_core_refuses_a_bad_config_in_one_line(capsys):
 def test_the_status_states_the_sensors_noise_of_the_plant_file(tmp_path, plant, noise):
     core, driver = build_core(CoreConfig(plant=plant, record=str(tmp_path)))
     assert core.status().sensor_noise == pytest.approx(noise)  # (assets/plants/PLANT.toml)
+
+
+def test_the_outer_integral_switch_reaches_the_core_through_the_config(tmp_path):
+    args = build_parser().parse_args(["console", "--no-outer-integral", "--record", str(tmp_path)])
+    config = CoreConfig.from_args(args)
+    assert config.outer_integral is False
+    core, _ = build_core(config)
+    assert core.params.outer_integral.enabled is False
+    assert "outer-loop integral off" in core.message
+    on, _ = build_core(CoreConfig(record=str(tmp_path)))
+    assert on.params.outer_integral.enabled is True

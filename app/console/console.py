@@ -45,11 +45,13 @@ from app.wire.messages import (CONSOLE_NAME, Command, EmergencyStop, Jog, Load, 
 WINDOW_S = 10.0  # s of history the plots show, until the operator picks another window
 MAX_WINDOW_S = 60.0  # s of history kept
 PLOT_POINTS = 600  # points a plot sends at most per redraw
-# the history's columns: t, tracked and model error (mm), T1..T4, F_d, W, f_hat, true f, s (mm/s)
+# the history's columns: t, tracked and model error (mm), T1..T4, F_d, W, f_hat, true f, s (mm/s),
+# AFSMC-RA's outer-loop integral z (mm)
 TIME, TRACKED, MODEL = 0, 1, 2
 TENSIONS, FORCE, SWITCHING, F_HAT, TRUE_F, SURFACE = (slice(3, 7), slice(7, 9), slice(9, 11),
                                                       slice(11, 13), slice(13, 15),
                                                       slice(15, 17))
+INTEGRAL = slice(17, 19)
 # the initial camera and the point it looks at, in arm lengths (L + H): the arm's middle seen
 # from 3 lengths away (the view between the two side panels), 70 degrees off its axis from
 # the tip's side, between the x-z and y-z bending planes (35 degrees above x-z, from -x: the
@@ -101,7 +103,7 @@ class Console:
         self._said_at = 0.0  # when the status's message was said (time.time())
         self._latest_shown = 0.0  # monotonic time the latest values were last written
         # the columns of every state (TIME ... SURFACE), MAX_WINDOW_S of them at up to 1 kHz
-        self._history = History(int(MAX_WINDOW_S * 1000), SURFACE.stop)
+        self._history = History(int(MAX_WINDOW_S * 1000), INTEGRAL.stop)
         self._trail: collections.deque[np.ndarray] = collections.deque(
             maxlen=int(WINDOW_S * 60))  # the tracked tip's last samples
         self._stop = threading.Event()
@@ -301,6 +303,11 @@ class Console:
         self.sliding_plot = self._plot(_pair_series("s"), "sliding variable s (mm/s)",
                                        (-0.5, 0.5))
         self.sliding_latest = gui.add_markdown("")
+        self.integral_plot = self._plot(
+            ({"label": "t (s)"}, *({"label": f"z {axis}", "stroke": colour}
+                                   for axis, colour in zip("xy", _PAIR_COLOURS))),
+            "outer-loop integral z (mm), AFSMC-RA's model-error estimate", (-0.05, 0.05))
+        self.integral_latest = gui.add_markdown("")
 
     # -- bus ---------------------------------------------------------------------------------
     def send(self, command: Command) -> None:
@@ -343,7 +350,7 @@ class Console:
             truth = (np.nan, np.nan) if state.true_friction is None else state.true_friction
             self._history.append((state.t, *self._errors(state), *state.tensions,
                                   *state.force, *state.switching, *state.f_hat, *truth,
-                                  *(1e3 * np.array(state.s))))
+                                  *(1e3 * np.array(state.s)), *(1e3 * np.array(state.integral))))
         self.model_panel.add_state(state)
         if self.rerun is not None:
             self.rerun.add(state)
@@ -474,6 +481,7 @@ class Console:
             self.force_plot.data = (t, *history[:, FORCE].T)
             self.switching_plot.data = (t, *history[:, SWITCHING].T)
             self.sliding_plot.data = (t, *history[:, SURFACE].T)
+            self.integral_plot.data = (t, *history[:, INTEGRAL].T)
             friction = (t, *history[:, F_HAT.start:TRUE_F.stop if truth else F_HAT.stop].T)
             if truth != self._truth_shown:  # no NaN may reach uPlot: no truth, no series
                 self._truth_shown = truth
@@ -505,6 +513,7 @@ class Console:
                  (self.force_latest, _latest(when, ("F_d1", "F_d2"), latest[FORCE], "N")),
                  (self.switching_latest, _latest(when, ("W1", "W2"), latest[SWITCHING], "N")),
                  (self.sliding_latest, _latest(when, ("s1", "s2"), latest[SURFACE], "mm/s")),
+                 (self.integral_latest, _latest(when, ("z x", "z y"), latest[INTEGRAL], "mm")),
                  (self.friction_latest, _latest(
                      when, ("f_hat1", "f_hat2") + (("true f1", "true f2") if truth else ()),
                      latest[F_HAT.start:TRUE_F.stop if truth else F_HAT.stop], "N")))

@@ -75,6 +75,8 @@ def build_core(config: CoreConfig):
     params = load_controller(config.controller_set_name())
     # a leakage of Eq. (19) only if asked for (see --leakage)
     params = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=config.leakage))
+    if not config.outer_integral:  # AFSMC-RA's Eq. (10) as printed (control_core/outer_integral)
+        params = replace(params, outer_integral=replace(params.outer_integral, enabled=False))
     if config.rate is not None:
         params = replace(params, rate=config.rate)
     driver, name, params = _driver(config, robot, params)
@@ -85,7 +87,8 @@ def build_core(config: CoreConfig):
     core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
                        recorder=RunFolder(Path(config.record)),
                        open_loop=config.replay is not None, world=world, config=config)
-    core.message += f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s)"
+    core.message += (f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s; AFSMC-RA's outer-loop "
+                     f"integral {'on' if params.outer_integral.enabled else 'off'})")
     core.sensor_noise = driver.stated_noise()
     return core, driver
 

@@ -34,6 +34,7 @@ class CoreConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     damping_ratio: float = DAMPING_RATIO  # the simulated backbone's structural damping
     rate: float | None = None  # Hz, the simulator's loop; None: the controller set's
     leakage: float = 0.0  # 1/s, Fuzzy_s's sigma-modification (0: Eq. 19 as printed)
+    outer_integral: bool = True  # AFSMC-RA's outer-loop integral (off: Eq. 10 as printed)
     record: str = "runs"  # the run logs' folder
     replay: str | None = None  # a recorded run played back instead of the simulator
     rig: str | None = None  # the real arm's rig file instead of the simulator
@@ -51,7 +52,9 @@ class CoreConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
         return cls(robot=str(args.robot), controller_set=text(args.controller_set),
                    plant=str(args.plant), damping_ratio=float(args.damping_ratio),
                    rate=None if args.rate is None else float(args.rate),
-                   leakage=float(args.leakage), record=str(args.record),
+                   leakage=float(args.leakage),
+                   outer_integral=not getattr(args, "no_outer_integral", False),
+                   record=str(args.record),
                    replay=text(args.replay), rig=text(args.rig),
                    listen=str(getattr(args, "listen", None) or getattr(args, "bus")),
                    arm=str(args.arm), users=text(args.users), operators=text(args.operators),

@@ -37,8 +37,9 @@ VERSION = 4  # 2: State.force and State.true_friction; commands name their conso
 # 3: State.backbone (optional: a plant whose arm is not the CC curve of q, e.g. MuJoCo);
 # Status.lateness_ms; the emergency stop on a key of its own (ARM/estop)
 # 4: Status.load (the tip load in force), Status.message_age, Status.stall (the core's last
-# stall, said to every console), Status.sensor_noise, Status.model; UseModel (a new field is
-# refused by a tdcr-bus/3 peer, whose structs forbid unknown fields: hence the bump)
+# stall, said to every console), Status.sensor_noise, Status.model; UseModel; State.integral
+# (AFSMC-RA's outer-loop integral z, control_core/outer_integral.py). A new field is refused
+# by a tdcr-bus/3 peer, whose structs forbid unknown fields: hence the bump
 
 Pair = tuple[float, float]
 Quad = tuple[float, float, float, float]
@@ -84,6 +85,7 @@ class State(_Message, tag="state"):
     run_time: float | None = None  # s into the running trajectory
     force: Pair = (0.0, 0.0)  # N, the controller's F_d (Q, Eq. 9) before Eq. (12); 0 when none
     true_friction: Pair | None = None  # N, a simulator's own friction per pair (None: unknown)
+    integral: Pair = (0.0, 0.0)  # m, AFSMC-RA's outer-loop integral z (0: none, or off)
     # the plant's own arm, where it is not the CC curve of q (the MuJoCo plant): the frames of
     # its spacer disks from the base to the arc end, then the tip's; None: draw the CC curve
     backbone: tuple[Pose, ...] | None = None
