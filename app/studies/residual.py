@@ -14,14 +14,17 @@ from typing import Sequence
 import numpy as np
 
 from app.records.runlog import RecordedRun, read_run
-from control_core.residuals.attribution import Attribution, RunData, attribute, channel_residual
+from control_core.residuals.attribution import (Attribution, RunData, _blocks, attribute,
+                                               channel_residual)
 from control_core.residuals.diagnostics import whiteness_report
 from control_core.residuals.greedy import Search, greedy_search
 from control_core.residuals.model_residuals import free_run
+from control_core.residuals.remainder import remainder
 from control_core.robot import Robot
 from control_core.robot import load_robot as load_robot_file
 
 MIN_ROWS = 120  # 2 s at 60 Hz: shorter runs cannot be cut into held-out blocks
+FOLDS = 5  # held-out blocks of one run (attribute's and greedy_search's default)
 
 
 def _run_data(run: RecordedRun) -> RunData:
@@ -56,16 +59,21 @@ def _free_run_error(robot: Robot, run: RunData) -> np.ndarray:
     return run.tip - simulated.tip
 
 
-def _residuals(search: Search | None, runs: Sequence[RunData]) -> dict[str, np.ndarray]:
-    """The residuals of the declared model (``search`` None) or, held out, of the corrected
-    one (every effect found): every row from the model fitted without that row's block."""
+def _residuals(search: Search | None, runs: Sequence[RunData]) -> dict[str, list[np.ndarray]]:
+    """Per run, the residuals of the declared model (``search`` None) or, held out, of the
+    corrected one (every effect found): every row from the model fitted without that row's
+    block."""
     kinds = {"kinematic": lambda r, d: channel_residual(r, d, "kinematic"),
              "force": lambda r, d: channel_residual(r, d, "force"),
              "free": _free_run_error,
              "window": lambda r, d: channel_residual(r, d, "free")}
     if search is None:
-        return {k: np.vstack([f(d.robot, d) for d in runs]) for k, f in kinds.items()}
-    return {k: np.vstack(search.held_out(runs, f)) for k, f in kinds.items()}
+        return {k: [f(d.robot, d) for d in runs] for k, f in kinds.items()}
+    return {k: search.held_out(runs, f) for k, f in kinds.items()}
+
+
+def _stacked(residuals: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.vstack(v) for k, v in residuals.items()}
 
 
 def _metrics(residuals: dict[str, np.ndarray]) -> dict[str, dict]:
@@ -245,8 +253,10 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     out.mkdir(parents=True, exist_ok=True)
     attribution = attribute(runs, alpha=alpha)
     search = greedy_search(runs, attribution, alpha=alpha)
-    before, after = _residuals(None, runs), _residuals(search, runs)
+    per_run_after = _residuals(search, runs)
+    before, after = _stacked(_residuals(None, runs)), _stacked(per_run_after)
     before_metrics, after_metrics = _metrics(before), _metrics(after)
+    complete, remainders = remainder(runs, _blocks(runs, FOLDS), per_run_after, alpha=alpha)
     # the first effect's interval is the single-effect fit's (the jackknife over the blocks);
     # a later step's parameters come from the joint refit
     first = None if search is None else next(
@@ -274,6 +284,8 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
                         "qualifies": c.qualifies, "parameters": c.parameters}
                        for c in attribution.candidates],
         "dependence": attribution.dependence,
+        "complete": complete,
+        "remainder": {channel: r.as_dict() for channel, r in remainders.items()},
         "ambiguous": list(attribution.ambiguous),
         "rejected": None if attribution.rejected is None else {
             "effect": attribution.rejected.effect,

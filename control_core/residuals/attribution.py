@@ -156,7 +156,9 @@ def tip_offset() -> Candidate:
     backbone that sags most near its base under gravity and the end effector's weight), or a
     tracker registration that is off by d: encoders and tracker give the same data for both,
     so the name is the measurement's, not a cause's. The kinematic residual is e(d) = e(0) - d
-    exactly (every predicted tip moves by d), so its least-squares d is the mean of e(0)."""
+    exactly (every predicted tip moves by d), so its least-squares d is the mean of e(0),
+    clipped to the bounds (+-20 mm a component: beyond, the tracker is not registered to the
+    base at all), where it is pinned."""
     def build(r: Robot, x: Array) -> Robot:
         e = r.effects
         return _with_effects(r, tip_offset_x=e.tip_offset_x + float(x[0]),
@@ -168,11 +170,14 @@ def tip_offset() -> Candidate:
             e = channel_residual(run.robot, run, "kinematic")[mask]
             e = e[np.isfinite(e).all(axis=1)]
             total, count = total + e.sum(axis=0), count + len(e)
-        return total / max(count, 1)
+        return np.clip(total / max(count, 1), *OFFSET_BOUNDS)
 
-    return Candidate("tip_offset", "offset_m", "kinematic", (-0.02, 0.02), build,
-                     size=lambda x: float(np.hypot(x[0], x[1])), pin_high=False,
+    return Candidate("tip_offset", "offset_m", "kinematic", OFFSET_BOUNDS, build,
+                     size=lambda x: float(np.hypot(x[0], x[1])), pin_low=True,
                      components=("offset_x_m", "offset_y_m"), solve=solve)
+
+
+OFFSET_BOUNDS = (-0.02, 0.02)  # m, each component of the tip offset
 
 
 def reported(candidate: Candidate, x: Array | float, robot: Robot,
@@ -321,6 +326,8 @@ class CandidateResult:
     build: Callable[[Robot, float], Robot] | None = field(default=None, repr=False)
     candidate: Candidate | None = field(default=None, repr=False)  # what was fitted
     x: float | Array = math.nan  # its fitted variable, all data (a vector: components)
+    # the check of what its name says (.definitions), where it qualified and was checked
+    definition: object | None = None
 
     def held_out(self, runs: Sequence["RunData"],
                  residual: Callable[[Robot, "RunData"], Array]) -> list[Array]:
@@ -370,8 +377,8 @@ def _fit(candidate: Candidate, runs: Sequence[RunData], masks: Sequence[Array],
          window_s: float) -> float:
     """The x minimising the channel's MSE over the masked rows: a coarse grid, then Brent
     (or the candidate's closed form)."""
-    if candidate.solve is not None:
-        return candidate.solve(runs, masks)
+    if candidate.solve is not None:  # within the bounds, as a grid fit is
+        return np.clip(candidate.solve(runs, masks), *candidate.bounds)
     loss = _channel_loss(candidate.build, candidate.channel, runs, masks, window_s)
     lo, hi = candidate.bounds
     if candidate.channel == "actuation":
@@ -578,6 +585,8 @@ class Attribution:
     # channels significantly worse (channel, held-out MSE before and after, p)
     rejected: CandidateResult | None = None
     worse: list[dict] = field(default_factory=list)
+    # qualifying candidates not named because their fit is not what the name says
+    undefined: list[CandidateResult] = field(default_factory=list)
 
 
 def _state_features(run: RunData, channel: str) -> Array:
@@ -599,7 +608,14 @@ def structured_residual(runs: Sequence[RunData], channel: str, blocks: list[list
     """Can a generic linear model of the state predict the declared residual on held-out
     blocks? Returns (score, p) with the same score and Diebold-Mariano test as the candidates."""
     residuals = [channel_residual(r.robot, r, channel, window_s) for r in runs]
-    features = [_state_features(r, channel) for r in runs]
+    return held_out_prediction(residuals, [_state_features(r, channel) for r in runs], blocks)
+
+
+def held_out_prediction(residuals: Sequence[Array], features: Sequence[Array],
+                        blocks: list[list[Array]]) -> tuple[float, float]:
+    """Per run an (n, 2) residual and (n, k) regressors: the least-squares prediction of each
+    held-out block from the other blocks' rows, its cut of the residual's mean square
+    (``1 - MSE_after / MSE_before``) and the one-sided Diebold-Mariano p of that cut."""
     predicted = [np.full_like(res, np.nan) for res in residuals]
     for held_out in blocks:
         rows_x = np.vstack([f[~m] for f, m in zip(features, held_out)])
@@ -657,7 +673,8 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
         result.significant = result.p_value < threshold
         result.qualifies = (result.significant and result.score >= min_score
                             and result.large_enough and not result.pinned)
-    chosen = max((r for r in results if r.qualifies), key=lambda r: r.score, default=None)
+    blocks = _blocks(runs, folds)
+    chosen, undefined = _defined_best(runs, results, blocks, alpha, window_s)
     ambiguous = _rival(chosen, results, alpha)
     if ambiguous:
         chosen = None
@@ -666,7 +683,6 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
         worse = made_worse(chosen, runs, alpha, window_s, has_command)
         if worse:
             rejected, chosen = chosen, None
-    blocks = _blocks(runs, folds)
     dependence = {}
     for channel in ("kinematic", "force"):
         score, p_value = structured_residual(runs, channel, blocks, alpha, min_score, window_s)
@@ -679,11 +695,30 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
         effect = chosen.effect
     else:
         effect = ("unexplained" if any(dependence.values()) or ambiguous or worse
-                  else "none")
+                  or undefined else "none")
     return Attribution(effect=effect, significant=chosen is not None, chosen=chosen,
                        candidates=results, dependence=dependence, alpha=alpha,
                        min_score=min_score, ambiguous=ambiguous, rejected=rejected,
-                       worse=worse)
+                       worse=worse, undefined=undefined)
+
+
+def _defined_best(runs: Sequence[RunData], results: Sequence[CandidateResult],
+                  blocks: list[list[Array]], alpha: float, window_s: float
+                  ) -> tuple[CandidateResult | None, list[CandidateResult]]:
+    """The best qualifying candidate whose fit is what its name says
+    (:func:`.definitions.check_definition`), and those that qualified but are not (they no
+    longer qualify)."""
+    from .definitions import check_definition
+
+    undefined = []
+    for result in sorted((r for r in results if r.qualifies), key=lambda r: -r.score):
+        result.definition = check_definition(result.candidate, runs, result.x, blocks,
+                                             alpha=alpha, window_s=window_s)
+        if result.definition is None or result.definition.holds:
+            return result, undefined
+        result.qualifies = False
+        undefined.append(result)
+    return None, undefined
 
 
 PAYOFF_CHANNELS = ("kinematic", "force", "actuation", "free")

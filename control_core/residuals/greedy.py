@@ -26,6 +26,7 @@ from .attribution import (MIN_SIZE, PAYOFF_CHANNELS, Attribution, Candidate, Run
                           _catalogue, _fit, _squared, channel_residual, diebold_mariano,
                           force_skill, made_worse, pinned_at_bound, reported,
                           sub_period_delay, worsened)
+from .definitions import check_definition
 from .model_residuals import DEFAULT_WINDOW_S, window_persistence
 
 Array = np.ndarray
@@ -44,6 +45,7 @@ class Step:
     candidate: Candidate = field(repr=False)
     x: float | Array = field(repr=False)  # the fitted variable, all data (joint refit)
     fold_x: list[float] = field(default_factory=list, repr=False)  # per block, without it
+    definition: object | None = None  # the check of what its name says (.definitions)
 
 
 @dataclass
@@ -55,6 +57,8 @@ class Search:
     blocks: list[list[Array]]  # per block, per run: the held-out rows
     fold_robots: list[list[Robot]]  # per block, per run: the model fitted without the block
     stopped: str  # why the search stopped
+    # the best further candidate, not added because its fit is not what its name says
+    undefined: object | None = None
 
     @property
     def effects(self) -> tuple[str, ...]:
@@ -194,9 +198,15 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
     period = float(np.median(np.diff(runs[0].t)))
     blocks = _blocks(runs, folds)
     start, x_all = chosen.candidate, chosen.x
+    if chosen.definition is None:  # (the fallback above: not checked yet)
+        chosen.definition = check_definition(start, runs, x_all, blocks, alpha=alpha,
+                                             window_s=window_s)
+        if chosen.definition is not None and not chosen.definition.holds:
+            return None
     steps = [Step(effect=chosen.effect, channel=chosen.channel, parameters=chosen.parameters,
                   score=chosen.score, p_value=chosen.p_value, candidate=start, x=x_all,
-                  fold_x=[x for _, x in chosen.fold_fits])]
+                  fold_x=[x for _, x in chosen.fold_fits], definition=chosen.definition)]
+    undefined = None
     has_command = _has_command(runs)
     has_friction = all(r.robot.friction is not None for r in runs)
     stopped = f"after {max_effects} effects"
@@ -228,6 +238,13 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
             stopped = (f"the best further candidate, {candidate.effect}, does not qualify "
                        f"(held-out cut {score:.0%}, p = {p_value:.2g})")
             break
+        definition = check_definition(candidate, _on(runs, current), x, blocks, alpha=alpha,
+                                      window_s=window_s)
+        if definition is not None and not definition.holds:
+            undefined = definition
+            stopped = (f"the best further candidate, {candidate.effect}, is not what its name "
+                       f"says: {definition.says}")
+            break
         after = [[candidate.build(r, fx) for r in robots]
                  for robots, fx in zip(fold_robots, fold_x)]
         worse = _worse(candidate.channel, runs, blocks, fold_robots, after, alpha, window_s,
@@ -238,7 +255,7 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
             break
         steps.append(Step(effect=candidate.effect, channel=candidate.channel, parameters={},
                           score=score, p_value=p_value, candidate=candidate, x=x,
-                          fold_x=list(fold_x)))
+                          fold_x=list(fold_x), definition=definition))
         _refit(steps, runs, blocks, window_s)
     for step in steps:
         step.parameters = reported(step.candidate, step.x, runs[0].robot)[0]
@@ -246,5 +263,5 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
                     for r in runs] for f in range(len(blocks))]
     return Search(steps=steps, robots=[_with_all(r.robot, [(s.candidate, s.x) for s in steps])
                                        for r in runs],
-                  blocks=blocks, fold_robots=fold_robots, stopped=stopped)
+                  blocks=blocks, fold_robots=fold_robots, stopped=stopped, undefined=undefined)
 

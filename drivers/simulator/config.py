@@ -60,6 +60,13 @@ class EffectsSpec:
         its base under gravity); the true tip and the tracker both show it, the dynamics are
         the CC model's. A tracker whose registration is off by the same vector gives the same
         encoder and tracker data (only the true tip differs).
+    tip_sag, tip_sag_bend (m): the tip sits below the CC arc's end, along gravity, by
+        ``s0 + s1 (u . g_hat) tanh(theta / 0.05)``, u the arm's bend direction and g_hat
+        gravity's direction in the base's xy plane: the backbone's own weight and the end
+        effector's bend it further where the arm bends toward gravity (their moment adds to
+        the tendons') and less where it bends away; a straight arm sags s0. The dynamics are
+        the CC model's. No term of the residual analysis' catalogue has this shape: a test
+        world's effect (no plant-file key).
     """
 
     actuation_delay: float = 0.0
@@ -73,6 +80,8 @@ class EffectsSpec:
     encoder_play_pair: int = 1
     tip_offset_x: float = 0.0
     tip_offset_y: float = 0.0
+    tip_sag: float = 0.0
+    tip_sag_bend: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -52,7 +52,8 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
         encoder_play_pair=(plant.encoder_play_pair if plant.encoder_play
                            else declared.encoder_play_pair),
         tip_offset_x=plant.tip_offset_x + declared.tip_offset_x,
-        tip_offset_y=plant.tip_offset_y + declared.tip_offset_y)
+        tip_offset_y=plant.tip_offset_y + declared.tip_offset_y,
+        tip_sag=plant.tip_sag, tip_sag_bend=plant.tip_sag_bend)
 
 
 class PlantDivergedError(RuntimeError):
@@ -134,7 +135,7 @@ class Simulator(Driver):
         self.diverged: str | None = None
         self._compiled_step = self.compiled_step_refusal() is None
         self._sensors = self.sensor_arguments()
-        self._record_tip(0.0, self._tip(self.state[:2]))
+        self._record_tip(0.0, self._tip(self.state[:2]), self.state[:2])
         encoder = self._read_encoders(self.state[:2])
         return self._frame(encoder, encoder)
 
@@ -170,9 +171,10 @@ class Simulator(Driver):
         self.t += self.dt
         if self.effects.tracker_latency > 0.0:
             for j in range(self.substeps):
-                self._record_tip(self.t - self.dt + (j + 1) * self.h, self.tip_trace[j].copy())
+                self._record_tip(self.t - self.dt + (j + 1) * self.h, self.tip_trace[j].copy(),
+                                 self.q_trace[j])
         else:
-            self._record_tip(self.t, self.tip_trace[-1].copy())
+            self._record_tip(self.t, self.tip_trace[-1].copy(), self.q_trace[-1])
         seen = self._played(self.q_trace)  # what the encoder shaft follows, step by step
         if self.window_steps:  # the reading window_steps integration steps ago
             remember_steps(self.q_history, seen)
@@ -193,6 +195,8 @@ class Simulator(Driver):
             return "the plant has an encoder play"
         if effects.tip_offset_x or effects.tip_offset_y:  # (added to the tip in Python)
             return "the plant has a tip offset"
+        if effects.tip_sag or effects.tip_sag_bend:
+            return "the plant has a tip sag"
         return None
 
     def sensor_arguments(self) -> tuple:
@@ -316,15 +320,31 @@ class Simulator(Driver):
                                     float(q[1]))[0]
         return np.array(position[:2])
 
-    def _record_tip(self, t: float, tip: np.ndarray) -> None:
-        """Keep the true tip at ``t`` (the CC arc's end of the true q, plus the tip offset), as
-        long as the tracker's latency needs it."""
+    def _record_tip(self, t: float, tip: np.ndarray, q: np.ndarray) -> None:
+        """Keep the true tip at ``t`` (the CC arc's end of the true q, plus the tip offset and
+        sag), as long as the tracker's latency needs it."""
         latency, effects = self.effects.tracker_latency, self.effects
         if effects.tip_offset_x or effects.tip_offset_y:
             tip = tip + (effects.tip_offset_x, effects.tip_offset_y)
+        if effects.tip_sag or effects.tip_sag_bend:
+            tip = tip + self._sag(q)
         self.tip_history.append((t, tip))
         while len(self.tip_history) > 2 and self.tip_history[1][0] <= t - latency - self.dt:
             self.tip_history.popleft()
+
+    def _sag(self, q: np.ndarray) -> np.ndarray:
+        """The tip sag of ``EffectsSpec.tip_sag`` at tendon lengths q (base xy, m)."""
+        g = np.asarray(self.gravity[:2], dtype=float)
+        norm = float(np.hypot(*g))
+        if norm == 0.0:
+            return np.zeros(2)
+        down = g / norm
+        theta = float(np.hypot(q[0], q[1])) / self.robot.R
+        bend = -np.asarray(q, dtype=float) / max(float(np.hypot(q[0], q[1])), 1e-12)
+        effects = self.effects
+        sag = effects.tip_sag + effects.tip_sag_bend * float(bend @ down) * math.tanh(
+            theta / 0.05)
+        return sag * down
 
     def _read_encoders(self, q: np.ndarray) -> np.ndarray:
         """Encoder readings of the tendon lengths ``q`` (shape (2,), or (k, 2) for k instants of

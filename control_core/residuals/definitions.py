@@ -1,0 +1,181 @@
+"""An effect must be what its name says: each fit checked, on parts of the run it was not
+fitted on, for the property that defines it.
+
+Called by :func:`.attribution.attribute` for a qualifying candidate before it is chosen and by
+:func:`.greedy.greedy_search` before it adds a step; a fit that fails is not reported as that
+effect (its part of the residual stays in the remainder, :mod:`.remainder`).
+
+* ``tip_offset``, a constant vector: the mean kinematic residual of each part of the path
+  (four bend-direction sectors, phi = atan2(-q2, -q1) centred on +-x, +-y; and the time
+  blocks) against the offset of the rest of the run. It fails where a part differs
+  significantly (z test of the difference of the two means with Newey-West variances,
+  Bonferroni over parts and components) and by more than ``max(0.25 mm, 20 % of |d|)`` (the
+  tracker's stated accuracy, or the 20 % within which a parameter is taken as right).
+* ``actuation_delay``, the same over the run: fitted on each half of the run in time (each
+  run, with several); it fails where the halves differ by more than ``max(2 ms, 20 %, one log
+  period)``: its smallest size, 20 %, or the resolution the data guarantees (the actuation
+  channel gives the whole periods exactly; the phase within one is the force channel's,
+  which a loop oscillating under the delay can leave unresolved in a part: 20 ms on the AFSMC
+  circle, seed 3, is fitted 20.5 ms on the first half and 16.7 ms on the second).
+* ``friction_error``, the declared law's shape: the scale fitted on the rows below and above
+  the median pulling tension; the capstan law's level grows with the tension, so a right
+  shape gives the same scale on both. It fails where they differ by more than ``max(0.1,
+  25 %)`` of the whole run's scale: then the friction *law* differs (a larger scale at low
+  tension: a level that grows less with the load than the capstan law's, e.g. one that does
+  not depend on it).
+
+Other effects have no check here (``None``): their parameters are the one property a fit has.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from scipy import stats
+
+from .attribution import MIN_SIZE, Candidate, RunData, _fit, channel_residual
+from .model_residuals import DEFAULT_WINDOW_S
+
+Array = np.ndarray
+OFFSET_SHARE = 0.2  # a part's offset may differ from the rest's by 20 % of |d|
+DELAY_SHARE = 0.2
+FRICTION_SHARE = 0.25
+
+
+@dataclass
+class Definition:
+    """Whether a fit is what its name says; ``says`` is the report's sentence."""
+
+    effect: str
+    holds: bool
+    test: str  # what was checked
+    says: str
+    parts: dict[str, object] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"effect": self.effect, "holds": self.holds, "test": self.test,
+                "says": self.says, "parts": self.parts}
+
+
+def _mean_variance(x: Array) -> float:
+    """Newey-West variance of the mean of a series (the lags of the Diebold-Mariano test)."""
+    n = x.size
+    centred = x - x.mean()
+    lags = int(math.floor(4.0 * (n / 100.0) ** (2.0 / 9.0)))
+    variance = float(centred @ centred) / n
+    for lag in range(1, min(lags, n - 1) + 1):
+        variance += 2.0 * (1.0 - lag / (lags + 1.0)) * float(centred[lag:] @ centred[:-lag]) / n
+    return max(variance, 0.0) / n
+
+
+def _offset_parts(runs: Sequence[RunData], blocks: list[list[Array]]) -> dict[str, list[Array]]:
+    """Per split, per part, per run the rows of the part: bend-direction sectors and time."""
+    sectors = []
+    for k, name in enumerate(("+x", "+y", "-x", "-y")):
+        masks = []
+        for run in runs:
+            phi = np.arctan2(-run.q[:, 1], -run.q[:, 0])
+            masks.append(np.abs(np.angle(np.exp(1j * (phi - k * math.pi / 2)))) < math.pi / 4)
+        sectors.append((name, masks))
+    times = [(f"block {k + 1}", masks) for k, masks in enumerate(blocks)]
+    return {"bend direction": sectors, "time": times}
+
+
+def check_tip_offset(runs: Sequence[RunData], x: Array, blocks: list[list[Array]],
+                     alpha: float, window_s: float) -> Definition:
+    e = [channel_residual(r.robot, r, "kinematic", window_s) for r in runs]
+    tolerance = max(MIN_SIZE["tip_offset"], OFFSET_SHARE * float(np.hypot(*x)))
+    tests, found = [], {}
+    for split, parts in _offset_parts(runs, blocks).items():
+        for name, masks in parts:
+            inside = np.vstack([r[m] for r, m in zip(e, masks)])
+            outside = np.vstack([r[~m] for r, m in zip(e, masks)])
+            inside = inside[np.all(np.isfinite(inside), axis=1)]
+            outside = outside[np.all(np.isfinite(outside), axis=1)]
+            if inside.shape[0] < 30 or outside.shape[0] < 30:
+                continue
+            diff = inside.mean(axis=0) - outside.mean(axis=0)
+            se = np.sqrt([_mean_variance(inside[:, j]) + _mean_variance(outside[:, j])
+                          for j in range(2)])
+            p = 2.0 * stats.norm.sf(np.abs(diff) / np.maximum(se, 1e-300))
+            tests.append((split, name, diff, p))
+            found[f"{split}: {name}"] = [float(v) for v in inside.mean(axis=0)]
+    count = 2 * max(len(tests), 1)
+    failing = [(split, name, diff) for split, name, diff, p in tests
+               if np.any((p < alpha / count) & (np.abs(diff) > tolerance))]
+    if not failing:
+        return Definition("tip_offset", True, "the same vector in every part of the path",
+                          "the same vector in every bend direction and time block", found)
+    split, name, diff = max(failing, key=lambda f: float(np.hypot(*f[2])))
+    return Definition(
+        "tip_offset", False, "the same vector in every part of the path",
+        f"not a constant offset: in the {split} part {name} it differs from the rest of the "
+        f"run's by ({diff[0] * 1e3:.2f}, {diff[1] * 1e3:.2f}) mm (significant, and beyond "
+        f"{tolerance * 1e3:.2f} mm)", found)
+
+
+def _halves(runs: Sequence[RunData]) -> list[list[Array]]:
+    """Two parts of the data in time: each run's halves (one run), or the runs themselves."""
+    if len(runs) > 1:
+        return [[np.full(r.t.size, i == j) for j, r in enumerate(runs)] for i in range(len(runs))]
+    n = runs[0].t.size
+    index = np.arange(n)
+    return [[index < n // 2], [index >= n // 2]]
+
+
+def check_delay(candidate: Candidate, runs: Sequence[RunData], x: float,
+                window_s: float) -> Definition:
+    fits = [float(_fit(candidate, runs, masks, window_s)) for masks in _halves(runs)]
+    period = float(np.median(np.diff(runs[0].t)))
+    tolerance = max(MIN_SIZE["actuation_delay"], DELAY_SHARE * abs(float(x)), period)
+    spread = max(fits) - min(fits)
+    said = ", ".join(f"{v * 1e3:.2f} ms" for v in fits)
+    if spread <= tolerance:
+        return Definition("actuation_delay", True, "the same delay over the run",
+                          f"the same over the run ({said})", {"fits_s": fits})
+    return Definition("actuation_delay", False, "the same delay over the run",
+                      f"not one delay: fitted {said} on the parts of the run in time (they "
+                      f"differ by {spread * 1e3:.2f} ms, beyond {tolerance * 1e3:.2f} ms)",
+                      {"fits_s": fits})
+
+
+def check_friction(candidate: Candidate, runs: Sequence[RunData], x: float,
+                   window_s: float) -> Definition:
+    pulling = [np.maximum(r.tensions[:, :2], r.tensions[:, 2:]).mean(axis=1) for r in runs]
+    median = float(np.median(np.concatenate(pulling)))
+    low = [p <= median for p in pulling]
+    high = [p > median for p in pulling]
+    scale = candidate.to_si
+    at = {part: scale(float(_fit(candidate, runs, masks, window_s)))
+          for part, masks in (("low", low), ("high", high))}
+    whole = scale(float(x))
+    tolerance = max(0.1, FRICTION_SHARE * abs(whole))
+    parts = {"median_pulling_tension_N": median, "scale_low_tension": at["low"],
+             "scale_high_tension": at["high"], "parameter": candidate.parameter}
+    said = (f"{candidate.parameter} {at['low']:.3g} below the median pulling tension "
+            f"({median:.3g} N), {at['high']:.3g} above it")
+    if abs(at["low"] - at["high"]) <= tolerance:
+        return Definition("friction_error", True, "the declared friction law's shape",
+                          f"the declared law's shape ({said})", parts)
+    how = ("its level grows less with the tension than the capstan law's (closer to a "
+           "load-independent friction)" if at["low"] > at["high"] else
+           "its level grows more with the tension than the capstan law's")
+    return Definition("friction_error", False, "the declared friction law's shape",
+                      f"the friction law differs from the declared one: {how}; {said}", parts)
+
+
+def check_definition(candidate: Candidate, runs: Sequence[RunData], x: float | Array,
+                     blocks: list[list[Array]], *, alpha: float = 0.05,
+                     window_s: float = DEFAULT_WINDOW_S) -> Definition | None:
+    """The check of ``candidate`` fitted at ``x`` on top of the models of ``runs`` (the model
+    so far), or None where the effect has none (module docstring)."""
+    if candidate.effect == "tip_offset":
+        return check_tip_offset(runs, np.asarray(x, dtype=float), blocks, alpha, window_s)
+    if candidate.effect == "actuation_delay":
+        return check_delay(candidate, runs, float(x), window_s)
+    if candidate.effect == "friction_error":
+        return check_friction(candidate, runs, float(x), window_s)
+    return None
