@@ -138,10 +138,13 @@ def _residual(args: argparse.Namespace) -> int:
 
     if not 0.0 < args.alpha < 1.0:
         raise ValueError(f"--alpha must be in (0, 1), got {args.alpha}")
-    report = analyse(args.runs, args.out, alpha=args.alpha, retrack_runs=args.retrack)
+    report = analyse(args.runs, args.out, alpha=args.alpha, retrack_runs=args.retrack,
+                     progress=lambda stage: print(f"residual: {stage}", file=sys.stderr,
+                                                  flush=True))
     for note in report["cut_short"]:
         print(f"note: {note}", file=sys.stderr)
-    print(f"effect: {report['effect']}  parameters: {report['parameters']}")
+    print(f"effect: {report['effect']}  parameters: {report['parameters']}  "
+          f"complete: {str(report['complete']).lower()}")
     for key in ("tip_rmse_mm", "force_rmse_N", "sim_rmse_mm"):
         print(f"  {key:<13} before {report['before'][key]:.4g}  after {report['after'][key]:.4g}"
               "  (held out)")

@@ -56,14 +56,21 @@ def _cached(record):
 @_cached
 def recorded_run(folder: Path, name: str, *, effects: dict | None = None, ei_scale: float = 1.0,
                  seed: int = 0, period: float = 6.0, plant: str = "rig",
-                 friction_mu: float | None = None, controller: str = "AFSMC"):
+                 friction_mu: float | None = None, controller: str = "AFSMC",
+                 r_scale: float = 1.0, load_g: float = 0.0, load_start: float = 0.0,
+                 record_load: bool = True):
     """``controller`` (AFSMC) on the circle with ``effects`` in the simulated world (the true
-    E I scaled by ``ei_scale``, the true capstan mu replaced by ``friction_mu``), recorded with
-    the *declared* (bundled) experiment robot in the sidecar."""
+    E I scaled by ``ei_scale``, the true tendon radius R by ``r_scale``, the true capstan mu
+    replaced by ``friction_mu``), recorded with the *declared* (bundled) experiment robot in
+    the sidecar. ``load_g`` hangs at the tip from ``load_start`` (s), switched as an operator
+    does from a console, and recorded as a console's run log records it (sidecar
+    ``switched_load_at_start``, ``load_changes``) unless ``record_load`` is False."""
     declared = load_robot("experiment")
-    true_robot = declared.replace(E=declared.E * ei_scale)
+    true_robot = declared.replace(E=declared.E * ei_scale, R=declared.R * r_scale)
     params = load_controller("experiment")
     spec = load_plant(plant).with_effects(**(effects or {}))
+    if load_g:
+        spec = spec.with_load(load_g * 1e-3, "constant", start=load_start)
     if friction_mu is not None:
         spec = replace(spec, friction=replace(spec.friction, mu=friction_mu))
     trajectory = load_trajectory("circle", declared, period=period, cycles=1)
@@ -73,6 +80,10 @@ def recorded_run(folder: Path, name: str, *, effects: dict | None = None, ei_sca
     sidecar = {**declared.sidecar(), "name": declared.name, "seed": seed, "controller": controller,
                "controller_set": params.name, "trajectory": "circle", "period_s": period,
                "cycles": 1, "plant": plant}
+    if load_g and record_load:
+        switched = {"grams": load_g, "mode": "constant"}
+        sidecar["switched_load_at_start"] = switched if load_start == 0.0 else None
+        sidecar["load_changes"] = [] if load_start == 0.0 else [{"t": load_start, **switched}]
     write_run(stem, sidecar, run_log_columns(log))
     return read_run(stem.parent / f"{stem.name}.csv")
 

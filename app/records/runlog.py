@@ -92,14 +92,15 @@ class RunLogError(ValueError):
     """A run log (or a row or sidecar about to be written) that breaks ``tdcr-run/1``.
 
     ``str()`` is ``"<file>: <where>: <reason>"``; ``where`` names the row (``"row 5 (line 6),
-    column q1"``) or the sidecar key (``"robot.L"``). ``row`` is the 1-based data row or None,
+    column q1"``) or the sidecar key (``"robot.L"``), or is empty for the file as a whole
+    (then ``"<file>: <reason>"``). ``row`` is the 1-based data row or None,
     ``column`` / ``key`` the column name or sidecar key, or None.
     """
 
     def __init__(self, path: str | os.PathLike[str], where: str, reason: str, *,
                  row: int | None = None, column: str | None = None,
                  key: str | None = None) -> None:
-        super().__init__(f"{os.fspath(path)}: {where}: {reason}")
+        super().__init__(f"{os.fspath(path)}: {where + ': ' if where else ''}{reason}")
         self.path, self.where, self.reason = os.fspath(path), where, reason
         self.row, self.column, self.key = row, column, key
 
@@ -745,17 +746,17 @@ def _reject_constant(name: str) -> float:
 
 def _read_sidecar(json_path: Path) -> dict[str, Any]:
     if not json_path.is_file():
-        raise RunLogError(json_path, "<file>", "missing sidecar (every NAME.csv needs NAME.json "
+        raise RunLogError(json_path, "", "missing sidecar (every NAME.csv needs NAME.json "
                           "beside it)")
     try:
         text = json_path.read_text(encoding="utf-8")
         data = json.loads(text, parse_constant=_reject_constant)
     except UnicodeDecodeError as exc:
-        raise RunLogError(json_path, "<file>", f"not UTF-8 text ({exc})") from None
+        raise RunLogError(json_path, "", f"not UTF-8 text ({exc})") from None
     except ValueError as exc:
-        raise RunLogError(json_path, "<file>", f"not valid JSON ({exc})") from None
+        raise RunLogError(json_path, "", f"not valid JSON ({exc})") from None
     if not isinstance(data, dict):
-        raise RunLogError(json_path, "<file>", f"expected a JSON object, got {_kind(data)}")
+        raise RunLogError(json_path, "", f"expected a JSON object, got {_kind(data)}")
     validate_sidecar(data, json_path)
     return data
 
@@ -812,19 +813,19 @@ def read_run(csv_path: str | os.PathLike[str], *, min_rows: int = 10) -> Recorde
         raise ValueError(f"min_rows must be at least 2, got {min_rows}")
     csv_path = Path(csv_path)
     if csv_path.suffix != ".csv":
-        raise RunLogError(csv_path, "<file>", "expected a NAME.csv file")
+        raise RunLogError(csv_path, "", "expected a NAME.csv file")
     if not csv_path.is_file():
-        raise RunLogError(csv_path, "<file>", "no such file")
+        raise RunLogError(csv_path, "", "no such file")
     sidecar = _read_sidecar(csv_path.with_suffix(".json"))
     try:
         # utf-8-sig: a byte-order mark (spreadsheet export) is an encoding detail, not data
         text = csv_path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise RunLogError(csv_path, "<file>", f"not UTF-8 text ({exc})") from None
+        raise RunLogError(csv_path, "", f"not UTF-8 text ({exc})") from None
     try:
         lines = list(csv.reader(io.StringIO(text, newline=""), strict=True))
     except csv.Error as exc:
-        raise RunLogError(csv_path, "<file>", f"not valid CSV ({exc})") from None
+        raise RunLogError(csv_path, "", f"not valid CSV ({exc})") from None
     while lines and not lines[-1]:  # blank lines at the very end carry nothing
         lines.pop()
     if not lines:

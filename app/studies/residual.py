@@ -9,7 +9,7 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -29,7 +29,33 @@ FOLDS = 5  # held-out blocks of one run (attribute's and greedy_search's default
 
 def _run_data(run: RecordedRun) -> RunData:
     return RunData(t=run.t, q=run.q, tensions=run.tensions, tip=run.tip, command=run.command,
-                   robot=run.robot, dq=run.dq)
+                   robot=run.robot, dq=run.dq, loads=declared_loads(run)[0])
+
+
+def declared_loads(run: RecordedRun) -> tuple[tuple[tuple[float, float], ...], list[str]]:
+    """The tip loads an operator switched, as the run's sidecar records them
+    (``switched_load_at_start``, ``load_changes``: grams and mode, t on the log's clock): a
+    recorded switch is declared, not an undeclared effect. Returns the (from t, kg) schedule
+    (() when no load was ever on) and notes for what cannot be declared: a ``pulley`` load's
+    string pulls toward a pulley whose position the sidecar does not hold, so from such a
+    switch on the schedule carries no load and the report says so."""
+    sidecar, notes = run.sidecar, []
+    at_start = sidecar.get("switched_load_at_start")
+    changes = [(float(run.t[0]), at_start or {"grams": 0.0, "mode": "constant"})]
+    for change in sidecar.get("load_changes") or []:
+        changes.append((float(change["t"]), change))
+    schedule = []
+    for t, load in sorted(changes, key=lambda c: c[0]):
+        grams, mode = float(load.get("grams", 0.0)), load.get("mode", "constant")
+        if mode != "constant" and grams > 0.0:
+            notes.append(f"{run.path.name}: a {grams:g} g {mode} load from t = {t:.2f} s is "
+                         "not declared (the sidecar has no pulley position): the analysis "
+                         "sees it as an undeclared effect")
+            grams = 0.0
+        schedule.append((t, grams * 1e-3))
+    if all(mass == 0.0 for _, mass in schedule):
+        return (), notes
+    return tuple(schedule), notes
 
 
 def _rmse(values: np.ndarray) -> float:
@@ -243,16 +269,21 @@ def _same_constants(a: object, b: object) -> bool:
 
 
 def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
-            retrack_runs: bool = False) -> dict:
+            retrack_runs: bool = False,
+            progress: Callable[[str], None] | None = None) -> dict:
     """Run the whole analysis and write ``out/report.json``, ``report.md``, the model file and
-    the plots; returns the report."""
+    the plots; returns the report. ``progress`` (the CLI's: a line on stderr) is told each
+    stage as it starts."""
+    say = progress or (lambda message: None)
+    say(f"reading {len(paths)} run(s)")
     recorded = [read_run(Path(p), min_rows=MIN_ROWS) for p in paths]
     if retrack_runs:
         check_retrack_keys(recorded[0])
     runs = [_run_data(r) for r in recorded]
     out.mkdir(parents=True, exist_ok=True)
-    attribution = attribute(runs, alpha=alpha)
-    search = greedy_search(runs, attribution, alpha=alpha)
+    attribution = attribute(runs, alpha=alpha, progress=say)
+    search = greedy_search(runs, attribution, alpha=alpha, progress=say)
+    say("the residuals before and after, held out, and what is left")
     per_run_after = _residuals(search, runs)
     before, after = _stacked(_residuals(None, runs)), _stacked(per_run_after)
     before_metrics, after_metrics = _metrics(before), _metrics(after)
@@ -262,7 +293,9 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     first = None if search is None else next(
         (c for c in attribution.candidates if c.effect == search.steps[0].effect), None)
     report = {
-        "cut_short": [r.cut_short for r in recorded if r.cut_short],
+        "cut_short": [r.cut_short for r in recorded if r.cut_short]
+        + [note for r in recorded for note in declared_loads(r)[1]],
+        "declared_loads": [[{"from_s": t, "mass_kg": m} for t, m in d.loads] for d in runs],
         "effect": attribution.effect if search is None else search.steps[0].effect,
         "effects": [] if search is None else list(search.effects),
         "steps": [] if search is None else [
@@ -281,8 +314,13 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
         "candidates": [{"effect": c.effect, "channel": c.channel, "score": c.score,
                         "p_value": c.p_value, "significant": c.significant,
                         "large_enough": c.large_enough, "pinned": c.pinned,
-                        "qualifies": c.qualifies, "parameters": c.parameters}
+                        "qualifies": c.qualifies, "parameters": c.parameters,
+                        "definition": None if c.definition is None else c.definition.as_dict()}
                        for c in attribution.candidates],
+        "definitions": {} if search is None else {
+            s.effect: s.definition.as_dict() for s in search.steps if s.definition is not None},
+        "undefined": [c.definition.as_dict() for c in attribution.undefined] + (
+            [] if search is None or search.undefined is None else [search.undefined.as_dict()]),
         "dependence": attribution.dependence,
         "complete": complete,
         "remainder": {channel: r.as_dict() for channel, r in remainders.items()},
@@ -295,6 +333,7 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
         "alpha": alpha,
         "runs": [str(p) for p in paths],
     }
+    report["not_named"] = _not_named(report)
     report["before_ci95"] = {k: v["ci95"] for k, v in before_metrics.items()}
     report["after_ci95"] = {k: v["ci95"] for k, v in after_metrics.items()}
     report["diagnostics_before"] = _diagnostics(before, runs)
@@ -314,11 +353,37 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
             report["retrack"] = None  # nothing to correct
         else:
             corrected = load_robot_file(out / "model.toml")
+            say("retrack: rerunning the trajectory with the declared and the corrected model")
             report["retrack"] = retrack(recorded[0], corrected)
     (out / "report.json").write_text(json.dumps(_finite(report), indent=2, allow_nan=False))
     (out / "report.md").write_text(_markdown(report))
     _plot(attribution, runs, out)
     return report
+
+
+def _not_named(report: dict) -> list[dict]:
+    """Each candidate that qualified on the declared model but is not in the answer, and why
+    (its definition failed, a rival as good, the pay-off rule, or the search's step)."""
+    failed = {d["effect"]: d["says"] for d in report["undefined"]}
+    out = []
+    for c in report["candidates"]:
+        qualified = c["qualifies"] or c["effect"] in failed
+        if not qualified or c["effect"] in report["effects"]:
+            continue
+        if c["effect"] in failed:
+            why = f"its fit is not what its name says: {failed[c['effect']]}"
+        elif c["effect"] in report["ambiguous"]:
+            why = ("another qualifying candidate fits the held-out data as well (the data do "
+                   "not tell them apart)")
+        elif report["rejected"] and report["rejected"]["effect"] == c["effect"]:
+            why = "its correction makes another channel significantly worse (the pay-off rule)"
+        elif report["effects"]:
+            why = (f"with {' + '.join(report['effects'])} in the model it no longer qualifies "
+                   f"(search stopped: {report['stopped']})")
+        else:
+            why = "the search named nothing"
+        out.append({"effect": c["effect"], "why": why})
+    return out
 
 
 def _finite(value):
@@ -343,10 +408,96 @@ def _fitted(candidate: dict) -> str:
                      for key, value in candidate["parameters"].items()) or "-"
 
 
+def _pct(value: float) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.0%}"
+
+
+def _found(report: dict) -> list[str]:
+    """The summary's first two sentences: what was found, and how sure."""
+    if report["effects"]:
+        named = "; ".join(f"`{s['effect']}` ({_params(s)})" for s in report["steps"])
+        sure = "; ".join(f"{s['effect']} cuts the held-out mean square of its {s['channel']} "
+                         f"channel by {_pct(s['held_out_gain'])} (p = {s['p_value']:.2g})"
+                         for s in report["steps"])
+        order = "in order, " if len(report["steps"]) > 1 else ""
+        return [f"**Found** ({order}by the greedy search): {named}.", "",
+                f"**How sure**: {sure}; each fit was checked on held-out blocks and passes "
+                "the pay-off rule and the check of what its name says."]
+    best = max(report["candidates"], key=lambda c: c["score"], default=None)
+    best_said = ("" if best is None else f" (the best candidate, {best['effect']}, cuts its "
+                 f"channel's held-out mean square by {_pct(best['score'])}, p = "
+                 f"{best['p_value']:.2g})")
+    if report["effect"] == "none":
+        return ["**Found**: no undeclared effect: the declared model explains the runs as far "
+                "as these tests see.", "",
+                f"**How sure**: no candidate of the catalogue qualifies{best_said}, and no "
+                "generic model of the state predicts the residual on held-out blocks."]
+    return ["**Found**: `unexplained`: the residual is not noise, and no effect of the "
+            "catalogue explains it.", "",
+            f"**How sure**: no candidate is named{best_said}; the reasons are under \"Why\" "
+            "below."]
+
+
+def _left(report: dict) -> list[str]:
+    """The summary's last sentences: what each channel keeps, and whether that is noise."""
+    lines = []
+    for channel, r in report["remainder"].items():
+        if not r["has_skill"]:
+            lines.append(f"- {channel}: not judged (no tracker samples, or a force the "
+                         "declared model does not predict better than zero)")
+            continue
+        removed = (f"the named effects remove {_pct(r['removed'])} of the declared model's "
+                   f"held-out {channel} residual ({r['declared_rms']:.3g} -> "
+                   f"{r['remainder_rms']:.3g} {r['unit']} RMS)" if report["effects"] else
+                   f"{channel} residual {r['declared_rms']:.3g} {r['unit']} RMS")
+        if r["structured"]:
+            scores = r["follows_scores"]
+            top = ([k for k, v in scores.items() if v >= scores[r["follows"]] - 0.05]
+                   if r["follows"] else [])
+            follows = (f" that follows the {', the '.join(top)} (each alone predicts "
+                       f"{', '.join(_pct(scores[k]) for k in top)} of it held out)" if top
+                       else "")
+            lines.append(f"- {channel}: {removed}; a structured remainder{follows} is left "
+                         f"(a generic model of the state predicts {_pct(r['score'])} of it on "
+                         f"held-out blocks, p = {r['p_value']:.2g}): no catalogue term fits it")
+        else:
+            lines.append(f"- {channel}: {removed}; what is left passes as noise (a generic "
+                         f"model of the state predicts {_pct(max(r['score'], 0.0))} of it "
+                         "held out)")
+    verdict = ("**Complete**: every channel's remainder passes as noise." if report["complete"]
+               else "**Not complete**: structure is left that the answer does not explain.")
+    return [verdict, "", *lines]
+
+
+def _summary(report: dict) -> list[str]:
+    """Plain words first: what was found, how sure, what it changes, what is left, and why a
+    candidate that qualified is not in the answer."""
+    before, after = report["before"], report["after"]
+    if report["effects"]:
+        changes = (f"**What it changes**: with the found model (`model.toml`) the held-out tip "
+                   f"error goes {_num(before['tip_rmse_mm'])} -> {_num(after['tip_rmse_mm'])} "
+                   f"mm RMS and the force error {_num(before['force_rmse_N'])} -> "
+                   f"{_num(after['force_rmse_N'])} N.")
+    else:
+        changes = "**What it changes**: nothing; no model file is written."
+    lines = ["## Summary", "", *_found(report), "", changes, "", "**What is left**:", "",
+             *_left(report), ""]
+    if report["not_named"]:
+        lines += ["**Qualified, but not in the answer**:", ""]
+        lines += [f"- `{n['effect']}`: {n['why']}" for n in report["not_named"]]
+        lines.append("")
+    return lines + ["## Details", ""]
+
+
 def _markdown(report: dict) -> str:
     lines = ["# Residual analysis", "",
-             f"Runs: {', '.join(report['runs'])}", ""]
+             f"Runs: {', '.join(report['runs'])}", "", *_summary(report)]
     lines += [f"Note: {note}" for note in report.get("cut_short", [])]
+    for k, loads in enumerate(report.get("declared_loads", [])):
+        if loads:
+            lines.append(f"Declared tip loads of run {k + 1} (its sidecar's load switches): "
+                         + ", ".join(f"{load['mass_kg'] * 1e3:g} g from t = "
+                                     f"{load['from_s']:.2f} s" for load in loads) + ".")
     lines += ["" if report.get("cut_short") else None,
               f"**Effect: `{report['effect']}`** (significant: {report['significant']})", ""]
     lines = [line for line in lines if line is not None]
@@ -365,6 +516,9 @@ def _markdown(report: dict) -> str:
             why.append(f"the best candidate, {rejected['effect']} ({_params(rejected)}), cuts "
                        f"its own channel's held-out MSE by {rejected['score']:.0%} but makes "
                        f"other channels significantly worse: {said}")
+        for failed in report.get("undefined", []):
+            why.append(f"{failed['effect']} qualifies, but its fit is not what its name says "
+                       f"({failed['test']}): {failed['says']}")
         if report.get("ambiguous"):
             first, second = report["ambiguous"]
             why.append(f"{first} and {second} both qualify and the held-out data does not tell "
@@ -395,11 +549,15 @@ def _markdown(report: dict) -> str:
               f"{len(report['candidates'])}; qualifies = "
               "significant, score >= 0.3, larger than the effect's smallest size and not pinned "
               "at a bound of its range.", "",
-              "| candidate | channel | score | p | significant | large enough | pinned | qualifies "
-              "| parameters |", "|---|---|---|---|---|---|---|---|---|"]
+              "| candidate | channel | score | p | significant | large enough | pinned | "
+              "what its name says | qualifies | parameters |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for c in report["candidates"]:
+        definition = c.get("definition")
+        said = ("not checked" if definition is None else
+                "holds" if definition["holds"] else "fails")
         lines.append(f"| {c['effect']} | {c['channel']} | {c['score']:.3f} | {c['p_value']:.2e} | "
-                     f"{c['significant']} | {c['large_enough']} | {c['pinned']} | "
+                     f"{c['significant']} | {c['large_enough']} | {c['pinned']} | {said} | "
                      f"{c['qualifies']} | {_fitted(c)} |")
     lines += ["", "Residual diagnostics before / after (Ljung-Box p, explained by noise). The "
               "force residual is never white, even on a clean run (the differentiator colours "

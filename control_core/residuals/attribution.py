@@ -85,6 +85,9 @@ class RunData:
     command: Array  # (n, 4), NaN where unknown
     robot: Robot
     dq: Array | None = None  # (n, 2) logged velocities: the declared friction's path in a row
+    # declared tip loads switched during the run (an operator's, recorded in the sidecar):
+    # (from t, kg hung at the tip) in time order, each until the next; () for none
+    loads: tuple[tuple[float, float], ...] = ()
     # what the force residual of this run keeps between model changes (``force_residual``'s
     # ``memo``); not an input: ``replace`` starts a new one
     memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
@@ -239,7 +242,38 @@ EFFECT_IDS = tuple(dict.fromkeys(c.effect for c in _catalogue()))
 def channel_residual(robot: Robot, run: RunData, channel: str,
                      window_s: float = DEFAULT_WINDOW_S) -> Array:
     """The (n, 2) residual of ``channel``, NaN where it is undefined (no tracker sample, no
-    command)."""
+    command). A run's declared load switches (``run.loads``) enter the dynamics' channels."""
+    if run.loads and channel in ("force", "free"):
+        return _with_loads(robot, run, channel, window_s)
+    return _residual_of(robot, run, channel, window_s)
+
+
+def _with_loads(robot: Robot, run: RunData, channel: str, window_s: float) -> Array:
+    """The residual with each declared load acting from its switch to the next (a tip mass on
+    top of the model's payload), row by row; NaN where a row's differentiator window (force)
+    or free-run window (free) straddles a switch, which neither model holds."""
+    from .model_residuals import FREE_WINDOW_S
+
+    out = np.full((run.t.size, 2), np.nan)
+    starts = [t for t, _ in run.loads]
+    for k, (start, mass) in enumerate(run.loads):
+        end = starts[k + 1] if k + 1 < len(starts) else math.inf
+        rows = (run.t >= start) & (run.t < end)
+        if not rows.any():
+            continue
+        loaded = _with_effects(robot, tip_payload=robot.effects.tip_payload + mass)
+        out[rows] = _residual_of(loaded, run, channel, window_s)[rows]
+    period = float(np.median(np.diff(run.t)))
+    for start in starts[1:]:
+        if channel == "force":
+            straddles = np.abs(run.t - start) <= 0.5 * window_s + period
+        else:
+            straddles = (run.t >= start - period) & (run.t < start + FREE_WINDOW_S)
+        out[straddles] = np.nan
+    return out
+
+
+def _residual_of(robot: Robot, run: RunData, channel: str, window_s: float) -> Array:
     if channel == "kinematic":
         return kinematic_residual(robot, run.q, run.tip, tensions=run.tensions, t=run.t)
     if channel == "actuation":
@@ -637,8 +671,11 @@ def held_out_prediction(residuals: Sequence[Array], features: Sequence[Array],
 
 def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float = 0.3,
               folds: int = 5, window_s: float = DEFAULT_WINDOW_S,
-              effects: Sequence[str] | None = None) -> Attribution:
-    """Evaluate every candidate and choose (see the module docstring)."""
+              effects: Sequence[str] | None = None,
+              progress: Callable[[str], None] | None = None) -> Attribution:
+    """Evaluate every candidate and choose (see the module docstring); ``progress`` (a
+    caller's report of the stages, e.g. a line on stderr) is told each candidate as it
+    starts."""
     if not runs:
         raise ValueError("attribution needs at least one run")
     wanted = set(EFFECT_IDS if effects is None else effects)
@@ -649,7 +686,11 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
     results: list[CandidateResult] = []
     has_command = all(np.isfinite(r.command).all(axis=1).mean() > 0.9 for r in runs)
     has_friction = all(r.robot.friction is not None for r in runs)
-    for candidate in catalogue:
+    for k, candidate in enumerate(catalogue, start=1):
+        if progress is not None:
+            progress(f"fitting candidate {k}/{len(catalogue)}: {candidate.effect}"
+                     + (f" ({candidate.parameter})" if candidate.effect == "friction_error"
+                        else ""))
         if candidate.channel == "actuation" and not has_command:
             continue  # no commanded tensions recorded: the delay cannot be seen
         if candidate.effect == "friction_error" and not has_friction:

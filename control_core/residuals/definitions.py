@@ -17,6 +17,9 @@ effect (its part of the residual stays in the remainder, :mod:`.remainder`).
   channel gives the whole periods exactly; the phase within one is the force channel's,
   which a loop oscillating under the delay can leave unresolved in a part: 20 ms on the AFSMC
   circle, seed 3, is fitted 20.5 ms on the first half and 16.7 ms on the second).
+* ``tip_payload``, one mass over the run: fitted on each half in time (each run, with
+  several); it fails where they differ by more than ``max(2 g, 20 %)``. A load switched on
+  during a run and not recorded is then not reported as its average.
 * ``friction_error``, the declared law's shape: the scale fitted on the rows below and above
   the median pulling tension; the capstan law's level grows with the tension, so a right
   shape gives the same scale on both. It fails where they differ by more than ``max(0.1,
@@ -43,6 +46,7 @@ Array = np.ndarray
 OFFSET_SHARE = 0.2  # a part's offset may differ from the rest's by 20 % of |d|
 DELAY_SHARE = 0.2
 FRICTION_SHARE = 0.25
+PAYLOAD_SHARE = 0.2
 
 
 @dataclass
@@ -142,6 +146,21 @@ def check_delay(candidate: Candidate, runs: Sequence[RunData], x: float,
                       {"fits_s": fits})
 
 
+def check_payload(candidate: Candidate, runs: Sequence[RunData], x: float,
+                  window_s: float) -> Definition:
+    fits = [float(_fit(candidate, runs, masks, window_s)) for masks in _halves(runs)]
+    tolerance = max(MIN_SIZE["tip_payload"], PAYLOAD_SHARE * abs(float(x)))
+    spread = max(fits) - min(fits)
+    said = ", ".join(f"{v * 1e3:.1f} g" for v in fits)
+    if spread <= tolerance:
+        return Definition("tip_payload", True, "one mass over the run",
+                          f"the same over the run ({said})", {"fits_kg": fits})
+    return Definition("tip_payload", False, "one mass over the run",
+                      f"not one mass: fitted {said} on the parts of the run in time (they "
+                      f"differ by {spread * 1e3:.1f} g, beyond {tolerance * 1e3:.1f} g): a "
+                      "load that changed during the run?", {"fits_kg": fits})
+
+
 def check_friction(candidate: Candidate, runs: Sequence[RunData], x: float,
                    window_s: float) -> Definition:
     pulling = [np.maximum(r.tensions[:, :2], r.tensions[:, 2:]).mean(axis=1) for r in runs]
@@ -178,4 +197,6 @@ def check_definition(candidate: Candidate, runs: Sequence[RunData], x: float | A
         return check_delay(candidate, runs, float(x), window_s)
     if candidate.effect == "friction_error":
         return check_friction(candidate, runs, float(x), window_s)
+    if candidate.effect == "tip_payload":
+        return check_payload(candidate, runs, float(x), window_s)
     return None

@@ -180,9 +180,10 @@ def _has_command(runs: Sequence[RunData]) -> bool:
 
 def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float = 0.05,
                   min_score: float = 0.3, folds: int = 5, window_s: float = DEFAULT_WINDOW_S,
-                  max_effects: int = 3) -> Search | None:
+                  max_effects: int = 3,
+                  progress: Callable[[str], None] | None = None) -> Search | None:
     """The search of the module docstring from the single-effect answer ``first`` (None when it
-    named no effect)."""
+    named no effect); ``progress`` as :func:`.attribution.attribute`'s, told each step."""
     chosen = first.chosen
     if chosen is None and first.rejected is not None and not first.ambiguous:
         # the best failed the pay-off rule: with two effects, correcting one can make the
@@ -216,6 +217,9 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
         asked = [e for e in dict.fromkeys(c.effect for c in _catalogue(1))
                  if e not in {s.effect for s in steps}
                  and (e != "friction_error" or has_friction)]
+        if progress is not None:
+            progress(f"search step {len(steps) + 1}: {len(asked)} candidates on top of "
+                     f"{' + '.join(s.effect for s in steps)}")
         best = None
         for effect in asked:
             for candidate in _variants(effect, period):
