@@ -189,3 +189,26 @@ def test_the_cli_shows_progress_and_names_no_placeholder(tmp_path, capsys):
     assert main(["residual", str(text_file), "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err
     assert f"{text_file}: expected a NAME.csv file" in err and "<file>" not in err
+
+
+def test_the_simulated_backbone_stiffer_in_one_plane_holds_less_bend_there():
+    """The study's anisotropic backbone (EffectsSpec.stiffness_anisotropy = a): under the same
+    generalized force on both pairs, without gravity or friction and with some damping to
+    settle, q_1 / q_2 = 1 + a at rest (E I / (L R^2) q_1 = Q = (1 + a) E I / (L R^2) q_2); the
+    tension sensors read the tensions commanded."""
+    from dataclasses import replace as replaced
+
+    from control_core import load_robot
+    from drivers.simulator import Simulator, load_plant
+
+    robot = load_robot("experiment").replace(gravity=np.zeros(3), friction=None)
+    spec = load_plant("ideal").with_effects(stiffness_anisotropy=0.3, backbone_damping=20.0)
+    spec = replaced(spec, friction=replaced(spec.friction, enabled=False))
+    sim = Simulator(robot, spec, rate=60.0)
+    assert sim.compiled_step_refusal() == "the plant's backbone is anisotropic"
+    sim.reset()
+    command = np.array([0.0, 0.0, 2.0, 2.0])
+    for _ in range(240):
+        frame = sim.step(command)
+    assert frame.q[0] / frame.q[1] == pytest.approx(1.3, rel=1e-3)
+    assert frame.tensions == pytest.approx(command)

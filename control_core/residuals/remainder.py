@@ -131,6 +131,20 @@ def channel_remainder(runs: Sequence[RunData], channel: str, final: Sequence[Arr
         follows_scores=scores, frequency_hz=frequency)
 
 
+def final_residuals(runs: Sequence[RunData], search, window_s: float = DEFAULT_WINDOW_S
+                    ) -> dict[str, list[Array]]:
+    """Per channel, per run: the held-out residual of the search's final model
+    (:class:`.greedy.Search`), or the declared model's where ``search`` is None."""
+    out = {}
+    for channel in CHANNELS:
+        def residual(robot, run, channel=channel):
+            return channel_residual(robot, run, channel, window_s)
+
+        out[channel] = ([residual(r.robot, r) for r in runs] if search is None
+                        else search.held_out(runs, residual))
+    return out
+
+
 def remainder(runs: Sequence[RunData], blocks: list[list[Array]],
               final: dict[str, Sequence[Array]], *, alpha: float = 0.05,
               min_score: float = 0.3, window_s: float = DEFAULT_WINDOW_S

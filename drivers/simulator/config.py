@@ -67,6 +67,13 @@ class EffectsSpec:
         the tendons') and less where it bends away; a straight arm sags s0. The dynamics are
         the CC model's. No term of the residual analysis' catalogue has this shape: a test
         world's effect (no plant-file key).
+    stiffness_anisotropy (1): the backbone's bending stiffness in the plane of tendons 2 and 4
+        is (1 + a) times that in the plane of 1 and 3 (a cross-section that is not round): an
+        extra restoring force a E I / (L R^2) q_2 on pair 2, which the model's one E I lacks.
+        It acts inside the arm (the tension sensors do not see it), integrated at every
+        integration step; the capstan friction's pulling tension is the tendons' (an error of
+        at most e (1 - exp(-mu theta)) where the force e passes through the pulling tendon:
+        6 mN at 1 N on the experiment robot). A test world's effect (no plant-file key).
     """
 
     actuation_delay: float = 0.0
@@ -82,6 +89,7 @@ class EffectsSpec:
     tip_offset_y: float = 0.0
     tip_sag: float = 0.0
     tip_sag_bend: float = 0.0
+    stiffness_anisotropy: float = 0.0
 
 
 @dataclass(frozen=True)

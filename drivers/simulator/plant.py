@@ -53,7 +53,8 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
                            else declared.encoder_play_pair),
         tip_offset_x=plant.tip_offset_x + declared.tip_offset_x,
         tip_offset_y=plant.tip_offset_y + declared.tip_offset_y,
-        tip_sag=plant.tip_sag, tip_sag_bend=plant.tip_sag_bend)
+        tip_sag=plant.tip_sag, tip_sag_bend=plant.tip_sag_bend,
+        stiffness_anisotropy=plant.stiffness_anisotropy)
 
 
 class PlantDivergedError(RuntimeError):
@@ -197,6 +198,8 @@ class Simulator(Driver):
             return "the plant has a tip offset"
         if effects.tip_sag or effects.tip_sag_bend:
             return "the plant has a tip sag"
+        if effects.stiffness_anisotropy:
+            return "the plant's backbone is anisotropic"
         return None
 
     def sensor_arguments(self) -> tuple:
@@ -276,10 +279,28 @@ class Simulator(Driver):
         return table
 
     def _integrate(self, table: np.ndarray, first: int, last: int, loaded: bool) -> None:
+        if self.effects.stiffness_anisotropy:
+            self._integrate_anisotropic(table, first, last, loaded)
+            return
         failed = integrate_cycle(self.state, table, first, last, loaded, self.physics,
                                  self.q_trace, self.tip_trace)
         if failed >= 0:
             self.raise_diverged(self.t + (first + failed + 1) * self.h, table[first + failed])
+
+    def _integrate_anisotropic(self, table: np.ndarray, first: int, last: int,
+                               loaded: bool) -> None:
+        """``_integrate`` step by step with the extra restoring force of
+        ``EffectsSpec.stiffness_anisotropy`` on pair 2 (Q_2 = T_4 - T_2 less a E I q_2 /
+        (L R^2), at each step's start), through the tendon on the side it acts on."""
+        extra = self.effects.stiffness_anisotropy * self.elastic
+        driven = table.copy()
+        for j in range(first, last):
+            force = extra * float(self.state[1])
+            driven[j, 1 if force > 0.0 else 3] += abs(force)
+            failed = integrate_cycle(self.state, driven, j, j + 1, loaded, self.physics,
+                                     self.q_trace, self.tip_trace)
+            if failed >= 0:
+                self.raise_diverged(self.t + (j + 1) * self.h, table[j])
 
     def raise_diverged(self, t: float, command: np.ndarray) -> None:
         """Mark the plant diverged at time t (under ``command``) and raise the error naming it."""
