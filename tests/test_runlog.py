@@ -515,13 +515,13 @@ def test_reader_rejects_missing_or_broken_sidecar(good: Path) -> None:
     json_path = good.with_suffix(".json")
     text = json_path.read_text()
     json_path.write_text(text[:-10])
-    rejects(good, "<file>: not valid JSON", name=str(json_path))
+    rejects(good, f"{json_path}: not valid JSON", name=str(json_path))
     json_path.write_text(text.replace("1000.0", "NaN"))
-    rejects(good, "<file>: not valid JSON", "NaN", name=str(json_path))
+    rejects(good, f"{json_path}: not valid JSON", "NaN", name=str(json_path))
     json_path.write_text("[1, 2]")
-    rejects(good, "<file>: expected a JSON object, got list", name=str(json_path))
+    rejects(good, f"{json_path}: expected a JSON object, got list", name=str(json_path))
     json_path.unlink()
-    rejects(good, "<file>: missing sidecar", name=str(json_path))
+    rejects(good, f"{json_path}: missing sidecar", name=str(json_path))
 
 
 def _delete(*keys: str):
@@ -574,9 +574,9 @@ def test_reader_rejects_bad_sidecar_naming_the_key(good: Path, change, fragment:
 
 
 def test_reader_rejects_a_missing_csv_and_a_wrong_suffix(tmp_path: Path) -> None:
-    rejects(tmp_path / "none.csv", "<file>: no such file")
+    rejects(tmp_path / "none.csv", f"{tmp_path / 'none.csv'}: no such file")
     (tmp_path / "run.txt").write_text("t\n")
-    rejects(tmp_path / "run.txt", "<file>: expected a NAME.csv file")
+    rejects(tmp_path / "run.txt", f"{tmp_path / 'run.txt'}: expected a NAME.csv file")
 
 
 def test_error_is_a_value_error_with_file_row_and_column(good: Path) -> None:
