@@ -22,7 +22,8 @@ radius 10 % off its drawing. What counts as right (the issue's done-when, ``DONE
 * each case with no catalogue term: not complete, or ``unexplained``, in >= 9/10, and never
   a complete answer naming an effect.
 
-    python experiments/residual_false_positives.py [--seeds 10] [--first-seed 1000] [--only CASE ...]
+    python experiments/residual_false_positives.py [--seeds 10] [--first-seed 1000]
+        [--only CASE ...]
 """
 
 from __future__ import annotations

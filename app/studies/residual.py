@@ -311,16 +311,7 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
             k: list(v) for k, v in first.interval.items()},
         "before": {k: v["value"] for k, v in before_metrics.items()},
         "after": {k: v["value"] for k, v in after_metrics.items()},
-        "candidates": [{"effect": c.effect, "channel": c.channel, "score": c.score,
-                        "p_value": c.p_value, "significant": c.significant,
-                        "large_enough": c.large_enough, "pinned": c.pinned,
-                        "qualifies": c.qualifies, "parameters": c.parameters,
-                        "definition": None if c.definition is None else c.definition.as_dict()}
-                       for c in attribution.candidates],
-        "definitions": {} if search is None else {
-            s.effect: s.definition.as_dict() for s in search.steps if s.definition is not None},
-        "undefined": [c.definition.as_dict() for c in attribution.undefined] + (
-            [] if search is None or search.undefined is None else [search.undefined.as_dict()]),
+        **_candidates(attribution, search),
         "dependence": attribution.dependence,
         "complete": complete,
         "remainder": {channel: r.as_dict() for channel, r in remainders.items()},
@@ -359,6 +350,23 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     (out / "report.md").write_text(_markdown(report))
     _plot(attribution, runs, out)
     return report
+
+
+def _candidates(attribution: Attribution, search: Search | None) -> dict:
+    """The report's candidates (with the check of what each name says, where one ran), the
+    named effects' checks, and those that failed."""
+    return {
+        "candidates": [{"effect": c.effect, "channel": c.channel, "score": c.score,
+                        "p_value": c.p_value, "significant": c.significant,
+                        "large_enough": c.large_enough, "pinned": c.pinned,
+                        "qualifies": c.qualifies, "parameters": c.parameters,
+                        "definition": None if c.definition is None else c.definition.as_dict()}
+                       for c in attribution.candidates],
+        "definitions": {} if search is None else {
+            s.effect: s.definition.as_dict() for s in search.steps if s.definition is not None},
+        "undefined": [c.definition.as_dict() for c in attribution.undefined] + (
+            [] if search is None or search.undefined is None else [search.undefined.as_dict()]),
+    }
 
 
 def _not_named(report: dict) -> list[dict]:
@@ -421,8 +429,10 @@ def _found(report: dict) -> list[str]:
                          for s in report["steps"])
         order = "in order, " if len(report["steps"]) > 1 else ""
         return [f"**Found** ({order}by the greedy search): {named}.", "",
-                f"**How sure**: {sure}; each fit was checked on held-out blocks and passes "
-                "the pay-off rule and the check of what its name says."]
+                f"**How sure**: {sure}; each was chosen on held-out blocks, makes no other "
+                "channel significantly worse, and (an offset, a delay, a payload, a friction "
+                "scale) its fit is what its name says on parts of the run it was not fitted "
+                "on."]
     best = max(report["candidates"], key=lambda c: c["score"], default=None)
     best_said = ("" if best is None else f" (the best candidate, {best['effect']}, cuts its "
                  f"channel's held-out mean square by {_pct(best['score'])}, p = "
@@ -489,15 +499,17 @@ def _summary(report: dict) -> list[str]:
     return lines + ["## Details", ""]
 
 
+def _loads(report: dict) -> list[str]:
+    return [f"Declared tip loads of run {k + 1} (its sidecar's load switches): "
+            + ", ".join(f"{load['mass_kg'] * 1e3:g} g from t = {load['from_s']:.2f} s"
+                        for load in loads) + "."
+            for k, loads in enumerate(report.get("declared_loads", [])) if loads]
+
+
 def _markdown(report: dict) -> str:
     lines = ["# Residual analysis", "",
              f"Runs: {', '.join(report['runs'])}", "", *_summary(report)]
-    lines += [f"Note: {note}" for note in report.get("cut_short", [])]
-    for k, loads in enumerate(report.get("declared_loads", [])):
-        if loads:
-            lines.append(f"Declared tip loads of run {k + 1} (its sidecar's load switches): "
-                         + ", ".join(f"{load['mass_kg'] * 1e3:g} g from t = "
-                                     f"{load['from_s']:.2f} s" for load in loads) + ".")
+    lines += [f"Note: {note}" for note in report.get("cut_short", [])] + _loads(report)
     lines += ["" if report.get("cut_short") else None,
               f"**Effect: `{report['effect']}`** (significant: {report['significant']})", ""]
     lines = [line for line in lines if line is not None]

@@ -40,8 +40,12 @@ can be fitted by some candidate); when none is, the answer is ``none`` unless a 
 model of the state (offsets, q, dq, sgn(dq), sgn(dq)|Q|) predicts a channel's residual on the
 held-out blocks by the same criteria (significant, >= ``min_score``), or a significant candidate
 is pinned at a bound of its range: then ``unexplained``, a structured residual the catalogue does
-not fit. An effect so chosen is still not named unless its correction pays off (the pay-off
-rule, :func:`made_worse`): no other channel, nor the free run over 0.5 s windows restarted from
+not fit. A qualifying candidate is chosen only if its fit is what its name says
+(:mod:`.definitions`: an offset the same in every part of the path, a delay and a payload the same
+over the run, a friction with the declared law's shape); one that is not no longer qualifies,
+and the answer is then ``unexplained`` unless another qualifies. An effect so chosen is
+still not named unless its correction pays off (the pay-off rule, :func:`made_worse`): no
+other channel, nor the free run over 0.5 s windows restarted from
 the measured state, significantly worse on held-out data; otherwise ``unexplained``, with what
 got worse in ``Attribution.worse``.
 

@@ -10,7 +10,8 @@ one that qualifies by the same criteria (significant at alpha over the candidate
 and passes the pay-off rule against the model so far is added. Then all the parameters found are
 refitted jointly (each in turn with the others held, one round: the first fit absorbed part of
 the second effect). The search stops when no candidate qualifies, or a qualifying one makes
-another channel significantly worse, or after ``max_effects``.
+another channel significantly worse or is not what its name says (:mod:`.definitions`), or after
+``max_effects``. What the final model leaves is :mod:`.remainder`'s.
 """
 
 from __future__ import annotations
@@ -178,6 +179,14 @@ def _has_command(runs: Sequence[RunData]) -> bool:
     return all(np.isfinite(r.command).all(axis=1).mean() > 0.9 for r in runs)
 
 
+def _first_step(chosen) -> Step:
+    """The single-effect answer ``chosen`` (a ``CandidateResult``) as the search's first step."""
+    return Step(effect=chosen.effect, channel=chosen.channel, parameters=chosen.parameters,
+                score=chosen.score, p_value=chosen.p_value, candidate=chosen.candidate,
+                x=chosen.x, fold_x=[x for _, x in chosen.fold_fits],
+                definition=chosen.definition)
+
+
 def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float = 0.05,
                   min_score: float = 0.3, folds: int = 5, window_s: float = DEFAULT_WINDOW_S,
                   max_effects: int = 3,
@@ -204,9 +213,7 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
                                              window_s=window_s)
         if chosen.definition is not None and not chosen.definition.holds:
             return None
-    steps = [Step(effect=chosen.effect, channel=chosen.channel, parameters=chosen.parameters,
-                  score=chosen.score, p_value=chosen.p_value, candidate=start, x=x_all,
-                  fold_x=[x for _, x in chosen.fold_fits], definition=chosen.definition)]
+    steps = [_first_step(chosen)]
     undefined = None
     has_command = _has_command(runs)
     has_friction = all(r.robot.friction is not None for r in runs)
