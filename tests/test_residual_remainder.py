@@ -212,3 +212,19 @@ def test_the_simulated_backbone_stiffer_in_one_plane_holds_less_bend_there():
         frame = sim.step(command)
     assert frame.q[0] / frame.q[1] == pytest.approx(1.3, rel=1e-3)
     assert frame.tensions == pytest.approx(command)
+
+
+def test_with_several_runs_each_is_judged_on_the_effects_fitted_on_the_others(tmp_path):
+    """Two runs of the same arm with a 20 g payload (seeds 3 and 4): each run's rows come from
+    the payload fitted on the other, which removes most of its force residual and leaves it
+    complete; one run has no per-run table (its blocks are parts of itself)."""
+    paths = [recorded_run(tmp_path, f"payload-{seed}", effects={"tip_payload": 0.02},
+                          seed=seed).path for seed in (3, 4)]
+    report = analyse(paths, tmp_path / "analysis")
+    assert report["effects"] == ["tip_payload"]
+    assert [r["run"] for r in report["per_run"]] == [str(p) for p in paths]
+    for r in report["per_run"]:
+        assert r["complete"] and r["remainder"]["force"]["removed"] > 0.8, r
+    assert "Per run, each held out" in (tmp_path / "analysis" / "report.md").read_text()
+    single = analyse(paths[:1], tmp_path / "one")
+    assert single["per_run"] == []

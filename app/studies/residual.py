@@ -325,6 +325,7 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
         "runs": [str(p) for p in paths],
     }
     report["not_named"] = _not_named(report)
+    report["per_run"] = _per_run(runs, per_run_after, paths, alpha) if len(runs) > 1 else []
     report["before_ci95"] = {k: v["ci95"] for k, v in before_metrics.items()}
     report["after_ci95"] = {k: v["ci95"] for k, v in after_metrics.items()}
     report["diagnostics_before"] = _diagnostics(before, runs)
@@ -367,6 +368,35 @@ def _candidates(attribution: Attribution, search: Search | None) -> dict:
         "undefined": [c.definition.as_dict() for c in attribution.undefined] + (
             [] if search is None or search.undefined is None else [search.undefined.as_dict()]),
     }
+
+
+def _per_run(runs: Sequence[RunData], after: dict[str, list[np.ndarray]],
+             paths: Sequence[Path], alpha: float) -> list[dict]:
+    """With several runs, each run's remainder on its own: its rows come from the effects
+    fitted on the other runs (the blocks are whole runs), so this says whether what was found
+    holds on a run it was not fitted on."""
+    out = []
+    for i, (run, path) in enumerate(zip(runs, paths)):
+        complete, channels = remainder([run], _blocks([run], FOLDS),
+                                       {c: [after[c][i]] for c in ("kinematic", "force")},
+                                       alpha=alpha)
+        out.append({"run": str(path), "complete": complete,
+                    "remainder": {c: r.as_dict() for c, r in channels.items()}})
+    return out
+
+
+def _per_run_lines(report: dict) -> list[str]:
+    if not report.get("per_run"):
+        return []
+    lines = ["Per run, each held out (its rows from the effects fitted on the other runs): the "
+             "share of the declared model's residual removed, and whether a structured "
+             "remainder is left.", "", "| run | kinematic removed | structured | force removed "
+             "| structured | complete |", "|---|---|---|---|---|---|"]
+    for r in report["per_run"]:
+        k, f = r["remainder"]["kinematic"], r["remainder"]["force"]
+        lines.append(f"| {r['run']} | {_pct(k['removed'])} | {k['structured']} | "
+                     f"{_pct(f['removed'])} | {f['structured']} | {r['complete']} |")
+    return lines + [""]
 
 
 def _not_named(report: dict) -> list[dict]:
@@ -491,7 +521,7 @@ def _summary(report: dict) -> list[str]:
     else:
         changes = "**What it changes**: nothing; no model file is written."
     lines = ["## Summary", "", *_found(report), "", changes, "", "**What is left**:", "",
-             *_left(report), ""]
+             *_left(report), "", *_per_run_lines(report)]
     if report["not_named"]:
         lines += ["**Qualified, but not in the answer**:", ""]
         lines += [f"- `{n['effect']}`: {n['why']}" for n in report["not_named"]]
