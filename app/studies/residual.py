@@ -446,6 +446,11 @@ def _fitted(candidate: dict) -> str:
                      for key, value in candidate["parameters"].items()) or "-"
 
 
+def _p(value: float) -> str:
+    """A p value as the report says it (a double's tail underflows to 0)."""
+    return "< 1e-300" if value <= 1e-300 else f"= {value:.2g}"
+
+
 def _pct(value: float) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{value:.0%}"
 
@@ -455,7 +460,7 @@ def _found(report: dict) -> list[str]:
     if report["effects"]:
         named = "; ".join(f"`{s['effect']}` ({_params(s)})" for s in report["steps"])
         sure = "; ".join(f"{s['effect']} cuts the held-out mean square of its {s['channel']} "
-                         f"channel by {_pct(s['held_out_gain'])} (p = {s['p_value']:.2g})"
+                         f"channel by {_pct(s['held_out_gain'])} (p {_p(s['p_value'])})"
                          for s in report["steps"])
         order = "in order, " if len(report["steps"]) > 1 else ""
         return [f"**Found** ({order}by the greedy search): {named}.", "",
@@ -465,8 +470,8 @@ def _found(report: dict) -> list[str]:
                 "on."]
     best = max(report["candidates"], key=lambda c: c["score"], default=None)
     best_said = ("" if best is None else f" (the best candidate, {best['effect']}, cuts its "
-                 f"channel's held-out mean square by {_pct(best['score'])}, p = "
-                 f"{best['p_value']:.2g})")
+                 f"channel's held-out mean square by {_pct(best['score'])}, p "
+                 f"{_p(best['p_value'])})")
     if report["effect"] == "none":
         return ["**Found**: no undeclared effect: the declared model explains the runs as far "
                 "as these tests see.", "",
@@ -499,7 +504,7 @@ def _left(report: dict) -> list[str]:
                        else "")
             lines.append(f"- {channel}: {removed}; a structured remainder{follows} is left "
                          f"(a generic model of the state predicts {_pct(r['score'])} of it on "
-                         f"held-out blocks, p = {r['p_value']:.2g}): no catalogue term fits it")
+                         f"held-out blocks, p {_p(r['p_value'])}): no catalogue term fits it")
         else:
             lines.append(f"- {channel}: {removed}; what is left passes as noise (a generic "
                          f"model of the state predicts {_pct(max(r['score'], 0.0))} of it "
