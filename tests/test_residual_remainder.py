@@ -225,6 +225,7 @@ def test_with_several_runs_each_is_judged_on_the_effects_fitted_on_the_others(tm
     assert [r["run"] for r in report["per_run"]] == [str(p) for p in paths]
     for r in report["per_run"]:
         assert r["complete"] and r["remainder"]["force"]["removed"] > 0.8, r
+    assert report["complete"]
     assert "Per run, each held out" in (tmp_path / "analysis" / "report.md").read_text()
     single = analyse(paths[:1], tmp_path / "one")
     assert single["per_run"] == []

@@ -326,6 +326,9 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     }
     report["not_named"] = _not_named(report)
     report["per_run"] = _per_run(runs, per_run_after, paths, alpha) if len(runs) > 1 else []
+    # the pooled test predicts each run from the others' state model, which a remainder
+    # particular to a path does not transfer by: structure left in any run is structure left
+    report["complete"] = complete and all(r["complete"] for r in report["per_run"])
     report["before_ci95"] = {k: v["ci95"] for k, v in before_metrics.items()}
     report["after_ci95"] = {k: v["ci95"] for k, v in after_metrics.items()}
     report["diagnostics_before"] = _diagnostics(before, runs)
@@ -509,8 +512,11 @@ def _left(report: dict) -> list[str]:
             lines.append(f"- {channel}: {removed}; what is left passes as noise (a generic "
                          f"model of the state predicts {_pct(max(r['score'], 0.0))} of it "
                          "held out)")
-    verdict = ("**Complete**: every channel's remainder passes as noise." if report["complete"]
-               else "**Not complete**: structure is left that the answer does not explain.")
+    verdict = ("**Complete**: every channel's remainder passes as noise"
+               + (", in every run" if report.get("per_run") else "") + "." if report["complete"]
+               else "**Not complete**: structure is left that the answer does not explain"
+               + (" (in the runs the table below marks)" if report.get("per_run") else "")
+               + ".")
     return [verdict, "", *lines]
 
 
