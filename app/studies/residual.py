@@ -9,24 +9,53 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from app.records.runlog import RecordedRun, read_run
-from control_core.residuals.attribution import Attribution, RunData, attribute, channel_residual
+from control_core.residuals.attribution import (Attribution, RunData, _blocks, attribute,
+                                               channel_residual)
 from control_core.residuals.diagnostics import whiteness_report
 from control_core.residuals.greedy import Search, greedy_search
 from control_core.residuals.model_residuals import free_run
+from control_core.residuals.remainder import remainder
 from control_core.robot import Robot
 from control_core.robot import load_robot as load_robot_file
 
 MIN_ROWS = 120  # 2 s at 60 Hz: shorter runs cannot be cut into held-out blocks
+FOLDS = 5  # held-out blocks of one run (attribute's and greedy_search's default)
 
 
 def _run_data(run: RecordedRun) -> RunData:
     return RunData(t=run.t, q=run.q, tensions=run.tensions, tip=run.tip, command=run.command,
-                   robot=run.robot, dq=run.dq)
+                   robot=run.robot, dq=run.dq, loads=declared_loads(run)[0])
+
+
+def declared_loads(run: RecordedRun) -> tuple[tuple[tuple[float, float], ...], list[str]]:
+    """The tip loads an operator switched, as the run's sidecar records them
+    (``switched_load_at_start``, ``load_changes``: grams and mode, t on the log's clock): a
+    recorded switch is declared, not an undeclared effect. Returns the (from t, kg) schedule
+    (() when no load was ever on) and notes for what cannot be declared: a ``pulley`` load's
+    string pulls toward a pulley whose position the sidecar does not hold, so from such a
+    switch on the schedule carries no load and the report says so."""
+    sidecar, notes = run.sidecar, []
+    at_start = sidecar.get("switched_load_at_start")
+    changes = [(float(run.t[0]), at_start or {"grams": 0.0, "mode": "constant"})]
+    for change in sidecar.get("load_changes") or []:
+        changes.append((float(change["t"]), change))
+    schedule = []
+    for t, load in sorted(changes, key=lambda c: c[0]):
+        grams, mode = float(load.get("grams", 0.0)), load.get("mode", "constant")
+        if mode != "constant" and grams > 0.0:
+            notes.append(f"{run.path.name}: a {grams:g} g {mode} load from t = {t:.2f} s is "
+                         "not declared (the sidecar has no pulley position): the analysis "
+                         "sees it as an undeclared effect")
+            grams = 0.0
+        schedule.append((t, grams * 1e-3))
+    if all(mass == 0.0 for _, mass in schedule):
+        return (), notes
+    return tuple(schedule), notes
 
 
 def _rmse(values: np.ndarray) -> float:
@@ -56,16 +85,21 @@ def _free_run_error(robot: Robot, run: RunData) -> np.ndarray:
     return run.tip - simulated.tip
 
 
-def _residuals(search: Search | None, runs: Sequence[RunData]) -> dict[str, np.ndarray]:
-    """The residuals of the declared model (``search`` None) or, held out, of the corrected
-    one (every effect found): every row from the model fitted without that row's block."""
+def _residuals(search: Search | None, runs: Sequence[RunData]) -> dict[str, list[np.ndarray]]:
+    """Per run, the residuals of the declared model (``search`` None) or, held out, of the
+    corrected one (every effect found): every row from the model fitted without that row's
+    block."""
     kinds = {"kinematic": lambda r, d: channel_residual(r, d, "kinematic"),
              "force": lambda r, d: channel_residual(r, d, "force"),
              "free": _free_run_error,
              "window": lambda r, d: channel_residual(r, d, "free")}
     if search is None:
-        return {k: np.vstack([f(d.robot, d) for d in runs]) for k, f in kinds.items()}
-    return {k: np.vstack(search.held_out(runs, f)) for k, f in kinds.items()}
+        return {k: [f(d.robot, d) for d in runs] for k, f in kinds.items()}
+    return {k: search.held_out(runs, f) for k, f in kinds.items()}
+
+
+def _stacked(residuals: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.vstack(v) for k, v in residuals.items()}
 
 
 def _metrics(residuals: dict[str, np.ndarray]) -> dict[str, dict]:
@@ -235,24 +269,33 @@ def _same_constants(a: object, b: object) -> bool:
 
 
 def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
-            retrack_runs: bool = False) -> dict:
+            retrack_runs: bool = False,
+            progress: Callable[[str], None] | None = None) -> dict:
     """Run the whole analysis and write ``out/report.json``, ``report.md``, the model file and
-    the plots; returns the report."""
+    the plots; returns the report. ``progress`` (the CLI's: a line on stderr) is told each
+    stage as it starts."""
+    say = progress or (lambda message: None)
+    say(f"reading {len(paths)} run(s)")
     recorded = [read_run(Path(p), min_rows=MIN_ROWS) for p in paths]
     if retrack_runs:
         check_retrack_keys(recorded[0])
     runs = [_run_data(r) for r in recorded]
     out.mkdir(parents=True, exist_ok=True)
-    attribution = attribute(runs, alpha=alpha)
-    search = greedy_search(runs, attribution, alpha=alpha)
-    before, after = _residuals(None, runs), _residuals(search, runs)
+    attribution = attribute(runs, alpha=alpha, progress=say)
+    search = greedy_search(runs, attribution, alpha=alpha, progress=say)
+    say("the residuals before and after, held out, and what is left")
+    per_run_after = _residuals(search, runs)
+    before, after = _stacked(_residuals(None, runs)), _stacked(per_run_after)
     before_metrics, after_metrics = _metrics(before), _metrics(after)
+    complete, remainders = remainder(runs, _blocks(runs, FOLDS), per_run_after, alpha=alpha)
     # the first effect's interval is the single-effect fit's (the jackknife over the blocks);
     # a later step's parameters come from the joint refit
     first = None if search is None else next(
         (c for c in attribution.candidates if c.effect == search.steps[0].effect), None)
     report = {
-        "cut_short": [r.cut_short for r in recorded if r.cut_short],
+        "cut_short": [r.cut_short for r in recorded if r.cut_short]
+        + [note for r in recorded for note in declared_loads(r)[1]],
+        "declared_loads": [[{"from_s": t, "mass_kg": m} for t, m in d.loads] for d in runs],
         "effect": attribution.effect if search is None else search.steps[0].effect,
         "effects": [] if search is None else list(search.effects),
         "steps": [] if search is None else [
@@ -268,12 +311,10 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
             k: list(v) for k, v in first.interval.items()},
         "before": {k: v["value"] for k, v in before_metrics.items()},
         "after": {k: v["value"] for k, v in after_metrics.items()},
-        "candidates": [{"effect": c.effect, "channel": c.channel, "score": c.score,
-                        "p_value": c.p_value, "significant": c.significant,
-                        "large_enough": c.large_enough, "pinned": c.pinned,
-                        "qualifies": c.qualifies, "parameters": c.parameters}
-                       for c in attribution.candidates],
+        **_candidates(attribution, search),
         "dependence": attribution.dependence,
+        "complete": complete,
+        "remainder": {channel: r.as_dict() for channel, r in remainders.items()},
         "ambiguous": list(attribution.ambiguous),
         "rejected": None if attribution.rejected is None else {
             "effect": attribution.rejected.effect,
@@ -283,6 +324,11 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
         "alpha": alpha,
         "runs": [str(p) for p in paths],
     }
+    report["not_named"] = _not_named(report)
+    report["per_run"] = _per_run(runs, per_run_after, paths, alpha) if len(runs) > 1 else []
+    # the pooled test predicts each run from the others' state model, which a remainder
+    # particular to a path does not transfer by: structure left in any run is structure left
+    report["complete"] = complete and all(r["complete"] for r in report["per_run"])
     report["before_ci95"] = {k: v["ci95"] for k, v in before_metrics.items()}
     report["after_ci95"] = {k: v["ci95"] for k, v in after_metrics.items()}
     report["diagnostics_before"] = _diagnostics(before, runs)
@@ -302,11 +348,83 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
             report["retrack"] = None  # nothing to correct
         else:
             corrected = load_robot_file(out / "model.toml")
+            say("retrack: rerunning the trajectory with the declared and the corrected model")
             report["retrack"] = retrack(recorded[0], corrected)
     (out / "report.json").write_text(json.dumps(_finite(report), indent=2, allow_nan=False))
     (out / "report.md").write_text(_markdown(report))
     _plot(attribution, runs, out)
     return report
+
+
+def _candidates(attribution: Attribution, search: Search | None) -> dict:
+    """The report's candidates (with the check of what each name says, where one ran), the
+    named effects' checks, and those that failed."""
+    return {
+        "candidates": [{"effect": c.effect, "channel": c.channel, "score": c.score,
+                        "p_value": c.p_value, "significant": c.significant,
+                        "large_enough": c.large_enough, "pinned": c.pinned,
+                        "qualifies": c.qualifies, "parameters": c.parameters,
+                        "definition": None if c.definition is None else c.definition.as_dict()}
+                       for c in attribution.candidates],
+        "definitions": {} if search is None else {
+            s.effect: s.definition.as_dict() for s in search.steps if s.definition is not None},
+        "undefined": [c.definition.as_dict() for c in attribution.undefined] + (
+            [] if search is None or search.undefined is None else [search.undefined.as_dict()]),
+    }
+
+
+def _per_run(runs: Sequence[RunData], after: dict[str, list[np.ndarray]],
+             paths: Sequence[Path], alpha: float) -> list[dict]:
+    """With several runs, each run's remainder on its own: its rows come from the effects
+    fitted on the other runs (the blocks are whole runs), so this says whether what was found
+    holds on a run it was not fitted on."""
+    out = []
+    for i, (run, path) in enumerate(zip(runs, paths)):
+        complete, channels = remainder([run], _blocks([run], FOLDS),
+                                       {c: [after[c][i]] for c in ("kinematic", "force")},
+                                       alpha=alpha)
+        out.append({"run": str(path), "complete": complete,
+                    "remainder": {c: r.as_dict() for c, r in channels.items()}})
+    return out
+
+
+def _per_run_lines(report: dict) -> list[str]:
+    if not report.get("per_run"):
+        return []
+    lines = ["Per run, each held out (its rows from the effects fitted on the other runs): the "
+             "share of the declared model's residual removed, and whether a structured "
+             "remainder is left.", "", "| run | kinematic removed | structured | force removed "
+             "| structured | complete |", "|---|---|---|---|---|---|"]
+    for r in report["per_run"]:
+        k, f = r["remainder"]["kinematic"], r["remainder"]["force"]
+        lines.append(f"| {r['run']} | {_pct(k['removed'])} | {k['structured']} | "
+                     f"{_pct(f['removed'])} | {f['structured']} | {r['complete']} |")
+    return lines + [""]
+
+
+def _not_named(report: dict) -> list[dict]:
+    """Each candidate that qualified on the declared model but is not in the answer, and why
+    (its definition failed, a rival as good, the pay-off rule, or the search's step)."""
+    failed = {d["effect"]: d["says"] for d in report["undefined"]}
+    out = []
+    for c in report["candidates"]:
+        qualified = c["qualifies"] or c["effect"] in failed
+        if not qualified or c["effect"] in report["effects"]:
+            continue
+        if c["effect"] in failed:
+            why = f"its fit is not what its name says: {failed[c['effect']]}"
+        elif c["effect"] in report["ambiguous"]:
+            why = ("another qualifying candidate fits the held-out data as well (the data do "
+                   "not tell them apart)")
+        elif report["rejected"] and report["rejected"]["effect"] == c["effect"]:
+            why = "its correction makes another channel significantly worse (the pay-off rule)"
+        elif report["effects"]:
+            why = (f"with {' + '.join(report['effects'])} in the model it no longer qualifies "
+                   f"(search stopped: {report['stopped']})")
+        else:
+            why = "the search named nothing"
+        out.append({"effect": c["effect"], "why": why})
+    return out
 
 
 def _finite(value):
@@ -331,10 +449,108 @@ def _fitted(candidate: dict) -> str:
                      for key, value in candidate["parameters"].items()) or "-"
 
 
+def _p(value: float) -> str:
+    """A p value as the report says it (a double's tail underflows to 0)."""
+    return "< 1e-300" if value <= 1e-300 else f"= {value:.2g}"
+
+
+def _pct(value: float) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.0%}"
+
+
+def _found(report: dict) -> list[str]:
+    """The summary's first two sentences: what was found, and how sure."""
+    if report["effects"]:
+        named = "; ".join(f"`{s['effect']}` ({_params(s)})" for s in report["steps"])
+        sure = "; ".join(f"{s['effect']} cuts the held-out mean square of its {s['channel']} "
+                         f"channel by {_pct(s['held_out_gain'])} (p {_p(s['p_value'])})"
+                         for s in report["steps"])
+        order = "in order, " if len(report["steps"]) > 1 else ""
+        return [f"**Found** ({order}by the greedy search): {named}.", "",
+                f"**How sure**: {sure}; each was chosen on held-out blocks, makes no other "
+                "channel significantly worse, and (an offset, a delay, a payload, a friction "
+                "scale) its fit is what its name says on parts of the run it was not fitted "
+                "on."]
+    best = max(report["candidates"], key=lambda c: c["score"], default=None)
+    best_said = ("" if best is None else f" (the best candidate, {best['effect']}, cuts its "
+                 f"channel's held-out mean square by {_pct(best['score'])}, p "
+                 f"{_p(best['p_value'])})")
+    if report["effect"] == "none":
+        return ["**Found**: no undeclared effect: the declared model explains the runs as far "
+                "as these tests see.", "",
+                f"**How sure**: no candidate of the catalogue qualifies{best_said}, and no "
+                "generic model of the state predicts the residual on held-out blocks."]
+    return ["**Found**: `unexplained`: the residual is not noise, and no effect of the "
+            "catalogue explains it.", "",
+            f"**How sure**: no candidate is named{best_said}; the reasons are under \"Why\" "
+            "below."]
+
+
+def _left(report: dict) -> list[str]:
+    """The summary's last sentences: what each channel keeps, and whether that is noise."""
+    lines = []
+    for channel, r in report["remainder"].items():
+        if not r["has_skill"]:
+            lines.append(f"- {channel}: not judged (no tracker samples, or a force the "
+                         "declared model does not predict better than zero)")
+            continue
+        removed = (f"the named effects remove {_pct(r['removed'])} of the declared model's "
+                   f"held-out {channel} residual ({r['declared_rms']:.3g} -> "
+                   f"{r['remainder_rms']:.3g} {r['unit']} RMS)" if report["effects"] else
+                   f"{channel} residual {r['declared_rms']:.3g} {r['unit']} RMS")
+        if r["structured"]:
+            scores = r["follows_scores"]
+            top = ([k for k, v in scores.items() if v >= scores[r["follows"]] - 0.05]
+                   if r["follows"] else [])
+            follows = (f" that follows the {', the '.join(top)} (each alone predicts "
+                       f"{', '.join(_pct(scores[k]) for k in top)} of it held out)" if top
+                       else "")
+            lines.append(f"- {channel}: {removed}; a structured remainder{follows} is left "
+                         f"(a generic model of the state predicts {_pct(r['score'])} of it on "
+                         f"held-out blocks, p {_p(r['p_value'])}): no catalogue term fits it")
+        else:
+            lines.append(f"- {channel}: {removed}; what is left passes as noise (a generic "
+                         f"model of the state predicts {_pct(max(r['score'], 0.0))} of it "
+                         "held out)")
+    verdict = ("**Complete**: every channel's remainder passes as noise"
+               + (", in every run" if report.get("per_run") else "") + "." if report["complete"]
+               else "**Not complete**: structure is left that the answer does not explain"
+               + (" (in the runs the table below marks)" if report.get("per_run") else "")
+               + ".")
+    return [verdict, "", *lines]
+
+
+def _summary(report: dict) -> list[str]:
+    """Plain words first: what was found, how sure, what it changes, what is left, and why a
+    candidate that qualified is not in the answer."""
+    before, after = report["before"], report["after"]
+    if report["effects"]:
+        changes = (f"**What it changes**: with the found model (`model.toml`) the held-out tip "
+                   f"error goes {_num(before['tip_rmse_mm'])} -> {_num(after['tip_rmse_mm'])} "
+                   f"mm RMS and the force error {_num(before['force_rmse_N'])} -> "
+                   f"{_num(after['force_rmse_N'])} N.")
+    else:
+        changes = "**What it changes**: nothing; no model file is written."
+    lines = ["## Summary", "", *_found(report), "", changes, "", "**What is left**:", "",
+             *_left(report), "", *_per_run_lines(report)]
+    if report["not_named"]:
+        lines += ["**Qualified, but not in the answer**:", ""]
+        lines += [f"- `{n['effect']}`: {n['why']}" for n in report["not_named"]]
+        lines.append("")
+    return lines + ["## Details", ""]
+
+
+def _loads(report: dict) -> list[str]:
+    return [f"Declared tip loads of run {k + 1} (its sidecar's load switches): "
+            + ", ".join(f"{load['mass_kg'] * 1e3:g} g from t = {load['from_s']:.2f} s"
+                        for load in loads) + "."
+            for k, loads in enumerate(report.get("declared_loads", [])) if loads]
+
+
 def _markdown(report: dict) -> str:
     lines = ["# Residual analysis", "",
-             f"Runs: {', '.join(report['runs'])}", ""]
-    lines += [f"Note: {note}" for note in report.get("cut_short", [])]
+             f"Runs: {', '.join(report['runs'])}", "", *_summary(report)]
+    lines += [f"Note: {note}" for note in report.get("cut_short", [])] + _loads(report)
     lines += ["" if report.get("cut_short") else None,
               f"**Effect: `{report['effect']}`** (significant: {report['significant']})", ""]
     lines = [line for line in lines if line is not None]
@@ -353,6 +569,9 @@ def _markdown(report: dict) -> str:
             why.append(f"the best candidate, {rejected['effect']} ({_params(rejected)}), cuts "
                        f"its own channel's held-out MSE by {rejected['score']:.0%} but makes "
                        f"other channels significantly worse: {said}")
+        for failed in report.get("undefined", []):
+            why.append(f"{failed['effect']} qualifies, but its fit is not what its name says "
+                       f"({failed['test']}): {failed['says']}")
         if report.get("ambiguous"):
             first, second = report["ambiguous"]
             why.append(f"{first} and {second} both qualify and the held-out data does not tell "
@@ -383,11 +602,15 @@ def _markdown(report: dict) -> str:
               f"{len(report['candidates'])}; qualifies = "
               "significant, score >= 0.3, larger than the effect's smallest size and not pinned "
               "at a bound of its range.", "",
-              "| candidate | channel | score | p | significant | large enough | pinned | qualifies "
-              "| parameters |", "|---|---|---|---|---|---|---|---|---|"]
+              "| candidate | channel | score | p | significant | large enough | pinned | "
+              "what its name says | qualifies | parameters |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for c in report["candidates"]:
+        definition = c.get("definition")
+        said = ("not checked" if definition is None else
+                "holds" if definition["holds"] else "fails")
         lines.append(f"| {c['effect']} | {c['channel']} | {c['score']:.3f} | {c['p_value']:.2e} | "
-                     f"{c['significant']} | {c['large_enough']} | {c['pinned']} | "
+                     f"{c['significant']} | {c['large_enough']} | {c['pinned']} | {said} | "
                      f"{c['qualifies']} | {_fitted(c)} |")
     lines += ["", "Residual diagnostics before / after (Ljung-Box p, explained by noise). The "
               "force residual is never white, even on a clean run (the differentiator colours "
