@@ -277,6 +277,18 @@ def test_in_control_only_what_the_mode_takes_is_enabled(page, mode, allowed):
     until(lambda: not enabled(console)["load"], "no load to apply on a rig")
 
 
+def test_on_a_replay_only_what_a_replay_takes_is_enabled(page):
+    console, bus = page
+    bus.publish(NAMES["status"], encode(Status(mode=Mode.IDLE, operator=console.id,
+                                               open_loop=True)))
+    until(lambda: enabled(console)["release"], "this station in control")
+    shown = enabled(console)
+    assert not any(shown[k] for k in ("start", "stop", "jog", "load")), shown
+    bus.publish(NAMES["status"], encode(Status(mode=Mode.RELAXED, operator=console.id,
+                                               open_loop=True)))
+    until(lambda: enabled(console)["reset"], "a reset after an emergency stop")
+
+
 def test_a_watcher_and_a_console_without_a_core_have_their_controls_off(page):
     console, bus = page
     bus.publish(NAMES["status"], encode(Status(mode=Mode.IDLE, operator="alice@ws1",

@@ -129,3 +129,26 @@ def test_emergency_stop_and_reset_on_a_replay_say_it_plays_on(recorded, tmp_path
     messages = [(s.mode, s.message) for s in statuses]
     assert (Mode.RELAXED, "emergency stop: replay of run.csv plays on (open loop)") in messages
     assert (Mode.IDLE, "reset done: replay of run.csv from its first frame") in messages
+
+
+def test_a_replay_refuses_a_corrected_model_saying_why(recorded, tmp_path):
+    from app.wire.messages import UseModel
+
+    args = build_parser().parse_args(["core", "--replay", str(recorded.path),
+                                      "--record", str(tmp_path / "runs")])
+    core, driver = _make_core(args)
+    hub = MemoryBus.Hub()
+    console = MemoryBus(hub)
+    statuses = []
+    console.subscribe("tdcr/status", lambda key, payload: statuses.append(decode(payload)))
+
+    def on_state(key, payload):
+        seq = decode(payload).seq
+        if seq == 2:
+            on_state.send = operator(console, token=True)
+        if seq == 3:
+            on_state.send(UseModel(name="corrected", effects={"tip_payload": 0.02}))
+    console.subscribe("tdcr/state", on_state)
+    serve(core, driver, MemoryBus(hub), max_cycles=8, pace=False)
+    assert "model refused: a replay plays its recorded frames" in [s.message for s in statuses]
+    assert statuses[-1].model == "" and statuses[-1].open_loop

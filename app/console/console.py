@@ -323,10 +323,11 @@ class Console:
         live = status is not None and alive
         mine = live and status.operator == self.id
         mode = status.mode if live else None
+        runs = mine and not status.open_loop  # a replay plays its frames: nothing to run
         allowed = {"take": live and not mine, "release": mine,
-                   "start": mine and mode in STARTS_IN, "stop": mine and mode in STOPS_IN,
-                   "jog": mine and mode in JOGS_IN, "reset": mine and mode in RESETS_IN,
-                   "load": mine and status.load is not None}
+                   "start": runs and mode in STARTS_IN, "stop": runs and mode in STOPS_IN,
+                   "jog": runs and mode in JOGS_IN, "reset": mine and mode in RESETS_IN,
+                   "load": runs and status.load is not None}
         for k, (control, need) in enumerate(self._needs):
             disabled = not allowed[need]
             if self._disabled[k] != disabled:

@@ -709,7 +709,8 @@ class ControlCore:
                       recording=str(self.recorder.csv_path) if self.recorder else "",
                       message=self.message, operator=self.operator or "",
                       message_age=age if age > 0.0 else 0.0, load=load, stall=self.stall,
-                      sensor_noise=self.sensor_noise, model=self.model_name)
+                      sensor_noise=self.sensor_noise, model=self.model_name,
+                      open_loop=self.open_loop)
 
     # -- internals -------------------------------------------------------------------------
     def _base(self) -> Reference:

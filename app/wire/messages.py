@@ -37,7 +37,8 @@ VERSION = 4  # 2: State.force and State.true_friction; commands name their conso
 # 3: State.backbone (optional: a plant whose arm is not the CC curve of q, e.g. MuJoCo);
 # Status.lateness_ms; the emergency stop on a key of its own (ARM/estop)
 # 4: Status.load (the tip load in force), Status.message_age, Status.stall (the core's last
-# stall, said to every console), Status.sensor_noise, Status.model; UseModel; State.integral
+# stall, said to every console), Status.sensor_noise, Status.model, Status.open_loop; UseModel;
+# State.integral
 # (AFSMC-RA's outer-loop integral z, control_core/outer_integral.py). A new field is refused
 # by a tdcr-bus/3 peer, whose structs forbid unknown fields: hence the bump
 
@@ -124,6 +125,7 @@ class Status(_Message, tag="status"):
     # the driver states none (the live model health's noise band)
     sensor_noise: tuple[float, float] | None = None
     model: str = ""  # the corrected model the next run uses (UseModel), "" the declared one
+    open_loop: bool = False  # the driver plays recorded frames back (a replay): nothing runs
 
 
 # -- consoles -> core ------------------------------------------------------------------------
