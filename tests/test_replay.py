@@ -107,7 +107,9 @@ def test_a_replay_without_commands_or_references_shows_them_unknown(recorded, tm
     assert [f.recorded_desired is None for f in frames[4:11]] == [False] + [True] * 5 + [False]
 
 
-def test_emergency_stop_and_reset_on_a_replay_say_it_plays_on(recorded, tmp_path):
+def replay_session(recorded, tmp_path, script: dict, cycles: int) -> list:
+    """A core on a replay of ``recorded``, its console taking control at cycle 2 and sending
+    ``script[seq]`` at those cycles; the statuses it said."""
     args = build_parser().parse_args(["core", "--replay", str(recorded.path),
                                       "--record", str(tmp_path / "runs")])
     core, driver = _make_core(args)
@@ -120,12 +122,15 @@ def test_emergency_stop_and_reset_on_a_replay_say_it_plays_on(recorded, tmp_path
         seq = decode(payload).seq
         if seq == 2:
             on_state.send = operator(console, token=True)
-        if seq == 3:
-            on_state.send(EmergencyStop())
-        if seq == 6:
-            on_state.send(Reset())
+        if seq in script:
+            on_state.send(script[seq])
     console.subscribe("tdcr/state", on_state)
-    serve(core, driver, MemoryBus(hub), max_cycles=10, pace=False)
+    serve(core, driver, MemoryBus(hub), max_cycles=cycles, pace=False)
+    return statuses
+
+
+def test_emergency_stop_and_reset_on_a_replay_say_it_plays_on(recorded, tmp_path):
+    statuses = replay_session(recorded, tmp_path, {3: EmergencyStop(), 6: Reset()}, 10)
     messages = [(s.mode, s.message) for s in statuses]
     assert (Mode.RELAXED, "emergency stop: replay of run.csv plays on (open loop)") in messages
     assert (Mode.IDLE, "reset done: replay of run.csv from its first frame") in messages
@@ -134,21 +139,7 @@ def test_emergency_stop_and_reset_on_a_replay_say_it_plays_on(recorded, tmp_path
 def test_a_replay_refuses_a_corrected_model_saying_why(recorded, tmp_path):
     from app.wire.messages import UseModel
 
-    args = build_parser().parse_args(["core", "--replay", str(recorded.path),
-                                      "--record", str(tmp_path / "runs")])
-    core, driver = _make_core(args)
-    hub = MemoryBus.Hub()
-    console = MemoryBus(hub)
-    statuses = []
-    console.subscribe("tdcr/status", lambda key, payload: statuses.append(decode(payload)))
-
-    def on_state(key, payload):
-        seq = decode(payload).seq
-        if seq == 2:
-            on_state.send = operator(console, token=True)
-        if seq == 3:
-            on_state.send(UseModel(name="corrected", effects={"tip_payload": 0.02}))
-    console.subscribe("tdcr/state", on_state)
-    serve(core, driver, MemoryBus(hub), max_cycles=8, pace=False)
+    statuses = replay_session(recorded, tmp_path, {3: UseModel(
+        name="corrected", effects={"tip_payload": 0.02})}, 8)
     assert "model refused: a replay plays its recorded frames" in [s.message for s in statuses]
     assert statuses[-1].model == "" and statuses[-1].open_loop
