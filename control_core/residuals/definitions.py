@@ -130,35 +130,36 @@ def _halves(runs: Sequence[RunData]) -> list[list[Array]]:
     return [[index < n // 2], [index >= n // 2]]
 
 
+def _one_value(effect: str, fits: list[float], tolerance: float, definition: str,
+               scale: float, unit: str, what: str, key: str, hint: str = "") -> Definition:
+    """Whether the fits on the run's parts in time are one value, within ``tolerance``."""
+    spread = max(fits) - min(fits)
+    said = ", ".join(f"{v * scale:.{2 if unit == 'ms' else 1}f} {unit}" for v in fits)
+    if spread <= tolerance:
+        return Definition(effect, True, definition, f"the same over the run ({said})",
+                          {key: fits})
+    digits = 2 if unit == "ms" else 1
+    return Definition(effect, False, definition,
+                      f"not {what}: fitted {said} on the parts of the run in time (they differ "
+                      f"by {spread * scale:.{digits}f} {unit}, beyond "
+                      f"{tolerance * scale:.{digits}f} {unit}){hint}", {key: fits})
+
+
 def check_delay(candidate: Candidate, runs: Sequence[RunData], x: float,
                 window_s: float) -> Definition:
     fits = [float(_fit(candidate, runs, masks, window_s)) for masks in _halves(runs)]
     period = float(np.median(np.diff(runs[0].t)))
     tolerance = max(MIN_SIZE["actuation_delay"], DELAY_SHARE * abs(float(x)), period)
-    spread = max(fits) - min(fits)
-    said = ", ".join(f"{v * 1e3:.2f} ms" for v in fits)
-    if spread <= tolerance:
-        return Definition("actuation_delay", True, "the same delay over the run",
-                          f"the same over the run ({said})", {"fits_s": fits})
-    return Definition("actuation_delay", False, "the same delay over the run",
-                      f"not one delay: fitted {said} on the parts of the run in time (they "
-                      f"differ by {spread * 1e3:.2f} ms, beyond {tolerance * 1e3:.2f} ms)",
-                      {"fits_s": fits})
+    return _one_value("actuation_delay", fits, tolerance, "the same delay over the run", 1e3,
+                      "ms", "one delay", "fits_s")
 
 
 def check_payload(candidate: Candidate, runs: Sequence[RunData], x: float,
                   window_s: float) -> Definition:
     fits = [float(_fit(candidate, runs, masks, window_s)) for masks in _halves(runs)]
     tolerance = max(MIN_SIZE["tip_payload"], PAYLOAD_SHARE * abs(float(x)))
-    spread = max(fits) - min(fits)
-    said = ", ".join(f"{v * 1e3:.1f} g" for v in fits)
-    if spread <= tolerance:
-        return Definition("tip_payload", True, "one mass over the run",
-                          f"the same over the run ({said})", {"fits_kg": fits})
-    return Definition("tip_payload", False, "one mass over the run",
-                      f"not one mass: fitted {said} on the parts of the run in time (they "
-                      f"differ by {spread * 1e3:.1f} g, beyond {tolerance * 1e3:.1f} g): a "
-                      "load that changed during the run?", {"fits_kg": fits})
+    return _one_value("tip_payload", fits, tolerance, "one mass over the run", 1e3, "g",
+                      "one mass", "fits_kg", ": a load that changed during the run?")
 
 
 def check_friction(candidate: Candidate, runs: Sequence[RunData], x: float,
