@@ -11,9 +11,10 @@ import pytest
 
 from app.cli import main
 from app.records.runlog import read_run, write_run
-from app.studies.residual import analyse, declared_loads
+from app.studies.residual import _measured_back, _run_data, analyse, declared_loads
 from control_core.residuals.attribution import (RunData, _blocks, _catalogue, attribute,
                                                 pinned_at_bound, tip_offset)
+from control_core.residuals.declared import check_declared_loads
 from control_core.residuals.definitions import check_definition
 from residual_runs import recorded_run, reversal_run
 
@@ -160,11 +161,32 @@ def test_the_sidecar_s_load_switches_are_declared(tmp_path):
     assert report["effects"] == ["backbone_damping"], report["candidates"]
     assert report["parameters"]["damping_N_s_per_m"] == pytest.approx(30.0, rel=0.15)
     assert "50 g from t = 3.00 s" in (tmp_path / "analysis" / "report.md").read_text()
+    # issue 23: the declared load, measured back without it, is named and confirmed
+    (check,) = report["declared_checks"]
+    assert check["effect"] == "tip_payload" and check["verdict"] == "confirmed", check
+    assert check["fitted_kg"] == pytest.approx(0.05, abs=2e-3) and check["from_s"] == 3.0
     unrecorded = recorded_run(tmp_path, "unrecorded", seed=SEED, load_g=50.0, load_start=3.0,
                               record_load=False)
     result = attribute([run_data(unrecorded)])
     assert result.effect == "unexplained"
     assert [c.effect for c in result.undefined] == ["tip_payload"]
+
+
+def test_a_load_declared_wrong_is_said_to_differ(tmp_path):
+    """50 g hung at 3 s, but the sidecar says 20 g: the measured-back mass is the 50 g the
+    arm carried, and the report says the declared load differs; a load switched on just
+    before the run's end is too short to measure back."""
+    run = recorded_run(tmp_path, "wrong", seed=SEED, load_g=50.0, load_start=3.0)
+    sidecar = json.loads(run.path.with_suffix(".json").read_text())
+    sidecar["load_changes"] = [{"t": 3.0, "grams": 20.0, "mode": "constant"},
+                               {"t": float(run.t[-30]), "grams": 50.0, "mode": "constant"}]
+    run.path.with_suffix(".json").write_text(json.dumps(sidecar))
+    checks = check_declared_loads([_run_data(read_run(run.path))])
+    assert [c.verdict for c in checks] == ["differs", "too short"], checks
+    assert checks[0].fitted_kg == pytest.approx(0.05, abs=2e-3)
+    assert checks[0].declared_kg == 0.02 and checks[1].fitted_kg is None
+    lines = _measured_back({"declared_checks": [c.as_dict() for c in checks], "runs": ["a"]})
+    assert "**differs** from the declared load" in lines[2] and "too short" in lines[3]
 
 
 def test_a_pulley_load_is_said_not_declared(tmp_path):

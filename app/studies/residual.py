@@ -16,6 +16,7 @@ import numpy as np
 from app.records.runlog import RecordedRun, read_run
 from control_core.residuals.attribution import (Attribution, RunData, _blocks, attribute,
                                                channel_residual)
+from control_core.residuals.declared import check_declared_loads
 from control_core.residuals.diagnostics import whiteness_report
 from control_core.residuals.greedy import Search, greedy_search
 from control_core.residuals.model_residuals import free_run
@@ -288,6 +289,8 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     before, after = _stacked(_residuals(None, runs)), _stacked(per_run_after)
     before_metrics, after_metrics = _metrics(before), _metrics(after)
     complete, remainders = remainder(runs, _blocks(runs, FOLDS), per_run_after, alpha=alpha)
+    if any(run.loads for run in runs):
+        say("the declared loads, measured back")
     # the first effect's interval is the single-effect fit's (the jackknife over the blocks);
     # a later step's parameters come from the joint refit
     first = None if search is None else next(
@@ -296,6 +299,7 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
         "cut_short": [r.cut_short for r in recorded if r.cut_short]
         + [note for r in recorded for note in declared_loads(r)[1]],
         "declared_loads": [[{"from_s": t, "mass_kg": m} for t, m in d.loads] for d in runs],
+        "declared_checks": [check.as_dict() for check in check_declared_loads(runs)],
         "effect": attribution.effect if search is None else search.steps[0].effect,
         "effects": [] if search is None else list(search.effects),
         "steps": [] if search is None else [
@@ -531,13 +535,31 @@ def _summary(report: dict) -> list[str]:
                    f"{_num(after['force_rmse_N'])} N.")
     else:
         changes = "**What it changes**: nothing; no model file is written."
-    lines = ["## Summary", "", *_found(report), "", changes, "", "**What is left**:", "",
-             *_left(report), "", *_per_run_lines(report)]
+    lines = ["## Summary", "", *_found(report), "", *_measured_back(report), changes, "",
+             "**What is left**:", "", *_left(report), "", *_per_run_lines(report)]
     if report["not_named"]:
         lines += ["**Qualified, but not in the answer**:", ""]
         lines += [f"- `{n['effect']}`: {n['why']}" for n in report["not_named"]]
         lines.append("")
     return lines + ["## Details", ""]
+
+
+def _measured_back(report: dict) -> list[str]:
+    """The declared loads against what the data say they weighed (``declared.py``)."""
+    lines = []
+    for check in report.get("declared_checks", []):
+        run = f" of run {check['run'] + 1}" if len(report["runs"]) > 1 else ""
+        said = (f"- `tip_payload`{run}, declared ({check['declared_kg'] * 1e3:g} g switched on "
+                f"at t = {check['from_s']:.2f} s, until {check['to_s']:.2f} s): ")
+        if check["fitted_kg"] is None:
+            lines.append(said + "too short to measure back")
+            continue
+        lo, hi = (1e3 * v for v in check["ci95_kg"])
+        lines.append(said + f"the data give {check['fitted_kg'] * 1e3:.1f} g [{lo:.1f}, "
+                     f"{hi:.1f}]: " + ("**confirmed**" if check["verdict"] == "confirmed" else
+                                       "**differs** from the declared load"))
+    return ["**Declared loads, measured back** (each fitted without it):", "", *lines, ""
+            ] if lines else []
 
 
 def _loads(report: dict) -> list[str]:
