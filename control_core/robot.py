@@ -108,12 +108,15 @@ class Robot:
         if self.friction is not None:
             friction = {"model": self.friction.model, "mu": self.friction.mu,
                         "sigma": self.friction.sigma, "alpha": self.friction.alpha}
-        keys = {"robot": {k: getattr(self, k) for k in ("L", "H", "R", "m1", "m2", "E", "I")},
+        keys = {"robot": {k: getattr(self, k) for k in CONSTANTS},
                 "gravity": [float(g) for g in self.gravity], "friction": friction}
         if self.effects.nonzero():  # a further key: these effects are part of the declared model
             keys["model_effects"] = self.effects.nonzero()
         return keys
 
+
+# the two-mass model's constants (Table 1), in the order a robot file and a sidecar give them
+CONSTANTS: tuple[str, ...] = ("L", "H", "R", "m1", "m2", "E", "I")
 
 ROBOT_SCHEMA = {
     "name": Field(kind="str"),

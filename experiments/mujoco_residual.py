@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> None:
 
     print("\nKinematic residual e = p_tracker - p_CC(q), mm:")
     (e_fit, q_fit), (e_held, q_held) = kinematic(fit), kinematic(held)
-    noise = load_mujoco_plant(str(fit.sidecar.get("plant", "mujoco"))).sensors.tracker_noise
+    noise = load_mujoco_plant(str(fit.header.config.plant)).sensors.tracker_noise
     for name, e in (("fit", e_fit), ("held out", e_held)):
         mean = e.mean(axis=0)
         about = np.sqrt(np.mean(np.sum((e - mean) ** 2, axis=1)))

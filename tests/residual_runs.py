@@ -20,6 +20,7 @@ import numpy as np
 
 from app.studies.experiments import run_log_columns
 from app.loop.headless import run_closed_loop
+from app.records.header import RunConfig, RunHeader, RunRequest
 from app.records.runlog import read_run, write_run
 from control_core import allocate, load_controller, load_robot, load_trajectory, make_controller
 from drivers.simulator import Simulator, load_plant
@@ -77,15 +78,27 @@ def recorded_run(folder: Path, name: str, *, effects: dict | None = None, ei_sca
     log = run_closed_loop(declared, make_controller(controller, declared, params), trajectory,
                           Simulator(true_robot, spec, rate=params.rate), seed=seed)
     stem = folder / name
-    sidecar = {**declared.sidecar(), "name": declared.name, "seed": seed, "controller": controller,
-               "controller_set": params.name, "trajectory": "circle", "period_s": period,
-               "cycles": 1, "plant": plant}
+    sidecar = header(declared, params, plant, controller=controller, trajectory="circle",
+                     period_s=period, cycles=1, seed=seed)
     if load_g and record_load:
         switched = {"grams": load_g, "mode": "constant"}
         sidecar["switched_load_at_start"] = switched if load_start == 0.0 else None
         sidecar["load_changes"] = [] if load_start == 0.0 else [{"t": load_start, **switched}]
     write_run(stem, sidecar, run_log_columns(log))
     return read_run(stem.parent / f"{stem.name}.csv")
+
+
+def header(declared, params, plant: str, **request) -> dict:
+    """The sidecar an experiment's writer gives a run of ``params`` on ``plant`` (what the world
+    adds beyond the plant file is the test's undeclared effect, in no header)."""
+    config = RunConfig(robot=declared.name, controller_set=params.name, rate_hz=params.rate,
+                       leakage=params.fuzzy_s.leakage,
+                       outer_integral=params.outer_integral.enabled, driver="simulator",
+                       plant=plant, damping_ratio=None)
+    request = RunRequest(**{"smooth": None, "load_g": 0.0, "load_mode": "constant",
+                            "allocation": "antagonistic", "mu": None, **request})
+    return RunHeader(name=declared.name, model="declared", software="test", config=config,
+                     request=request).sidecar(declared.sidecar())
 
 
 def reversal_program(t: float, seed: int) -> np.ndarray:

@@ -113,11 +113,11 @@ def test_start_approaches_runs_records_and_holds_the_end(tmp_path):
     run = read_run(log)
     assert len(run) == len(running)
     np.testing.assert_allclose(run.command, [s.command for s in running])
-    assert run.sidecar["controller"] == "AFSMC" and run.robot.name == "experiment"
+    request, config = run.header.request, run.header.config
+    assert request.controller == "AFSMC" and run.robot.name == "experiment"
     # what it takes to rerun it, and how it ended (written when the run log closed)
-    assert (run.sidecar["trajectory"], run.sidecar["period_s"], run.sidecar["cycles"]) == \
-        ("circle", 6.0, 1)
-    assert run.sidecar["seed"] == 0 and run.sidecar["fuzzy_s_leakage"] == 0.0
+    assert (request.trajectory, request.period_s, request.cycles) == ("circle", 6.0, 1)
+    assert request.seed == 0 and config.leakage == 0.0 and config.rate_hz == 60.0
     assert run.sidecar["software"].startswith("tdcr-console") and run.sidecar["started"]
     assert run.sidecar["ended"] == "run complete: holding its end point"
     assert run.sidecar["rows"] == len(running) and run.sidecar["late_cycles"] == 0
@@ -364,7 +364,7 @@ def test_the_live_core_runs_afsmc_ra_and_leaks_fuzzy_s_only_when_told(tmp_path):
     h = Harness(tmp_path)
     h.at(5, Start(trajectory="circle", period=6.0, cycles=1)).run(60 * 12)
     (path,) = (tmp_path / "runs").glob("*.csv")
-    assert read_run(path).sidecar["controller"] == "AFSMC-RA"  # a Start that names none
+    assert read_run(path).header.request.controller == "AFSMC-RA"  # a Start that names none
 
 
 class FailingWriter:

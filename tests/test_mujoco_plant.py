@@ -239,7 +239,7 @@ def test_the_core_runs_on_the_mujoco_plant_and_publishes_its_shape(tmp_path):
     assert recorded is not None and recorded.shape == (len(run.t), driver.spec.links + 2, 3)
     assert run.sidecar["shape"].startswith(f"the plant's own backbone: {driver.spec.links + 1}")
     # and the world it ran in, so that a retrack reruns it there (drivers.plants.live_plant)
-    assert (run.sidecar["plant"], run.sidecar["plant_damping_ratio"]) == ("mujoco", 0.5)
+    assert (run.header.config.plant, run.header.config.damping_ratio) == ("mujoco", 0.5)
     assert not np.isnan(recorded).any()  # at 60 Hz every row carries it (SHAPE_RATE)
     assert recorded[-1] == pytest.approx(np.array(states[-1].backbone)[:, :3], abs=1e-7)
 
@@ -249,7 +249,7 @@ def test_an_experiment_runs_on_the_mujoco_plant_and_a_single_tendon_run_is_slack
 
     result = execute(RunSpec(robot="experiment", plant="mujoco", controller="AFSMC",
                              trajectory="circle", period=6.0, cycles=1, allocation="single"))
-    assert result.sidecar["plant"] == "mujoco" and result.slack_commands > 0
+    assert result.sidecar["config"]["plant"] == "mujoco" and result.slack_commands > 0
     assert np.isfinite(result.metrics["rmse_mm"]) and result.metrics["min_tension_N"] >= 0.0
     with pytest.raises(ValueError, match="no capstan coefficient"):
         execute(RunSpec(robot="experiment", plant="mujoco", controller="SMC",

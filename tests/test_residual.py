@@ -247,7 +247,7 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, edit, message):
 
 
 def test_retrack_runs_at_the_recorded_rate_and_leakage(tmp_path, monkeypatch):
-    """A console's run: its rate and Fuzzy_s leakage are in the sidecar, not the file's."""
+    """A console's run: its rate and Fuzzy_s leakage are in its header, not the file's."""
     import control_core
     import drivers.simulator
     from app.studies.residual import retrack
@@ -255,7 +255,7 @@ def test_retrack_runs_at_the_recorded_rate_and_leakage(tmp_path, monkeypatch):
 
     run = recorded_run(tmp_path, "live", seed=1)
     sidecar = json.loads(run.path.with_suffix(".json").read_text())
-    sidecar.update(rate_hz=120.0, fuzzy_s_leakage=0.3)
+    sidecar["config"].update(rate_hz=120.0, leakage=0.3)
     run.path.with_suffix(".json").write_text(json.dumps(sidecar))
     rates, leakages = [], []
     simulator, make_controller = drivers.simulator.Simulator, control_core.make_controller
@@ -277,7 +277,7 @@ def test_retrack_runs_at_the_recorded_rate_and_leakage(tmp_path, monkeypatch):
 
 def test_retrack_of_a_live_core_s_run_reruns_it_in_the_core_s_world(tmp_path, monkeypatch):
     """A live core's simulated world has a structural damping the plant file has not (its
-    --damping-ratio): the run's sidecar says so, and the retrack's arm has the same damping."""
+    --damping-ratio): the run's header says so, and the retrack's arm has the same damping."""
     import drivers.simulator
     from app.studies.residual import retrack
     from app.records.runlog import read_run
@@ -285,7 +285,7 @@ def test_retrack_of_a_live_core_s_run_reruns_it_in_the_core_s_world(tmp_path, mo
 
     run = recorded_run(tmp_path, "live-world", seed=1)
     sidecar = json.loads(run.path.with_suffix(".json").read_text())
-    sidecar.update(plant="rig", plant_damping_ratio=0.5)
+    sidecar["config"].update(plant="rig", damping_ratio=0.5)
     run.path.with_suffix(".json").write_text(json.dumps(sidecar))
     dampings, simulator = [], drivers.simulator.Simulator
 
@@ -302,11 +302,12 @@ def test_retrack_of_a_live_core_s_run_reruns_it_in_the_core_s_world(tmp_path, mo
 def test_retrack_without_its_sidecar_keys_fails_before_the_analysis(tmp_path, capsys):
     run = recorded_run(tmp_path, "no-trajectory", seed=2)
     sidecar = json.loads(run.path.with_suffix(".json").read_text())
-    del sidecar["trajectory"]
+    del sidecar["request"]["trajectory"]
     run.path.with_suffix(".json").write_text(json.dumps(sidecar))
     out = tmp_path / "analysis"
     assert main(["residual", str(run.path), "--out", str(out), "--retrack"]) == 2
-    assert "--retrack needs the sidecar keys" in capsys.readouterr().err
+    said = capsys.readouterr().err
+    assert "--retrack needs the run's header" in said and "`trajectory` - at `$.request`" in said, said
     assert not out.exists()  # nothing was analysed first and thrown away
 
 

@@ -60,7 +60,10 @@ def test_a_run_log_reads_back_into_the_config_that_set_its_core_up(tmp_path):
     (log,) = (tmp_path / "runs").glob("*.csv")
     run = read_run(log)
     assert CoreConfig.from_sidecar(run.sidecar) == config
-    assert run.sidecar["plant"] == "ideal" and run.sidecar["plant_damping_ratio"] == 0.0
+    # the run header: the world it resolves to, what a retrack and an experiment build from
+    assert run.header.config == config.run_config(120.0)
+    assert (run.header.config.plant, run.header.config.damping_ratio) == ("ideal", 0.0)
+    assert run.header.request.controller == "SMC" and run.header.config.leakage == 0.1
 
 
 def test_a_log_without_a_config_reads_as_none():

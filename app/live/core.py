@@ -46,6 +46,7 @@ from app import software_version
 from app.live.live_cycle import LiveCycle
 from app.live.timing import LatenessHistogram
 from app.loop.allocators import antagonistic
+from app.records.header import RunConfig, RunHeader, RunRequest
 from app.records.runlog import BASE_COLUMNS, LIVE_COLUMNS, RunLogWriter
 from app.records.shape_columns import ShapeRows, shape_column_names, shape_sidecar
 from app.wire.bus import LEASE_S
@@ -95,20 +96,23 @@ class ControlCore:
     def __init__(self, robot: Robot, params: ControllerParams, *, driver_name: str,
                  controller: str = Start().controller, settings: CoreSettings = CoreSettings(),
                  recorder: RecorderFactory | None = None, open_loop: bool = False,
-                 compiled: bool = True, world: dict | None = None,
+                 compiled: bool = True, run_config: RunConfig | None = None,
                  config: "CoreConfig | None" = None) -> None:
         """``open_loop``: the driver ignores the tensions (a replay): nothing can be run, and
         the states show what the frames recorded (the desired tip, the command) instead of
         running the controller. ``compiled``: a cycle whose controller and allocation
         ``app.live.live_cycle`` models is one compiled call (the same states as the objects');
-        False always runs the objects. ``world``: further keys of every run's sidecar, what the
-        process knows of a simulated world (its plant and damping: what a retrack reruns).
-        ``config``: how the process set the core up (``app.live.setup``), kept in every run's
-        sidecar."""
+        False always runs the objects. ``run_config``: the world of every run's header
+        (``app.records.header``: what a retrack reruns); None (a core made by hand, in a test):
+        a simulator the header names no plant of. ``config``: how the process set the core up
+        (``app.live.setup``), kept in every run's sidecar."""
         self.robot, self.params, self.settings = robot, params, settings
         self.model, self.model_name = robot, ""  # the controllers' model (UseModel), its name
         self.driver_name, self.open_loop = driver_name, open_loop
-        self.world = dict(world or {})
+        self.run_config = run_config or RunConfig(
+            robot=robot.name, controller_set=params.name, rate_hz=params.rate,
+            leakage=params.fuzzy_s.leakage, outer_integral=params.outer_integral.enabled,
+            driver="replay" if open_loop else "simulator", plant=None, damping_ratio=None)
         self.config = config
         self.dt = 1.0 / params.rate
         self.allocator = antagonistic(robot)
@@ -773,24 +777,24 @@ class ControlCore:
 
     def _run_sidecar(self, request: Start) -> dict:
         """The sidecar of a run log that ``request`` starts now."""
+        header = RunHeader(
+            name=self.model.name, model=self.model_name or "declared", software=self.software,
+            config=self.run_config,
+            request=RunRequest(controller=self.controller_name,
+                               trajectory=self.trajectory_name, period_s=request.period,
+                               cycles=request.cycles, smooth=request.smooth,
+                               seed=self.settings.seed, load_g=0.0, load_mode="constant",
+                               allocation="antagonistic", mu=None))
         # the model the controller used is the run's declared one (CONVENTIONS.md)
-        sidecar = {**self.model.sidecar(), "name": self.model.name,
-                   "model": self.model_name or "declared",
-                   "controller": self.controller_name, "controller_set": self.params.name,
-                   "fuzzy_s_leakage": self.params.fuzzy_s.leakage,
-                   "trajectory": self.trajectory_name, "smooth": request.smooth,
-                   "period_s": request.period,
-                   "cycles": request.cycles, "rate_hz": 1.0 / self.dt,
-                   "driver": self.driver_name, **self.world, "seed": self.settings.seed,
+        sidecar = {**header.sidecar(self.model.sidecar()), "driver_name": self.driver_name,
                    "started": datetime.now().astimezone().isoformat(timespec="seconds"),
-                   "software": self.software,
-                   # a tip load switched on from a console (undeclared: not in the model)
+                   # a tip load switched on from a console (declared: the run log has it)
                    "switched_load_at_start": self.switched_load,
                    # the sensors' stated noise (the model health's noise band), if stated
                    "sensor_noise": None if self.sensor_noise is None else
                    [float(v) for v in self.sensor_noise]}
         if self.config is not None:  # how the process set the core up, read back whole
-            sidecar["config"] = self.config.to_builtins()
+            sidecar["core"] = self.config.to_builtins()
         return sidecar
 
     def _hold(self, point: np.ndarray, why: str) -> None:

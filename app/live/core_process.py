@@ -46,11 +46,12 @@ from typing import Callable
 import msgspec
 import numpy as np
 
-from control_core import load_controller, load_robot
+from control_core import load_robot
 from drivers.base import Driver, SensorFrame
 
 from app.live.core import STALL, ControlCore, CoreSettings, RunFolder
 from app.live.setup import CoreConfig
+from app.records.header import controller_params
 from app.records.runlog import read_run
 from app.live.realtime import ordinary_scheduling
 from app.wire.bus import Bus
@@ -72,21 +73,13 @@ def build_core(config: CoreConfig):
                          "replay plays at its recorded one")
     robot = (read_run(Path(config.replay)).robot if config.replay is not None
              else load_robot(config.robot))
-    params = load_controller(config.controller_set_name())
-    # a leakage of Eq. (19) only if asked for (see --leakage)
-    params = replace(params, fuzzy_s=replace(params.fuzzy_s, leakage=config.leakage))
-    if not config.outer_integral:  # AFSMC-RA's Eq. (10) as printed (control_core/outer_integral)
-        params = replace(params, outer_integral=replace(params.outer_integral, enabled=False))
-    if config.rate is not None:
-        params = replace(params, rate=config.rate)
+    params = controller_params(config.controller_set_name(), rate=config.rate,
+                               leakage=config.leakage, outer_integral=config.outer_integral)
     driver, name, params = _driver(config, robot, params)
-    simulated = config.replay is None and config.rig is None
-    # what a retrack of the core's runs reads to rerun them in the same world
-    world = ({"plant": config.plant, "plant_damping_ratio": config.damping_ratio}
-             if simulated else {})
     core = ControlCore(robot, params, driver_name=name, settings=CoreSettings(),
                        recorder=RunFolder(Path(config.record)),
-                       open_loop=config.replay is not None, world=world, config=config)
+                       open_loop=config.replay is not None,
+                       run_config=config.run_config(params.rate), config=config)
     core.message += (f" (Fuzzy_s leakage {params.fuzzy_s.leakage:g} 1/s; AFSMC-RA's outer-loop "
                      f"integral {'on' if params.outer_integral.enabled else 'off'})")
     core.sensor_noise = driver.stated_noise()

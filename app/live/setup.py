@@ -3,8 +3,8 @@ command line (``from_args``) and handed whole from there on.
 
 ``tdcr core`` builds its core from one (``core_process.build_core``); ``tdcr console`` gives the core it starts
 one (``tdcr core --config JSON``) instead of an argv to parse again; every live run's sidecar
-keeps it (``config``), and ``from_sidecar`` reads it back, so a retrack reruns a run in the
-world it was recorded in without guessing a default.
+keeps it (``core``) beside the run header's config it resolves to (``run_config``:
+``app.records.header``), and ``from_sidecar`` reads it back.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from typing import Literal
 
 import msgspec
 
+from app.records.header import Driver, RunConfig
 from control_core.config import bundled_name
 
 # A real backbone in its sheath rings down in well under a second; the paper's model has no
@@ -76,10 +77,28 @@ class CoreConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
 
     @classmethod
     def from_sidecar(cls, sidecar: dict) -> "CoreConfig | None":
-        """The config a live run's sidecar keeps (None: a log written before it kept one, or
-        by an experiment)."""
-        kept = sidecar.get("config")
+        """The config a live run's sidecar keeps (``core``; ``config`` before the run header
+        was written); None: a log written before it kept one, or by an experiment."""
+        kept = sidecar.get("core" if "header" in sidecar else "config")
         return None if kept is None else msgspec.convert(kept, type=cls)
+
+    def driver(self) -> Driver:
+        """What this core drives, as its runs' headers name it."""
+        if self.replay is not None:
+            return "replay"
+        if self.rig is not None:
+            return "rig"
+        return "mujoco" if self.plant == "mujoco" else "simulator"
+
+    def run_config(self, rate: float) -> RunConfig:
+        """The header config of this core's runs, at the loop's ``rate`` (Hz: a rig's and a
+        replay's are their own)."""
+        simulated = self.replay is None and self.rig is None
+        return RunConfig(robot=self.replay or self.robot,
+                         controller_set=self.controller_set_name(), rate_hz=float(rate),
+                         leakage=self.leakage, outer_integral=self.outer_integral,
+                         driver=self.driver(), plant=self.plant if simulated else None,
+                         damping_ratio=self.damping_ratio if simulated else None)
 
     def to_json(self) -> str:
         return msgspec.json.encode(self).decode()

@@ -76,7 +76,10 @@ def export_run(run: RecordedRun, path: Path) -> Path:
     recording = rr.RecordingStream("tdcr", recording_id=run.path.stem)
     recording.set_sinks(rr.FileSink(str(path)), default_blueprint=_blueprint())
     shape, extras = split_shape(run.extras, run.path)
-    plant = run.sidecar.get("plant")
+    try:  # (any run log is exported, one without a header too: the label says less)
+        plant = run.header.config.plant
+    except ValueError:
+        plant = None
     label = (PLANT_LABEL if not isinstance(plant, str)
              else f"{plant}: the plant's own backbone (its disks and tip, not the CC curve)")
     send_rows(recording, run.robot, run.t, run.q, run.tip, run.tip_desired, run.tensions,

@@ -45,9 +45,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
+from app.records.header import HeaderError, RunHeader, read_header
 from control_core.config import Field
-from control_core.robot import (FRICTION_SCHEMA, MODEL_EFFECTS_SCHEMA, ROBOT_SCHEMA, DahlCapstan,
-                                ModelEffects, Robot)
+from control_core.robot import (CONSTANTS, FRICTION_SCHEMA, MODEL_EFFECTS_SCHEMA, ROBOT_SCHEMA,
+                                DahlCapstan, ModelEffects, Robot)
 
 __all__ = [
     "BASE_COLUMNS", "FORMAT", "INTERNAL_COLUMNS", "LIVE_COLUMNS", "MIN_COLUMNS", "RecordedRun", "RunLogError", "RunLogWriter",
@@ -78,7 +79,7 @@ PAIRED_COLUMNS: tuple[tuple[str, str], ...] = (("x", "y"), ("xd", "yd"))
 # Tensions, measured or commanded, are never negative (CONVENTIONS.md, "Generalized force").
 TENSION_COLUMNS: tuple[str, ...] = ("f1", "f2", "f3", "f4", "u1", "u2", "u3", "u4")
 
-ROBOT_KEYS: tuple[str, ...] = ("L", "H", "R", "m1", "m2", "E", "I")
+ROBOT_KEYS = CONSTANTS  # the sidecar's "robot" keys
 FRICTION_KEYS: tuple[str, ...] = ("model", "mu", "sigma", "alpha")
 
 FLUSH_INTERVAL = 1.0  # s, the longest a written row may stay in the writer's buffer
@@ -217,8 +218,14 @@ def _json_default(value: object) -> object:
 
 
 def _sidecar_text(sidecar: Mapping[str, Any], json_path: Path) -> str:
-    """Validate the caller's keys and render the sidecar, ``format`` first."""
+    """Validate the caller's keys (a header among them: ``app.records.header``) and render
+    the sidecar, ``format`` first."""
     validate_sidecar(sidecar, json_path, need_format=False)
+    if "header" in sidecar:
+        try:
+            read_header(sidecar, json_path)
+        except HeaderError as error:
+            raise RunLogError(json_path, "header", str(error)[:500], key="header") from None
     document = {"format": FORMAT, **{k: v for k, v in sidecar.items() if k != "format"}}
     try:
         return json.dumps(document, indent=2, allow_nan=False, default=_json_default) + "\n"
@@ -850,6 +857,13 @@ class RecordedRun:
                 alpha=float(friction["alpha"]), model=friction["model"]),
             effects=ModelEffects(**self.sidecar.get("model_effects", {})),
             source=str(self.path.with_suffix(".json")))
+
+    @cached_property
+    def header(self) -> RunHeader:
+        """How the run was set up (``app.records.header``); :class:`HeaderError` where the
+        sidecar does not say (a log of somebody else's, or one written before the header
+        lacking what its writer did not record)."""
+        return read_header(self.sidecar, self.path.with_suffix(".json"))
 
     @property
     def rate(self) -> float:

@@ -18,14 +18,15 @@ import numpy as np
 from app import software_version
 from app.loop.allocators import antagonistic, single_tendon
 from app.loop.headless import RunLog, run_closed_loop
+from app.records.header import (RunConfig, RunHeader, RunRequest, config_params,
+                                controller_params, simulated_plant)
 from app.records.runlog import INTERNAL_COLUMNS
 from app.records.shape_columns import shape_columns, shape_sidecar
 from app.studies.runs import (LOADS_G, MAX_RATE, PERIODS, REFERENCE_RATE, TRAJECTORIES,
                               RunResult, RunSpec)
-from control_core import load_controller, load_robot, load_trajectory, make_controller
+from control_core import load_robot, load_trajectory, make_controller
 from control_core.metrics import error_sd, fermse, rmse, shape_error, tracking_errors
 from control_core.paths import Arc
-from drivers.mujoco import MujocoSpec
 from drivers.plants import load_any_plant, make_driver
 
 def circle_center(trajectory: object) -> np.ndarray | None:
@@ -38,20 +39,30 @@ def circle_center(trajectory: object) -> np.ndarray | None:
     return None
 
 
+def run_setup(spec: RunSpec) -> tuple[RunConfig, RunRequest]:
+    """The run header's config and request of ``spec``: the controller set named as its robot
+    at its rate, the plant file as it is (no damping added), the load hung from the start."""
+    params = controller_params(spec.robot, rate=spec.rate)  # the set file's leakage, integral
+    config = RunConfig(robot=spec.robot, controller_set=spec.robot, rate_hz=params.rate,
+                       leakage=params.fuzzy_s.leakage,
+                       outer_integral=params.outer_integral.enabled,
+                       driver="mujoco" if spec.plant == "mujoco" else "simulator",
+                       plant=spec.plant, damping_ratio=None)
+    request = RunRequest(controller=spec.controller, trajectory=spec.trajectory,
+                         period_s=spec.period, cycles=spec.cycles, smooth=None, seed=spec.seed,
+                         load_g=spec.load_g, load_mode=spec.load_mode,
+                         allocation=spec.allocation, mu=spec.mu)
+    return config, request
+
+
 def execute(spec: RunSpec) -> RunResult:
-    """One closed-loop run of ``spec``, scored."""
-    robot = load_robot(spec.robot)
-    params = load_controller(spec.robot)
-    if spec.rate is not None:
-        params = replace(params, rate=spec.rate)
-    plant = load_any_plant(spec.plant)
-    if spec.mu is not None:
-        if isinstance(plant, MujocoSpec):
-            raise ValueError(f"the plant {plant.name} has no capstan coefficient to set (mu)")
-        plant = replace(plant, friction=replace(plant.friction, mu=spec.mu))
-    if spec.load_g:
-        plant = plant.with_load(spec.load_g * 1e-3, spec.load_mode, start=0.0)
-    trajectory = load_trajectory(spec.trajectory, robot, period=spec.period, cycles=spec.cycles)
+    """One closed-loop run of ``spec``, scored; built from its run header (``run_setup``)."""
+    config, request = run_setup(spec)
+    robot = load_robot(config.robot)
+    params = config_params(config)
+    plant = simulated_plant(config, request, robot)
+    trajectory = load_trajectory(request.trajectory, robot, period=request.period_s,
+                                 cycles=request.cycles, smooth=request.smooth)
     # a run without Eq. (12) shows the pushes it commands: every plant makes them slack
     driver = make_driver(robot, plant, params.rate, allow_push=spec.allocation == "single")
     if hasattr(driver, "keep_shapes"):  # a plant with its own shape (MuJoCo): record it
@@ -76,12 +87,9 @@ def execute(spec: RunSpec) -> RunResult:
         "max_tension_N": float(log.tensions.max()),
         "rmse_tracker_mm": _tracker_rmse(log) * 1e3,
     }
-    sidecar = {**robot.sidecar(), "name": robot.name, "controller": spec.controller,
-               "controller_set": params.name, "trajectory": spec.trajectory,
-               "period_s": spec.period, "cycles": spec.cycles, "plant": plant.name,
-               "load_g": spec.load_g, "load_mode": spec.load_mode,
-               "allocation": spec.allocation, "seed": spec.seed, "rate_hz": params.rate,
-               "software": software_version()}
+    header = RunHeader(name=robot.name, model="declared", software=software_version(),
+                       config=config, request=request)
+    sidecar = header.sidecar(robot.sidecar())
     # the frames the log's rows saw: the reset's, then every step's but the last
     shape = driver.kept_shapes()[:len(log.t)] if hasattr(driver, "kept_shapes") else None
     if shape is not None:

@@ -103,7 +103,7 @@ def _table(name: str, condition: tuple, results: list["RunResult"],
     rate, in a column of their own beside the RMSE."""
     seeds = len({r.spec.seed for r in results})
     spread = f" over {seeds} seeds [95 %]" if seeds > 1 else ""
-    reference_rate = references[0].sidecar["rate_hz"] if references else None
+    reference_rate = references[0].rate_hz if references else None
     extra = f" RMSE at {_rate_text(reference_rate)} (mm) |" if references else ""
     lines = [f"| Trajectory | Controller | RMSE (mm){spread} | paper |{extra} Rel. RMSE | "
              "SD (mm) | paper | Rel. SD | SE (mm) | paper | FERMSE T1, T2 (N) | min T (N) |",
@@ -270,7 +270,7 @@ def write_report(name: str, results: list["RunResult"], folder: Path,
         if result.spec.reference:
             references[_condition(result)].append(result)
     first = main[0].spec
-    rate = main[0].sidecar["rate_hz"]
+    rate = main[0].rate_hz
     rate_text = (f"{rate:g} Hz (`--rate`; not the controller file's)" if first.rate is not None
                  else f"{rate:g} Hz (the controller file's)")
     options = "".join(f" --{key} {value:g}" for key, value in
@@ -279,7 +279,7 @@ def write_report(name: str, results: list["RunResult"], folder: Path,
     seeds = len({r.spec.seed for r in main})
     if seeds > 1:
         options += f" --seeds {seeds}"
-    reference_rate = next((r.sidecar["rate_hz"] for r in results if r.spec.reference), None)
+    reference_rate = next((r.rate_hz for r in results if r.spec.reference), None)
     if reference_rate is None:
         options += " --reference-rate 0"
     elif reference_rate != REFERENCE_RATE:
@@ -354,7 +354,7 @@ def _run_entry(result: "RunResult") -> dict:
             "robot": spec.robot, "plant": spec.plant, "load_g": spec.load_g,
             "load_mode": spec.load_mode, "period_s": spec.period, "cycles": spec.cycles,
             "allocation": spec.allocation, "seed": spec.seed,
-            "rate_hz": result.sidecar["rate_hz"], "reference": spec.reference,
+            "rate_hz": result.rate_hz, "reference": spec.reference,
             "rmse_mm": m["rmse_mm"], "sd_mm": m["sd_mm"], "se_mm": m["se_mm"],
             "rmse_rel_pct": m["rmse_rel_pct"], "sd_rel_pct": m["sd_rel_pct"],
             "fermse_N": m["fermse_N"], "dynamic_term_N": m["dynamic_term_N"],

@@ -11,8 +11,10 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Sequence
 
+import msgspec
 import numpy as np
 
+from app.records.header import HeaderError, config_params, simulated_plant
 from app.records.runlog import RecordedRun, read_run
 from control_core.residuals.attribution import (Attribution, RunData, _blocks, attribute,
                                                channel_residual)
@@ -21,7 +23,7 @@ from control_core.residuals.diagnostics import whiteness_report
 from control_core.residuals.greedy import Search, greedy_search
 from control_core.residuals.model_residuals import free_run
 from control_core.residuals.remainder import remainder
-from control_core.robot import Robot
+from control_core.robot import CONSTANTS, Robot
 from control_core.robot import load_robot as load_robot_file
 
 MIN_ROWS = 120  # 2 s at 60 Hz: shorter runs cannot be cut into held-out blocks
@@ -123,7 +125,7 @@ def write_model_file(robot: Robot, path: Path, *,
              f"# effect the residual analysis found. Limits: {limits_from}.",
              "[robot]", f'name = "{robot.name}-corrected"',
              'source = "tdcr residual"']
-    for key in ("L", "H", "R", "m1", "m2", "E", "I"):
+    for key in CONSTANTS:
         lines.append(f"{key} = {getattr(robot, key)!r}")
     lines.append(f"gravity = [{', '.join(repr(float(g)) for g in robot.gravity)}]")
     limits = robot.limits
@@ -151,7 +153,7 @@ def _bundled_limits(run: RecordedRun):
         return None
     bundled = load_robot(name)
     if any(getattr(bundled, key) != getattr(run.robot, key)
-           for key in ("L", "H", "R", "m1", "m2", "E", "I")):
+           for key in CONSTANTS):
         return None
     return bundled.limits
 
@@ -173,18 +175,19 @@ def _diagnostics(residuals: dict[str, np.ndarray], runs: Sequence[RunData]) -> d
     return out
 
 
-RETRACK_KEYS = ("controller", "trajectory", "period_s", "cycles")
-
-
 def check_retrack_keys(run: RecordedRun) -> None:
-    """What ``retrack`` needs of a run's sidecar (checked before an analysis, not after)."""
-    missing = [key for key in RETRACK_KEYS if key not in run.sidecar]
-    if missing:
-        raise ValueError(f"{run.path.with_suffix('.json')}: --retrack needs the sidecar keys "
-                         f"{', '.join(RETRACK_KEYS)} (missing: {', '.join(missing)})")
+    """What ``retrack`` needs of a run: a header that says how it was set up, on a simulated
+    plant (checked before an analysis, not after)."""
+    try:
+        config = run.header.config
+    except (HeaderError, ValueError) as error:
+        raise ValueError(f"--retrack needs the run's header: {error}") from None
+    if config.plant is None:
+        raise ValueError(f"{run.path.with_suffix('.json')}: --retrack reruns a run on a "
+                         f"simulated plant; this one ran on the {config.driver}")
 
 
-def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
+def retrack(run: RecordedRun, corrected: Robot) -> dict:
     """Rerun the run's trajectory in the simulator with the found effect present (the simulated
     arm is the corrected model), once with the declared model in the controller and once with
     the corrected one (through ``control_core.corrections`` for a drive or sensor effect); the
@@ -196,27 +199,22 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     no arm without the effect (``clean_rmse_mm`` None). ``in_controller`` says whether the
     correction enters the controller at all (False: the two reruns are the same run)."""
     from app.loop.headless import run_closed_loop
-    from control_core import load_controller, load_trajectory, make_controller
+    from control_core import load_trajectory, make_controller
     from control_core.corrections import needs_correction_layer
     from control_core.metrics import rmse
     from drivers.mujoco import MujocoSpec
-    from drivers.plants import live_plant, load_any_plant, make_driver
+    from drivers.plants import make_driver
     from drivers.simulator import Simulator
 
     check_retrack_keys(run)
-    sidecar = run.sidecar
-    params = load_controller(sidecar.get("controller_set", "experiment"))
-    # as it ran: a live core's Fuzzy_s leakage and a rig's rate are not the file's
-    params = replace(params, rate=float(sidecar.get("rate_hz", params.rate)),
-                     fuzzy_s=replace(params.fuzzy_s, leakage=float(
-                         sidecar.get("fuzzy_s_leakage", params.fuzzy_s.leakage))))
+    config, request = run.header.config, run.header.request
+    params = config_params(config)  # as it ran: its rate, leakage and outer integral
     declared = run.robot.replace(limits=corrected.limits)
-    trajectory = load_trajectory(sidecar["trajectory"], declared, period=sidecar["period_s"],
-                                 cycles=int(sidecar["cycles"]))
-    if "plant_damping_ratio" in sidecar:  # a live core's run: its plant with its damping
-        spec, _ = live_plant(declared, sidecar["plant"], float(sidecar["plant_damping_ratio"]))
-    else:
-        spec = load_any_plant(sidecar.get("plant", plant))
+    trajectory = load_trajectory(request.trajectory, declared, period=request.period_s,
+                                 cycles=request.cycles, smooth=request.smooth)
+    # the arm is the corrected model, which carries what the analysis found (a load among
+    # them): the world's own load from the start would count twice
+    spec = simulated_plant(config, msgspec.structs.replace(request, load_g=0.0), declared)
     own_plant = isinstance(spec, MujocoSpec)
 
     def plant_for(arm: Robot):
@@ -230,7 +228,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
     # declared arm and model, the error the trajectory has without the effect (a floor)
     runs = (("declared", declared, corrected), ("corrected", corrected, corrected),
             ("clean", declared, declared))[:2 if own_plant else 3]
-    controllers = {label: make_controller(sidecar["controller"], model, params)
+    controllers = {label: make_controller(request.controller, model, params)
                    for label, model, _ in runs}
     # whether the correction enters the controller at all: a friction level, say, does not
     # where the controller learns friction (Fuzzy_f) and holds no friction model
@@ -238,8 +236,7 @@ def retrack(run: RecordedRun, corrected: Robot, *, plant: str = "rig") -> dict:
                                                            controllers["corrected"])
     for label, model, arm in runs:
         controller = controllers[label]  # (the corrected model's with its correction layer)
-        log = run_closed_loop(model, controller, trajectory, plant_for(arm),
-                              seed=int(sidecar.get("seed", 0)))
+        log = run_closed_loop(model, controller, trajectory, plant_for(arm), seed=request.seed)
         result[f"{label}_rmse_mm"] = rmse(log.true_tip, log.tip_desired) * 1e3
     result["cut"] = 1.0 - result["corrected_rmse_mm"] / result["declared_rmse_mm"]
     result["correction_layer"] = layer

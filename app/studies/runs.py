@@ -60,3 +60,8 @@ class RunResult:
     slack_commands: int
     sidecar: dict = field(default_factory=dict)
     shape: np.ndarray | None = None  # m, (rows, points, 3): the plant's own backbone, if any
+
+    @property
+    def rate_hz(self) -> float:
+        """The control rate it ran at (its header's)."""
+        return float(self.sidecar["config"]["rate_hz"])
