@@ -125,3 +125,56 @@ def test_the_graph_sees_a_known_import() -> None:
     # the checks above are empty if the parser finds nothing: make sure it finds what is there
     assert "app.loop.compiled_loop" in GRAPH["app.loop.headless"]
     assert "control_core.smoothing" in GRAPH["control_core.trajectory_files"]
+
+
+# -- short functions (GUIDE.md: none over about 80 lines) ------------------------------------
+
+MAX_FUNCTION_LINES = 80  # lines of a function's body, its docstring excluded
+
+
+def body_lines(function: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    """The lines from a function's first statement after its docstring to the end of its last
+    (the signature, decorators and the docstring do not count; a nested function counts in
+    its parent's body, and on its own)."""
+    body = function.body
+    if (body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+            and isinstance(body[0].value.value, str)):
+        body = body[1:]
+    return 0 if not body else body[-1].end_lineno - body[0].lineno + 1
+
+
+def long_functions(source: str, limit: int = MAX_FUNCTION_LINES) -> list[tuple[str, int, int]]:
+    """(name, line, body lines) of every function of ``source`` whose body is over ``limit``."""
+    return [(node.name, node.lineno, lines) for node in ast.walk(ast.parse(source))
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and (lines := body_lines(node)) > limit]
+
+
+def test_the_length_check_counts_the_body_without_its_docstring() -> None:
+    body = "".join(f"    x{k} = {k}\n" for k in range(81))
+    docstring = '    """What and why,\n    over two lines."""\n'
+    assert long_functions(f"def f(a,\n      b):\n{docstring}{body}") == [("f", 1, 81)]
+    assert long_functions(f"def f():\n{docstring}{body[body.index(chr(10)) + 1:]}") == []
+    nested = f"class C:\n    def g(self):\n        def h():\n{body.replace('    ', '            ')}"
+    assert sorted(name for name, _, _ in long_functions(nested)) == ["g", "h"]
+
+
+# still to be split (issue 24): each entry goes when its function does
+KNOWN_LONG = {("app.cli", "build_parser"), ("app.console.console", "_redraw"),
+              ("app.studies.report", "write_report"), ("app.studies.residual", "_markdown"),
+              ("control_core.residuals.greedy", "greedy_search")}
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_no_function_is_over_80_lines(module: str) -> None:
+    found = [(name, at, lines) for name, at, lines in long_functions(MODULES[module].read_text())
+             if (module, name) not in KNOWN_LONG]
+    assert not found, (f"{module}: functions over {MAX_FUNCTION_LINES} lines (docstring "
+                       f"excluded): {', '.join(f'{n} (line {at}, {k})' for n, at, k in found)}")
+
+
+def test_the_known_long_functions_are_still_long() -> None:
+    # an entry of KNOWN_LONG whose function was split must go, so that the list only shrinks
+    long = {(module, name) for module in MODULES
+            for name, _, _ in long_functions(MODULES[module].read_text())}
+    assert KNOWN_LONG <= long, f"split already, remove from KNOWN_LONG: {KNOWN_LONG - long}"
