@@ -525,6 +525,19 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="tdcr", description=__doc__)  # (its subcommands' parsers are too)
     commands = parser.add_subparsers(dest="command", required=True)
+    _add_track(commands)
+    _add_experiment(commands)
+    _add_residual(commands)
+    _add_rerun(commands)
+    _add_register(commands)
+    _add_soft_plc(commands)
+    _add_core(commands)
+    _add_console(commands)
+    return parser
+
+
+def _add_track(commands: "argparse._SubParsersAction") -> None:
+    """``tdcr track``: the simulator's headless runs."""
     track = commands.add_parser(
         "track", help="track a trajectory on the simulator (headless)",
         description="Closed-loop runs of the chosen controllers on the simulated plant; prints "
@@ -548,6 +561,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="seed of the fuzzy initial values (None: the controller file's)")
     track.set_defaults(func=_track)
 
+
+def _add_experiment(commands: "argparse._SubParsersAction") -> None:
+    """``tdcr experiment``: the paper's experiments."""
     experiment = commands.add_parser(
         "experiment", help="reproduce the paper's experiments on the simulator",
         description="Writes OUT/NAME/report.md, report.json, figures and tdcr-run/1 logs.",
@@ -581,6 +597,9 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")
     experiment.set_defaults(func=_experiment)
 
+
+def _add_residual(commands: "argparse._SubParsersAction") -> None:
+    """``tdcr residual``: the residual analysis."""
     residual = commands.add_parser(
         "residual", help="find and attribute the residual of recorded runs (tdcr-run/1)",
         description="Residuals of the declared model, their diagnosis, the effect of the "
@@ -594,6 +613,9 @@ def build_parser() -> argparse.ArgumentParser:
                                "declared vs corrected model in the controller")
     residual.set_defaults(func=_residual)
 
+
+def _add_rerun(commands: "argparse._SubParsersAction") -> None:
+    """``tdcr rerun``: a run log to a Rerun recording."""
     rerun = commands.add_parser(
         "rerun", help="convert a recorded run (tdcr-run/1) to a Rerun recording (.rrd)",
         description="Writes the run's backbone, tip, reference, error, tensions, commands and "
@@ -603,6 +625,9 @@ def build_parser() -> argparse.ArgumentParser:
     rerun.add_argument("--out", type=Path, default=None, help="the .rrd file (None: NAME.rrd)")
     rerun.set_defaults(func=_rerun)
 
+
+def _add_register(commands: "argparse._SubParsersAction") -> None:
+    """``tdcr register``: the tracker's registration."""
     register = commands.add_parser(
         "register", help="tracker-to-base registration of a rig from paired points",
         description="Reads a CSV of points measured by the tracker and the same points' base "
@@ -612,6 +637,9 @@ def build_parser() -> argparse.ArgumentParser:
     register.add_argument("points", type=Path, help="the CSV of paired points")
     register.set_defaults(func=_register)
 
+
+def _add_soft_plc(commands: "argparse._SubParsersAction") -> None:
+    """``tdcr soft-plc``: the soft PLC."""
     soft_plc = commands.add_parser(
         "soft-plc", help="serve a rig's PLC contract on loopback, the simulator behind it",
         description="A soft PLC (drivers/rig/soft_plc.py): the ADS symbols of the rig file on "
@@ -629,6 +657,9 @@ def build_parser() -> argparse.ArgumentParser:
                                "to rest as a real one does (drivers/rig/soft_plc.py)")
     soft_plc.set_defaults(func=_soft_plc)
 
+
+def _add_core(commands: "argparse._SubParsersAction") -> None:
+    """``tdcr core``: the control-core process."""
     from app.wire.bus import DEFAULT_ENDPOINT
 
     core = commands.add_parser(
@@ -645,6 +676,11 @@ def build_parser() -> argparse.ArgumentParser:
     core.add_argument("--parent-pid", type=int, default=None,
                       help="stop when this process (the one that started the core) ends")
     core.set_defaults(func=_core)
+
+
+def _add_console(commands: "argparse._SubParsersAction") -> None:
+    """``tdcr console``: the browser console."""
+    from app.wire.bus import DEFAULT_ENDPOINT
 
     console = commands.add_parser(
         "console", help="the browser console (starts a control core: simulator, replay or rig)",
@@ -668,7 +704,6 @@ def build_parser() -> argparse.ArgumentParser:
                          help="this operator station's name on the bus and in every page "
                               "(default: user@host, with -2, -3... if that one is taken)")
     console.set_defaults(func=_console)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
