@@ -399,6 +399,8 @@ class Console:
                           file=sys.stderr, flush=True)
 
     def _redraw(self) -> None:
+        """One redraw of the page (``_redraw_loop``, every ``redraw_period``): what arrived,
+        taken under the lock, then the texts, the arm and the plots."""
         with self._lock:
             state, status, alive = self._state, self._status, bool(self.cores_alive)
             state_age = None if state is None else time.monotonic() - self._state_arrived
@@ -407,6 +409,18 @@ class Console:
             trail = np.array(self._trail) if self._trail else None
         run_time = None if state is None else state.run_time
         said = None if status is None else self._said_at
+        self._show_texts(status, alive, state_age, run_time, said)
+        if self.rerun is not None:
+            self.rerun.flush()
+        if state is None:
+            return
+        self._draw_arm(state, last_tip, trail)
+        if history is not None:
+            self._draw_plots(state, history, run_time)
+
+    def _show_texts(self, status: Status | None, alive: bool, state_age: float | None,
+                    run_time: float | None, said: float | None) -> None:
+        """The status, the control and the load lines, and the buttons' states."""
         text = _status_markdown(status, alive, state_age, run_time, said, self.starting)
         if text != self.status_text.content:
             self.status_text.content = text
@@ -418,10 +432,10 @@ class Console:
         load = _load_markdown(status.load if status is not None and alive else None)
         if load != self.load_text.content:
             self.load_text.content = load
-        if self.rerun is not None:
-            self.rerun.flush()
-        if state is None:
-            return
+
+    def _draw_arm(self, state: State, last_tip, trail: np.ndarray | None) -> None:
+        """The arm of ``state`` (the plant's own or the CC curve of q), its tendons, the tracked
+        tip, its trail and the desired tip."""
         if state.backbone is not None:  # the plant's own arm (MuJoCo): its disks, its tip
             poses = np.array(state.backbone)
             points, centres, wxyzs = poses[:, :3], poses[:-1, :3], poses[:-1, 3:]
@@ -450,8 +464,10 @@ class Console:
                 self.trail.points = trail
             if state.tip_desired is not None:
                 self.desired.position = np.array([*state.tip_desired, height])
-        if history is None:
-            return
+
+    def _draw_plots(self, state: State, history: np.ndarray, run_time: float | None) -> None:
+        """The plots of the history window (every n-th row, at most ``PLOT_POINTS``) and,
+        every ``LATEST_PERIOD``, their latest values."""
         errors, tracked = _error_data(history)
         stride = max(1, -(-len(history) // PLOT_POINTS))  # every n-th row of the window
         if errors is not None:
