@@ -160,7 +160,7 @@ def test_the_length_check_counts_the_body_without_its_docstring() -> None:
 
 
 # still to be split (issue 24): each entry goes when its function does
-KNOWN_LONG = {("app.studies.report", "write_report"), ("app.studies.residual", "_markdown"),
+KNOWN_LONG = {("app.studies.residual", "_markdown"),
               ("control_core.residuals.greedy", "greedy_search")}
 
 

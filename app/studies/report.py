@@ -269,6 +269,38 @@ def write_report(name: str, results: list["RunResult"], folder: Path,
     for result in results:
         if result.spec.reference:
             references[_condition(result)].append(result)
+    md = _report_header(name, results, main)
+    tests, figures = [], []
+    # the report's paired comparisons are one family: Holm-adjusted together
+    comparisons = {condition: _comparisons(runs) for condition, runs in conditions.items()}
+    family = [c for found in comparisons.values() for c in found if c["p"] is not None]
+    for c, adjusted in zip(family, holm([c["p"] for c in family])):
+        c["p_holm"] = adjusted
+    for index, (condition, runs) in enumerate(conditions.items()):
+        md += [f"## {_condition_title(condition)}", ""] + _table(
+            name, condition, runs, references.get(condition, [])) + [""]
+        md += _per_path(comparisons[condition], len(family))
+        md += _condition_tests(name, condition, runs, tests)
+        md.append("")
+        drawing = ([r for r in runs if r.spec.seed == 0], folder, f"{index}",
+                   _condition_title(condition))
+        figures.append(pool.submit(_figures, *drawing) if pool is not None
+                       else _figures(*drawing))
+    if name == "appendix-b":
+        md += [f"Paper (Fig. 6): FERMSE of AFSMC, mean on two trajectories: tendon 1 "
+               f"{paper.APPENDIX_B_FERMSE_N['tendon 1']} N, tendon 2 "
+               f"{paper.APPENDIX_B_FERMSE_N['tendon 2']} N.", ""]
+    figures = [f for drawn in figures for f in (drawn if pool is None else drawn.result())]
+    md += NOTES + ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    (folder / "report.md").write_text("\n".join(md))
+    report = {"experiment": name, "runs": [_run_entry(r) for r in results], "tests": tests,
+              "figures": figures}
+    (folder / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False))
+
+
+def _report_header(name: str, results: list["RunResult"], main: list["RunResult"]
+                   ) -> list[str]:
+    """The report's title and its first paragraph: the set-up, and the command that reruns it."""
     first = main[0].spec
     rate = main[0].sidecar["rate_hz"]
     rate_text = (f"{rate:g} Hz (`--rate`; not the controller file's)" if first.rate is not None
@@ -297,55 +329,39 @@ def write_report(name: str, results: list["RunResult"], folder: Path,
               f"{reference_rate:g} Hz, the near-continuous reference beside the control rate's "
               "figure (`--reference-rate`).") + f" Rerun: `tdcr experiment {name}{options} --out DIR`.",
           ""]
-    tests, figures = [], []
-    # the report's paired comparisons are one family: Holm-adjusted together
-    comparisons = {condition: _comparisons(runs) for condition, runs in conditions.items()}
-    family = [c for found in comparisons.values() for c in found if c["p"] is not None]
-    for c, adjusted in zip(family, holm([c["p"] for c in family])):
-        c["p_holm"] = adjusted
-    for index, (condition, runs) in enumerate(conditions.items()):
-        md += [f"## {_condition_title(condition)}", ""] + _table(
-            name, condition, runs, references.get(condition, [])) + [""]
-        md += _per_path(comparisons[condition], len(family))
-        for better, baseline in [(b, o) for b in ADAPTIVE
-                                 for o in ("SMC", "RMRC", "SMC+Fuzzy_f", "SMC+Fuzzy_s")]:
-            test = _welch(runs, better, baseline)
-            if test is None:
-                continue
-            test["condition"] = _condition_title(condition)
-            tests.append(test)
-            reference = (_paper_test(name, condition) if (better, baseline) == ("AFSMC", "SMC")
-                         else None)
-            md.append(f"- One-tailed Welch t-test, {better} < {baseline} (error norms in mm, "
-                      f"both trajectories): {test['text']}"
-                      + (f"; paper: {reference}" if reference else ""))
-        slack = [r for r in runs if r.spec.allocation != "antagonistic"]
-        for r in slack:
-            md.append(f"- {r.spec.trajectory}/{r.spec.controller} without Eq. (12): "
-                      f"{r.slack_commands} push commands met with slack, RMSE "
-                      f"{r.metrics['rmse_mm']:.3f} mm")
-        if name == "speeds":
-            md += ["", "Table 7: mean |M ddq_r + C dq_r| of AFSMC (N), ours vs paper:", ""]
-            for r in runs:
-                if r.spec.controller == "AFSMC" and r.spec.seed == 0:
-                    ref = paper.DYNAMIC_TERMS_N.get((r.spec.period, r.spec.trajectory))
-                    md.append(f"- {r.spec.trajectory}: {r.metrics['dynamic_term_N']:.3f} N "
-                              f"(paper {_fmt(ref)} N)")
-        md.append("")
-        drawing = ([r for r in runs if r.spec.seed == 0], folder, f"{index}",
-                   _condition_title(condition))
-        figures.append(pool.submit(_figures, *drawing) if pool is not None
-                       else _figures(*drawing))
-    if name == "appendix-b":
-        md += [f"Paper (Fig. 6): FERMSE of AFSMC, mean on two trajectories: tendon 1 "
-               f"{paper.APPENDIX_B_FERMSE_N['tendon 1']} N, tendon 2 "
-               f"{paper.APPENDIX_B_FERMSE_N['tendon 2']} N.", ""]
-    figures = [f for drawn in figures for f in (drawn if pool is None else drawn.result())]
-    md += NOTES + ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
-    (folder / "report.md").write_text("\n".join(md))
-    report = {"experiment": name, "runs": [_run_entry(r) for r in results], "tests": tests,
-              "figures": figures}
-    (folder / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False))
+    return md
+
+
+def _condition_tests(name: str, condition: tuple, runs: list["RunResult"], tests: list[dict]
+                     ) -> list[str]:
+    """A condition's lines below its tables: the Welch tests (each also appended to
+    ``tests``, for report.json), the runs without Eq. (12), and Table 7 for ``speeds``."""
+    md: list[str] = []
+    for better, baseline in [(b, o) for b in ADAPTIVE
+                             for o in ("SMC", "RMRC", "SMC+Fuzzy_f", "SMC+Fuzzy_s")]:
+        test = _welch(runs, better, baseline)
+        if test is None:
+            continue
+        test["condition"] = _condition_title(condition)
+        tests.append(test)
+        reference = (_paper_test(name, condition) if (better, baseline) == ("AFSMC", "SMC")
+                     else None)
+        md.append(f"- One-tailed Welch t-test, {better} < {baseline} (error norms in mm, "
+                  f"both trajectories): {test['text']}"
+                  + (f"; paper: {reference}" if reference else ""))
+    slack = [r for r in runs if r.spec.allocation != "antagonistic"]
+    for r in slack:
+        md.append(f"- {r.spec.trajectory}/{r.spec.controller} without Eq. (12): "
+                  f"{r.slack_commands} push commands met with slack, RMSE "
+                  f"{r.metrics['rmse_mm']:.3f} mm")
+    if name == "speeds":
+        md += ["", "Table 7: mean |M ddq_r + C dq_r| of AFSMC (N), ours vs paper:", ""]
+        for r in runs:
+            if r.spec.controller == "AFSMC" and r.spec.seed == 0:
+                ref = paper.DYNAMIC_TERMS_N.get((r.spec.period, r.spec.trajectory))
+                md.append(f"- {r.spec.trajectory}: {r.metrics['dynamic_term_N']:.3f} N "
+                          f"(paper {_fmt(ref)} N)")
+    return md
 
 
 def _run_entry(result: "RunResult") -> dict:
