@@ -306,7 +306,9 @@ def test_a_burst_of_messages_in_one_cycle_is_said_up_to_a_bound_and_then_counted
 @pytest.mark.parametrize("payload, reason", [
     (b"not msgpack", f"command refused: tdcr/command: not a {PROTOCOL}/{VERSION} message"),
     (encode(State()), "a State message is not expected here"),
-    (encode(mine(Start(controller="PID"))), "unknown controller 'PID'"),
+    (encode(mine(Start(controller="PID"))), "command refused: tdcr/command: Start.controller: "
+     "unknown controller 'PID' (known: SMC, AFSMC, AFSMC-RA, SMC+Fuzzy_f, SMC+Fuzzy_s, RMRC)"),
+    (encode(mine(SetLoad(grams=10.0, mode="swing"))), "SetLoad.mode: unknown load mode 'swing'"),
     (encode(mine(Start(trajectory="spiral"))), "start refused"),
     (encode(mine(Start(cycles=0))), "cycles must be 1-20"),
     (encode(mine(Jog(dx=0.5))), "jog to (10.0, 0.0) mm, clipped to 10 mm"),
@@ -731,6 +733,18 @@ def test_a_console_name_is_bounded_in_what_the_core_says(tmp_path):
             in h.messages())
 
 
+def test_a_name_outside_its_closed_set_is_refused_by_the_core_itself(tmp_path):
+    # decoding refuses it on the bus; a command built in-process reaches the core's own check
+    core = Harness(tmp_path).core
+    core.console_seen("me", True)
+    core.handle(TakeControl(console="me"))
+    core.handle(Start(controller="PID", console="me"))
+    assert core.message.startswith("unknown controller 'PID' (known: SMC, AFSMC")
+    assert not core.accepts_load(SetLoad(grams=10.0, mode="swing", console="me"), True)
+    assert core.message == "load refused: mode 'swing' is neither constant nor pulley"
+    assert core.mode == Mode.IDLE and core.switched_load is None
+
+
 def test_a_load_switched_on_during_a_run_is_applied_said_and_recorded(tmp_path):
     """SetLoad reaches the simulator (the paper's Fig. 9: W_hat grows to hold the load)."""
     h = Harness(tmp_path)
@@ -740,7 +754,8 @@ def test_a_load_switched_on_during_a_run_is_applied_said_and_recorded(tmp_path):
     said = h.messages()
     assert any(m.startswith("load 100 g (constant) on from t = ") for m in said)
     assert "load refused: 500 g is outside 0-200 g" in said
-    assert "load refused: mode 'string' is neither constant nor pulley" in said
+    assert ("command refused: tdcr/command: SetLoad.mode: unknown load mode 'string' (known: "
+            "constant, pulley)" in said)
     assert h.driver.spec.load.mass == pytest.approx(0.1)
     running = [s for s in h.states if s.mode == Mode.RUNNING]
     before = max(abs(w) for s in running if s.seq < 300 for w in s.switching)

@@ -5,8 +5,11 @@ import math
 import msgspec
 import pytest
 
-from app.wire.messages import (VERSION, EmergencyStop, Jog, Mode, ProtocolError, Reset, Start, State,
-                          Status, Stop, decode, encode, keys)
+from app.wire import messages
+from app.wire.messages import (CONTROLLERS, LOAD_MODES, MAX_NAME, VERSION, EmergencyStop, Jog,
+                               Load, Mode, ProtocolError, Reset, SetLoad, Start, State, Status,
+                               Stop, decode, encode, keys)
+from control_core import CONTROLLER_KINDS
 
 MESSAGES = [
     State(seq=7, t=1.5, mode=Mode.RUNNING, q=(-1e-3, 2e-3), dq=(0.0, 1e-3),
@@ -67,3 +70,46 @@ def test_a_state_may_report_a_sensor_nan_but_a_command_may_not():
     assert math.isnan(state.q[0])
     with pytest.raises(ProtocolError, match="Jog.dy is not finite"):
         decode(encode(Jog(dy=-math.inf)), key="tdcr/command")
+
+
+def test_the_protocols_controllers_are_those_the_core_makes():
+    assert CONTROLLERS == CONTROLLER_KINDS and LOAD_MODES == ("constant", "pulley")
+    assert Start().controller in CONTROLLERS and SetLoad().mode in LOAD_MODES
+
+
+@pytest.mark.parametrize("message", [Start(controller=c) for c in CONTROLLERS]
+                         + [SetLoad(grams=5.0, mode=m) for m in LOAD_MODES]
+                         + [Status(load=Load(grams=5.0, mode=m)) for m in LOAD_MODES],
+                         ids=repr)
+def test_every_name_of_a_closed_set_round_trips(message):
+    assert decode(encode(message), key="tdcr/x") == message
+
+
+@pytest.mark.parametrize("tag, field, what, known", [
+    ("start", "controller", "Start.controller: unknown controller", CONTROLLERS),
+    ("load", "mode", "SetLoad.mode: unknown load mode", LOAD_MODES),
+])
+@pytest.mark.parametrize("name", ["PID", "afsmc", "", "z" * 60_000])
+def test_a_name_outside_its_closed_set_is_refused_naming_the_field_bounded(tag, field, what,
+                                                                          known, name):
+    payload = msgspec.msgpack.encode({"type": tag, "version": VERSION, field: name})
+    with pytest.raises(ProtocolError) as refused:
+        decode(payload, key="tdcr/command")
+    said = str(refused.value)
+    shown = repr(name) if len(name) <= MAX_NAME else repr(name[:MAX_NAME]) + "..."
+    assert said == f"tdcr/command: {what} {shown} (known: {', '.join(known)})"
+    assert len(said) < 200
+
+
+def test_a_name_that_is_not_a_string_is_refused_by_its_type():
+    payload = msgspec.msgpack.encode({"type": "start", "version": VERSION,
+                                      "controller": ["SMC"] * 10_000})
+    with pytest.raises(ProtocolError, match=r"^tdcr/command: Start.controller: a list, not a "
+                                            r"name$"):
+        decode(payload, key="tdcr/command")
+
+
+def test_the_key_table_names_every_key():
+    # the module's table of keys (its docstring) lists each key that ``keys`` gives
+    for key in keys("ARM").values():
+        assert f"``{key}" in messages.__doc__, key

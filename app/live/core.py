@@ -49,8 +49,9 @@ from app.loop.allocators import antagonistic
 from app.records.runlog import BASE_COLUMNS, LIVE_COLUMNS, RunLogWriter
 from app.records.shape_columns import ShapeRows, shape_column_names, shape_sidecar
 from app.wire.bus import LEASE_S
-from app.wire.messages import (Command, EmergencyStop, Jog, Load, Mode, ReleaseControl, Reset,
-                               SetLoad, Start, State, Status, Stop, TakeControl, UseModel)
+from app.wire.messages import (LOAD_MODES, Command, EmergencyStop, Jog, Load, Mode,
+                               ReleaseControl, Reset, SetLoad, Start, State, Status, Stop,
+                               TakeControl, UseModel)
 
 # (name, sidecar, extra columns): a run's log writer
 if TYPE_CHECKING:  # (app.live.setup builds cores: it imports this module)
@@ -312,7 +313,7 @@ class ControlCore:
         process may run it off the loop's thread; a reason (str) where the Start is refused.
         ``epoch``: ``self.epoch`` when the loop accepted the Start (read on the loop's thread).
         ``begin`` then swaps it in at a cycle boundary."""
-        if command.controller not in CONTROLLER_KINDS:
+        if command.controller not in CONTROLLER_KINDS:  # (as the mode of accepts_load)
             return (f"unknown controller {_shown(command.controller)} "
                     f"(known: {', '.join(CONTROLLER_KINDS)})")
         settings = self.settings
@@ -402,7 +403,7 @@ class ControlCore:
             self._refuse(f"load refused: {self.driver_name} has no load to switch (the "
                          "simulator's only)")
             return False
-        if command.mode not in ("constant", "pulley"):
+        if command.mode not in LOAD_MODES:  # (decoding refuses it: one built in-process)
             self._refuse(f"load refused: mode {_shown(command.mode)} is neither constant nor "
                          "pulley")
             return False

@@ -3,32 +3,40 @@
 Protocol ``tdcr-bus/4``. Messages are msgpack-encoded msgspec structs, tagged by type, and
 carry the protocol version; a peer refuses a message of another version or of an unknown type
 with :class:`ProtocolError` (naming the key, the type and the version) rather than guessing.
+A name from a closed set (``Start.controller``, ``SetLoad.mode``) is a ``Literal``: a name
+outside it is refused on decoding, naming the field, the name (bounded) and the names known.
 Units are SI and frames those of CONVENTIONS.md.
 
-Keys, for an arm named ``ARM`` (default ``tdcr``):
+Keys, for an arm named ``ARM`` (default ``tdcr``; :func:`keys`):
 
-=========================  ===============  ==========================================
-key                        from -> to       message
-=========================  ===============  ==========================================
-``ARM/state``              core -> all      :class:`State`, every control cycle
-``ARM/status``             core -> all      :class:`Status`, on every change and at 1 Hz
-``ARM/command``            console -> core  :data:`Command`
-``ARM/alive/core/PID``     core             liveliness token (PID: its process id)
-``ARM/alive/console/NAME`` each console     liveliness token (NAME: in its commands)
-=========================  ===============  ==========================================
+==========================  ===============  =========================================
+key                         from -> to       message
+==========================  ===============  =========================================
+``ARM/state``               core -> all      :class:`State`, every control cycle
+``ARM/status``              core -> all      :class:`Status`, on every change and at 1 Hz
+``ARM/command``             console -> core  :data:`Command` (an emergency stop too)
+``ARM/estop``               console -> core  :class:`EmergencyStop` (whatever arrives here
+                                             is a stop, even a payload that does not decode)
+``ARM/alive/core/PID``      core             liveliness token (PID: its process id)
+``ARM/alive/console/NAME``  each console     liveliness token (NAME: in its commands)
+==========================  ===============  =========================================
 
 Control: every command names its console (``console``). The core obeys only the console in
 control (``Status.operator``), which took it with :class:`TakeControl` while no other held it;
-an :class:`EmergencyStop` is obeyed from any console. The name is what a peer says it is: on a
-shared machine only Zenoh's own authentication and access control (not yet configured here)
-stop a peer from sending under another console's name.
+an :class:`EmergencyStop` is obeyed from any console. The name is what a peer says it is. By
+default (loopback, no users file) any local process may join the bus and send under any
+console's name. With a users file (``tdcr core --users FILE --operators NAMES``: Zenoh's
+user/password authentication and access control, ``app.wire.bus.UserTable``, docs/bus.md)
+only the users in it connect, and of those only the operators may put on ``ARM/command``;
+the others may put an emergency stop only. An operator can still send under another console's
+name: the bus authenticates users, not console names.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from typing import Union
+from typing import Literal, Union, get_args
 
 import msgspec
 
@@ -45,6 +53,14 @@ VERSION = 4  # 2: State.force and State.true_friction; commands name their conso
 Pair = tuple[float, float]
 Quad = tuple[float, float, float, float]
 Pose = tuple[float, float, float, float, float, float, float]  # x, y, z (m), qw, qx, qy, qz
+
+
+# the closed sets of names a command may carry (a test checks CONTROLLERS against the
+# controllers control_core makes, control_core.CONTROLLER_KINDS)
+Controller = Literal["SMC", "AFSMC", "AFSMC-RA", "SMC+Fuzzy_f", "SMC+Fuzzy_s", "RMRC"]
+LoadMode = Literal["constant", "pulley"]  # hung from the tip; pulled sideways over a pulley
+CONTROLLERS: tuple[str, ...] = get_args(Controller)
+LOAD_MODES: tuple[str, ...] = get_args(LoadMode)
 
 
 class ProtocolError(ValueError):
@@ -96,7 +112,7 @@ class Load(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """A simulator's tip load in force (``SetLoad``'s): ``grams`` (0: none) and how it hangs."""
 
     grams: float = 0.0
-    mode: str = "constant"
+    mode: LoadMode = "constant"
 
 
 class Status(_Message, tag="status"):
@@ -149,7 +165,7 @@ class ReleaseControl(_Command, tag="release"):
 class Start(_Command, tag="start"):
     """Track a trajectory (from IDLE or HOLD): approach its start, then run and record it."""
 
-    controller: str = "AFSMC-RA"  # the live default: bounded in long runs (README)
+    controller: Controller = "AFSMC-RA"  # the live default: bounded in long runs (README)
     trajectory: str = "circle"
     period: float = 20.0  # s per cycle
     cycles: int = 2
@@ -178,7 +194,7 @@ class SetLoad(_Command, tag="load"):
     off. The controller is not told of it."""
 
     grams: float = 0.0
-    mode: str = "constant"
+    mode: LoadMode = "constant"
 
 
 class UseModel(_Command, tag="model"):
@@ -224,10 +240,14 @@ def decode(payload: bytes, *, key: str = "?", expect: type | tuple[type, ...] = 
     try:
         message = _decoder.decode(payload)
     except (msgspec.DecodeError, RecursionError) as error:
-        version = _peek_version(payload)
-        if version is not None and version != VERSION:
+        raw = _peek(payload)
+        version = raw.get("version") if isinstance(raw, dict) else None
+        if isinstance(version, int) and version != VERSION:
             raise ProtocolError(f"{key}: protocol version {version}, this peer speaks "
                                 f"{PROTOCOL}/{VERSION}") from None
+        unknown = _unknown_name(raw)
+        if unknown is not None:
+            raise ProtocolError(f"{key}: {unknown}") from None
         reason = str(error) if isinstance(error, msgspec.DecodeError) else "nested too deep"
         if len(reason) > MAX_REASON:
             reason = reason[:MAX_REASON] + "..."
@@ -242,13 +262,37 @@ def decode(payload: bytes, *, key: str = "?", expect: type | tuple[type, ...] = 
     return message
 
 
-def _peek_version(payload: bytes) -> int | None:
+def _peek(payload: bytes) -> object:
+    """The payload as plain msgpack (None where it is not even that)."""
     try:
-        raw = msgspec.msgpack.decode(payload)
+        return msgspec.msgpack.decode(payload)
     except (msgspec.DecodeError, RecursionError):  # (deep nesting: a hostile peer's)
         return None
-    version = raw.get("version") if isinstance(raw, dict) else None
-    return version if isinstance(version, int) else None
+
+
+# the commands' names from a closed set: (type tag, field) -> (the struct, what it names, the set)
+_NAMED = {("start", "controller"): (Start, "controller", CONTROLLERS),
+          ("load", "mode"): (SetLoad, "load mode", LOAD_MODES)}
+MAX_NAME = 64  # characters of an unknown name repeated in a refusal
+
+
+def _unknown_name(raw: object) -> str | None:
+    """What is wrong with a command whose name from a closed set (``Literal``) is not one of
+    it, in words and bounded (msgspec's own text ends with the field, which a long name would
+    push past ``MAX_REASON``); None where that is not what is wrong."""
+    if not isinstance(raw, dict):
+        return None
+    for (tag, field), (struct, what, known) in _NAMED.items():
+        if raw.get("type") == tag and field in raw:
+            value = raw[field]
+            if not isinstance(value, str):
+                return f"{struct.__name__}.{field}: a {type(value).__name__}, not a name"
+            if value not in known:
+                shown = (repr(value) if len(value) <= MAX_NAME
+                         else repr(value[:MAX_NAME]) + "...")
+                return (f"{struct.__name__}.{field}: unknown {what} {shown} (known: "
+                        f"{', '.join(known)})")
+    return None
 
 
 def _check_finite(message: Message, key: str) -> None:
