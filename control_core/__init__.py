@@ -20,7 +20,7 @@ from .reference import JointReference, OuterLoop
 from .robot import DahlCapstan, Limits, Robot, load_robot
 from .trajectories import Reference, Trajectory, check_workspace
 from .trajectory_files import load_trajectory
-from .jog import Jog, apply_jog
+from .jog import Jog
 
 __all__ = [
     "Allocation", "allocate", "generalized_force", "ConfigError", "CONTROLLER_KINDS",
@@ -30,5 +30,5 @@ __all__ = [
     "inverse_kinematics", "workspace_radius", "backbone", "configuration", "jacobian",
     "jacobian_dot", "tip_position", "tip_position_3d", "JointReference", "OuterLoop",
     "DahlCapstan", "Limits", "Robot", "load_robot", "Reference", "Trajectory",
-    "check_workspace", "load_trajectory", "Jog", "apply_jog",
+    "check_workspace", "load_trajectory", "Jog",
 ]

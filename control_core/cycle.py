@@ -16,6 +16,10 @@ ahead - then the controller and the allocation, all into arrays the caller keeps
 cycle (nothing allocated). Every argument is an object the caller keeps (this cycle's numbers
 are written into its arrays), so that it can bind the arguments and the compiled overload once
 and pass no new object per cycle.
+
+``live_reference`` (the jog on top of ``base_reference``: the hold point, the ``Approach`` or
+a trajectory row) is the live core's one reference path: its objects' cycle calls it too, on
+arrays of its own (``app.live.core.ControlCore._reference``).
 """
 
 from __future__ import annotations
@@ -81,28 +85,78 @@ def allocate_into(f1: float, f2: float, allocation: tuple, command: np.ndarray) 
     return True
 
 
+# -- the live core's reference: one path, the compiled cycle's and the objects' -----------
+
+class Approach:
+    """A straight move of the tip from ``start`` to ``end`` with a smoothstep profile: zero
+    velocity at both ends and a peak tip speed of ``speed`` (at least 0.5 s). ``state`` is what
+    ``approach_reference`` reads: [start x, y, delta x, y, duration, elapsed]."""
+
+    def __init__(self, start: np.ndarray, end: np.ndarray, speed: float) -> None:
+        start = np.asarray(start, float)
+        delta = np.asarray(end, float) - start
+        duration = max(1.5 * float(np.linalg.norm(delta)) / speed, 0.5)
+        self.state = np.array([*start, *delta, duration, 0.0])
+
+    @property
+    def duration(self) -> float:
+        return float(self.state[4])
+
+    @property
+    def elapsed(self) -> float:
+        """s since the move began (the live core advances it a cycle at a time)."""
+        return float(self.state[5])
+
+    @elapsed.setter
+    def elapsed(self, value: float) -> None:
+        self.state[5] = value
+
+
+@njit(cache=True)
+def approach_reference(approach: np.ndarray, t: float, reference: np.ndarray) -> None:
+    """[p, v, a] of the smoothstep move ``approach`` (``Approach.state``) at ``t`` s into
+    ``reference`` (3, 2): p = start + delta (3 tau^2 - 2 tau^3), tau = t / duration in [0, 1]."""
+    T = approach[4]
+    tau = min(max(t / T, 0.0), 1.0)
+    for k in range(2):
+        delta = approach[2 + k]
+        reference[0, k] = approach[k] + delta * (3 * tau ** 2 - 2 * tau ** 3)
+        reference[1, k] = delta * (6 * tau - 6 * tau ** 2) / T
+        reference[2, k] = delta * (6 - 12 * tau) / T ** 2
+
+
+@njit(cache=True)
+def base_reference(base: int, hold: np.ndarray, approach: np.ndarray, table: np.ndarray,
+                   row: int, reference: np.ndarray) -> None:
+    """The mode's reference [p, v, a] before the jog into ``reference`` (3, 2): ``hold`` (2,) at
+    rest, the approach at its ``elapsed`` (``approach_reference``) or ``table[row]`` (3, 2),
+    the trajectory sampled at this cycle."""
+    if base == APPROACH_BASE:
+        approach_reference(approach, approach[5], reference)
+        return
+    for k in range(2):
+        if base == HOLD_BASE:
+            reference[0, k], reference[1, k], reference[2, k] = hold[k], 0.0, 0.0
+        else:
+            reference[0, k], reference[1, k], reference[2, k] = (table[row, 0, k],
+                                                                 table[row, 1, k],
+                                                                 table[row, 2, k])
+
+
 @njit(cache=True)
 def live_reference(base: int, hold: np.ndarray, approach: np.ndarray, table: np.ndarray,
                    row: int, jog: np.ndarray, jog_rate: float, dt: float,
                    jog_velocity: np.ndarray, reference: np.ndarray) -> None:
     """This cycle's reference [p, v, a] into ``reference`` (3, 2): the jog moved by one cycle
-    (``jog`` its [offset, target], in place), on top of the base - ``hold`` (2,) at rest, the
-    approach (``approach`` = [start x, y, delta x, y, duration, elapsed]: a smoothstep, zero
-    velocity at both ends) or ``table[row]`` (3, 2), the trajectory sampled at this cycle."""
+    (``jog`` its [offset, target], in place; ``jog.jog_step``) on top of ``base_reference``: the
+    offset added to p, its mean velocity over the cycle to v. The jog's own acceleration is
+    left out on purpose: it is impulses where the jog starts, stops or turns, which would only
+    kick the controller's feed-forward term."""
     jog_step(jog, jog_rate, dt, jog_velocity)
+    base_reference(base, hold, approach, table, row, reference)
     for k in range(2):
-        if base == HOLD_BASE:
-            p, v, a = hold[k], 0.0, 0.0
-        elif base == APPROACH_BASE:
-            T = approach[4]
-            tau = min(max(approach[5] / T, 0.0), 1.0)
-            delta = approach[2 + k]
-            p = approach[k] + delta * (3 * tau ** 2 - 2 * tau ** 3)
-            v = delta * (6 * tau - 6 * tau ** 2) / T
-            a = delta * (6 - 12 * tau) / T ** 2
-        else:
-            p, v, a = table[row, 0, k], table[row, 1, k], table[row, 2, k]
-        reference[0, k], reference[1, k], reference[2, k] = p + jog[0, k], v + jog_velocity[k], a
+        reference[0, k] += jog[0, k]
+        reference[1, k] += jog_velocity[k]
 
 
 # what ``live_sliding`` and ``live_rmrc`` return

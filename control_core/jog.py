@@ -3,7 +3,7 @@
 The offset stays inside a disc of radius ``max_offset_m`` about the reference (so a workspace
 check with ``margin_m = max_offset_m`` covers it, see ``trajectories.check_workspace``) and moves
 toward the operator's target at no more than ``max_rate_m_s``, so the reference the controller
-sees never jumps in position.
+sees never jumps in position. The jogged reference itself is ``cycle.live_reference``'s.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from typing import Sequence
 import numpy as np
 from numba import njit
 
-from .trajectories import Reference
 
 
 def _finite_positive(value: float, name: str, unit: str) -> float:
@@ -95,19 +94,3 @@ def jog_step(state: np.ndarray, max_rate: float, dt: float, velocity: np.ndarray
     else:
         state[0, 0], state[0, 1] = x + gx * (reach / distance), y + gy * (reach / distance)
     velocity[0], velocity[1] = (state[0, 0] - x) / dt, (state[0, 1] - y) / dt
-
-
-def apply_jog(reference: Reference, offset: np.ndarray, velocity: np.ndarray) -> Reference:
-    """The jogged reference: ``p + offset``, ``v + velocity``, ``a`` unchanged.
-
-    The jog's own acceleration is ignored on purpose: it consists of impulses where the jog starts,
-    stops or turns (a velocity change of at most ``2 max_rate_m_s`` each), which would only kick
-    the controller's feed-forward term; position and velocity stay consistent.
-    """
-    offset = np.asarray(offset, dtype=float)
-    velocity = np.asarray(velocity, dtype=float)
-    if offset.shape != (2,) or velocity.shape != (2,):
-        raise ValueError("jog offset and velocity must each have shape (2,)")
-    if not (np.all(np.isfinite(offset)) and np.all(np.isfinite(velocity))):
-        raise ValueError("jog offset and velocity must be finite")
-    return Reference(reference.p + offset, reference.v + velocity, reference.a)

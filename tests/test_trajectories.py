@@ -16,7 +16,9 @@ import pytest
 
 from control_core.config import ConfigError
 from control_core.inverse_kinematics import WorkspaceError, inverse_kinematics, outside_workspace
-from control_core.jog import Jog, apply_jog
+from control_core.cycle import (APPROACH_BASE, HOLD_BASE, TABLE_BASE, Approach,
+                                base_reference, live_reference)
+from control_core.jog import Jog
 from control_core.paths import Arc, Line, Path
 from control_core.robot import load_robot
 from control_core.smoothing import SmoothTrajectory, mean_abs_deviation
@@ -329,16 +331,41 @@ def test_jog_is_rate_limited_bounded_and_reaches_its_target() -> None:
     np.testing.assert_array_equal(velocity, 0.0)
 
 
-def test_apply_jog_shifts_position_and_velocity_only(circle) -> None:
+def test_the_live_reference_adds_the_jog_to_position_and_velocity_only(circle) -> None:
     jog = Jog(2 * MM, 4 * MM)
     jog.set_target([-2 * MM, 0.0])
-    offset, velocity = jog.step(0.1)
-    np.testing.assert_allclose(velocity, [-4 * MM, 0.0])
     ref = circle.sample(8.0)
-    jogged = apply_jog(ref, offset, velocity)
-    np.testing.assert_allclose(jogged.p, ref.p + [-0.4 * MM, 0.0])
-    np.testing.assert_allclose(jogged.v, ref.v + [-4 * MM, 0.0])
-    np.testing.assert_array_equal(jogged.a, ref.a)
+    table, velocity, out = np.array([[ref.p, ref.v, ref.a]]), np.empty(2), np.empty((3, 2))
+    live_reference(TABLE_BASE, np.zeros(2), np.zeros(6), table, 0, jog.state, jog.max_rate_m_s,
+                   0.1, velocity, out)
+    np.testing.assert_allclose(velocity, [-4 * MM, 0.0])
+    np.testing.assert_allclose(jog.offset, [-0.4 * MM, 0.0])
+    np.testing.assert_allclose(out[0], ref.p + [-0.4 * MM, 0.0])
+    np.testing.assert_allclose(out[1], ref.v + [-4 * MM, 0.0])
+    np.testing.assert_array_equal(out[2], ref.a)
+    live_reference(HOLD_BASE, np.array([1 * MM, 2 * MM]), np.zeros(6), table, 0, jog.state,
+                   jog.max_rate_m_s, 0.1, velocity, out)  # the jog goes on from where it was
+    np.testing.assert_allclose(out, [[0.2 * MM, 2 * MM], [-4 * MM, 0.0], [0.0, 0.0]])
+
+
+def test_the_approach_is_a_smoothstep_at_the_peak_speed_asked() -> None:
+    start, end, speed = np.array([1 * MM, 0.0]), np.array([4 * MM, 4 * MM]), 10 * MM
+    approach = Approach(start, end, speed)
+    assert approach.duration == pytest.approx(1.5 * 5 * MM / speed)  # peak 1.5 x the mean
+    out, samples = np.empty((3, 2)), []
+    for t in np.linspace(0.0, approach.duration * 1.2, 241):
+        approach.elapsed = t
+        base_reference(APPROACH_BASE, np.zeros(2), approach.state, np.zeros((1, 3, 2)), 0, out)
+        samples.append(out.copy())
+    samples = np.array(samples)
+    np.testing.assert_allclose(samples[0], [start, [0.0, 0.0], 6 * (end - start) / 0.75 ** 2])
+    np.testing.assert_allclose(samples[200:, 0], np.tile(end, (41, 1)), atol=1e-15)
+    np.testing.assert_allclose(samples[200:, 1], 0.0, atol=1e-15)
+    assert np.linalg.norm(samples[:, 1], axis=1).max() == pytest.approx(speed)
+    # a straight line: every point on the segment from start to end
+    along = (samples[:, 0] - start) @ (end - start) / np.sum((end - start) ** 2)
+    np.testing.assert_allclose(samples[:, 0], start + np.outer(along, end - start), atol=1e-15)
+    assert Approach(start, start, speed).duration == 0.5  # at least half a second
 
 
 @pytest.mark.parametrize("bad", [[float("nan"), 0.0], [0.0, float("inf")]])

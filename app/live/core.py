@@ -32,7 +32,9 @@ import numpy as np
 
 from control_core import (CONTROLLER_KINDS, ConfigError, Controller, Observation, Robot,
                           WorkspaceError, make_controller)
-from control_core.cycle import FORCE_NOT_FINITE, LIVE_OK, SENSORS_NOT_FINITE
+from control_core.cycle import (APPROACH_BASE, FORCE_NOT_FINITE, HOLD_BASE, LIVE_OK,
+                                SENSORS_NOT_FINITE, TABLE_BASE, Approach, base_reference,
+                                live_reference)
 from control_core.config import read_section
 from control_core.gains import ControllerParams
 from control_core.jog import Jog as JogOffset
@@ -128,7 +130,7 @@ class ControlCore:
         self.run_request: Start | None = None  # the Start of the run under way
         self.run_time = 0.0
         self.run_started_at: float | None = None
-        self.approach: _Approach | None = None
+        self.approach: Approach | None = None
         self.recorder: RunLogWriter | None = None
         self.closing: list[RunLogWriter] = []  # run logs whose writers are closing them
         self.shape_rows: ShapeRows | None = None  # the run's plant has its own arm (MuJoCo's)
@@ -359,7 +361,7 @@ class ControlCore:
         self.trajectory, self.trajectory_name = trajectory, command.trajectory
         self.run_request = command
         # from the hold point: the jog offset, returning to zero, stays on top of it
-        self.approach = _Approach(self.hold_point, trajectory.start_point,
+        self.approach = Approach(self.hold_point, trajectory.start_point,
                                   self.settings.approach_speed)
         self.jog.set_target((0.0, 0.0))
         self._set(Mode.APPROACH, f"moving to the start of {command.trajectory} "
@@ -500,6 +502,7 @@ class ControlCore:
             if self.live is not None:  # and the compiled path's kernels, on another spare
                 self.live.warm_up(make_controller(kind, self.robot, self.params),
                                   self.allocator, JogOffset(1.0, 1.0))
+        self._reference_point()  # (a Stop's: its kernel is not the cycle's)
         for name in self.settings.trajectories:
             for smooth in (False, True):
                 self._checked_trajectory(name, self.settings.max_period, 1, smooth)
@@ -714,23 +717,30 @@ class ControlCore:
                       open_loop=self.open_loop)
 
     # -- internals -------------------------------------------------------------------------
-    def _base(self) -> Reference:
-        """The mode's reference before the jog offset, at the mode's clock."""
+    def _base(self) -> tuple:
+        """The mode's base of the reference, as ``control_core.cycle.base_reference`` takes
+        it: (base, hold point, approach, table of the trajectory sampled at the run clock)."""
         if self.mode == Mode.APPROACH:
-            return self.approach.sample(self.approach.elapsed)
+            return APPROACH_BASE, self.hold_point, self.approach.state, _NO_TABLE
         if self.mode == Mode.RUNNING:
-            return self.trajectory.sample(self.run_time)
-        return Reference(p=self.hold_point.copy(), v=np.zeros(2), a=np.zeros(2))
+            now = self.trajectory.sample(self.run_time)
+            return TABLE_BASE, self.hold_point, _NO_APPROACH, np.array([[now.p, now.v, now.a]])
+        return HOLD_BASE, self.hold_point, _NO_APPROACH, _NO_TABLE
 
     def _reference(self) -> Reference:
-        """This cycle's reference: the base plus the jog, which moves by one cycle."""
-        offset, velocity = self.jog.step(self.dt)
-        base = self._base()
-        return Reference(p=base.p + offset, v=base.v + velocity, a=base.a)
+        """This cycle's reference: the jog moved by one cycle on top of the mode's base, by the
+        compiled cycle's own ``control_core.cycle.live_reference``."""
+        out = np.empty((3, 2))
+        base, hold, approach, table = self._base()
+        live_reference(base, hold, approach, table, 0, self.jog.state, self.jog.max_rate_m_s,
+                       self.dt, np.empty(2), out)
+        return Reference(p=out[0], v=out[1], a=out[2])
 
     def _reference_point(self) -> np.ndarray:
         """Where the reference is now (without advancing anything)."""
-        return np.asarray(self._base().p, dtype=float) + self.jog.offset
+        out = np.empty((3, 2))
+        base_reference(*self._base(), 0, out)
+        return out[0] + self.jog.offset
 
     def _advance(self) -> None:
         """Move the mode's clock by one cycle, and change mode where a phase ends."""
@@ -765,7 +775,7 @@ class ControlCore:
                     name, sidecar, LIVE_COLUMNS + (() if points is None else
                                                    self.shape_rows.names))
             except (OSError, ValueError) as error:  # no run without its record
-                self._hold(self.approach.sample(self.approach.duration).p + self.jog.offset,
+                self._hold(self._reference_point(),  # (the approach's end)
                            f"run not started: cannot record it: {type(error).__name__}: "
                            f"{error}")
                 return
@@ -873,22 +883,7 @@ class _Step(NamedTuple):
 
 
 _NO_INSIDES = ((0.0, 0.0),) * 4
-
-
-class _Approach:
-    """A straight move from ``start`` to ``end`` with a smoothstep profile: zero velocity at
-    both ends and a peak tip speed of ``speed`` (at least 0.5 s)."""
-
-    def __init__(self, start: np.ndarray, end: np.ndarray, speed: float) -> None:
-        self.start, self.delta = np.asarray(start, float), np.asarray(end, float) - start
-        self.duration = max(1.5 * float(np.linalg.norm(self.delta)) / speed, 0.5)
-        self.elapsed = 0.0
-
-    def sample(self, t: float) -> Reference:
-        tau, T = min(max(t / self.duration, 0.0), 1.0), self.duration
-        return Reference(p=self.start + self.delta * (3 * tau ** 2 - 2 * tau ** 3),
-                         v=self.delta * (6 * tau - 6 * tau ** 2) / T,
-                         a=self.delta * (6 - 12 * tau) / T ** 2)
+_NO_APPROACH, _NO_TABLE = np.zeros(6), np.zeros((1, 3, 2))  # (a base that reads neither)
 
 
 def _floats(values: object) -> list[float]:

@@ -94,9 +94,8 @@ class LiveCycle:
         (nothing stepped) or ``FORCE_NOT_FINITE`` (F_d in ``command[:2]``)."""
         mode, where = core.mode, self.where
         if mode is _APPROACH:
-            approach, where[0], where[1] = core.approach, APPROACH_BASE, 0
-            self.approach[:2], self.approach[2:4] = approach.start, approach.delta
-            self.approach[4], self.approach[5] = approach.duration, approach.elapsed
+            where[0], where[1] = APPROACH_BASE, 0
+            self.approach[:] = core.approach.state
         elif mode is _RUNNING:
             where[0], where[1] = TABLE_BASE, self._row(core.trajectory, core.run_time)
         else:
