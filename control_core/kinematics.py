@@ -184,11 +184,6 @@ def configuration(robot: Robot, q: np.ndarray) -> tuple[float, float]:
     return phi, theta
 
 
-def actuator_from_configuration(robot: Robot, phi: float, theta: float) -> np.ndarray:
-    """Inverse of Eq. (1): q = -R theta [cos phi, sin phi]."""
-    return -robot.R * theta * np.array([np.cos(phi), np.sin(phi)])
-
-
 def point_position(robot: Robot, point: ArmPoint, q: np.ndarray) -> np.ndarray:
     """3-D position of an arm point in the base frame (m)."""
     return np.array(point_kinematics(point, robot.R, float(q[0]), float(q[1]))[0])

@@ -190,15 +190,6 @@ class SmoothTrajectory(Trajectory):
             P[inside], V[inside], A[inside] = self._interpolate(t[inside])
         return P, V, A
 
-    def sample_jerk(self, times: Sequence[float] | np.ndarray) -> np.ndarray:
-        """Jerk (n, 2) in m/s^3, linear between grid nodes (zero outside [0, duration))."""
-        t = as_times(times)
-        out = np.zeros((t.size, 2))
-        inside = (t >= 0.0) & (t < self._duration)
-        k, u = self._locate(t[inside])
-        out[inside] = (1.0 - u)[:, None] * self._j[k] + u[:, None] * self._j[k + 1]
-        return out
-
     def _locate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = t / self.grid_step
         k = np.minimum(np.floor(x).astype(int), self._t.size - 2 - self._pad)
