@@ -162,8 +162,6 @@ def live_reference(base: int, hold: np.ndarray, approach: np.ndarray, table: np.
 # what ``live_sliding`` and ``live_rmrc`` return
 LIVE_OK, SENSORS_NOT_FINITE, FORCE_NOT_FINITE = 0, 1, 2
 # ``sensors`` of a live cycle: q (2), dq (2), the measured tensions (4), the tip (2, NaN: no sample)
-SENSOR_Q, SENSOR_DQ, SENSOR_TENSIONS = slice(0, 2), slice(2, 4), slice(4, 8)
-SENSOR_TIP = slice(8, 10)
 SENSORS = 10
 
 
