@@ -548,6 +548,7 @@ def _loads(report: dict) -> list[str]:
 
 
 def _markdown(report: dict) -> str:
+    """report.md of ``report`` (``analyse``'s): the verdict and why, then its evidence."""
     lines = ["# Residual analysis", "",
              f"Runs: {', '.join(report['runs'])}", "", *_summary(report)]
     lines += [f"Note: {note}" for note in report.get("cut_short", [])] + _loads(report)
@@ -555,29 +556,43 @@ def _markdown(report: dict) -> str:
               f"**Effect: `{report['effect']}`** (significant: {report['significant']})", ""]
     lines = [line for line in lines if line is not None]
     if report["effect"] == "unexplained":
-        found = report["dependence"]
-        why = [f"the {channel} residual is structured (its held-out prediction from the "
-               "inputs is significant)" for channel in ("kinematic", "force") if found[channel]]
-        if found["pinned_candidate"]:
-            why.append("a significant candidate fits only at a bound of its physical range")
-        if report.get("worse"):
-            rejected = report["rejected"]
-            said = ", ".join(f"{w['channel']} (held-out MSE {w['mse_before']:.4g} -> "
-                             f"{w['mse_after']:.4g}, p = {w['p_value']:.2g}"
-                             + (f", {w['ran_away']} rows ran away" if w["ran_away"] else "")
-                             + ")" for w in report["worse"])
-            why.append(f"the best candidate, {rejected['effect']} ({_params(rejected)}), cuts "
-                       f"its own channel's held-out MSE by {rejected['score']:.0%} but makes "
-                       f"other channels significantly worse: {said}")
-        for failed in report.get("undefined", []):
-            why.append(f"{failed['effect']} qualifies, but its fit is not what its name says "
-                       f"({failed['test']}): {failed['says']}")
-        if report.get("ambiguous"):
-            first, second = report["ambiguous"]
-            why.append(f"{first} and {second} both qualify and the held-out data does not tell "
-                       f"them apart ({first} is not significantly better)")
-        lines += [f"Why: {'; '.join(why)}. No effect of the catalogue was added (candidates "
-                  "below). docs/residual-analysis.md says when this is the right answer.", ""]
+        lines += _why_unexplained(report)
+    lines += _step_lines(report) + _fit_lines(report) + _candidate_lines(report)
+    lines += _diagnostic_lines(report) + _retrack_lines(report)
+    lines += ["", "![residual against its regressor](residual.png)", ""]
+    return "\n".join(lines)
+
+
+def _why_unexplained(report: dict) -> list[str]:
+    """Why no effect of the catalogue was added: each reason the attribution found."""
+    found = report["dependence"]
+    why = [f"the {channel} residual is structured (its held-out prediction from the "
+           "inputs is significant)" for channel in ("kinematic", "force") if found[channel]]
+    if found["pinned_candidate"]:
+        why.append("a significant candidate fits only at a bound of its physical range")
+    if report.get("worse"):
+        rejected = report["rejected"]
+        said = ", ".join(f"{w['channel']} (held-out MSE {w['mse_before']:.4g} -> "
+                         f"{w['mse_after']:.4g}, p = {w['p_value']:.2g}"
+                         + (f", {w['ran_away']} rows ran away" if w["ran_away"] else "")
+                         + ")" for w in report["worse"])
+        why.append(f"the best candidate, {rejected['effect']} ({_params(rejected)}), cuts "
+                   f"its own channel's held-out MSE by {rejected['score']:.0%} but makes "
+                   f"other channels significantly worse: {said}")
+    for failed in report.get("undefined", []):
+        why.append(f"{failed['effect']} qualifies, but its fit is not what its name says "
+                   f"({failed['test']}): {failed['says']}")
+    if report.get("ambiguous"):
+        first, second = report["ambiguous"]
+        why.append(f"{first} and {second} both qualify and the held-out data does not tell "
+                   f"them apart ({first} is not significantly better)")
+    return [f"Why: {'; '.join(why)}. No effect of the catalogue was added (candidates "
+            "below). docs/residual-analysis.md says when this is the right answer.", ""]
+
+
+def _step_lines(report: dict) -> list[str]:
+    """The greedy search's steps, where it took more than one."""
+    lines: list[str] = []
     if len(report.get("steps", [])) > 1:
         lines += ["Effects found, in order (greedy search with a joint refit; gain = held-out cut "
                   "of the step's channel MSE against the model of the steps before it):", "",
@@ -587,6 +602,12 @@ def _markdown(report: dict) -> str:
                   f"{step['held_out_gain']:.3f} | {step['p_value']:.2e} | "
                   f"{_params(step)} |" for k, step in enumerate(report["steps"])]
         lines += ["", f"Search stopped: {report['stopped']}.", ""]
+    return lines
+
+
+def _fit_lines(report: dict) -> list[str]:
+    """The fitted parameters with their intervals, and the held-out errors before and after."""
+    lines: list[str] = []
     for key, value in report["parameters"].items():
         ci = report["parameter_ci95"].get(key)
         lines.append(f"- {key} = {value:.6g}" + (f" (95 % interval {ci[0]:.6g} .. {ci[1]:.6g})"
@@ -597,14 +618,19 @@ def _markdown(report: dict) -> str:
         bc, ac = report["before_ci95"][key], report["after_ci95"][key]
         lines.append(f"| {key} | {_num(b)} [{_num(bc[0])}, {_num(bc[1])}] | "
                      f"{_num(a)} [{_num(ac[0])}, {_num(ac[1])}] |")
-    lines += ["", "Candidates: score = held-out cut of the channel's MSE; p = one-sided "
-              "Diebold-Mariano with a HAC variance; significant = p below alpha / "
-              f"{len(report['candidates'])}; qualifies = "
-              "significant, score >= 0.3, larger than the effect's smallest size and not pinned "
-              "at a bound of its range.", "",
-              "| candidate | channel | score | p | significant | large enough | pinned | "
-              "what its name says | qualifies | parameters |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+    return lines
+
+
+def _candidate_lines(report: dict) -> list[str]:
+    """The table of every candidate of the catalogue, with what decides whether it qualifies."""
+    lines = ["", "Candidates: score = held-out cut of the channel's MSE; p = one-sided "
+             "Diebold-Mariano with a HAC variance; significant = p below alpha / "
+             f"{len(report['candidates'])}; qualifies = "
+             "significant, score >= 0.3, larger than the effect's smallest size and not pinned "
+             "at a bound of its range.", "",
+             "| candidate | channel | score | p | significant | large enough | pinned | "
+             "what its name says | qualifies | parameters |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for c in report["candidates"]:
         definition = c.get("definition")
         said = ("not checked" if definition is None else
@@ -612,16 +638,27 @@ def _markdown(report: dict) -> str:
         lines.append(f"| {c['effect']} | {c['channel']} | {c['score']:.3f} | {c['p_value']:.2e} | "
                      f"{c['significant']} | {c['large_enough']} | {c['pinned']} | {said} | "
                      f"{c['qualifies']} | {_fitted(c)} |")
-    lines += ["", "Residual diagnostics before / after (Ljung-Box p, explained by noise). The "
-              "force residual is never white, even on a clean run (the differentiator colours "
-              "the sensors' noise), so a tiny p there is no alarm; the attribution judges it by "
-              "its dependence on the motion (docs/residual-analysis.md, section 2):", ""]
+    return lines
+
+
+def _diagnostic_lines(report: dict) -> list[str]:
+    """The residual diagnostics (Ljung-Box) before and after the correction."""
+    lines = ["", "Residual diagnostics before / after (Ljung-Box p, explained by noise). The "
+             "force residual is never white, even on a clean run (the differentiator colours "
+             "the sensors' noise), so a tiny p there is no alarm; the attribution judges it by "
+             "its dependence on the motion (docs/residual-analysis.md, section 2):", ""]
     for key, before in report["diagnostics_before"].items():
         after = report["diagnostics_after"].get(key, {})
         lines.append(f"- {key}: before p = {before['ljung_box_p']:.2e} "
                      f"({before['explained_by_noise']}), after p = "
                      f"{after.get('ljung_box_p', math.nan):.2e} "
                      f"({after.get('explained_by_noise')})")
+    return lines
+
+
+def _retrack_lines(report: dict) -> list[str]:
+    """What the retrack found (tracking with the declared and the corrected model), if run."""
+    lines: list[str] = []
     if "retrack" in report and report["retrack"] is None:
         lines += ["", "Retrack: not run, as no effect was found (nothing to correct)."]
     if report.get("retrack"):
@@ -644,8 +681,7 @@ def _markdown(report: dict) -> str:
                          "the same constants under either model (e.g. a friction level, where "
                          "the controller learns friction with Fuzzy_f and holds no friction "
                          "model), so tracking cannot change with it.")
-    lines += ["", "![residual against its regressor](residual.png)", ""]
-    return "\n".join(lines)
+    return lines
 
 
 def _params(candidate: dict) -> str:
