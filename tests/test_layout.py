@@ -159,21 +159,9 @@ def test_the_length_check_counts_the_body_without_its_docstring() -> None:
     assert sorted(name for name, _, _ in long_functions(nested)) == ["g", "h"]
 
 
-# still to be split (issue 24): each entry goes when its function does
-KNOWN_LONG = {("app.studies.residual", "_markdown"),
-              ("control_core.residuals.greedy", "greedy_search")}
-
-
 @pytest.mark.parametrize("module", sorted(MODULES))
 def test_no_function_is_over_80_lines(module: str) -> None:
-    found = [(name, at, lines) for name, at, lines in long_functions(MODULES[module].read_text())
-             if (module, name) not in KNOWN_LONG]
+    found = long_functions(MODULES[module].read_text())
     assert not found, (f"{module}: functions over {MAX_FUNCTION_LINES} lines (docstring "
                        f"excluded): {', '.join(f'{n} (line {at}, {k})' for n, at, k in found)}")
 
-
-def test_the_known_long_functions_are_still_long() -> None:
-    # an entry of KNOWN_LONG whose function was split must go, so that the list only shrinks
-    long = {(module, name) for module in MODULES
-            for name, _, _ in long_functions(MODULES[module].read_text())}
-    assert KNOWN_LONG <= long, f"split already, remove from KNOWN_LONG: {KNOWN_LONG - long}"

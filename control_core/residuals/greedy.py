@@ -187,12 +187,11 @@ def _first_step(chosen) -> Step:
                 definition=chosen.definition)
 
 
-def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float = 0.05,
-                  min_score: float = 0.3, folds: int = 5, window_s: float = DEFAULT_WINDOW_S,
-                  max_effects: int = 3,
-                  progress: Callable[[str], None] | None = None) -> Search | None:
-    """The search of the module docstring from the single-effect answer ``first`` (None when it
-    named no effect); ``progress`` as :func:`.attribution.attribute`'s, told each step."""
+def _starting_point(runs: Sequence[RunData], first: Attribution, alpha: float,
+                    window_s: float):
+    """The single-effect answer the search starts from (a ``CandidateResult``; None: none):
+    ``first.chosen``, or, where the best failed the pay-off rule, the best qualifying
+    candidate that passes it."""
     chosen = first.chosen
     if chosen is None and first.rejected is not None and not first.ambiguous:
         # the best failed the pay-off rule: with two effects, correcting one can make the
@@ -201,8 +200,32 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
                              and c.effect != first.rejected.effect),
                             key=lambda c: -c.score):
             if not made_worse(other, runs, alpha, window_s, _has_command(runs)):
-                chosen = other
-                break
+                return other
+    return chosen
+
+
+def _best_further(asked: list[str], runs: Sequence[RunData], blocks: list[list[Array]],
+                  fold_robots: list, period: float, has_command: bool, window_s: float):
+    """The variant of the ``asked`` effects with the best held-out score on top of the steps
+    taken (``fold_robots``): (candidate, score, p value, its fits per fold), or None."""
+    best = None
+    for effect in asked:
+        for candidate in _variants(effect, period):
+            if candidate.channel == "actuation" and not has_command:
+                continue
+            score, p_value, fold_x = _score(candidate, runs, blocks, fold_robots, window_s)
+            if best is None or score > best[1]:
+                best = (candidate, score, p_value, fold_x)
+    return best
+
+
+def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float = 0.05,
+                  min_score: float = 0.3, folds: int = 5, window_s: float = DEFAULT_WINDOW_S,
+                  max_effects: int = 3,
+                  progress: Callable[[str], None] | None = None) -> Search | None:
+    """The search of the module docstring from the single-effect answer ``first`` (None when it
+    named no effect); ``progress`` as :func:`.attribution.attribute`'s, told each step."""
+    chosen = _starting_point(runs, first, alpha, window_s)
     if chosen is None:
         return None
     period = float(np.median(np.diff(runs[0].t)))
@@ -227,14 +250,7 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
         if progress is not None:
             progress(f"search step {len(steps) + 1}: {len(asked)} candidates on top of "
                      f"{' + '.join(s.effect for s in steps)}")
-        best = None
-        for effect in asked:
-            for candidate in _variants(effect, period):
-                if candidate.channel == "actuation" and not has_command:
-                    continue
-                score, p_value, fold_x = _score(candidate, runs, blocks, fold_robots, window_s)
-                if best is None or score > best[1]:
-                    best = (candidate, score, p_value, fold_x)
+        best = _best_further(asked, runs, blocks, fold_robots, period, has_command, window_s)
         if best is None:
             stopped = "no candidate left"
             break
