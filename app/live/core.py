@@ -220,15 +220,15 @@ class ControlCore:
                                f"console {_name(command.console)} released control: run "
                                "stopped, holding")
                 else:
-                    self._refuse(f"console {_name(command.console)} released control: no "
-                                 "console is in control")
+                    self._say(f"console {_name(command.console)} released control: no "
+                              "console is in control")
             else:
                 self._refuse(f"release refused: console {_name(command.console)} is not in "
                              "control")
         elif isinstance(command, EmergencyStop) and self.mode == Mode.FAULT:
             noted = "; emergency stop: already at the pretension"
             if not self.message.endswith(noted):  # the fault stays, and why (noted once)
-                self._refuse(self.message + noted)
+                self._say(self.message + noted)
         elif isinstance(command, EmergencyStop):
             note = self._end_run("emergency stop")
             if self.mode != Mode.RELAXED:  # (a second one does not restart the ramp)
@@ -258,7 +258,7 @@ class ControlCore:
             else:
                 accepted = self.jog.set_target((command.dx, command.dy))
                 dx, dy = accepted.target * 1e3
-                self._refuse(f"jog to ({dx:.1f}, {dy:.1f}) mm" + (
+                self._say(f"jog to ({dx:.1f}, {dy:.1f}) mm" + (
                     f", clipped to {self.settings.jog_offset * 1e3:.0f} mm"
                     if accepted.clipped else ""))
         elif isinstance(command, Start):
@@ -278,7 +278,7 @@ class ControlCore:
         if not command.name:
             self.model, self.model_name = self.robot, ""
             self.epoch += 1  # (a Start being prepared with the other model is cancelled)
-            self._refuse("the declared model is in force for the next run")
+            self._say("the declared model is in force for the next run")
             return
         try:
             model = corrected_model(self.robot, command)
@@ -288,8 +288,8 @@ class ControlCore:
         self.model, self.model_name = model, _name(command.name)
         self.epoch += 1
         effects = ", ".join(f"{k} {v:g}" for k, v in model.effects.nonzero().items())
-        self._refuse(f"model {self.model_name} in force for the next run "
-                     f"({effects or 'no effects'}; E {model.E:.4g} Pa)")
+        self._say(f"model {self.model_name} in force for the next run "
+                  f"({effects or 'no effects'}; E {model.E:.4g} Pa)")
 
     def _start(self, command: Start) -> None:
         if self.start_refusal(command) is None:
@@ -393,7 +393,7 @@ class ControlCore:
         elif self.operator in (None, who):
             self.epoch += self.operator != who
             self.operator = who
-            self._refuse(f"console {_name(who)} in control")
+            self._say(f"console {_name(who)} in control")
         else:  # hand-over is explicit: the console in control releases it first
             self._refuse(f"console {_name(who)} asked for control: console "
                          f"{_name(self.operator)} holds it and must release it")
@@ -422,8 +422,8 @@ class ControlCore:
         if self.recorder is not None:
             self.load_changes.append(change)
         self.switched_load = asked
-        self._refuse(f"load {command.grams:g} g ({command.mode}) on from t = {self.t:.2f} s"
-                     if command.grams else f"load off from t = {self.t:.2f} s")
+        self._say(f"load {command.grams:g} g ({command.mode}) on from t = {self.t:.2f} s"
+                  if command.grams else f"load off from t = {self.t:.2f} s")
         return True
 
     def console_lost(self, who: str) -> None:
@@ -436,7 +436,7 @@ class ControlCore:
             self._hold(self._reference_point(),
                        f"console {_name(who)}, in control, lost: run stopped, holding")
         else:
-            self._refuse(f"console {_name(who)}, in control, lost: no console is in control")
+            self._say(f"console {_name(who)}, in control, lost: no console is in control")
 
     def fault(self, reason: str) -> None:
         """The driver or controller failed: end the run, command the pretension only."""
@@ -858,9 +858,11 @@ class ControlCore:
         self._say(message)
 
     def _refuse(self, message: str) -> None:
+        """Say why a command is not carried out (the mode is kept)."""
         self._say(message)
 
     def _say(self, message: str) -> None:
+        """Say ``message`` in the next statuses (each said once: ``statuses``)."""
         self.message, self.status_changed = _bounded(message), True
         self.said_wall = self.wall
         if len(self.unsaid) < SAID_PER_STATUS:
