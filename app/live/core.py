@@ -118,8 +118,8 @@ class ControlCore:
         self.live = LiveCycle(self.dt) if compiled else None
         self.recorder_factory = recorder
         self.mode = Mode.IDLE
-        self.message = (f"{driver_name}: the recorded frames, open loop; it starts again at "
-                        "its end" if open_loop else "started: holding the straight arm")
+        self.said = _Said(f"{driver_name}: the recorded frames, open loop; it starts again at "
+                          "its end" if open_loop else "started: holding the straight arm")
         self.controller_name = controller
         self.controller: Controller = make_controller(controller, robot, params,
                                                       seed=settings.seed)
@@ -149,7 +149,7 @@ class ControlCore:
         self.load_switchable = False  # whether the driver has a load to switch (the process's)
         self.software = software_version()  # (once: it reads the installed metadata)
         self.last_tensions = self._minimum_tensions()  # the last cycle's command
-        self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
+        self.release = _Release(self.last_tensions, self.last_tensions, settings.estop_ramp)
         self.late_at_run_start = 0  # late_cycles when the run under way began
         self.lateness = LatenessHistogram()  # every cycle's start since the core started
         self.run_lateness = LatenessHistogram()  # the run under way's
@@ -157,9 +157,6 @@ class ControlCore:
         self.run_wall_start = math.nan  # ... at the run's first row
         self.runs_started = 0
         self.status_changed = True
-        self.said_wall = math.nan  # ``wall`` when the message was said (NaN: before the loop)
-        self.unsaid: list[str] = []  # messages set since the last statuses, in order
-        self.unsaid_cut = 0  # ... and those beyond SAID_PER_STATUS
         # Counts what a Start being prepared must not outlive: a change of mode, of the console
         # in control, or a Stop (the operator's "no" to the run it asked for, even in IDLE).
         self.epoch = 0
@@ -232,7 +229,8 @@ class ControlCore:
         elif isinstance(command, EmergencyStop):
             note = self._end_run("emergency stop")
             if self.mode != Mode.RELAXED:  # (a second one does not restart the ramp)
-                self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
+                self.release = _Release(self.last_tensions, self._minimum_tensions(),
+                                        self.settings.estop_ramp)
             pretension, ramp = self.robot.limits.pretension, self.settings.estop_ramp
             slack = ": every tendon slack" if pretension == 0.0 else ""
             self._set(Mode.RELAXED, (f"emergency stop: {self.driver_name} plays on (open loop)"
@@ -558,8 +556,8 @@ class ControlCore:
         against its deadline (s; NaN where the loop does not pace it): the run log's ``t_wall``
         column and the lateness figures of the status and of the run log's sidecar."""
         self.wall = wall
-        if self.said_wall != self.said_wall:  # said before the first cycle: aged from it
-            self.said_wall = wall
+        if self.said.wall != self.said.wall:  # said before the first cycle: aged from it
+            self.said.wall = wall
         self.lateness.add(lateness)
         if self.closing:
             self._closed_logs()
@@ -629,7 +627,7 @@ class ControlCore:
             self.fault(self._not_finite(frame))
         desired = output = None
         if self.mode == Mode.RELAXED and not self.open_loop:
-            tensions = self._released()
+            tensions = self.release.step(self.dt)
         elif self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
             tensions = self._minimum_tensions()
         else:
@@ -692,18 +690,14 @@ class ControlCore:
         """A status for each message said since the last ones (several refusals in one cycle
         are each said, once, at most ``SAID_PER_STATUS`` of them and then their count), or the
         current status where nothing was said (the periodic one)."""
-        said, cut = self.unsaid, self.unsaid_cut
-        self.unsaid, self.unsaid_cut = [], 0
+        said = self.said.take()
         now = self.status()
-        if cut:
-            said.append(f"{cut} more message{'s' if cut > 1 else ''} in the same cycle, not "
-                        f"shown; the last: {self.message}")
         return [msgspec.structs.replace(now, message=m) for m in said] or [now]
 
     def status(self) -> Status:
         """The core's status now, its message the last one said."""
         self.status_changed = False
-        age = self.wall - self.said_wall  # (NaN before the loop's first cycle: 0)
+        age = self.wall - self.said.wall  # (NaN before the loop's first cycle: 0)
         load = (None if not self.load_switchable else
                 Load(**self.switched_load) if self.switched_load else Load())
         return Status(mode=self.mode, robot=self.robot.name, driver=self.driver_name,
@@ -842,16 +836,6 @@ class ControlCore:
     def _minimum_tensions(self) -> np.ndarray:
         return np.full(4, self.robot.limits.pretension)
 
-    def _released(self) -> np.ndarray:
-        """This cycle's tensions of the emergency stop's ramp: the last command before it,
-        down to the pretension along a straight line over ``estop_ramp`` (never below either,
-        so never negative); the pretension once it is over."""
-        floor = self._minimum_tensions()
-        ramp = self.settings.estop_ramp
-        self.release_elapsed += self.dt  # the ramp is under way from its first cycle
-        remaining = max(0.0, 1.0 - self.release_elapsed / ramp) if ramp > 0.0 else 0.0
-        return floor + remaining * np.maximum(self.release_from - floor, 0.0)
-
     def _set(self, mode: Mode, message: str) -> None:
         self.mode = mode
         self.epoch += 1
@@ -863,12 +847,61 @@ class ControlCore:
 
     def _say(self, message: str) -> None:
         """Say ``message`` in the next statuses (each said once: ``statuses``)."""
-        self.message, self.status_changed = _bounded(message), True
-        self.said_wall = self.wall
+        self.said.say(message, self.wall)
+        self.status_changed = True
+
+    @property
+    def message(self) -> str:
+        """The last message said: the status's (the process adds to the first one)."""
+        return self.said.last
+
+    @message.setter
+    def message(self, message: str) -> None:
+        self.said.last = message
+
+
+class _Said:
+    """What the core says: the last message (``last``, the status's), the wall time it was
+    said at (``wall``; NaN before the loop), and those said since the last statuses, each
+    once, in order, at most ``SAID_PER_STATUS`` and then their count."""
+
+    def __init__(self, first: str) -> None:
+        self.last, self.wall = first, math.nan
+        self.unsaid: list[str] = []
+        self.cut = 0  # messages beyond SAID_PER_STATUS since the last statuses
+
+    def say(self, message: str, wall: float) -> None:
+        self.last, self.wall = _bounded(message), wall
         if len(self.unsaid) < SAID_PER_STATUS:
-            self.unsaid.append(self.message)
+            self.unsaid.append(self.last)
         else:
-            self.unsaid_cut += 1
+            self.cut += 1
+
+    def take(self) -> list[str]:
+        """The messages said since the last ``take``, the count of those cut last."""
+        said, cut = self.unsaid, self.cut
+        self.unsaid, self.cut = [], 0
+        if cut:
+            said.append(f"{cut} more message{'s' if cut > 1 else ''} in the same cycle, not "
+                        f"shown; the last: {self.last}")
+        return said
+
+
+class _Release:
+    """The emergency stop's ramp: from the last command before it (``start``) down to the
+    pretension (``floor``) along a straight line over ``ramp`` s, never below either (so never
+    negative); the pretension once it is over. Made by the emergency stop, stepped by each
+    RELAXED cycle."""
+
+    def __init__(self, start: np.ndarray, floor: np.ndarray, ramp: float) -> None:
+        self.start, self.floor = np.array(start, dtype=float), np.array(floor, dtype=float)
+        self.ramp, self.elapsed = ramp, 0.0
+
+    def step(self, dt: float) -> np.ndarray:
+        """This cycle's tensions (the ramp is under way from its first cycle)."""
+        self.elapsed += dt
+        remaining = max(0.0, 1.0 - self.elapsed / self.ramp) if self.ramp > 0.0 else 0.0
+        return self.floor + remaining * np.maximum(self.start - self.floor, 0.0)
 
 
 class _Step(NamedTuple):
