@@ -228,7 +228,7 @@ def test_a_lost_console_stops_the_run_and_holds_where_it_was(tmp_path):
     held = np.array([s.tip_desired for s in h.states[k:]])
     np.testing.assert_allclose(held - held[0], 0.0, atol=1e-12)  # it holds, it does not go on
     assert np.linalg.norm(held[0] - h.states[k - 1].tip_desired) <= max_step(h)
-    assert not h.core.recorder  # the run log was closed
+    assert h.core.record is None  # the run log was closed
 
 
 class FlakySimulator(Simulator):

@@ -129,11 +129,9 @@ class ControlCore:
         self.trajectory_name = ""
         self.run_request: Start | None = None  # the Start of the run under way
         self.run_time = 0.0
-        self.run_started_at: float | None = None
         self.approach: Approach | None = None
-        self.recorder: RunLogWriter | None = None
+        self.record: _Record | None = None  # the run log of the run under way
         self.closing: list[RunLogWriter] = []  # run logs whose writers are closing them
-        self.shape_rows: ShapeRows | None = None  # the run's plant has its own arm (MuJoCo's)
         self.backbone_points: int | None = None  # ... of the last frame's, if it had one
         self.seq = 0
         self.t = 0.0
@@ -144,17 +142,13 @@ class ControlCore:
         self.lost_while_relinking: set[str] = set()  # ... those lost meanwhile
         self.stall: tuple[float, float] | None = None  # the last stall: seconds, at core t
         self.sensor_noise: tuple[float, float] | None = None  # the driver's (Status)
-        self.load_changes: list[dict] = []  # the tip load switched during the run under way
         self.switched_load: dict | None = None  # the load a console switched on, if any
         self.load_switchable = False  # whether the driver has a load to switch (the process's)
         self.software = software_version()  # (once: it reads the installed metadata)
         self.last_tensions = self._minimum_tensions()  # the last cycle's command
         self.release = _Release(self.last_tensions, self.last_tensions, settings.estop_ramp)
-        self.late_at_run_start = 0  # late_cycles when the run under way began
         self.lateness = LatenessHistogram()  # every cycle's start since the core started
-        self.run_lateness = LatenessHistogram()  # the run under way's
         self.wall = math.nan  # the process's monotonic clock at this cycle's start (s)
-        self.run_wall_start = math.nan  # ... at the run's first row
         self.runs_started = 0
         self.status_changed = True
         # Counts what a Start being prepared must not outlive: a change of mode, of the console
@@ -415,10 +409,11 @@ class ControlCore:
             self._refuse(f"load: {'no load' if asked is None else _load_text(asked)} is on "
                          "already")
             return False
-        change = {"t": 0.0 if self.run_started_at is None else self.t - self.run_started_at,
-                  "grams": command.grams, "mode": command.mode}
-        if self.recorder is not None:
-            self.load_changes.append(change)
+        record = self.record
+        if record is not None:
+            record.load_changes.append({
+                "t": 0.0 if record.started_at is None else self.t - record.started_at,
+                "grams": command.grams, "mode": command.mode})
         self.switched_load = asked
         self._say(f"load {command.grams:g} g ({command.mode}) on from t = {self.t:.2f} s"
                   if command.grams else f"load off from t = {self.t:.2f} s")
@@ -565,8 +560,8 @@ class ControlCore:
             for who in sorted(self.lost_while_relinking):  # not back: lost after all
                 self.console_lost(who)
             self.lost_while_relinking.clear()
-        if self.recorder is not None:
-            self.run_lateness.add(lateness)
+        if self.record is not None:
+            self.record.lateness.add(lateness)
 
     # -- one cycle -------------------------------------------------------------------------
     def cycle(self, frame: SensorFrame) -> tuple[np.ndarray, State]:
@@ -590,8 +585,8 @@ class ControlCore:
                 np.full(4, np.nan) if frame.recorded_command is None
                 else frame.recorded_command))
         state = self._state(frame, tip, step)
-        if self.recorder is not None and state.mode is _RUNNING and not self._record(frame, tip,
-                                                                                    step):
+        if self.record is not None and state.mode is _RUNNING and not self._record(frame, tip,
+                                                                                  step):
             return step.tensions, state
         self._advance()
         return step.tensions, state
@@ -664,17 +659,18 @@ class ControlCore:
     def _record(self, frame: SensorFrame, tip, step: "_Step") -> bool:
         """The run log's row of this cycle; False where it could not be taken (the run then
         stops and holds: a full disk must not stop the control)."""
+        record = self.record
         try:
-            if self.run_started_at is None:  # the run's first row: its clock starts
-                self.run_started_at, self.run_wall_start = frame.t, self.wall
-                self.late_at_run_start = self.late_cycles
+            if record.started_at is None:  # the run's first row: its clock starts
+                record.started_at, record.wall_start = frame.t, self.wall
+                record.late_at_start = self.late_cycles
             # the sensors' own time (a rig's clock, late cycles included), from the run's first
             # row; the reference's clock is run_time
-            t = frame.t - self.run_started_at
-            extras = (*_internals(frame, step.output), self.wall - self.run_wall_start)
-            if self.shape_rows is not None:
-                extras = (*extras, *self.shape_rows.row(t, frame.backbone))
-            self.recorder.write_row(t, frame.q, frame.dq, frame.tensions, tip, step.desired,
+            t = frame.t - record.started_at
+            extras = (*_internals(frame, step.output), self.wall - record.wall_start)
+            if record.shape is not None:
+                extras = (*extras, *record.shape.row(t, frame.backbone))
+            record.writer.write_row(t, frame.q, frame.dq, frame.tensions, tip, step.desired,
                                     step.tensions, extras)
             return True
         except (OSError, ValueError) as error:
@@ -704,7 +700,7 @@ class ControlCore:
                       controller=self.controller_name, trajectory=self.trajectory_name,
                       rate_hz=1.0 / self.dt, late_cycles=self.late_cycles,
                       lateness_ms=self.lateness.summary_ms() if self.lateness.count else None,
-                      recording=str(self.recorder.csv_path) if self.recorder else "",
+                      recording=str(self.record.writer.csv_path) if self.record else "",
                       message=self.message, operator=self.operator or "",
                       message_age=age if age > 0.0 else 0.0, load=load, stall=self.stall,
                       sensor_noise=self.sensor_noise, model=self.model_name,
@@ -751,23 +747,20 @@ class ControlCore:
 
     def _begin_run(self) -> None:
         self.run_time = 0.0
-        self.run_started_at = None  # the first recorded frame's t
         self.controller.reset(self.settings.seed)  # every recorded run starts alike
         if self.recorder_factory is not None:
             self.runs_started += 1
             name = (f"{time.strftime('%Y%m%d-%H%M%S')}-{self.runs_started:03d}_"
                     f"{self.trajectory_name}_{self.controller_name}").replace("+", "-")
             sidecar = self._run_sidecar(self.run_request)
-            self.load_changes = []
-            self.run_lateness = LatenessHistogram()
             points = self.backbone_points
-            self.shape_rows = None if points is None else ShapeRows(points)
+            shape = None if points is None else ShapeRows(points)
             if points is not None:  # as an experiment's log on this plant says it
                 sidecar["shape"] = shape_sidecar(points)
             try:
-                self.recorder = self.recorder_factory(
-                    name, sidecar, LIVE_COLUMNS + (() if points is None else
-                                                   self.shape_rows.names))
+                self.record = _Record(self.recorder_factory(
+                    name, sidecar, LIVE_COLUMNS + (() if shape is None else shape.names)),
+                    shape, self.late_cycles)
             except (OSError, ValueError) as error:  # no run without its record
                 self._hold(self._reference_point(),  # (the approach's end)
                            f"run not started: cannot record it: {type(error).__name__}: "
@@ -807,17 +800,18 @@ class ControlCore:
         """Close the run log, if a run is on, on its writer's thread (the loop never waits for
         the disk: ``_closed_logs`` says later how it went); what to add to the status message
         (nothing today: kept for the callers' messages)."""
-        if self.recorder is not None:
-            recorder, self.recorder = self.recorder, None
+        if self.record is not None:
+            record, self.record = self.record, None
             # (none measured where the loop does not pace itself: null, not a zero)
-            p50, p99, latest = (self.run_lateness.summary_ms() if self.run_lateness.count
+            lateness = record.lateness
+            p50, p99, latest = (lateness.summary_ms() if lateness.count
                                 else (None, None, None))
-            recorder.close(wait=False, ended=why, rows=recorder.rows_written,
-                           late_cycles=self.late_cycles - self.late_at_run_start,
-                           lateness_ms={"p50": p50, "p99": p99, "max": latest,
-                                        "cycles": self.run_lateness.count},
-                           load_changes=self.load_changes)
-            self.closing.append(recorder)
+            record.writer.close(wait=False, ended=why, rows=record.writer.rows_written,
+                                late_cycles=self.late_cycles - record.late_at_start,
+                                lateness_ms={"p50": p50, "p99": p99, "max": latest,
+                                             "cycles": lateness.count},
+                                load_changes=record.load_changes)
+            self.closing.append(record.writer)
         self.approach = None
         return ""
 
@@ -858,6 +852,20 @@ class ControlCore:
     @message.setter
     def message(self, message: str) -> None:
         self.said.last = message
+
+
+class _Record:
+    """The run log of the run under way (``writer``), its plant's own arm columns (``shape``,
+    MuJoCo's), and what its sidecar says when it closes: the tip loads switched during the
+    run, the lateness of its cycles and the late cycles since its first row."""
+
+    def __init__(self, writer: RunLogWriter, shape: ShapeRows | None, late_cycles: int) -> None:
+        self.writer, self.shape = writer, shape
+        self.load_changes: list[dict] = []
+        self.lateness = LatenessHistogram()
+        self.started_at: float | None = None  # the first row's frame t (the run's clock)
+        self.wall_start = math.nan  # ... and the process's clock then
+        self.late_at_start = late_cycles  # the core's late cycles then (set again at it)
 
 
 class _Said:
