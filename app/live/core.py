@@ -307,7 +307,7 @@ class ControlCore:
         process may run it off the loop's thread; a reason (str) where the Start is refused.
         ``epoch``: ``self.epoch`` when the loop accepted the Start (read on the loop's thread).
         ``begin`` then swaps it in at a cycle boundary."""
-        if command.controller not in CONTROLLER_KINDS:  # (as the mode of accepts_load)
+        if command.controller not in CONTROLLER_KINDS:  # (decoding refuses it off the bus)
             return (f"unknown controller {_shown(command.controller)} "
                     f"(known: {', '.join(CONTROLLER_KINDS)})")
         settings = self.settings
@@ -354,7 +354,7 @@ class ControlCore:
         self.run_request = command
         # from the hold point: the jog offset, returning to zero, stays on top of it
         self.approach = Approach(self.hold_point, trajectory.start_point,
-                                  self.settings.approach_speed)
+                                 self.settings.approach_speed)
         self.jog.set_target((0.0, 0.0))
         self._set(Mode.APPROACH, f"moving to the start of {command.trajectory} "
                                  f"({self.approach.duration:.1f} s)")
@@ -397,7 +397,7 @@ class ControlCore:
             self._refuse(f"load refused: {self.driver_name} has no load to switch (the "
                          "simulator's only)")
             return False
-        if command.mode not in LOAD_MODES:  # (decoding refuses it: one built in-process)
+        if command.mode not in LOAD_MODES:  # (decoding refuses it off the bus)
             self._refuse(f"load refused: mode {_shown(command.mode)} is neither constant nor "
                          "pulley")
             return False
