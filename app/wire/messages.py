@@ -27,9 +27,10 @@ an :class:`EmergencyStop` is obeyed from any console. The name is what a peer sa
 default (loopback, no users file) any local process may join the bus and send under any
 console's name. With a users file (``tdcr core --users FILE --operators NAMES``: Zenoh's
 user/password authentication and access control, ``app.wire.bus.UserTable``, docs/bus.md)
-only the users in it connect, and of those only the operators may put on ``ARM/command``;
-the others may put an emergency stop only. An operator can still send under another console's
-name: the bus authenticates users, not console names.
+only the users in it connect, and of those only the operators may put on ``ARM/command``.
+The others' puts on any other key pass: the core takes none of them but an emergency stop, yet
+the consoles read ``ARM/state`` and ``ARM/status`` from whoever puts them. And an operator can
+send under another console's name: the bus authenticates users, not console names.
 """
 
 from __future__ import annotations
@@ -48,7 +49,9 @@ VERSION = 4  # 2: State.force and State.true_friction; commands name their conso
 # stall, said to every console), Status.sensor_noise, Status.model, Status.open_loop; UseModel;
 # State.integral
 # (AFSMC-RA's outer-loop integral z, control_core/outer_integral.py). A new field is refused
-# by a tdcr-bus/3 peer, whose structs forbid unknown fields: hence the bump
+# by a tdcr-bus/3 peer, whose structs forbid unknown fields: hence the bump. (Still 4 since
+# Start.controller and SetLoad.mode became Literal: the same bytes, and the names a core of
+# tdcr-bus/4 refused anyway.)
 
 Pair = tuple[float, float]
 Quad = tuple[float, float, float, float]
