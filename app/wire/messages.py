@@ -27,10 +27,10 @@ an :class:`EmergencyStop` is obeyed from any console. The name is what a peer sa
 default (loopback, no users file) any local process may join the bus and send under any
 console's name. With a users file (``tdcr core --users FILE --operators NAMES``: Zenoh's
 user/password authentication and access control, ``app.wire.bus.UserTable``, docs/bus.md)
-only the users in it connect, and of those only the operators may put on ``ARM/command``.
-The others' puts on any other key pass: the core takes none of them but an emergency stop, yet
-the consoles read ``ARM/state`` and ``ARM/status`` from whoever puts them. And an operator can
-send under another console's name: the bus authenticates users, not console names.
+only the users in it connect, and of those only the operators may put on ``ARM/command``;
+from the others the core takes an emergency stop and nothing else (docs/bus.md says how). An
+operator can still send under another console's name: the bus authenticates users, not
+console names.
 """
 
 from __future__ import annotations
