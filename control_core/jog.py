@@ -40,9 +40,8 @@ class Jog:
         self.max_offset_m = _finite_positive(max_offset_m, "max_offset_m", "m")
         self.max_rate_m_s = _finite_positive(max_rate_m_s, "max_rate_m_s", "m/s")
         # row 0: the offset applied now, row 1: the (clipped) target; one array, advanced in
-        # place by ``jog_step`` (which the live core's compiled cycle calls on it too)
+        # place by ``jog_step`` (a cycle of ``cycle.live_reference``, the live core's both paths)
         self.state = np.zeros((2, 2))
-        self._velocity = np.zeros(2)
 
     @property
     def offset(self) -> np.ndarray:
@@ -68,23 +67,13 @@ class Jog:
         self.state[1] = target
         return JogTarget(requested=requested, target=target.copy(), clipped=clipped)
 
-    def step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Advance by ``dt`` (s): returns ``(offset, velocity)``, velocity = mean over the step.
-
-        The offset moves along the straight line to the target by at most ``max_rate * dt``; both
-        ends lie in the disc, so every intermediate offset does too (the disc is convex).
-        """
-        dt = float(dt)
-        if not (math.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"jog step dt must be a positive finite time in s, got {dt!r}")
-        jog_step(self.state, self.max_rate_m_s, dt, self._velocity)
-        return self.state[0].copy(), self._velocity.copy()
-
 
 @njit(cache=True)
 def jog_step(state: np.ndarray, max_rate: float, dt: float, velocity: np.ndarray) -> None:
-    """``Jog.step`` on its state (2, 2) [offset, target], in place; the mean velocity over the
-    step into ``velocity`` (2,)."""
+    """Advance a jog's state (2, 2) [offset, target] by ``dt`` s, in place: the offset moves
+    along the straight line to the target by at most ``max_rate * dt``; both ends lie in the
+    disc, so every intermediate offset does too (the disc is convex). The mean velocity over
+    the step into ``velocity`` (2,)."""
     x, y = state[0, 0], state[0, 1]
     gx, gy = state[1, 0] - x, state[1, 1] - y
     distance = math.sqrt(gx * gx + gy * gy)

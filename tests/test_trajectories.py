@@ -18,7 +18,7 @@ from control_core.config import ConfigError
 from control_core.inverse_kinematics import WorkspaceError, inverse_kinematics, outside_workspace
 from control_core.cycle import (APPROACH_BASE, HOLD_BASE, TABLE_BASE, Approach,
                                 base_reference, live_reference)
-from control_core.jog import Jog
+from control_core.jog import Jog, jog_step
 from control_core.paths import Arc, Line, Path
 from control_core.robot import load_robot
 from control_core.smoothing import SmoothTrajectory, mean_abs_deviation
@@ -316,9 +316,10 @@ def test_jog_clips_to_the_disc_and_reports_it() -> None:
 def test_jog_is_rate_limited_bounded_and_reaches_its_target() -> None:
     jog = Jog(max_offset_m=5 * MM, max_rate_m_s=10 * MM)
     jog.set_target([0.0, 50 * MM])  # clipped to [0, 5 mm]
-    dt, offsets = 1e-3, []
+    dt, offsets, velocity = 1e-3, [], np.empty(2)
     for _ in range(600):
-        offset, velocity = jog.step(dt)
+        jog_step(jog.state, jog.max_rate_m_s, dt, velocity)
+        offset = jog.offset
         offsets.append(offset)
         assert np.linalg.norm(velocity) <= 10 * MM * (1 + 1e-12)
         assert np.linalg.norm(offset) <= 5 * MM * (1 + 1e-12)
@@ -327,7 +328,7 @@ def test_jog_is_rate_limited_bounded_and_reaches_its_target() -> None:
     np.testing.assert_allclose(offsets[249], [0.0, 2.5 * MM], atol=1e-12)
     np.testing.assert_allclose(offsets[499:], np.tile([0.0, 5 * MM], (101, 1)), atol=1e-15)
     assert np.all(np.linalg.norm(np.diff(offsets, axis=0), axis=1) <= 10 * MM * dt * (1 + 1e-9))
-    _, velocity = jog.step(dt)
+    jog_step(jog.state, jog.max_rate_m_s, dt, velocity)
     np.testing.assert_array_equal(velocity, 0.0)
 
 
@@ -374,12 +375,6 @@ def test_jog_rejects_non_finite_targets(bad) -> None:
     with pytest.raises(ValueError, match="finite"):
         jog.set_target(bad)
     np.testing.assert_array_equal(jog.target, 0.0)
-
-
-@pytest.mark.parametrize("dt", [0.0, -1e-3, float("nan")])
-def test_jog_rejects_non_positive_dt(dt) -> None:
-    with pytest.raises(ValueError, match="dt"):
-        Jog(1 * MM, 1 * MM).step(dt)
 
 
 def test_jog_rejects_bad_limits() -> None:
