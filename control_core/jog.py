@@ -3,7 +3,7 @@
 The offset stays inside a disc of radius ``max_offset_m`` about the reference (so a workspace
 check with ``margin_m = max_offset_m`` covers it, see ``trajectories.check_workspace``) and moves
 toward the operator's target at no more than ``max_rate_m_s``, so the reference the controller
-sees never jumps in position.
+sees never jumps in position. The jogged reference itself is ``cycle.live_reference``'s.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from typing import Sequence
 import numpy as np
 from numba import njit
 
-from .trajectories import Reference
 
 
 def _finite_positive(value: float, name: str, unit: str) -> float:
@@ -41,9 +40,8 @@ class Jog:
         self.max_offset_m = _finite_positive(max_offset_m, "max_offset_m", "m")
         self.max_rate_m_s = _finite_positive(max_rate_m_s, "max_rate_m_s", "m/s")
         # row 0: the offset applied now, row 1: the (clipped) target; one array, advanced in
-        # place by ``jog_step`` (which the live core's compiled cycle calls on it too)
+        # place by ``jog_step`` (a cycle of ``cycle.live_reference``, the live core's both paths)
         self.state = np.zeros((2, 2))
-        self._velocity = np.zeros(2)
 
     @property
     def offset(self) -> np.ndarray:
@@ -69,23 +67,13 @@ class Jog:
         self.state[1] = target
         return JogTarget(requested=requested, target=target.copy(), clipped=clipped)
 
-    def step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Advance by ``dt`` (s): returns ``(offset, velocity)``, velocity = mean over the step.
-
-        The offset moves along the straight line to the target by at most ``max_rate * dt``; both
-        ends lie in the disc, so every intermediate offset does too (the disc is convex).
-        """
-        dt = float(dt)
-        if not (math.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"jog step dt must be a positive finite time in s, got {dt!r}")
-        jog_step(self.state, self.max_rate_m_s, dt, self._velocity)
-        return self.state[0].copy(), self._velocity.copy()
-
 
 @njit(cache=True)
 def jog_step(state: np.ndarray, max_rate: float, dt: float, velocity: np.ndarray) -> None:
-    """``Jog.step`` on its state (2, 2) [offset, target], in place; the mean velocity over the
-    step into ``velocity`` (2,)."""
+    """Advance a jog's state (2, 2) [offset, target] by ``dt`` s, in place: the offset moves
+    along the straight line to the target by at most ``max_rate * dt``; both ends lie in the
+    disc, so every intermediate offset does too (the disc is convex). The mean velocity over
+    the step into ``velocity`` (2,)."""
     x, y = state[0, 0], state[0, 1]
     gx, gy = state[1, 0] - x, state[1, 1] - y
     distance = math.sqrt(gx * gx + gy * gy)
@@ -95,19 +83,3 @@ def jog_step(state: np.ndarray, max_rate: float, dt: float, velocity: np.ndarray
     else:
         state[0, 0], state[0, 1] = x + gx * (reach / distance), y + gy * (reach / distance)
     velocity[0], velocity[1] = (state[0, 0] - x) / dt, (state[0, 1] - y) / dt
-
-
-def apply_jog(reference: Reference, offset: np.ndarray, velocity: np.ndarray) -> Reference:
-    """The jogged reference: ``p + offset``, ``v + velocity``, ``a`` unchanged.
-
-    The jog's own acceleration is ignored on purpose: it consists of impulses where the jog starts,
-    stops or turns (a velocity change of at most ``2 max_rate_m_s`` each), which would only kick
-    the controller's feed-forward term; position and velocity stay consistent.
-    """
-    offset = np.asarray(offset, dtype=float)
-    velocity = np.asarray(velocity, dtype=float)
-    if offset.shape != (2,) or velocity.shape != (2,):
-        raise ValueError("jog offset and velocity must each have shape (2,)")
-    if not (np.all(np.isfinite(offset)) and np.all(np.isfinite(velocity))):
-        raise ValueError("jog offset and velocity must be finite")
-    return Reference(reference.p + offset, reference.v + velocity, reference.a)

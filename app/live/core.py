@@ -32,7 +32,9 @@ import numpy as np
 
 from control_core import (CONTROLLER_KINDS, ConfigError, Controller, Observation, Robot,
                           WorkspaceError, make_controller)
-from control_core.cycle import FORCE_NOT_FINITE, LIVE_OK, SENSORS_NOT_FINITE
+from control_core.cycle import (APPROACH_BASE, FORCE_NOT_FINITE, HOLD_BASE, LIVE_OK,
+                                SENSORS_NOT_FINITE, TABLE_BASE, Approach, base_reference,
+                                live_reference)
 from control_core.config import read_section
 from control_core.gains import ControllerParams
 from control_core.jog import Jog as JogOffset
@@ -50,8 +52,9 @@ from app.records.header import RunConfig, RunHeader, RunRequest
 from app.records.runlog import BASE_COLUMNS, LIVE_COLUMNS, RunLogWriter
 from app.records.shape_columns import ShapeRows, shape_column_names, shape_sidecar
 from app.wire.bus import LEASE_S
-from app.wire.messages import (Command, EmergencyStop, Jog, Load, Mode, ReleaseControl, Reset,
-                               SetLoad, Start, State, Status, Stop, TakeControl, UseModel)
+from app.wire.messages import (LOAD_MODES, Command, EmergencyStop, Jog, Load, Mode,
+                               ReleaseControl, Reset, SetLoad, Start, State, Status, Stop,
+                               TakeControl, UseModel)
 
 # (name, sidecar, extra columns): a run's log writer
 if TYPE_CHECKING:  # (app.live.setup builds cores: it imports this module)
@@ -119,8 +122,8 @@ class ControlCore:
         self.live = LiveCycle(self.dt) if compiled else None
         self.recorder_factory = recorder
         self.mode = Mode.IDLE
-        self.message = (f"{driver_name}: the recorded frames, open loop; it starts again at "
-                        "its end" if open_loop else "started: holding the straight arm")
+        self.said = _Said(f"{driver_name}: the recorded frames, open loop; it starts again at "
+                          "its end" if open_loop else "started: holding the straight arm")
         self.controller_name = controller
         self.controller: Controller = make_controller(controller, robot, params,
                                                       seed=settings.seed)
@@ -130,11 +133,9 @@ class ControlCore:
         self.trajectory_name = ""
         self.run_request: Start | None = None  # the Start of the run under way
         self.run_time = 0.0
-        self.run_started_at: float | None = None
-        self.approach: _Approach | None = None
-        self.recorder: RunLogWriter | None = None
+        self.approach: Approach | None = None
+        self.record: _Record | None = None  # the run log of the run under way
         self.closing: list[RunLogWriter] = []  # run logs whose writers are closing them
-        self.shape_rows: ShapeRows | None = None  # the run's plant has its own arm (MuJoCo's)
         self.backbone_points: int | None = None  # ... of the last frame's, if it had one
         self.seq = 0
         self.t = 0.0
@@ -145,22 +146,15 @@ class ControlCore:
         self.lost_while_relinking: set[str] = set()  # ... those lost meanwhile
         self.stall: tuple[float, float] | None = None  # the last stall: seconds, at core t
         self.sensor_noise: tuple[float, float] | None = None  # the driver's (Status)
-        self.load_changes: list[dict] = []  # the tip load switched during the run under way
         self.switched_load: dict | None = None  # the load a console switched on, if any
         self.load_switchable = False  # whether the driver has a load to switch (the process's)
         self.software = software_version()  # (once: it reads the installed metadata)
         self.last_tensions = self._minimum_tensions()  # the last cycle's command
-        self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
-        self.late_at_run_start = 0  # late_cycles when the run under way began
+        self.release = _Release(self.last_tensions, self.last_tensions, settings.estop_ramp)
         self.lateness = LatenessHistogram()  # every cycle's start since the core started
-        self.run_lateness = LatenessHistogram()  # the run under way's
         self.wall = math.nan  # the process's monotonic clock at this cycle's start (s)
-        self.run_wall_start = math.nan  # ... at the run's first row
         self.runs_started = 0
         self.status_changed = True
-        self.said_wall = math.nan  # ``wall`` when the message was said (NaN: before the loop)
-        self.unsaid: list[str] = []  # messages set since the last statuses, in order
-        self.unsaid_cut = 0  # ... and those beyond SAID_PER_STATUS
         # Counts what a Start being prepared must not outlive: a change of mode, of the console
         # in control, or a Stop (the operator's "no" to the run it asked for, even in IDLE).
         self.epoch = 0
@@ -221,19 +215,20 @@ class ControlCore:
                                f"console {_name(command.console)} released control: run "
                                "stopped, holding")
                 else:
-                    self._refuse(f"console {_name(command.console)} released control: no "
-                                 "console is in control")
+                    self._say(f"console {_name(command.console)} released control: no "
+                              "console is in control")
             else:
                 self._refuse(f"release refused: console {_name(command.console)} is not in "
                              "control")
         elif isinstance(command, EmergencyStop) and self.mode == Mode.FAULT:
             noted = "; emergency stop: already at the pretension"
             if not self.message.endswith(noted):  # the fault stays, and why (noted once)
-                self._refuse(self.message + noted)
+                self._say(self.message + noted)
         elif isinstance(command, EmergencyStop):
             note = self._end_run("emergency stop")
             if self.mode != Mode.RELAXED:  # (a second one does not restart the ramp)
-                self.release_from, self.release_elapsed = self.last_tensions.copy(), 0.0
+                self.release = _Release(self.last_tensions, self._minimum_tensions(),
+                                        self.settings.estop_ramp)
             pretension, ramp = self.robot.limits.pretension, self.settings.estop_ramp
             slack = ": every tendon slack" if pretension == 0.0 else ""
             self._set(Mode.RELAXED, (f"emergency stop: {self.driver_name} plays on (open loop)"
@@ -259,7 +254,7 @@ class ControlCore:
             else:
                 accepted = self.jog.set_target((command.dx, command.dy))
                 dx, dy = accepted.target * 1e3
-                self._refuse(f"jog to ({dx:.1f}, {dy:.1f}) mm" + (
+                self._say(f"jog to ({dx:.1f}, {dy:.1f}) mm" + (
                     f", clipped to {self.settings.jog_offset * 1e3:.0f} mm"
                     if accepted.clipped else ""))
         elif isinstance(command, Start):
@@ -279,7 +274,7 @@ class ControlCore:
         if not command.name:
             self.model, self.model_name = self.robot, ""
             self.epoch += 1  # (a Start being prepared with the other model is cancelled)
-            self._refuse("the declared model is in force for the next run")
+            self._say("the declared model is in force for the next run")
             return
         try:
             model = corrected_model(self.robot, command)
@@ -289,8 +284,8 @@ class ControlCore:
         self.model, self.model_name = model, _name(command.name)
         self.epoch += 1
         effects = ", ".join(f"{k} {v:g}" for k, v in model.effects.nonzero().items())
-        self._refuse(f"model {self.model_name} in force for the next run "
-                     f"({effects or 'no effects'}; E {model.E:.4g} Pa)")
+        self._say(f"model {self.model_name} in force for the next run "
+                  f"({effects or 'no effects'}; E {model.E:.4g} Pa)")
 
     def _start(self, command: Start) -> None:
         if self.start_refusal(command) is None:
@@ -316,7 +311,7 @@ class ControlCore:
         process may run it off the loop's thread; a reason (str) where the Start is refused.
         ``epoch``: ``self.epoch`` when the loop accepted the Start (read on the loop's thread).
         ``begin`` then swaps it in at a cycle boundary."""
-        if command.controller not in CONTROLLER_KINDS:
+        if command.controller not in CONTROLLER_KINDS:  # (decoding refuses it off the bus)
             return (f"unknown controller {_shown(command.controller)} "
                     f"(known: {', '.join(CONTROLLER_KINDS)})")
         settings = self.settings
@@ -362,8 +357,8 @@ class ControlCore:
         self.trajectory, self.trajectory_name = trajectory, command.trajectory
         self.run_request = command
         # from the hold point: the jog offset, returning to zero, stays on top of it
-        self.approach = _Approach(self.hold_point, trajectory.start_point,
-                                  self.settings.approach_speed)
+        self.approach = Approach(self.hold_point, trajectory.start_point,
+                                 self.settings.approach_speed)
         self.jog.set_target((0.0, 0.0))
         self._set(Mode.APPROACH, f"moving to the start of {command.trajectory} "
                                  f"({self.approach.duration:.1f} s)")
@@ -394,7 +389,7 @@ class ControlCore:
         elif self.operator in (None, who):
             self.epoch += self.operator != who
             self.operator = who
-            self._refuse(f"console {_name(who)} in control")
+            self._say(f"console {_name(who)} in control")
         else:  # hand-over is explicit: the console in control releases it first
             self._refuse(f"console {_name(who)} asked for control: console "
                          f"{_name(self.operator)} holds it and must release it")
@@ -406,7 +401,7 @@ class ControlCore:
             self._refuse(f"load refused: {self.driver_name} has no load to switch (the "
                          "simulator's only)")
             return False
-        if command.mode not in ("constant", "pulley"):
+        if command.mode not in LOAD_MODES:  # (decoding refuses it off the bus)
             self._refuse(f"load refused: mode {_shown(command.mode)} is neither constant nor "
                          "pulley")
             return False
@@ -418,13 +413,14 @@ class ControlCore:
             self._refuse(f"load: {'no load' if asked is None else _load_text(asked)} is on "
                          "already")
             return False
-        change = {"t": 0.0 if self.run_started_at is None else self.t - self.run_started_at,
-                  "grams": command.grams, "mode": command.mode}
-        if self.recorder is not None:
-            self.load_changes.append(change)
+        record = self.record
+        if record is not None:
+            record.load_changes.append({
+                "t": 0.0 if record.started_at is None else self.t - record.started_at,
+                "grams": command.grams, "mode": command.mode})
         self.switched_load = asked
-        self._refuse(f"load {command.grams:g} g ({command.mode}) on from t = {self.t:.2f} s"
-                     if command.grams else f"load off from t = {self.t:.2f} s")
+        self._say(f"load {command.grams:g} g ({command.mode}) on from t = {self.t:.2f} s"
+                  if command.grams else f"load off from t = {self.t:.2f} s")
         return True
 
     def console_lost(self, who: str) -> None:
@@ -437,7 +433,7 @@ class ControlCore:
             self._hold(self._reference_point(),
                        f"console {_name(who)}, in control, lost: run stopped, holding")
         else:
-            self._refuse(f"console {_name(who)}, in control, lost: no console is in control")
+            self._say(f"console {_name(who)}, in control, lost: no console is in control")
 
     def fault(self, reason: str) -> None:
         """The driver or controller failed: end the run, command the pretension only."""
@@ -503,6 +499,7 @@ class ControlCore:
             if self.live is not None:  # and the compiled path's kernels, on another spare
                 self.live.warm_up(make_controller(kind, self.robot, self.params),
                                   self.allocator, JogOffset(1.0, 1.0))
+        self._reference_point()  # (a Stop's: its kernel is not the cycle's)
         for name in self.settings.trajectories:
             for smooth in (False, True):
                 self._checked_trajectory(name, self.settings.max_period, 1, smooth)
@@ -558,8 +555,8 @@ class ControlCore:
         against its deadline (s; NaN where the loop does not pace it): the run log's ``t_wall``
         column and the lateness figures of the status and of the run log's sidecar."""
         self.wall = wall
-        if self.said_wall != self.said_wall:  # said before the first cycle: aged from it
-            self.said_wall = wall
+        if self.said.wall != self.said.wall:  # said before the first cycle: aged from it
+            self.said.wall = wall
         self.lateness.add(lateness)
         if self.closing:
             self._closed_logs()
@@ -567,8 +564,8 @@ class ControlCore:
             for who in sorted(self.lost_while_relinking):  # not back: lost after all
                 self.console_lost(who)
             self.lost_while_relinking.clear()
-        if self.recorder is not None:
-            self.run_lateness.add(lateness)
+        if self.record is not None:
+            self.record.lateness.add(lateness)
 
     # -- one cycle -------------------------------------------------------------------------
     def cycle(self, frame: SensorFrame) -> tuple[np.ndarray, State]:
@@ -592,8 +589,8 @@ class ControlCore:
                 np.full(4, np.nan) if frame.recorded_command is None
                 else frame.recorded_command))
         state = self._state(frame, tip, step)
-        if self.recorder is not None and state.mode is _RUNNING and not self._record(frame, tip,
-                                                                                    step):
+        if self.record is not None and state.mode is _RUNNING and not self._record(frame, tip,
+                                                                                  step):
             return step.tensions, state
         self._advance()
         return step.tensions, state
@@ -629,7 +626,7 @@ class ControlCore:
             self.fault(self._not_finite(frame))
         desired = output = None
         if self.mode == Mode.RELAXED and not self.open_loop:
-            tensions = self._released()
+            tensions = self.release.step(self.dt)
         elif self.mode in (Mode.RELAXED, Mode.FAULT) or self.open_loop:
             tensions = self._minimum_tensions()
         else:
@@ -666,17 +663,18 @@ class ControlCore:
     def _record(self, frame: SensorFrame, tip, step: "_Step") -> bool:
         """The run log's row of this cycle; False where it could not be taken (the run then
         stops and holds: a full disk must not stop the control)."""
+        record = self.record
         try:
-            if self.run_started_at is None:  # the run's first row: its clock starts
-                self.run_started_at, self.run_wall_start = frame.t, self.wall
-                self.late_at_run_start = self.late_cycles
+            if record.started_at is None:  # the run's first row: its clock starts
+                record.started_at, record.wall_start = frame.t, self.wall
+                record.late_at_start = self.late_cycles
             # the sensors' own time (a rig's clock, late cycles included), from the run's first
             # row; the reference's clock is run_time
-            t = frame.t - self.run_started_at
-            extras = (*_internals(frame, step.output), self.wall - self.run_wall_start)
-            if self.shape_rows is not None:
-                extras = (*extras, *self.shape_rows.row(t, frame.backbone))
-            self.recorder.write_row(t, frame.q, frame.dq, frame.tensions, tip, step.desired,
+            t = frame.t - record.started_at
+            extras = (*_internals(frame, step.output), self.wall - record.wall_start)
+            if record.shape is not None:
+                extras = (*extras, *record.shape.row(t, frame.backbone))
+            record.writer.write_row(t, frame.q, frame.dq, frame.tensions, tip, step.desired,
                                     step.tensions, extras)
             return True
         except (OSError, ValueError) as error:
@@ -692,48 +690,51 @@ class ControlCore:
         """A status for each message said since the last ones (several refusals in one cycle
         are each said, once, at most ``SAID_PER_STATUS`` of them and then their count), or the
         current status where nothing was said (the periodic one)."""
-        said, cut = self.unsaid, self.unsaid_cut
-        self.unsaid, self.unsaid_cut = [], 0
+        said = self.said.take()
         now = self.status()
-        if cut:
-            said.append(f"{cut} more message{'s' if cut > 1 else ''} in the same cycle, not "
-                        f"shown; the last: {self.message}")
         return [msgspec.structs.replace(now, message=m) for m in said] or [now]
 
     def status(self) -> Status:
         """The core's status now, its message the last one said."""
         self.status_changed = False
-        age = self.wall - self.said_wall  # (NaN before the loop's first cycle: 0)
+        age = self.wall - self.said.wall  # (NaN before the loop's first cycle: 0)
         load = (None if not self.load_switchable else
                 Load(**self.switched_load) if self.switched_load else Load())
         return Status(mode=self.mode, robot=self.robot.name, driver=self.driver_name,
                       controller=self.controller_name, trajectory=self.trajectory_name,
                       rate_hz=1.0 / self.dt, late_cycles=self.late_cycles,
                       lateness_ms=self.lateness.summary_ms() if self.lateness.count else None,
-                      recording=str(self.recorder.csv_path) if self.recorder else "",
+                      recording=str(self.record.writer.csv_path) if self.record else "",
                       message=self.message, operator=self.operator or "",
                       message_age=age if age > 0.0 else 0.0, load=load, stall=self.stall,
                       sensor_noise=self.sensor_noise, model=self.model_name,
                       open_loop=self.open_loop)
 
     # -- internals -------------------------------------------------------------------------
-    def _base(self) -> Reference:
-        """The mode's reference before the jog offset, at the mode's clock."""
+    def _base(self) -> tuple:
+        """The mode's base of the reference, as ``control_core.cycle.base_reference`` takes
+        it: (base, hold point, approach, table of the trajectory sampled at the run clock)."""
         if self.mode == Mode.APPROACH:
-            return self.approach.sample(self.approach.elapsed)
+            return APPROACH_BASE, self.hold_point, self.approach.state, _NO_TABLE
         if self.mode == Mode.RUNNING:
-            return self.trajectory.sample(self.run_time)
-        return Reference(p=self.hold_point.copy(), v=np.zeros(2), a=np.zeros(2))
+            now = self.trajectory.sample(self.run_time)
+            return TABLE_BASE, self.hold_point, _NO_APPROACH, np.array([[now.p, now.v, now.a]])
+        return HOLD_BASE, self.hold_point, _NO_APPROACH, _NO_TABLE
 
     def _reference(self) -> Reference:
-        """This cycle's reference: the base plus the jog, which moves by one cycle."""
-        offset, velocity = self.jog.step(self.dt)
-        base = self._base()
-        return Reference(p=base.p + offset, v=base.v + velocity, a=base.a)
+        """This cycle's reference: the jog moved by one cycle on top of the mode's base, by the
+        compiled cycle's own ``control_core.cycle.live_reference``."""
+        out = np.empty((3, 2))
+        base, hold, approach, table = self._base()
+        live_reference(base, hold, approach, table, 0, self.jog.state, self.jog.max_rate_m_s,
+                       self.dt, np.empty(2), out)
+        return Reference(p=out[0], v=out[1], a=out[2])
 
     def _reference_point(self) -> np.ndarray:
         """Where the reference is now (without advancing anything)."""
-        return np.asarray(self._base().p, dtype=float) + self.jog.offset
+        out = np.empty((3, 2))
+        base_reference(*self._base(), 0, out)
+        return out[0] + self.jog.offset
 
     def _advance(self) -> None:
         """Move the mode's clock by one cycle, and change mode where a phase ends."""
@@ -750,25 +751,22 @@ class ControlCore:
 
     def _begin_run(self) -> None:
         self.run_time = 0.0
-        self.run_started_at = None  # the first recorded frame's t
         self.controller.reset(self.settings.seed)  # every recorded run starts alike
         if self.recorder_factory is not None:
             self.runs_started += 1
             name = (f"{time.strftime('%Y%m%d-%H%M%S')}-{self.runs_started:03d}_"
                     f"{self.trajectory_name}_{self.controller_name}").replace("+", "-")
             sidecar = self._run_sidecar(self.run_request)
-            self.load_changes = []
-            self.run_lateness = LatenessHistogram()
             points = self.backbone_points
-            self.shape_rows = None if points is None else ShapeRows(points)
+            shape = None if points is None else ShapeRows(points)
             if points is not None:  # as an experiment's log on this plant says it
                 sidecar["shape"] = shape_sidecar(points)
             try:
-                self.recorder = self.recorder_factory(
-                    name, sidecar, LIVE_COLUMNS + (() if points is None else
-                                                   self.shape_rows.names))
+                self.record = _Record(self.recorder_factory(
+                    name, sidecar, LIVE_COLUMNS + (() if shape is None else shape.names)),
+                    shape, self.late_cycles)
             except (OSError, ValueError) as error:  # no run without its record
-                self._hold(self.approach.sample(self.approach.duration).p + self.jog.offset,
+                self._hold(self._reference_point(),  # (the approach's end)
                            f"run not started: cannot record it: {type(error).__name__}: "
                            f"{error}")
                 return
@@ -806,17 +804,18 @@ class ControlCore:
         """Close the run log, if a run is on, on its writer's thread (the loop never waits for
         the disk: ``_closed_logs`` says later how it went); what to add to the status message
         (nothing today: kept for the callers' messages)."""
-        if self.recorder is not None:
-            recorder, self.recorder = self.recorder, None
+        if self.record is not None:
+            record, self.record = self.record, None
             # (none measured where the loop does not pace itself: null, not a zero)
-            p50, p99, latest = (self.run_lateness.summary_ms() if self.run_lateness.count
+            lateness = record.lateness
+            p50, p99, latest = (lateness.summary_ms() if lateness.count
                                 else (None, None, None))
-            recorder.close(wait=False, ended=why, rows=recorder.rows_written,
-                           late_cycles=self.late_cycles - self.late_at_run_start,
-                           lateness_ms={"p50": p50, "p99": p99, "max": latest,
-                                        "cycles": self.run_lateness.count},
-                           load_changes=self.load_changes)
-            self.closing.append(recorder)
+            record.writer.close(wait=False, ended=why, rows=record.writer.rows_written,
+                                late_cycles=self.late_cycles - record.late_at_start,
+                                lateness_ms={"p50": p50, "p99": p99, "max": latest,
+                                             "cycles": lateness.count},
+                                load_changes=record.load_changes)
+            self.closing.append(record.writer)
         self.approach = None
         return ""
 
@@ -835,31 +834,86 @@ class ControlCore:
     def _minimum_tensions(self) -> np.ndarray:
         return np.full(4, self.robot.limits.pretension)
 
-    def _released(self) -> np.ndarray:
-        """This cycle's tensions of the emergency stop's ramp: the last command before it,
-        down to the pretension along a straight line over ``estop_ramp`` (never below either,
-        so never negative); the pretension once it is over."""
-        floor = self._minimum_tensions()
-        ramp = self.settings.estop_ramp
-        self.release_elapsed += self.dt  # the ramp is under way from its first cycle
-        remaining = max(0.0, 1.0 - self.release_elapsed / ramp) if ramp > 0.0 else 0.0
-        return floor + remaining * np.maximum(self.release_from - floor, 0.0)
-
     def _set(self, mode: Mode, message: str) -> None:
         self.mode = mode
         self.epoch += 1
         self._say(message)
 
     def _refuse(self, message: str) -> None:
+        """Say why a command is not carried out (the mode is kept)."""
         self._say(message)
 
     def _say(self, message: str) -> None:
-        self.message, self.status_changed = _bounded(message), True
-        self.said_wall = self.wall
+        """Say ``message`` in the next statuses (each said once: ``statuses``)."""
+        self.said.say(message, self.wall)
+        self.status_changed = True
+
+    @property
+    def message(self) -> str:
+        """The last message said: the status's (the process adds to the first one)."""
+        return self.said.last
+
+    @message.setter
+    def message(self, message: str) -> None:
+        self.said.last = message
+
+
+class _Record:
+    """The run log of the run under way (``writer``), its plant's own arm columns (``shape``,
+    MuJoCo's), and what its sidecar says when it closes: the tip loads switched during the
+    run, the lateness of its cycles and the late cycles since its first row."""
+
+    def __init__(self, writer: RunLogWriter, shape: ShapeRows | None, late_cycles: int) -> None:
+        self.writer, self.shape = writer, shape
+        self.load_changes: list[dict] = []
+        self.lateness = LatenessHistogram()
+        self.started_at: float | None = None  # the first row's frame t (the run's clock)
+        self.wall_start = math.nan  # ... and the process's clock then
+        self.late_at_start = late_cycles  # the core's late cycles then (set again at it)
+
+
+class _Said:
+    """What the core says: the last message (``last``, the status's), the wall time it was
+    said at (``wall``; NaN before the loop), and those said since the last statuses, each
+    once, in order, at most ``SAID_PER_STATUS`` and then their count."""
+
+    def __init__(self, first: str) -> None:
+        self.last, self.wall = first, math.nan
+        self.unsaid: list[str] = []
+        self.cut = 0  # messages beyond SAID_PER_STATUS since the last statuses
+
+    def say(self, message: str, wall: float) -> None:
+        self.last, self.wall = _bounded(message), wall
         if len(self.unsaid) < SAID_PER_STATUS:
-            self.unsaid.append(self.message)
+            self.unsaid.append(self.last)
         else:
-            self.unsaid_cut += 1
+            self.cut += 1
+
+    def take(self) -> list[str]:
+        """The messages said since the last ``take``, the count of those cut last."""
+        said, cut = self.unsaid, self.cut
+        self.unsaid, self.cut = [], 0
+        if cut:
+            said.append(f"{cut} more message{'s' if cut > 1 else ''} in the same cycle, not "
+                        f"shown; the last: {self.last}")
+        return said
+
+
+class _Release:
+    """The emergency stop's ramp: from the last command before it (``start``) down to the
+    pretension (``floor``) along a straight line over ``ramp`` s, never below either (so never
+    negative); the pretension once it is over. Made by the emergency stop, stepped by each
+    RELAXED cycle."""
+
+    def __init__(self, start: np.ndarray, floor: np.ndarray, ramp: float) -> None:
+        self.start, self.floor = np.array(start, dtype=float), np.array(floor, dtype=float)
+        self.ramp, self.elapsed = ramp, 0.0
+
+    def step(self, dt: float) -> np.ndarray:
+        """This cycle's tensions (the ramp is under way from its first cycle)."""
+        self.elapsed += dt
+        remaining = max(0.0, 1.0 - self.elapsed / self.ramp) if self.ramp > 0.0 else 0.0
+        return self.floor + remaining * np.maximum(self.start - self.floor, 0.0)
 
 
 class _Step(NamedTuple):
@@ -876,22 +930,7 @@ class _Step(NamedTuple):
 
 
 _NO_INSIDES = ((0.0, 0.0),) * 4
-
-
-class _Approach:
-    """A straight move from ``start`` to ``end`` with a smoothstep profile: zero velocity at
-    both ends and a peak tip speed of ``speed`` (at least 0.5 s)."""
-
-    def __init__(self, start: np.ndarray, end: np.ndarray, speed: float) -> None:
-        self.start, self.delta = np.asarray(start, float), np.asarray(end, float) - start
-        self.duration = max(1.5 * float(np.linalg.norm(self.delta)) / speed, 0.5)
-        self.elapsed = 0.0
-
-    def sample(self, t: float) -> Reference:
-        tau, T = min(max(t / self.duration, 0.0), 1.0), self.duration
-        return Reference(p=self.start + self.delta * (3 * tau ** 2 - 2 * tau ** 3),
-                         v=self.delta * (6 * tau - 6 * tau ** 2) / T,
-                         a=self.delta * (6 - 12 * tau) / T ** 2)
+_NO_APPROACH, _NO_TABLE = np.zeros(6), np.zeros((1, 3, 2))  # (a base that reads neither)
 
 
 def _floats(values: object) -> list[float]:
