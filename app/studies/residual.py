@@ -288,28 +288,12 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     complete, remainders = remainder(runs, _blocks(runs, FOLDS), per_run_after, alpha=alpha)
     if any(run.loads for run in runs):
         say("the declared loads, measured back")
-    # the first effect's interval is the single-effect fit's (the jackknife over the blocks);
-    # a later step's parameters come from the joint refit
-    first = None if search is None else next(
-        (c for c in attribution.candidates if c.effect == search.steps[0].effect), None)
     report = {
         "cut_short": [r.cut_short for r in recorded if r.cut_short]
         + [note for r in recorded for note in declared_loads(r)[1]],
         "declared_loads": [[{"from_s": t, "mass_kg": m} for t, m in d.loads] for d in runs],
         "declared_checks": [check.as_dict() for check in check_declared_loads(runs)],
-        "effect": attribution.effect if search is None else search.steps[0].effect,
-        "effects": [] if search is None else list(search.effects),
-        "steps": [] if search is None else [
-            {"effect": s.effect, "channel": s.channel, "parameters": s.parameters,
-             "held_out_gain": s.score, "p_value": s.p_value} for s in search.steps],
-        "stopped": None if search is None else search.stopped,
-        "significant": search is not None,
-        "parameters": {} if search is None else {
-            k: v for s in search.steps for k, v in
-            (s.parameters.items() if len(search.steps) == 1 else
-             {f"{s.effect}.{key}": value for key, value in s.parameters.items()}.items())},
-        "parameter_ci95": {} if first is None or len(search.steps) > 1 else {
-            k: list(v) for k, v in first.interval.items()},
+        **_answer(attribution, search),
         "before": {k: v["value"] for k, v in before_metrics.items()},
         "after": {k: v["value"] for k, v in after_metrics.items()},
         **_candidates(attribution, search),
@@ -335,14 +319,7 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     report["diagnostics_before"] = _diagnostics(before, runs)
     report["diagnostics_after"] = _diagnostics(after, runs)
     if search is not None:
-        model = search.robots[0]
-        limits = _bundled_limits(recorded[0])  # a run log declares no limits (CONVENTIONS.md)
-        if limits is None:
-            write_model_file(model, out / "model.toml")
-        else:
-            write_model_file(model.replace(limits=limits), out / "model.toml",
-                             limits_from=f"those of the bundled robot "
-                                         f"{recorded[0].sidecar['name']!r}, the run's")
+        _write_model(search.robots[0], recorded[0], out / "model.toml")
         report["model_file"] = "model.toml"
     if retrack_runs:
         if search is None:
@@ -355,6 +332,41 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     (out / "report.md").write_text(_markdown(report))
     _plot(attribution, runs, out)
     return report
+
+
+def _answer(attribution: Attribution, search: Search | None) -> dict:
+    """The report's answer: the effects the search found, in order, with their parameters."""
+    # the first effect's interval is the single-effect fit's (the jackknife over the blocks);
+    # a later step's parameters come from the joint refit
+    first = None if search is None else next(
+        (c for c in attribution.candidates if c.effect == search.steps[0].effect), None)
+    return {
+        "effect": attribution.effect if search is None else search.steps[0].effect,
+        "effects": [] if search is None else list(search.effects),
+        "steps": [] if search is None else [
+            {"effect": s.effect, "channel": s.channel, "parameters": s.parameters,
+             "held_out_gain": s.score, "p_value": s.p_value} for s in search.steps],
+        "stopped": None if search is None else search.stopped,
+        "significant": search is not None,
+        "parameters": {} if search is None else {
+            k: v for s in search.steps for k, v in
+            (s.parameters.items() if len(search.steps) == 1 else
+             {f"{s.effect}.{key}": value for key, value in s.parameters.items()}.items())},
+        "parameter_ci95": {} if first is None or len(search.steps) > 1 else {
+            k: list(v) for k, v in first.interval.items()},
+    }
+
+
+def _write_model(model: Robot, run: RecordedRun, path: Path) -> None:
+    """The corrected model file, with the limits of the bundled robot the run names where its
+    declared model is that robot's (a run log declares no limits: CONVENTIONS.md)."""
+    limits = _bundled_limits(run)
+    if limits is None:
+        write_model_file(model, path)
+    else:
+        write_model_file(model.replace(limits=limits), path,
+                         limits_from=f"those of the bundled robot {run.sidecar['name']!r}, "
+                                     "the run's")
 
 
 def _candidates(attribution: Attribution, search: Search | None) -> dict:
