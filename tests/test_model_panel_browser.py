@@ -1,7 +1,9 @@
-"""The console's Model tab in a real headless browser, on the MuJoCo arm (a plant nobody here
+"""The console's Model tab in a real headless browser. On the MuJoCo arm (a plant nobody here
 wrote, whose tip sits below the CC arc): the live health shows a kinematic residual beyond its
 noise band during a run, "Analyse run" gives an answer, "Use corrected model" and a second run
-show a lower tracking error, and the page's numbers are the run logs' own."""
+show a lower tracking error, and the page's numbers are the run logs' own. On the simulator: a
+foreign file chosen in the page is said to be one, and a 50 g load switched on during the run
+is named (``tip_payload``) and measured back as the declared load it is."""
 
 import re
 import subprocess
@@ -12,7 +14,7 @@ import pytest
 
 from app.records.runlog import read_run
 from processes import free_port, stop_with_children
-from test_console_browser import CHROMIUM, SCREENSHOTS, opened
+from test_console_browser import CHROMIUM, SCREENSHOTS, choose, opened
 
 playwright = pytest.importorskip("playwright.sync_api")
 pytest.importorskip("mujoco")
@@ -20,17 +22,45 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromiu
 NET = 600_000  # ms: safety nets on a busy 2-core machine, not budgets
 
 
-@pytest.fixture
-def console(tmp_path):
+def start_console(tmp_path, plant: str):
     port, bus = free_port(), f"tcp/127.0.0.1:{free_port()}"
     process = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "console", "--port", str(port), "--bus", bus,
-         "--plant", "mujoco", "--record", str(tmp_path / "runs"), "--name", "station-m"],
+         "--plant", plant, "--record", str(tmp_path / "runs"), "--name", f"station-{plant}"],
         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    return process, f"http://127.0.0.1:{port}", tmp_path / "runs"
+
+
+@pytest.fixture
+def console(tmp_path):
+    process, url, runs = start_console(tmp_path, "mujoco")
     try:
-        yield f"http://127.0.0.1:{port}", tmp_path / "runs"
+        yield url, runs
     finally:
         stop_with_children(process)
+
+
+@pytest.fixture
+def simulator_console(tmp_path):
+    process, url, runs = start_console(tmp_path, "rig")
+    try:
+        yield url, runs
+    finally:
+        stop_with_children(process)
+
+
+def in_control(browser, url):
+    page = browser.new_page(viewport={"width": 1600, "height": 1000})
+    opened(page, url)
+    page.get_by_text(re.compile(r"^IDLE - ")).first.wait_for(timeout=NET)
+    page.get_by_role("button", name="Take control").click(timeout=NET)
+    page.get_by_text("you are in control").wait_for(timeout=NET)
+    return page
+
+
+def launch(p):
+    return p.chromium.launch(executable_path=CHROMIUM, args=[
+        "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
 
 
 def run_once(page) -> None:
@@ -48,14 +78,9 @@ def log_rmse_mm(path) -> float:
 def test_the_model_tab_closes_the_loop_on_the_mujoco_arm(console):
     url, runs = console
     with playwright.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=[
-            "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        browser = launch(p)
         try:
-            page = browser.new_page(viewport={"width": 1600, "height": 1000})
-            opened(page, url)
-            page.get_by_text(re.compile(r"^IDLE - ")).first.wait_for(timeout=NET)
-            page.get_by_role("button", name="Take control").click(timeout=NET)
-            page.get_by_text("you are in control").wait_for(timeout=NET)
+            page = in_control(browser, url)
             page.get_by_label("Period (s)").fill("8")
             page.get_by_label("Cycles").fill("1")
             page.get_by_role("tab", name="Model").click(timeout=NET)
@@ -91,3 +116,48 @@ def test_the_model_tab_closes_the_loop_on_the_mujoco_arm(console):
     # the page's figures are the run logs' (to their two decimals; a state the bus dropped
     # moves the page's by far less)
     assert (before, after) == pytest.approx((log_rmse_mm(first), log_rmse_mm(second)), abs=0.02)
+
+
+def test_a_foreign_file_is_said_and_a_declared_load_measured_back(simulator_console):
+    url, runs = simulator_console
+    with playwright.sync_playwright() as p:
+        browser = launch(p)
+        try:
+            page = in_control(browser, url)
+            # a run long enough for the load's switch to land in it on a busy machine
+            page.get_by_label("Period (s)").fill("8")
+            page.get_by_label("Cycles").fill("4")
+            choose(page, "Tip load", "50 g")
+            page.get_by_role("tab", name="Model").click(timeout=NET)
+            page.get_by_role("button", name="Start").click(timeout=NET)
+            page.get_by_text(re.compile(r"^RUNNING - ")).first.wait_for(timeout=NET)
+            page.get_by_role("button", name="Apply load").click(timeout=NET)
+            page.get_by_text("in force: 50 g (constant)").wait_for(timeout=NET)
+            # the health's model has the load in force: the force residual stays in its band
+            page.get_by_text(re.compile(r"model health.*: model consistent")).first.wait_for(
+                timeout=NET)
+            page.get_by_text(re.compile(r"^HOLD - ")).first.wait_for(timeout=NET)
+            (recorded,) = runs.glob("*.csv")
+            assert read_run(recorded).sidecar["load_changes"], "the load missed the run"
+            # a file of somebody else's, newest in the folder: the page says what is wrong
+            (runs / "foreign.csv").write_text("time,value\n0.0,1.0\n")
+            (runs / "foreign.json").write_text('{"format": "other/2"}')
+            page.get_by_role("button", name="Refresh the list").click(timeout=NET)
+            playwright.expect(page.get_by_label("Run", exact=True)).to_have_value(
+                "foreign.csv", timeout=NET)
+            page.get_by_role("button", name="Analyse run").click(timeout=NET)
+            failed = page.get_by_text(re.compile(r"analysis failed.*foreign"))
+            failed.first.wait_for(timeout=NET)
+            said = failed.first.inner_text()
+            page.screenshot(path=str(SCREENSHOTS / "model-foreign.png"), full_page=True)
+            # nothing broke: the run itself is analysed next, its load named and measured back
+            choose(page, "Run", recorded.name)
+            page.get_by_role("button", name="Analyse run").click(timeout=NET)
+            back = page.get_by_text(re.compile(r"tip_payload.*declared \(50 g switched on"))
+            back.first.wait_for(timeout=NET)
+            measured = back.first.inner_text()
+            page.screenshot(path=str(SCREENSHOTS / "model-declared-load.png"), full_page=True)
+        finally:
+            browser.close()
+    assert "'other/2' is not 'tdcr-run/1'" in said and len(said) < 800, said
+    assert "confirmed" in measured, measured

@@ -18,6 +18,7 @@ model" (closing the loop in the operator's hands).
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import threading
 import time
@@ -134,9 +135,9 @@ class ModelPanel:
             return
         noise = (None if status.sensor_noise is None
                  else SensorNoise(tracker=status.sensor_noise[0], tension=status.sensor_noise[1]))
-        health = assess(self.console.robot, rows[:, T], rows[:, Q], rows[:, TENSIONS],
-                        rows[:, TIP], noise)
-        text = f"**model health** (last {HEALTH_WINDOW_S:g} s): {health.verdict}"
+        robot, unmodelled = _with_load(self.console.robot, status)
+        health = assess(robot, rows[:, T], rows[:, Q], rows[:, TENSIONS], rows[:, TIP], noise)
+        text = f"**model health** (last {HEALTH_WINDOW_S:g} s): {health.verdict}{unmodelled}"
         if self.verdict.content != text:
             self.verdict.content = text
         for plot, channel, scale in ((self.kinematic_plot, health.kinematic, 1e3),
@@ -242,6 +243,20 @@ class ModelPanel:
         self._thread.join(timeout=2.0)
         if self._job is not None:
             self._job.stop()
+
+
+def _with_load(robot, status: Status):
+    """The declared model with the tip load in force (an operator's switch is declared, as the
+    run log records it), and what the verdict adds where the load cannot be modelled: a
+    pulley's string pulls toward a point the status does not give."""
+    load = status.load
+    if load is None or load.grams <= 0.0:
+        return robot, ""
+    if load.mode != "constant":
+        return robot, f" (a {load.grams:g} g {load.mode} load is on and not in the model)"
+    effects = dataclasses.replace(robot.effects,
+                                  tip_payload=robot.effects.tip_payload + load.grams * 1e-3)
+    return robot.replace(effects=effects), ""
 
 
 def _band_series(label: str) -> tuple[dict, ...]:
