@@ -5,7 +5,7 @@ holding while that run's residual analysis runs as the console runs it
 (``app.console.analysis.AnalysisJob``: ``tdcr residual`` in a process of its own at nice +10).
 Prints both, the analysis's wall time and the load average. Everything is stopped by PID.
 
-    python bench/analysis_load.py [--rate 60] [--hogs N]
+    python bench/analysis_load.py [--rate 60] [--hogs N] [--nice N]
 
 The figures docs quote (docs/live-timing.md, "The analysis beside the loop").
 """
@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from processes import start_core, stop  # noqa: E402
 from test_faults import Operator  # noqa: E402
 
-from app.console.analysis import AnalysisJob  # noqa: E402
+from app.console.analysis import NICE, AnalysisJob  # noqa: E402
 from app.wire.messages import Mode, Start  # noqa: E402
 
 HOG = "while True: pass"
@@ -43,6 +43,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rate", type=float, default=60.0)
     parser.add_argument("--hogs", type=int, default=0)
+    parser.add_argument("--nice", type=int, default=NICE, help="the analysis's (the console's: "
+                        f"{NICE})")
     args = parser.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="tdcr-analysis-load-"))
     hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(args.hogs)]
@@ -55,12 +57,12 @@ def main() -> None:
         operator.wait(lambda: operator.statuses[-1].mode == Mode.RUNNING, "the run")
         operator.wait(lambda: operator.statuses[-1].mode == Mode.HOLD, "its end")
         (run,) = (folder / "runs").glob("*.csv")
-        job = AnalysisJob(run, folder / "analysis")
+        job = AnalysisJob(run, folder / "analysis", nice=args.nice)
         job.start()
         with_analysis, took = missed_over(operator, None, lambda: job.snapshot().running)
         without, _ = missed_over(operator, took)
         answer = job.snapshot()
-        print(f"core at {args.rate:g} Hz, {args.hogs} hogs; the analysis of a "
+        print(f"core at {args.rate:g} Hz, {args.hogs} hogs; the analysis (nice {args.nice:+d}) of a "
               f"{run.stat().st_size / 1e6:.1f} MB run took {took:.1f} s "
               f"({'answer ' + str(answer.report['effect']) if answer.report else answer.error})")
         print(f"missed periods: {with_analysis} while it ran, {without} over as long without "

@@ -48,6 +48,21 @@ def test_bundled_rig_file_reads_in_si():
     assert rig.ads.setpoints == "GVL_Tdcr.aSetpoint"
     np.testing.assert_array_equal(rig.tracker.registration, np.eye(4))
     assert rig.tracker.rom_file.endswith("rigs/tip-tool.rom")  # beside the rig file
+    # the noise the model health's bands come from, in SI
+    assert (rig.tracker.noise, rig.scaling.force_noise) == pytest.approx((0.25e-3, 0.05))
+
+
+def test_a_rig_states_its_noise_only_where_its_file_does():
+    def stated(rig):
+        return RigDriver(rig, ROBOT, lambda: None, lambda: None).stated_noise()
+
+    rig = rig_spec()
+    assert stated(rig) == pytest.approx((0.25e-3, 0.05))  # the file's tracker and load cells
+    unstated = replace(rig, tracker=replace(rig.tracker, noise=None))
+    assert stated(unstated) is None  # a tracker whose noise is unstated: no band at all
+    assert stated(replace(unstated, tracker=replace(unstated.tracker, kind="none"))) == (
+        0.0, 0.05)  # no tracker: the load cells' alone
+    assert stated(replace(rig, scaling=replace(rig.scaling, force_noise=None))) is None
 
 
 @pytest.mark.parametrize("old, new, key", [
@@ -66,6 +81,8 @@ def test_bundled_rig_file_reads_in_si():
     ('2 = "amplifier fault"', 'x = "amplifier fault"', "ads.fault_codes.x"),
     ('follow_time = "0.25 s"', 'follow_time = "0.03 s"', "safety.follow_time"),  # < 2 cycles
     ('follow_tolerance = "1 N"', 'follow_tolerance = "30 N"', "safety.follow_tolerance"),
+    ('noise = "0.25 mm"', 'noise = "25 mm"', "tracker.noise"),
+    ('force_noise = "0.05 N"', 'force_noise = "-1 N"', "scaling.force_noise"),
     ('marker_error_max = "1 mm"', 'marker_error_max = "0 mm"', "tracker.marker_error_max"),
 ])
 def test_a_malformed_rig_file_is_refused_naming_the_key(tmp_path, old, new, key):

@@ -245,6 +245,43 @@ def soft_plc(tmp_path):
         stop(process)
 
 
+def _analysed_and_corrected_on_the_rig(path, tmp_path, send, statuses, states, core):
+    """Issue 23 on ``--rig``: the run analysed as the console's Model tab does it (no tracker:
+    the force channel only), then a corrected model sent to the core, in force for the next
+    run, whose log says so. The soft PLC's arm has a backbone damping the model does not
+    declare (``ARM_DAMPING``) and acts a PLC cycle or two late; on one circle the analysis does
+    not tell the two apart (``unexplained``, both named as qualifying), so the model sent is
+    the one with the PLC's damping the test knows."""
+    from app.console.analysis import AnalysisJob
+    from app.records.runlog import read_run
+    from app.wire.messages import Start, UseModel
+    from drivers.rig.soft_plc import ARM_DAMPING
+
+    job = AnalysisJob(path, tmp_path / "analysis")
+    job.start()
+    try:
+        wait_for(lambda: not job.snapshot().running, timeout=900.0, what="the analysis")
+    finally:
+        job.stop()
+    answer = job.snapshot()
+    assert answer.error is None and answer.report["remainder"]["kinematic"]["has_skill"] is False
+    qualified = {c["effect"] for c in answer.report["candidates"] if c["qualifies"]}
+    assert "backbone_damping" in qualified, answer.report["candidates"]
+    name = "soft-plc-damped"
+    send(UseModel(name=name, effects={"backbone_damping": float(ARM_DAMPING)}))
+    wait_for(lambda: statuses and statuses[-1].model == name, timeout=60.0,
+             what="the corrected model in force", process=core)
+    wait_for(lambda: (send(Start(controller="AFSMC-RA", trajectory="circle", period=6.0,
+                                 cycles=1)),
+                      states[-1].mode not in (Mode.IDLE, Mode.HOLD))[1], timeout=60.0,
+             what="the second start", process=core)
+    wait_for(lambda: states[-1].mode == Mode.HOLD, timeout=300.0, what="the second run's end",
+             process=core)
+    second = max((tmp_path / "runs").glob("*.csv"))
+    assert second != path and read_run(second).sidecar["model"] == name
+    assert read_run(second).robot.effects.backbone_damping == ARM_DAMPING
+
+
 def test_a_run_through_the_soft_plc_tracks_and_a_killed_core_trips_its_watchdog(soft_plc,
                                                                                 tmp_path):
     from app.wire.messages import Start, State
@@ -285,6 +322,7 @@ def test_a_run_through_the_soft_plc_tracks_and_a_killed_core_trips_its_watchdog(
         # tracked, over real ADS: about 1.1 mm on the 10 s circle, idle or with both cores busy
         # (the 6 s circle erred 1.8-2.0 mm, at the bound even on an idle machine)
         assert len(run) > 60 * 10 and error < 2e-3, error
+        _analysed_and_corrected_on_the_rig(path, tmp_path, send, statuses, states, core)
         core.kill()  # no close, no last write: only the PLC's watchdog is left
         core.wait(timeout=10)
         plc = AdsActuators(load_rig("soft-plc").ads)

@@ -45,8 +45,8 @@ def recorded_runs(folder: Path, limit: int = 50) -> list[Path]:
 class AnalysisJob:
     """One run's analysis (``tdcr residual``) into ``out``."""
 
-    def __init__(self, run: Path, out: Path) -> None:
-        self.run, self.out = Path(run), Path(out)
+    def __init__(self, run: Path, out: Path, *, nice: int = NICE) -> None:
+        self.run, self.out, self.nice = Path(run), Path(out), nice
         self._lines: collections.deque[str] = collections.deque(maxlen=LINES_KEPT)
         self._process: subprocess.Popen | None = None
         self._reader: threading.Thread | None = None
@@ -56,7 +56,7 @@ class AnalysisJob:
         self._process = subprocess.Popen(
             [sys.executable, "-m", "app.cli", "residual", str(self.run), "--out", str(self.out)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            text=True, errors="replace", preexec_fn=_lower_priority)
+            text=True, errors="replace", preexec_fn=lambda: os.nice(self.nice))
         self._reader = threading.Thread(target=self._read, name="analysis-output", daemon=True)
         self._reader.start()
 
@@ -94,6 +94,3 @@ class AnalysisJob:
         self._process.stdout.close()
         self._process.wait()
 
-
-def _lower_priority() -> None:  # in the analysis's process, before it runs
-    os.nice(NICE)

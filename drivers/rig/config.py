@@ -48,6 +48,7 @@ class Scaling:
     force_offset: tuple[float, float, float, float]  # raw units at zero tension (the tare)
     force_floor: float  # N: a reading below -force_floor is a broken cell, not noise
     taut_tension: float  # N: a drive whose tendon carries this much follows the tendon
+    force_noise: float | None  # N RMS of a load cell at rest (its data sheet); None: unstated
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,7 @@ class TrackerSettings:
     registration: np.ndarray  # 4x4 rigid transform, tracker frame -> base frame, metres
     tool_tip: np.ndarray  # m, the tip point in the tool's frame (a pivot calibration)
     marker_error_max: float  # m: a pose whose marker fit errs more (RMS) is no sample
+    noise: float | None  # m RMS per axis of the tracked tip (its data sheet); None: unstated
 
 
 @dataclass(frozen=True)
@@ -113,6 +115,8 @@ SCALING_SCHEMA = {
     "force_offset": Field(kind="vector", length=4, lo=-1e9, hi=1e9, default=(0.0,) * 4),
     "force_floor": Field("force", lo=0.0, hi=100.0, default=1.0),
     "taut_tension": Field("force", lo=0.0, hi=50.0, default=0.2),
+    "force_noise": Field("force", lo=0.0, hi=10.0, default=None,
+                         doc="a load cell's RMS noise (the model health's band)"),
 }
 TRACKER_SCHEMA = {
     "kind": Field(kind="str", choices=("polaris", "none")),
@@ -121,6 +125,8 @@ TRACKER_SCHEMA = {
     "tool_tip": Field("length", kind="vector", length=3, lo=-1.0, hi=1.0, default=(0.0,) * 3),
     "marker_error_max": positive("length", hi=0.01, default=1e-3,
                                  doc="the tracker's RMS error of the tool's marker fit"),
+    "noise": Field("length", lo=0.0, hi=0.01, default=None,
+                   doc="the tracked tip's RMS noise per axis (the model health's band)"),
 }
 REGISTRATION_SCHEMA = {
     "rotation": Field(kind="vector", length=9, lo=-1.0, hi=1.0),
@@ -199,7 +205,8 @@ def load_rig(name_or_path: str | os.PathLike[str]) -> RigSpec:
         tracker=TrackerSettings(kind=tracker["kind"], serial_port=tracker["serial_port"],
                                 rom_file=rom, registration=transform,
                                 tool_tip=np.array(tracker["tool_tip"]),
-                                marker_error_max=tracker["marker_error_max"]),
+                                marker_error_max=tracker["marker_error_max"],
+                                noise=tracker["noise"]),
         safety=Safety(**safety))
 
 

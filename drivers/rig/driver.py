@@ -121,6 +121,14 @@ class RigDriver(Driver):
 
     # -- the contract ----------------------------------------------------------------------
 
+    def stated_noise(self) -> tuple[float, float] | None:
+        """The rig file's stated noise (``tracker.noise``, ``scaling.force_noise``): both
+        stated, or a load cell's where the rig has no tracker; None otherwise."""
+        tracker, cells = self.rig.tracker, self.rig.scaling.force_noise
+        if cells is None or (tracker.kind != "none" and tracker.noise is None):
+            return None
+        return (0.0 if tracker.noise is None else tracker.noise, cells)
+
     def reset(self, seed: int | None = None) -> SensorFrame:
         try:
             return self._reset()
