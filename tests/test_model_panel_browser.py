@@ -63,6 +63,14 @@ def launch(p):
         "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
 
 
+def start_on_the_model_tab(page, *, period: float, cycles: int) -> None:
+    page.get_by_label("Period (s)").fill(f"{period:g}")
+    page.get_by_label("Cycles").fill(str(cycles))
+    page.get_by_role("tab", name="Model").click(timeout=NET)
+    page.get_by_role("button", name="Start").click(timeout=NET)
+    page.get_by_text(re.compile(r"^RUNNING - ")).first.wait_for(timeout=NET)
+
+
 def run_once(page) -> None:
     page.get_by_role("button", name="Start").click(timeout=NET)
     page.get_by_text(re.compile(r"^RUNNING - ")).first.wait_for(timeout=NET)
@@ -81,11 +89,7 @@ def test_the_model_tab_closes_the_loop_on_the_mujoco_arm(console):
         browser = launch(p)
         try:
             page = in_control(browser, url)
-            page.get_by_label("Period (s)").fill("8")
-            page.get_by_label("Cycles").fill("1")
-            page.get_by_role("tab", name="Model").click(timeout=NET)
-            page.get_by_role("button", name="Start").click(timeout=NET)
-            page.get_by_text(re.compile(r"^RUNNING - ")).first.wait_for(timeout=NET)
+            start_on_the_model_tab(page, period=8, cycles=1)
             # the tip below the arc, seen live: a steady kinematic residual beyond the noise
             page.get_by_text(re.compile(r"kinematic residual \d\.\d\d mm, steady: beyond noise")
                              ).first.wait_for(timeout=NET)
@@ -124,13 +128,9 @@ def test_a_foreign_file_is_said_and_a_declared_load_measured_back(simulator_cons
         browser = launch(p)
         try:
             page = in_control(browser, url)
+            choose(page, "Tip load", "50 g")  # (applied once the run is on)
             # a run long enough for the load's switch to land in it on a busy machine
-            page.get_by_label("Period (s)").fill("8")
-            page.get_by_label("Cycles").fill("4")
-            choose(page, "Tip load", "50 g")
-            page.get_by_role("tab", name="Model").click(timeout=NET)
-            page.get_by_role("button", name="Start").click(timeout=NET)
-            page.get_by_text(re.compile(r"^RUNNING - ")).first.wait_for(timeout=NET)
+            start_on_the_model_tab(page, period=6, cycles=3)
             page.get_by_role("button", name="Apply load").click(timeout=NET)
             page.get_by_text("in force: 50 g (constant)").wait_for(timeout=NET)
             # the health's model has the load in force: the force residual stays in its band
