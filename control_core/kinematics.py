@@ -207,6 +207,13 @@ def tip_position(robot: Robot, q: np.ndarray) -> np.ndarray:
     return point_position(robot, tip_point(robot), q)[:2]
 
 
+def tip_positions(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """``tip_position`` of every row of ``q`` (n, 2) at once: (n, 2), compiled."""
+    point = tip_point(robot)
+    table = np.array([[point.lam, point.aC, point.aS, point.bS, point.bCo]])
+    return _positions(table, robot.R, np.ascontiguousarray(q, dtype=float).reshape(-1, 2))[:, 0, :2]
+
+
 def tip_position_3d(robot: Robot, q: np.ndarray) -> np.ndarray:
     """The tip [x, y, z] (m); z follows from x, y and is given where a 3-D point is needed."""
     return point_position(robot, tip_point(robot), q)

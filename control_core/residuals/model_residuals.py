@@ -43,7 +43,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from control_core import physics
 from control_core.dynamics import model_terms
-from control_core.kinematics import point_profiles, tip_point
+from control_core.kinematics import tip_positions
 from control_core.robot import ModelEffects, Robot
 
 from .friction_path import SUBSTEPS, friction_path, row_slopes, substep_count
@@ -265,13 +265,7 @@ def differentiator_bandwidth(window_s: float, dt: float, polyorder: int = 3,
 def _tips(robot: Robot, q: Array) -> Array:
     """Eq. (2) row by row: p = -(q / R) a(w), a = L Cq(w) + H S(w), w = |q|^2 / R^2; plus the
     declared tip offset (the arm's shape beyond the arc), if any."""
-    point = tip_point(robot)
-    out = np.empty((q.shape[0], 2))
-    R = robot.R
-    for k, (q1, q2) in enumerate(q.tolist()):
-        a = point_profiles(point.lam, point.aC, point.aS, point.bS, point.bCo,
-                           (q1 * q1 + q2 * q2) / (R * R))[0]
-        out[k, 0], out[k, 1] = -q1 / R * a, -q2 / R * a
+    out = tip_positions(robot, q)
     effects = _effects(robot)
     if effects.tip_offset_x or effects.tip_offset_y:
         out += (effects.tip_offset_x, effects.tip_offset_y)
