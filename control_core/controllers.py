@@ -108,15 +108,16 @@ class SlidingModeController(Controller):
         unit = GaussianSets.uniform(-1.0, 1.0, 2)
         self._no_friction = FuzzyFriction(unit, unit, gamma=np.ones(2), initial=np.zeros((2, 16)))
         self._no_switching = FuzzySwitching(unit, phi=np.ones(2), initial=np.zeros((2, 2)))
+        self._use_friction, self._use_switching = friction, switching
+        # AFSMC-RA: W_hat's slope bounded by the control rate (control_core.rate_aware)
+        self.slope_bound = switching_slope_bound(robot, params) if rate_aware else math.inf
         # AFSMC-RA: Eq. (10) with the bounded integral of control_core.outer_integral
         oi = params.outer_integral
         integral = rate_aware and oi.enabled
         self.outer_loop = OuterLoop(robot, params.outer_kp,
-                                    integral_gain(params) if integral else 0.0,
+                                    integral_gain(robot, params, self.slope_bound)
+                                    if integral else 0.0,
                                     oi.bound if integral else 0.0)
-        self._use_friction, self._use_switching = friction, switching
-        # AFSMC-RA: W_hat's slope bounded by the control rate (control_core.rate_aware)
-        self.slope_bound = switching_slope_bound(robot, params) if rate_aware else math.inf
         self.friction: FuzzyFriction | None = None
         self.switching_fuzzy: FuzzySwitching | None = None
         self.reset(seed)

@@ -60,6 +60,12 @@ def lightest_mass(robot: Robot) -> float:
                      for q in _stroke_grid(robot)))
 
 
+def heaviest_mass(robot: Robot) -> float:
+    """m_max: the largest eigenvalue of M(q) (kg, in tendon space) over the stroke box."""
+    return float(max(np.linalg.eigvalsh(mass_matrix(robot, q)).max()
+                     for q in _stroke_grid(robot)))
+
+
 def stiffest_static(robot: Robot, step: float = 1e-6) -> float:
     """k_max: the largest eigenvalue of the symmetric part of dN/dq (N/m; the backbone's
     stiffness and gravity's) over the stroke box, by central differences."""

@@ -9,8 +9,10 @@ import pytest
 
 from app.loop.headless import run_closed_loop
 from control_core import load_controller, load_robot, load_trajectory, make_controller
-from control_core.outer_integral import (delay_margin, gain_limit, integral_gain, loop_matrix,
-                                         spectral_radius)
+from control_core.dynamics import mass_matrix
+from control_core.outer_integral import (delay_margin, gain_limit, inner_loop_rate, integral_gain,
+                                         loop_matrix, spectral_radius)
+from control_core.rate_aware import heaviest_mass, switching_slope_bound
 from control_core.reference import JointReference, OuterLoop, joint_reference
 from control_core.trajectories import Reference
 from drivers.simulator import Simulator, load_plant
@@ -62,9 +64,9 @@ def test_the_gain_limit_is_where_the_model_turns_unstable(kp, gamma, rate):
     assert spectral_radius(kp, 1.02 * limit, gamma, dt) > 1.0
 
 
-def test_the_bundled_gain_has_its_stated_margins_at_60_hz(params):
+def test_the_bundled_gain_has_its_stated_margins_at_60_hz(robot, params):
     dt = 1 / params.rate
-    ki = integral_gain(params)
+    ki = integral_gain(robot, params)
     assert ki == pytest.approx((1 + params.outer_kp) * 20.0 / 10.0)  # k_i = 3 1/s
     assert gain_limit(params.outer_kp, dt) / ki == pytest.approx(30.0)
     assert spectral_radius(params.outer_kp, ki, 20.0, dt) < 1.0
@@ -72,6 +74,56 @@ def test_the_bundled_gain_has_its_stated_margins_at_60_hz(params):
     assert spectral_radius(params.outer_kp, ki, 20.0, dt, margin) < 1.0
     assert spectral_radius(params.outer_kp, ki, 20.0, dt, margin + 1) >= 1.0
     assert margin >= 10  # 1/6 s of tracker latency and unmodelled inner-loop lag, at least
+
+
+def test_m_max_is_the_heaviest_direction_over_the_stroke():
+    """heaviest_mass is M(q)'s largest eigenvalue over the stroke box: a value M reaches (a
+    finer grid through the same points reaches it) and one that a finer grid and random
+    points exceed by no more than 0.1 %."""
+    robot = load_robot("long-arm")
+    m_max = heaviest_mass(robot)
+    stroke = robot.limits.stroke
+    rng = np.random.default_rng(22)
+    axis = np.linspace(-stroke, stroke, 41)  # holds the 9-point grid's points
+    points = [np.array([a, b]) for a in axis for b in axis]
+    points += list(rng.uniform(-stroke, stroke, size=(200, 2)))
+    seen = [float(np.linalg.eigvalsh(mass_matrix(robot, q)).max()) for q in points]
+    assert m_max <= max(seen) <= m_max * (1 + 1e-3)
+
+
+# every bundled set at the suite's and the design's rates (the experiment set at 30 Hz: refused)
+SET_RATES = [(name, rate) for name in ("experiment", "simulation", "long-arm")
+             for rate in (30.0, 60.0, 120.0, 250.0) if (name, rate) != ("experiment", 30.0)]
+
+
+@pytest.mark.parametrize("name, rate", SET_RATES)
+def test_the_gain_separates_from_the_slower_inner_pole(name, rate):
+    """k_i = (1 + k_p) min(gamma, (K + S) / m_max) / separation, computed here from its parts;
+    where gamma is the slower pole it is the rule on gamma alone to the last bit (those runs
+    are the old runs), and the model's loop at the slower pole keeps a delay margin."""
+    robot, params = load_robot(name), replace(load_controller(name), rate=rate)
+    kp, gamma, sep = params.outer_kp, float(min(params.gamma)), params.outer_integral.separation
+    reaching = (float(min(params.K)) + switching_slope_bound(robot, params)) / heaviest_mass(robot)
+    ki = integral_gain(robot, params)
+    on_gamma = (1.0 + kp) * gamma / sep
+    if reaching >= gamma:
+        assert ki == on_gamma  # bit for bit
+    else:
+        assert ki == pytest.approx((1.0 + kp) * reaching / sep, rel=1e-12)
+        assert ki < on_gamma
+    omega = inner_loop_rate(robot, params)
+    assert omega == min(gamma, reaching)
+    assert (1.0 + kp) / ki == pytest.approx(sep / omega)  # the time constant: sep / omega
+    assert delay_margin(kp, ki, omega, 1.0 / rate, most=2000) * (1.0 / rate) >= 0.5
+    assert make_controller("AFSMC-RA", robot, params).outer_loop.ki == ki
+
+
+def test_the_rule_lowers_the_gain_where_the_held_out_suite_found_the_loss():
+    """Long-arm at 30 Hz (docs/held-out.md: the integral cost 3.2-3.8 mm there): the reaching
+    pole is far below gamma, and the gain follows it."""
+    robot, params = load_robot("long-arm"), replace(load_controller("long-arm"), rate=30.0)
+    assert inner_loop_rate(robot, params) < 0.1 * float(min(params.gamma))
+    assert integral_gain(robot, params) < 0.1 * (1.0 + params.outer_kp) * 20.0 / 10.0
 
 
 def test_the_integral_is_bounded_frozen_without_a_sample_and_when_clamped(robot):
@@ -192,7 +244,8 @@ def test_turned_off_afsmc_ra_is_the_proportional_loop_bit_for_bit(robot, params,
 
 
 def test_only_afsmc_ra_has_the_integral(robot, params):
-    assert make_controller("AFSMC-RA", robot, params).outer_loop.ki == integral_gain(params)
+    assert make_controller("AFSMC-RA", robot, params).outer_loop.ki == integral_gain(robot,
+                                                                                      params)
     for kind in ("SMC", "AFSMC", "SMC+Fuzzy_f", "SMC+Fuzzy_s"):
         assert make_controller(kind, robot, params).outer_loop.ki == 0.0
 
