@@ -28,6 +28,27 @@ case (AFSMC-RA's rate rule at a rate too low for the robot) or a run that fails 
 such, never dropped.
 
     python experiments/held_out_suite.py [--out out/held-out] [--jobs N] [--blocks rig mujoco long]
+
+The changed gain rule on fresh seeds (block ``gain-rule``, written and committed before it ran;
+docs/held-out.md). After the run above the outer-loop integral's gain rule was changed, from
+k_i = (1 + k_p) gamma / 10 to k_i = (1 + k_p) min(gamma, (K + S) / m_max) / 10
+(control_core/outer_integral.py), because of losses the run showed. It is evaluated again:
+
+* Conditions: every condition of the suite above in which the new rule gives a different k_i
+  from the old one (``changed_conditions``, asserted against the block's cases before any run):
+  the rig plant at 30 Hz on the simulation and long-arm robots, on all three paths. In every
+  other condition k_i is the same number to the last bit (tests/test_outer_integral.py), and
+  nothing else changed, so those runs are the old runs; the experiment robot at 30 Hz is still
+  refused.
+* Seeds 9011-9020 (fresh: neither the design nor the suite's run used them), the random path
+  drawn from each seed as above.
+* Controllers, paired by seed: AFSMC-RA (the new rule), AFSMC-RA with the integral off, the
+  paper's AFSMC, SMC, and AFSMC-RA with the old rule's k_i (``AFSMC-RA/gamma-rule``), so that
+  the change itself is measured paired by seed.
+* Reported as it comes out: mean and 95 % interval over the seeds, AFSMC-RA's paired
+  differences to each, every loss and refusal.
+
+    python experiments/held_out_suite.py --blocks gain-rule --out out/held-out-gain-rule
 """
 
 from __future__ import annotations
@@ -48,6 +69,8 @@ ROBOTS = ("experiment", "simulation", "long-arm")
 PATHS = ("figure8", "spiral", "random")
 RATES = (30.0, 120.0, 250.0)
 CONTROLLERS = ("AFSMC-RA", "AFSMC-RA/no-integral", "AFSMC", "SMC")
+FRESH_SEEDS = tuple(range(9011, 9021))  # the changed gain rule's re-evaluation
+GAIN_RULE_CONTROLLERS = CONTROLLERS + ("AFSMC-RA/gamma-rule",)
 SCALE = 0.070  # m: the paper's circle radius, the paths' size
 SPEED = 0.020  # m/s along the path (the paper's 21-22 mm/s)
 LEAD_IN = 3.0  # s
@@ -79,6 +102,10 @@ def cases(blocks: tuple[str, ...]) -> list[Case]:
         out += [Case("long", robot, "rig", "figure8", LONG_RATE, controller, seed, LONG_CYCLES)
                 for robot in ("experiment", "long-arm") for seed in SEEDS
                 for controller in ("AFSMC-RA", "AFSMC-RA/no-integral", "AFSMC")]
+    if "gain-rule" in blocks:
+        out += [Case("gain-rule", robot, "rig", path, rate, controller, seed)
+                for robot, rate in GAIN_RULE_CONDITIONS for path in PATHS
+                for seed in FRESH_SEEDS for controller in GAIN_RULE_CONTROLLERS]
     if "mujoco" in blocks:  # last: the slowest (a cut run keeps the rest)
         conditions = [(robot, path, 120.0) for robot in ROBOTS for path in PATHS]
         conditions += [("experiment", "figure8", rate) for rate in (30.0, 250.0)]
@@ -86,6 +113,37 @@ def cases(blocks: tuple[str, ...]) -> list[Case]:
                 for robot, path, rate in conditions for seed in SEEDS
                 for controller in CONTROLLERS]
     return out
+
+
+# the (robot, rate) pairs of the suite where the changed rule changes k_i (checked by
+# ``changed_conditions`` before a run of the block)
+GAIN_RULE_CONDITIONS = (("simulation", 30.0), ("long-arm", 30.0))
+
+
+def gamma_rule_gain(params) -> float:
+    """The outer-loop integral's gain as the rule before the change gave it: (1 + k_p) gamma /
+    separation."""
+    return (1.0 + params.outer_kp) * float(np.min(params.gamma)) / params.outer_integral.separation
+
+
+def changed_conditions() -> set[tuple[str, float]]:
+    """Every (robot, rate) of the suite's cases (rig, long and MuJoCo blocks) where AFSMC-RA's
+    k_i under the current rule differs from ``gamma_rule_gain``; a refused pair is left out."""
+    from control_core import load_controller, load_robot
+    from control_core.outer_integral import integral_gain
+
+    pairs = {(c.robot, c.rate) for c in cases(("rig", "long", "mujoco"))}
+    changed = set()
+    for robot_name, rate in sorted(pairs):
+        robot = load_robot(robot_name)
+        params = replace(load_controller(robot_name), rate=rate)
+        try:
+            ki = integral_gain(robot, params)
+        except ValueError:  # AFSMC-RA refused at this rate
+            continue
+        if ki != gamma_rule_gain(params):
+            changed.add((robot_name, rate))
+    return changed
 
 
 # -- the paths ---------------------------------------------------------------------------------
@@ -168,10 +226,18 @@ def run_case(case: Case) -> dict:
         kind = "AFSMC-RA"
         params = replace(params, outer_integral=replace(params.outer_integral, enabled=False))
     trajectory = trajectory_of(case, robot)
+    if kind == "AFSMC-RA/gamma-rule":
+        kind = "AFSMC-RA"
     try:
         controller = make_controller(kind, robot, params)
     except ValueError as error:
         return {**result, "status": f"refused: {error}"}
+    if case.controller == "AFSMC-RA/gamma-rule":  # the same controller, the old rule's k_i
+        from control_core.reference import OuterLoop
+        loop = controller.outer_loop
+        controller.outer_loop = OuterLoop(robot, loop.kp, gamma_rule_gain(params), loop.bound)
+    if hasattr(controller, "outer_loop"):
+        result["ki"] = controller.outer_loop.ki
     driver = make_driver(robot, load_any_plant(case.plant), case.rate)
     try:
         log = run_closed_loop(robot, controller, trajectory, driver, seed=case.seed)
@@ -205,29 +271,29 @@ def _interval(values) -> str:
     return str(seed_interval(values))
 
 
-def report(results: list[dict]) -> str:
+def report(results: list[dict], controllers: tuple[str, ...] = CONTROLLERS) -> str:
     """Markdown: per condition, each controller's RMSE (mean [95 %] over seeds) and AFSMC-RA's
     paired difference to each other controller (negative: AFSMC-RA better)."""
-    lines = ["| block | robot | plant | path | Hz | " + " | ".join(CONTROLLERS)
-             + " | RA - " + " | RA - ".join(CONTROLLERS[1:]) + " |",
-             "|" + "---|" * (5 + 2 * len(CONTROLLERS) - 1)]
+    lines = ["| block | robot | plant | path | Hz | " + " | ".join(controllers)
+             + " | RA - " + " | RA - ".join(controllers[1:]) + " |",
+             "|" + "---|" * (5 + 2 * len(controllers) - 1)]
     keyed: dict[tuple, dict[str, dict[int, dict]]] = {}
     for r in results:
         if r["block"] == "long":
             continue
         key = (r["block"], r["robot"], r["plant"], r["path"], r["rate"])
         keyed.setdefault(key, {}).setdefault(r["controller"], {})[r["seed"]] = r
-    tally = {c: [0, 0, 0] for c in CONTROLLERS[1:]}  # RA wins, ties, losses
+    tally = {c: [0, 0, 0] for c in controllers[1:]}  # RA wins, ties, losses
     for key in sorted(keyed, key=lambda k: (k[0], ROBOTS.index(k[1]), PATHS.index(k[3]), k[4])):
         runs = keyed[key]
         cells = []
-        for c in CONTROLLERS:
+        for c in controllers:
             done = [r for r in runs.get(c, {}).values() if r["status"] == "ok"]
             bad = len(runs.get(c, {})) - len(done)
             cell = _interval([r["rmse_mm"] for r in done])
             cells.append(cell + (f" ({bad} not run: {_why(runs[c])})" if bad else ""))
         base = runs.get("AFSMC-RA", {})
-        for c in CONTROLLERS[1:]:
+        for c in controllers[1:]:
             other = runs.get(c, {})
             diffs = [base[s]["rmse_mm"] - other[s]["rmse_mm"] for s in sorted(base)
                      if s in other and base[s]["status"] == "ok" and other[s]["status"] == "ok"]
@@ -244,7 +310,8 @@ def report(results: list[dict]) -> str:
     lines += ["", "AFSMC-RA against each (conditions: wins / ties / losses, paired 95 % "
                   "interval of the difference):"]
     lines += [f"- {c}: {w} / {t} / {l}" for c, (w, t, l) in tally.items()]
-    lines += ["", *long_report(results)]
+    if any(r["block"] == "long" for r in results):
+        lines += ["", *long_report(results)]
     return "\n".join(lines)
 
 
@@ -276,8 +343,16 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("out/held-out"))
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--blocks", nargs="+", default=["rig", "long", "mujoco"],
-                        choices=["mujoco", "long", "rig"])
+                        choices=["mujoco", "long", "rig", "gain-rule"],
+                        help="gain-rule: the changed gain rule on fresh seeds, alone")
     args = parser.parse_args()
+    if "gain-rule" in args.blocks:
+        if args.blocks != ["gain-rule"]:
+            parser.error("--blocks gain-rule runs alone (its seeds and controllers differ)")
+        changed = changed_conditions()
+        assert changed == set(GAIN_RULE_CONDITIONS), (
+            f"the rule changes k_i in {sorted(changed)}, the block runs "
+            f"{sorted(GAIN_RULE_CONDITIONS)}")
     args.out.mkdir(parents=True, exist_ok=True)
     todo = cases(tuple(args.blocks))
     lines_path = args.out / "runs.jsonl"  # every result as it comes: a cut run keeps them
@@ -293,7 +368,7 @@ def main() -> None:
             if index % 50 == 0:
                 print(f"{index}/{len(todo)} done", flush=True)
     (args.out / "report.json").write_text(json.dumps({"runs": results}, indent=1))
-    text = report(results)
+    text = report(results, GAIN_RULE_CONTROLLERS if "gain-rule" in args.blocks else CONTROLLERS)
     (args.out / "report.md").write_text(text + "\n")
     print(text)
 

@@ -288,3 +288,24 @@ def test_the_core_s_switch_turns_the_integral_off(tmp_path, flag):
         assert ("integral off" in core.message) == flag
     finally:
         driver.close()
+
+
+def test_the_gain_rule_re_evaluation_covers_every_condition_the_rule_changes(monkeypatch):
+    """experiments/held_out_suite.py's gain-rule block runs exactly the suite's (robot, rate)
+    pairs where the new rule's k_i differs from the rule on gamma alone (elsewhere the runs
+    are the old ones), and its AFSMC-RA/gamma-rule column has the old k_i."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).parent.parent / "experiments" / "held_out_suite.py"
+    spec = importlib.util.spec_from_file_location("held_out_suite", path)
+    suite = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, suite)  # its dataclasses look themselves up
+    spec.loader.exec_module(suite)
+    assert suite.changed_conditions() == set(suite.GAIN_RULE_CONDITIONS)
+    assert {(c.robot, c.rate) for c in suite.cases(("gain-rule",))} == set(
+        suite.GAIN_RULE_CONDITIONS)
+    assert not set(suite.FRESH_SEEDS) & set(suite.SEEDS)
+    params = replace(load_controller("long-arm"), rate=30.0)
+    assert suite.gamma_rule_gain(params) == (1.0 + params.outer_kp) * 20.0 / 10.0
