@@ -156,6 +156,33 @@ def test_sensors_read_the_arm_as_a_rig_would():
     assert again.reset(3).tip == pytest.approx(driver.reset(3).tip)  # deterministic per seed
 
 
+def test_the_simulator_and_mujoco_share_one_sensor_model():
+    """The same [sensors] and seed: the cells' and the tracker's noise are the same draws in both
+    plants (drivers/sensing.py), though the arms differ; the encoders count the same steps."""
+    from drivers.simulator import Simulator, load_plant
+
+    robot = load_robot("experiment")
+    spec = load_mujoco_plant("mujoco")
+    sim_spec = replace(load_plant("ideal"), sensors=spec.sensors)
+    plants = (MujocoDriver(robot, spec, 60.0), Simulator(robot, sim_spec, rate=60.0))
+    noise = {}
+    for driver in plants:
+        driver.reset(7)
+        rows = []
+        for k in range(40):  # the tracker's rate (60 Hz) at 60 Hz: a sample each cycle
+            frame = driver.step(np.array([3.0, 1.0, 0.5, 2.0]))
+            cells = frame.tensions - driver.truth.tensions
+            rows.append(np.concatenate([cells, frame.tip - frame.true_tip]))
+            resolution = spec.sensors.encoder_resolution
+            assert np.allclose(frame.q / resolution, np.rint(frame.q / resolution), atol=1e-6)
+        noise[type(driver).__name__] = np.array(rows)
+        assert driver.stated_noise() == (spec.sensors.tracker_noise, spec.sensors.tension_noise)
+    mj, sim = noise["MujocoDriver"], noise["Simulator"]
+    assert np.std(sim[:, :4]) == pytest.approx(spec.sensors.tension_noise, rel=0.3)
+    # the cells' noise is the same draw times the same sigma (tensions differ a little, 1e-16)
+    assert np.allclose(mj, sim, rtol=0.0, atol=1e-12)
+
+
 def test_a_load_pulls_the_tip_down():
     robot = load_robot("experiment")
     driver = make_driver(robot, load_any_plant("mujoco"), 60.0)

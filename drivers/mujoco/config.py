@@ -13,7 +13,8 @@ from pathlib import Path
 
 from control_core.config import (Field, check_sections, read_section, read_toml, resolve)
 
-from ..simulator.config import LOAD_SCHEMA, SENSOR_SCHEMA, LoadSpec, SensorSpec
+from ..sensing import SENSOR_SCHEMA, SensorSpec
+from ..simulator.config import LOAD_SCHEMA, LoadSpec
 from .model import MIN_DAMPING_RATIO
 
 INTEGRATORS = ("implicitfast", "implicit", "Euler")  # those mj_step1 / mj_step2 can split

@@ -27,8 +27,8 @@ import numpy as np
 from control_core import Robot
 
 from ..base import CommandError, Driver, SensorFrame, check_command
+from ..sensing import SimulatedSensors, window_steps
 from ..simulator import PlantDivergedError, Truth
-from ..simulator.kernels import read_tensions, tracker_due
 from .config import MujocoSpec
 from .model import ArmModel, build_model
 
@@ -42,7 +42,7 @@ def _mujoco():
     return mujoco
 
 
-class MujocoDriver(Driver):
+class MujocoDriver(SimulatedSensors, Driver):
     """The arm ``robot`` in MuJoCo, in the world ``spec`` (``assets/plants/mujoco.toml``)."""
 
     def __init__(self, robot: Robot, spec: MujocoSpec, rate: float = 60.0, *,
@@ -73,8 +73,7 @@ class MujocoDriver(Driver):
         self.tension_max = robot.limits.tension_max
         self.q_limit = 5.0 * robot.limits.stroke  # beyond: the run cannot be trusted
         window = spec.sensors.velocity_window
-        self.window_steps = max(1, round(window / self.h)) if window > 0.0 else 0
-        if self.window_steps > self.substeps:
+        if window_steps(window, self.h) > self.substeps:
             raise ValueError(f"velocity window {window} s is longer than the control cycle "
                              f"{self.dt} s")
         self._gravity_norm = float(np.linalg.norm(robot.gravity_xyz))
@@ -95,14 +94,9 @@ class MujocoDriver(Driver):
 
     # -- the Driver contract ---------------------------------------------------------------
 
-    def stated_noise(self) -> tuple[float, float]:
-        """The plant file's sensor noise (``[sensors]``): the tracker's, a load cell's."""
-        return (self.spec.sensors.tracker_noise, self.spec.sensors.tension_noise)
-
     def reset(self, seed: int | None = None) -> SensorFrame:
         mujoco = self._mj
-        seed = self.spec.seed if seed is None else seed
-        self.rng = np.random.default_rng(seed)
+        self.reset_sensors(self.spec.seed if seed is None else seed, self.h)
         mujoco.mj_resetData(self.model, self.data)
         mujoco.mj_step1(self.model, self.data)  # kinematics of the straight arm
         self.rest_length = self.data.ten_length.copy()  # L0 of each tendon
@@ -114,11 +108,10 @@ class MujocoDriver(Driver):
         self.applied = np.zeros(4)
         self.friction = np.zeros(2)
         self.slack_count = 0
-        self.next_tracker_sample = 0.0
         self.diverged: str | None = None
         if self._kept_shapes is not None:
             self._kept_shapes = []
-        encoder = self._encoder(self._true_q())
+        encoder = self.read_encoder(self._true_q())
         self.previous_encoder = encoder
         return self._frame(encoder, self._true_dq())
 
@@ -151,7 +144,7 @@ class MujocoDriver(Driver):
             self.diverged = f"the MuJoCo plant diverged at t = {self.t:.4f} s"
             raise PlantDivergedError(f"{self.diverged}: q = {q} m (limit "
                                      f"{self.q_limit * 1e3:.0f} mm), command {command} N")
-        encoder = self._encoder(q)
+        encoder = self.read_encoder(q)
         if self.window_steps:
             if earlier is None:  # (window == cycle: the reading at the cycle's start)
                 earlier = self.previous_encoder
@@ -200,10 +193,6 @@ class MujocoDriver(Driver):
     def _true_tip(self) -> np.ndarray:
         return self.data.site_xpos[self.tip_site, :2].copy()
 
-    def _encoder(self, q: np.ndarray) -> np.ndarray:
-        resolution = self.spec.sensors.encoder_resolution
-        return np.round(q / resolution) * resolution if resolution > 0.0 else q.copy()
-
     def _advance(self) -> np.ndarray | None:
         """The cycle's substeps without a load; returns the encoder ``window_steps`` steps
         before the cycle's end (None without a window). The split stepping (``mj_step2`` ...
@@ -218,7 +207,7 @@ class MujocoDriver(Driver):
             if before:
                 self._substeps(before)
                 self._mj.mj_step1(self.model, self.data)
-            earlier = self._encoder(self._true_q())
+            earlier = self.read_encoder(self._true_q())
             self._substeps(window)
         else:
             self._substeps(substeps)
@@ -241,7 +230,7 @@ class MujocoDriver(Driver):
         earlier = None
         for j in range(self.substeps):
             if j == self.substeps - self.window_steps:  # the encoder window_steps steps ago
-                earlier = self._encoder(self._true_q())
+                earlier = self.read_encoder(self._true_q())
             self._apply_load()
             mujoco.mj_step2(model, data)
             if j == self.substeps - 1:
@@ -287,25 +276,11 @@ class MujocoDriver(Driver):
         forces[data.efc_id[:n][rows]] = data.efc_force[:n][rows]
         return np.array([forces[2] - forces[0], forces[3] - forces[1]])
 
-    def _tracker(self) -> np.ndarray | None:
-        sensors = self.spec.sensors
-        due, self.next_tracker_sample = tracker_due(self.t, self.next_tracker_sample,
-                                                    sensors.tracker_rate)
-        if not due:
-            return None
-        tip = self._true_tip()
-        if sensors.tracker_noise > 0.0:
-            tip += sensors.tracker_noise * self.rng.standard_normal(2)
-        return tip
-
     def _frame(self, encoder: np.ndarray, dq: np.ndarray) -> SensorFrame:
-        noise = self.spec.sensors.tension_noise
-        tensions = np.empty(4)
-        read_tensions(self.applied, noise, self.rng.standard_normal(4) if noise > 0.0
-                      else np.zeros(4), tensions)
+        tensions = self.read_cells(self.applied)
         backbone = self.disk_frames()
         if self._kept_shapes is not None:
             self._kept_shapes.append(backbone[:, :3].copy())  # (not a view of the frame)
-        return SensorFrame(t=self.t, q=encoder, dq=dq, tensions=tensions, tip=self._tracker(),
+        return SensorFrame(t=self.t, q=encoder, dq=dq, tensions=tensions, tip=self.read_tracker(self.t, self._true_tip),
                            true_friction=self.friction.copy(), true_tip=self._true_tip(),
                            backbone=backbone)

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field, replace
 from control_core.config import (ConfigError, Field, check_sections, positive, read_section,
                                  read_toml, resolve)
 
+from ..sensing import SENSOR_SCHEMA, SensorSpec  # noqa: F401 (the plant files' [sensors])
+
 
 @dataclass(frozen=True)
 class FrictionSpec:
@@ -19,15 +21,6 @@ class FrictionSpec:
     mu: float | None = None  # None: the robot file's declared value
     sigma: float | None = None  # N/m
     alpha: float | None = None
-
-
-@dataclass(frozen=True)
-class SensorSpec:
-    encoder_resolution: float = 0.0  # m per count (0: exact)
-    velocity_window: float = 0.0  # s, encoder difference window for dq (0: the true dq)
-    tracker_noise: float = 0.0  # m RMS per axis
-    tracker_rate: float = 0.0  # Hz (0: a sample every cycle)
-    tension_noise: float = 0.0  # N RMS
 
 
 @dataclass(frozen=True)
@@ -121,13 +114,6 @@ FRICTION_SCHEMA = {
     "mu": Field(lo=0.0, hi=10.0, default=None),
     "sigma": Field("stiffness", lo=0.0, lo_open=True, hi=1e9, default=None),
     "alpha": Field(lo=0.0, lo_open=True, hi=10.0, default=None),
-}
-SENSOR_SCHEMA = {
-    "encoder_resolution": Field("length", lo=0.0, hi=1e-3, default=0.0),
-    "velocity_window": Field("time", lo=0.0, hi=0.1, default=0.0),
-    "tracker_noise": Field("length", lo=0.0, hi=0.01, default=0.0),
-    "tracker_rate": Field("frequency", lo=0.0, hi=10_000.0, default=0.0),
-    "tension_noise": Field("force", lo=0.0, hi=10.0, default=0.0),
 }
 LOAD_SCHEMA = {
     "mass": Field("mass", lo=0.0, hi=1.0, default=0.0),

@@ -1,6 +1,7 @@
-"""The simulator's per-cycle code, compiled: the integration over part of a cycle and the sensor
-models, defined once for ``Simulator.step`` and for the compiled closed loop
-(``app.loop.compiled_loop``), so the two cannot drift apart.
+"""The simulator's per-cycle code, compiled: the integration over part of a cycle and the
+encoders behind the drive, defined once for ``Simulator.step`` and for the compiled closed loop
+(``app.loop.compiled_loop``), so the two cannot drift apart; the other sensors are
+:mod:`drivers.sensing`'s, which the MuJoCo plant shares.
 
 Noise enters as standard normal draws ``z`` taken from the simulator's generator in a fixed
 order per frame (the four tension cells, then the tracker's x and y when it samples), so a run
@@ -13,6 +14,8 @@ import numpy as np
 from numba import njit
 
 from control_core.physics import integrate
+
+from ..sensing import quantised, read_tensions, tracker_due
 
 
 @njit(cache=True)
@@ -73,34 +76,7 @@ def read_encoders(q: np.ndarray, applied: np.ndarray, compliance: float, backlas
                 value += (g0 if i == 0 else g1) / (2.0 * compliance)
             if backlash > 0.0 and i == pair:
                 value += 0.5 * backlash * backlash_sign[pair]
-            if resolution > 0.0:
-                value = np.rint(value / resolution) * resolution
-            out[row, i] = value
-
-
-@njit(cache=True)
-def read_tensions(applied: np.ndarray, noise: float, z: np.ndarray, out: np.ndarray) -> None:
-    """The four load cells: a loaded cell reads T + noise z, clipped at 0; a slack tendon's
-    tared cell reads 0 (a noisy zero clipped to T >= 0 would bias Q by 0.4 sigma toward the
-    slack side). ``z`` is unused without noise."""
-    for i in range(4):
-        if applied[i] <= 0.0:
-            out[i] = 0.0
-        elif noise > 0.0:
-            out[i] = max(applied[i] + noise * z[i], 0.0)
-        else:
-            out[i] = applied[i]
-
-
-@njit(cache=True)
-def tracker_due(t: float, next_sample: float, rate: float) -> tuple[bool, float]:
-    """Whether the tracker gives a sample at time t, and the time of its next one (a tracker
-    without a rate samples every cycle)."""
-    if rate <= 0.0:
-        return True, next_sample
-    if t + 1e-9 < next_sample:
-        return False, next_sample
-    return True, next_sample + 1.0 / rate
+            out[row, i] = quantised(value, resolution)
 
 
 # the next frame as ``plant_cycle`` fills it: one (14,) array, sliced

@@ -24,10 +24,11 @@ from control_core.robot import ModelEffects
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
+from ..sensing import SimulatedSensors, tracker_due
 from .config import EffectsSpec, PlantSpec
 from .kernels import (FRAME_DQ, FRAME_FRICTION, FRAME_Q, FRAME_SIZE, FRAME_TENSIONS, FRAME_TIP,
                       FRAME_TRUE_TIP, integrate_cycle, load_start_step, plant_cycle,
-                      read_encoders, read_tensions, remember_steps, tracker_due)
+                      read_encoders, remember_steps)
 
 
 def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
@@ -73,7 +74,7 @@ class Truth:
     tensions: np.ndarray  # N, tensions acting on the tendons (after delay and slack)
 
 
-class Simulator(Driver):
+class Simulator(SimulatedSensors, Driver):
     """A simulated rig: ``robot`` is the *true* arm, ``spec`` the world around it."""
 
     def __init__(self, robot: Robot, spec: PlantSpec, rate: float = 60.0) -> None:
@@ -102,7 +103,6 @@ class Simulator(Driver):
         self.physics = self._physics_arguments()
         self._table = np.empty((self.substeps, 4))
         self._encoder_rows = np.empty((2, 2))
-        self._no_draws = np.zeros(4)
         # the compiled step's (kernels.plant_cycle) scratch, kept across cycles
         self._draws, self._readings = np.zeros(6), np.empty((2, 2))
         # its views: the cells', the tracker's after the cells' or alone (made once: a slice
@@ -114,21 +114,14 @@ class Simulator(Driver):
 
     # -- the Driver contract ---------------------------------------------------------------
 
-    def stated_noise(self) -> tuple[float, float]:
-        """The plant file's sensor noise (``[sensors]``): the tracker's, a load cell's."""
-        return (self.spec.sensors.tracker_noise, self.spec.sensors.tension_noise)
-
     def reset(self, seed: int | None = None) -> SensorFrame:
-        seed = self.spec.seed if seed is None else seed
-        self.rng = np.random.default_rng(seed)
+        self.reset_sensors(self.spec.seed if seed is None else seed, self.h)
         self.t = 0.0
         self.state = np.zeros(6)  # q1, q2, dq1, dq2, f1, f2: straight, at rest, no friction
         self.applied = np.zeros(4)
         self.pending: deque[tuple[float, np.ndarray]] = deque()  # (time it acts, tensions)
         self.q_trace = np.zeros((self.substeps, 2))
         self.tip_trace = np.zeros((self.substeps, 2))
-        window = self.spec.sensors.velocity_window
-        self.window_steps = max(1, round(window / self.h)) if window > 0.0 else 0
         # the true q over the last window_steps integration steps (oldest first, the last is
         # now): a window may span earlier cycles (5 ms at 1 kHz); before the reset the arm was
         # at rest where it starts
@@ -136,7 +129,6 @@ class Simulator(Driver):
         self.tip_history: deque[tuple[float, np.ndarray]] = deque()
         self.backlash_sign = np.ones(2)
         self.play_output = None  # the encoder_play operator's state (its output), from q at rest
-        self.next_tracker_sample = 0.0
         self.slack_count = 0
         self.diverged: str | None = None
         self._compiled_step = self.compiled_step_refusal() is None
@@ -388,29 +380,19 @@ class Simulator(Driver):
             return self.state[2:4].copy()
         return (encoder - earlier) / (self.window_steps * self.h)
 
-    def _tracker(self) -> np.ndarray | None:
-        sensors, latency = self.spec.sensors, self.effects.tracker_latency
-        due, self.next_tracker_sample = tracker_due(self.t, self.next_tracker_sample,
-                                                    sensors.tracker_rate)
-        if not due:
-            return None
+    def _seen_tip(self) -> np.ndarray:
+        """The tip the tracker sees now (a copy): the true tip ``tracker_latency`` ago."""
+        latency = self.effects.tracker_latency
         if latency > 0.0:
             seen_at = self.t - latency
             times = [t for t, _ in self.tip_history]
             index = int(np.searchsorted(times, seen_at + 1e-12)) - 1
-            tip = self.tip_history[max(index, 0)][1].copy()
-        else:
-            tip = self.tip_history[-1][1].copy()
-        if sensors.tracker_noise > 0.0:
-            tip += sensors.tracker_noise * self.rng.standard_normal(2)
-        return tip
+            return self.tip_history[max(index, 0)][1].copy()
+        return self.tip_history[-1][1].copy()
 
     def _frame(self, encoder: np.ndarray, earlier: np.ndarray) -> SensorFrame:
-        noise = self.spec.sensors.tension_noise
-        tensions = np.empty(4)
-        read_tensions(self.applied, noise, self.rng.standard_normal(4) if noise > 0.0
-                      else self._no_draws, tensions)
+        tensions = self.read_cells(self.applied)
         return SensorFrame(t=self.t, q=encoder, dq=self._velocity(encoder, earlier),
-                           tensions=tensions, tip=self._tracker(),
+                           tensions=tensions, tip=self.read_tracker(self.t, self._seen_tip),
                            true_friction=self.state[4:6].copy(),
                            true_tip=self.tip_history[-1][1].copy())
