@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import ControlOutput, Controller, Observation, law_controller
+from .effects.play import MotionSide, pulled_side
 from .dynamics import model_terms
 from .kinematics import tip_position
 from .reference import TaskReference
@@ -50,7 +51,6 @@ from .robot import ModelEffects, Robot
 
 LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash", "tracker_latency",
                  "encoder_play", "tip_offset_x", "tip_offset_y")
-PLAY_HYSTERESIS = 1e-6  # m, as control_core.residuals.model_residuals: two encoder counts
 PREDICTION_STEP = 1e-3  # s, the Smith predictor's integration step
 
 
@@ -83,7 +83,7 @@ class CorrectedController(Controller):
         # commands issued: (time they act, generalized force); the force before any is zero
         self.commands: deque[tuple[float, np.ndarray]] = deque([(-np.inf, np.zeros(2))])
         self.backlash_side = 1.0
-        self.play_side, self.play_extreme = 1.0, None
+        self.play_side = MotionSide()  # (the residual analysis's, causal)
         self.q_history: deque[tuple[float, np.ndarray]] = deque()
         self.f_hat = np.zeros(2)
 
@@ -103,24 +103,15 @@ class CorrectedController(Controller):
         out = np.array(q, dtype=float)
         if e.encoder_play:
             pair = int(e.encoder_play_pair) - 1
-            value = float(q[pair])
-            if self.play_extreme is None:
-                self.play_extreme = value
-            moved_on = value > self.play_extreme if self.play_side > 0 else \
-                value < self.play_extreme
-            if moved_on:
-                self.play_extreme = value
-            elif abs(value - self.play_extreme) > PLAY_HYSTERESIS:
-                self.play_side, self.play_extreme = -self.play_side, value
-            out[pair] += 0.5 * e.encoder_play * self.play_side
+            self.play_side.step(float(q[pair]))
+            out[pair] += 0.5 * e.encoder_play * self.play_side.side
         if e.tendon_compliance or e.backlash:
             acting = self._acting(self.t)
             if e.tendon_compliance:
                 out -= acting / (2.0 * e.tendon_compliance)
             if e.backlash:
                 pair = int(e.backlash_pair) - 1
-                if acting[pair] != 0.0:
-                    self.backlash_side = float(np.sign(acting[pair]))
+                self.backlash_side = pulled_side(self.backlash_side, float(acting[pair]))
                 out[pair] -= 0.5 * e.backlash * self.backlash_side
         return out
 

@@ -43,6 +43,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from control_core import physics
 from control_core.dynamics import model_terms
+from control_core.effects.play import PLAY_HYSTERESIS, motion_direction, pulled_sides  # noqa: F401
 from control_core.kinematics import point_profiles, tip_point
 from control_core.robot import ModelEffects, Robot
 
@@ -318,38 +319,7 @@ def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) ->
         out -= generalized / (2.0 * effects.tendon_compliance)
     if effects.backlash:
         pair = int(effects.backlash_pair) - 1
-        sign = np.sign(generalized[:, pair])
-        held = np.maximum.accumulate(np.where(sign != 0.0, np.arange(sign.size), -1))
-        side = np.where(held >= 0, sign[np.maximum(held, 0)], 1.0)
-        out[:, pair] -= 0.5 * effects.backlash * side
-    return out
-
-
-PLAY_HYSTERESIS = 1e-6  # m: two counts of the rig's 0.5 um encoder
-
-
-def motion_direction(e: Array, hysteresis: float = PLAY_HYSTERESIS) -> Array:
-    """The side of a play set by the direction of motion, from the reading ``e`` (n,): +1 / -1
-    the direction of the latest motion, which flips when ``e`` comes back more than
-    ``hysteresis`` from its extreme since the last flip (+1 before any motion). Between the
-    first row at that extreme (where the motion reversed and the reading stopped) and the flip
-    (where it moves again) the side goes linearly from one to the other: the play is being
-    crossed then, at about the speed the motion had (offline, so the flip's row is known)."""
-    out = np.empty(e.size)
-    side, extreme, at = 1.0, float(e[0]), 0
-    flips: list[tuple[int, int, float]] = []  # (row of the extreme, row of the flip, new side)
-    for k, value in enumerate(e.tolist()):
-        if (value > extreme) if side > 0.0 else (value < extreme):
-            extreme, at = value, k
-        if abs(value - extreme) > hysteresis:
-            side = -side
-            flips.append((at, k, side))
-            extreme, at = value, k
-        out[k] = side
-    for start, end, new_side in flips:
-        if end > start + 1:
-            ramp = (np.arange(start, end) - start) / (end - start)
-            out[start:end] = -new_side + 2.0 * new_side * ramp
+        out[:, pair] -= 0.5 * effects.backlash * pulled_sides(generalized[:, pair])
     return out
 
 

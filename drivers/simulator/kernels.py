@@ -15,6 +15,8 @@ from numba import njit
 
 from control_core.physics import integrate
 
+from control_core.effects.play import pulled_side
+
 from ..sensing import quantised, read_tensions, tracker_due
 
 
@@ -65,10 +67,8 @@ def read_encoders(q: np.ndarray, applied: np.ndarray, compliance: float, backlas
     quantised to ``resolution`` (0: exact). ``applied`` are the tensions acting now.
     """
     g0, g1 = applied[2] - applied[0], applied[3] - applied[1]  # Q_i = T_{i+2} - T_i
-    if backlash > 0.0:
-        pulled = g0 if pair == 0 else g1
-        if pulled != 0.0:  # the play is taken up on the pulling side
-            backlash_sign[pair] = 1.0 if pulled > 0.0 else -1.0
+    if backlash > 0.0:  # the play is taken up on the pulling side
+        backlash_sign[pair] = pulled_side(backlash_sign[pair], g0 if pair == 0 else g1)
     for row in range(q.shape[0]):
         for i in range(2):
             value = q[row, i]

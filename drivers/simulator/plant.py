@@ -21,6 +21,7 @@ import numpy as np
 
 from control_core import Robot
 from control_core.robot import ModelEffects
+from control_core.effects.play import play
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
@@ -247,7 +248,7 @@ class Simulator(SimulatedSensors, Driver):
         out = trace.copy()
         e = trace[0, pair] if self.play_output is None else self.play_output
         for j in range(trace.shape[0]):
-            e = min(max(e, trace[j, pair] - 0.5 * b), trace[j, pair] + 0.5 * b)
+            e = play(e, trace[j, pair], b)
             out[j, pair] = e
         self.play_output = e
         return out
