@@ -24,12 +24,9 @@ of the same names (``drivers/simulator``) and the residual analysis's ``declared
   own friction estimate f_hat) integrated from the measured state over the commands still in
   flight, and gives the controller that predicted state with the reference extrapolated to
   ``t + d``, so the force it computes is the one needed when it acts.
-- ``tip_offset`` d (x, y): the arm's tip sits d from the CC arc's end at the same q. The law's
-  model is the arc, so it works in the arc's frame: the tracker sample and the reference are
-  both moved by -d, and the outer loop's IK then asks for the q whose arc ends at p - d, where
-  the arm's tip is p (without it a proportional outer loop leaves d / (1 + k_p) of it). This
-  takes the tracker as the truth; were the offset the tracker's registration instead, the
-  tracker sample alone would need moving (the data cannot tell them apart).
+- each registered effect's term (``control_core.effects``, ``Effect.correction``; e.g.
+  ``tip_offset``'s ``ArcFrame``: the tracker sample and the reference moved into the CC arc's
+  frame), applied after the tracker's latency and before the Smith predictor.
 
 The wrapper is pure (no I/O, no threads; state reset by :meth:`reset`).
 """
@@ -42,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import ControlOutput, Controller, Observation, law_controller
+from .effects import EFFECTS, corrections
 from .effects.play import MotionSide, pulled_side
 from .dynamics import model_terms
 from .kinematics import tip_position
@@ -50,7 +48,7 @@ from .gains import ControllerParams
 from .robot import ModelEffects, Robot
 
 LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash", "tracker_latency",
-                 "encoder_play", "tip_offset_x", "tip_offset_y")
+                 "encoder_play")  # and the registered effects with a correction term
 PREDICTION_STEP = 1e-3  # s, the Smith predictor's integration step
 
 
@@ -63,7 +61,8 @@ class _Reference:
 
 def needs_correction_layer(effects: ModelEffects) -> bool:
     """Whether ``effects`` declares an effect the law alone does not use (drive, sensor, shape)."""
-    return any(getattr(effects, name) for name in LAYER_EFFECTS)
+    return any(getattr(effects, name) for name in LAYER_EFFECTS) or any(
+        effect.correction is not None and effect.on(effects) for effect in EFFECTS.values())
 
 
 class CorrectedController(Controller):
@@ -72,8 +71,7 @@ class CorrectedController(Controller):
 
     def __init__(self, inner: Controller, robot: Robot) -> None:
         self.inner, self.robot, self.effects = inner, robot, robot.effects
-        offset = (robot.effects.tip_offset_x, robot.effects.tip_offset_y)
-        self.tip_offset = np.array(offset) if any(offset) else None
+        self.terms = corrections(robot.effects)
         self.name = f"{inner.name}+corrections"
         self.reset()
 
@@ -86,6 +84,8 @@ class CorrectedController(Controller):
         self.play_side = MotionSide()  # (the residual analysis's, causal)
         self.q_history: deque[tuple[float, np.ndarray]] = deque()
         self.f_hat = np.zeros(2)
+        for term in self.terms:
+            term.reset()
 
     # -- what acts, and what the encoders and tracker really saw -----------------------------
     def _acting(self, t: float) -> np.ndarray:
@@ -153,11 +153,11 @@ class CorrectedController(Controller):
         while len(self.q_history) > 2 and self.q_history[1][0] <= keep:
             self.q_history.popleft()
         tip = self._tracker(observation.tip, q)
-        if self.tip_offset is not None:  # into the arc's frame: the tip and the reference
-            if tip is not None:
-                tip = np.asarray(tip, dtype=float) - self.tip_offset
-            reference = _Reference(p=np.asarray(reference.p, dtype=float) - self.tip_offset,
-                                   v=reference.v, a=reference.a)
+        if self.terms:  # the registered effects' terms: into the law's model's frame
+            p = np.asarray(reference.p, dtype=float)
+            for term in self.terms:
+                tip, p = term.to_model_frame(tip, p)
+            reference = _Reference(p=p, v=reference.v, a=reference.a)
         dq = np.asarray(observation.dq, dtype=float)
         delay = self.effects.actuation_delay
         if delay > 0.0:

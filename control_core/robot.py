@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, make_dataclass, replace
 from functools import cached_property
 
 import numpy as np
 
+from .effects import dataclass_fields, schema
 from .config import (ConfigError, Field, check_sections, positive, read_section, read_toml,
                      resolve)
 
@@ -37,13 +38,8 @@ class Limits:
 
 
 @dataclass(frozen=True)
-class ModelEffects:
-    """Effects beyond the two-mass model that a model declares (e.g. found by ``tdcr residual``).
-
-    All zero in the paper's sets. ``tip_payload`` (kg) and ``backbone_damping`` (N s/m) enter the
-    dynamics the controller compensates; the others describe the drive and sensors, as the
-    simulator's effects of the same names do (``drivers/simulator/config.py``).
-    """
+class _WrittenOutEffects:
+    """The effects not yet in the registry (``control_core.effects``), written out."""
 
     tip_payload: float = 0.0  # kg, a point mass at the tip
     backbone_damping: float = 0.0  # N s/m, D dq in tendon space
@@ -54,10 +50,6 @@ class ModelEffects:
     tracker_latency: float = 0.0  # s
     encoder_play: float = 0.0  # m, a play set by the direction of motion (see the simulator's)
     encoder_play_pair: int = 1
-    # m, base frame: the arm's tip sits this far from the CC model's tip at the same q (a
-    # shape the constant-curvature arc lacks, e.g. sag under gravity); see the simulator's
-    tip_offset_x: float = 0.0
-    tip_offset_y: float = 0.0
 
     def nonzero(self) -> dict[str, float]:
         """The declared effects, by name (a pair only with its play)."""
@@ -68,6 +60,20 @@ class ModelEffects:
         if self.encoder_play:
             values["encoder_play_pair"] = self.encoder_play_pair
         return values
+
+
+ModelEffects = make_dataclass(
+    "ModelEffects", dataclass_fields(declared_only=True), bases=(_WrittenOutEffects,),
+    frozen=True, namespace={"__doc__": """Effects beyond the two-mass model that a model declares
+    (e.g. found by ``tdcr residual``).
+
+    All zero in the paper's sets. ``tip_payload`` (kg) and ``backbone_damping`` (N s/m) enter the
+    dynamics the controller compensates; the others describe the drive, the sensors and the
+    arm's shape, as the simulator's effects of the same names do (``drivers/simulator``). The
+    fields are those written out above and each registered effect's parameters
+    (``control_core.effects``).
+    """})
+ModelEffects.__module__ = __name__  # (where pickle and the docs find it)
 
 
 @dataclass(frozen=True)
@@ -145,8 +151,7 @@ MODEL_EFFECTS_SCHEMA = {
     "tracker_latency": Field("time", lo=0.0, hi=1.0, default=0.0),
     "encoder_play": Field("length", lo=0.0, hi=0.01, default=0.0),
     "encoder_play_pair": Field(kind="int", lo=1, hi=2, default=1),
-    "tip_offset_x": Field("length", lo=-0.05, hi=0.05, default=0.0),
-    "tip_offset_y": Field("length", lo=-0.05, hi=0.05, default=0.0),
+    **schema(declared_only=True),
 }
 FRICTION_SCHEMA = {
     "model": Field(kind="str", choices=("dahl_capstan",)),

@@ -13,7 +13,7 @@ from app.cli import main
 from app.records.runlog import read_run, write_run
 from app.studies.residual import analyse, declared_loads
 from control_core.residuals.attribution import (RunData, _blocks, _catalogue, attribute,
-                                                pinned_at_bound, tip_offset)
+                                                effect_candidate, pinned_at_bound)
 from control_core.residuals.definitions import check_definition
 from residual_runs import recorded_run, reversal_run
 
@@ -72,7 +72,7 @@ def test_the_tip_offset_must_be_the_same_vector_in_every_part_of_the_path(tmp_pa
                                    effects={"tip_offset_x": 6e-4, "tip_offset_y": -8e-4}))
     for data, holds in ((sag, False), (offset, True)):
         blocks = _blocks([data], 5)
-        candidate = tip_offset()
+        candidate = effect_candidate("tip_offset")
         x = candidate.solve([data], [np.ones(data.t.size, bool)])
         definition = check_definition(candidate, [data], x, blocks)
         assert definition.holds is holds, definition.says
@@ -86,7 +86,7 @@ def test_the_tip_offset_s_bounds_are_enforced(tmp_path):
     to the bound and pinned there, so it is not named."""
     data = run_data(recorded_run(tmp_path, "far", seed=SEED,
                                  effects={"tip_offset_x": 0.03, "tip_offset_y": 0.0}))
-    candidate = tip_offset()
+    candidate = effect_candidate("tip_offset")
     x = candidate.solve([data], [np.ones(data.t.size, bool)])
     assert x[0] == pytest.approx(0.02) and pinned_at_bound(candidate, x)
     result = attribute([data])

@@ -14,6 +14,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from app.records.runlog import RecordedRun, read_run
+from control_core.effects import EFFECTS
 from control_core.residuals.attribution import (Attribution, RunData, _blocks, attribute,
                                                channel_residual)
 from control_core.residuals.diagnostics import whiteness_report
@@ -662,6 +663,9 @@ def regressor(effect: str, run: RunData) -> tuple[np.ndarray, str]:
     declared model's residual against to see the effect."""
     from control_core.kinematics import point_jacobian, tip_point
 
+    registered = EFFECTS.get(effect)
+    if registered is not None and registered.regressor is not None:
+        return registered.regressor(run)
     q, t = run.q, run.t
     dq = np.gradient(q, t, axis=0)
     force = run.tensions[:, 2:] - run.tensions[:, :2]

@@ -1,0 +1,48 @@
+"""The effect registry: one module per effect (``control_core.effects.base.Effect``).
+
+``EFFECTS`` maps each registered effect's name to its ``Effect``, in the order the residual
+analysis's catalogue lists them. The model's ``ModelEffects`` (``control_core.robot``), the
+simulator's ``EffectsSpec`` and plant-file tables (``drivers.simulator.config``), the simulated
+world (``drivers.simulator.plant``), the residual catalogue and definition checks
+(``control_core.residuals``), the correction layer (``control_core.corrections``) and the
+residual report (``app.studies.residual``) iterate it. Adding an effect is adding its module
+to ``_MODULES`` (docs/effects.md).
+
+The effects not yet moved here (actuation delay, tendon compliance, backlash, tip payload,
+backbone damping, tracker latency, encoder play, and the test worlds' tip sag and stiffness
+anisotropy) are still written out in those places.
+"""
+
+from __future__ import annotations
+
+from dataclasses import field as _field
+from typing import Any
+
+from . import tip_offset
+from .base import CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter
+
+__all__ = ["EFFECTS", "CorrectionTerm", "Definition", "Effect", "Evidence", "Fit", "Parameter",
+           "dataclass_fields", "corrections", "schema"]
+
+_MODULES = (tip_offset,)
+EFFECTS: dict[str, Effect] = {module.EFFECT.name: module.EFFECT for module in _MODULES}
+
+
+def dataclass_fields(declared_only: bool) -> list[tuple[str, type, Any]]:
+    """The registered effects' parameters as fields for ``dataclasses.make_dataclass`` (all
+    off by default): a model's (``declared_only``) or a simulated world's."""
+    return [(p.name, type(p.default), _field(default=p.default))
+            for effect in EFFECTS.values() if effect.declared or not declared_only
+            for p in effect.parameters]
+
+
+def schema(declared_only: bool = True) -> dict:
+    """The parameters' schema by attribute name (a robot file's ``[model_effects]`` keys)."""
+    return {p.name: p.schema for effect in EFFECTS.values()
+            if effect.declared or not declared_only for p in effect.parameters}
+
+
+def corrections(effects: Any) -> list[CorrectionTerm]:
+    """The correction-layer terms of the registered effects that ``effects`` declares."""
+    return [effect.correction(effects) for effect in EFFECTS.values()
+            if effect.correction is not None and effect.on(effects)]

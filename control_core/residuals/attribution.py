@@ -21,6 +21,9 @@ id                     parameter (SI, name in results)     channel      bounds
 ``friction_error``     ``mu_scale`` or ``sigma_scale``     force        mu 0 .. 5, sigma 0.1 .. 10
 =====================  ==================================  ===========  ==========================
 
+and each registered effect's (``control_core.effects``; ``tip_offset``: ``offset_x_m``,
+``offset_y_m``, kinematic, +-20 mm a component), placed before ``friction_error``.
+
 ``friction_error`` scales the *declared* Dahl/capstan friction (only when one is declared): its
 capstan mu (the friction level) or its sigma (the presliding stiffness, fitted as log10 of the
 scale); the better of the two is kept. When two qualifying candidates of one channel are not
@@ -74,7 +77,7 @@ from .candidates import (EFFECT_IDS, MIN_SIZE, Candidate, CandidateResult, RunDa
                          _catalogue, _channel_loss, _delay_interval, _delay_step, _fit,
                          _squared, channel_residual, diebold_mariano, pinned_at_bound, reported,
                          sub_period_delay)
-from .candidates import friction_candidates, tip_offset  # noqa: F401 (callers take them here)
+from .candidates import effect_candidate, friction_candidates  # noqa: F401 (callers take them here)
 from .model_residuals import DEFAULT_WINDOW_S, force_residual, window_persistence
 
 Array = np.ndarray

@@ -1,6 +1,6 @@
 """The residual analysis's candidates and their fits: a run as the analysis sees it
 (:class:`RunData`), the catalogue of effects (:class:`Candidate`: each a bounded physical term
-on one channel), each channel's residual under a model, and the fit of a candidate's parameter
+on one channel; a registered effect's from its module, :func:`registered`), each channel's residual under a model, and the fit of a candidate's parameter
 on chosen rows (:func:`_fit`, with the actuation delay's step and its interval). Used by
 :mod:`.attribution` (the choice), :mod:`.definitions` (what a name must mean) and
 :mod:`.greedy` (the search); the method is in :mod:`.attribution`'s docstring.
@@ -15,6 +15,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import optimize, stats
 
+from control_core.effects import EFFECTS, Effect
 from control_core.robot import Robot
 
 from .model_residuals import (DEFAULT_WINDOW_S, SWITCH_TIE_S, force_residual,
@@ -47,9 +48,7 @@ MIN_SIZE = {"actuation_delay": 2e-3, "tendon_compliance": 1.0 / 2e5, "backlash":
             "tip_payload": 2e-3, "backbone_damping": 0.5, "tracker_latency": 2e-3,
             "stiffness_error": 0.02, "friction_error": 0.1,  # 10 % of mu, 26 % of sigma
             "encoder_play": 2e-5,
-            # a tip offset below an optical tracker's own stated accuracy (NDI Polaris:
-            # 0.25 mm RMS) is the tracker's calibration as much as the arm's shape
-            "tip_offset": 0.25e-3}
+            **{name: effect.fit.min_size for name, effect in EFFECTS.items() if effect.fit}}
 
 
 @dataclass(frozen=True)
@@ -98,38 +97,31 @@ def _catalogue(pair: int = 1) -> list[Candidate]:
                   lambda r, x: _with_effects(r, encoder_play=x, encoder_play_pair=pair)),
         Candidate("stiffness_error", "EI_scale", "force", (0.5, 2.0),
                   lambda r, x: r.replace(E=r.E * x), size=lambda x: abs(x - 1.0), pin_low=True),
-        tip_offset(),
-    ] + friction_candidates()
+    ] + [registered(effect) for effect in EFFECTS.values() if effect.fit] + friction_candidates()
 
 
-def tip_offset() -> Candidate:
-    """``tip_offset``: the tracked tip sits a constant vector d (base frame) from the model's
-    tip at the same encoders. Physically a shape the constant-curvature arc cannot take (a
-    backbone that sags most near its base under gravity and the end effector's weight), or a
-    tracker registration that is off by d: encoders and tracker give the same data for both,
-    so the name is the measurement's, not a cause's. The kinematic residual is e(d) = e(0) - d
-    exactly (every predicted tip moves by d), so its least-squares d is the mean of e(0),
-    clipped to the bounds (+-20 mm a component: beyond, the tracker is not registered to the
-    base at all), where it is pinned."""
-    def build(r: Robot, x: Array) -> Robot:
-        e = r.effects
-        return _with_effects(r, tip_offset_x=e.tip_offset_x + float(x[0]),
-                             tip_offset_y=e.tip_offset_y + float(x[1]))
+def registered(effect: Effect) -> Candidate:
+    """A registered effect's fit (``Effect.fit``) as a candidate: its ``values`` set on the
+    model, its closed-form ``solve`` fed the channel's residual rows under the model."""
+    fit = effect.fit
 
-    def solve(runs: Sequence[RunData], masks: Sequence[Array]) -> Array:
-        total, count = np.zeros(2), 0
-        for run, mask in zip(runs, masks):
-            e = channel_residual(run.robot, run, "kinematic")[mask]
-            e = e[np.isfinite(e).all(axis=1)]
-            total, count = total + e.sum(axis=0), count + len(e)
-        return np.clip(total / max(count, 1), *OFFSET_BOUNDS)
+    def build(r: Robot, x) -> Robot:
+        return _with_effects(r, **fit.values(r.effects, x))
 
-    return Candidate("tip_offset", "offset_m", "kinematic", OFFSET_BOUNDS, build,
-                     size=lambda x: float(np.hypot(x[0], x[1])), pin_low=True,
-                     components=("offset_x_m", "offset_y_m"), solve=solve)
+    solve = None
+    if fit.solve is not None:
+        def solve(runs: Sequence[RunData], masks: Sequence[Array]) -> Array:
+            return fit.solve([channel_residual(run.robot, run, fit.channel)[mask]
+                              for run, mask in zip(runs, masks)])
+
+    return Candidate(effect.name, fit.parameter, fit.channel, fit.bounds, build,
+                     to_si=fit.to_si, size=fit.size, pin_low=fit.pin_low, pin_high=fit.pin_high,
+                     components=fit.components, solve=solve)
 
 
-OFFSET_BOUNDS = (-0.02, 0.02)  # m, each component of the tip offset
+def effect_candidate(name: str) -> Candidate:
+    """The candidate of the registered effect ``name`` (``control_core.effects``)."""
+    return registered(EFFECTS[name])
 
 
 def reported(candidate: Candidate, x: Array | float, robot: Robot,

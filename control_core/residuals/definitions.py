@@ -5,12 +5,8 @@ Called by :func:`.attribution.attribute` for a qualifying candidate before it is
 :func:`.greedy.greedy_search` before it adds a step; a fit that fails is not reported as that
 effect (its part of the residual stays in the remainder, :mod:`.remainder`).
 
-* ``tip_offset``, a constant vector: the mean kinematic residual of each part of the path
-  (four bend-direction sectors, phi = atan2(-q2, -q1) centred on +-x, +-y; and the time
-  blocks) against the offset of the rest of the run. It fails where a part differs
-  significantly (z test of the difference of the two means with Newey-West variances,
-  Bonferroni over parts and components) and by more than ``max(0.25 mm, 20 % of |d|)`` (the
-  tracker's stated accuracy, or the 20 % within which a parameter is taken as right).
+* a registered effect (``control_core.effects``), its module's ``check`` (``tip_offset``: one
+  vector in every bend direction and time block), given the :class:`Evidence`.
 * ``actuation_delay``, the same over the run: fitted on each half of the run in time (each
   run, with several); it fails where the halves differ by more than ``max(2 ms, 20 %, one log
   period)``: its smallest size, 20 %, or the resolution the data guarantees (the actuation
@@ -32,93 +28,21 @@ Other effects have no check here (``None``): their parameters are the one proper
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from scipy import stats
+
+from control_core.effects import EFFECTS, Definition, Evidence
 
 from .candidates import MIN_SIZE, Candidate, RunData, _fit, channel_residual
 from .model_residuals import DEFAULT_WINDOW_S
 
+__all__ = ["Definition", "check_definition"]
+
 Array = np.ndarray
-OFFSET_SHARE = 0.2  # a part's offset may differ from the rest's by 20 % of |d|
 DELAY_SHARE = 0.2
 FRICTION_SHARE = 0.25
 PAYLOAD_SHARE = 0.2
-
-
-@dataclass
-class Definition:
-    """Whether a fit is what its name says; ``says`` is the report's sentence."""
-
-    effect: str
-    holds: bool
-    test: str  # what was checked
-    says: str
-    parts: dict[str, object] = field(default_factory=dict)
-
-    def as_dict(self) -> dict:
-        return {"effect": self.effect, "holds": self.holds, "test": self.test,
-                "says": self.says, "parts": self.parts}
-
-
-def _mean_variance(x: Array) -> float:
-    """Newey-West variance of the mean of a series (the lags of the Diebold-Mariano test)."""
-    n = x.size
-    centred = x - x.mean()
-    lags = int(math.floor(4.0 * (n / 100.0) ** (2.0 / 9.0)))
-    variance = float(centred @ centred) / n
-    for lag in range(1, min(lags, n - 1) + 1):
-        variance += 2.0 * (1.0 - lag / (lags + 1.0)) * float(centred[lag:] @ centred[:-lag]) / n
-    return max(variance, 0.0) / n
-
-
-def _offset_parts(runs: Sequence[RunData], blocks: list[list[Array]]) -> dict[str, list[Array]]:
-    """Per split, per part, per run the rows of the part: bend-direction sectors and time."""
-    sectors = []
-    for k, name in enumerate(("+x", "+y", "-x", "-y")):
-        masks = []
-        for run in runs:
-            phi = np.arctan2(-run.q[:, 1], -run.q[:, 0])
-            masks.append(np.abs(np.angle(np.exp(1j * (phi - k * math.pi / 2)))) < math.pi / 4)
-        sectors.append((name, masks))
-    times = [(f"block {k + 1}", masks) for k, masks in enumerate(blocks)]
-    return {"bend direction": sectors, "time": times}
-
-
-def check_tip_offset(runs: Sequence[RunData], x: Array, blocks: list[list[Array]],
-                     alpha: float, window_s: float) -> Definition:
-    e = [channel_residual(r.robot, r, "kinematic", window_s) for r in runs]
-    tolerance = max(MIN_SIZE["tip_offset"], OFFSET_SHARE * float(np.hypot(*x)))
-    tests, found = [], {}
-    for split, parts in _offset_parts(runs, blocks).items():
-        for name, masks in parts:
-            inside = np.vstack([r[m] for r, m in zip(e, masks)])
-            outside = np.vstack([r[~m] for r, m in zip(e, masks)])
-            inside = inside[np.all(np.isfinite(inside), axis=1)]
-            outside = outside[np.all(np.isfinite(outside), axis=1)]
-            if inside.shape[0] < 30 or outside.shape[0] < 30:
-                continue
-            diff = inside.mean(axis=0) - outside.mean(axis=0)
-            se = np.sqrt([_mean_variance(inside[:, j]) + _mean_variance(outside[:, j])
-                          for j in range(2)])
-            p = 2.0 * stats.norm.sf(np.abs(diff) / np.maximum(se, 1e-300))
-            tests.append((split, name, diff, p))
-            found[f"{split}: {name}"] = [float(v) for v in inside.mean(axis=0)]
-    count = 2 * max(len(tests), 1)
-    failing = [(split, name, diff) for split, name, diff, p in tests
-               if np.any((p < alpha / count) & (np.abs(diff) > tolerance))]
-    if not failing:
-        return Definition("tip_offset", True, "the same vector in every part of the path",
-                          "the same vector in every bend direction and time block", found)
-    split, name, diff = max(failing, key=lambda f: float(np.hypot(*f[2])))
-    return Definition(
-        "tip_offset", False, "the same vector in every part of the path",
-        f"not a constant offset: in the {split} part {name} it differs from the rest of the "
-        f"run's by ({diff[0] * 1e3:.2f}, {diff[1] * 1e3:.2f}) mm (significant, and beyond "
-        f"{tolerance * 1e3:.2f} mm)", found)
 
 
 def _halves(runs: Sequence[RunData]) -> list[list[Array]]:
@@ -192,8 +116,16 @@ def check_definition(candidate: Candidate, runs: Sequence[RunData], x: float | A
                      window_s: float = DEFAULT_WINDOW_S) -> Definition | None:
     """The check of ``candidate`` fitted at ``x`` on top of the models of ``runs`` (the model
     so far), or None where the effect has none (module docstring)."""
-    if candidate.effect == "tip_offset":
-        return check_tip_offset(runs, np.asarray(x, dtype=float), blocks, alpha, window_s)
+    effect = EFFECTS.get(candidate.effect)
+    if effect is not None:
+        if effect.check is None:
+            return None
+        evidence = Evidence(
+            runs=runs, blocks=blocks, alpha=alpha,
+            residual=lambda channel: [channel_residual(r.robot, r, channel, window_s)
+                                      for r in runs],
+            fit=lambda masks: _fit(candidate, runs, masks, window_s))
+        return effect.check(evidence, x)
     if candidate.effect == "actuation_delay":
         return check_delay(candidate, runs, float(x), window_s)
     if candidate.effect == "friction_error":

@@ -43,6 +43,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from control_core import physics
 from control_core.dynamics import model_terms
+from control_core.effects import EFFECTS
 from control_core.effects.play import PLAY_HYSTERESIS, motion_direction, pulled_sides  # noqa: F401
 from control_core.kinematics import point_profiles, tip_point
 from control_core.robot import ModelEffects, Robot
@@ -265,7 +266,8 @@ def differentiator_bandwidth(window_s: float, dt: float, polyorder: int = 3,
 
 def _tips(robot: Robot, q: Array) -> Array:
     """Eq. (2) row by row: p = -(q / R) a(w), a = L Cq(w) + H S(w), w = |q|^2 / R^2; plus the
-    declared tip offset (the arm's shape beyond the arc), if any."""
+    shifts of the declared effects that displace the tip (the arm's shape beyond the arc,
+    ``Effect.tip_shift``), if any."""
     point = tip_point(robot)
     out = np.empty((q.shape[0], 2))
     R = robot.R
@@ -274,8 +276,9 @@ def _tips(robot: Robot, q: Array) -> Array:
                            (q1 * q1 + q2 * q2) / (R * R))[0]
         out[k, 0], out[k, 1] = -q1 / R * a, -q2 / R * a
     effects = _effects(robot)
-    if effects.tip_offset_x or effects.tip_offset_y:
-        out += (effects.tip_offset_x, effects.tip_offset_y)
+    for effect in EFFECTS.values():
+        if effect.tip_shift is not None and effect.declared and effect.on(effects):
+            out += effect.tip_shift(effects, q)
     return out
 
 

@@ -7,10 +7,11 @@ simulated world adds to it. Every extra effect is off unless its table sets ``en
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, make_dataclass, replace
 
 from control_core.config import (ConfigError, Field, check_sections, positive, read_section,
                                  read_toml, resolve)
+from control_core.effects import EFFECTS, dataclass_fields
 
 from ..sensing import SENSOR_SCHEMA, SensorSpec  # noqa: F401 (the plant files' [sensors])
 
@@ -32,8 +33,9 @@ class LoadSpec:
 
 
 @dataclass(frozen=True)
-class EffectsSpec:
-    """Undeclared effects for the residual analysis and robustness tests (all off by default).
+class _WrittenOutEffects:
+    """Undeclared effects for the residual analysis and robustness tests (all off by default):
+    those not yet in the registry (``control_core.effects``), written out.
 
     actuation_delay (s): a tension acts ``delay`` after it is commanded.
     tendon_compliance (N/m): each tendon stretches T / k; the encoder, on the motor side, reads
@@ -48,11 +50,6 @@ class EffectsSpec:
         encoder follows q through a play operator of width b, e = min(max(e_prev, q - b/2),
         q + b/2) at every integration step, so it lags q by b/2 behind the motion and stands
         still for a travel b after each reversal; the dynamics are unchanged.
-    tip_offset_x, tip_offset_y (m, base frame): the arm's tip sits this far from the end of
-        the CC arc of its q (a shape one arc cannot take, e.g. a backbone that sags most at
-        its base under gravity); the true tip and the tracker both show it, the dynamics are
-        the CC model's. A tracker whose registration is off by the same vector gives the same
-        encoder and tracker data (only the true tip differs).
     tip_sag, tip_sag_bend (m): the tip sits below the CC arc's end, along gravity, by
         ``s0 + s1 (u . g_hat) tanh(theta / 0.05)``, u the arm's bend direction and g_hat
         gravity's direction in the base's xy plane: the backbone's own weight and the end
@@ -78,11 +75,17 @@ class EffectsSpec:
     tracker_latency: float = 0.0
     encoder_play: float = 0.0
     encoder_play_pair: int = 1
-    tip_offset_x: float = 0.0
-    tip_offset_y: float = 0.0
     tip_sag: float = 0.0
     tip_sag_bend: float = 0.0
     stiffness_anisotropy: float = 0.0
+
+
+EffectsSpec = make_dataclass(
+    "EffectsSpec", dataclass_fields(declared_only=False), bases=(_WrittenOutEffects,),
+    frozen=True, namespace={"__doc__": """A simulated world's effects beyond the robot file
+    (all off by default): those written out above and each registered effect's parameters
+    (``control_core.effects``), a plant file's ``[effects.<name>]`` tables."""})
+EffectsSpec.__module__ = __name__  # (where pickle and the docs find it)
 
 
 @dataclass(frozen=True)
@@ -132,8 +135,18 @@ EFFECT_SCHEMAS = {
     "tracker_latency": {"latency": Field("time", lo=0.0, hi=1.0)},
     "encoder_play": {"play": Field("length", lo=0.0, hi=0.01),
                      "pair": Field(kind="int", lo=1, hi=2, default=1)},
-    "tip_offset": {"x": Field("length", lo=-0.05, hi=0.05, default=0.0),
-                   "y": Field("length", lo=-0.05, hi=0.05, default=0.0)},
+    **{name: {p.key: p.schema for p in effect.parameters} for name, effect in EFFECTS.items()},
+}
+# each table's keys, by the EffectsSpec attribute they set
+EFFECT_KEYS = {
+    "actuation_delay": {"delay": "actuation_delay"},
+    "tendon_compliance": {"stiffness": "tendon_compliance"},
+    "backlash": {"play": "backlash", "pair": "backlash_pair"},
+    "tip_payload": {"mass": "tip_payload"},
+    "backbone_damping": {"damping": "backbone_damping"},
+    "tracker_latency": {"latency": "tracker_latency"},
+    "encoder_play": {"play": "encoder_play", "pair": "encoder_play_pair"},
+    **{name: {p.key: p.name for p in effect.parameters} for name, effect in EFFECTS.items()},
 }
 
 
@@ -171,22 +184,6 @@ def _read_effects(data: dict, source: str) -> EffectsSpec:
         if not isinstance(enabled, bool):
             raise ConfigError(source, f"effects.{name}.enabled", "expected true or false")
         read = read_section(table, schema, source=source, section=f"effects.{name}")
-        if not enabled:
-            continue
-        if name == "actuation_delay":
-            values["actuation_delay"] = read["delay"]
-        elif name == "tendon_compliance":
-            values["tendon_compliance"] = read["stiffness"]
-        elif name == "backlash":
-            values["backlash"], values["backlash_pair"] = read["play"], read["pair"]
-        elif name == "tip_payload":
-            values["tip_payload"] = read["mass"]
-        elif name == "backbone_damping":
-            values["backbone_damping"] = read["damping"]
-        elif name == "encoder_play":
-            values["encoder_play"], values["encoder_play_pair"] = read["play"], read["pair"]
-        elif name == "tip_offset":
-            values["tip_offset_x"], values["tip_offset_y"] = read["x"], read["y"]
-        else:
-            values["tracker_latency"] = read["latency"]
+        if enabled:
+            values.update({attribute: read[key] for key, attribute in EFFECT_KEYS[name].items()})
     return EffectsSpec(**values)

@@ -21,6 +21,7 @@ import numpy as np
 
 from control_core import Robot
 from control_core.robot import ModelEffects
+from control_core.effects import EFFECTS
 from control_core.effects.play import play
 from control_core.kinematics import point_kinematics, tip_point
 
@@ -34,7 +35,8 @@ from .kernels import (FRAME_DQ, FRAME_FRICTION, FRAME_Q, FRAME_SIZE, FRAME_TENSI
 
 def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
     """Effects of a simulated world whose robot file declares some itself: masses, damping,
-    delays and compliances (as series compliance) add; a declared backlash replaces none."""
+    delays and compliances (as series compliance) add; a declared backlash replaces none; a
+    registered effect's parameters combine as each says (``Parameter.combine``)."""
     def series(a: float, b: float) -> float:  # two springs in series; 0 means rigid
         return a * b / (a + b) if a and b else (a or b)
 
@@ -53,10 +55,10 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
         encoder_play=plant.encoder_play or declared.encoder_play,
         encoder_play_pair=(plant.encoder_play_pair if plant.encoder_play
                            else declared.encoder_play_pair),
-        tip_offset_x=plant.tip_offset_x + declared.tip_offset_x,
-        tip_offset_y=plant.tip_offset_y + declared.tip_offset_y,
         tip_sag=plant.tip_sag, tip_sag_bend=plant.tip_sag_bend,
-        stiffness_anisotropy=plant.stiffness_anisotropy)
+        stiffness_anisotropy=plant.stiffness_anisotropy,
+        **{p.name: getattr(plant, p.name) + (getattr(declared, p.name) if effect.declared else 0.0)
+           for effect in EFFECTS.values() for p in effect.parameters})
 
 
 class PlantDivergedError(RuntimeError):
@@ -84,6 +86,9 @@ class Simulator(SimulatedSensors, Driver):
         self.robot, self.spec, self.rate = robot, spec, float(rate)
         # the world's effects: the plant file's plus any the robot's model declares
         self.effects = combine_effects(spec.effects, robot.effects)
+        # the registered effects that displace the tip from the arc's end, as they are on
+        self._tip_shifts = [effect.tip_shift for effect in EFFECTS.values()
+                            if effect.tip_shift is not None and effect.on(self.effects)]
         self.dt = 1.0 / self.rate
         self.substeps = max(1, math.ceil(self.dt / spec.step - 1e-9))
         self.h = self.dt / self.substeps
@@ -192,8 +197,9 @@ class Simulator(SimulatedSensors, Driver):
             return "the plant has an actuation delay or a tracker latency"
         if effects.encoder_play > 0.0:  # its play operator runs in Python only
             return "the plant has an encoder play"
-        if effects.tip_offset_x or effects.tip_offset_y:  # (added to the tip in Python)
-            return "the plant has a tip offset"
+        for effect in EFFECTS.values():
+            if not effect.compiled and effect.on(effects):
+                return effect.refusal
         if effects.tip_sag or effects.tip_sag_bend:
             return "the plant has a tip sag"
         if effects.stiffness_anisotropy:
@@ -340,11 +346,11 @@ class Simulator(SimulatedSensors, Driver):
         return np.array(position[:2])
 
     def _record_tip(self, t: float, tip: np.ndarray, q: np.ndarray) -> None:
-        """Keep the true tip at ``t`` (the CC arc's end of the true q, plus the tip offset and
-        sag), as long as the tracker's latency needs it."""
+        """Keep the true tip at ``t`` (the CC arc's end of the true q, plus the registered
+        effects' shifts and the sag), as long as the tracker's latency needs it."""
         latency, effects = self.effects.tracker_latency, self.effects
-        if effects.tip_offset_x or effects.tip_offset_y:
-            tip = tip + (effects.tip_offset_x, effects.tip_offset_y)
+        for shift in self._tip_shifts:
+            tip = tip + shift(effects, q)
         if effects.tip_sag or effects.tip_sag_bend:
             tip = tip + self._sag(q)
         self.tip_history.append((t, tip))

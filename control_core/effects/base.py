@@ -1,0 +1,140 @@
+"""What one effect's module provides (:class:`Effect`), and the small types its pieces speak.
+
+An effect is a physical behaviour of a real arm beyond the two-mass constant-curvature model
+(CONVENTIONS.md, "Dynamics"). One module under ``control_core/effects/`` holds all of it: its
+physics in a paragraph, its parameters (in a model's ``ModelEffects``, the simulator's
+``EffectsSpec`` and the plant file's ``[effects.<name>]`` table), its term in the simulated
+world, its residual candidate (fit, bounds and the property that defines it), its correction
+layer term and what the residual report plots it against. Every place that used to name it
+iterates the registry (``control_core.effects.EFFECTS``) instead; docs/effects.md walks through
+adding one.
+
+Pure and headless: the pieces are functions of arrays and of an ``effects`` object with the
+parameters as attributes (a ``ModelEffects`` or an ``EffectsSpec``); they never see a driver.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Literal, Sequence
+
+import numpy as np
+
+from control_core.config import Field
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One number of an effect: ``name`` its attribute in ``ModelEffects`` and ``EffectsSpec``,
+    ``key`` its key in the plant file's ``[effects.<effect>]`` table, ``schema`` its unit and
+    bounds there and in a robot file's ``[model_effects]``. ``combine``: how a plant file's value
+    and a robot's declared one make the simulated world's (``"add"``: they sum)."""
+
+    name: str
+    key: str
+    schema: Field
+    default: float = 0.0
+    combine: Literal["add"] = "add"
+
+
+@dataclass(frozen=True)
+class Fit:
+    """The effect as a candidate of the residual analysis (``residuals.candidates.Candidate``):
+    a bounded term on one channel, fitted in the variable x.
+
+    ``values(effects, x)``: the parameters the model has with the effect fitted at x on top of
+    the model's ``effects``. ``min_size``: the smallest ``size(x)`` worth a model term.
+    ``solve(residuals)``: the least-squares x in closed form where the channel is linear in x,
+    from the channel's residual rows of each run under the model without it (None: a bounded
+    1-D search). The rest as ``Candidate``'s fields of the same names."""
+
+    parameter: str
+    channel: Literal["kinematic", "force", "actuation"]
+    bounds: tuple[float, float]
+    values: Callable[[Any, Any], dict[str, float]]
+    min_size: float
+    to_si: Callable[[float], float] = lambda x: x
+    size: Callable[[Any], float] = lambda x: x
+    pin_low: bool = False
+    pin_high: bool = True
+    components: tuple[str, ...] = ()
+    solve: Callable[[Sequence[Array]], Array] | None = None
+
+
+@dataclass
+class Definition:
+    """Whether a fit is what its name says; ``says`` is the report's sentence."""
+
+    effect: str
+    holds: bool
+    test: str  # what was checked
+    says: str
+    parts: dict[str, object] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"effect": self.effect, "holds": self.holds, "test": self.test,
+                "says": self.says, "parts": self.parts}
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """What an effect's definition check may look at, built by ``residuals.definitions``:
+    the runs (``RunData``: t, q, tensions, tip, ...), each run's residual of a channel under
+    the model so far (``residual(channel)``, without the effect), the candidate's own fit on
+    chosen rows (``fit(masks)``, a mask per run), the time blocks of the held-out folds and the
+    test level ``alpha``."""
+
+    runs: Sequence[Any]
+    residual: Callable[[str], list[Array]]
+    fit: Callable[[Sequence[Array]], Any]
+    blocks: list[list[Array]]
+    alpha: float
+
+
+class CorrectionTerm:
+    """An effect's term in the correction layer (``control_core.corrections``), made from a
+    model's effects when the model declares it. The layer calls, every cycle before the law:
+
+    ``to_model_frame(tip, p)``: the tracker sample (None without one) and the reference
+    position moved into the frame the law's model works in; returns both.
+
+    ``reset()`` starts a new run (the layer's ``reset``).
+    """
+
+    def reset(self) -> None:
+        pass
+
+    def to_model_frame(self, tip: Array | None, p: Array) -> tuple[Array | None, Array]:
+        return tip, p
+
+
+@dataclass(frozen=True)
+class Effect:
+    """One effect (module docstring). ``declared``: a model may declare it (robot file
+    ``[model_effects]``), not only a simulated world. ``compiled``: the simulator's compiled
+    step (``drivers.simulator.kernels.plant_cycle``) models it; if not, ``refusal`` is why
+    the simulator steps in Python while it is on."""
+
+    name: str
+    physics: str  # one paragraph: what the arm does, not how our simulator does it
+    parameters: tuple[Parameter, ...]
+    declared: bool = True
+    compiled: bool = True
+    refusal: str = ""
+    # the simulated world: the tip's displacement from the CC arc's end at tendon lengths q
+    # ((2,), or (n, 2) for q (n, 2)); also the declared model's tip where a model declares it
+    tip_shift: Callable[[Any, Array], Array] | None = None
+    fit: Fit | None = None
+    check: Callable[[Evidence, Any], Definition] | None = None  # its defining property
+    correction: Callable[[Any], CorrectionTerm] | None = None
+    # the residual report: what to plot the declared model's residual against, (n, 2) + label
+    regressor: Callable[[Any], tuple[Array, str]] | None = None
+
+    def on(self, effects: Any) -> bool:
+        """Whether ``effects`` (a ModelEffects or EffectsSpec) has this effect."""
+        return any(getattr(effects, p.name) for p in self.parameters)
+
+    def values(self, effects: Any) -> dict[str, float]:
+        return {p.name: getattr(effects, p.name) for p in self.parameters}
