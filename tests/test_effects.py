@@ -53,3 +53,104 @@ def test_the_force_side_is_the_latest_pull_per_sample_and_over_a_series():
         each.append(side)
     assert np.array_equal(pulled_sides(force), np.array(each))
     assert np.all(np.array(each)[:5] == 1.0)
+
+
+# -- the registry's contract, for every registered effect ---------------------------------------
+# (an effect's own physics is tested in tests/test_effect_<name>.py; these check that the one
+# module is wired into every place that iterates the registry)
+
+import dataclasses  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+from control_core import load_controller, load_robot, make_controller  # noqa: E402
+from control_core.corrections import CorrectedController, needs_correction_layer  # noqa: E402
+from control_core.effects import EFFECTS  # noqa: E402
+from control_core.robot import MODEL_EFFECTS_SCHEMA, ModelEffects  # noqa: E402
+from control_core.residuals.candidates import MIN_SIZE, _catalogue, registered  # noqa: E402
+from drivers.simulator import Simulator, load_plant  # noqa: E402
+from drivers.simulator.config import EFFECT_SCHEMAS, EffectsSpec  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+NAMES = sorted(EFFECTS)
+
+
+def _value(parameter) -> float:
+    """A value inside the parameter's bounds, not zero (a quarter of the way in from the top)."""
+    lo = 0.0 if parameter.schema.lo is None else parameter.schema.lo
+    hi = parameter.schema.hi
+    value = hi - 0.25 * (hi - lo)
+    return value if value != 0.0 else 0.5 * hi
+
+
+def _on(name: str) -> dict[str, float]:
+    return {p.name: _value(p) for p in EFFECTS[name].parameters}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_an_effect_says_its_physics_in_a_paragraph_not_the_simulator_s(name):
+    physics = EFFECTS[name].physics
+    assert len(physics.split()) >= 30 and "simulator" not in physics.lower()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_its_parameters_are_in_the_model_and_the_world_off_by_default(name):
+    effect = EFFECTS[name]
+    world = {f.name for f in dataclasses.fields(EffectsSpec)}
+    model = {f.name for f in dataclasses.fields(ModelEffects)}
+    for p in effect.parameters:
+        assert p.name in world
+        assert (p.name in model and p.name in MODEL_EFFECTS_SCHEMA) == effect.declared
+    assert not effect.on(EffectsSpec()) and not effect.on(ModelEffects())
+    assert effect.on(EffectsSpec(**_on(name)))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_plant_file_table_turns_it_on_and_only_when_enabled(name, tmp_path):
+    effect = EFFECTS[name]
+    assert set(EFFECT_SCHEMAS[name]) == {p.key for p in effect.parameters}
+    base = (ROOT / "assets" / "plants" / "ideal.toml").read_text()
+    for enabled in (True, False):
+        table = "\n".join(f"{p.key} = {_value(p)!r}" for p in effect.parameters)
+        path = tmp_path / f"{enabled}.toml"
+        path.write_text(f"{base}\n[effects.{name}]\nenabled = {str(enabled).lower()}\n{table}\n")
+        spec = load_plant(path)
+        assert effect.values(spec.effects) == (_on(name) if enabled else
+                                               {p.name: p.default for p in effect.parameters})
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_world_with_it_and_a_model_declaring_it_combine(name):
+    effect = EFFECTS[name]
+    robot = load_robot("experiment")
+    if effect.declared:
+        robot = robot.replace(effects=ModelEffects(**_on(name)))
+    spec = load_plant("ideal").with_effects(**_on(name))
+    simulator = Simulator(robot, spec)
+    expected = {k: 2.0 * v if effect.declared else v for k, v in _on(name).items()}
+    assert effect.values(simulator.effects) == pytest.approx(expected)
+    refusal = simulator.compiled_step_refusal()
+    assert (refusal is None) if effect.compiled else refusal == effect.refusal
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if EFFECTS[n].fit is not None])
+def test_its_fit_is_a_candidate_of_the_catalogue_and_builds_the_model(name):
+    effect = EFFECTS[name]
+    assert name in {c.effect for c in _catalogue(1)} and MIN_SIZE[name] == effect.fit.min_size
+    candidate = registered(effect)
+    robot = load_robot("experiment")
+    x = np.full(max(len(effect.fit.components), 1), 0.5 * effect.fit.bounds[1])
+    x = x if effect.fit.components else float(x[0])
+    built = candidate.build(robot, x)
+    assert effect.on(built.effects) and not effect.on(robot.effects)
+    assert candidate.size(x) > 0.0
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if EFFECTS[n].correction is not None])
+def test_a_model_declaring_it_is_corrected(name):
+    robot = load_robot("experiment")
+    model = robot.replace(effects=ModelEffects(**_on(name)))
+    assert needs_correction_layer(model.effects) and not needs_correction_layer(robot.effects)
+    controller = make_controller("AFSMC", model, load_controller("experiment"))
+    assert isinstance(controller, CorrectedController) and len(controller.terms) == 1
