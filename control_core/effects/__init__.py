@@ -5,8 +5,9 @@ analysis's catalogue lists them. The model's ``ModelEffects`` (``control_core.ro
 simulator's ``EffectsSpec`` and plant-file tables (``drivers.simulator.config``), the simulated
 world (``drivers.simulator.plant``), the residual catalogue and definition checks
 (``control_core.residuals``), the correction layer (``control_core.corrections``) and the
-residual report (``app.studies.residual``) iterate it. Adding an effect is adding its module
-to ``_MODULES`` (docs/effects.md).
+residual report (``app.studies.residual``) iterate it. Adding an effect is adding its module:
+every module here that defines ``EFFECT`` (an ``Effect`` named as the module) is registered, in
+the order of the modules' names (docs/effects.md).
 
 The effects not yet moved here (actuation delay, tendon compliance, backlash, tip payload,
 backbone damping, tracker latency, encoder play, and the test worlds' tip sag and stiffness
@@ -15,17 +16,33 @@ anisotropy) are still written out in those places.
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
 from dataclasses import field as _field
 from typing import Any
 
-from . import tip_offset
 from .base import CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter
 
 __all__ = ["EFFECTS", "CorrectionTerm", "Definition", "Effect", "Evidence", "Fit", "Parameter",
            "dataclass_fields", "corrections", "schema"]
 
-_MODULES = (tip_offset,)
-EFFECTS: dict[str, Effect] = {module.EFFECT.name: module.EFFECT for module in _MODULES}
+
+
+def _registered() -> dict[str, Effect]:
+    """Every module of this package that defines ``EFFECT``, by the modules' names."""
+    found = {}
+    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+        effect = getattr(importlib.import_module(f"{__name__}.{info.name}"), "EFFECT", None)
+        if effect is None:
+            continue
+        if not isinstance(effect, Effect) or effect.name != info.name:
+            raise TypeError(f"control_core/effects/{info.name}.py: EFFECT must be an Effect "
+                            f"named {info.name!r}, got {effect!r:.80}")
+        found[effect.name] = effect
+    return found
+
+
+EFFECTS: dict[str, Effect] = _registered()
 
 
 def dataclass_fields(declared_only: bool) -> list[tuple[str, type, Any]]:
