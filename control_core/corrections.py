@@ -12,10 +12,6 @@ of the same names (``drivers/simulator``) and the residual analysis's ``declared
   acting ``actuation_delay`` after it was issued).
 - ``backlash`` b (force-sided): the encoder reads ``q + (b/2) sgn(Q_pair)``, the sign of the
   latest non-zero acting Q of the pair; subtracted.
-- ``encoder_play`` b (set by the direction of motion): the encoder lags b/2 behind the motion;
-  ``(b/2) d`` is added, d the direction of the reading's latest motion (flipped once the reading
-  has come back a hysteresis from its extreme; causal, so during the travel b after a reversal,
-  where the reading stands still, the side is the old one).
 - ``tracker_latency`` l: a tracker sample shows the tip of ``l`` earlier; it is shifted to now
   by the motion the (corrected) encoders saw in between, ``p(q(t)) - p(q(t - l))``, the encoder
   path interpolated between cycles (the encoders have no latency).
@@ -24,9 +20,11 @@ of the same names (``drivers/simulator``) and the residual analysis's ``declared
   own friction estimate f_hat) integrated from the measured state over the commands still in
   flight, and gives the controller that predicted state with the reference extrapolated to
   ``t + d``, so the force it computes is the one needed when it acts.
-- each registered effect's term (``control_core.effects``, ``Effect.correction``; e.g.
-  ``tip_offset``'s ``ArcFrame``: the tracker sample and the reference moved into the CC arc's
-  frame), applied after the tracker's latency and before the Smith predictor.
+- each registered effect's term (``control_core.effects``, ``Effect.correction``): on the
+  encoder reading first (``encoder_play``'s ``Reading``: the half play added on the side of the
+  reading's latest motion), and into the law's model's frame after the tracker's latency and
+  before the Smith predictor (``tip_offset``'s ``ArcFrame``: the tracker sample and the
+  reference moved into the CC arc's frame).
 
 The wrapper is pure (no I/O, no threads; state reset by :meth:`reset`).
 """
@@ -40,15 +38,15 @@ import numpy as np
 
 from .controllers import ControlOutput, Controller, Observation, law_controller
 from .effects import EFFECTS, corrections
-from .effects.play import MotionSide, pulled_side
+from .effects.play import pulled_side
 from .dynamics import model_terms
 from .kinematics import tip_position
 from .reference import TaskReference
 from .gains import ControllerParams
 from .robot import ModelEffects, Robot
 
-LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash", "tracker_latency",
-                 "encoder_play")  # and the registered effects with a correction term
+LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash", "tracker_latency")
+# and the registered effects with a correction term
 PREDICTION_STEP = 1e-3  # s, the Smith predictor's integration step
 
 
@@ -72,6 +70,7 @@ class CorrectedController(Controller):
     def __init__(self, inner: Controller, robot: Robot) -> None:
         self.inner, self.robot, self.effects = inner, robot, robot.effects
         self.terms = corrections(robot.effects)
+        self.frame_terms = [term for term in self.terms if term.moves_frame]
         self.name = f"{inner.name}+corrections"
         self.reset()
 
@@ -81,7 +80,6 @@ class CorrectedController(Controller):
         # commands issued: (time they act, generalized force); the force before any is zero
         self.commands: deque[tuple[float, np.ndarray]] = deque([(-np.inf, np.zeros(2))])
         self.backlash_side = 1.0
-        self.play_side = MotionSide()  # (the residual analysis's, causal)
         self.q_history: deque[tuple[float, np.ndarray]] = deque()
         self.f_hat = np.zeros(2)
         for term in self.terms:
@@ -101,10 +99,8 @@ class CorrectedController(Controller):
     def _encoders(self, q: np.ndarray) -> np.ndarray:
         e = self.effects
         out = np.array(q, dtype=float)
-        if e.encoder_play:
-            pair = int(e.encoder_play_pair) - 1
-            self.play_side.step(float(q[pair]))
-            out[pair] += 0.5 * e.encoder_play * self.play_side.side
+        for term in self.terms:
+            out = term.encoders(out)
         if e.tendon_compliance or e.backlash:
             acting = self._acting(self.t)
             if e.tendon_compliance:
@@ -153,9 +149,9 @@ class CorrectedController(Controller):
         while len(self.q_history) > 2 and self.q_history[1][0] <= keep:
             self.q_history.popleft()
         tip = self._tracker(observation.tip, q)
-        if self.terms:  # the registered effects' terms: into the law's model's frame
+        if self.frame_terms:  # the registered effects' terms: into the law's model's frame
             p = np.asarray(reference.p, dtype=float)
-            for term in self.terms:
+            for term in self.frame_terms:
                 tip, p = term.to_model_frame(tip, p)
             reference = _Reference(p=p, v=reference.v, a=reference.a)
         dq = np.asarray(observation.dq, dtype=float)

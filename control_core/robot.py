@@ -8,7 +8,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .effects import dataclass_fields, schema
+from .effects import EFFECTS, dataclass_fields, schema, settings
 from .config import (ConfigError, Field, check_sections, positive, read_section, read_toml,
                      resolve)
 
@@ -48,20 +48,18 @@ class _WrittenOutEffects:
     backlash: float = 0.0  # m
     backlash_pair: int = 1
     tracker_latency: float = 0.0  # s
-    encoder_play: float = 0.0  # m, a play set by the direction of motion (see the simulator's)
-    encoder_play_pair: int = 1
 
     def nonzero(self) -> dict[str, float]:
         """The declared effects, by name (a pair only with its play)."""
+        registered = settings(self)
         values = {k: v for k, v in self.__dict__.items()
-                  if k not in ("backlash_pair", "encoder_play_pair") and v}
+                  if k != "backlash_pair" and k not in _SETTINGS and v}
         if self.backlash:
             values["backlash_pair"] = self.backlash_pair
-        if self.encoder_play:
-            values["encoder_play_pair"] = self.encoder_play_pair
-        return values
+        return {**values, **registered}
 
 
+_SETTINGS = {p.name for e in EFFECTS.values() for p in e.parameters if not p.size}
 ModelEffects = make_dataclass(
     "ModelEffects", dataclass_fields(declared_only=True), bases=(_WrittenOutEffects,),
     frozen=True, namespace={"__doc__": """Effects beyond the two-mass model that a model declares
@@ -149,8 +147,6 @@ MODEL_EFFECTS_SCHEMA = {
     "backlash": Field("length", lo=0.0, hi=0.01, default=0.0),
     "backlash_pair": Field(kind="int", lo=1, hi=2, default=1),
     "tracker_latency": Field("time", lo=0.0, hi=1.0, default=0.0),
-    "encoder_play": Field("length", lo=0.0, hi=0.01, default=0.0),
-    "encoder_play_pair": Field(kind="int", lo=1, hi=2, default=1),
     **schema(declared_only=True),
 }
 FRICTION_SCHEMA = {

@@ -80,6 +80,8 @@ def _value(parameter) -> float:
     """A value inside the parameter's bounds, not zero (a quarter of the way in from the top)."""
     lo = 0.0 if parameter.schema.lo is None else parameter.schema.lo
     hi = parameter.schema.hi
+    if parameter.schema.kind == "int":
+        return int(hi)
     value = hi - 0.25 * (hi - lo)
     return value if value != 0.0 else 0.5 * hi
 
@@ -124,14 +126,21 @@ def test_a_plant_file_table_turns_it_on_and_only_when_enabled(name, tmp_path):
 def test_a_world_with_it_and_a_model_declaring_it_combine(name):
     effect = EFFECTS[name]
     robot = load_robot("experiment")
+    spec = load_plant("ideal").with_effects(**_on(name))
+    assert effect.values(Simulator(robot, spec).effects) == pytest.approx(_on(name))
+    refusal = Simulator(robot, spec).compiled_step_refusal()
+    assert (refusal is None) if effect.compiled else refusal == effect.refusal
     if effect.declared:
         robot = robot.replace(effects=ModelEffects(**_on(name)))
-    spec = load_plant("ideal").with_effects(**_on(name))
-    simulator = Simulator(robot, spec)
-    expected = {k: 2.0 * v if effect.declared else v for k, v in _on(name).items()}
-    assert effect.values(simulator.effects) == pytest.approx(expected)
-    refusal = simulator.compiled_step_refusal()
-    assert (refusal is None) if effect.compiled else refusal == effect.refusal
+        assert effect.values(Simulator(robot, load_plant("ideal")).effects) == \
+            pytest.approx(_on(name))
+        if effect.combine == "one":  # either's, never both
+            with pytest.raises(ValueError, match=f"{name} is both declared"):
+                Simulator(robot, spec)
+            return
+        sizes = {p.name for p in effect.parameters if p.size}
+        expected = {k: 2.0 * v if k in sizes else v for k, v in _on(name).items()}
+        assert effect.values(Simulator(robot, spec).effects) == pytest.approx(expected)
 
 
 @pytest.mark.parametrize("name", [n for n in NAMES if EFFECTS[n].fit is not None])

@@ -21,10 +21,10 @@ import pkgutil
 from dataclasses import field as _field
 from typing import Any
 
-from .base import CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter
+from .base import CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter, Shaft
 
 __all__ = ["EFFECTS", "CorrectionTerm", "Definition", "Effect", "Evidence", "Fit", "Parameter",
-           "dataclass_fields", "corrections", "schema"]
+           "Shaft", "dataclass_fields", "corrections", "schema", "settings"]
 
 
 
@@ -57,6 +57,13 @@ def schema(declared_only: bool = True) -> dict:
     """The parameters' schema by attribute name (a robot file's ``[model_effects]`` keys)."""
     return {p.name: p.schema for effect in EFFECTS.values()
             if effect.declared or not declared_only for p in effect.parameters}
+
+
+def settings(effects: Any) -> dict[str, float]:
+    """The settings (``Parameter.size`` False, e.g. a play's pair) of the registered effects
+    that ``effects`` has on."""
+    return {p.name: getattr(effects, p.name) for effect in EFFECTS.values() if effect.on(effects)
+            for p in effect.parameters if not p.size}
 
 
 def corrections(effects: Any) -> list[CorrectionTerm]:

@@ -28,15 +28,17 @@ Array = np.ndarray
 @dataclass(frozen=True)
 class Parameter:
     """One number of an effect: ``name`` its attribute in ``ModelEffects`` and ``EffectsSpec``,
-    ``key`` its key in the plant file's ``[effects.<effect>]`` table, ``schema`` its unit and
-    bounds there and in a robot file's ``[model_effects]``. ``combine``: how a plant file's value
-    and a robot's declared one make the simulated world's (``"add"``: they sum)."""
+    ``key`` its key in the plant file's ``[effects.<effect>]`` table, ``schema`` its unit, bounds
+    and default in a robot file's ``[model_effects]`` and, unless ``plant_schema`` says
+    otherwise, in the plant file. ``size``: the effect is on while a size is non-zero; a
+    parameter that is not one is a setting (the pair a play is in)."""
 
     name: str
     key: str
     schema: Field
     default: float = 0.0
-    combine: Literal["add"] = "add"
+    size: bool = True
+    plant_schema: Field | None = None
 
 
 @dataclass(frozen=True)
@@ -45,7 +47,8 @@ class Fit:
     a bounded term on one channel, fitted in the variable x.
 
     ``values(effects, x)``: the parameters the model has with the effect fitted at x on top of
-    the model's ``effects``. ``min_size``: the smallest ``size(x)`` worth a model term.
+    the model's ``effects`` (``values(effects, x, pair)`` where ``paired``: an effect of one
+    tendon pair, fitted on either). ``min_size``: the smallest ``size(x)`` worth a model term.
     ``solve(residuals)``: the least-squares x in closed form where the channel is linear in x,
     from the channel's residual rows of each run under the model without it (None: a bounded
     1-D search). The rest as ``Candidate``'s fields of the same names."""
@@ -61,6 +64,7 @@ class Fit:
     pin_high: bool = True
     components: tuple[str, ...] = ()
     solve: Callable[[Sequence[Array]], Array] | None = None
+    paired: bool = False
 
 
 @dataclass
@@ -97,14 +101,21 @@ class CorrectionTerm:
     """An effect's term in the correction layer (``control_core.corrections``), made from a
     model's effects when the model declares it. The layer calls, every cycle before the law:
 
-    ``to_model_frame(tip, p)``: the tracker sample (None without one) and the reference
-    position moved into the frame the law's model works in; returns both.
+    ``encoders(q)``: the tendon lengths behind the encoder reading ``q`` (2,) (the layer's own
+    array, which the term may change in place), before the drive's compliance and backlash;
+    ``to_model_frame(tip, p)`` (only where ``moves_frame``): the tracker sample (None without
+    one) and the reference position moved into the frame the law's model works in.
 
     ``reset()`` starts a new run (the layer's ``reset``).
     """
 
+    moves_frame = False
+
     def reset(self) -> None:
         pass
+
+    def encoders(self, q: Array) -> Array:
+        return q
 
     def to_model_frame(self, tip: Array | None, p: Array) -> tuple[Array | None, Array]:
         return tip, p
@@ -113,19 +124,27 @@ class CorrectionTerm:
 @dataclass(frozen=True)
 class Effect:
     """One effect (module docstring). ``declared``: a model may declare it (robot file
-    ``[model_effects]``), not only a simulated world. ``compiled``: the simulator's compiled
-    step (``drivers.simulator.kernels.plant_cycle``) models it; if not, ``refusal`` is why
-    the simulator steps in Python while it is on."""
+    ``[model_effects]``), not only a simulated world. ``combine``: how a plant file's values
+    and a robot's declared ones make the simulated world's (``"add"``: they sum; ``"one"``:
+    either's, never both). ``compiled``: the simulator's compiled step
+    (``drivers.simulator.kernels.plant_cycle``) models it; if not, ``refusal`` is why the
+    simulator steps in Python while it is on."""
 
     name: str
     physics: str  # one paragraph: what the arm does, not how our simulator does it
     parameters: tuple[Parameter, ...]
     declared: bool = True
+    combine: Literal["add", "one"] = "add"
     compiled: bool = True
     refusal: str = ""
     # the simulated world: the tip's displacement from the CC arc's end at tendon lengths q
     # ((2,), or (n, 2) for q (n, 2)); also the declared model's tip where a model declares it
     tip_shift: Callable[[Any, Array], Array] | None = None
+    # the simulated world: what the encoders follow, a new one per run (``Shaft``)
+    shaft: Callable[[Any], "Shaft"] | None = None
+    # a declared model: the tendon lengths (n, 2) behind a run's encoder readings q (n, 2),
+    # before the drive's compliance and backlash
+    declared_q: Callable[[Any, Array], Array] | None = None
     fit: Fit | None = None
     check: Callable[[Evidence, Any], Definition] | None = None  # its defining property
     correction: Callable[[Any], CorrectionTerm] | None = None
@@ -134,7 +153,16 @@ class Effect:
 
     def on(self, effects: Any) -> bool:
         """Whether ``effects`` (a ModelEffects or EffectsSpec) has this effect."""
-        return any(getattr(effects, p.name) for p in self.parameters)
+        return any(getattr(effects, p.name) for p in self.parameters if p.size)
 
     def values(self, effects: Any) -> dict[str, float]:
         return {p.name: getattr(effects, p.name) for p in self.parameters}
+
+
+class Shaft:
+    """What an effect makes the encoders follow in a simulated world, made per run (the
+    simulator's ``reset``): ``follow(trace)`` is the tendon lengths (k, 2) of a cycle's
+    integration steps as the encoder shafts follow them (``trace`` itself, or a new array)."""
+
+    def follow(self, trace: Array) -> Array:
+        return trace

@@ -131,6 +131,8 @@ class ArcFrame(CorrectionTerm):
     registration instead, the tracker sample alone would need moving (the data cannot tell
     them apart)."""
 
+    moves_frame = True
+
     def __init__(self, effects: Any) -> None:
         self.d = offset(effects)
 

@@ -16,13 +16,13 @@ id                     parameter (SI, name in results)     channel      bounds
 ``tip_payload``        ``mass_kg``                         force        0 .. 0.3 kg
 ``backbone_damping``   ``damping_N_s_per_m``               force        0 .. 50 N s/m
 ``tracker_latency``    ``latency_s``                       kinematic    0 .. 0.1 s
-``encoder_play``       ``play_m``, ``pair``                kinematic    0 .. 2 mm, pair 1 or 2
 ``stiffness_error``    ``EI_scale`` (true E I / declared)  force        0.5 .. 2
 ``friction_error``     ``mu_scale`` or ``sigma_scale``     force        mu 0 .. 5, sigma 0.1 .. 10
 =====================  ==================================  ===========  ==========================
 
-and each registered effect's (``control_core.effects``; ``tip_offset``: ``offset_x_m``,
-``offset_y_m``, kinematic, +-20 mm a component), placed before ``friction_error``.
+and each registered effect's (``control_core.effects``, by name: ``encoder_play``: ``play_m``,
+``pair``, kinematic, 0 .. 2 mm, pair 1 or 2; ``tip_offset``: ``offset_x_m``, ``offset_y_m``,
+kinematic, +-20 mm a component), placed before ``friction_error``.
 
 ``friction_error`` scales the *declared* Dahl/capstan friction (only when one is declared): its
 capstan mu (the friction level) or its sigma (the presliding stiffness, fitted as log10 of the
@@ -78,6 +78,7 @@ from .candidates import (EFFECT_IDS, MIN_SIZE, Candidate, CandidateResult, RunDa
                          _squared, channel_residual, diebold_mariano, pinned_at_bound, reported,
                          sub_period_delay)
 from .candidates import effect_candidate, friction_candidates  # noqa: F401 (callers take them here)
+from .candidates import paired
 from .model_residuals import DEFAULT_WINDOW_S, force_residual, window_persistence
 
 Array = np.ndarray
@@ -228,7 +229,7 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
             below = evaluate_candidate(sub_period_delay(period), runs, folds=folds,
                                        window_s=window_s)
             result = max(result, below, key=lambda r: r.score)
-        if candidate.effect in ("backlash", "encoder_play"):  # either pair: keep the better
+        if paired(candidate.effect):  # either pair: keep the better
             other = next(c for c in _catalogue(2) if c.effect == candidate.effect)
             other_result = evaluate_candidate(other, runs, folds=folds, window_s=window_s)
             result = max(result, other_result, key=lambda r: r.score)

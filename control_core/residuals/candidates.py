@@ -47,7 +47,6 @@ class RunData:
 MIN_SIZE = {"actuation_delay": 2e-3, "tendon_compliance": 1.0 / 2e5, "backlash": 2e-5,
             "tip_payload": 2e-3, "backbone_damping": 0.5, "tracker_latency": 2e-3,
             "stiffness_error": 0.02, "friction_error": 0.1,  # 10 % of mu, 26 % of sigma
-            "encoder_play": 2e-5,
             **{name: effect.fit.min_size for name, effect in EFFECTS.items() if effect.fit}}
 
 
@@ -93,19 +92,21 @@ def _catalogue(pair: int = 1) -> list[Candidate]:
                   lambda r, x: _with_effects(r, backbone_damping=r.effects.backbone_damping + x)),
         Candidate("tracker_latency", "latency_s", "kinematic", (0.0, 0.1),
                   lambda r, x: _with_effects(r, tracker_latency=x)),
-        Candidate("encoder_play", "play_m", "kinematic", (0.0, 2e-3),
-                  lambda r, x: _with_effects(r, encoder_play=x, encoder_play_pair=pair)),
         Candidate("stiffness_error", "EI_scale", "force", (0.5, 2.0),
                   lambda r, x: r.replace(E=r.E * x), size=lambda x: abs(x - 1.0), pin_low=True),
-    ] + [registered(effect) for effect in EFFECTS.values() if effect.fit] + friction_candidates()
+    ] + [registered(effect, pair) for effect in EFFECTS.values() if effect.fit] + \
+        friction_candidates()
 
 
-def registered(effect: Effect) -> Candidate:
-    """A registered effect's fit (``Effect.fit``) as a candidate: its ``values`` set on the
-    model, its closed-form ``solve`` fed the channel's residual rows under the model."""
+def registered(effect: Effect, pair: int = 1) -> Candidate:
+    """A registered effect's fit (``Effect.fit``) as a candidate (on tendon pair ``pair``
+    where it is ``paired``): its ``values`` set on the model, its closed-form ``solve`` fed the
+    channel's residual rows under the model."""
     fit = effect.fit
 
     def build(r: Robot, x) -> Robot:
+        if fit.paired:
+            return _with_effects(r, **fit.values(r.effects, x, pair))
         return _with_effects(r, **fit.values(r.effects, x))
 
     solve = None
@@ -119,9 +120,15 @@ def registered(effect: Effect) -> Candidate:
                      components=fit.components, solve=solve)
 
 
-def effect_candidate(name: str) -> Candidate:
+def effect_candidate(name: str, pair: int = 1) -> Candidate:
     """The candidate of the registered effect ``name`` (``control_core.effects``)."""
-    return registered(EFFECTS[name])
+    return registered(EFFECTS[name], pair)
+
+
+def paired(effect: str) -> bool:
+    """Whether the catalogue fits ``effect`` on either tendon pair (a play of one pair)."""
+    registered_fit = EFFECTS[effect].fit if effect in EFFECTS else None
+    return effect == "backlash" or bool(registered_fit and registered_fit.paired)
 
 
 def reported(candidate: Candidate, x: Array | float, robot: Robot,

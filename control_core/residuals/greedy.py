@@ -25,7 +25,7 @@ from control_core.robot import Robot
 
 from .attribution import (MIN_SIZE, PAYOFF_CHANNELS, Attribution, Candidate, RunData, _blocks,
                           _catalogue, _fit, _squared, channel_residual, diebold_mariano,
-                          force_skill, made_worse, pinned_at_bound, reported,
+                          force_skill, made_worse, paired, pinned_at_bound, reported,
                           sub_period_delay, worsened)
 from .definitions import check_definition
 from .model_residuals import DEFAULT_WINDOW_S, window_persistence
@@ -91,7 +91,7 @@ def _variants(effect: str, period: float) -> list[Candidate]:
     """A catalogue entry and its variants (the other pair of a play, the delay below a period,
     friction's mu and sigma)."""
     out = [c for c in _catalogue(1) if c.effect == effect]
-    if effect in ("backlash", "encoder_play"):
+    if paired(effect):
         out += [c for c in _catalogue(2) if c.effect == effect]
     if effect == "actuation_delay":
         out.append(sub_period_delay(period))

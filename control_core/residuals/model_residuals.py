@@ -44,7 +44,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 from control_core import physics
 from control_core.dynamics import model_terms
 from control_core.effects import EFFECTS
-from control_core.effects.play import PLAY_HYSTERESIS, motion_direction, pulled_sides  # noqa: F401
+from control_core.effects.play import pulled_sides
 from control_core.kinematics import point_profiles, tip_point
 from control_core.robot import ModelEffects, Robot
 
@@ -296,20 +296,15 @@ def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) ->
     with k the declared ``tendon_compliance`` (each tendon stretches T / k; the motor-side encoder
     reads the pair's stretch difference) and b the declared ``backlash`` of pair
     ``backlash_pair``, s_k = sgn(Q_pair) of the latest row with Q_pair != 0 (+1 before any).
-    A declared ``encoder_play`` b of pair ``encoder_play_pair`` (a play set by the direction of
-    motion: the encoder lags q by b / 2 behind the motion) adds (b / 2) d_k, d_k the direction
-    of the encoder's latest motion (+1 before any), which flips only once the reading has come
-    back ``PLAY_HYSTERESIS`` from its extreme (so a count's dither at rest does not flip it).
-    Right while the encoder moves; during the travel b after a reversal the encoder stands
-    still, and d_k goes linearly from one side to the other (:func:`motion_direction`).
-    ``q`` itself when none is declared; ``tensions`` (n, 4) are needed for the first two.
+    A declared registered effect on the reading (``Effect.declared_q``, e.g. ``encoder_play``:
+    a play set by the direction of motion) is undone first. ``q`` itself when none is declared;
+    ``tensions`` (n, 4) are needed for the compliance and the backlash.
     """
     q = _encoders(q)
     effects = _effects(robot)
-    if effects.encoder_play:
-        pair = int(effects.encoder_play_pair) - 1
-        q = q.copy()
-        q[:, pair] += 0.5 * effects.encoder_play * motion_direction(q[:, pair])
+    for effect in EFFECTS.values():
+        if effect.declared_q is not None and effect.declared and effect.on(effects):
+            q = effect.declared_q(effects, q)
     if not (effects.tendon_compliance or effects.backlash):
         return q
     if tensions is None:

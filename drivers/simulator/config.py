@@ -45,11 +45,6 @@ class _WrittenOutEffects:
     tip_payload (kg): a point mass at the tip the model does not know of.
     backbone_damping (N s/m): viscous damping D dq in tendon space.
     tracker_latency (s): the tracker reports the tip as it was ``latency`` earlier.
-    encoder_play (m): a play set by the direction of *motion* in pair ``encoder_play_pair`` (a
-        loose encoder coupling, or gear backlash between the motor and its capstan): the
-        encoder follows q through a play operator of width b, e = min(max(e_prev, q - b/2),
-        q + b/2) at every integration step, so it lags q by b/2 behind the motion and stands
-        still for a travel b after each reversal; the dynamics are unchanged.
     tip_sag, tip_sag_bend (m): the tip sits below the CC arc's end, along gravity, by
         ``s0 + s1 (u . g_hat) tanh(theta / 0.05)``, u the arm's bend direction and g_hat
         gravity's direction in the base's xy plane: the backbone's own weight and the end
@@ -73,8 +68,6 @@ class _WrittenOutEffects:
     tip_payload: float = 0.0
     backbone_damping: float = 0.0
     tracker_latency: float = 0.0
-    encoder_play: float = 0.0
-    encoder_play_pair: int = 1
     tip_sag: float = 0.0
     tip_sag_bend: float = 0.0
     stiffness_anisotropy: float = 0.0
@@ -133,9 +126,8 @@ EFFECT_SCHEMAS = {
     "tip_payload": {"mass": Field("mass", lo=0.0, hi=1.0)},
     "backbone_damping": {"damping": Field("damping", lo=0.0, hi=1e4)},
     "tracker_latency": {"latency": Field("time", lo=0.0, hi=1.0)},
-    "encoder_play": {"play": Field("length", lo=0.0, hi=0.01),
-                     "pair": Field(kind="int", lo=1, hi=2, default=1)},
-    **{name: {p.key: p.schema for p in effect.parameters} for name, effect in EFFECTS.items()},
+    **{name: {p.key: p.plant_schema or p.schema for p in effect.parameters}
+       for name, effect in EFFECTS.items()},
 }
 # each table's keys, by the EffectsSpec attribute they set
 EFFECT_KEYS = {
@@ -145,7 +137,6 @@ EFFECT_KEYS = {
     "tip_payload": {"mass": "tip_payload"},
     "backbone_damping": {"damping": "backbone_damping"},
     "tracker_latency": {"latency": "tracker_latency"},
-    "encoder_play": {"play": "encoder_play", "pair": "encoder_play_pair"},
     **{name: {p.key: p.name for p in effect.parameters} for name, effect in EFFECTS.items()},
 }
 

@@ -21,8 +21,7 @@ import numpy as np
 
 from control_core import Robot
 from control_core.robot import ModelEffects
-from control_core.effects import EFFECTS
-from control_core.effects.play import play
+from control_core.effects import EFFECTS, Effect
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
@@ -36,14 +35,12 @@ from .kernels import (FRAME_DQ, FRAME_FRICTION, FRAME_Q, FRAME_SIZE, FRAME_TENSI
 def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
     """Effects of a simulated world whose robot file declares some itself: masses, damping,
     delays and compliances (as series compliance) add; a declared backlash replaces none; a
-    registered effect's parameters combine as each says (``Parameter.combine``)."""
+    registered effect's parameters combine as it says (``Effect.combine``)."""
     def series(a: float, b: float) -> float:  # two springs in series; 0 means rigid
         return a * b / (a + b) if a and b else (a or b)
 
     if plant.backlash and declared.backlash:
         raise ValueError("backlash is both declared by the robot and set in the plant file")
-    if plant.encoder_play and declared.encoder_play:
-        raise ValueError("encoder_play is both declared by the robot and set in the plant file")
     return EffectsSpec(
         actuation_delay=plant.actuation_delay + declared.actuation_delay,
         tendon_compliance=series(plant.tendon_compliance, declared.tendon_compliance),
@@ -52,13 +49,22 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
         tip_payload=plant.tip_payload + declared.tip_payload,
         backbone_damping=plant.backbone_damping + declared.backbone_damping,
         tracker_latency=plant.tracker_latency + declared.tracker_latency,
-        encoder_play=plant.encoder_play or declared.encoder_play,
-        encoder_play_pair=(plant.encoder_play_pair if plant.encoder_play
-                           else declared.encoder_play_pair),
         tip_sag=plant.tip_sag, tip_sag_bend=plant.tip_sag_bend,
         stiffness_anisotropy=plant.stiffness_anisotropy,
-        **{p.name: getattr(plant, p.name) + (getattr(declared, p.name) if effect.declared else 0.0)
-           for effect in EFFECTS.values() for p in effect.parameters})
+        **{k: v for effect in EFFECTS.values() for k, v in _combined(effect, plant,
+                                                                      declared).items()})
+
+
+def _combined(effect: Effect, plant: EffectsSpec, declared: ModelEffects) -> dict[str, float]:
+    """A registered effect's parameters in a world with ``plant``'s and ``declared``'s."""
+    if not effect.declared:
+        return effect.values(plant)
+    if effect.combine == "one":
+        if effect.on(plant) and effect.on(declared):
+            raise ValueError(f"{effect.name} is both declared by the robot and set in the plant "
+                             "file")
+        return effect.values(plant if effect.on(plant) else declared)
+    return {p.name: getattr(plant, p.name) + getattr(declared, p.name) for p in effect.parameters}
 
 
 class PlantDivergedError(RuntimeError):
@@ -89,6 +95,8 @@ class Simulator(SimulatedSensors, Driver):
         # the registered effects that displace the tip from the arc's end, as they are on
         self._tip_shifts = [effect.tip_shift for effect in EFFECTS.values()
                             if effect.tip_shift is not None and effect.on(self.effects)]
+        self._shaft_effects = [effect for effect in EFFECTS.values()
+                               if effect.shaft is not None and effect.on(self.effects)]
         self.dt = 1.0 / self.rate
         self.substeps = max(1, math.ceil(self.dt / spec.step - 1e-9))
         self.h = self.dt / self.substeps
@@ -134,7 +142,8 @@ class Simulator(SimulatedSensors, Driver):
         self.q_history = np.zeros((self.window_steps + 1, 2))
         self.tip_history: deque[tuple[float, np.ndarray]] = deque()
         self.backlash_sign = np.ones(2)
-        self.play_output = None  # the encoder_play operator's state (its output), from q at rest
+        # what the encoder shafts follow (a play's state), from the arm at rest where it starts
+        self._shafts = [effect.shaft(self.effects) for effect in self._shaft_effects]
         self.slack_count = 0
         self.diverged: str | None = None
         self._compiled_step = self.compiled_step_refusal() is None
@@ -195,8 +204,6 @@ class Simulator(SimulatedSensors, Driver):
         effects = self.effects
         if effects.actuation_delay > 0.0 or effects.tracker_latency > 0.0:
             return "the plant has an actuation delay or a tracker latency"
-        if effects.encoder_play > 0.0:  # its play operator runs in Python only
-            return "the plant has an encoder play"
         for effect in EFFECTS.values():
             if not effect.compiled and effect.on(effects):
                 return effect.refusal
@@ -245,19 +252,11 @@ class Simulator(SimulatedSensors, Driver):
                            true_friction=frame[FRAME_FRICTION], true_tip=tip)
 
     def _played(self, trace: np.ndarray) -> np.ndarray:
-        """q along this cycle's integration steps as the encoder shaft follows it: through the
-        ``encoder_play`` operator (the play pair's column), or ``trace`` itself without one."""
-        b = self.effects.encoder_play
-        if not b > 0.0:
-            return trace
-        pair = self.effects.encoder_play_pair - 1
-        out = trace.copy()
-        e = trace[0, pair] if self.play_output is None else self.play_output
-        for j in range(trace.shape[0]):
-            e = play(e, trace[j, pair], b)
-            out[j, pair] = e
-        self.play_output = e
-        return out
+        """q along this cycle's integration steps as the encoder shafts follow it: through the
+        registered effects' shafts (``Effect.shaft``, e.g. a play), or ``trace`` itself."""
+        for shaft in self._shafts:
+            trace = shaft.follow(trace)
+        return trace
 
     # -- what the sensors do not show -------------------------------------------------------
     @property
