@@ -111,6 +111,9 @@ def test_its_parameters_are_in_the_model_and_the_world_off_by_default(name):
 @pytest.mark.parametrize("name", NAMES)
 def test_a_plant_file_table_turns_it_on_and_only_when_enabled(name, tmp_path):
     effect = EFFECTS[name]
+    if not effect.plant_file:  # a test world's, set in code
+        assert name not in EFFECT_SCHEMAS
+        return
     assert set(EFFECT_SCHEMAS[name]) == {p.key for p in effect.parameters}
     base = (ROOT / "assets" / "plants" / "ideal.toml").read_text()
     for enabled in (True, False):

@@ -19,7 +19,7 @@ from residual_runs import recorded_run, reversal_run
 
 SEED = 3
 # the probe of issue 21: a sag along gravity of 1 mm, 0.8 mm more where the arm bends toward
-# gravity and less where it bends away (drivers/simulator EffectsSpec.tip_sag); no term of the
+# gravity and less where it bends away (control_core/effects/tip_sag.py); no term of the
 # catalogue has this shape
 SAG = {"tip_sag": 1.0e-3, "tip_sag_bend": 0.8e-3}
 

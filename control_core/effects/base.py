@@ -124,7 +124,8 @@ class CorrectionTerm:
 @dataclass(frozen=True)
 class Effect:
     """One effect (module docstring). ``declared``: a model may declare it (robot file
-    ``[model_effects]``), not only a simulated world. ``combine``: how a plant file's values
+    ``[model_effects]``), not only a simulated world; ``plant_file``: a plant file's
+    ``[effects.<name>]`` table sets it (else a test world's, set in code). ``combine``: how a plant file's values
     and a robot's declared ones make the simulated world's (``"add"``: they sum; ``"one"``:
     either's, never both). ``compiled``: the simulator's compiled step
     (``drivers.simulator.kernels.plant_cycle``) models it; if not, ``refusal`` is why the
@@ -134,12 +135,14 @@ class Effect:
     physics: str  # one paragraph: what the arm does, not how our simulator does it
     parameters: tuple[Parameter, ...]
     declared: bool = True
+    plant_file: bool = True
     combine: Literal["add", "one"] = "add"
     compiled: bool = True
     refusal: str = ""
     # the simulated world: the tip's displacement from the CC arc's end at tendon lengths q
-    # ((2,), or (n, 2) for q (n, 2)); also the declared model's tip where a model declares it
-    tip_shift: Callable[[Any, Array], Array] | None = None
+    # of the arm ``robot`` ((2,), or (n, 2) for q (n, 2) where declared); also the declared
+    # model's tip where a model declares it
+    tip_shift: Callable[[Any, Array, Any], Array] | None = None
     # the simulated world: what the encoders follow, a new one per run (``Shaft``)
     shaft: Callable[[Any], "Shaft"] | None = None
     # a declared model: the tendon lengths (n, 2) behind a run's encoder readings q (n, 2),
@@ -153,10 +156,10 @@ class Effect:
 
     def on(self, effects: Any) -> bool:
         """Whether ``effects`` (a ModelEffects or EffectsSpec) has this effect."""
-        return any(getattr(effects, p.name) for p in self.parameters if p.size)
+        return any(getattr(effects, p.name, 0.0) for p in self.parameters if p.size)
 
     def values(self, effects: Any) -> dict[str, float]:
-        return {p.name: getattr(effects, p.name) for p in self.parameters}
+        return {p.name: getattr(effects, p.name, p.default) for p in self.parameters}
 
 
 class Shaft:

@@ -39,7 +39,7 @@ def offset(effects: Any) -> Array:
     return np.array((effects.tip_offset_x, effects.tip_offset_y))
 
 
-def tip_shift(effects: Any, q: Array) -> Array:
+def tip_shift(effects: Any, q: Array, robot: Any = None) -> Array:
     """The tip's displacement from the CC arc's end: d, whatever q."""
     return offset(effects)
 

@@ -278,7 +278,7 @@ def _tips(robot: Robot, q: Array) -> Array:
     effects = _effects(robot)
     for effect in EFFECTS.values():
         if effect.tip_shift is not None and effect.declared and effect.on(effects):
-            out += effect.tip_shift(effects, q)
+            out += effect.tip_shift(effects, q, robot)
     return out
 
 

@@ -45,13 +45,6 @@ class _WrittenOutEffects:
     tip_payload (kg): a point mass at the tip the model does not know of.
     backbone_damping (N s/m): viscous damping D dq in tendon space.
     tracker_latency (s): the tracker reports the tip as it was ``latency`` earlier.
-    tip_sag, tip_sag_bend (m): the tip sits below the CC arc's end, along gravity, by
-        ``s0 + s1 (u . g_hat) tanh(theta / 0.05)``, u the arm's bend direction and g_hat
-        gravity's direction in the base's xy plane: the backbone's own weight and the end
-        effector's bend it further where the arm bends toward gravity (their moment adds to
-        the tendons') and less where it bends away; a straight arm sags s0. The dynamics are
-        the CC model's. No term of the residual analysis' catalogue has this shape: a test
-        world's effect (no plant-file key).
     stiffness_anisotropy (1): the backbone's bending stiffness in the plane of tendons 2 and 4
         is (1 + a) times that in the plane of 1 and 3 (a cross-section that is not round): an
         extra restoring force a E I / (L R^2) q_2 on pair 2, which the model's one E I lacks.
@@ -68,8 +61,6 @@ class _WrittenOutEffects:
     tip_payload: float = 0.0
     backbone_damping: float = 0.0
     tracker_latency: float = 0.0
-    tip_sag: float = 0.0
-    tip_sag_bend: float = 0.0
     stiffness_anisotropy: float = 0.0
 
 
@@ -127,7 +118,7 @@ EFFECT_SCHEMAS = {
     "backbone_damping": {"damping": Field("damping", lo=0.0, hi=1e4)},
     "tracker_latency": {"latency": Field("time", lo=0.0, hi=1.0)},
     **{name: {p.key: p.plant_schema or p.schema for p in effect.parameters}
-       for name, effect in EFFECTS.items()},
+       for name, effect in EFFECTS.items() if effect.plant_file},
 }
 # each table's keys, by the EffectsSpec attribute they set
 EFFECT_KEYS = {
@@ -137,7 +128,8 @@ EFFECT_KEYS = {
     "tip_payload": {"mass": "tip_payload"},
     "backbone_damping": {"damping": "backbone_damping"},
     "tracker_latency": {"latency": "tracker_latency"},
-    **{name: {p.key: p.name for p in effect.parameters} for name, effect in EFFECTS.items()},
+    **{name: {p.key: p.name for p in effect.parameters} for name, effect in EFFECTS.items()
+       if effect.plant_file},
 }
 
 

@@ -49,7 +49,6 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
         tip_payload=plant.tip_payload + declared.tip_payload,
         backbone_damping=plant.backbone_damping + declared.backbone_damping,
         tracker_latency=plant.tracker_latency + declared.tracker_latency,
-        tip_sag=plant.tip_sag, tip_sag_bend=plant.tip_sag_bend,
         stiffness_anisotropy=plant.stiffness_anisotropy,
         **{k: v for effect in EFFECTS.values() for k, v in _combined(effect, plant,
                                                                       declared).items()})
@@ -207,8 +206,6 @@ class Simulator(SimulatedSensors, Driver):
         for effect in EFFECTS.values():
             if not effect.compiled and effect.on(effects):
                 return effect.refusal
-        if effects.tip_sag or effects.tip_sag_bend:
-            return "the plant has a tip sag"
         if effects.stiffness_anisotropy:
             return "the plant's backbone is anisotropic"
         return None
@@ -346,33 +343,17 @@ class Simulator(SimulatedSensors, Driver):
 
     def _record_tip(self, t: float, tip: np.ndarray, q: np.ndarray) -> None:
         """Keep the true tip at ``t`` (the CC arc's end of the true q, plus the registered
-        effects' shifts and the sag), as long as the tracker's latency needs it."""
+        effects' shifts), as long as the tracker's latency needs it."""
         latency, effects = self.effects.tracker_latency, self.effects
         for shift in self._tip_shifts:
-            tip = tip + shift(effects, q)
-        if effects.tip_sag or effects.tip_sag_bend:
-            tip = tip + self._sag(q)
+            tip = tip + shift(effects, q, self.robot)
         self.tip_history.append((t, tip))
         while len(self.tip_history) > 2 and self.tip_history[1][0] <= t - latency - self.dt:
             self.tip_history.popleft()
 
-    def _sag(self, q: np.ndarray) -> np.ndarray:
-        """The tip sag of ``EffectsSpec.tip_sag`` at tendon lengths q (base xy, m)."""
-        g = np.asarray(self.gravity[:2], dtype=float)
-        norm = float(np.hypot(*g))
-        if norm == 0.0:
-            return np.zeros(2)
-        down = g / norm
-        theta = float(np.hypot(q[0], q[1])) / self.robot.R
-        bend = -np.asarray(q, dtype=float) / max(float(np.hypot(q[0], q[1])), 1e-12)
-        effects = self.effects
-        sag = effects.tip_sag + effects.tip_sag_bend * float(bend @ down) * math.tanh(
-            theta / 0.05)
-        return sag * down
-
     def _read_encoders(self, q: np.ndarray) -> np.ndarray:
         """Encoder readings of the tendon lengths ``q`` (shape (2,), or (k, 2) for k instants of
-        this cycle), by ``sensing.read_encoders``."""
+        this cycle), by ``kernels.read_encoders``."""
         effects = self.effects
         reading = np.empty(q.shape)  # a new array: the frame keeps it
         read_encoders(q.reshape(-1, 2), self.applied, effects.tendon_compliance,
