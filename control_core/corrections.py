@@ -12,7 +12,8 @@ of the same names (``drivers/simulator``) and the residual analysis's ``declared
   acting ``actuation_delay`` after it was issued).
 - ``backlash`` b (force-sided): the encoder reads ``q + (b/2) sgn(Q_pair)``, the sign of the
   latest non-zero acting Q of the pair; subtracted.
-- ``tracker_latency`` l: a tracker sample shows the tip of ``l`` earlier; it is shifted to now
+- a tracker delay l (``Effect.tracker_delay``, e.g. ``tracker_latency``): a tracker sample
+  shows the tip of ``l`` earlier; it is shifted to now
   by the motion the (corrected) encoders saw in between, ``p(q(t)) - p(q(t - l))``, the encoder
   path interpolated between cycles (the encoders have no latency).
 - ``actuation_delay`` d: the force commanded now acts at ``t + d``. The wrapper predicts the
@@ -37,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import ControlOutput, Controller, Observation, law_controller
-from .effects import EFFECTS, corrections
+from .effects import EFFECTS, corrections, tracker_delay
 from .effects.play import pulled_side
 from .dynamics import model_terms
 from .kinematics import tip_position
@@ -45,8 +46,8 @@ from .reference import TaskReference
 from .gains import ControllerParams
 from .robot import ModelEffects, Robot
 
-LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash", "tracker_latency")
-# and the registered effects with a correction term
+LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash")
+# and the registered effects with a correction term or a tracker delay
 PREDICTION_STEP = 1e-3  # s, the Smith predictor's integration step
 
 
@@ -60,7 +61,8 @@ class _Reference:
 def needs_correction_layer(effects: ModelEffects) -> bool:
     """Whether ``effects`` declares an effect the law alone does not use (drive, sensor, shape)."""
     return any(getattr(effects, name) for name in LAYER_EFFECTS) or any(
-        effect.correction is not None and effect.on(effects) for effect in EFFECTS.values())
+        effect.correction is not None and effect.on(effects) for effect in EFFECTS.values()) \
+        or tracker_delay(effects) > 0.0
 
 
 class CorrectedController(Controller):
@@ -70,6 +72,7 @@ class CorrectedController(Controller):
     def __init__(self, inner: Controller, robot: Robot) -> None:
         self.inner, self.robot, self.effects = inner, robot, robot.effects
         self.terms = corrections(robot.effects)
+        self.latency = tracker_delay(robot.effects)
         self.frame_terms = [term for term in self.terms if term.moves_frame]
         self.name = f"{inner.name}+corrections"
         self.reset()
@@ -117,7 +120,7 @@ class CorrectedController(Controller):
         return np.array([np.interp(t, times, values[:, j]) for j in range(2)])
 
     def _tracker(self, tip: np.ndarray | None, q: np.ndarray) -> np.ndarray | None:
-        latency = self.effects.tracker_latency
+        latency = self.latency
         if tip is None or not np.all(np.isfinite(tip)) or not latency:
             return tip
         seen = self._q_at(self.t - latency)
@@ -145,7 +148,7 @@ class CorrectedController(Controller):
              dt: float) -> ControlOutput:
         q = self._encoders(observation.q)
         self.q_history.append((self.t, q))
-        keep = self.t - self.effects.tracker_latency - 2.0 * dt
+        keep = self.t - self.latency - 2.0 * dt
         while len(self.q_history) > 2 and self.q_history[1][0] <= keep:
             self.q_history.popleft()
         tip = self._tracker(observation.tip, q)

@@ -47,7 +47,6 @@ class _WrittenOutEffects:
     tendon_compliance: float = 0.0  # N/m, 0: rigid tendons
     backlash: float = 0.0  # m
     backlash_pair: int = 1
-    tracker_latency: float = 0.0  # s
 
     def nonzero(self) -> dict[str, float]:
         """The declared effects, by name (a pair only with its play)."""
@@ -146,7 +145,6 @@ MODEL_EFFECTS_SCHEMA = {
                                doc="series tendon stiffness k, 0 for rigid"),
     "backlash": Field("length", lo=0.0, hi=0.01, default=0.0),
     "backlash_pair": Field(kind="int", lo=1, hi=2, default=1),
-    "tracker_latency": Field("time", lo=0.0, hi=1.0, default=0.0),
     **schema(declared_only=True),
 }
 FRICTION_SCHEMA = {

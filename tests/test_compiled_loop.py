@@ -202,8 +202,8 @@ class Halved(Antagonistic):
 
 @pytest.mark.parametrize("case, reason", [
     ("patched-rmrc", "the controller's step is replaced"),
-    ("delay", "actuation delay or a tracker latency"),
-    ("latency", "actuation delay or a tracker latency"),
+    ("delay", "the plant has an actuation delay"),
+    ("latency", "the plant has a tracker latency"),
     ("allocator", "neither Antagonistic nor single_tendon"),
     ("subclassed-allocator", "neither Antagonistic nor single_tendon"),
     ("patched-driver", "the driver's step is replaced"),

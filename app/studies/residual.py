@@ -684,8 +684,6 @@ def regressor(effect: str, run: RunData) -> tuple[np.ndarray, str]:
         return q * run.robot.bending_stiffness / run.robot.R ** 2, "E I q / (L R^2) (N)"
     if effect in ("tendon_compliance", "backlash"):
         return force, "Q = T_(i+2) - T_i (N)"
-    if effect == "tracker_latency":
-        return np.gradient(run.tip, t, axis=0), "tip velocity (m/s)"
     commanded = run.command[:, 2:] - run.command[:, :2]
     return np.vstack([np.zeros((1, 2)), np.diff(commanded, axis=0)]), "change of commanded Q (N)"
 

@@ -24,7 +24,7 @@ from typing import Any
 from .base import CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter, Shaft
 
 __all__ = ["EFFECTS", "CorrectionTerm", "Definition", "Effect", "Evidence", "Fit", "Parameter",
-           "Shaft", "dataclass_fields", "corrections", "schema", "settings"]
+           "Shaft", "dataclass_fields", "corrections", "schema", "settings", "tracker_delay"]
 
 
 
@@ -64,6 +64,13 @@ def settings(effects: Any) -> dict[str, float]:
     that ``effects`` has on."""
     return {p.name: getattr(effects, p.name) for effect in EFFECTS.values() if effect.on(effects)
             for p in effect.parameters if not p.size}
+
+
+def tracker_delay(effects: Any) -> float:
+    """How long before its sample's time the tracker saw the tip (s): the registered effects'
+    delays that ``effects`` has on, summed (0 without one)."""
+    return sum((effect.tracker_delay(effects) for effect in EFFECTS.values()
+                if effect.tracker_delay is not None and effect.on(effects)), 0.0)
 
 
 def corrections(effects: Any) -> list[CorrectionTerm]:

@@ -148,6 +148,9 @@ class Effect:
     # a declared model: the tendon lengths (n, 2) behind a run's encoder readings q (n, 2),
     # before the drive's compliance and backlash
     declared_q: Callable[[Any, Array], Array] | None = None
+    # how long before its sample's time the tracker saw the tip (s): the simulated world's
+    # tracker, the declared model's tip and the correction layer's tracker shift apply it
+    tracker_delay: Callable[[Any], float] | None = None
     fit: Fit | None = None
     check: Callable[[Evidence, Any], Definition] | None = None  # its defining property
     correction: Callable[[Any], CorrectionTerm] | None = None

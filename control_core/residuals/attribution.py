@@ -15,14 +15,14 @@ id                     parameter (SI, name in results)     channel      bounds
 ``backlash``           ``play_m``, ``pair``                kinematic    0 .. 2 mm, pair 1 or 2
 ``tip_payload``        ``mass_kg``                         force        0 .. 0.3 kg
 ``backbone_damping``   ``damping_N_s_per_m``               force        0 .. 50 N s/m
-``tracker_latency``    ``latency_s``                       kinematic    0 .. 0.1 s
 ``stiffness_error``    ``EI_scale`` (true E I / declared)  force        0.5 .. 2
 ``friction_error``     ``mu_scale`` or ``sigma_scale``     force        mu 0 .. 5, sigma 0.1 .. 10
 =====================  ==================================  ===========  ==========================
 
 and each registered effect's (``control_core.effects``, by name: ``encoder_play``: ``play_m``,
 ``pair``, kinematic, 0 .. 2 mm, pair 1 or 2; ``tip_offset``: ``offset_x_m``, ``offset_y_m``,
-kinematic, +-20 mm a component), placed before ``friction_error``.
+kinematic, +-20 mm a component; ``tracker_latency``: ``latency_s``, kinematic, 0 .. 0.1 s),
+placed before ``friction_error``.
 
 ``friction_error`` scales the *declared* Dahl/capstan friction (only when one is declared): its
 capstan mu (the friction level) or its sigma (the presliding stiffness, fitted as log10 of the

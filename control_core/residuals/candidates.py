@@ -45,7 +45,7 @@ class RunData:
 
 # the smallest parameter worth a model term, per effect (in the fitted variable x)
 MIN_SIZE = {"actuation_delay": 2e-3, "tendon_compliance": 1.0 / 2e5, "backlash": 2e-5,
-            "tip_payload": 2e-3, "backbone_damping": 0.5, "tracker_latency": 2e-3,
+            "tip_payload": 2e-3, "backbone_damping": 0.5,
             "stiffness_error": 0.02, "friction_error": 0.1,  # 10 % of mu, 26 % of sigma
             **{name: effect.fit.min_size for name, effect in EFFECTS.items() if effect.fit}}
 
@@ -90,8 +90,6 @@ def _catalogue(pair: int = 1) -> list[Candidate]:
                   lambda r, x: _with_effects(r, tip_payload=r.effects.tip_payload + x)),
         Candidate("backbone_damping", "damping_N_s_per_m", "force", (0.0, 50.0),
                   lambda r, x: _with_effects(r, backbone_damping=r.effects.backbone_damping + x)),
-        Candidate("tracker_latency", "latency_s", "kinematic", (0.0, 0.1),
-                  lambda r, x: _with_effects(r, tracker_latency=x)),
         Candidate("stiffness_error", "EI_scale", "force", (0.5, 2.0),
                   lambda r, x: r.replace(E=r.E * x), size=lambda x: abs(x - 1.0), pin_low=True),
     ] + [registered(effect, pair) for effect in EFFECTS.values() if effect.fit] + \

@@ -43,7 +43,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from control_core import physics
 from control_core.dynamics import model_terms
-from control_core.effects import EFFECTS
+from control_core.effects import EFFECTS, tracker_delay
 from control_core.effects.play import pulled_sides
 from control_core.kinematics import point_profiles, tip_point
 from control_core.robot import ModelEffects, Robot
@@ -347,7 +347,7 @@ def kinematic_residual(robot: Robot, q: ArrayLike, tip: ArrayLike, *,
         raise ValueError(f"tip is infinite at row {i}, column {j + 1} (NaN marks a missing "
                          "sample, inf is not a position)")
     predicted = _tips(robot, declared_q(robot, q, tensions))
-    latency = _effects(robot).tracker_latency
+    latency = tracker_delay(_effects(robot))
     if latency > 0.0:
         if t is None:
             raise ValueError("the declared model has a tracker latency: pass the times t")
@@ -995,7 +995,7 @@ def residual_set(run: RunLike, *, window_s: float = DEFAULT_WINDOW_S,
     _, acting = _tension_timeline(t, tensions, delay)  # row j+1's tension over (t_j, t_j+1]
     free = free_run(robot, t, acting[1:], declared_q(robot, q, tensions)[0], dq0, step=step,
                     delay=delay, initial=acting[0])
-    sim_error = tip - _delayed(t, free.tip, _effects(robot).tracker_latency)
+    sim_error = tip - _delayed(t, free.tip, tracker_delay(_effects(robot)))
     summary = {"tip_rmse_mm": _rms_norm(kinematic) * 1e3,
                "force_rmse_N": _rms_norm(force.residual),
                "sim_rmse_mm": _rms_norm(sim_error) * 1e3}
@@ -1062,5 +1062,5 @@ def windowed_free_run(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayL
         except ValueError:
             continue  # ran away: the window stays NaN (a caller counts it)
         error[start + 1:end + 1] = (tip[span] - _delayed(t[span], free.tip,
-                                                         effects.tracker_latency))[1:]
+                                                         tracker_delay(effects)))[1:]
     return error

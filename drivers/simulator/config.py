@@ -44,7 +44,6 @@ class _WrittenOutEffects:
         switching by b whenever the pair changes its pulling tendon.
     tip_payload (kg): a point mass at the tip the model does not know of.
     backbone_damping (N s/m): viscous damping D dq in tendon space.
-    tracker_latency (s): the tracker reports the tip as it was ``latency`` earlier.
     stiffness_anisotropy (1): the backbone's bending stiffness in the plane of tendons 2 and 4
         is (1 + a) times that in the plane of 1 and 3 (a cross-section that is not round): an
         extra restoring force a E I / (L R^2) q_2 on pair 2, which the model's one E I lacks.
@@ -60,7 +59,6 @@ class _WrittenOutEffects:
     backlash_pair: int = 1
     tip_payload: float = 0.0
     backbone_damping: float = 0.0
-    tracker_latency: float = 0.0
     stiffness_anisotropy: float = 0.0
 
 
@@ -116,7 +114,6 @@ EFFECT_SCHEMAS = {
                  "pair": Field(kind="int", lo=1, hi=2, default=1)},
     "tip_payload": {"mass": Field("mass", lo=0.0, hi=1.0)},
     "backbone_damping": {"damping": Field("damping", lo=0.0, hi=1e4)},
-    "tracker_latency": {"latency": Field("time", lo=0.0, hi=1.0)},
     **{name: {p.key: p.plant_schema or p.schema for p in effect.parameters}
        for name, effect in EFFECTS.items() if effect.plant_file},
 }
@@ -127,7 +124,6 @@ EFFECT_KEYS = {
     "backlash": {"play": "backlash", "pair": "backlash_pair"},
     "tip_payload": {"mass": "tip_payload"},
     "backbone_damping": {"damping": "backbone_damping"},
-    "tracker_latency": {"latency": "tracker_latency"},
     **{name: {p.key: p.name for p in effect.parameters} for name, effect in EFFECTS.items()
        if effect.plant_file},
 }

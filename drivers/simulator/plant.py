@@ -21,7 +21,7 @@ import numpy as np
 
 from control_core import Robot
 from control_core.robot import ModelEffects
-from control_core.effects import EFFECTS, Effect
+from control_core.effects import EFFECTS, Effect, tracker_delay
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
@@ -48,7 +48,6 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
         backlash_pair=plant.backlash_pair if plant.backlash else declared.backlash_pair,
         tip_payload=plant.tip_payload + declared.tip_payload,
         backbone_damping=plant.backbone_damping + declared.backbone_damping,
-        tracker_latency=plant.tracker_latency + declared.tracker_latency,
         stiffness_anisotropy=plant.stiffness_anisotropy,
         **{k: v for effect in EFFECTS.values() for k, v in _combined(effect, plant,
                                                                       declared).items()})
@@ -91,6 +90,7 @@ class Simulator(SimulatedSensors, Driver):
         self.robot, self.spec, self.rate = robot, spec, float(rate)
         # the world's effects: the plant file's plus any the robot's model declares
         self.effects = combine_effects(spec.effects, robot.effects)
+        self.latency = tracker_delay(self.effects)  # s, the tracker's (Effect.tracker_delay)
         # the registered effects that displace the tip from the arc's end, as they are on
         self._tip_shifts = [effect.tip_shift for effect in EFFECTS.values()
                             if effect.tip_shift is not None and effect.on(self.effects)]
@@ -181,7 +181,7 @@ class Simulator(SimulatedSensors, Driver):
                 self._integrate(table, first, last, loaded=first >= start_step)
         self.applied = table[-1].copy()
         self.t += self.dt
-        if self.effects.tracker_latency > 0.0:
+        if self.latency > 0.0:
             for j in range(self.substeps):
                 self._record_tip(self.t - self.dt + (j + 1) * self.h, self.tip_trace[j].copy(),
                                  self.q_trace[j])
@@ -201,8 +201,8 @@ class Simulator(SimulatedSensors, Driver):
         """None if ``kernels.plant_cycle`` models this plant (then ``step`` is that one
         compiled call), else the reason it does not."""
         effects = self.effects
-        if effects.actuation_delay > 0.0 or effects.tracker_latency > 0.0:
-            return "the plant has an actuation delay or a tracker latency"
+        if effects.actuation_delay > 0.0:
+            return "the plant has an actuation delay"
         for effect in EFFECTS.values():
             if not effect.compiled and effect.on(effects):
                 return effect.refusal
@@ -344,7 +344,7 @@ class Simulator(SimulatedSensors, Driver):
     def _record_tip(self, t: float, tip: np.ndarray, q: np.ndarray) -> None:
         """Keep the true tip at ``t`` (the CC arc's end of the true q, plus the registered
         effects' shifts), as long as the tracker's latency needs it."""
-        latency, effects = self.effects.tracker_latency, self.effects
+        latency, effects = self.latency, self.effects
         for shift in self._tip_shifts:
             tip = tip + shift(effects, q, self.robot)
         self.tip_history.append((t, tip))
@@ -368,8 +368,8 @@ class Simulator(SimulatedSensors, Driver):
         return (encoder - earlier) / (self.window_steps * self.h)
 
     def _seen_tip(self) -> np.ndarray:
-        """The tip the tracker sees now (a copy): the true tip ``tracker_latency`` ago."""
-        latency = self.effects.tracker_latency
+        """The tip the tracker sees now (a copy): the true tip its delay ago."""
+        latency = self.latency
         if latency > 0.0:
             seen_at = self.t - latency
             times = [t for t, _ in self.tip_history]
