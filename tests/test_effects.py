@@ -166,3 +166,24 @@ def test_a_model_declaring_it_is_corrected(name):
     assert needs_correction_layer(model.effects) and not needs_correction_layer(robot.effects)
     controller = make_controller("AFSMC", model, load_controller("experiment"))
     assert isinstance(controller, CorrectedController) and len(controller.terms) == 1
+
+
+def test_an_effect_module_imports_nothing_that_imports_the_registry():
+    """The registry imports its modules when ``control_core.robot`` is imported (ModelEffects
+    has their fields), so a module may use only what sits below the robot: numpy, scipy,
+    ``control_core.config`` and its own package. (tests/test_layout.py cannot see the edge:
+    the registry finds its modules at run time.)"""
+    import ast
+
+    allowed = {"numpy", "scipy", "numba", "math", "typing", "dataclasses", "__future__",
+               "control_core.config"}
+    folder = ROOT / "control_core" / "effects"
+    for path in sorted(folder.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                continue  # its own package
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module] if isinstance(node, ast.ImportFrom) else [])
+            for name in names:
+                top = name if name.startswith("control_core") else name.split(".")[0]
+                assert top in allowed or name in ("importlib", "pkgutil"), (path.name, name)
