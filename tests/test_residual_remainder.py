@@ -192,10 +192,10 @@ def test_the_cli_shows_progress_and_names_no_placeholder(tmp_path, capsys):
 
 
 def test_the_simulated_backbone_stiffer_in_one_plane_holds_less_bend_there():
-    """The study's anisotropic backbone (EffectsSpec.stiffness_anisotropy = a): under the same
-    generalized force on both pairs, without gravity or friction and with some damping to
-    settle, q_1 / q_2 = 1 + a at rest (E I / (L R^2) q_1 = Q = (1 + a) E I / (L R^2) q_2); the
-    tension sensors read the tensions commanded."""
+    """The study's anisotropic backbone (control_core/effects/stiffness_anisotropy.py, a):
+    under the same generalized force on both pairs, without gravity or friction and with some
+    damping to settle, q_1 / q_2 = 1 + a at rest (E I / (L R^2) q_1 = Q = (1 + a) E I / (L R^2)
+    q_2); the tension sensors read the tensions commanded."""
     from dataclasses import replace as replaced
 
     from control_core import load_robot

@@ -125,9 +125,9 @@ class CorrectionTerm:
 class Effect:
     """One effect (module docstring). ``declared``: a model may declare it (robot file
     ``[model_effects]``), not only a simulated world; ``plant_file``: a plant file's
-    ``[effects.<name>]`` table sets it (else a test world's, set in code). ``combine``: how a plant file's values
-    and a robot's declared ones make the simulated world's (``"add"``: they sum; ``"one"``:
-    either's, never both). ``compiled``: the simulator's compiled step
+    ``[effects.<name>]`` table sets it (else a test world's, set in code). ``combine``: how a
+    plant file's values and a robot's declared ones make the simulated world's (``"add"``:
+    they sum; ``"one"``: either's, never both). ``compiled``: the simulator's compiled step
     (``drivers.simulator.kernels.plant_cycle``) models it; if not, ``refusal`` is why the
     simulator steps in Python while it is on."""
 
@@ -151,6 +151,11 @@ class Effect:
     # how long before its sample's time the tracker saw the tip (s): the simulated world's
     # tracker, the declared model's tip and the correction layer's tracker shift apply it
     tracker_delay: Callable[[Any], float] | None = None
+    # inside the arm: a generalized force (N, (2,)) the model lacks, on the left of
+    # M ddq + C dq + N + f = Q, at the arm ``robot``'s tendon lengths q; the simulated world
+    # drives it through the tendon on its side at each integration step's start (so the
+    # tension sensors do not see it)
+    arm_force: Callable[[Any, Array, Any], Array] | None = None
     fit: Fit | None = None
     check: Callable[[Evidence, Any], Definition] | None = None  # its defining property
     correction: Callable[[Any], CorrectionTerm] | None = None

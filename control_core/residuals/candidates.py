@@ -1,9 +1,10 @@
 """The residual analysis's candidates and their fits: a run as the analysis sees it
 (:class:`RunData`), the catalogue of effects (:class:`Candidate`: each a bounded physical term
-on one channel; a registered effect's from its module, :func:`registered`), each channel's residual under a model, and the fit of a candidate's parameter
-on chosen rows (:func:`_fit`, with the actuation delay's step and its interval). Used by
-:mod:`.attribution` (the choice), :mod:`.definitions` (what a name must mean) and
-:mod:`.greedy` (the search); the method is in :mod:`.attribution`'s docstring.
+on one channel; a registered effect's from its module, :func:`registered`), each channel's
+residual under a model, and the fit of a candidate's parameter on chosen rows (:func:`_fit`,
+with the actuation delay's step and its interval). Used by :mod:`.attribution` (the choice),
+:mod:`.definitions` (what a name must mean) and :mod:`.greedy` (the search); the method is in
+:mod:`.attribution`'s docstring.
 """
 
 from __future__ import annotations

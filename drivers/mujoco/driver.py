@@ -281,6 +281,7 @@ class MujocoDriver(SimulatedSensors, Driver):
         backbone = self.disk_frames()
         if self._kept_shapes is not None:
             self._kept_shapes.append(backbone[:, :3].copy())  # (not a view of the frame)
-        return SensorFrame(t=self.t, q=encoder, dq=dq, tensions=tensions, tip=self.read_tracker(self.t, self._true_tip),
+        return SensorFrame(t=self.t, q=encoder, dq=dq, tensions=tensions,
+                           tip=self.read_tracker(self.t, self._true_tip),
                            true_friction=self.friction.copy(), true_tip=self._true_tip(),
                            backbone=backbone)

@@ -44,13 +44,6 @@ class _WrittenOutEffects:
         switching by b whenever the pair changes its pulling tendon.
     tip_payload (kg): a point mass at the tip the model does not know of.
     backbone_damping (N s/m): viscous damping D dq in tendon space.
-    stiffness_anisotropy (1): the backbone's bending stiffness in the plane of tendons 2 and 4
-        is (1 + a) times that in the plane of 1 and 3 (a cross-section that is not round): an
-        extra restoring force a E I / (L R^2) q_2 on pair 2, which the model's one E I lacks.
-        It acts inside the arm (the tension sensors do not see it), integrated at every
-        integration step; the capstan friction's pulling tension is the tendons' (an error of
-        at most e (1 - exp(-mu theta)) where the force e passes through the pulling tendon:
-        6 mN at 1 N on the experiment robot). A test world's effect (no plant-file key).
     """
 
     actuation_delay: float = 0.0
@@ -59,7 +52,6 @@ class _WrittenOutEffects:
     backlash_pair: int = 1
     tip_payload: float = 0.0
     backbone_damping: float = 0.0
-    stiffness_anisotropy: float = 0.0
 
 
 EffectsSpec = make_dataclass(

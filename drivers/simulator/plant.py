@@ -48,7 +48,6 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
         backlash_pair=plant.backlash_pair if plant.backlash else declared.backlash_pair,
         tip_payload=plant.tip_payload + declared.tip_payload,
         backbone_damping=plant.backbone_damping + declared.backbone_damping,
-        stiffness_anisotropy=plant.stiffness_anisotropy,
         **{k: v for effect in EFFECTS.values() for k, v in _combined(effect, plant,
                                                                       declared).items()})
 
@@ -96,6 +95,8 @@ class Simulator(SimulatedSensors, Driver):
                             if effect.tip_shift is not None and effect.on(self.effects)]
         self._shaft_effects = [effect for effect in EFFECTS.values()
                                if effect.shaft is not None and effect.on(self.effects)]
+        self._arm_forces = [effect.arm_force for effect in EFFECTS.values()
+                            if effect.arm_force is not None and effect.on(self.effects)]
         self.dt = 1.0 / self.rate
         self.substeps = max(1, math.ceil(self.dt / spec.step - 1e-9))
         self.h = self.dt / self.substeps
@@ -206,8 +207,6 @@ class Simulator(SimulatedSensors, Driver):
         for effect in EFFECTS.values():
             if not effect.compiled and effect.on(effects):
                 return effect.refusal
-        if effects.stiffness_anisotropy:
-            return "the plant's backbone is anisotropic"
         return None
 
     def sensor_arguments(self) -> tuple:
@@ -279,24 +278,26 @@ class Simulator(SimulatedSensors, Driver):
         return table
 
     def _integrate(self, table: np.ndarray, first: int, last: int, loaded: bool) -> None:
-        if self.effects.stiffness_anisotropy:
-            self._integrate_anisotropic(table, first, last, loaded)
+        if self._arm_forces:
+            self._integrate_forced(table, first, last, loaded)
             return
         failed = integrate_cycle(self.state, table, first, last, loaded, self.physics,
                                  self.q_trace, self.tip_trace)
         if failed >= 0:
             self.raise_diverged(self.t + (first + failed + 1) * self.h, table[first + failed])
 
-    def _integrate_anisotropic(self, table: np.ndarray, first: int, last: int,
-                               loaded: bool) -> None:
-        """``_integrate`` step by step with the extra restoring force of
-        ``EffectsSpec.stiffness_anisotropy`` on pair 2 (Q_2 = T_4 - T_2 less a E I q_2 /
-        (L R^2), at each step's start), through the tendon on the side it acts on."""
-        extra = self.effects.stiffness_anisotropy * self.elastic
+    def _integrate_forced(self, table: np.ndarray, first: int, last: int, loaded: bool) -> None:
+        """``_integrate`` step by step with the registered effects' forces inside the arm
+        (``Effect.arm_force``, at each step's start: Q_i less F_i), each through the tendon on
+        the side it acts on (F_i > 0: tendon i). The capstan friction's pulling tension is then
+        the tendons' (an error of at most F (1 - exp(-mu theta)) where F passes through the
+        pulling tendon: 6 mN at 1 N on the experiment robot)."""
         driven = table.copy()
         for j in range(first, last):
-            force = extra * float(self.state[1])
-            driven[j, 1 if force > 0.0 else 3] += abs(force)
+            for arm_force in self._arm_forces:
+                force = arm_force(self.effects, self.state[:2], self.robot)
+                for i in range(2):
+                    driven[j, i if force[i] > 0.0 else i + 2] += abs(force[i])
             failed = integrate_cycle(self.state, driven, j, j + 1, loaded, self.physics,
                                      self.q_trace, self.tip_trace)
             if failed >= 0:
