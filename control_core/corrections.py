@@ -13,9 +13,9 @@ of the same names (``drivers/simulator``) and the residual analysis's ``declared
 - ``backlash`` b (force-sided): the encoder reads ``q + (b/2) sgn(Q_pair)``, the sign of the
   latest non-zero acting Q of the pair; subtracted.
 - a tracker delay l (``Effect.tracker_delay``, e.g. ``tracker_latency``): a tracker sample
-  shows the tip of ``l`` earlier; it is shifted to now
-  by the motion the (corrected) encoders saw in between, ``p(q(t)) - p(q(t - l))``, the encoder
-  path interpolated between cycles (the encoders have no latency).
+  shows the tip of ``l`` earlier; it is shifted to now by the motion the (corrected) encoders
+  saw in between, ``p(q(t)) - p(q(t - l))``, the encoder path interpolated between cycles (the
+  encoders have no latency).
 - ``actuation_delay`` d: the force commanded now acts at ``t + d``. The wrapper predicts the
   state then (a Smith predictor): the declared model (M, C, N, damping, and the controller's
   own friction estimate f_hat) integrated from the measured state over the commands still in

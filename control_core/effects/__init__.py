@@ -10,8 +10,8 @@ every module here that defines ``EFFECT`` (an ``Effect`` named as the module) is
 the order of the modules' names (docs/effects.md).
 
 The effects not yet moved here (actuation delay, tendon compliance, backlash, tip payload,
-backbone damping, tracker latency, encoder play, and the test worlds' tip sag and stiffness
-anisotropy) are still written out in those places.
+backbone damping, and the residual analysis's stiffness and friction errors) are still written
+out in those places.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from .base import CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter, 
 
 __all__ = ["EFFECTS", "CorrectionTerm", "Definition", "Effect", "Evidence", "Fit", "Parameter",
            "Shaft", "dataclass_fields", "corrections", "schema", "settings", "tracker_delay"]
-
 
 
 def _registered() -> dict[str, Effect]:
