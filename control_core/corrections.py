@@ -12,24 +12,20 @@ of the same names (``drivers/simulator``) and the residual analysis's ``declared
   acting ``actuation_delay`` after it was issued).
 - ``backlash`` b (force-sided): the encoder reads ``q + (b/2) sgn(Q_pair)``, the sign of the
   latest non-zero acting Q of the pair; subtracted.
-- ``encoder_play`` b (set by the direction of motion): the encoder lags b/2 behind the motion;
-  ``(b/2) d`` is added, d the direction of the reading's latest motion (flipped once the reading
-  has come back a hysteresis from its extreme; causal, so during the travel b after a reversal,
-  where the reading stands still, the side is the old one).
-- ``tracker_latency`` l: a tracker sample shows the tip of ``l`` earlier; it is shifted to now
-  by the motion the (corrected) encoders saw in between, ``p(q(t)) - p(q(t - l))``, the encoder
-  path interpolated between cycles (the encoders have no latency).
+- a tracker delay l (``Effect.tracker_delay``, e.g. ``tracker_latency``): a tracker sample
+  shows the tip of ``l`` earlier; it is shifted to now by the motion the (corrected) encoders
+  saw in between, ``p(q(t)) - p(q(t - l))``, the encoder path interpolated between cycles (the
+  encoders have no latency).
 - ``actuation_delay`` d: the force commanded now acts at ``t + d``. The wrapper predicts the
   state then (a Smith predictor): the declared model (M, C, N, damping, and the controller's
   own friction estimate f_hat) integrated from the measured state over the commands still in
   flight, and gives the controller that predicted state with the reference extrapolated to
   ``t + d``, so the force it computes is the one needed when it acts.
-- ``tip_offset`` d (x, y): the arm's tip sits d from the CC arc's end at the same q. The law's
-  model is the arc, so it works in the arc's frame: the tracker sample and the reference are
-  both moved by -d, and the outer loop's IK then asks for the q whose arc ends at p - d, where
-  the arm's tip is p (without it a proportional outer loop leaves d / (1 + k_p) of it). This
-  takes the tracker as the truth; were the offset the tracker's registration instead, the
-  tracker sample alone would need moving (the data cannot tell them apart).
+- each registered effect's term (``control_core.effects``, ``Effect.correction``): on the
+  encoder reading first (``encoder_play``'s ``Reading``: the half play added on the side of the
+  reading's latest motion), and into the law's model's frame after the tracker's latency and
+  before the Smith predictor (``tip_offset``'s ``ArcFrame``: the tracker sample and the
+  reference moved into the CC arc's frame).
 
 The wrapper is pure (no I/O, no threads; state reset by :meth:`reset`).
 """
@@ -42,15 +38,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import ControlOutput, Controller, Observation, law_controller
+from .effects import EFFECTS, corrections, tracker_delay
+from .effects.play import pulled_side
 from .dynamics import model_terms
 from .kinematics import tip_position
 from .reference import TaskReference
 from .gains import ControllerParams
 from .robot import ModelEffects, Robot
 
-LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash", "tracker_latency",
-                 "encoder_play", "tip_offset_x", "tip_offset_y")
-PLAY_HYSTERESIS = 1e-6  # m, as control_core.residuals.model_residuals: two encoder counts
+LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash")
+# and the registered effects with a correction term or a tracker delay
 PREDICTION_STEP = 1e-3  # s, the Smith predictor's integration step
 
 
@@ -63,7 +60,9 @@ class _Reference:
 
 def needs_correction_layer(effects: ModelEffects) -> bool:
     """Whether ``effects`` declares an effect the law alone does not use (drive, sensor, shape)."""
-    return any(getattr(effects, name) for name in LAYER_EFFECTS)
+    return any(getattr(effects, name) for name in LAYER_EFFECTS) or any(
+        effect.correction is not None and effect.on(effects) for effect in EFFECTS.values()) \
+        or tracker_delay(effects) > 0.0
 
 
 class CorrectedController(Controller):
@@ -72,8 +71,9 @@ class CorrectedController(Controller):
 
     def __init__(self, inner: Controller, robot: Robot) -> None:
         self.inner, self.robot, self.effects = inner, robot, robot.effects
-        offset = (robot.effects.tip_offset_x, robot.effects.tip_offset_y)
-        self.tip_offset = np.array(offset) if any(offset) else None
+        self.terms = corrections(robot.effects)
+        self.latency = tracker_delay(robot.effects)
+        self.frame_terms = [term for term in self.terms if term.moves_frame]
         self.name = f"{inner.name}+corrections"
         self.reset()
 
@@ -83,9 +83,10 @@ class CorrectedController(Controller):
         # commands issued: (time they act, generalized force); the force before any is zero
         self.commands: deque[tuple[float, np.ndarray]] = deque([(-np.inf, np.zeros(2))])
         self.backlash_side = 1.0
-        self.play_side, self.play_extreme = 1.0, None
         self.q_history: deque[tuple[float, np.ndarray]] = deque()
         self.f_hat = np.zeros(2)
+        for term in self.terms:
+            term.reset()
 
     # -- what acts, and what the encoders and tracker really saw -----------------------------
     def _acting(self, t: float) -> np.ndarray:
@@ -101,26 +102,15 @@ class CorrectedController(Controller):
     def _encoders(self, q: np.ndarray) -> np.ndarray:
         e = self.effects
         out = np.array(q, dtype=float)
-        if e.encoder_play:
-            pair = int(e.encoder_play_pair) - 1
-            value = float(q[pair])
-            if self.play_extreme is None:
-                self.play_extreme = value
-            moved_on = value > self.play_extreme if self.play_side > 0 else \
-                value < self.play_extreme
-            if moved_on:
-                self.play_extreme = value
-            elif abs(value - self.play_extreme) > PLAY_HYSTERESIS:
-                self.play_side, self.play_extreme = -self.play_side, value
-            out[pair] += 0.5 * e.encoder_play * self.play_side
+        for term in self.terms:
+            out = term.encoders(out)
         if e.tendon_compliance or e.backlash:
             acting = self._acting(self.t)
             if e.tendon_compliance:
                 out -= acting / (2.0 * e.tendon_compliance)
             if e.backlash:
                 pair = int(e.backlash_pair) - 1
-                if acting[pair] != 0.0:
-                    self.backlash_side = float(np.sign(acting[pair]))
+                self.backlash_side = pulled_side(self.backlash_side, float(acting[pair]))
                 out[pair] -= 0.5 * e.backlash * self.backlash_side
         return out
 
@@ -130,7 +120,7 @@ class CorrectedController(Controller):
         return np.array([np.interp(t, times, values[:, j]) for j in range(2)])
 
     def _tracker(self, tip: np.ndarray | None, q: np.ndarray) -> np.ndarray | None:
-        latency = self.effects.tracker_latency
+        latency = self.latency
         if tip is None or not np.all(np.isfinite(tip)) or not latency:
             return tip
         seen = self._q_at(self.t - latency)
@@ -158,15 +148,15 @@ class CorrectedController(Controller):
              dt: float) -> ControlOutput:
         q = self._encoders(observation.q)
         self.q_history.append((self.t, q))
-        keep = self.t - self.effects.tracker_latency - 2.0 * dt
+        keep = self.t - self.latency - 2.0 * dt
         while len(self.q_history) > 2 and self.q_history[1][0] <= keep:
             self.q_history.popleft()
         tip = self._tracker(observation.tip, q)
-        if self.tip_offset is not None:  # into the arc's frame: the tip and the reference
-            if tip is not None:
-                tip = np.asarray(tip, dtype=float) - self.tip_offset
-            reference = _Reference(p=np.asarray(reference.p, dtype=float) - self.tip_offset,
-                                   v=reference.v, a=reference.a)
+        if self.frame_terms:  # the registered effects' terms: into the law's model's frame
+            p = np.asarray(reference.p, dtype=float)
+            for term in self.frame_terms:
+                tip, p = term.to_model_frame(tip, p)
+            reference = _Reference(p=p, v=reference.v, a=reference.a)
         dq = np.asarray(observation.dq, dtype=float)
         delay = self.effects.actuation_delay
         if delay > 0.0:

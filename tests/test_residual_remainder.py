@@ -13,14 +13,14 @@ from app.cli import main
 from app.records.runlog import read_run, write_run
 from app.studies.residual import _measured_back, _run_data, analyse, declared_loads
 from control_core.residuals.attribution import (RunData, _blocks, _catalogue, attribute,
-                                                pinned_at_bound, tip_offset)
+                                                effect_candidate, pinned_at_bound)
 from control_core.residuals.declared import check_declared_loads
 from control_core.residuals.definitions import check_definition
 from residual_runs import recorded_run, reversal_run
 
 SEED = 3
 # the probe of issue 21: a sag along gravity of 1 mm, 0.8 mm more where the arm bends toward
-# gravity and less where it bends away (drivers/simulator EffectsSpec.tip_sag); no term of the
+# gravity and less where it bends away (control_core/effects/tip_sag.py); no term of the
 # catalogue has this shape
 SAG = {"tip_sag": 1.0e-3, "tip_sag_bend": 0.8e-3}
 
@@ -73,7 +73,7 @@ def test_the_tip_offset_must_be_the_same_vector_in_every_part_of_the_path(tmp_pa
                                    effects={"tip_offset_x": 6e-4, "tip_offset_y": -8e-4}))
     for data, holds in ((sag, False), (offset, True)):
         blocks = _blocks([data], 5)
-        candidate = tip_offset()
+        candidate = effect_candidate("tip_offset")
         x = candidate.solve([data], [np.ones(data.t.size, bool)])
         definition = check_definition(candidate, [data], x, blocks)
         assert definition.holds is holds, definition.says
@@ -87,7 +87,7 @@ def test_the_tip_offset_s_bounds_are_enforced(tmp_path):
     to the bound and pinned there, so it is not named."""
     data = run_data(recorded_run(tmp_path, "far", seed=SEED,
                                  effects={"tip_offset_x": 0.03, "tip_offset_y": 0.0}))
-    candidate = tip_offset()
+    candidate = effect_candidate("tip_offset")
     x = candidate.solve([data], [np.ones(data.t.size, bool)])
     assert x[0] == pytest.approx(0.02) and pinned_at_bound(candidate, x)
     result = attribute([data])
@@ -214,10 +214,10 @@ def test_the_cli_shows_progress_and_names_no_placeholder(tmp_path, capsys):
 
 
 def test_the_simulated_backbone_stiffer_in_one_plane_holds_less_bend_there():
-    """The study's anisotropic backbone (EffectsSpec.stiffness_anisotropy = a): under the same
-    generalized force on both pairs, without gravity or friction and with some damping to
-    settle, q_1 / q_2 = 1 + a at rest (E I / (L R^2) q_1 = Q = (1 + a) E I / (L R^2) q_2); the
-    tension sensors read the tensions commanded."""
+    """The study's anisotropic backbone (control_core/effects/stiffness_anisotropy.py, a):
+    under the same generalized force on both pairs, without gravity or friction and with some
+    damping to settle, q_1 / q_2 = 1 + a at rest (E I / (L R^2) q_1 = Q = (1 + a) E I / (L R^2)
+    q_2); the tension sensors read the tensions commanded."""
     from dataclasses import replace as replaced
 
     from control_core import load_robot

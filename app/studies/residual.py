@@ -16,6 +16,7 @@ import numpy as np
 
 from app.records.header import HeaderError, config_params, simulated_plant
 from app.records.runlog import RecordedRun, read_run
+from control_core.effects import EFFECTS
 from control_core.residuals.attribution import (Attribution, RunData, _blocks, attribute,
                                                channel_residual)
 from control_core.residuals.declared import check_declared_loads
@@ -729,6 +730,9 @@ def regressor(effect: str, run: RunData) -> tuple[np.ndarray, str]:
     declared model's residual against to see the effect."""
     from control_core.kinematics import point_jacobian, tip_point
 
+    registered = EFFECTS.get(effect)
+    if registered is not None and registered.regressor is not None:
+        return registered.regressor(run)
     q, t = run.q, run.t
     dq = np.gradient(q, t, axis=0)
     force = run.tensions[:, 2:] - run.tensions[:, :2]
@@ -747,10 +751,6 @@ def regressor(effect: str, run: RunData) -> tuple[np.ndarray, str]:
         return q * run.robot.bending_stiffness / run.robot.R ** 2, "E I q / (L R^2) (N)"
     if effect in ("tendon_compliance", "backlash"):
         return force, "Q = T_(i+2) - T_i (N)"
-    if effect == "encoder_play":
-        return dq, "dq (m/s): the play's side follows the direction of motion"
-    if effect == "tracker_latency":
-        return np.gradient(run.tip, t, axis=0), "tip velocity (m/s)"
     commanded = run.command[:, 2:] - run.command[:, :2]
     return np.vstack([np.zeros((1, 2)), np.diff(commanded, axis=0)]), "change of commanded Q (N)"
 

@@ -43,6 +43,8 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from control_core import physics
 from control_core.dynamics import model_terms
+from control_core.effects import EFFECTS, tracker_delay
+from control_core.effects.play import pulled_sides
 from control_core.kinematics import tip_positions
 from control_core.robot import ModelEffects, Robot
 
@@ -264,11 +266,13 @@ def differentiator_bandwidth(window_s: float, dt: float, polyorder: int = 3,
 
 def _tips(robot: Robot, q: Array) -> Array:
     """Eq. (2) row by row: p = -(q / R) a(w), a = L Cq(w) + H S(w), w = |q|^2 / R^2; plus the
-    declared tip offset (the arm's shape beyond the arc), if any."""
+    shifts of the declared effects that displace the tip (the arm's shape beyond the arc,
+    ``Effect.tip_shift``), if any."""
     out = tip_positions(robot, q)
     effects = _effects(robot)
-    if effects.tip_offset_x or effects.tip_offset_y:
-        out += (effects.tip_offset_x, effects.tip_offset_y)
+    for effect in EFFECTS.values():
+        if effect.tip_shift is not None and effect.declared and effect.on(effects):
+            out += effect.tip_shift(effects, q, robot)
     return out
 
 
@@ -286,20 +290,15 @@ def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) ->
     with k the declared ``tendon_compliance`` (each tendon stretches T / k; the motor-side encoder
     reads the pair's stretch difference) and b the declared ``backlash`` of pair
     ``backlash_pair``, s_k = sgn(Q_pair) of the latest row with Q_pair != 0 (+1 before any).
-    A declared ``encoder_play`` b of pair ``encoder_play_pair`` (a play set by the direction of
-    motion: the encoder lags q by b / 2 behind the motion) adds (b / 2) d_k, d_k the direction
-    of the encoder's latest motion (+1 before any), which flips only once the reading has come
-    back ``PLAY_HYSTERESIS`` from its extreme (so a count's dither at rest does not flip it).
-    Right while the encoder moves; during the travel b after a reversal the encoder stands
-    still, and d_k goes linearly from one side to the other (:func:`motion_direction`).
-    ``q`` itself when none is declared; ``tensions`` (n, 4) are needed for the first two.
+    A declared registered effect on the reading (``Effect.declared_q``, e.g. ``encoder_play``:
+    a play set by the direction of motion) is undone first. ``q`` itself when none is declared;
+    ``tensions`` (n, 4) are needed for the compliance and the backlash.
     """
     q = _encoders(q)
     effects = _effects(robot)
-    if effects.encoder_play:
-        pair = int(effects.encoder_play_pair) - 1
-        q = q.copy()
-        q[:, pair] += 0.5 * effects.encoder_play * motion_direction(q[:, pair])
+    for effect in EFFECTS.values():
+        if effect.declared_q is not None and effect.declared and effect.on(effects):
+            q = effect.declared_q(effects, q)
     if not (effects.tendon_compliance or effects.backlash):
         return q
     if tensions is None:
@@ -312,38 +311,7 @@ def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) ->
         out -= generalized / (2.0 * effects.tendon_compliance)
     if effects.backlash:
         pair = int(effects.backlash_pair) - 1
-        sign = np.sign(generalized[:, pair])
-        held = np.maximum.accumulate(np.where(sign != 0.0, np.arange(sign.size), -1))
-        side = np.where(held >= 0, sign[np.maximum(held, 0)], 1.0)
-        out[:, pair] -= 0.5 * effects.backlash * side
-    return out
-
-
-PLAY_HYSTERESIS = 1e-6  # m: two counts of the rig's 0.5 um encoder
-
-
-def motion_direction(e: Array, hysteresis: float = PLAY_HYSTERESIS) -> Array:
-    """The side of a play set by the direction of motion, from the reading ``e`` (n,): +1 / -1
-    the direction of the latest motion, which flips when ``e`` comes back more than
-    ``hysteresis`` from its extreme since the last flip (+1 before any motion). Between the
-    first row at that extreme (where the motion reversed and the reading stopped) and the flip
-    (where it moves again) the side goes linearly from one to the other: the play is being
-    crossed then, at about the speed the motion had (offline, so the flip's row is known)."""
-    out = np.empty(e.size)
-    side, extreme, at = 1.0, float(e[0]), 0
-    flips: list[tuple[int, int, float]] = []  # (row of the extreme, row of the flip, new side)
-    for k, value in enumerate(e.tolist()):
-        if (value > extreme) if side > 0.0 else (value < extreme):
-            extreme, at = value, k
-        if abs(value - extreme) > hysteresis:
-            side = -side
-            flips.append((at, k, side))
-            extreme, at = value, k
-        out[k] = side
-    for start, end, new_side in flips:
-        if end > start + 1:
-            ramp = (np.arange(start, end) - start) / (end - start)
-            out[start:end] = -new_side + 2.0 * new_side * ramp
+        out[:, pair] -= 0.5 * effects.backlash * pulled_sides(generalized[:, pair])
     return out
 
 
@@ -373,7 +341,7 @@ def kinematic_residual(robot: Robot, q: ArrayLike, tip: ArrayLike, *,
         raise ValueError(f"tip is infinite at row {i}, column {j + 1} (NaN marks a missing "
                          "sample, inf is not a position)")
     predicted = _tips(robot, declared_q(robot, q, tensions))
-    latency = _effects(robot).tracker_latency
+    latency = tracker_delay(_effects(robot))
     if latency > 0.0:
         if t is None:
             raise ValueError("the declared model has a tracker latency: pass the times t")
@@ -1021,7 +989,7 @@ def residual_set(run: RunLike, *, window_s: float = DEFAULT_WINDOW_S,
     _, acting = _tension_timeline(t, tensions, delay)  # row j+1's tension over (t_j, t_j+1]
     free = free_run(robot, t, acting[1:], declared_q(robot, q, tensions)[0], dq0, step=step,
                     delay=delay, initial=acting[0])
-    sim_error = tip - _delayed(t, free.tip, _effects(robot).tracker_latency)
+    sim_error = tip - _delayed(t, free.tip, tracker_delay(_effects(robot)))
     summary = {"tip_rmse_mm": _rms_norm(kinematic) * 1e3,
                "force_rmse_N": _rms_norm(force.residual),
                "sim_rmse_mm": _rms_norm(sim_error) * 1e3}
@@ -1088,5 +1056,5 @@ def windowed_free_run(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayL
         except ValueError:
             continue  # ran away: the window stays NaN (a caller counts it)
         error[start + 1:end + 1] = (tip[span] - _delayed(t[span], free.tip,
-                                                         effects.tracker_latency))[1:]
+                                                         tracker_delay(effects)))[1:]
     return error

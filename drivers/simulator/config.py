@@ -7,10 +7,13 @@ simulated world adds to it. Every extra effect is off unless its table sets ``en
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, make_dataclass, replace
 
 from control_core.config import (ConfigError, Field, check_sections, positive, read_section,
                                  read_toml, resolve)
+from control_core.effects import EFFECTS, dataclass_fields
+
+from ..sensing import SENSOR_SCHEMA, SensorSpec  # noqa: F401 (the plant files' [sensors])
 
 
 @dataclass(frozen=True)
@@ -22,15 +25,6 @@ class FrictionSpec:
 
 
 @dataclass(frozen=True)
-class SensorSpec:
-    encoder_resolution: float = 0.0  # m per count (0: exact)
-    velocity_window: float = 0.0  # s, encoder difference window for dq (0: the true dq)
-    tracker_noise: float = 0.0  # m RMS per axis
-    tracker_rate: float = 0.0  # Hz (0: a sample every cycle)
-    tension_noise: float = 0.0  # N RMS
-
-
-@dataclass(frozen=True)
 class LoadSpec:
     mass: float = 0.0  # kg
     mode: str = "constant"  # "constant": a weight at the tip; "pulley": a string to a pulley
@@ -39,8 +33,9 @@ class LoadSpec:
 
 
 @dataclass(frozen=True)
-class EffectsSpec:
-    """Undeclared effects for the residual analysis and robustness tests (all off by default).
+class _WrittenOutEffects:
+    """Undeclared effects for the residual analysis and robustness tests (all off by default):
+    those not yet in the registry (``control_core.effects``), written out.
 
     actuation_delay (s): a tension acts ``delay`` after it is commanded.
     tendon_compliance (N/m): each tendon stretches T / k; the encoder, on the motor side, reads
@@ -49,31 +44,6 @@ class EffectsSpec:
         switching by b whenever the pair changes its pulling tendon.
     tip_payload (kg): a point mass at the tip the model does not know of.
     backbone_damping (N s/m): viscous damping D dq in tendon space.
-    tracker_latency (s): the tracker reports the tip as it was ``latency`` earlier.
-    encoder_play (m): a play set by the direction of *motion* in pair ``encoder_play_pair`` (a
-        loose encoder coupling, or gear backlash between the motor and its capstan): the
-        encoder follows q through a play operator of width b, e = min(max(e_prev, q - b/2),
-        q + b/2) at every integration step, so it lags q by b/2 behind the motion and stands
-        still for a travel b after each reversal; the dynamics are unchanged.
-    tip_offset_x, tip_offset_y (m, base frame): the arm's tip sits this far from the end of
-        the CC arc of its q (a shape one arc cannot take, e.g. a backbone that sags most at
-        its base under gravity); the true tip and the tracker both show it, the dynamics are
-        the CC model's. A tracker whose registration is off by the same vector gives the same
-        encoder and tracker data (only the true tip differs).
-    tip_sag, tip_sag_bend (m): the tip sits below the CC arc's end, along gravity, by
-        ``s0 + s1 (u . g_hat) tanh(theta / 0.05)``, u the arm's bend direction and g_hat
-        gravity's direction in the base's xy plane: the backbone's own weight and the end
-        effector's bend it further where the arm bends toward gravity (their moment adds to
-        the tendons') and less where it bends away; a straight arm sags s0. The dynamics are
-        the CC model's. No term of the residual analysis' catalogue has this shape: a test
-        world's effect (no plant-file key).
-    stiffness_anisotropy (1): the backbone's bending stiffness in the plane of tendons 2 and 4
-        is (1 + a) times that in the plane of 1 and 3 (a cross-section that is not round): an
-        extra restoring force a E I / (L R^2) q_2 on pair 2, which the model's one E I lacks.
-        It acts inside the arm (the tension sensors do not see it), integrated at every
-        integration step; the capstan friction's pulling tension is the tendons' (an error of
-        at most e (1 - exp(-mu theta)) where the force e passes through the pulling tendon:
-        6 mN at 1 N on the experiment robot). A test world's effect (no plant-file key).
     """
 
     actuation_delay: float = 0.0
@@ -82,14 +52,14 @@ class EffectsSpec:
     backlash_pair: int = 1
     tip_payload: float = 0.0
     backbone_damping: float = 0.0
-    tracker_latency: float = 0.0
-    encoder_play: float = 0.0
-    encoder_play_pair: int = 1
-    tip_offset_x: float = 0.0
-    tip_offset_y: float = 0.0
-    tip_sag: float = 0.0
-    tip_sag_bend: float = 0.0
-    stiffness_anisotropy: float = 0.0
+
+
+EffectsSpec = make_dataclass(
+    "EffectsSpec", dataclass_fields(declared_only=False), bases=(_WrittenOutEffects,),
+    frozen=True, namespace={"__doc__": """A simulated world's effects beyond the robot file
+    (all off by default): those written out above and each registered effect's parameters
+    (``control_core.effects``), a plant file's ``[effects.<name>]`` tables."""})
+EffectsSpec.__module__ = __name__  # (where pickle and the docs find it)
 
 
 @dataclass(frozen=True)
@@ -122,13 +92,6 @@ FRICTION_SCHEMA = {
     "sigma": Field("stiffness", lo=0.0, lo_open=True, hi=1e9, default=None),
     "alpha": Field(lo=0.0, lo_open=True, hi=10.0, default=None),
 }
-SENSOR_SCHEMA = {
-    "encoder_resolution": Field("length", lo=0.0, hi=1e-3, default=0.0),
-    "velocity_window": Field("time", lo=0.0, hi=0.1, default=0.0),
-    "tracker_noise": Field("length", lo=0.0, hi=0.01, default=0.0),
-    "tracker_rate": Field("frequency", lo=0.0, hi=10_000.0, default=0.0),
-    "tension_noise": Field("force", lo=0.0, hi=10.0, default=0.0),
-}
 LOAD_SCHEMA = {
     "mass": Field("mass", lo=0.0, hi=1.0, default=0.0),
     "mode": Field(kind="str", choices=("constant", "pulley"), default="constant"),
@@ -143,11 +106,18 @@ EFFECT_SCHEMAS = {
                  "pair": Field(kind="int", lo=1, hi=2, default=1)},
     "tip_payload": {"mass": Field("mass", lo=0.0, hi=1.0)},
     "backbone_damping": {"damping": Field("damping", lo=0.0, hi=1e4)},
-    "tracker_latency": {"latency": Field("time", lo=0.0, hi=1.0)},
-    "encoder_play": {"play": Field("length", lo=0.0, hi=0.01),
-                     "pair": Field(kind="int", lo=1, hi=2, default=1)},
-    "tip_offset": {"x": Field("length", lo=-0.05, hi=0.05, default=0.0),
-                   "y": Field("length", lo=-0.05, hi=0.05, default=0.0)},
+    **{name: {p.key: p.plant_schema or p.schema for p in effect.parameters}
+       for name, effect in EFFECTS.items() if effect.plant_file},
+}
+# each table's keys, by the EffectsSpec attribute they set
+EFFECT_KEYS = {
+    "actuation_delay": {"delay": "actuation_delay"},
+    "tendon_compliance": {"stiffness": "tendon_compliance"},
+    "backlash": {"play": "backlash", "pair": "backlash_pair"},
+    "tip_payload": {"mass": "tip_payload"},
+    "backbone_damping": {"damping": "backbone_damping"},
+    **{name: {p.key: p.name for p in effect.parameters} for name, effect in EFFECTS.items()
+       if effect.plant_file},
 }
 
 
@@ -185,22 +155,6 @@ def _read_effects(data: dict, source: str) -> EffectsSpec:
         if not isinstance(enabled, bool):
             raise ConfigError(source, f"effects.{name}.enabled", "expected true or false")
         read = read_section(table, schema, source=source, section=f"effects.{name}")
-        if not enabled:
-            continue
-        if name == "actuation_delay":
-            values["actuation_delay"] = read["delay"]
-        elif name == "tendon_compliance":
-            values["tendon_compliance"] = read["stiffness"]
-        elif name == "backlash":
-            values["backlash"], values["backlash_pair"] = read["play"], read["pair"]
-        elif name == "tip_payload":
-            values["tip_payload"] = read["mass"]
-        elif name == "backbone_damping":
-            values["backbone_damping"] = read["damping"]
-        elif name == "encoder_play":
-            values["encoder_play"], values["encoder_play_pair"] = read["play"], read["pair"]
-        elif name == "tip_offset":
-            values["tip_offset_x"], values["tip_offset_y"] = read["x"], read["y"]
-        else:
-            values["tracker_latency"] = read["latency"]
+        if enabled:
+            values.update({attribute: read[key] for key, attribute in EFFECT_KEYS[name].items()})
     return EffectsSpec(**values)

@@ -21,25 +21,26 @@ import numpy as np
 
 from control_core import Robot
 from control_core.robot import ModelEffects
+from control_core.effects import EFFECTS, Effect, tracker_delay
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
+from ..sensing import SimulatedSensors, tracker_due
 from .config import EffectsSpec, PlantSpec
 from .kernels import (FRAME_DQ, FRAME_FRICTION, FRAME_Q, FRAME_SIZE, FRAME_TENSIONS, FRAME_TIP,
                       FRAME_TRUE_TIP, integrate_cycle, load_start_step, plant_cycle,
-                      read_encoders, read_tensions, remember_steps, tracker_due)
+                      read_encoders, remember_steps)
 
 
 def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
     """Effects of a simulated world whose robot file declares some itself: masses, damping,
-    delays and compliances (as series compliance) add; a declared backlash replaces none."""
+    delays and compliances (as series compliance) add; a declared backlash replaces none; a
+    registered effect's parameters combine as it says (``Effect.combine``)."""
     def series(a: float, b: float) -> float:  # two springs in series; 0 means rigid
         return a * b / (a + b) if a and b else (a or b)
 
     if plant.backlash and declared.backlash:
         raise ValueError("backlash is both declared by the robot and set in the plant file")
-    if plant.encoder_play and declared.encoder_play:
-        raise ValueError("encoder_play is both declared by the robot and set in the plant file")
     return EffectsSpec(
         actuation_delay=plant.actuation_delay + declared.actuation_delay,
         tendon_compliance=series(plant.tendon_compliance, declared.tendon_compliance),
@@ -47,14 +48,20 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
         backlash_pair=plant.backlash_pair if plant.backlash else declared.backlash_pair,
         tip_payload=plant.tip_payload + declared.tip_payload,
         backbone_damping=plant.backbone_damping + declared.backbone_damping,
-        tracker_latency=plant.tracker_latency + declared.tracker_latency,
-        encoder_play=plant.encoder_play or declared.encoder_play,
-        encoder_play_pair=(plant.encoder_play_pair if plant.encoder_play
-                           else declared.encoder_play_pair),
-        tip_offset_x=plant.tip_offset_x + declared.tip_offset_x,
-        tip_offset_y=plant.tip_offset_y + declared.tip_offset_y,
-        tip_sag=plant.tip_sag, tip_sag_bend=plant.tip_sag_bend,
-        stiffness_anisotropy=plant.stiffness_anisotropy)
+        **{k: v for effect in EFFECTS.values() for k, v in _combined(effect, plant,
+                                                                      declared).items()})
+
+
+def _combined(effect: Effect, plant: EffectsSpec, declared: ModelEffects) -> dict[str, float]:
+    """A registered effect's parameters in a world with ``plant``'s and ``declared``'s."""
+    if not effect.declared:
+        return effect.values(plant)
+    if effect.combine == "one":
+        if effect.on(plant) and effect.on(declared):
+            raise ValueError(f"{effect.name} is both declared by the robot and set in the plant "
+                             "file")
+        return effect.values(plant if effect.on(plant) else declared)
+    return {p.name: getattr(plant, p.name) + getattr(declared, p.name) for p in effect.parameters}
 
 
 class PlantDivergedError(RuntimeError):
@@ -73,7 +80,7 @@ class Truth:
     tensions: np.ndarray  # N, tensions acting on the tendons (after delay and slack)
 
 
-class Simulator(Driver):
+class Simulator(SimulatedSensors, Driver):
     """A simulated rig: ``robot`` is the *true* arm, ``spec`` the world around it."""
 
     def __init__(self, robot: Robot, spec: PlantSpec, rate: float = 60.0) -> None:
@@ -82,6 +89,14 @@ class Simulator(Driver):
         self.robot, self.spec, self.rate = robot, spec, float(rate)
         # the world's effects: the plant file's plus any the robot's model declares
         self.effects = combine_effects(spec.effects, robot.effects)
+        self.latency = tracker_delay(self.effects)  # s, the tracker's (Effect.tracker_delay)
+        # the registered effects that displace the tip from the arc's end, as they are on
+        self._tip_shifts = [effect.tip_shift for effect in EFFECTS.values()
+                            if effect.tip_shift is not None and effect.on(self.effects)]
+        self._shaft_effects = [effect for effect in EFFECTS.values()
+                               if effect.shaft is not None and effect.on(self.effects)]
+        self._arm_forces = [effect.arm_force for effect in EFFECTS.values()
+                            if effect.arm_force is not None and effect.on(self.effects)]
         self.dt = 1.0 / self.rate
         self.substeps = max(1, math.ceil(self.dt / spec.step - 1e-9))
         self.h = self.dt / self.substeps
@@ -102,7 +117,6 @@ class Simulator(Driver):
         self.physics = self._physics_arguments()
         self._table = np.empty((self.substeps, 4))
         self._encoder_rows = np.empty((2, 2))
-        self._no_draws = np.zeros(4)
         # the compiled step's (kernels.plant_cycle) scratch, kept across cycles
         self._draws, self._readings = np.zeros(6), np.empty((2, 2))
         # its views: the cells', the tracker's after the cells' or alone (made once: a slice
@@ -114,29 +128,22 @@ class Simulator(Driver):
 
     # -- the Driver contract ---------------------------------------------------------------
 
-    def stated_noise(self) -> tuple[float, float]:
-        """The plant file's sensor noise (``[sensors]``): the tracker's, a load cell's."""
-        return (self.spec.sensors.tracker_noise, self.spec.sensors.tension_noise)
-
     def reset(self, seed: int | None = None) -> SensorFrame:
-        seed = self.spec.seed if seed is None else seed
-        self.rng = np.random.default_rng(seed)
+        self.reset_sensors(self.spec.seed if seed is None else seed, self.h)
         self.t = 0.0
         self.state = np.zeros(6)  # q1, q2, dq1, dq2, f1, f2: straight, at rest, no friction
         self.applied = np.zeros(4)
         self.pending: deque[tuple[float, np.ndarray]] = deque()  # (time it acts, tensions)
         self.q_trace = np.zeros((self.substeps, 2))
         self.tip_trace = np.zeros((self.substeps, 2))
-        window = self.spec.sensors.velocity_window
-        self.window_steps = max(1, round(window / self.h)) if window > 0.0 else 0
         # the true q over the last window_steps integration steps (oldest first, the last is
         # now): a window may span earlier cycles (5 ms at 1 kHz); before the reset the arm was
         # at rest where it starts
         self.q_history = np.zeros((self.window_steps + 1, 2))
         self.tip_history: deque[tuple[float, np.ndarray]] = deque()
         self.backlash_sign = np.ones(2)
-        self.play_output = None  # the encoder_play operator's state (its output), from q at rest
-        self.next_tracker_sample = 0.0
+        # what the encoder shafts follow (a play's state), from the arm at rest where it starts
+        self._shafts = [effect.shaft(self.effects) for effect in self._shaft_effects]
         self.slack_count = 0
         self.diverged: str | None = None
         self._compiled_step = self.compiled_step_refusal() is None
@@ -175,7 +182,7 @@ class Simulator(Driver):
                 self._integrate(table, first, last, loaded=first >= start_step)
         self.applied = table[-1].copy()
         self.t += self.dt
-        if self.effects.tracker_latency > 0.0:
+        if self.latency > 0.0:
             for j in range(self.substeps):
                 self._record_tip(self.t - self.dt + (j + 1) * self.h, self.tip_trace[j].copy(),
                                  self.q_trace[j])
@@ -195,16 +202,11 @@ class Simulator(Driver):
         """None if ``kernels.plant_cycle`` models this plant (then ``step`` is that one
         compiled call), else the reason it does not."""
         effects = self.effects
-        if effects.actuation_delay > 0.0 or effects.tracker_latency > 0.0:
-            return "the plant has an actuation delay or a tracker latency"
-        if effects.encoder_play > 0.0:  # its play operator runs in Python only
-            return "the plant has an encoder play"
-        if effects.tip_offset_x or effects.tip_offset_y:  # (added to the tip in Python)
-            return "the plant has a tip offset"
-        if effects.tip_sag or effects.tip_sag_bend:
-            return "the plant has a tip sag"
-        if effects.stiffness_anisotropy:
-            return "the plant's backbone is anisotropic"
+        if effects.actuation_delay > 0.0:
+            return "the plant has an actuation delay"
+        for effect in EFFECTS.values():
+            if not effect.compiled and effect.on(effects):
+                return effect.refusal
         return None
 
     def sensor_arguments(self) -> tuple:
@@ -246,19 +248,11 @@ class Simulator(Driver):
                            true_friction=frame[FRAME_FRICTION], true_tip=tip)
 
     def _played(self, trace: np.ndarray) -> np.ndarray:
-        """q along this cycle's integration steps as the encoder shaft follows it: through the
-        ``encoder_play`` operator (the play pair's column), or ``trace`` itself without one."""
-        b = self.effects.encoder_play
-        if not b > 0.0:
-            return trace
-        pair = self.effects.encoder_play_pair - 1
-        out = trace.copy()
-        e = trace[0, pair] if self.play_output is None else self.play_output
-        for j in range(trace.shape[0]):
-            e = min(max(e, trace[j, pair] - 0.5 * b), trace[j, pair] + 0.5 * b)
-            out[j, pair] = e
-        self.play_output = e
-        return out
+        """q along this cycle's integration steps as the encoder shafts follow it: through the
+        registered effects' shafts (``Effect.shaft``, e.g. a play), or ``trace`` itself."""
+        for shaft in self._shafts:
+            trace = shaft.follow(trace)
+        return trace
 
     # -- what the sensors do not show -------------------------------------------------------
     @property
@@ -284,24 +278,26 @@ class Simulator(Driver):
         return table
 
     def _integrate(self, table: np.ndarray, first: int, last: int, loaded: bool) -> None:
-        if self.effects.stiffness_anisotropy:
-            self._integrate_anisotropic(table, first, last, loaded)
+        if self._arm_forces:
+            self._integrate_forced(table, first, last, loaded)
             return
         failed = integrate_cycle(self.state, table, first, last, loaded, self.physics,
                                  self.q_trace, self.tip_trace)
         if failed >= 0:
             self.raise_diverged(self.t + (first + failed + 1) * self.h, table[first + failed])
 
-    def _integrate_anisotropic(self, table: np.ndarray, first: int, last: int,
-                               loaded: bool) -> None:
-        """``_integrate`` step by step with the extra restoring force of
-        ``EffectsSpec.stiffness_anisotropy`` on pair 2 (Q_2 = T_4 - T_2 less a E I q_2 /
-        (L R^2), at each step's start), through the tendon on the side it acts on."""
-        extra = self.effects.stiffness_anisotropy * self.elastic
+    def _integrate_forced(self, table: np.ndarray, first: int, last: int, loaded: bool) -> None:
+        """``_integrate`` step by step with the registered effects' forces inside the arm
+        (``Effect.arm_force``, at each step's start: Q_i less F_i), each through the tendon on
+        the side it acts on (F_i > 0: tendon i). The capstan friction's pulling tension is then
+        the tendons' (an error of at most F (1 - exp(-mu theta)) where F passes through the
+        pulling tendon: 6 mN at 1 N on the experiment robot)."""
         driven = table.copy()
         for j in range(first, last):
-            force = extra * float(self.state[1])
-            driven[j, 1 if force > 0.0 else 3] += abs(force)
+            for arm_force in self._arm_forces:
+                force = arm_force(self.effects, self.state[:2], self.robot)
+                for i in range(2):
+                    driven[j, i if force[i] > 0.0 else i + 2] += abs(force[i])
             failed = integrate_cycle(self.state, driven, j, j + 1, loaded, self.physics,
                                      self.q_trace, self.tip_trace)
             if failed >= 0:
@@ -347,34 +343,18 @@ class Simulator(Driver):
         return np.array(position[:2])
 
     def _record_tip(self, t: float, tip: np.ndarray, q: np.ndarray) -> None:
-        """Keep the true tip at ``t`` (the CC arc's end of the true q, plus the tip offset and
-        sag), as long as the tracker's latency needs it."""
-        latency, effects = self.effects.tracker_latency, self.effects
-        if effects.tip_offset_x or effects.tip_offset_y:
-            tip = tip + (effects.tip_offset_x, effects.tip_offset_y)
-        if effects.tip_sag or effects.tip_sag_bend:
-            tip = tip + self._sag(q)
+        """Keep the true tip at ``t`` (the CC arc's end of the true q, plus the registered
+        effects' shifts), as long as the tracker's latency needs it."""
+        latency, effects = self.latency, self.effects
+        for shift in self._tip_shifts:
+            tip = tip + shift(effects, q, self.robot)
         self.tip_history.append((t, tip))
         while len(self.tip_history) > 2 and self.tip_history[1][0] <= t - latency - self.dt:
             self.tip_history.popleft()
 
-    def _sag(self, q: np.ndarray) -> np.ndarray:
-        """The tip sag of ``EffectsSpec.tip_sag`` at tendon lengths q (base xy, m)."""
-        g = np.asarray(self.gravity[:2], dtype=float)
-        norm = float(np.hypot(*g))
-        if norm == 0.0:
-            return np.zeros(2)
-        down = g / norm
-        theta = float(np.hypot(q[0], q[1])) / self.robot.R
-        bend = -np.asarray(q, dtype=float) / max(float(np.hypot(q[0], q[1])), 1e-12)
-        effects = self.effects
-        sag = effects.tip_sag + effects.tip_sag_bend * float(bend @ down) * math.tanh(
-            theta / 0.05)
-        return sag * down
-
     def _read_encoders(self, q: np.ndarray) -> np.ndarray:
         """Encoder readings of the tendon lengths ``q`` (shape (2,), or (k, 2) for k instants of
-        this cycle), by ``sensing.read_encoders``."""
+        this cycle), by ``kernels.read_encoders``."""
         effects = self.effects
         reading = np.empty(q.shape)  # a new array: the frame keeps it
         read_encoders(q.reshape(-1, 2), self.applied, effects.tendon_compliance,
@@ -388,29 +368,19 @@ class Simulator(Driver):
             return self.state[2:4].copy()
         return (encoder - earlier) / (self.window_steps * self.h)
 
-    def _tracker(self) -> np.ndarray | None:
-        sensors, latency = self.spec.sensors, self.effects.tracker_latency
-        due, self.next_tracker_sample = tracker_due(self.t, self.next_tracker_sample,
-                                                    sensors.tracker_rate)
-        if not due:
-            return None
+    def _seen_tip(self) -> np.ndarray:
+        """The tip the tracker sees now (a copy): the true tip its delay ago."""
+        latency = self.latency
         if latency > 0.0:
             seen_at = self.t - latency
             times = [t for t, _ in self.tip_history]
             index = int(np.searchsorted(times, seen_at + 1e-12)) - 1
-            tip = self.tip_history[max(index, 0)][1].copy()
-        else:
-            tip = self.tip_history[-1][1].copy()
-        if sensors.tracker_noise > 0.0:
-            tip += sensors.tracker_noise * self.rng.standard_normal(2)
-        return tip
+            return self.tip_history[max(index, 0)][1].copy()
+        return self.tip_history[-1][1].copy()
 
     def _frame(self, encoder: np.ndarray, earlier: np.ndarray) -> SensorFrame:
-        noise = self.spec.sensors.tension_noise
-        tensions = np.empty(4)
-        read_tensions(self.applied, noise, self.rng.standard_normal(4) if noise > 0.0
-                      else self._no_draws, tensions)
+        tensions = self.read_cells(self.applied)
         return SensorFrame(t=self.t, q=encoder, dq=self._velocity(encoder, earlier),
-                           tensions=tensions, tip=self._tracker(),
+                           tensions=tensions, tip=self.read_tracker(self.t, self._seen_tip),
                            true_friction=self.state[4:6].copy(),
                            true_tip=self.tip_history[-1][1].copy())

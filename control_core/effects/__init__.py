@@ -1,0 +1,78 @@
+"""The effect registry: one module per effect (``control_core.effects.base.Effect``).
+
+``EFFECTS`` maps each registered effect's name to its ``Effect``, in the order the residual
+analysis's catalogue lists them. The model's ``ModelEffects`` (``control_core.robot``), the
+simulator's ``EffectsSpec`` and plant-file tables (``drivers.simulator.config``), the simulated
+world (``drivers.simulator.plant``), the residual catalogue and definition checks
+(``control_core.residuals``), the correction layer (``control_core.corrections``) and the
+residual report (``app.studies.residual``) iterate it. Adding an effect is adding its module:
+every module here that defines ``EFFECT`` (an ``Effect`` named as the module) is registered, in
+the order of the modules' names (docs/effects.md).
+
+The effects not yet moved here (actuation delay, tendon compliance, backlash, tip payload,
+backbone damping, and the residual analysis's stiffness and friction errors) are still written
+out in those places.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+from dataclasses import field as _field
+from typing import Any
+
+from .base import CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter, Shaft
+
+__all__ = ["EFFECTS", "CorrectionTerm", "Definition", "Effect", "Evidence", "Fit", "Parameter",
+           "Shaft", "dataclass_fields", "corrections", "schema", "settings", "tracker_delay"]
+
+
+def _registered() -> dict[str, Effect]:
+    """Every module of this package that defines ``EFFECT``, by the modules' names."""
+    found = {}
+    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+        effect = getattr(importlib.import_module(f"{__name__}.{info.name}"), "EFFECT", None)
+        if effect is None:
+            continue
+        if not isinstance(effect, Effect) or effect.name != info.name:
+            raise TypeError(f"control_core/effects/{info.name}.py: EFFECT must be an Effect "
+                            f"named {info.name!r}, got {effect!r:.80}")
+        found[effect.name] = effect
+    return found
+
+
+EFFECTS: dict[str, Effect] = _registered()
+
+
+def dataclass_fields(declared_only: bool) -> list[tuple[str, type, Any]]:
+    """The registered effects' parameters as fields for ``dataclasses.make_dataclass`` (all
+    off by default): a model's (``declared_only``) or a simulated world's."""
+    return [(p.name, type(p.default), _field(default=p.default))
+            for effect in EFFECTS.values() if effect.declared or not declared_only
+            for p in effect.parameters]
+
+
+def schema(declared_only: bool = True) -> dict:
+    """The parameters' schema by attribute name (a robot file's ``[model_effects]`` keys)."""
+    return {p.name: p.schema for effect in EFFECTS.values()
+            if effect.declared or not declared_only for p in effect.parameters}
+
+
+def settings(effects: Any) -> dict[str, float]:
+    """The settings (``Parameter.size`` False, e.g. a play's pair) of the registered effects
+    that ``effects`` has on."""
+    return {p.name: getattr(effects, p.name) for effect in EFFECTS.values() if effect.on(effects)
+            for p in effect.parameters if not p.size}
+
+
+def tracker_delay(effects: Any) -> float:
+    """How long before its sample's time the tracker saw the tip (s): the registered effects'
+    delays that ``effects`` has on, summed (0 without one)."""
+    return sum((effect.tracker_delay(effects) for effect in EFFECTS.values()
+                if effect.tracker_delay is not None and effect.on(effects)), 0.0)
+
+
+def corrections(effects: Any) -> list[CorrectionTerm]:
+    """The correction-layer terms of the registered effects that ``effects`` declares."""
+    return [effect.correction(effects) for effect in EFFECTS.values()
+            if effect.correction is not None and effect.on(effects)]
