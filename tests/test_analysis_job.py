@@ -52,3 +52,20 @@ def test_the_analysis_runs_below_the_operators_priority(tmp_path):
         assert nice >= os.getpriority(os.PRIO_PROCESS, 0) + 10
     finally:
         job.stop()
+
+
+def test_the_page_s_answer_gives_each_parameter_with_its_interval(tmp_path):
+    from app.console.model_panel import _answer_markdown
+
+    one = {"effect": "tip_offset", "parameters": {"offset_x_m": 1.2e-3},
+           "parameter_ci95": {"offset_x_m": [1.1e-3, 1.3e-3]}, "complete": False,
+           "before": {"tip_rmse_mm": 2.0}, "after": {"tip_rmse_mm": 0.3},
+           "after_ci95": {"tip_rmse_mm": [0.28, 0.33]}}
+    text = _answer_markdown(one, tmp_path)
+    assert "offset_x_m 0.0012 [0.0011, 0.0013] 95 %" in text
+    assert "tip_rmse_mm: 2 → 0.3 [0.28, 0.33] (held-out)" in text
+    assert "complete: **no** (a structured remainder is left)" in text
+    two = {**one, "effect": "tracker_latency", "parameter_ci95": {},
+           "parameters": {"tracker_latency.latency_s": 0.03, "backbone_damping.d": 30.0}}
+    assert "no interval: the effects' parameters come from their joint refit" in \
+        _answer_markdown(two, tmp_path)

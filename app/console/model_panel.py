@@ -281,14 +281,25 @@ def _answer_markdown(report: dict, out: Path) -> str:
                for line in summary]
     effect = report.get("effect")
     parameters = report.get("parameters") or {}
-    lines = [f"**answer**: `{effect}`"
-             + (f" ({', '.join(f'{k} {v:.4g}' for k, v in parameters.items())})"
-                if parameters else "")]
+    intervals = report.get("parameter_ci95") or {}
+    said = ", ".join(_with_interval(k, v, intervals.get(k)) for k, v in parameters.items())
+    lines = [f"**answer**: `{effect}`" + (f" ({said})" if parameters else "")]
+    if parameters and not intervals:
+        lines.append("(no interval: the effects' parameters come from their joint refit)")
     if "complete" in report:
         lines.append(f"complete: **{'yes' if report['complete'] else 'no'}**"
                      + ("" if report["complete"] else " (a structured remainder is left)"))
     for key in sorted(report.get("before") or {}):
         before, after = report["before"][key], (report.get("after") or {}).get(key)
         if isinstance(before, (int, float)) and isinstance(after, (int, float)):
-            lines.append(f"{key}: {before:.4g} → {after:.4g} (held-out)")
+            ci = (report.get("after_ci95") or {}).get(key)
+            said = f" [{ci[0]:.4g}, {ci[1]:.4g}]" if ci and None not in ci else ""
+            lines.append(f"{key}: {before:.4g} → {after:.4g}{said} (held-out)")
     return "  \n".join(lines) + "\n\n" + "\n".join(summary)
+
+
+def _with_interval(name: str, value: float, interval) -> str:
+    said = f"{name} {value:.4g}"
+    if interval and None not in interval:
+        said += f" [{interval[0]:.4g}, {interval[1]:.4g}] 95 %"
+    return said
