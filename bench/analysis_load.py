@@ -2,7 +2,7 @@
 a run recorded, then the core's missed periods (``Status.late_cycles``) and start lateness
 counted over two windows of the same length: the core holding with nothing else, and the core
 holding while that run's residual analysis runs as the console runs it
-(``app.console.analysis.AnalysisJob``: ``tdcr residual`` in a process of its own at nice +10).
+(``app.console.analysis.AnalysisJob``: ``tdcr residual`` in a process of its own, at ``--nice``).
 Prints both, the analysis's wall time and the load average. Everything is stopped by PID.
 
     python bench/analysis_load.py [--rate 60] [--hogs N] [--nice N]

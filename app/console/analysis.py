@@ -1,7 +1,9 @@
 """A recorded run's residual analysis, started from the console: ``tdcr residual RUN --out DIR``
-in a process of its own, at a lower priority than everything of the operator's (nice +10), so
-that the page stays responsive and the control core's timing is untouched; its progress lines
-and, at its end, its answer (``report.json``) or the one line that says what was wrong.
+in a process of its own (never the page's, never the core's), its progress lines and, at its
+end, its answer (``report.json``) or the one line that says what was wrong. It runs at the
+console's own priority: the core keeps its timing by its own scheduling whatever the analysis's
+nice level (none missed a period beside two CPU hogs), and a lower one only delays the answer
+(docs/live-timing.md, "The analysis beside the loop").
 
 Called by the console's page handlers: ``start`` once, then ``snapshot`` as often as the page
 redraws (it never blocks).
@@ -18,7 +20,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-NICE = 10  # the analysis yields the CPU to the core, the console and the page
+NICE = 0  # the analysis's nice increment (bench/analysis_load.py --nice measures others)
 LINES_KEPT = 200  # of the analysis's output
 
 

@@ -7,7 +7,7 @@ model" (closing the loop in the operator's hands).
   core's stated sensor noise gives (``Status.sensor_noise``), a one-line verdict, two plots;
   and to Rerun where the console streams there.
 * **Analyse run**: a recorded run (the list of the record folder, newest first) analysed by
-  ``app.console.analysis.AnalysisJob`` (``tdcr residual`` in a process of its own, nice +10):
+  ``app.console.analysis.AnalysisJob`` (``tdcr residual`` in a process of its own):
   its progress, then its summary, the effects with their parameters, before and after on
   held-out data, whether the answer is complete, and its figure.
 * **Use corrected model**: after a confirmation, the analysis's ``model.toml`` goes to the core

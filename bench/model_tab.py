@@ -1,0 +1,73 @@
+"""How long the console's Model tab takes to answer, as an operator sees it, in headless
+Chromium on ``tdcr console --plant mujoco``: from the page saying RUNNING to the health's
+verdict "kinematic residual ... beyond noise", and from pressing "Analyse run" to the answer in
+the page. Prints both, the load average, and the nice level the analysis ran at. Everything is
+stopped by PID.
+
+    python bench/model_tab.py [--hogs N] [--period 8]
+
+The figures docs quote (docs/console.md, "The Model tab").
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from playwright.sync_api import sync_playwright  # noqa: E402
+
+from app.console.analysis import NICE  # noqa: E402
+from processes import stop_with_children  # noqa: E402
+from test_model_panel_browser import (NET, in_control, launch, start_console,  # noqa: E402
+                                      start_on_the_model_tab)
+
+HOG = "while True: pass"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--hogs", type=int, default=0)
+    parser.add_argument("--period", type=float, default=8.0)
+    args = parser.parse_args()
+    folder = Path(tempfile.mkdtemp(prefix="tdcr-model-tab-"))
+    hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(args.hogs)]
+    process, url, runs = start_console(folder, "mujoco")
+    try:
+        with sync_playwright() as p:
+            browser = launch(p)
+            try:
+                page = in_control(browser, url)
+                start_on_the_model_tab(page, period=args.period, cycles=1)
+                running = time.monotonic()
+                page.get_by_text(re.compile(r"kinematic residual \d\.\d\d mm, steady: beyond "
+                                            r"noise")).first.wait_for(timeout=NET)
+                verdict = time.monotonic() - running
+                page.get_by_text(re.compile(r"^HOLD - ")).first.wait_for(timeout=NET)
+                page.get_by_role("button", name="Refresh the list").click(timeout=NET)
+                pressed = time.monotonic()
+                page.get_by_role("button", name="Analyse run").click(timeout=NET)
+                page.get_by_text(re.compile(r"^answer: ")).first.wait_for(timeout=NET)
+                answer = time.monotonic() - pressed
+            finally:
+                browser.close()
+        print(f"{args.hogs} hogs, a {args.period:g} s circle on MuJoCo: the health's verdict "
+              f"{verdict:.1f} s after the page said RUNNING; the analysis (nice {NICE:+d}) "
+              f"answered in the page {answer:.1f} s after the press; load "
+              f"{os.getloadavg()[0]:.1f}")
+    finally:
+        stop_with_children(process)
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+
+
+if __name__ == "__main__":
+    main()
