@@ -2,7 +2,9 @@
 
 import os
 
-from app.console.analysis import AnalysisJob, recorded_runs
+import pytest
+
+from app.console.analysis import NICE, AnalysisJob, recorded_runs
 from processes import wait_for
 from residual_runs import recorded_run
 
@@ -43,13 +45,16 @@ def test_a_file_that_is_no_run_log_gives_its_one_line_error(tmp_path):
     assert len(done.error) <= 500 and "Traceback" not in done.error
 
 
-def test_the_analysis_runs_below_the_operators_priority(tmp_path):
+@pytest.mark.parametrize("nice", [NICE, 7])
+def test_the_analysis_runs_at_its_nice_level(tmp_path, nice):
+    """At the console's own priority by default (``NICE``: docs/live-timing.md measures why),
+    at the level asked for otherwise (bench/analysis_load.py --nice)."""
     run = recorded_run(tmp_path / "runs", "clean", seed=0)
-    job = AnalysisJob(run.path, tmp_path / "analysis")
+    job = AnalysisJob(run.path, tmp_path / "analysis", nice=nice)
     job.start()
     try:
-        nice = os.getpriority(os.PRIO_PROCESS, job._process.pid)
-        assert nice >= os.getpriority(os.PRIO_PROCESS, 0) + 10
+        level = os.getpriority(os.PRIO_PROCESS, job._process.pid)
+        assert level == min(os.getpriority(os.PRIO_PROCESS, 0) + nice, 19)
     finally:
         job.stop()
 

@@ -32,20 +32,17 @@ def start_console(tmp_path, plant: str):
 
 
 @pytest.fixture
-def console(tmp_path):
-    process, url, runs = start_console(tmp_path, "mujoco")
-    try:
-        yield url, runs
-    finally:
-        stop_with_children(process)
+def console_on(tmp_path):
+    """``console_on(plant)``: a console on ``plant`` and its core, stopped by PID at the end."""
+    started = []
 
+    def start(plant: str):
+        process, url, runs = start_console(tmp_path, plant)
+        started.append(process)
+        return url, runs
 
-@pytest.fixture
-def simulator_console(tmp_path):
-    process, url, runs = start_console(tmp_path, "rig")
-    try:
-        yield url, runs
-    finally:
+    yield start
+    for process in started:
         stop_with_children(process)
 
 
@@ -83,8 +80,8 @@ def log_rmse_mm(path) -> float:
     return 1e3 * float(np.sqrt(np.mean(np.sum((run.tip - run.tip_desired)[both] ** 2, axis=1))))
 
 
-def test_the_model_tab_closes_the_loop_on_the_mujoco_arm(console):
-    url, runs = console
+def test_the_model_tab_closes_the_loop_on_the_mujoco_arm(console_on):
+    url, runs = console_on("mujoco")
     with playwright.sync_playwright() as p:
         browser = launch(p)
         try:
@@ -122,8 +119,8 @@ def test_the_model_tab_closes_the_loop_on_the_mujoco_arm(console):
     assert (before, after) == pytest.approx((log_rmse_mm(first), log_rmse_mm(second)), abs=0.02)
 
 
-def test_a_foreign_file_is_said_and_a_declared_load_measured_back(simulator_console):
-    url, runs = simulator_console
+def test_a_foreign_file_is_said_and_a_declared_load_measured_back(console_on):
+    url, runs = console_on("rig")
     with playwright.sync_playwright() as p:
         browser = launch(p)
         try:
