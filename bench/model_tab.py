@@ -22,11 +22,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from playwright.sync_api import sync_playwright  # noqa: E402
-
 from app.console.analysis import NICE  # noqa: E402
 from processes import stop_with_children  # noqa: E402
-from test_model_panel_browser import (NET, in_control, launch, start_console,  # noqa: E402
+from test_model_panel_browser import (NET, operator_page, start_console,  # noqa: E402
                                       start_on_the_model_tab)
 
 HOG = "while True: pass"
@@ -41,23 +39,18 @@ def main() -> None:
     hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(args.hogs)]
     process, url, runs = start_console(folder, "mujoco")
     try:
-        with sync_playwright() as p:
-            browser = launch(p)
-            try:
-                page = in_control(browser, url)
-                start_on_the_model_tab(page, period=args.period, cycles=1)
-                running = time.monotonic()
-                page.get_by_text(re.compile(r"kinematic residual \d\.\d\d mm, steady: beyond "
-                                            r"noise")).first.wait_for(timeout=NET)
-                verdict = time.monotonic() - running
-                page.get_by_text(re.compile(r"^HOLD - ")).first.wait_for(timeout=NET)
-                page.get_by_role("button", name="Refresh the list").click(timeout=NET)
-                pressed = time.monotonic()
-                page.get_by_role("button", name="Analyse run").click(timeout=NET)
-                page.get_by_text(re.compile(r"^answer: ")).first.wait_for(timeout=NET)
-                answer = time.monotonic() - pressed
-            finally:
-                browser.close()
+        with operator_page(url) as page:
+            start_on_the_model_tab(page, period=args.period, cycles=1)
+            running = time.monotonic()
+            page.get_by_text(re.compile(r"kinematic residual \d\.\d\d mm, steady: beyond "
+                                        r"noise")).first.wait_for(timeout=NET)
+            verdict = time.monotonic() - running
+            page.get_by_text(re.compile(r"^HOLD - ")).first.wait_for(timeout=NET)
+            page.get_by_role("button", name="Refresh the list").click(timeout=NET)
+            pressed = time.monotonic()
+            page.get_by_role("button", name="Analyse run").click(timeout=NET)
+            page.get_by_text(re.compile(r"^answer: ")).first.wait_for(timeout=NET)
+            answer = time.monotonic() - pressed
         print(f"{args.hogs} hogs, a {args.period:g} s circle on MuJoCo: the health's verdict "
               f"{verdict:.1f} s after the page said RUNNING; the analysis (nice {NICE:+d}) "
               f"answered in the page {answer:.1f} s after the press; load "
