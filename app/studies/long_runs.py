@@ -9,12 +9,13 @@ many seeds, ``tests/test_long_runs.py`` asserts what holds across them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from app.loop.headless import run_closed_loop
-from control_core import load_controller, load_robot, load_trajectory, make_controller
+from app.records.header import controller_params
+from control_core import load_robot, load_trajectory, make_controller
 from control_core.metrics import rmse
 from drivers.simulator import Simulator, load_plant
 
@@ -34,8 +35,8 @@ class LongRun:
 def long_run(robot_name: str, plant_name: str, path_name: str, kind: str, leakage: float,
              cycles: int, seed: int, period: float = 20.0) -> LongRun:
     """One run of ``cycles`` cycles of a bundled path at the controller set's rate."""
-    robot, plant, base = load_robot(robot_name), load_plant(plant_name), load_controller(robot_name)
-    params = replace(base, fuzzy_s=replace(base.fuzzy_s, leakage=leakage))
+    robot, plant = load_robot(robot_name), load_plant(plant_name)
+    params = controller_params(robot_name, leakage=leakage)
     path = load_trajectory(path_name, robot, period=period, cycles=cycles)
     log = run_closed_loop(robot, make_controller(kind, robot, params), path,
                           Simulator(robot, plant, rate=params.rate), seed=seed)

@@ -176,7 +176,7 @@ def _diagnostics(residuals: dict[str, np.ndarray], runs: Sequence[RunData]) -> d
     return out
 
 
-def check_retrack_keys(run: RecordedRun) -> None:
+def check_retrack_header(run: RecordedRun) -> None:
     """What ``retrack`` needs of a run: a header that says how it was set up, on a simulated
     plant (checked before an analysis, not after)."""
     try:
@@ -207,7 +207,7 @@ def retrack(run: RecordedRun, corrected: Robot) -> dict:
     from drivers.plants import make_driver
     from drivers.simulator import Simulator
 
-    check_retrack_keys(run)
+    check_retrack_header(run)
     config, request = run.header.config, run.header.request
     params = config_params(config)  # as it ran: its rate, leakage and outer integral
     declared = run.robot.replace(limits=corrected.limits)
@@ -277,7 +277,7 @@ def analyse(paths: Sequence[Path], out: Path, *, alpha: float = 0.05,
     say(f"reading {len(paths)} run(s)")
     recorded = [read_run(Path(p), min_rows=MIN_ROWS) for p in paths]
     if retrack_runs:
-        check_retrack_keys(recorded[0])
+        check_retrack_header(recorded[0])
     runs = [_run_data(r) for r in recorded]
     out.mkdir(parents=True, exist_ok=True)
     attribution = attribute(runs, alpha=alpha, progress=say)
