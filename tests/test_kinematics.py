@@ -9,7 +9,7 @@ import pytest
 from control_core import (WorkspaceError, backbone, configuration, differential_ik,
                           inverse_kinematics, jacobian, jacobian_dot, load_robot, tip_position,
                           tip_position_3d, workspace_radius)
-from control_core.kinematics import SERIES_BELOW, even_functions
+from control_core.kinematics import SERIES_BELOW, even_functions, tip_positions
 
 ROBOTS = ["experiment", "simulation"]
 
@@ -190,3 +190,13 @@ def test_tendons_through_the_disks_have_the_lengths_q_says():
     np.testing.assert_allclose(np.linalg.norm(paths - centres, axis=2), robot.R, rtol=1e-12)
     straight = tendon_paths(robot, np.zeros(2), 5)
     np.testing.assert_allclose(straight[0, :, :2], [[robot.R, 0.0]] * 5, atol=1e-15)
+
+
+def test_the_tips_of_many_rows_are_each_row_s_tip():
+    """``tip_positions`` (one compiled call, the residuals' hot path) is ``tip_position`` row by
+    row, to the last bit, the straight arm and the series branch near it included."""
+    robot = load_robot("experiment")
+    q = np.random.default_rng(7).uniform(-5e-3, 5e-3, (200, 2))
+    q[0], q[1] = 0.0, 1e-9
+    np.testing.assert_array_equal(tip_positions(robot, q),
+                                  np.array([tip_position(robot, row) for row in q]))
