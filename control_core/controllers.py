@@ -102,8 +102,8 @@ class SlidingModeController(Controller):
         self.gamma, self.K, self.W = (np.asarray(v, dtype=float)
                                       for v in (params.gamma, params.K, params.W))
         gx, gy, gz = robot.gravity_xyz
-        self._model = (robot.L, robot.H, robot.R, robot.m1, robot.m2, robot.effects.tip_payload,
-                       robot.E * robot.I, gx, gy, gz, robot.effects.backbone_damping)
+        self._model = (robot.L, robot.H, robot.R, robot.m1, robot.m2, robot.terms.tip_mass,
+                       robot.E * robot.I, gx, gy, gz, robot.terms.damping)
         # stand-ins with the right types for the variants without one fuzzy system
         unit = GaussianSets.uniform(-1.0, 1.0, 2)
         self._no_friction = FuzzyFriction(unit, unit, gamma=np.ones(2), initial=np.zeros((2, 16)))

@@ -7,16 +7,18 @@ and the force it commands as if they were ideal, and the arm as the CC arc. :cla
 wraps a controller and undoes them around it, with the same physics as the simulator's effects
 of the same names (``drivers/simulator``) and the residual analysis's ``declared_q``:
 
-- ``tendon_compliance`` k: the motor-side encoder reads ``q + Q / (2 k)``; the reading is
-  corrected with the generalized force acting at that time (the command the wrapper issued,
-  acting ``actuation_delay`` after it was issued).
-- ``backlash`` b (force-sided): the encoder reads ``q + (b/2) sgn(Q_pair)``, the sign of the
-  latest non-zero acting Q of the pair; subtracted.
+- a series stiffness k of the tendons (``ArmTerms.stiffness``, e.g. ``tendon_compliance``): the
+  motor-side encoder reads ``q + Q / (2 k)``; the reading is corrected with the generalized
+  force acting at that time (the command the wrapper issued, acting the tension delay after it
+  was issued).
+- a force-sided play b (``ArmTerms.play``, e.g. ``backlash``): the encoder reads
+  ``q + (b/2) sgn(Q_pair)``, the sign of the latest non-zero acting Q of the pair; subtracted.
 - a tracker delay l (``Effect.tracker_delay``, e.g. ``tracker_latency``): a tracker sample
   shows the tip of ``l`` earlier; it is shifted to now by the motion the (corrected) encoders
   saw in between, ``p(q(t)) - p(q(t - l))``, the encoder path interpolated between cycles (the
   encoders have no latency).
-- ``actuation_delay`` d: the force commanded now acts at ``t + d``. The wrapper predicts the
+- a tension delay d (``ArmTerms.tension_delay``, e.g. ``actuation_delay``): the force commanded
+  now acts at ``t + d``. The wrapper predicts the
   state then (a Smith predictor): the declared model (M, C, N, damping, and the controller's
   own friction estimate f_hat) integrated from the measured state over the commands still in
   flight, and gives the controller that predicted state with the reference extrapolated to
@@ -38,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import ControlOutput, Controller, Observation, law_controller
-from .effects import EFFECTS, corrections, tracker_delay
+from .effects import EFFECTS, arm_terms, corrections, tracker_delay
 from .effects.play import pulled_side
 from .dynamics import model_terms
 from .kinematics import tip_position
@@ -46,8 +48,6 @@ from .reference import TaskReference
 from .gains import ControllerParams
 from .robot import ModelEffects, Robot
 
-LAYER_EFFECTS = ("actuation_delay", "tendon_compliance", "backlash")
-# and the registered effects with a correction term or a tracker delay
 PREDICTION_STEP = 1e-3  # s, the Smith predictor's integration step
 
 
@@ -59,8 +59,11 @@ class _Reference:
 
 
 def needs_correction_layer(effects: ModelEffects) -> bool:
-    """Whether ``effects`` declares an effect the law alone does not use (drive, sensor, shape)."""
-    return any(getattr(effects, name) for name in LAYER_EFFECTS) or any(
+    """Whether ``effects`` declares an effect the law alone does not use (drive, sensor, shape):
+    a tension delay, a compliance or play in the drive (``ArmTerms``), a tracker delay, or a
+    registered effect's correction term."""
+    terms = arm_terms(effects)
+    return bool(terms.tension_delay or terms.stiffness or terms.play) or any(
         effect.correction is not None and effect.on(effects) for effect in EFFECTS.values()) \
         or tracker_delay(effects) > 0.0
 
@@ -70,7 +73,7 @@ class CorrectedController(Controller):
     predicted to when its command acts (module docstring)."""
 
     def __init__(self, inner: Controller, robot: Robot) -> None:
-        self.inner, self.robot, self.effects = inner, robot, robot.effects
+        self.inner, self.robot, self.drive = inner, robot, robot.terms
         self.terms = corrections(robot.effects)
         self.latency = tracker_delay(robot.effects)
         self.frame_terms = [term for term in self.terms if term.moves_frame]
@@ -100,18 +103,18 @@ class CorrectedController(Controller):
         return force
 
     def _encoders(self, q: np.ndarray) -> np.ndarray:
-        e = self.effects
+        drive = self.drive
         out = np.array(q, dtype=float)
         for term in self.terms:
             out = term.encoders(out)
-        if e.tendon_compliance or e.backlash:
+        if drive.stiffness or drive.play:
             acting = self._acting(self.t)
-            if e.tendon_compliance:
-                out -= acting / (2.0 * e.tendon_compliance)
-            if e.backlash:
-                pair = int(e.backlash_pair) - 1
+            if drive.stiffness:
+                out -= acting / (2.0 * drive.stiffness)
+            if drive.play:
+                pair = int(drive.play_pair) - 1
                 self.backlash_side = pulled_side(self.backlash_side, float(acting[pair]))
-                out[pair] -= 0.5 * e.backlash * self.backlash_side
+                out[pair] -= 0.5 * drive.play * self.backlash_side
         return out
 
     def _q_at(self, t: float) -> np.ndarray:
@@ -134,7 +137,7 @@ class CorrectedController(Controller):
         the controller's friction estimate (semi-implicit Euler, ``PREDICTION_STEP``)."""
         steps = max(int(np.ceil(horizon / PREDICTION_STEP - 1e-9)), 1)
         h = horizon / steps
-        damping = self.effects.backbone_damping
+        damping = self.drive.damping
         q, dq = q.copy(), dq.copy()
         for j in range(steps):
             M, C, N = model_terms(self.robot, q, dq)
@@ -158,7 +161,7 @@ class CorrectedController(Controller):
                 tip, p = term.to_model_frame(tip, p)
             reference = _Reference(p=p, v=reference.v, a=reference.a)
         dq = np.asarray(observation.dq, dtype=float)
-        delay = self.effects.actuation_delay
+        delay = self.drive.tension_delay
         if delay > 0.0:
             q_now = q
             q, dq = self._predict(q, dq, delay)

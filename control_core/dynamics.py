@@ -26,7 +26,7 @@ def model_terms(robot: Robot, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray
     gx, gy, gz = robot.gravity_xyz
     m11, m12, m22, c11, c12, c21, c22, n1, n2 = _model_terms(
         float(q[0]), float(q[1]), float(dq[0]), float(dq[1]), robot.L, robot.H, robot.R,
-        robot.m1, robot.m2, robot.effects.tip_payload, robot.E * robot.I, gx, gy, gz)
+        robot.m1, robot.m2, robot.terms.tip_mass, robot.E * robot.I, gx, gy, gz)
     return (np.array([[m11, m12], [m12, m22]]), np.array([[c11, c12], [c21, c22]]),
             np.array([n1, n2]))
 
@@ -41,7 +41,7 @@ def _model_terms(q1: float, q2: float, dq1: float, dq2: float, L: float, H: floa
     m11 = m12 = m22 = c11 = c12 = c21 = c22 = 0.0
     n1, n2 = elastic * q1, elastic * q2
     # m1 at the arc midpoint, m2 at H/2 along the end tangent (kinematics.mass_points), and a
-    # declared tip payload (robot.effects) at the tip
+    # declared point mass at the tip (robot.terms.tip_mass)
     for mass, lam, aC, aS, bS, bCo in ((m1, 0.25, L / 4.0, 0.0, L / 2.0, 0.0),
                                        (m2, 1.0, L, H / 2.0, L, H / 2.0),
                                        (m_tip, 1.0, L, H, L, H)):
@@ -77,7 +77,7 @@ def potential_energy(robot: Robot, q: np.ndarray) -> float:
     """U = -sum m_i g^T p_i + E I theta^2 / (2 L) (Eqs. 7-8)."""
     q = np.asarray(q, dtype=float)
     elastic = robot.bending_stiffness * bending_parameter(robot, q) / 2.0
-    masses = (robot.m1, robot.m2, robot.effects.tip_payload)
+    masses = (robot.m1, robot.m2, robot.terms.tip_mass)
     gravity = sum(mass * float(robot.gravity @ point_position(robot, point, q))
                   for mass, point in zip(masses, (*mass_points(robot), tip_point(robot))))
     return elastic - gravity
@@ -86,7 +86,7 @@ def potential_energy(robot: Robot, q: np.ndarray) -> float:
 def forward_dynamics(robot: Robot, q: np.ndarray, dq: np.ndarray,
                      generalized_force: np.ndarray) -> np.ndarray:
     """ddq = M^-1 (Q - C dq - D dq - N), friction and other forces already folded into Q; D is the
-    declared backbone damping (``robot.effects``)."""
+    declared effects' damping (``robot.terms``)."""
     M, C, N = model_terms(robot, q, dq)
-    N = N + robot.effects.backbone_damping * np.asarray(dq, dtype=float)
+    N = N + robot.terms.damping * np.asarray(dq, dtype=float)
     return np.linalg.solve(M, np.asarray(generalized_force, dtype=float) - C @ dq - N)

@@ -8,7 +8,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .effects import EFFECTS, dataclass_fields, schema, settings
+from .effects import ArmTerms, arm_terms, dataclass_fields, declared, schema
 from .config import (ConfigError, Field, check_sections, positive, read_section, read_toml,
                      resolve)
 
@@ -37,38 +37,21 @@ class Limits:
     pretension: float  # N, tension added to both tendons of a pair (Eq. 12 keeps Q_i)
 
 
-@dataclass(frozen=True)
-class _WrittenOutEffects:
-    """The effects not yet in the registry (``control_core.effects``), written out."""
-
-    tip_payload: float = 0.0  # kg, a point mass at the tip
-    backbone_damping: float = 0.0  # N s/m, D dq in tendon space
-    actuation_delay: float = 0.0  # s
-    tendon_compliance: float = 0.0  # N/m, 0: rigid tendons
-    backlash: float = 0.0  # m
-    backlash_pair: int = 1
-
+class _Declared:
     def nonzero(self) -> dict[str, float]:
-        """The declared effects, by name (a pair only with its play)."""
-        registered = settings(self)
-        values = {k: v for k, v in self.__dict__.items()
-                  if k != "backlash_pair" and k not in _SETTINGS and v}
-        if self.backlash:
-            values["backlash_pair"] = self.backlash_pair
-        return {**values, **registered}
+        """The declared effects' parameters, by name (a play's pair only with its play)."""
+        return declared(self)
 
 
-_SETTINGS = {p.name for e in EFFECTS.values() for p in e.parameters if not p.size}
 ModelEffects = make_dataclass(
-    "ModelEffects", dataclass_fields(declared_only=True), bases=(_WrittenOutEffects,),
-    frozen=True, namespace={"__doc__": """Effects beyond the two-mass model that a model declares
-    (e.g. found by ``tdcr residual``).
+    "ModelEffects", dataclass_fields(declared_only=True), bases=(_Declared,), frozen=True,
+    namespace={"__doc__": """Effects beyond the two-mass model that a model declares (robot file
+    ``[model_effects]``, e.g. found by ``tdcr residual``): each registered effect's parameters
+    (``control_core.effects``), all zero in the paper's sets.
 
-    All zero in the paper's sets. ``tip_payload`` (kg) and ``backbone_damping`` (N s/m) enter the
-    dynamics the controller compensates; the others describe the drive, the sensors and the
-    arm's shape, as the simulator's effects of the same names do (``drivers/simulator``). The
-    fields are those written out above and each registered effect's parameters
-    (``control_core.effects``).
+    Those with a part in the compiled arm (``Robot.terms``: a tip payload, a backbone damping)
+    enter the dynamics the controller compensates; the others describe the drive, the sensors
+    and the arm's shape, as the simulated world's effects of the same names do.
     """})
 ModelEffects.__module__ = __name__  # (where pickle and the docs find it)
 
@@ -96,6 +79,11 @@ class Robot:
         """Gravity as plain floats, for the scalar hot path of ``model_terms``."""
         gx, gy, gz = (float(g) for g in self.gravity)
         return gx, gy, gz
+
+    @cached_property
+    def terms(self) -> ArmTerms:
+        """What the declared effects put into the compiled arm and drive (``ArmTerms``)."""
+        return arm_terms(self.effects)
 
     @property
     def bending_stiffness(self) -> float:
@@ -140,16 +128,7 @@ LIMITS_SCHEMA = {
     "tension_max": positive("force", hi=1e4),
     "pretension": Field("force", lo=0.0, hi=1e3, default=0.0),
 }
-MODEL_EFFECTS_SCHEMA = {
-    "tip_payload": Field("mass", lo=0.0, hi=1.0, default=0.0),
-    "backbone_damping": Field("damping", lo=0.0, hi=1e4, default=0.0),
-    "actuation_delay": Field("time", lo=0.0, hi=1.0, default=0.0),
-    "tendon_compliance": Field("stiffness", lo=0.0, hi=1e9, default=0.0,
-                               doc="series tendon stiffness k, 0 for rigid"),
-    "backlash": Field("length", lo=0.0, hi=0.01, default=0.0),
-    "backlash_pair": Field(kind="int", lo=1, hi=2, default=1),
-    **schema(declared_only=True),
-}
+MODEL_EFFECTS_SCHEMA = schema(declared_only=True)
 FRICTION_SCHEMA = {
     "model": Field(kind="str", choices=("dahl_capstan",)),
     "mu": Field(lo=0.0, hi=10.0),

@@ -59,6 +59,7 @@ def test_the_force_side_is_the_latest_pull_per_sample_and_over_a_series():
 # (an effect's own physics is tested in tests/test_effect_<name>.py; these check that the one
 # module is wired into every place that iterates the registry)
 
+import ast  # noqa: E402
 import dataclasses  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -105,6 +106,9 @@ def test_its_parameters_are_in_the_model_and_the_world_off_by_default(name):
         assert p.name in world
         assert (p.name in model and p.name in MODEL_EFFECTS_SCHEMA) == effect.declared
     assert not effect.on(EffectsSpec()) and not effect.on(ModelEffects())
+    if not effect.parameters:  # an error of the model's own constants (E I, its friction)
+        assert effect.fit.build is not None and not effect.declared and not effect.plant_file
+        return
     assert effect.on(EffectsSpec(**_on(name)))
 
 
@@ -142,7 +146,8 @@ def test_a_world_with_it_and_a_model_declaring_it_combine(name):
                 Simulator(robot, spec)
             return
         sizes = {p.name for p in effect.parameters if p.size}
-        expected = {k: 2.0 * v if k in sizes else v for k, v in _on(name).items()}
+        both = 0.5 if effect.combine == "series" else 2.0  # two equal springs in series: k / 2
+        expected = {k: both * v if k in sizes else v for k, v in _on(name).items()}
         assert effect.values(Simulator(robot, spec).effects) == pytest.approx(expected)
 
 
@@ -152,10 +157,15 @@ def test_its_fit_is_a_candidate_of_the_catalogue_and_builds_the_model(name):
     assert name in {c.effect for c in _catalogue(1)} and MIN_SIZE[name] == effect.fit.min_size
     candidate = registered(effect)
     robot = load_robot("experiment")
-    x = np.full(max(len(effect.fit.components), 1), 0.5 * effect.fit.bounds[1])
+    lo, hi = effect.fit.bounds
+    x = np.full(max(len(effect.fit.components), 1), lo + 0.75 * (hi - lo))
     x = x if effect.fit.components else float(x[0])
     built = candidate.build(robot, x)
-    assert effect.on(built.effects) and not effect.on(robot.effects)
+    if effect.fit.build is None:
+        assert effect.on(built.effects) and not effect.on(robot.effects)
+    else:  # an error of the model's own constants: they change, its effects do not
+        assert built.effects == robot.effects
+        assert (built.E, built.friction) != (robot.E, robot.friction)
     assert candidate.size(x) > 0.0
 
 
@@ -168,18 +178,25 @@ def test_a_model_declaring_it_is_corrected(name):
     assert isinstance(controller, CorrectedController) and len(controller.terms) == 1
 
 
+def _run_at_import(tree):
+    """The nodes a module runs when it is imported: not a function's body (what a function
+    imports when it is called is loaded by then)."""
+    for node in ast.iter_child_nodes(tree):
+        if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            yield node
+            yield from _run_at_import(node)
+
+
 def test_an_effect_module_imports_nothing_that_imports_the_registry():
     """The registry imports its modules when ``control_core.robot`` is imported (ModelEffects
     has their fields), so a module may use only what sits below the robot: numpy, scipy,
     ``control_core.config`` and its own package. (tests/test_layout.py cannot see the edge:
     the registry finds its modules at run time.)"""
-    import ast
-
     allowed = {"numpy", "scipy", "numba", "math", "typing", "dataclasses", "__future__",
                "control_core.config"}
     folder = ROOT / "control_core" / "effects"
     for path in sorted(folder.glob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
+        for node in _run_at_import(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom) and node.level:
                 continue  # its own package
             names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
@@ -187,3 +204,39 @@ def test_an_effect_module_imports_nothing_that_imports_the_registry():
             for name in names:
                 top = name if name.startswith("control_core") else name.split(".")[0]
                 assert top in allowed or name in ("importlib", "pkgutil"), (path.name, name)
+
+
+def test_the_arm_terms_sum_masses_dampings_delays_and_put_stiffnesses_in_series():
+    from control_core.effects import ArmTerms, arm_terms
+
+    assert arm_terms(ModelEffects()) == ArmTerms()
+    model = ModelEffects(tip_payload=0.02, backbone_damping=3.0, actuation_delay=0.01,
+                         tendon_compliance=2e4, backlash=3e-4, backlash_pair=2)
+    assert arm_terms(model) == ArmTerms(tip_mass=0.02, damping=3.0, tension_delay=0.01,
+                                        stiffness=2e4, play=3e-4, play_pair=2)
+    robot = load_robot("experiment").replace(effects=model)
+    assert robot.terms == arm_terms(model)
+    # a world with the same compliance again and more damping: in series, and summed
+    world = load_plant("ideal").with_effects(tendon_compliance=2e4, backbone_damping=1.0)
+    simulator = Simulator(robot, world)
+    assert simulator.terms.stiffness == pytest.approx(1e4)
+    assert simulator.terms.damping == pytest.approx(4.0)
+    # what the compiled step's encoders are given: the stiffness, the play, its 0-based pair
+    assert simulator.sensor_arguments()[:3] == (simulator.terms.stiffness, 3e-4, 1)
+
+
+def test_two_effects_with_a_play_in_one_drive_are_refused(monkeypatch):
+    import types
+
+    from control_core import effects as registry
+    from control_core.config import Field
+    from control_core.effects import Effect, Parameter, arm_terms
+
+    second = Effect(name="second_play", physics="", terms=lambda e: {"play": e.second_play},
+                    parameters=(Parameter("second_play", "play", Field("length")),))
+    monkeypatch.setitem(registry.EFFECTS, "second_play", second)
+    world = types.SimpleNamespace(backlash=3e-4, backlash_pair=1, second_play=1e-4)
+    with pytest.raises(ValueError, match="second_play and backlash both set the drive's play"):
+        arm_terms(world)
+    world.second_play = 0.0  # off: the backlash's alone
+    assert arm_terms(world).play == 3e-4

@@ -85,7 +85,7 @@ def _block_bootstrap_ci(values: np.ndarray, *, block: int = 60, draws: int = 400
 
 
 def _free_run_error(robot: Robot, run: RunData) -> np.ndarray:
-    simulated = free_run(robot, run.t, run.tensions, run.q[0], delay=robot.effects.actuation_delay)
+    simulated = free_run(robot, run.t, run.tensions, run.q[0], delay=robot.terms.tension_delay)
     return run.tip - simulated.tip
 
 
@@ -727,32 +727,8 @@ def _num(value) -> str:
 
 def regressor(effect: str, run: RunData) -> tuple[np.ndarray, str]:
     """The signal each effect's residual follows (n, 2), and its label: what to plot the
-    declared model's residual against to see the effect."""
-    from control_core.kinematics import point_jacobian, tip_point
-
-    registered = EFFECTS.get(effect)
-    if registered is not None and registered.regressor is not None:
-        return registered.regressor(run)
-    q, t = run.q, run.t
-    dq = np.gradient(q, t, axis=0)
-    force = run.tensions[:, 2:] - run.tensions[:, :2]
-    if effect == "tip_payload":
-        gravity = np.array([-point_jacobian(run.robot, tip_point(run.robot), qk).T
-                            @ run.robot.gravity for qk in q])
-        return gravity, "-J_tip^T g (N/kg)"
-    if effect == "backbone_damping":
-        return dq, "dq (m/s)"
-    if effect == "friction_error":
-        from control_core.residuals.model_residuals import declared_friction
-
-        return (declared_friction(run.robot, q, run.tensions, t=t, dq=run.dq),
-                "declared friction f (N)")
-    if effect == "stiffness_error":
-        return q * run.robot.bending_stiffness / run.robot.R ** 2, "E I q / (L R^2) (N)"
-    if effect in ("tendon_compliance", "backlash"):
-        return force, "Q = T_(i+2) - T_i (N)"
-    commanded = run.command[:, 2:] - run.command[:, :2]
-    return np.vstack([np.zeros((1, 2)), np.diff(commanded, axis=0)]), "change of commanded Q (N)"
+    declared model's residual against to see the effect (``Effect.regressor``)."""
+    return EFFECTS[effect].regressor(run)
 
 
 def _plot(attribution: Attribution, runs: Sequence[RunData], out: Path) -> None:

@@ -1,17 +1,14 @@
 """The effect registry: one module per effect (``control_core.effects.base.Effect``).
 
 ``EFFECTS`` maps each registered effect's name to its ``Effect``, in the order the residual
-analysis's catalogue lists them. The model's ``ModelEffects`` (``control_core.robot``), the
+analysis's catalogue lists them (``Effect.rank``, then the name). The model's ``ModelEffects`` (``control_core.robot``), the
 simulator's ``EffectsSpec`` and plant-file tables (``drivers.simulator.config``), the simulated
 world (``drivers.simulator.plant``), the residual catalogue and definition checks
 (``control_core.residuals``), the correction layer (``control_core.corrections``) and the
 residual report (``app.studies.residual``) iterate it. Adding an effect is adding its module:
-every module here that defines ``EFFECT`` (an ``Effect`` named as the module) is registered, in
-the order of the modules' names (docs/effects.md).
-
-The effects not yet moved here (actuation delay, tendon compliance, backlash, tip payload,
-backbone damping, and the residual analysis's stiffness and friction errors) are still written
-out in those places.
+every module here that defines ``EFFECT`` (an ``Effect`` named as the module) is registered
+(docs/effects.md). The compiled arm and drive (the simulator's kernels, the controllers' and the
+analysis's model) take the effects' numbers through :func:`arm_terms`.
 """
 
 from __future__ import annotations
@@ -21,16 +18,18 @@ import pkgutil
 from dataclasses import field as _field
 from typing import Any
 
-from .base import CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter, Shaft
+from .base import (ArmTerms, CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter,
+                   Shaft)
 
-__all__ = ["EFFECTS", "CorrectionTerm", "Definition", "Effect", "Evidence", "Fit", "Parameter",
-           "Shaft", "dataclass_fields", "corrections", "schema", "settings", "tracker_delay"]
+__all__ = ["EFFECTS", "ArmTerms", "CorrectionTerm", "Definition", "Effect", "Evidence", "Fit",
+           "Parameter", "Shaft", "arm_terms", "dataclass_fields", "corrections", "declared",
+           "schema", "tracker_delay"]
 
 
 def _registered() -> dict[str, Effect]:
-    """Every module of this package that defines ``EFFECT``, by the modules' names."""
+    """Every module of this package that defines ``EFFECT``, by rank and name."""
     found = {}
-    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+    for info in pkgutil.iter_modules(__path__):
         effect = getattr(importlib.import_module(f"{__name__}.{info.name}"), "EFFECT", None)
         if effect is None:
             continue
@@ -38,7 +37,7 @@ def _registered() -> dict[str, Effect]:
             raise TypeError(f"control_core/effects/{info.name}.py: EFFECT must be an Effect "
                             f"named {info.name!r}, got {effect!r:.80}")
         found[effect.name] = effect
-    return found
+    return dict(sorted(found.items(), key=lambda item: (item[1].rank, item[0])))
 
 
 EFFECTS: dict[str, Effect] = _registered()
@@ -58,11 +57,36 @@ def schema(declared_only: bool = True) -> dict:
             if effect.declared or not declared_only for p in effect.parameters}
 
 
-def settings(effects: Any) -> dict[str, float]:
-    """The settings (``Parameter.size`` False, e.g. a play's pair) of the registered effects
-    that ``effects`` has on."""
+def declared(effects: Any) -> dict[str, float]:
+    """The parameters of the registered effects that ``effects`` has on, by name: their
+    non-zero sizes and their settings (a play's pair only with its play)."""
     return {p.name: getattr(effects, p.name) for effect in EFFECTS.values() if effect.on(effects)
-            for p in effect.parameters if not p.size}
+            for p in effect.parameters if not p.size or getattr(effects, p.name)}
+
+
+_SERIES = ("stiffness",)  # springs in series (0: rigid); the masses, dampings, delays add
+_ONE = ("play", "play_pair")  # a drive has one play
+
+
+def arm_terms(effects: Any) -> ArmTerms:
+    """The registered effects' parts of the compiled arm and drive (``Effect.terms``) that
+    ``effects`` has on, combined (``ArmTerms``); all zero without one."""
+    total: dict[str, float] = {}
+    owner: dict[str, str] = {}
+    for effect in EFFECTS.values():
+        if effect.terms is None or not effect.on(effects):
+            continue
+        for name, value in effect.terms(effects).items():
+            if name not in total:
+                total[name], owner[name] = value, effect.name
+            elif name in _ONE:
+                raise ValueError(f"{effect.name} and {owner[name]} both set the drive's {name}")
+            elif name in _SERIES:
+                a, b = total[name], value
+                total[name] = a * b / (a + b) if a and b else (a or b)
+            else:
+                total[name] += value
+    return ArmTerms(**total)
 
 
 def tracker_delay(effects: Any) -> float:

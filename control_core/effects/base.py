@@ -65,6 +65,12 @@ class Fit:
     components: tuple[str, ...] = ()
     solve: Callable[[Sequence[Array]], Array] | None = None
     paired: bool = False
+    # the model with the effect at x where the effect is an error of the model's own constants
+    # (its E I, its declared friction), not parameters of its own: (robot, x) -> robot, in
+    # place of ``values``
+    build: Callable[[Any, Any], Any] | None = None
+    # whether a model has what the fit changes (a scale of the declared friction needs one)
+    applies: Callable[[Any], bool] = lambda robot: True
 
 
 @dataclass
@@ -95,6 +101,8 @@ class Evidence:
     fit: Callable[[Sequence[Array]], Any]
     blocks: list[list[Array]]
     alpha: float
+    parameter: str = ""  # the fitted variable's name (``Fit.parameter``) and its SI value
+    to_si: Callable[[float], float] = lambda x: x
 
 
 class CorrectionTerm:
@@ -122,12 +130,38 @@ class CorrectionTerm:
 
 
 @dataclass(frozen=True)
+class ArmTerms:
+    """The numbers the compiled arm and drive take from the effects (``Effect.terms``), summed
+    over the effects that are on (``control_core.effects.arm_terms``): the simulator's kernels
+    (``drivers.simulator.kernels``), the controllers' model (``control_core.dynamics``,
+    ``controllers``), the residual analysis's declared model and the correction layer.
+
+    ``tip_mass`` (kg): a point mass at the tip, with the end effector's in the gravity and
+    inertia of Eq. (9); ``damping`` (N s/m): a viscous D dq in tendon space on the left of
+    Eq. (9); ``tension_delay`` (s): a commanded tension acts that long after its command;
+    ``stiffness`` (N/m, 0 rigid): each tendon's series stiffness between its motor and the arm,
+    so the motor-side encoder reads Q_i / (2 k) more; ``play`` (m): a play in the drive of pair
+    ``play_pair`` taken up on its pulling side, so the encoder reads (b / 2) sgn(Q) more. Two
+    effects' masses, dampings and delays add, their stiffnesses act in series; only one may
+    have a play."""
+
+    tip_mass: float = 0.0
+    damping: float = 0.0
+    tension_delay: float = 0.0
+    stiffness: float = 0.0
+    play: float = 0.0
+    play_pair: int = 1
+
+
+@dataclass(frozen=True)
 class Effect:
     """One effect (module docstring). ``declared``: a model may declare it (robot file
     ``[model_effects]``), not only a simulated world; ``plant_file``: a plant file's
     ``[effects.<name>]`` table sets it (else a test world's, set in code). ``combine``: how a
     plant file's values and a robot's declared ones make the simulated world's (``"add"``:
-    they sum; ``"one"``: either's, never both). ``compiled``: the simulator's compiled step
+    they sum; ``"series"``: springs in series, 0 rigid; ``"one"``: either's, never both).
+    ``rank``: where the residual analysis's catalogue lists it (ascending, then by name; a
+    tie between two candidates' scores goes to the earlier). ``compiled``: the simulator's compiled step
     (``drivers.simulator.kernels.plant_cycle``) models it; if not, ``refusal`` is why the
     simulator steps in Python while it is on."""
 
@@ -136,9 +170,13 @@ class Effect:
     parameters: tuple[Parameter, ...]
     declared: bool = True
     plant_file: bool = True
-    combine: Literal["add", "one"] = "add"
+    combine: Literal["add", "series", "one"] = "add"
+    rank: int = 100
     compiled: bool = True
     refusal: str = ""
+    # its part of the compiled arm and drive (``ArmTerms``' fields), where it is one of theirs:
+    # the simulated world's, and a declared model's in the controllers and the analysis
+    terms: Callable[[Any], dict[str, float]] | None = None
     # the simulated world: the tip's displacement from the CC arc's end at tendon lengths q
     # of the arm ``robot`` ((2,), or (n, 2) for q (n, 2) where declared); also the declared
     # model's tip where a model declares it
@@ -157,6 +195,10 @@ class Effect:
     # tension sensors do not see it)
     arm_force: Callable[[Any, Array, Any], Array] | None = None
     fit: Fit | None = None
+    # the same effect fitted otherwise, given the log's period (s): another variable (the
+    # friction's sigma beside its mu) or another channel (a delay below one period); the
+    # analysis keeps the best of ``fit`` and these
+    variants: Callable[[float], tuple[Fit, ...]] | None = None
     check: Callable[[Evidence, Any], Definition] | None = None  # its defining property
     correction: Callable[[Any], CorrectionTerm] | None = None
     # the residual report: what to plot the declared model's residual against, (n, 2) + label

@@ -5,24 +5,9 @@ Each candidate of the catalogue is a one-parameter change of the declared model 
 bounds, acting on the residual channel where it shows (``kinematic``: measured tip minus the tip
 of the encoders; ``force``: measured generalized force minus what the model needs;
 ``actuation``: measured generalized force minus the commanded one, held, as it should act at that
-time; it needs the ``u`` columns):
-
-=====================  ==================================  ===========  ==========================
-id                     parameter (SI, name in results)     channel      bounds
-=====================  ==================================  ===========  ==========================
-``actuation_delay``    ``delay_s``                         actuation    0 .. 0.1 s
-``tendon_compliance``  ``stiffness_N_per_m`` (k; fit 1/k)  kinematic    k >= 1000 N/m
-``backlash``           ``play_m``, ``pair``                kinematic    0 .. 2 mm, pair 1 or 2
-``tip_payload``        ``mass_kg``                         force        0 .. 0.3 kg
-``backbone_damping``   ``damping_N_s_per_m``               force        0 .. 50 N s/m
-``stiffness_error``    ``EI_scale`` (true E I / declared)  force        0.5 .. 2
-``friction_error``     ``mu_scale`` or ``sigma_scale``     force        mu 0 .. 5, sigma 0.1 .. 10
-=====================  ==================================  ===========  ==========================
-
-and each registered effect's (``control_core.effects``, by name: ``encoder_play``: ``play_m``,
-``pair``, kinematic, 0 .. 2 mm, pair 1 or 2; ``tip_offset``: ``offset_x_m``, ``offset_y_m``,
-kinematic, +-20 mm a component; ``tracker_latency``: ``latency_s``, kinematic, 0 .. 0.1 s),
-placed before ``friction_error``.
+time; it needs the ``u`` columns). The catalogue is the registered effects' fits
+(``control_core.effects``, ``Effect.fit`` and its ``variants``, in the registry's order; their
+ids, parameters, channels and bounds are tabled in docs/residual-analysis.md, section 3).
 
 ``friction_error`` scales the *declared* Dahl/capstan friction (only when one is declared): its
 capstan mu (the friction level) or its sigma (the presliding stiffness, fitted as log10 of the
@@ -76,8 +61,8 @@ from control_core.robot import Robot
 from .candidates import (EFFECT_IDS, MIN_SIZE, Candidate, CandidateResult, RunData, _blocks,
                          _catalogue, _channel_loss, _delay_interval, _delay_step, _fit,
                          _squared, channel_residual, diebold_mariano, pinned_at_bound, reported,
-                         sub_period_delay)
-from .candidates import effect_candidate, friction_candidates  # noqa: F401 (callers take them here)
+                         variants)
+from .candidates import effect_candidate  # noqa: F401 (callers take it here)
 from .candidates import paired
 from .model_residuals import DEFAULT_WINDOW_S, force_residual, window_persistence
 
@@ -197,6 +182,21 @@ def held_out_prediction(residuals: Sequence[Array], features: Sequence[Array],
     return float(1.0 - after[valid].mean() / before[valid].mean()), p_value
 
 
+def _best_variant(candidate: Candidate, runs: Sequence[RunData], period: float, folds: int,
+                  window_s: float) -> CandidateResult:
+    """The best held-out result of an effect's fit, its variants (``Effect.variants``: the
+    friction's sigma beside its mu, a delay below a period on the force channel) and, for a
+    play of one pair, the other pair's; a tie goes to the earlier."""
+    others = variants(candidate.effect, 1, period)
+    if paired(candidate.effect):
+        others += [c for c in _catalogue(2) if c.effect == candidate.effect]
+    result = evaluate_candidate(candidate, runs, folds=folds, window_s=window_s)
+    for other in others:
+        result = max(result, evaluate_candidate(other, runs, folds=folds, window_s=window_s),
+                     key=lambda r: r.score)
+    return result
+
+
 def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float = 0.3,
               folds: int = 5, window_s: float = DEFAULT_WINDOW_S,
               effects: Sequence[str] | None = None,
@@ -213,30 +213,15 @@ def attribute(runs: Sequence[RunData], *, alpha: float = 0.05, min_score: float 
     catalogue = [c for c in _catalogue(1) if c.effect in wanted]
     results: list[CandidateResult] = []
     has_command = all(np.isfinite(r.command).all(axis=1).mean() > 0.9 for r in runs)
-    has_friction = all(r.robot.friction is not None for r in runs)
+    period = float(np.median(np.diff(runs[0].t)))
     for k, candidate in enumerate(catalogue, start=1):
         if progress is not None:
-            progress(f"fitting candidate {k}/{len(catalogue)}: {candidate.effect}"
-                     + (f" ({candidate.parameter})" if candidate.effect == "friction_error"
-                        else ""))
+            progress(f"fitting candidate {k}/{len(catalogue)}: {candidate.effect}")
         if candidate.channel == "actuation" and not has_command:
             continue  # no commanded tensions recorded: the delay cannot be seen
-        if candidate.effect == "friction_error" and not has_friction:
-            continue  # nothing declared to scale
-        result = evaluate_candidate(candidate, runs, folds=folds, window_s=window_s)
-        if candidate.effect == "actuation_delay":  # below a period: on the force channel
-            period = float(np.median(np.diff(runs[0].t)))
-            below = evaluate_candidate(sub_period_delay(period), runs, folds=folds,
-                                       window_s=window_s)
-            result = max(result, below, key=lambda r: r.score)
-        if paired(candidate.effect):  # either pair: keep the better
-            other = next(c for c in _catalogue(2) if c.effect == candidate.effect)
-            other_result = evaluate_candidate(other, runs, folds=folds, window_s=window_s)
-            result = max(result, other_result, key=lambda r: r.score)
-        if results and results[-1].effect == result.effect:  # a variant (friction's mu, sigma)
-            results[-1] = max(results[-1], result, key=lambda r: r.score)
-            continue
-        results.append(result)
+        if not all(candidate.applies(r.robot) for r in runs):
+            continue  # nothing declared for it to change (a friction to scale)
+        results.append(_best_variant(candidate, runs, period, folds, window_s))
     threshold = alpha / max(len(results), 1)  # Bonferroni over the catalogue
     for result in results:
         result.significant = result.p_value < threshold

@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import optimize, stats
 
-from control_core.effects import EFFECTS, Effect
+from control_core.effects import EFFECTS, Effect, Fit
 from control_core.robot import Robot
 
 from .model_residuals import (DEFAULT_WINDOW_S, SWITCH_TIE_S, force_residual,
@@ -45,10 +45,7 @@ class RunData:
 
 
 # the smallest parameter worth a model term, per effect (in the fitted variable x)
-MIN_SIZE = {"actuation_delay": 2e-3, "tendon_compliance": 1.0 / 2e5, "backlash": 2e-5,
-            "tip_payload": 2e-3, "backbone_damping": 0.5,
-            "stiffness_error": 0.02, "friction_error": 0.1,  # 10 % of mu, 26 % of sigma
-            **{name: effect.fit.min_size for name, effect in EFFECTS.items() if effect.fit}}
+MIN_SIZE = {name: effect.fit.min_size for name, effect in EFFECTS.items() if effect.fit}
 
 
 @dataclass(frozen=True)
@@ -66,12 +63,7 @@ class Candidate:
     components: tuple[str, ...] = ()
     # the least-squares x in closed form, (runs, masks) -> x, where the channel is linear in x
     solve: Callable[[Sequence["RunData"], Sequence[Array]], Array] | None = None
-
-
-def _scaled_friction(robot: Robot, **scales: float) -> Robot:
-    """The declared Dahl/capstan friction with ``mu`` and / or ``sigma`` scaled."""
-    f = robot.friction
-    return robot.replace(friction=replace(f, **{k: getattr(f, k) * v for k, v in scales.items()}))
+    applies: Callable[[Robot], bool] = lambda robot: True  # a model has what it changes
 
 
 def _with_effects(robot: Robot, **values: float) -> Robot:
@@ -79,31 +71,29 @@ def _with_effects(robot: Robot, **values: float) -> Robot:
 
 
 def _catalogue(pair: int = 1) -> list[Candidate]:
-    return [
-        Candidate("actuation_delay", "delay_s", "actuation", (0.0, 0.1),
-                  lambda r, x: _with_effects(r, actuation_delay=x)),
-        Candidate("tendon_compliance", "stiffness_N_per_m", "kinematic", (0.0, 1e-3),
-                  lambda r, x: _with_effects(r, tendon_compliance=1.0 / x if x > 0 else 0.0),
-                  to_si=lambda x: 1.0 / x if x > 0 else math.inf),
-        Candidate("backlash", "play_m", "kinematic", (0.0, 2e-3),
-                  lambda r, x: _with_effects(r, backlash=x, backlash_pair=pair)),
-        Candidate("tip_payload", "mass_kg", "force", (0.0, 0.3),
-                  lambda r, x: _with_effects(r, tip_payload=r.effects.tip_payload + x)),
-        Candidate("backbone_damping", "damping_N_s_per_m", "force", (0.0, 50.0),
-                  lambda r, x: _with_effects(r, backbone_damping=r.effects.backbone_damping + x)),
-        Candidate("stiffness_error", "EI_scale", "force", (0.5, 2.0),
-                  lambda r, x: r.replace(E=r.E * x), size=lambda x: abs(x - 1.0), pin_low=True),
-    ] + [registered(effect, pair) for effect in EFFECTS.values() if effect.fit] + \
-        friction_candidates()
+    """Each registered effect's fit (``Effect.fit``) as a candidate, in the registry's order."""
+    return [registered(effect, pair) for effect in EFFECTS.values() if effect.fit]
 
 
-def registered(effect: Effect, pair: int = 1) -> Candidate:
-    """A registered effect's fit (``Effect.fit``) as a candidate (on tendon pair ``pair``
-    where it is ``paired``): its ``values`` set on the model, its closed-form ``solve`` fed the
-    channel's residual rows under the model."""
-    fit = effect.fit
+def variants(effect: str, pair: int, period: float) -> list[Candidate]:
+    """The effect's further fits (``Effect.variants``) as candidates, given the log period."""
+    registered_effect = EFFECTS[effect]
+    if registered_effect.variants is None:
+        return []
+    return [registered(registered_effect, pair, fit)
+            for fit in registered_effect.variants(period)]
+
+
+def registered(effect: Effect, pair: int = 1, fit: Fit | None = None) -> Candidate:
+    """A registered effect's fit (``Effect.fit``, or ``fit``, one of its variants) as a
+    candidate (on tendon pair ``pair`` where it is ``paired``): its ``values`` set on the model
+    (or its ``build`` applied), its closed-form ``solve`` fed the channel's residual rows under
+    the model."""
+    fit = effect.fit if fit is None else fit
 
     def build(r: Robot, x) -> Robot:
+        if fit.build is not None:
+            return fit.build(r, x)
         if fit.paired:
             return _with_effects(r, **fit.values(r.effects, x, pair))
         return _with_effects(r, **fit.values(r.effects, x))
@@ -116,7 +106,7 @@ def registered(effect: Effect, pair: int = 1) -> Candidate:
 
     return Candidate(effect.name, fit.parameter, fit.channel, fit.bounds, build,
                      to_si=fit.to_si, size=fit.size, pin_low=fit.pin_low, pin_high=fit.pin_high,
-                     components=fit.components, solve=solve)
+                     components=fit.components, solve=solve, applies=fit.applies)
 
 
 def effect_candidate(name: str, pair: int = 1) -> Candidate:
@@ -127,7 +117,7 @@ def effect_candidate(name: str, pair: int = 1) -> Candidate:
 def paired(effect: str) -> bool:
     """Whether the catalogue fits ``effect`` on either tendon pair (a play of one pair)."""
     registered_fit = EFFECTS[effect].fit if effect in EFFECTS else None
-    return effect == "backlash" or bool(registered_fit and registered_fit.paired)
+    return bool(registered_fit and registered_fit.paired)
 
 
 def reported(candidate: Candidate, x: Array | float, robot: Robot,
@@ -160,29 +150,6 @@ def pinned_at_bound(candidate: Candidate, x: Array | float) -> bool:
                 or (candidate.pin_low and np.any(values <= lo_x + margin)))
 
 
-def sub_period_delay(period: float) -> Candidate:
-    """The actuation delay below one log period, fitted on the force channel: the actuation
-    channel cannot see it (the tension measured at t_k is the last command either way), the
-    measured motion can (it answers to the switching instants t_j + delay, which the force
-    residual's kernel places continuously). Above a period the force channel sees only the
-    delay modulo the period; the actuation channel's step gives the whole periods."""
-    return Candidate("actuation_delay", "delay_s", "force", (0.0, period),
-                     lambda r, x: _with_effects(r, actuation_delay=x), pin_high=False)
-
-
-def friction_candidates() -> list[Candidate]:
-    """``friction_error``: the declared Dahl/capstan friction with its capstan mu scaled (the
-    friction level, f_c = T_pull (1 - exp(-mu theta))), or its sigma (the presliding stiffness,
-    fitted as log10 of the scale). mu scale 0 (no friction) is physical; 5 is the bound."""
-    return [
-        Candidate("friction_error", "mu_scale", "force", (0.0, 5.0),
-                  lambda r, x: _scaled_friction(r, mu=x), size=lambda x: abs(x - 1.0)),
-        Candidate("friction_error", "sigma_scale", "force", (-1.0, 1.0),
-                  lambda r, x: _scaled_friction(r, sigma=10.0 ** x), to_si=lambda x: 10.0 ** x,
-                  size=abs, pin_low=True),
-    ]
-
-
 EFFECT_IDS = tuple(dict.fromkeys(c.effect for c in _catalogue()))
 
 
@@ -208,7 +175,7 @@ def _with_loads(robot: Robot, run: RunData, channel: str, window_s: float) -> Ar
         rows = (run.t >= start) & (run.t < end)
         if not rows.any():
             continue
-        loaded = _with_effects(robot, tip_payload=robot.effects.tip_payload + mass)
+        loaded = _with_effects(robot, **TIP_MASS.values(robot.effects, mass))
         out[rows] = _residual_of(loaded, run, channel, window_s)[rows]
     period = float(np.median(np.diff(run.t)))
     for start in starts[1:]:
@@ -220,11 +187,14 @@ def _with_loads(robot: Robot, run: RunData, channel: str, window_s: float) -> Ar
     return out
 
 
+TIP_MASS = EFFECTS["tip_payload"].fit  # a declared load: a point mass at the tip
+
+
 def _residual_of(robot: Robot, run: RunData, channel: str, window_s: float) -> Array:
     if channel == "kinematic":
         return kinematic_residual(robot, run.q, run.tip, tensions=run.tensions, t=run.t)
     if channel == "actuation":
-        return actuation_residual(run.t, run.tensions, run.command, robot.effects.actuation_delay)
+        return actuation_residual(run.t, run.tensions, run.command, robot.terms.tension_delay)
     if channel == "free":  # the tip of free runs restarted from the measured state (0.5 s)
         return windowed_free_run(robot, run.t, run.q, run.tensions, run.tip, dq=run.dq)
     force = force_residual(robot, run.t, run.q, run.tensions, window_s=window_s, dq=run.dq,

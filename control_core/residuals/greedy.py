@@ -25,8 +25,8 @@ from control_core.robot import Robot
 
 from .attribution import (MIN_SIZE, PAYOFF_CHANNELS, Attribution, Candidate, RunData, _blocks,
                           _catalogue, _fit, _squared, channel_residual, diebold_mariano,
-                          force_skill, made_worse, paired, pinned_at_bound, reported,
-                          sub_period_delay, worsened)
+                          effect_candidate, force_skill, made_worse, paired, pinned_at_bound,
+                          reported, variants, worsened)
 from .definitions import check_definition
 from .model_residuals import DEFAULT_WINDOW_S, window_persistence
 
@@ -90,11 +90,9 @@ def _on(runs: Sequence[RunData], robots: Sequence[Robot]) -> list[RunData]:
 def _variants(effect: str, period: float) -> list[Candidate]:
     """A catalogue entry and its variants (the other pair of a play, the delay below a period,
     friction's mu and sigma)."""
-    out = [c for c in _catalogue(1) if c.effect == effect]
+    out = [effect_candidate(effect)] + variants(effect, 1, period)
     if paired(effect):
-        out += [c for c in _catalogue(2) if c.effect == effect]
-    if effect == "actuation_delay":
-        out.append(sub_period_delay(period))
+        out.append(effect_candidate(effect, 2))
     return out
 
 
@@ -239,14 +237,13 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
     steps = [_first_step(chosen)]
     undefined = None
     has_command = _has_command(runs)
-    has_friction = all(r.robot.friction is not None for r in runs)
     stopped = f"after {max_effects} effects"
     while len(steps) < max_effects:
         fold_robots = [[_with_all(r.robot, [(s.candidate, s.fold_x[f]) for s in steps])
                         for r in runs] for f in range(len(blocks))]
         asked = [e for e in dict.fromkeys(c.effect for c in _catalogue(1))
                  if e not in {s.effect for s in steps}
-                 and (e != "friction_error" or has_friction)]
+                 and all(effect_candidate(e).applies(r.robot) for r in runs)]
         if progress is not None:
             progress(f"search step {len(steps) + 1}: {len(asked)} candidates on top of "
                      f"{' + '.join(s.effect for s in steps)}")

@@ -43,7 +43,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from control_core import physics
 from control_core.dynamics import model_terms
-from control_core.effects import EFFECTS, tracker_delay
+from control_core.effects import EFFECTS, ArmTerms, arm_terms, tracker_delay
 from control_core.effects.play import pulled_sides
 from control_core.kinematics import tip_positions
 from control_core.robot import ModelEffects, Robot
@@ -281,15 +281,22 @@ def _effects(robot: Robot) -> ModelEffects:
     return getattr(robot, "effects", None) or ModelEffects()
 
 
+def _terms(robot: Robot) -> ArmTerms:
+    """Their parts of the compiled arm and drive (``ArmTerms``)."""
+    return arm_terms(_effects(robot))
+
+
 def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) -> Array:
     """The tendon-length changes (m, (n, 2)) behind encoder readings ``q`` under the drive the
     model declares (``robot.effects``, the simulator's effects of the same names):
 
         q = q_enc - Q / (2 k) - (b / 2) s_k,    Q_i = T_{i+2} - T_i of the same row,
 
-    with k the declared ``tendon_compliance`` (each tendon stretches T / k; the motor-side encoder
-    reads the pair's stretch difference) and b the declared ``backlash`` of pair
-    ``backlash_pair``, s_k = sgn(Q_pair) of the latest row with Q_pair != 0 (+1 before any).
+    with k the declared series stiffness of each tendon (``ArmTerms.stiffness``, a
+    ``tendon_compliance``: each tendon stretches T / k; the motor-side encoder reads the pair's
+    stretch difference) and b the declared force-sided play of pair ``play_pair``
+    (``ArmTerms.play``, a ``backlash``), s_k = sgn(Q_pair) of the latest row with Q_pair != 0
+    (+1 before any).
     A declared registered effect on the reading (``Effect.declared_q``, e.g. ``encoder_play``:
     a play set by the direction of motion) is undone first. ``q`` itself when none is declared;
     ``tensions`` (n, 4) are needed for the compliance and the backlash.
@@ -299,7 +306,8 @@ def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) ->
     for effect in EFFECTS.values():
         if effect.declared_q is not None and effect.declared and effect.on(effects):
             q = effect.declared_q(effects, q)
-    if not (effects.tendon_compliance or effects.backlash):
+    drive = arm_terms(effects)
+    if not (drive.stiffness or drive.play):
         return q
     if tensions is None:
         raise ValueError("the declared model has a tendon compliance or backlash: pass the "
@@ -307,11 +315,11 @@ def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) ->
     tensions = _rows(tensions, "tensions", q.shape[0], 4, nonnegative=True)
     generalized = tensions[:, 2:] - tensions[:, :2]
     out = q.copy()
-    if effects.tendon_compliance:
-        out -= generalized / (2.0 * effects.tendon_compliance)
-    if effects.backlash:
-        pair = int(effects.backlash_pair) - 1
-        out[:, pair] -= 0.5 * effects.backlash * pulled_sides(generalized[:, pair])
+    if drive.stiffness:
+        out -= generalized / (2.0 * drive.stiffness)
+    if drive.play:
+        pair = int(drive.play_pair) - 1
+        out[:, pair] -= 0.5 * drive.play * pulled_sides(generalized[:, pair])
     return out
 
 
@@ -743,13 +751,13 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
                                   lambda: smooth_derivatives(t, q, window_s, polyorder))
     kernel = remembered(("kernel", window_s, polyorder),
                         lambda: _Kernel.build(t, window_s, polyorder))
-    arm = (robot.L, robot.H, robot.R, robot.m1, robot.m2, _effects(robot).tip_payload,
+    arm = (robot.L, robot.H, robot.R, robot.m1, robot.m2, _terms(robot).tip_mass,
            robot.E * robot.I, tuple(robot.gravity_xyz))
     inertial, coriolis, static = remembered(
         ("rigid", encoders, window_s, polyorder, arm),
         lambda: _rigid_terms(robot, q, dq_s, ddq_s))
     generalized = tensions[:, 2:] - tensions[:, :2]
-    delay = _effects(robot).actuation_delay
+    delay = _terms(robot).tension_delay
     if tension_timing == "linear":
         measured = kernel.piecewise_linear(generalized)
     elif delay > 0.0:
@@ -763,7 +771,7 @@ def force_residual(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayLike
                  ("friction", encoders, robot.friction, substeps, delay, tension_timing),
                  lambda: _friction_term(robot, kernel, t, q, dq, tensions, substeps, delay,
                                         tension_timing)),
-             "damping": kernel.smooth(_effects(robot).backbone_damping * dq_s)}
+             "damping": kernel.smooth(_terms(robot).damping * dq_s)}
     predicted = sum(terms.values())
     samples = kernel.nodes.shape[1]
     return ForceResidual(t=t, q_smooth=q_s, dq=dq_s, ddq=ddq_s, measured=measured,
@@ -871,11 +879,11 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
     starts = np.concatenate(([-np.inf], switch_times(t, delay)))
     acting = np.vstack([before, table])
     limit = 5.0 * robot.limits.stroke if q_limit is None else float(q_limit)
-    effects = _effects(robot)
+    terms = _terms(robot)
     points = np.array([  # the simulator's table (drivers/simulator/plant.py)
         [0.25, robot.L / 4.0, 0.0, robot.L / 2.0, 0.0, robot.m1],  # arc midpoint
         [1.0, robot.L, robot.H / 2.0, robot.L, robot.H / 2.0, robot.m2],  # end effector
-        [1.0, robot.L, robot.H, robot.L, robot.H, effects.tip_payload],  # a declared payload
+        [1.0, robot.L, robot.H, robot.L, robot.H, terms.tip_mass],  # a declared tip mass
     ])
     elastic = robot.E * robot.I / (robot.L * robot.R * robot.R)
     gx, gy, gz = robot.gravity_xyz
@@ -897,7 +905,7 @@ def free_run(robot: Robot, t: ArrayLike, command_tensions: ArrayLike, q0: ArrayL
         else:
             held = np.repeat(table[k:k + 1], m, axis=0)
         failed = physics.integrate(state, held, h, robot.R, robot.L, robot.H, elastic, gx, gy,
-                                   gz, points, effects.backbone_damping, 0.0, 0.0, 0.0, 0.0, mu,
+                                   gz, points, terms.damping, 0.0, 0.0, 0.0, 0.0, mu,
                                    sigma, alpha,
                                    friction is not None, trace_q[:m], trace_tip[:m], limit,
                                    V_LIMIT)
@@ -985,7 +993,7 @@ def residual_set(run: RunLike, *, window_s: float = DEFAULT_WINDOW_S,
     dq = getattr(run, "dq", None)
     force = force_residual(robot, t, q, tensions, window_s=window_s, dq=dq)
     dq0 = force.dq[0] if dq is None else _rows(dq, "run.dq", n, 2)[0]
-    delay = _effects(robot).actuation_delay
+    delay = _terms(robot).tension_delay
     _, acting = _tension_timeline(t, tensions, delay)  # row j+1's tension over (t_j, t_j+1]
     free = free_run(robot, t, acting[1:], declared_q(robot, q, tensions)[0], dq0, step=step,
                     delay=delay, initial=acting[0])
@@ -1038,8 +1046,7 @@ def windowed_free_run(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayL
     velocity = None if dq is None else _rows(dq, "dq", n, 2)
     if not (math.isfinite(window_s) and window_s > 0.0):
         raise ValueError(f"window_s must be a positive number of seconds, got {window_s!r}")
-    effects = _effects(robot)
-    delay = effects.actuation_delay
+    delay = _terms(robot).tension_delay
     corrected = declared_q(robot, q, tensions)
     slopes = row_slopes(t, corrected, velocity)
     friction = declared_friction(robot, corrected, tensions, t=t, dq=velocity, delay=delay)
@@ -1056,5 +1063,5 @@ def windowed_free_run(robot: Robot, t: ArrayLike, q: ArrayLike, tensions: ArrayL
         except ValueError:
             continue  # ran away: the window stays NaN (a caller counts it)
         error[start + 1:end + 1] = (tip[span] - _delayed(t[span], free.tip,
-                                                         tracker_delay(effects)))[1:]
+                                                         tracker_delay(_effects(robot))))[1:]
     return error

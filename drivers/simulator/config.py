@@ -9,8 +9,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field, make_dataclass, replace
 
-from control_core.config import (ConfigError, Field, check_sections, positive, read_section,
-                                 read_toml, resolve)
+from control_core.config import (ConfigError, Field, check_sections, read_section, read_toml,
+                                 resolve)
 from control_core.effects import EFFECTS, dataclass_fields
 
 from ..sensing import SENSOR_SCHEMA, SensorSpec  # noqa: F401 (the plant files' [sensors])
@@ -32,33 +32,11 @@ class LoadSpec:
     start: float = 0.0  # s, when the load is applied
 
 
-@dataclass(frozen=True)
-class _WrittenOutEffects:
-    """Undeclared effects for the residual analysis and robustness tests (all off by default):
-    those not yet in the registry (``control_core.effects``), written out.
-
-    actuation_delay (s): a tension acts ``delay`` after it is commanded.
-    tendon_compliance (N/m): each tendon stretches T / k; the encoder, on the motor side, reads
-        q_i + Q_i / (2 k) (force-mode amplifiers: the dynamics are unchanged, the reading is not).
-    backlash (m): play in the drive of pair ``pair``; the encoder reads q_i + (b / 2) sgn(Q_i),
-        switching by b whenever the pair changes its pulling tendon.
-    tip_payload (kg): a point mass at the tip the model does not know of.
-    backbone_damping (N s/m): viscous damping D dq in tendon space.
-    """
-
-    actuation_delay: float = 0.0
-    tendon_compliance: float = 0.0  # 0: rigid
-    backlash: float = 0.0
-    backlash_pair: int = 1
-    tip_payload: float = 0.0
-    backbone_damping: float = 0.0
-
-
 EffectsSpec = make_dataclass(
-    "EffectsSpec", dataclass_fields(declared_only=False), bases=(_WrittenOutEffects,),
-    frozen=True, namespace={"__doc__": """A simulated world's effects beyond the robot file
-    (all off by default): those written out above and each registered effect's parameters
-    (``control_core.effects``), a plant file's ``[effects.<name>]`` tables."""})
+    "EffectsSpec", dataclass_fields(declared_only=False), frozen=True,
+    namespace={"__doc__": """A simulated world's effects beyond the robot file (all off by
+    default): each registered effect's parameters (``control_core.effects``), a plant file's
+    ``[effects.<name>]`` tables."""})
 EffectsSpec.__module__ = __name__  # (where pickle and the docs find it)
 
 
@@ -99,26 +77,11 @@ LOAD_SCHEMA = {
                     default=(0.25, 0.0, 0.15)),
     "start": Field("time", lo=0.0, hi=1e4, default=0.0),
 }
-EFFECT_SCHEMAS = {
-    "actuation_delay": {"delay": Field("time", lo=0.0, hi=1.0)},
-    "tendon_compliance": {"stiffness": positive("stiffness", hi=1e9)},
-    "backlash": {"play": Field("length", lo=0.0, hi=0.01),
-                 "pair": Field(kind="int", lo=1, hi=2, default=1)},
-    "tip_payload": {"mass": Field("mass", lo=0.0, hi=1.0)},
-    "backbone_damping": {"damping": Field("damping", lo=0.0, hi=1e4)},
-    **{name: {p.key: p.plant_schema or p.schema for p in effect.parameters}
-       for name, effect in EFFECTS.items() if effect.plant_file},
-}
+EFFECT_SCHEMAS = {name: {p.key: p.plant_schema or p.schema for p in effect.parameters}
+                  for name, effect in EFFECTS.items() if effect.plant_file}
 # each table's keys, by the EffectsSpec attribute they set
-EFFECT_KEYS = {
-    "actuation_delay": {"delay": "actuation_delay"},
-    "tendon_compliance": {"stiffness": "tendon_compliance"},
-    "backlash": {"play": "backlash", "pair": "backlash_pair"},
-    "tip_payload": {"mass": "tip_payload"},
-    "backbone_damping": {"damping": "backbone_damping"},
-    **{name: {p.key: p.name for p in effect.parameters} for name, effect in EFFECTS.items()
-       if effect.plant_file},
-}
+EFFECT_KEYS = {name: {p.key: p.name for p in effect.parameters}
+               for name, effect in EFFECTS.items() if effect.plant_file}
 
 
 def load_plant(name_or_path: str | os.PathLike[str] = "rig") -> PlantSpec:

@@ -1,19 +1,20 @@
 """The simulator driver: the plant physics (``control_core.physics``) plus actuators, sensors, loads.
 
 Per control cycle of length dt: the commanded tensions (negative entries are slack: zero force)
-pass through the optional actuation delay, are held (zero-order hold) and the plant is
+pass through the effects' tension delay, are held (zero-order hold) and the plant is
 integrated over dt in fixed steps of at most 1 ms; then the sensors are read: quantised encoders
-(with the compliance/backlash offsets of the drive, if enabled) and their velocity estimate, the
-tension sensors, and a tracker sample when its clock ticked (noise, latency).
+(behind the drive's compliance and play, if an effect has them: ``ArmTerms``) and their velocity
+estimate, the tension sensors, and a tracker sample when its clock ticked (noise, latency).
 
-Where the plant has no actuation delay, tracker latency or encoder play, a step is one compiled
-call (``kernels.plant_cycle``, which the compiled closed loop calls too): at 1 kHz the Python
+Where no effect that is on refuses it (``Effect.compiled``: an actuation delay, a tracker
+latency, an encoder play), a step is one compiled call (``kernels.plant_cycle``, which the compiled closed loop calls too): at 1 kHz the Python
 steps cost more than the integration.
 """
 
 from __future__ import annotations
 
 import math
+import operator
 from collections import deque
 from dataclasses import dataclass
 
@@ -21,7 +22,7 @@ import numpy as np
 
 from control_core import Robot
 from control_core.robot import ModelEffects
-from control_core.effects import EFFECTS, Effect, tracker_delay
+from control_core.effects import EFFECTS, Effect, arm_terms, tracker_delay
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
@@ -33,23 +34,15 @@ from .kernels import (FRAME_DQ, FRAME_FRICTION, FRAME_Q, FRAME_SIZE, FRAME_TENSI
 
 
 def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
-    """Effects of a simulated world whose robot file declares some itself: masses, damping,
-    delays and compliances (as series compliance) add; a declared backlash replaces none; a
-    registered effect's parameters combine as it says (``Effect.combine``)."""
-    def series(a: float, b: float) -> float:  # two springs in series; 0 means rigid
-        return a * b / (a + b) if a and b else (a or b)
+    """Effects of a simulated world whose robot file declares some itself: each registered
+    effect's parameters combine as it says (``Effect.combine``)."""
+    return EffectsSpec(**{k: v for effect in EFFECTS.values()
+                          for k, v in _combined(effect, plant, declared).items()})
 
-    if plant.backlash and declared.backlash:
-        raise ValueError("backlash is both declared by the robot and set in the plant file")
-    return EffectsSpec(
-        actuation_delay=plant.actuation_delay + declared.actuation_delay,
-        tendon_compliance=series(plant.tendon_compliance, declared.tendon_compliance),
-        backlash=plant.backlash or declared.backlash,
-        backlash_pair=plant.backlash_pair if plant.backlash else declared.backlash_pair,
-        tip_payload=plant.tip_payload + declared.tip_payload,
-        backbone_damping=plant.backbone_damping + declared.backbone_damping,
-        **{k: v for effect in EFFECTS.values() for k, v in _combined(effect, plant,
-                                                                      declared).items()})
+
+def _series(a: float, b: float) -> float:
+    """Two springs in series; 0 means rigid."""
+    return a * b / (a + b) if a and b else (a or b)
 
 
 def _combined(effect: Effect, plant: EffectsSpec, declared: ModelEffects) -> dict[str, float]:
@@ -61,7 +54,9 @@ def _combined(effect: Effect, plant: EffectsSpec, declared: ModelEffects) -> dic
             raise ValueError(f"{effect.name} is both declared by the robot and set in the plant "
                              "file")
         return effect.values(plant if effect.on(plant) else declared)
-    return {p.name: getattr(plant, p.name) + getattr(declared, p.name) for p in effect.parameters}
+    join = _series if effect.combine == "series" else operator.add
+    return {p.name: join(getattr(plant, p.name), getattr(declared, p.name))
+            for p in effect.parameters}
 
 
 class PlantDivergedError(RuntimeError):
@@ -89,6 +84,7 @@ class Simulator(SimulatedSensors, Driver):
         self.robot, self.spec, self.rate = robot, spec, float(rate)
         # the world's effects: the plant file's plus any the robot's model declares
         self.effects = combine_effects(spec.effects, robot.effects)
+        self.terms = arm_terms(self.effects)  # its parts of the compiled arm and drive
         self.latency = tracker_delay(self.effects)  # s, the tracker's (Effect.tracker_delay)
         # the registered effects that displace the tip from the arc's end, as they are on
         self._tip_shifts = [effect.tip_shift for effect in EFFECTS.values()
@@ -201,18 +197,15 @@ class Simulator(SimulatedSensors, Driver):
     def compiled_step_refusal(self) -> str | None:
         """None if ``kernels.plant_cycle`` models this plant (then ``step`` is that one
         compiled call), else the reason it does not."""
-        effects = self.effects
-        if effects.actuation_delay > 0.0:
-            return "the plant has an actuation delay"
         for effect in EFFECTS.values():
-            if not effect.compiled and effect.on(effects):
+            if not effect.compiled and effect.on(self.effects):
                 return effect.refusal
         return None
 
     def sensor_arguments(self) -> tuple:
         """``kernels.plant_cycle``'s sensors (the drive's effects on the encoders too)."""
-        sensors, effects = self.spec.sensors, self.effects
-        return (effects.tendon_compliance, effects.backlash, effects.backlash_pair - 1,
+        sensors, terms = self.spec.sensors, self.terms
+        return (terms.stiffness, terms.play, terms.play_pair - 1,
                 sensors.encoder_resolution, self.window_steps, sensors.tension_noise,
                 sensors.tracker_noise, sensors.tracker_rate)
 
@@ -263,8 +256,8 @@ class Simulator(SimulatedSensors, Driver):
 
     # -- internals -------------------------------------------------------------------------
     def _tension_table(self, command: np.ndarray) -> np.ndarray:
-        """Tensions acting in each integration step of this cycle (actuation delay)."""
-        delay = self.effects.actuation_delay
+        """Tensions acting in each integration step of this cycle (``ArmTerms.tension_delay``)."""
+        delay = self.terms.tension_delay
         table = self._table
         if delay <= 0.0:
             table[:] = command
@@ -318,7 +311,7 @@ class Simulator(SimulatedSensors, Driver):
         (unloaded, _), (loaded, string_force) = self._load_states[False], self._load_states[True]
         px, py, pz = self.spec.load.pulley
         return (self.h, self.robot.R, self.robot.L, self.robot.H, self.elastic, *self.gravity,
-                unloaded, loaded, self.effects.backbone_damping, string_force, px, py, pz,
+                unloaded, loaded, self.terms.damping, string_force, px, py, pz,
                 self.mu, self.sigma, self.alpha, self.friction_on, self.q_limit, self.v_limit)
 
     def _build_load_states(self) -> dict[bool, tuple[np.ndarray, float]]:
@@ -326,7 +319,7 @@ class Simulator(SimulatedSensors, Driver):
         g = math.sqrt(sum(x * x for x in self.gravity))
         states = {}
         for loaded in (False, True):
-            tip_mass = self.effects.tip_payload
+            tip_mass = self.terms.tip_mass
             if loaded and load.mode == "constant":
                 tip_mass += load.mass
             points = np.array([
@@ -355,10 +348,10 @@ class Simulator(SimulatedSensors, Driver):
     def _read_encoders(self, q: np.ndarray) -> np.ndarray:
         """Encoder readings of the tendon lengths ``q`` (shape (2,), or (k, 2) for k instants of
         this cycle), by ``kernels.read_encoders``."""
-        effects = self.effects
+        terms = self.terms
         reading = np.empty(q.shape)  # a new array: the frame keeps it
-        read_encoders(q.reshape(-1, 2), self.applied, effects.tendon_compliance,
-                      effects.backlash, effects.backlash_pair - 1, self.backlash_sign,
+        read_encoders(q.reshape(-1, 2), self.applied, terms.stiffness, terms.play,
+                      terms.play_pair - 1, self.backlash_sign,
                       self.spec.sensors.encoder_resolution, reading.reshape(-1, 2))
         return reading
 
