@@ -81,7 +81,7 @@ class OracleFrictionSMC(SlidingModeController):
         super().__init__(robot, params, friction=False, switching=switching == "fuzzy",
                          name=f"oracle+{switching}{' lookahead' if lookahead else ''}")
         spec = simulator.spec
-        if simulator.effects.actuation_delay > 0.0 or spec.load.mass > 0.0:
+        if simulator.terms.tension_delay > 0.0 or spec.load.mass > 0.0:
             raise ValueError("the look-ahead assumes no actuation delay and no load")
         self.simulator, self.lookahead, self.passes = simulator, lookahead, passes
         self.allocator = antagonistic(robot)  # the allocation run_closed_loop uses by default
