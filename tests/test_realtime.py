@@ -12,6 +12,7 @@ PROBE = """
 import os, threading
 from app.live.realtime import ordinary_scheduling, prioritise_this_thread
 
+started = os.getpriority(os.PRIO_PROCESS, 0)  # the nice the test was run at
 got = prioritise_this_thread("auto")
 seen = {}
 
@@ -24,7 +25,7 @@ for name, ordinary in (("inheriting", False), ("ordinary", True)):
     thread = threading.Thread(target=later, args=(name, ordinary))
     thread.start()
     thread.join()
-print(got, "|", *seen["inheriting"], "|", *seen["ordinary"])
+print(got, "|", *seen["inheriting"], "|", *seen["ordinary"], "|", started)
 """
 
 
@@ -32,8 +33,9 @@ print(got, "|", *seen["inheriting"], "|", *seen["ordinary"])
 def test_a_thread_of_the_loop_inherits_its_scheduling_unless_it_makes_itself_ordinary():
     out = subprocess.run([sys.executable, "-c", PROBE], text=True, capture_output=True,
                          timeout=60, check=True).stdout
-    got, inheriting, ordinary = (part.split() for part in out.strip().split("|"))
-    assert (int(ordinary[0]), int(ordinary[1])) == (os.SCHED_OTHER, 0), out
+    got, inheriting, ordinary, started = (part.split() for part in out.strip().split("|"))
+    # ordinary: nice 0, or the nice the whole process was started at if that is higher
+    assert (int(ordinary[0]), int(ordinary[1])) == (os.SCHED_OTHER, max(int(started[0]), 0)), out
     if "SCHED_FIFO" in " ".join(got):
         assert int(inheriting[0]) == os.SCHED_FIFO, out
     elif "nice -10" in " ".join(got):
