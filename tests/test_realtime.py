@@ -9,8 +9,11 @@ import sys
 import pytest
 
 PROBE = """
-import os, threading
+import os, sys, threading
 from app.live.realtime import ordinary_scheduling, prioritise_this_thread
+
+if sys.argv[1] == "no-fifo":  # a platform without SCHED_FIFO: the loop's thread gets a nice
+    del os.SCHED_FIFO
 
 started = os.getpriority(os.PRIO_PROCESS, 0)  # the nice the test was run at
 got = prioritise_this_thread("auto")
@@ -30,15 +33,18 @@ print(got, "|", *seen["inheriting"], "|", *seen["ordinary"], "|", started)
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="Linux scheduling only")
-def test_a_thread_of_the_loop_inherits_its_scheduling_unless_it_makes_itself_ordinary():
-    out = subprocess.run([sys.executable, "-c", PROBE], text=True, capture_output=True,
-                         timeout=60, check=True).stdout
+@pytest.mark.parametrize("platform", ["fifo", "no-fifo"])
+def test_a_thread_of_the_loop_inherits_its_scheduling_unless_it_makes_itself_ordinary(platform):
+    # started at a nice of 3 more than the suite's: an ordinary thread goes back to it
+    out = subprocess.run([sys.executable, "-c", PROBE, platform], text=True,
+                         capture_output=True, timeout=60, check=True,
+                         preexec_fn=lambda: os.nice(3)).stdout
     got, inheriting, ordinary, started = (part.split() for part in out.strip().split("|"))
-    # ordinary: nice 0, or the nice the whole process was started at if that is higher
-    assert (int(ordinary[0]), int(ordinary[1])) == (os.SCHED_OTHER, max(int(started[0]), 0)), out
-    if "SCHED_FIFO" in " ".join(got):
+    # ordinary: the nice the process was started at (the suite may run under nice)
+    assert (int(ordinary[0]), int(ordinary[1])) == (os.SCHED_OTHER, int(started[0])), out
+    if got[0] == "SCHED_FIFO":
         assert int(inheriting[0]) == os.SCHED_FIFO, out
-    elif "nice -10" in " ".join(got):
+    elif " ".join(got).startswith("nice -10"):
         assert int(inheriting[1]) == -10, out
     else:
         pytest.skip(f"this machine allows neither SCHED_FIFO nor a lower nice: {out}")

@@ -47,6 +47,8 @@ def prioritise_this_thread(policy: str = "auto") -> str:
         return "ordinary scheduling (--scheduling normal)"
     if policy not in ("auto", "fifo"):
         raise ValueError(f"scheduling policy must be auto, fifo or normal, got {policy[:32]!r}")
+    global _ordinary_nice
+    _ordinary_nice = os.getpriority(os.PRIO_PROCESS, 0)  # what ``ordinary_scheduling`` restores
     fifo = getattr(os, "SCHED_FIFO", None)
     if fifo is not None:
         try:
@@ -65,13 +67,18 @@ def prioritise_this_thread(policy: str = "auto") -> str:
         return "ordinary scheduling (neither SCHED_FIFO nor a lower nice value is allowed)"
 
 
+_ordinary_nice = 0  # the loop's thread's nice before it was raised (the process's own)
+
+
 def ordinary_scheduling() -> None:
-    """Give the calling thread the ordinary policy and nice 0 (a thread started by the loop's
-    inherits the loop's raised scheduling); where that is not allowed, leave it."""
+    """Give the calling thread the ordinary policy and the nice the loop's thread had before it
+    was raised (0 if it never was; a thread started by the loop's inherits the loop's raised
+    scheduling), never a higher priority than it has; where that is not allowed, leave it."""
     try:
         if hasattr(os, "sched_setscheduler"):
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.setpriority(os.PRIO_PROCESS, 0, max(os.getpriority(os.PRIO_PROCESS, 0), 0))
+        os.setpriority(os.PRIO_PROCESS, 0, max(os.getpriority(os.PRIO_PROCESS, 0),
+                                               _ordinary_nice))
     except (OSError, AttributeError):  # (lowering one's own priority is always allowed on Linux)
         pass
 
