@@ -8,7 +8,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .effects import ArmTerms, arm_terms, dataclass_fields, declared, schema
+from .effects import ArmTerms, arm_terms, dataclass_fields, declared_parameters, schema
 from .config import (ConfigError, Field, check_sections, positive, read_section, read_toml,
                      resolve)
 
@@ -40,7 +40,7 @@ class Limits:
 class _Declared:
     def nonzero(self) -> dict[str, float]:
         """The declared effects' parameters, by name (a play's pair only with its play)."""
-        return declared(self)
+        return declared_parameters(self)
 
 
 ModelEffects = make_dataclass(

@@ -79,6 +79,6 @@ def test_its_fit_sets_the_play_on_the_pair_asked_and_its_regressor_is_the_motion
         q: np.ndarray
 
     t = np.linspace(0.0, 1.0, 400)
-    x, label = effect.regressor(Run(t, _swing()))
+    x, label = effect.regressor(Run(t, _swing()), None)
     np.testing.assert_allclose(x, np.gradient(_swing(), t, axis=0))
     assert "direction of motion" in label

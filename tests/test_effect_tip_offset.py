@@ -83,6 +83,6 @@ def test_its_correction_moves_the_tracker_sample_and_the_reference_by_minus_d():
 
 def test_its_regressor_is_the_bend_direction():
     q = _circle(8, turns=1.0)
-    x, label = tip_offset.regressor(_Run(q))
+    x, label = tip_offset.regressor(_Run(q), None)
     assert x.shape == (8, 2) and "bend direction" in label
     np.testing.assert_allclose(np.cos(x[:, 0]), -q[:, 0] / np.hypot(q[:, 0], q[:, 1]))

@@ -49,6 +49,6 @@ def test_its_regressor_is_the_tip_velocity():
 
     t = np.linspace(0.0, 1.0, 61)
     tip = np.column_stack([np.sin(t), t ** 2])
-    x, label = EFFECTS["tracker_latency"].regressor(Run(t, tip))
+    x, label = EFFECTS["tracker_latency"].regressor(Run(t, tip), None)
     np.testing.assert_allclose(x, np.gradient(tip, t, axis=0))
     assert label == "tip velocity (m/s)"

@@ -178,15 +178,6 @@ def test_a_model_declaring_it_is_corrected(name):
     assert isinstance(controller, CorrectedController) and len(controller.terms) == 1
 
 
-def _run_at_import(tree):
-    """The nodes a module runs when it is imported: not a function's body (what a function
-    imports when it is called is loaded by then)."""
-    for node in ast.iter_child_nodes(tree):
-        if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
-            yield node
-            yield from _run_at_import(node)
-
-
 def test_an_effect_module_imports_nothing_that_imports_the_registry():
     """The registry imports its modules when ``control_core.robot`` is imported (ModelEffects
     has their fields), so a module may use only what sits below the robot: numpy, scipy,
@@ -196,7 +187,7 @@ def test_an_effect_module_imports_nothing_that_imports_the_registry():
                "control_core.config"}
     folder = ROOT / "control_core" / "effects"
     for path in sorted(folder.glob("*.py")):
-        for node in _run_at_import(ast.parse(path.read_text())):
+        for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom) and node.level:
                 continue  # its own package
             names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
@@ -240,3 +231,19 @@ def test_two_effects_with_a_play_in_one_drive_are_refused(monkeypatch):
         arm_terms(world)
     world.second_play = 0.0  # off: the backlash's alone
     assert arm_terms(world).play == 3e-4
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if EFFECTS[n].fit is not None])
+def test_the_report_plots_it_against_a_regressor_of_the_run(name, tmp_path):
+    """Every catalogue effect has a regressor, given the signals the report computes with the
+    run's model (``Signals``): one value per row and pair, finite, and not all zero."""
+    from app.studies.residual import regressor
+    from control_core.residuals.candidates import RunData
+    from residual_runs import recorded_run
+
+    run = recorded_run(tmp_path, "clean", seed=3, period=2.0)
+    data = RunData(t=run.t, q=run.q, tensions=run.tensions, tip=run.tip, command=run.command,
+                   robot=run.robot, dq=run.dq)
+    x, label = regressor(name, data)
+    assert x.shape == (run.t.size, 2) and np.isfinite(x[1:]).all() and np.abs(x).max() > 0.0
+    assert isinstance(label, str) and label

@@ -16,13 +16,13 @@ import numpy as np
 
 from app.records.header import HeaderError, config_params, simulated_plant
 from app.records.runlog import RecordedRun, read_run
-from control_core.effects import EFFECTS
+from control_core.effects import EFFECTS, Signals
 from control_core.residuals.attribution import (Attribution, RunData, _blocks, attribute,
                                                channel_residual)
 from control_core.residuals.declared import check_declared_loads
 from control_core.residuals.diagnostics import whiteness_report
 from control_core.residuals.greedy import Search, greedy_search
-from control_core.residuals.model_residuals import free_run
+from control_core.residuals.model_residuals import declared_friction, free_run
 from control_core.residuals.remainder import remainder
 from control_core.robot import CONSTANTS, Robot
 from control_core.robot import load_robot as load_robot_file
@@ -727,8 +727,17 @@ def _num(value) -> str:
 
 def regressor(effect: str, run: RunData) -> tuple[np.ndarray, str]:
     """The signal each effect's residual follows (n, 2), and its label: what to plot the
-    declared model's residual against to see the effect (``Effect.regressor``)."""
-    return EFFECTS[effect].regressor(run)
+    declared model's residual against to see the effect (``Effect.regressor``, given the run's
+    signals under its model)."""
+    from control_core.kinematics import point_jacobian, tip_point
+
+    robot = run.robot
+    signals = Signals(
+        tip_gravity=lambda: np.array([-point_jacobian(robot, tip_point(robot), qk).T
+                                      @ robot.gravity for qk in run.q]),
+        declared_friction=lambda: declared_friction(robot, run.q, run.tensions, t=run.t,
+                                                    dq=run.dq))
+    return EFFECTS[effect].regressor(run, signals)
 
 
 def _plot(attribution: Attribution, runs: Sequence[RunData], out: Path) -> None:

@@ -1,11 +1,11 @@
 """The effect registry: one module per effect (``control_core.effects.base.Effect``).
 
-``EFFECTS`` maps each registered effect's name to its ``Effect``, in the order the residual
-analysis's catalogue lists them (``Effect.rank``, then the name). The model's ``ModelEffects`` (``control_core.robot``), the
-simulator's ``EffectsSpec`` and plant-file tables (``drivers.simulator.config``), the simulated
-world (``drivers.simulator.plant``), the residual catalogue and definition checks
-(``control_core.residuals``), the correction layer (``control_core.corrections``) and the
-residual report (``app.studies.residual``) iterate it. Adding an effect is adding its module:
+``EFFECTS`` maps each registered effect's name to its ``Effect``, by ``Effect.rank``, then the
+name (the residual analysis's catalogue's order). The model's ``ModelEffects``
+(``control_core.robot``), the simulator's ``EffectsSpec`` and plant-file tables
+(``drivers.simulator.config``), the simulated world (``drivers.simulator.plant``), the residual
+catalogue and definition checks (``control_core.residuals``), the correction layer
+(``control_core.corrections``) and the residual report (``app.studies.residual``) iterate it. Adding an effect is adding its module:
 every module here that defines ``EFFECT`` (an ``Effect`` named as the module) is registered
 (docs/effects.md). The compiled arm and drive (the simulator's kernels, the controllers' and the
 analysis's model) take the effects' numbers through :func:`arm_terms`.
@@ -19,11 +19,11 @@ from dataclasses import field as _field
 from typing import Any
 
 from .base import (ArmTerms, CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter,
-                   Shaft)
+                   Shaft, Signals)
 
 __all__ = ["EFFECTS", "ArmTerms", "CorrectionTerm", "Definition", "Effect", "Evidence", "Fit",
-           "Parameter", "Shaft", "arm_terms", "dataclass_fields", "corrections", "declared",
-           "schema", "tracker_delay"]
+           "Parameter", "Shaft", "Signals", "arm_terms", "corrections", "dataclass_fields",
+           "declared_parameters", "schema", "series", "tracker_delay"]
 
 
 def _registered() -> dict[str, Effect]:
@@ -57,11 +57,16 @@ def schema(declared_only: bool = True) -> dict:
             if effect.declared or not declared_only for p in effect.parameters}
 
 
-def declared(effects: Any) -> dict[str, float]:
+def declared_parameters(effects: Any) -> dict[str, float]:
     """The parameters of the registered effects that ``effects`` has on, by name: their
     non-zero sizes and their settings (a play's pair only with its play)."""
     return {p.name: getattr(effects, p.name) for effect in EFFECTS.values() if effect.on(effects)
             for p in effect.parameters if not p.size or getattr(effects, p.name)}
+
+
+def series(a: float, b: float) -> float:
+    """Two springs of stiffness a and b in series; 0 means rigid."""
+    return a * b / (a + b) if a and b else (a or b)
 
 
 _SERIES = ("stiffness",)  # springs in series (0: rigid); the masses, dampings, delays add
@@ -82,8 +87,7 @@ def arm_terms(effects: Any) -> ArmTerms:
             elif name in _ONE:
                 raise ValueError(f"{effect.name} and {owner[name]} both set the drive's {name}")
             elif name in _SERIES:
-                a, b = total[name], value
-                total[name] = a * b / (a + b) if a and b else (a or b)
+                total[name] = series(total[name], value)
             else:
                 total[name] += value
     return ArmTerms(**total)

@@ -15,19 +15,20 @@ import numpy as np
 
 from control_core.config import Field
 
-from .base import Array, Definition, Effect, Evidence, Fit, Parameter
+from .base import Array, Definition, Effect, Evidence, Fit, Parameter, Signals
 from .checks import halves, one_value
 
 PHYSICS = (
     "A commanded tension reaches the tendon a fixed time d (s) after its command: the "
-    "fieldbus, the amplifier's current loop, a motor's electrical time constant. The arm's "
-    "dynamics are unchanged, and the tension cells measure what acts. The measured "
+    "fieldbus, a PLC's cycle, an amplifier's processing (a lag, such as a motor's electrical "
+    "time constant, is another behaviour). The arm's dynamics are unchanged, and the "
+    "tension cells measure what acts. The measured "
     "generalized force at t then equals the command of t - d, not the latest one: the "
     "actuation residual is the change of the command over d, zero while the command holds "
     "and largest where it changes fastest; and the arm answers to the command late.")
 
 BOUNDS = (0.0, 0.1)  # s
-MIN_SIZE = 2e-3  # s: below it, less than an eighth of a 60 Hz period
+MIN_SIZE = 2e-3  # s: an eighth of a 60 Hz log period; a choice, no physical floor argued
 SHARE = 0.2  # the halves' delays may differ by 20 % of the whole run's
 
 
@@ -60,7 +61,7 @@ def check(evidence: Evidence, x: float) -> Definition:
                      "ms", "one delay", "fits_s")
 
 
-def regressor(run: Any) -> tuple[Array, str]:
+def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
     commanded = run.command[:, 2:] - run.command[:, :2]
     return np.vstack([np.zeros((1, 2)), np.diff(commanded, axis=0)]), "change of commanded Q (N)"
 

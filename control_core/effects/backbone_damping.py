@@ -13,17 +13,17 @@ import numpy as np
 
 from control_core.config import Field
 
-from .base import Array, Effect, Fit, Parameter
+from .base import Array, Effect, Fit, Parameter, Signals
 
 PHYSICS = (
     "A viscous damping D (N s/m) of the backbone's bending, in tendon space: the material's "
     "internal losses, a sheath or a fluid around the arm. It adds D dq to the left of the "
-    "equations of motion. The encoders, tensions and tracker are unchanged; the force "
-    "residual is about -D dq: zero at rest, proportional to the tendons' velocity and "
-    "against it.")
+    "equations of motion. The encoders, tensions and tracker are unchanged; the tendons "
+    "must pull D dq more to move the arm as it moves, so the force residual is about D dq: "
+    "zero at rest, proportional to the tendons' velocity and along it.")
 
 BOUNDS = (0.0, 50.0)  # N s/m
-MIN_SIZE = 0.5  # N s/m: the smallest damping the catalogue counts (docs/residual-analysis.md)
+MIN_SIZE = 0.5  # N s/m: a choice of the catalogue's, no physical floor argued
 
 
 def terms(effects: Any) -> dict[str, float]:
@@ -35,7 +35,7 @@ def fitted(effects: Any, x: float) -> dict[str, float]:
     return {"backbone_damping": effects.backbone_damping + x}
 
 
-def regressor(run: Any) -> tuple[Array, str]:
+def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
     return np.gradient(run.q, run.t, axis=0), "dq (m/s)"
 
 

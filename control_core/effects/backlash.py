@@ -12,7 +12,7 @@ from typing import Any
 
 from control_core.config import Field
 
-from .base import Array, Effect, Fit, Parameter
+from .base import Array, Effect, Fit, Parameter, Signals
 
 PHYSICS = (
     "A play of width b (m) in the drive of one tendon pair, taken up toward the tendon that "
@@ -23,7 +23,7 @@ PHYSICS = (
     "direction of motion (where ``encoder_play``'s do).")
 
 BOUNDS = (0.0, 2e-3)  # m
-MIN_SIZE = 2e-5  # m: 20 um, forty counts of the rig's 0.5 um encoder
+MIN_SIZE = 2e-5  # m: 20 um, forty counts of the rig's 0.5 um encoder; a choice of the catalogue's
 
 
 def terms(effects: Any) -> dict[str, float]:
@@ -34,7 +34,7 @@ def fitted(effects: Any, x: float, pair: int) -> dict[str, float]:
     return {"backlash": x, "backlash_pair": pair}
 
 
-def regressor(run: Any) -> tuple[Array, str]:
+def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
     return run.tensions[:, 2:] - run.tensions[:, :2], "Q = T_(i+2) - T_i (N)"
 
 

@@ -105,6 +105,17 @@ class Evidence:
     to_si: Callable[[float], float] = lambda x: x
 
 
+@dataclass(frozen=True)
+class Signals:
+    """What a regressor (``Effect.regressor``) may take beyond the run's own columns: signals of
+    the run under its declared model, computed by the residual report (``app.studies.residual``)
+    when asked. ``tip_gravity()``: -J_tip^T g (N/kg, (n, 2)) at the run's encoders;
+    ``declared_friction()``: the declared friction along the run (N, (n, 2))."""
+
+    tip_gravity: Callable[[], Array]
+    declared_friction: Callable[[], Array]
+
+
 class CorrectionTerm:
     """An effect's term in the correction layer (``control_core.corrections``), made from a
     model's effects when the model declares it. The layer calls, every cycle before the law:
@@ -131,10 +142,11 @@ class CorrectionTerm:
 
 @dataclass(frozen=True)
 class ArmTerms:
-    """The numbers the compiled arm and drive take from the effects (``Effect.terms``), summed
-    over the effects that are on (``control_core.effects.arm_terms``): the simulator's kernels
-    (``drivers.simulator.kernels``), the controllers' model (``control_core.dynamics``,
-    ``controllers``), the residual analysis's declared model and the correction layer.
+    """The numbers the arm and its drive take from the effects (``Effect.terms``), combined over
+    the effects that are on (``control_core.effects.arm_terms``): the simulator's (its compiled
+    integration and encoders, ``drivers.simulator.kernels``; its tension timing, in Python),
+    the controllers' model (``control_core.dynamics``, ``controllers``), the residual
+    analysis's declared model and the correction layer.
 
     ``tip_mass`` (kg): a point mass at the tip, with the end effector's in the gravity and
     inertia of Eq. (9); ``damping`` (N s/m): a viscous D dq in tendon space on the left of
@@ -160,9 +172,11 @@ class Effect:
     ``[effects.<name>]`` table sets it (else a test world's, set in code). ``combine``: how a
     plant file's values and a robot's declared ones make the simulated world's (``"add"``:
     they sum; ``"series"``: springs in series, 0 rigid; ``"one"``: either's, never both).
-    ``rank``: where the residual analysis's catalogue lists it (ascending, then by name; a
-    tie between two candidates' scores goes to the earlier). ``compiled``: the simulator's compiled step
-    (``drivers.simulator.kernels.plant_cycle``) models it; if not, ``refusal`` is why the
+    ``rank``: where the registry lists it (ascending, then by name): the residual
+    analysis's catalogue, where a tie between two candidates' scores goes to the earlier, and
+    the order of the parameters in ``ModelEffects``, ``EffectsSpec`` and a run's sidecar.
+    ``compiled``: the simulator's compiled step (``drivers.simulator.kernels.plant_cycle``)
+    models it; if not, ``refusal`` is why the
     simulator steps in Python while it is on."""
 
     name: str
@@ -197,12 +211,14 @@ class Effect:
     fit: Fit | None = None
     # the same effect fitted otherwise, given the log's period (s): another variable (the
     # friction's sigma beside its mu) or another channel (a delay below one period); the
-    # analysis keeps the best of ``fit`` and these
+    # analysis keeps the best of ``fit`` and these (their ``min_size`` and ``applies`` are
+    # ``fit``'s, which the analysis reads)
     variants: Callable[[float], tuple[Fit, ...]] | None = None
     check: Callable[[Evidence, Any], Definition] | None = None  # its defining property
     correction: Callable[[Any], CorrectionTerm] | None = None
-    # the residual report: what to plot the declared model's residual against, (n, 2) + label
-    regressor: Callable[[Any], tuple[Array, str]] | None = None
+    # the residual report: what to plot the declared model's residual against, (n, 2) + label,
+    # from the run and what the report computes with its model (``Signals``)
+    regressor: Callable[[Any, "Signals"], tuple[Array, str]] | None = None
 
     def on(self, effects: Any) -> bool:
         """Whether ``effects`` (a ModelEffects or EffectsSpec) has this effect."""

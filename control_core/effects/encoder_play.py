@@ -15,7 +15,7 @@ import numpy as np
 
 from control_core.config import Field
 
-from .base import Array, CorrectionTerm, Effect, Fit, Parameter, Shaft
+from .base import Array, CorrectionTerm, Effect, Fit, Parameter, Shaft, Signals
 from .play import MotionSide, motion_direction, play
 
 PHYSICS = (
@@ -85,7 +85,7 @@ def fitted(effects: Any, x: float, pair: int) -> dict[str, float]:
     return {"encoder_play": x, "encoder_play_pair": pair}
 
 
-def regressor(run: Any) -> tuple[Array, str]:
+def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
     return (np.gradient(run.q, run.t, axis=0),
             "dq (m/s): the play's side follows the direction of motion")
 

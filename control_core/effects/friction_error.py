@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .base import Array, Definition, Effect, Evidence, Fit
+from .base import Array, Definition, Effect, Evidence, Fit, Signals
 
 PHYSICS = (
     "The tendons' friction differs from the declared Dahl/capstan law f_c = T_pull (1 - "
@@ -24,7 +24,7 @@ PHYSICS = (
     "law's level does. A friction whose level grows otherwise with the load is another law, "
     "which the check below tells apart.")
 
-MIN_SIZE = 0.1  # 10 % of mu, 26 % of sigma (log10 of its scale)
+MIN_SIZE = 0.1  # 10 % of mu; of sigma's log10 scale, +26 % or -21 % (a choice of the catalogue's)
 SHARE = 0.25  # the two tension halves' scales may differ by 25 % of the whole run's
 
 
@@ -48,8 +48,8 @@ def sigma_scale(period: float) -> tuple[Fit, ...]:
 def check(evidence: Evidence, x: float) -> Definition:
     """The declared law's shape: the scale fitted on the rows below and above the median
     pulling tension; the capstan law's level grows with the tension, so a right shape gives the
-    same scale on both. It fails where they differ by more than ``max(0.1, SHARE)`` of the
-    whole run's scale: then the friction *law* differs (a larger scale at low tension: a level
+    same scale on both. It fails where they differ by more than ``max(0.1, SHARE x`` the whole
+    run's scale``)``: then the friction *law* differs (a larger scale at low tension: a level
     that grows less with the load than the capstan law's, e.g. one that does not depend on
     it)."""
     runs, scale = evidence.runs, evidence.to_si
@@ -74,11 +74,8 @@ def check(evidence: Evidence, x: float) -> Definition:
                       f"the friction law differs from the declared one: {how}; {said}", parts)
 
 
-def regressor(run: Any) -> tuple[Array, str]:
-    from control_core.residuals.model_residuals import declared_friction
-
-    return (declared_friction(run.robot, run.q, run.tensions, t=run.t, dq=run.dq),
-            "declared friction f (N)")
+def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
+    return signals.declared_friction(), "declared friction f (N)"
 
 
 EFFECT = Effect(

@@ -9,17 +9,17 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import Array, Effect, Fit
+from .base import Array, Effect, Fit, Signals
 
 PHYSICS = (
     "The backbone's bending stiffness E I is s times the declared one: a Young's modulus "
     "other than the datasheet's, a backbone of another diameter, a sheath that stiffens it. "
     "The elastic generalized force E I q / (L R^2) of Eq. (8) is then s times the model's; "
-    "the encoders and the tracker are unchanged. The force residual is about (1 - s) times the "
-    "elastic force: proportional to the bending q, at rest as in motion.")
+    "the encoders and the tracker are unchanged. The force residual is about (s - 1) times the "
+    "model's elastic force: proportional to the bending q, at rest as in motion.")
 
 BOUNDS = (0.5, 2.0)  # of s
-MIN_SIZE = 0.02  # 2 % of E I: the smallest error the catalogue counts (docs/residual-analysis.md)
+MIN_SIZE = 0.02  # 2 % of E I: a choice of the catalogue's, no physical floor argued
 
 
 def build(robot: Any, x: float) -> Any:
@@ -27,7 +27,7 @@ def build(robot: Any, x: float) -> Any:
     return robot.replace(E=robot.E * x)
 
 
-def regressor(run: Any) -> tuple[Array, str]:
+def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
     return run.q * run.robot.bending_stiffness / run.robot.R ** 2, "E I q / (L R^2) (N)"
 
 

@@ -13,7 +13,7 @@ from typing import Any
 
 from control_core.config import Field, positive
 
-from .base import Array, Effect, Fit, Parameter
+from .base import Array, Effect, Fit, Parameter, Signals
 
 PHYSICS = (
     "Each tendon stretches T / k under its tension T between its motor and the arm (k, N/m: "
@@ -23,7 +23,8 @@ PHYSICS = (
     "kinematic residual follows the generalized force Q, not the motion.")
 
 BOUNDS = (0.0, 1e-3)  # m/N, of 1/k: k >= 1000 N/m
-# k <= 200 000 N/m: a stretch of 25 um or more at Q = 10 N (fifty counts of a 0.5 um encoder)
+# k <= 200 000 N/m: a stretch of 25 um or more at Q = 10 N; a choice of the catalogue's (the
+# kinematic channel's floor is the tracker's noise, 0.15 mm a sample, averaged over the run)
 MIN_SIZE = 1.0 / 2e5
 
 
@@ -40,7 +41,7 @@ def stiffness(x: float) -> float:
     return 1.0 / x if x > 0 else math.inf
 
 
-def regressor(run: Any) -> tuple[Array, str]:
+def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
     return run.tensions[:, 2:] - run.tensions[:, :2], "Q = T_(i+2) - T_i (N)"
 
 

@@ -16,7 +16,8 @@ from scipy import stats
 
 from control_core.config import Field
 
-from .base import Array, CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter
+from .base import (Array, CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter,
+                   Signals)
 
 PHYSICS = (
     "The arm's tip sits a constant vector d (base frame, m) from the end of the "
@@ -142,7 +143,7 @@ class ArcFrame(CorrectionTerm):
         return tip, p - self.d
 
 
-def regressor(run: Any) -> tuple[Array, str]:
+def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
     """The bend direction: a constant offset is flat against it in both components."""
     phi = np.arctan2(-run.q[:, 1], -run.q[:, 0])
     return np.column_stack([phi, phi]), "bend direction phi = atan2(-q2, -q1) (rad)"

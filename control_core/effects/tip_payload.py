@@ -10,11 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from control_core.config import Field
 
-from .base import Array, Definition, Effect, Evidence, Fit, Parameter
+from .base import Array, Definition, Effect, Evidence, Fit, Parameter, Signals
 from .checks import halves, one_value
 
 PHYSICS = (
@@ -22,11 +20,11 @@ PHYSICS = (
     "clamp, a weight hung there. It adds m times gravity at the tip to the generalized "
     "forces, and its inertia to the tip's. The encoders, the tensions and the tracker are "
     "unchanged; the tendons must hold the arm against the heavier tip, so the force residual "
-    "is about -m J_tip^T g: it follows the bend direction against gravity and does not depend "
-    "on how fast the arm moves.")
+    "is about -m J_tip^T g (its inertia's part is small at the arm's accelerations): it "
+    "follows the bend direction against gravity, at rest as in motion.")
 
 BOUNDS = (0.0, 0.3)  # kg
-MIN_SIZE = 2e-3  # kg: the smallest payload the catalogue counts (docs/residual-analysis.md)
+MIN_SIZE = 2e-3  # kg: a choice of the catalogue's, no physical floor argued
 SHARE = 0.2  # the halves' masses may differ by 20 % of the whole run's
 
 
@@ -49,12 +47,8 @@ def check(evidence: Evidence, x: float) -> Definition:
                      "one mass", "fits_kg", ": a load that changed during the run?")
 
 
-def regressor(run: Any) -> tuple[Array, str]:
-    from control_core.kinematics import point_jacobian, tip_point
-
-    gravity = np.array([-point_jacobian(run.robot, tip_point(run.robot), qk).T
-                        @ run.robot.gravity for qk in run.q])
-    return gravity, "-J_tip^T g (N/kg)"
+def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
+    return signals.tip_gravity(), "-J_tip^T g (N/kg)"
 
 
 EFFECT = Effect(

@@ -13,7 +13,7 @@ import numpy as np
 
 from control_core.config import Field
 
-from .base import Array, Effect, Fit, Parameter
+from .base import Array, Effect, Fit, Parameter, Signals
 
 PHYSICS = (
     "The tracker reports the tip as it was a fixed time l (s) earlier: the camera's exposure, "
@@ -35,7 +35,7 @@ def fitted(effects: Any, x: float) -> dict[str, float]:
     return {"tracker_latency": x}
 
 
-def regressor(run: Any) -> tuple[Array, str]:
+def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
     return np.gradient(run.tip, run.t, axis=0), "tip velocity (m/s)"
 
 

@@ -44,6 +44,7 @@ class RunData:
     memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
 
+TIP_MASS = EFFECTS["tip_payload"].fit  # a declared load is a point mass at the tip
 # the smallest parameter worth a model term, per effect (in the fitted variable x)
 MIN_SIZE = {name: effect.fit.min_size for name, effect in EFFECTS.items() if effect.fit}
 
@@ -185,9 +186,6 @@ def _with_loads(robot: Robot, run: RunData, channel: str, window_s: float) -> Ar
             straddles = (run.t >= start - period) & (run.t < start + FREE_WINDOW_S)
         out[straddles] = np.nan
     return out
-
-
-TIP_MASS = EFFECTS["tip_payload"].fit  # a declared load: a point mass at the tip
 
 
 def _residual_of(robot: Robot, run: RunData, channel: str, window_s: float) -> Array:

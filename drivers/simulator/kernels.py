@@ -56,26 +56,27 @@ def load_start_step(t: float, start: float, h: float, substeps: int, has_load: b
 
 
 @njit(cache=True)
-def read_encoders(q: np.ndarray, applied: np.ndarray, compliance: float, backlash: float,
-                  pair: int, backlash_sign: np.ndarray, resolution: float,
+def read_encoders(q: np.ndarray, applied: np.ndarray, stiffness: float, play: float,
+                  pair: int, play_side: np.ndarray, resolution: float,
                   out: np.ndarray) -> None:
     """Encoder readings of the tendon lengths in the rows of ``q`` (k, 2), into ``out`` (k, 2).
 
-    The encoder sits on the motor side of the drive: a series compliance k (N/m per tendon, so
-    2k per pair) reads Q_i / 2k more, a backlash b reads b/2 toward the side that last pulled
-    (``backlash_sign`` keeps that side, updated here; ``pair`` is 0-based), then the reading is
-    quantised to ``resolution`` (0: exact). ``applied`` are the tensions acting now.
+    The encoder sits on the motor side of the drive (``ArmTerms``): a series stiffness k (N/m
+    per tendon, so 2k per pair; 0 rigid) reads Q_i / 2k more, a play b reads b/2 toward the side
+    that last pulled (``play_side`` keeps that side, updated here; ``pair`` is 0-based), then
+    the reading is quantised to ``resolution`` (0: exact). ``applied`` are the tensions acting
+    now.
     """
     g0, g1 = applied[2] - applied[0], applied[3] - applied[1]  # Q_i = T_{i+2} - T_i
-    if backlash > 0.0:  # the play is taken up on the pulling side
-        backlash_sign[pair] = pulled_side(backlash_sign[pair], g0 if pair == 0 else g1)
+    if play > 0.0:  # the play is taken up on the pulling side
+        play_side[pair] = pulled_side(play_side[pair], g0 if pair == 0 else g1)
     for row in range(q.shape[0]):
         for i in range(2):
             value = q[row, i]
-            if compliance > 0.0:
-                value += (g0 if i == 0 else g1) / (2.0 * compliance)
-            if backlash > 0.0 and i == pair:
-                value += 0.5 * backlash * backlash_sign[pair]
+            if stiffness > 0.0:
+                value += (g0 if i == 0 else g1) / (2.0 * stiffness)
+            if play > 0.0 and i == pair:
+                value += 0.5 * play * play_side[pair]
             out[row, i] = quantised(value, resolution)
 
 
@@ -88,7 +89,7 @@ FRAME_SIZE = 14
 @njit(cache=True)
 def plant_cycle(command: np.ndarray, dt: float, clock: np.ndarray, counters: np.ndarray,
                 physics: tuple, substeps: int, load_start: float, has_load: bool, sensors: tuple,
-                state: np.ndarray, applied: np.ndarray, backlash_sign: np.ndarray,
+                state: np.ndarray, applied: np.ndarray, play_side: np.ndarray,
                 q_trace: np.ndarray, q_history: np.ndarray, tip_trace: np.ndarray,
                 table: np.ndarray, rows: np.ndarray, readings: np.ndarray, z: np.ndarray,
                 frame: np.ndarray) -> tuple[int, bool]:
@@ -97,8 +98,8 @@ def plant_cycle(command: np.ndarray, dt: float, clock: np.ndarray, counters: np.
     over the cycle, the load switched on where it starts, then the sensors.
 
     clock = [t, next tracker sample] and counters = [slack count, draws taken] are advanced;
-    sensors = (compliance, backlash, backlash pair (0-based), encoder resolution, velocity
-    window in steps, tension noise, tracker noise, tracker rate); ``z`` holds this frame's
+    sensors = (the drive's stiffness, its play, the play's pair (0-based), encoder resolution,
+    velocity window in steps, tension noise, tracker noise, tracker rate); ``z`` holds this frame's
     standard normal draws in the simulator's order (the four cells if the tensions are noisy,
     then the tracker's x and y if it samples with noise). ``frame`` (14,) is filled with the
     next frame (``FRAME_*`` slices): q, dq, the four tensions, the tip (NaN without a sample),
@@ -106,7 +107,7 @@ def plant_cycle(command: np.ndarray, dt: float, clock: np.ndarray, counters: np.
     Returns (the integration step that failed, counted from the cycle's start, or -1; whether
     the tracker sampled).
     """
-    (compliance, backlash, pair, resolution, window_steps, tension_noise, tracker_noise,
+    (stiffness, play, pair, resolution, window_steps, tension_noise, tracker_noise,
      tracker_rate) = sensors
     h = physics[0]
     for i in range(4):
@@ -129,14 +130,14 @@ def plant_cycle(command: np.ndarray, dt: float, clock: np.ndarray, counters: np.
     if window_steps:  # the reading window_steps integration steps ago
         remember_steps(q_history, q_trace)
         rows[0], rows[1] = state[:2], q_history[0]
-        read_encoders(rows, applied, compliance, backlash, pair, backlash_sign, resolution,
+        read_encoders(rows, applied, stiffness, play, pair, play_side, resolution,
                       readings)
         for i in range(2):
             frame[i] = readings[0, i]
             frame[2 + i] = (readings[0, i] - readings[1, i]) / (window_steps * h)
     else:
         rows[0] = state[:2]
-        read_encoders(rows[:1], applied, compliance, backlash, pair, backlash_sign, resolution,
+        read_encoders(rows[:1], applied, stiffness, play, pair, play_side, resolution,
                       readings[:1])
         for i in range(2):
             frame[i], frame[2 + i] = readings[0, i], state[2 + i]

@@ -7,8 +7,8 @@ integrated over dt in fixed steps of at most 1 ms; then the sensors are read: qu
 estimate, the tension sensors, and a tracker sample when its clock ticked (noise, latency).
 
 Where no effect that is on refuses it (``Effect.compiled``: an actuation delay, a tracker
-latency, an encoder play), a step is one compiled call (``kernels.plant_cycle``, which the compiled closed loop calls too): at 1 kHz the Python
-steps cost more than the integration.
+latency, an encoder play), a step is one compiled call (``kernels.plant_cycle``, which the
+compiled closed loop calls too): at 1 kHz the Python steps cost more than the integration.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 
 from control_core import Robot
 from control_core.robot import ModelEffects
-from control_core.effects import EFFECTS, Effect, arm_terms, tracker_delay
+from control_core.effects import EFFECTS, Effect, arm_terms, series, tracker_delay
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
@@ -40,11 +40,6 @@ def combine_effects(plant: EffectsSpec, declared: ModelEffects) -> EffectsSpec:
                           for k, v in _combined(effect, plant, declared).items()})
 
 
-def _series(a: float, b: float) -> float:
-    """Two springs in series; 0 means rigid."""
-    return a * b / (a + b) if a and b else (a or b)
-
-
 def _combined(effect: Effect, plant: EffectsSpec, declared: ModelEffects) -> dict[str, float]:
     """A registered effect's parameters in a world with ``plant``'s and ``declared``'s."""
     if not effect.declared:
@@ -54,7 +49,7 @@ def _combined(effect: Effect, plant: EffectsSpec, declared: ModelEffects) -> dic
             raise ValueError(f"{effect.name} is both declared by the robot and set in the plant "
                              "file")
         return effect.values(plant if effect.on(plant) else declared)
-    join = _series if effect.combine == "series" else operator.add
+    join = series if effect.combine == "series" else operator.add
     return {p.name: join(getattr(plant, p.name), getattr(declared, p.name))
             for p in effect.parameters}
 
