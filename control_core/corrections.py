@@ -74,9 +74,9 @@ class CorrectedController(Controller):
 
     def __init__(self, inner: Controller, robot: Robot) -> None:
         self.inner, self.robot, self.drive = inner, robot, robot.terms
-        self.terms = corrections(robot.effects)
+        self.correction_terms = corrections(robot.effects)
         self.latency = tracker_delay(robot.effects)
-        self.frame_terms = [term for term in self.terms if term.moves_frame]
+        self.frame_terms = [term for term in self.correction_terms if term.moves_frame]
         self.name = f"{inner.name}+corrections"
         self.reset()
 
@@ -88,7 +88,7 @@ class CorrectedController(Controller):
         self.backlash_side = 1.0
         self.q_history: deque[tuple[float, np.ndarray]] = deque()
         self.f_hat = np.zeros(2)
-        for term in self.terms:
+        for term in self.correction_terms:
             term.reset()
 
     # -- what acts, and what the encoders and tracker really saw -----------------------------
@@ -105,7 +105,7 @@ class CorrectedController(Controller):
     def _encoders(self, q: np.ndarray) -> np.ndarray:
         drive = self.drive
         out = np.array(q, dtype=float)
-        for term in self.terms:
+        for term in self.correction_terms:
             out = term.encoders(out)
         if drive.stiffness or drive.play:
             acting = self._acting(self.t)

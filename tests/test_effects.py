@@ -175,7 +175,7 @@ def test_a_model_declaring_it_is_corrected(name):
     model = robot.replace(effects=ModelEffects(**_on(name)))
     assert needs_correction_layer(model.effects) and not needs_correction_layer(robot.effects)
     controller = make_controller("AFSMC", model, load_controller("experiment"))
-    assert isinstance(controller, CorrectedController) and len(controller.terms) == 1
+    assert isinstance(controller, CorrectedController) and len(controller.correction_terms) == 1
 
 
 def test_an_effect_module_imports_nothing_that_imports_the_registry():

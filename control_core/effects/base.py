@@ -56,7 +56,7 @@ class Fit:
     parameter: str
     channel: Literal["kinematic", "force", "actuation"]
     bounds: tuple[float, float]
-    values: Callable[[Any, Any], dict[str, float]]
+    values: Callable[[Any, Any], dict[str, float]] | None  # None where ``build`` is given
     min_size: float
     to_si: Callable[[float], float] = lambda x: x
     size: Callable[[Any], float] = lambda x: x

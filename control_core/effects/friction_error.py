@@ -40,7 +40,7 @@ def declares_friction(robot: Any) -> bool:
 
 def sigma_scale(period: float) -> tuple[Fit, ...]:
     """The presliding stiffness's scale, fitted as log10 of it (0.1 .. 10)."""
-    return (Fit("sigma_scale", "force", (-1.0, 1.0), lambda effects, x: {}, MIN_SIZE,
+    return (Fit("sigma_scale", "force", (-1.0, 1.0), None, MIN_SIZE,
                 build=lambda r, x: _scaled(r, sigma=10.0 ** x), to_si=lambda x: 10.0 ** x,
                 size=abs, pin_low=True, applies=declares_friction),)
 
@@ -81,7 +81,7 @@ def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
 EFFECT = Effect(
     name="friction_error", physics=PHYSICS, rank=200, parameters=(), declared=False,
     plant_file=False,
-    fit=Fit("mu_scale", "force", (0.0, 5.0), lambda effects, x: {}, MIN_SIZE,
+    fit=Fit("mu_scale", "force", (0.0, 5.0), None, MIN_SIZE,
             build=lambda r, x: _scaled(r, mu=x), size=lambda x: abs(x - 1.0),
             applies=declares_friction),
     variants=sigma_scale, check=check, regressor=regressor)

@@ -34,6 +34,6 @@ def regressor(run: Any, signals: Signals) -> tuple[Array, str]:
 EFFECT = Effect(
     name="stiffness_error", physics=PHYSICS, rank=60, parameters=(), declared=False,
     plant_file=False,
-    fit=Fit("EI_scale", "force", BOUNDS, lambda effects, x: {}, MIN_SIZE, build=build,
+    fit=Fit("EI_scale", "force", BOUNDS, None, MIN_SIZE, build=build,
             size=lambda x: abs(x - 1.0), pin_low=True),
     regressor=regressor)
