@@ -5,8 +5,10 @@ Prints the median and p99 of:
   of Eq. 21, the allocation of Eq. 12), i.e. the inner loop of Fig. 4b;
 - the full cycle, adding the outer loop (Eq. 10 and the IK of p_r) in front;
 - model_terms alone;
-- the live core's handling of a Start (trajectory, its checks over one cycle at 1 mm spacing, a
-  fresh controller), which runs between two cycles of the loop: as a share of a 60 Hz period.
+- the live core's preparation of a Start (trajectory, its checks over one cycle at 1 mm
+  spacing, a fresh controller), which its own thread does while the loop runs
+  (``core_process._StartPreparer``) and the loop takes up at a cycle's start: as a share of a
+  60 Hz period, the CPU it takes beside the loop.
 Target: AFSMC step median under 100 us, so the core could run at 1 kHz; a Start well inside
 one period (a real rig's watchdog sees a longer gap as a stalled loop).
 
