@@ -130,9 +130,9 @@ def reported(candidate: Candidate, x: Array | float, robot: Robot,
     names = candidate.components or (candidate.parameter,)
     values = np.atleast_1d(np.asarray(x, dtype=float))
     parameters = {name: candidate.to_si(float(v)) for name, v in zip(names, values)}
-    pair = f"{candidate.effect}_pair"
-    if hasattr(robot.effects, pair):  # (backlash, encoder_play)
-        parameters["pair"] = float(getattr(candidate.build(robot, x).effects, pair))
+    if paired(candidate.effect):  # a play of one pair: its setting (``Parameter.size`` False)
+        setting = next(p.name for p in EFFECTS[candidate.effect].parameters if not p.size)
+        parameters["pair"] = float(getattr(candidate.build(robot, x).effects, setting))
     if low is None:
         return parameters, {}
     lows, highs = np.atleast_1d(low), np.atleast_1d(high)
