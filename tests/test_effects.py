@@ -233,6 +233,20 @@ def test_two_effects_with_a_play_in_one_drive_are_refused(monkeypatch):
     assert arm_terms(world).play == 3e-4
 
 
+def test_a_term_the_arm_does_not_take_is_refused_by_name(monkeypatch):
+    import types
+
+    from control_core import effects as registry
+    from control_core.config import Field
+    from control_core.effects import Effect, Parameter, arm_terms
+
+    odd = Effect(name="odd", physics="", terms=lambda e: {"viscosity": e.odd},
+                 parameters=(Parameter("odd", "value", Field("damping")),))
+    monkeypatch.setitem(registry.EFFECTS, "odd", odd)
+    with pytest.raises(ValueError, match="odd's terms give 'viscosity', which the arm"):
+        arm_terms(types.SimpleNamespace(odd=1.0))
+
+
 @pytest.mark.parametrize("name", [n for n in NAMES if EFFECTS[n].fit is not None])
 def test_the_report_plots_it_against_a_regressor_of_the_run(name, tmp_path):
     """Every catalogue effect has a regressor, given the signals the report computes with the

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
-from dataclasses import field as _field
+from dataclasses import field as _field, fields
 from typing import Any
 
 from .base import (ArmTerms, CorrectionTerm, Definition, Effect, Evidence, Fit, Parameter,
@@ -69,6 +69,7 @@ def series(a: float, b: float) -> float:
     return a * b / (a + b) if a and b else (a or b)
 
 
+_TERM_NAMES = tuple(f.name for f in fields(ArmTerms))
 _SERIES = ("stiffness",)  # springs in series (0: rigid); the masses, dampings, delays add
 _ONE = ("play", "play_pair")  # a drive has one play
 
@@ -82,6 +83,9 @@ def arm_terms(effects: Any) -> ArmTerms:
         if effect.terms is None or not effect.on(effects):
             continue
         for name, value in effect.terms(effects).items():
+            if name not in _TERM_NAMES:
+                raise ValueError(f"{effect.name}'s terms give {name[:40]!r}, which the arm and "
+                                 f"its drive do not take (ArmTerms: {', '.join(_TERM_NAMES)})")
             if name not in total:
                 total[name], owner[name] = value, effect.name
             elif name in _ONE:
