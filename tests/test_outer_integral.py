@@ -114,7 +114,10 @@ def test_the_gain_separates_from_the_slower_inner_pole(name, rate):
     omega = inner_loop_rate(robot, params)
     assert omega == min(gamma, reaching)
     assert (1.0 + kp) / ki == pytest.approx(sep / omega)  # the time constant: sep / omega
-    assert delay_margin(kp, ki, omega, 1.0 / rate, most=2000) * (1.0 / rate) >= 0.5
+    # a margin of 0.5 s or more: stable at every extra delay up to that many cycles (the
+    # search stops there; past it, the long arm at 30 Hz would go on to 274 cycles)
+    cycles = math.ceil(0.5 * rate)
+    assert delay_margin(kp, ki, omega, 1.0 / rate, most=cycles) == cycles
     assert make_controller("AFSMC-RA", robot, params).outer_loop.ki == ki
 
 
