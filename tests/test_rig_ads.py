@@ -1,13 +1,17 @@
 """The rig's ADS transport against pyads' own ADS test server on loopback, alone and behind the
 control-core process (``tdcr core --rig``). The server listens on 127.0.0.1 at ADS's fixed TCP
-port 48898; the test is skipped if that port is taken. Every process is stopped by its PID."""
+port 48898 (one test at a time on this machine: the others wait for it); the test is skipped
+if that port is taken by something else. Every process is stopped by its PID."""
 
+import fcntl
 import signal
 import socket
 import struct
 import subprocess
 import sys
+import tempfile
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -101,7 +105,17 @@ def _listening() -> bool:
 
 
 @pytest.fixture
-def plc():
+def ads_port():
+    """ADS's fixed port for this test alone: a test that needs it on another xdist worker, or
+    in another run of the suite on this machine, waits until this one is done (an exclusive
+    lock on a file named after the port) instead of finding it taken and being skipped."""
+    with open(Path(tempfile.gettempdir()) / f"tdcr-tests-ads-{ADS_TCP_PORT}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        yield ADS_TCP_PORT
+
+
+@pytest.fixture
+def plc(ads_port):
     with socket.socket() as probe:
         try:
             probe.bind(("127.0.0.1", ADS_TCP_PORT))
@@ -226,7 +240,7 @@ def test_a_missing_or_misshapen_symbol_is_named_at_connect(plc, tmp_path, old, n
 # -- the soft PLC: the whole chain over ADS ---------------------------------------------------
 
 @pytest.fixture
-def soft_plc(tmp_path):
+def soft_plc(ads_port, tmp_path):
     """``tdcr soft-plc`` (the ideal plant behind the bundled soft-plc rig), stopped by PID."""
     with socket.socket() as probe:
         try:
