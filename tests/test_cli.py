@@ -69,9 +69,9 @@ def test_a_port_out_of_range_is_refused_by_the_parser(capsys, port):
 
 
 def test_rerun_into_a_missing_folder_says_so(capsys, tmp_path):
-    from app.studies.experiments import run_experiment
-    folder = run_experiment("appendix-b", tmp_path, progress=False, cycles=1)
-    run = next((folder / "runs").glob("*.csv"))
+    from residual_runs import recorded_run
+
+    run = recorded_run(tmp_path / "runs", "circle", seed=0).path  # a tdcr-run/1 log, as written
     assert main(["rerun", str(run), "--out", str(tmp_path / "nodir" / "x.rrd")]) == 2
     assert "nodir: no such folder" in capsys.readouterr().err
     assert main(["rerun", str(run), "--out", str(tmp_path / "x.txt")]) == 2
