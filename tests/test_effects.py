@@ -156,6 +156,9 @@ def test_its_fit_is_a_candidate_of_the_catalogue_and_builds_the_model(name):
     effect = EFFECTS[name]
     assert name in {c.effect for c in _catalogue(1)} and MIN_SIZE[name] == effect.fit.min_size
     candidate = registered(effect)
+    assert candidate.min_size == effect.fit.min_size
+    for fit in effect.variants(1 / 60) if effect.variants else ():  # each its own size
+        assert registered(effect, 1, fit).min_size == fit.min_size
     robot = load_robot("experiment")
     lo, hi = effect.fit.bounds
     x = np.full(max(len(effect.fit.components), 1), lo + 0.75 * (hi - lo))

@@ -211,8 +211,8 @@ class Effect:
     fit: Fit | None = None
     # the same effect fitted otherwise, given the log's period (s): another variable (the
     # friction's sigma beside its mu) or another channel (a delay below one period); the
-    # analysis keeps the best of ``fit`` and these (their ``min_size`` and ``applies`` are
-    # ``fit``'s, which the analysis reads)
+    # analysis keeps the best of ``fit`` and these (each with its own ``min_size``; whether
+    # the effect applies at all is ``fit``'s ``applies``)
     variants: Callable[[float], tuple[Fit, ...]] | None = None
     check: Callable[[Evidence, Any], Definition] | None = None  # its defining property
     correction: Callable[[Any], CorrectionTerm] | None = None

@@ -58,7 +58,7 @@ import numpy as np
 
 from control_core.robot import Robot
 
-from .candidates import (EFFECT_IDS, MIN_SIZE, Candidate, CandidateResult, RunData, _blocks,
+from .candidates import (EFFECT_IDS, Candidate, CandidateResult, RunData, _blocks,
                          _catalogue, _channel_loss, _delay_interval, _delay_step, _fit,
                          _squared, channel_residual, diebold_mariano, pinned_at_bound, reported,
                          variants)
@@ -109,7 +109,7 @@ def evaluate_candidate(candidate: Candidate, runs: Sequence[RunData], *, folds: 
     size = candidate.size(x_all)
     pinned = pinned_at_bound(candidate, x_all)
     return CandidateResult(effect=candidate.effect, channel=candidate.channel,
-                           large_enough=size >= MIN_SIZE[candidate.effect], pinned=pinned,
+                           large_enough=size >= candidate.min_size, pinned=pinned,
                            parameters=parameters, interval=interval,
                            score=float(1.0 - mse_after / mse_before) if mse_before > 0 else 0.0,
                            p_value=p_value, dm_statistic=statistic, held_out_after=after,

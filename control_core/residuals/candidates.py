@@ -65,6 +65,7 @@ class Candidate:
     # the least-squares x in closed form, (runs, masks) -> x, where the channel is linear in x
     solve: Callable[[Sequence["RunData"], Sequence[Array]], Array] | None = None
     applies: Callable[[Robot], bool] = lambda robot: True  # a model has what it changes
+    min_size: float = 0.0  # the smallest size(x) worth a model term
 
 
 def _with_effects(robot: Robot, **values: float) -> Robot:
@@ -107,7 +108,8 @@ def registered(effect: Effect, pair: int = 1, fit: Fit | None = None) -> Candida
 
     return Candidate(effect.name, fit.parameter, fit.channel, fit.bounds, build,
                      to_si=fit.to_si, size=fit.size, pin_low=fit.pin_low, pin_high=fit.pin_high,
-                     components=fit.components, solve=solve, applies=fit.applies)
+                     components=fit.components, solve=solve, applies=fit.applies,
+                     min_size=fit.min_size)
 
 
 def effect_candidate(name: str, pair: int = 1) -> Candidate:

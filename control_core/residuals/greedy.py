@@ -23,7 +23,7 @@ import numpy as np
 
 from control_core.robot import Robot
 
-from .attribution import (MIN_SIZE, PAYOFF_CHANNELS, Attribution, Candidate, RunData, _blocks,
+from .attribution import (PAYOFF_CHANNELS, Attribution, Candidate, RunData, _blocks,
                           _catalogue, _fit, _squared, channel_residual, diebold_mariano,
                           effect_candidate, force_skill, made_worse, paired, pinned_at_bound,
                           reported, variants, worsened)
@@ -257,7 +257,7 @@ def greedy_search(runs: Sequence[RunData], first: Attribution, *, alpha: float =
                  window_s)
         pinned = pinned_at_bound(candidate, x)
         qualifies = (p_value < alpha / len(asked) and score >= min_score and not pinned
-                     and candidate.size(x) >= MIN_SIZE[candidate.effect])
+                     and candidate.size(x) >= candidate.min_size)
         if not qualifies:
             stopped = (f"the best further candidate, {candidate.effect}, does not qualify "
                        f"(held-out cut {score:.0%}, p = {p_value:.2g})")
