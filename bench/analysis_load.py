@@ -22,14 +22,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from processes import start_core, stop  # noqa: E402
+from processes import cpu_hogs, start_core, stop  # noqa: E402
 from test_faults import Operator  # noqa: E402
 
 from app.console.analysis import NICE, AnalysisJob  # noqa: E402
 from app.wire.messages import Mode, Start  # noqa: E402
-
-HOG = "while True: pass"
-
 
 def missed_over(operator: Operator, seconds: float | None, busy=None) -> tuple[int, float]:
     """Periods the core missed while ``busy()`` is true (or for ``seconds``), and the time."""
@@ -47,7 +44,12 @@ def main() -> None:
                         f"{NICE})")
     args = parser.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="tdcr-analysis-load-"))
-    hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(args.hogs)]
+    with cpu_hogs(args.hogs):
+        measure(args, folder)
+
+
+def measure(args: argparse.Namespace, folder: Path) -> None:
+    """A run recorded and analysed beside the core, its missed periods counted."""
     process, endpoint = start_core(folder, "--plant", "rig", "--rate", repr(args.rate),
                                    stdout=subprocess.DEVNULL)
     operator = None
@@ -72,9 +74,6 @@ def main() -> None:
         if operator is not None:
             operator.close()
         stop(process)
-        for hog in hogs:
-            hog.kill()
-            hog.wait()
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import os
 import pty
-import subprocess
 import sys
 import tempfile
 import threading
@@ -30,12 +29,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from processes import start_core, stop  # noqa: E402
+from processes import cpu_hogs, start_core, stop  # noqa: E402
 from test_faults import Operator  # noqa: E402
 
 from app.wire.messages import Mode, Reset, TakeControl  # noqa: E402
 
-HOG = "while True: pass"
 SCENARIOS = ("quiet", "paused", "flood", "paused+flood")
 
 
@@ -80,18 +78,13 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--flood", type=int, default=10_000)
     args = parser.parse_args()
-    hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(args.hogs)]
-    try:
+    with cpu_hogs(args.hogs):
         print(f"{args.hogs} CPU hogs; E-stop publish -> first RELAXED state, ms")
         for name in SCENARIOS:
             ms = sorted(1e3 * x for x in one_scenario(name, args.repeats, args.flood))
             print(f"{name:<13} p50 {ms[len(ms) // 2]:7.1f}  max {ms[-1]:7.1f}  all "
                   f"{', '.join(f'{x:.1f}' for x in ms)}  (load {os.getloadavg()[0]:.1f})",
                   flush=True)
-    finally:
-        for hog in hogs:
-            hog.kill()
-            hog.wait()
 
 
 if __name__ == "__main__":

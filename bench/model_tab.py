@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import subprocess
 import sys
 import tempfile
 import time
@@ -23,11 +22,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from app.console.analysis import NICE  # noqa: E402
-from processes import stop_with_children  # noqa: E402
+from processes import cpu_hogs, stop_with_children  # noqa: E402
 from test_model_panel_browser import (NET, operator_page, start_console,  # noqa: E402
                                       start_on_the_model_tab)
-
-HOG = "while True: pass"
 
 
 def main() -> None:
@@ -36,7 +33,12 @@ def main() -> None:
     parser.add_argument("--period", type=float, default=8.0)
     args = parser.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="tdcr-model-tab-"))
-    hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(args.hogs)]
+    with cpu_hogs(args.hogs):
+        measure(args, folder)
+
+
+def measure(args: argparse.Namespace, folder: Path) -> None:
+    """The Model tab on a MuJoCo run, timed as an operator sees it."""
     process, url, runs = start_console(folder, "mujoco")
     try:
         with operator_page(url) as page:
@@ -57,9 +59,6 @@ def main() -> None:
               f"{os.getloadavg()[0]:.1f}")
     finally:
         stop_with_children(process)
-        for hog in hogs:
-            hog.kill()
-            hog.wait()
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """Loopback ports and the processes the tests start (always stopped by PID)."""
 
+import contextlib
 import os
 import signal
 import socket
@@ -42,6 +43,19 @@ def stop_with_children(process: subprocess.Popen) -> None:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:  # it ended with its console
             pass
+
+
+@contextlib.contextmanager
+def cpu_hogs(count: int):
+    """``count`` CPU-bound processes at ordinary priority (a busy machine) while the block
+    runs, stopped by PID after it."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
+    try:
+        yield hogs
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
 
 
 def wait_for(condition, timeout=20.0, what="condition", process=None):
