@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import ControlOutput, Controller, Observation, law_controller
-from .effects import EFFECTS, arm_terms, corrections, tracker_delay
+from .effects import arm_terms, corrections, having, tracker_delay
 from .effects.play import pulled_side
 from .dynamics import model_terms
 from .kinematics import tip_position
@@ -63,9 +63,8 @@ def needs_correction_layer(effects: ModelEffects) -> bool:
     a tension delay, a compliance or play in the drive (``ArmTerms``), a tracker delay, or a
     registered effect's correction term."""
     terms = arm_terms(effects)
-    return bool(terms.tension_delay or terms.stiffness or terms.play) or any(
-        effect.correction is not None and effect.on(effects) for effect in EFFECTS.values()) \
-        or tracker_delay(effects) > 0.0
+    return bool(terms.tension_delay or terms.stiffness or terms.play
+                or having("correction", effects) or tracker_delay(effects) > 0.0)
 
 
 class CorrectedController(Controller):

@@ -69,7 +69,7 @@ from control_core import load_controller, load_robot, make_controller  # noqa: E
 from control_core.corrections import CorrectedController, needs_correction_layer  # noqa: E402
 from control_core.effects import EFFECTS  # noqa: E402
 from control_core.robot import MODEL_EFFECTS_SCHEMA, ModelEffects  # noqa: E402
-from control_core.residuals.candidates import MIN_SIZE, _catalogue, registered  # noqa: E402
+from control_core.residuals.candidates import _catalogue, registered  # noqa: E402
 from drivers.simulator import Simulator, load_plant  # noqa: E402
 from drivers.simulator.config import EFFECT_SCHEMAS, EffectsSpec  # noqa: E402
 
@@ -154,7 +154,7 @@ def test_a_world_with_it_and_a_model_declaring_it_combine(name):
 @pytest.mark.parametrize("name", [n for n in NAMES if EFFECTS[n].fit is not None])
 def test_its_fit_is_a_candidate_of_the_catalogue_and_builds_the_model(name):
     effect = EFFECTS[name]
-    assert name in {c.effect for c in _catalogue(1)} and MIN_SIZE[name] == effect.fit.min_size
+    assert name in {c.effect for c in _catalogue(1)}
     candidate = registered(effect)
     assert candidate.min_size == effect.fit.min_size
     for fit in effect.variants(1 / 60) if effect.variants else ():  # each its own size

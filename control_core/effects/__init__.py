@@ -5,9 +5,9 @@ name (the residual analysis's catalogue's order). The model's ``ModelEffects``
 (``control_core.robot``), the simulator's ``EffectsSpec`` and plant-file tables
 (``drivers.simulator.config``), the simulated world (``drivers.simulator.plant``), the residual
 catalogue and definition checks (``control_core.residuals``), the correction layer
-(``control_core.corrections``) and the residual report (``app.studies.residual``) iterate it. Adding an effect is adding its module:
-every module here that defines ``EFFECT`` (an ``Effect`` named as the module) is registered
-(docs/effects.md). The compiled arm and drive (the simulator's kernels, the controllers' and the
+(``control_core.corrections``) and the residual report (``app.studies.residual``) iterate it.
+Adding an effect is adding its module: every module here that defines ``EFFECT`` (an ``Effect``
+named as the module) is registered (docs/effects.md). The compiled arm and drive (the simulator's kernels, the controllers' and the
 analysis's model) take the effects' numbers through :func:`arm_terms`.
 """
 
@@ -23,7 +23,7 @@ from .base import (ArmTerms, CorrectionTerm, Definition, Effect, Evidence, Fit, 
 
 __all__ = ["EFFECTS", "ArmTerms", "CorrectionTerm", "Definition", "Effect", "Evidence", "Fit",
            "Parameter", "Shaft", "Signals", "arm_terms", "corrections", "dataclass_fields",
-           "declared_parameters", "schema", "series", "tracker_delay"]
+           "declared_parameters", "having", "schema", "series", "tracker_delay"]
 
 
 def _registered() -> dict[str, Effect]:
@@ -79,9 +79,7 @@ def arm_terms(effects: Any) -> ArmTerms:
     ``effects`` has on, combined (``ArmTerms``); all zero without one."""
     total: dict[str, float] = {}
     owner: dict[str, str] = {}
-    for effect in EFFECTS.values():
-        if effect.terms is None or not effect.on(effects):
-            continue
+    for effect in having("terms", effects):
         for name, value in effect.terms(effects).items():
             if name not in _TERM_NAMES:
                 raise ValueError(f"{effect.name}'s terms give {name[:40]!r}, which the arm and "
@@ -97,14 +95,20 @@ def arm_terms(effects: Any) -> ArmTerms:
     return ArmTerms(**total)
 
 
+def having(hook: str, effects: Any) -> list[Effect]:
+    """The registered effects with the hook ``hook`` (an ``Effect`` field, e.g. ``"tip_shift"``)
+    that ``effects`` has on, in the registry's order."""
+    return [effect for effect in EFFECTS.values()
+            if getattr(effect, hook) is not None and effect.on(effects)]
+
+
 def tracker_delay(effects: Any) -> float:
     """How long before its sample's time the tracker saw the tip (s): the registered effects'
     delays that ``effects`` has on, summed (0 without one)."""
-    return sum((effect.tracker_delay(effects) for effect in EFFECTS.values()
-                if effect.tracker_delay is not None and effect.on(effects)), 0.0)
+    return sum((effect.tracker_delay(effects) for effect in having("tracker_delay", effects)),
+               0.0)
 
 
 def corrections(effects: Any) -> list[CorrectionTerm]:
     """The correction-layer terms of the registered effects that ``effects`` declares."""
-    return [effect.correction(effects) for effect in EFFECTS.values()
-            if effect.correction is not None and effect.on(effects)]
+    return [effect.correction(effects) for effect in having("correction", effects)]

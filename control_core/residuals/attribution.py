@@ -22,7 +22,7 @@ significance is a one-sided Diebold-Mariano test of the per-sample loss differen
 not inflate it, Bonferroni-corrected over the catalogue. An effect is chosen when it is
 significant, cuts the held-out MSE by at least ``min_score`` (30 %), its fit is not pinned at a
 bound of the physical range, and its parameter is beyond the effect's smallest physical size
-(``MIN_SIZE``: below it an effect is not worth a model term, and
+(``Fit.min_size``: below it an effect is not worth a model term, and
 small systematic residuals of any real model, e.g. a load cell's clipped noise near zero tension,
 can be fitted by some candidate); when none is, the answer is ``none`` unless a generic linear
 model of the state (offsets, q, dq, sgn(dq), sgn(dq)|Q|) predicts a channel's residual on the

@@ -45,8 +45,6 @@ class RunData:
 
 
 TIP_MASS = EFFECTS["tip_payload"].fit  # a declared load is a point mass at the tip
-# the smallest parameter worth a model term, per effect (in the fitted variable x)
-MIN_SIZE = {name: effect.fit.min_size for name, effect in EFFECTS.items() if effect.fit}
 
 
 @dataclass(frozen=True)
@@ -266,7 +264,7 @@ class CandidateResult:
     score: float  # held-out 1 - MSE_after / MSE_before in the channel
     p_value: float
     dm_statistic: float
-    large_enough: bool = True  # beyond MIN_SIZE
+    large_enough: bool = True  # beyond the candidate's min_size
     pinned: bool = False  # the fit sits at a bound of the physical range
     significant: bool = False  # p < alpha / (catalogue size)
     qualifies: bool = False  # significant, large enough, not pinned, score >= min_score

@@ -7,7 +7,7 @@ run's end), the ``tip_payload`` candidate (a point mass at the tip, the force ch
 to that stretch with the declared model *without* the load, and its interval taken as the
 candidate's own (the delete-a-block jackknife of ``attribution.evaluate_candidate``). The load
 is *confirmed* where the declared mass is within the interval or closer to the fit than the
-smallest payload worth a model term (``MIN_SIZE``); otherwise the report says it *differs*.
+smallest payload worth a model term (the candidate's ``min_size``); otherwise the report says it *differs*.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 
 from .attribution import evaluate_candidate
-from .candidates import MIN_SIZE, RunData, _catalogue
+from .candidates import RunData, effect_candidate
 
 MIN_STRETCH_ROWS = 120  # rows a stretch needs to be cut into held-out blocks (residual.MIN_ROWS)
 EFFECT = "tip_payload"
@@ -44,7 +44,7 @@ class DeclaredLoadCheck:
 def check_declared_loads(runs: Sequence[RunData]) -> list[DeclaredLoadCheck]:
     """Every declared load of ``runs`` (``RunData.loads``) measured back, in run and time
     order."""
-    candidate = next(c for c in _catalogue() if c.effect == EFFECT)
+    candidate = effect_candidate(EFFECT)
     checks = []
     for k, run in enumerate(runs):
         ends = [t for t, _ in run.loads[1:]] + [np.inf]
@@ -60,7 +60,7 @@ def check_declared_loads(runs: Sequence[RunData]) -> list[DeclaredLoadCheck]:
             result = evaluate_candidate(candidate, [_stretch(run, rows)])
             fitted = float(result.parameters["mass_kg"])
             lo, hi = (float(v) for v in result.interval["mass_kg"])
-            agrees = lo <= mass <= hi or abs(fitted - mass) < MIN_SIZE[EFFECT]
+            agrees = lo <= mass <= hi or abs(fitted - mass) < candidate.min_size
             checks.append(DeclaredLoadCheck(k, float(start), to_s, mass, fitted, (lo, hi),
                                             "confirmed" if agrees else "differs"))
     return checks

@@ -43,7 +43,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from control_core import physics
 from control_core.dynamics import model_terms
-from control_core.effects import EFFECTS, ArmTerms, arm_terms, tracker_delay
+from control_core.effects import ArmTerms, arm_terms, having, tracker_delay
 from control_core.effects.play import pulled_sides
 from control_core.kinematics import tip_positions
 from control_core.robot import ModelEffects, Robot
@@ -270,8 +270,8 @@ def _tips(robot: Robot, q: Array) -> Array:
     ``Effect.tip_shift``), if any."""
     out = tip_positions(robot, q)
     effects = _effects(robot)
-    for effect in EFFECTS.values():
-        if effect.tip_shift is not None and effect.declared and effect.on(effects):
+    for effect in having("tip_shift", effects):
+        if effect.declared:
             out += effect.tip_shift(effects, q, robot)
     return out
 
@@ -282,8 +282,8 @@ def _effects(robot: Robot) -> ModelEffects:
 
 
 def _terms(robot: Robot) -> ArmTerms:
-    """Their parts of the compiled arm and drive (``ArmTerms``)."""
-    return arm_terms(_effects(robot))
+    """Their parts of the compiled arm and drive (``ArmTerms``; a Robot's, cached)."""
+    return getattr(robot, "terms", None) or arm_terms(_effects(robot))
 
 
 def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) -> Array:
@@ -303,10 +303,10 @@ def declared_q(robot: Robot, q: ArrayLike, tensions: ArrayLike | None = None) ->
     """
     q = _encoders(q)
     effects = _effects(robot)
-    for effect in EFFECTS.values():
-        if effect.declared_q is not None and effect.declared and effect.on(effects):
+    for effect in having("declared_q", effects):
+        if effect.declared:
             q = effect.declared_q(effects, q)
-    drive = arm_terms(effects)
+    drive = _terms(robot)
     if not (drive.stiffness or drive.play):
         return q
     if tensions is None:

@@ -22,7 +22,7 @@ import numpy as np
 
 from control_core import Robot
 from control_core.robot import ModelEffects
-from control_core.effects import EFFECTS, Effect, arm_terms, series, tracker_delay
+from control_core.effects import EFFECTS, Effect, arm_terms, having, series, tracker_delay
 from control_core.kinematics import point_kinematics, tip_point
 
 from ..base import Driver, SensorFrame, check_command
@@ -82,12 +82,9 @@ class Simulator(SimulatedSensors, Driver):
         self.terms = arm_terms(self.effects)  # its parts of the compiled arm and drive
         self.latency = tracker_delay(self.effects)  # s, the tracker's (Effect.tracker_delay)
         # the registered effects that displace the tip from the arc's end, as they are on
-        self._tip_shifts = [effect.tip_shift for effect in EFFECTS.values()
-                            if effect.tip_shift is not None and effect.on(self.effects)]
-        self._shaft_effects = [effect for effect in EFFECTS.values()
-                               if effect.shaft is not None and effect.on(self.effects)]
-        self._arm_forces = [effect.arm_force for effect in EFFECTS.values()
-                            if effect.arm_force is not None and effect.on(self.effects)]
+        self._tip_shifts = [effect.tip_shift for effect in having("tip_shift", self.effects)]
+        self._shaft_effects = having("shaft", self.effects)
+        self._arm_forces = [effect.arm_force for effect in having("arm_force", self.effects)]
         self.dt = 1.0 / self.rate
         self.substeps = max(1, math.ceil(self.dt / spec.step - 1e-9))
         self.h = self.dt / self.substeps
